@@ -1,0 +1,1 @@
+"""Stages and the command line: configs, artifacts, caching, MLflow tracking, schedules."""
