@@ -1,0 +1,9 @@
+# Stage settings used by the single-stage commands (ingest, reference, features, train,
+# localize) unless --config names another experiment config.
+experiment: default
+description: defaults for single-stage commands
+datasets: [synthetic_dense]
+stages:
+  ingest: {elevation_mask_deg: 10.0, rss_window: 5}
+  reference: {kernel: cauchy, gt_prior_sigma_m: 0.5}
+  labels: {threshold_m: 10.0}

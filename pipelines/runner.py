@@ -1,0 +1,132 @@
+"""The stage runner: content-hash caching, atomic outputs, a manifest written last.
+
+A stage's folder holds its Parquet tables, extra files, ``summary.json`` and
+``manifest.json``. The manifest is the commit point: it is removed before a stage
+recomputes and written (atomically) only after every output is in place, with the SHA-256
+of each. A folder whose manifest is missing, whose key differs or whose files do not match
+their checksums is recomputed, so a run killed half way is redone, never read half-valid.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import pandas as pd
+
+from gnss_outliers import __version__
+from gnss_outliers.features.errors import SchemaError
+from gnss_outliers.features.schemas import TableSchema
+from gnss_outliers.features.tables import (atomic_write_bytes, atomic_write_json, read_table,
+                                           sha256_file, write_table)
+
+from .config import config_hash
+
+log = logging.getLogger("gnss_outliers")
+MANIFEST = "manifest.json"
+SUMMARY = "summary.json"
+
+
+@dataclass
+class StageOutput:
+    """What a stage computed: tables (name -> (frame, schema)), a summary, extra files."""
+
+    tables: dict[str, tuple[pd.DataFrame, TableSchema]] = field(default_factory=dict)
+    summary: dict = field(default_factory=dict)
+    files: dict[str, bytes] = field(default_factory=dict)
+
+
+@dataclass
+class StageResult:
+    stage: str
+    out_dir: Path
+    summary: dict
+    skipped: bool
+    manifest: dict
+
+    def table(self, name: str, schema: TableSchema) -> pd.DataFrame:
+        return load_output(self.out_dir, name, schema, self.manifest)
+
+
+def _valid_manifest(out_dir: Path, key: str) -> dict | None:
+    mpath = out_dir / MANIFEST
+    if not mpath.is_file():
+        return None
+    try:
+        manifest = json.loads(mpath.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    if manifest.get("key") != key:
+        return None
+    for rel, digest in manifest.get("outputs", {}).items():
+        p = out_dir / rel
+        if not p.is_file() or sha256_file(p) != digest:
+            return None
+    return manifest
+
+
+def run_stage(stage: str, out_dir: str | Path, key_material: dict,
+              compute: Callable[[], StageOutput], *, force: bool = False,
+              provenance: dict | None = None) -> StageResult:
+    """Run ``compute`` unless ``out_dir`` already holds a valid result for ``key_material``.
+
+    key_material: everything the result depends on (input hashes, resolved settings);
+    the package version is added. provenance goes into every table's Parquet metadata.
+    """
+    out_dir = Path(out_dir)
+    key_material = {**key_material, "stage": stage, "version": __version__}
+    key = config_hash(key_material)
+    if not force:
+        manifest = _valid_manifest(out_dir, key)
+        if manifest is not None:
+            log.info("%s: inputs unchanged, reusing %s", stage, out_dir)
+            summary = json.loads((out_dir / SUMMARY).read_text())
+            return StageResult(stage, out_dir, summary, True, manifest)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / MANIFEST).unlink(missing_ok=True)
+    t0 = time.perf_counter()
+    result = compute()
+    wall_s = time.perf_counter() - t0
+    prov = {"stage": stage, "config_hash": key, "code_version": __version__, **(provenance or {})}
+    outputs: dict[str, str] = {}
+    for name, (df, schema) in result.tables.items():
+        rel = f"{name}.parquet"
+        outputs[rel] = write_table(df, out_dir / rel, schema, prov)
+    for rel, data in result.files.items():
+        atomic_write_bytes(out_dir / rel, data)
+        outputs[rel] = sha256_file(out_dir / rel)
+    summary = {**result.summary, "stage": stage, "stage_wall_s": round(wall_s, 3)}
+    atomic_write_json(out_dir / SUMMARY, summary)
+    outputs[SUMMARY] = sha256_file(out_dir / SUMMARY)
+    manifest = {"stage": stage, "key": key, "inputs": key_material, "outputs": outputs,
+                "wall_s": wall_s, "finished_unix": time.time()}
+    atomic_write_json(out_dir / MANIFEST, manifest)
+    return StageResult(stage, out_dir, summary, False, manifest)
+
+
+def load_output(out_dir: str | Path, name: str, schema: TableSchema,
+                manifest: dict | None = None) -> pd.DataFrame:
+    """Read one table of a finished stage, verifying its checksum against the manifest."""
+    out_dir = Path(out_dir)
+    if manifest is None:
+        mpath = out_dir / MANIFEST
+        if not mpath.is_file():
+            raise SchemaError(f"{out_dir}: no {MANIFEST}; the stage did not finish, rerun it")
+        manifest = json.loads(mpath.read_text())
+    rel = f"{name}.parquet"
+    digest = manifest.get("outputs", {}).get(rel)
+    path = out_dir / rel
+    if digest is None:
+        raise SchemaError(f"{out_dir}: the stage wrote no table '{name}'")
+    if not path.is_file() or sha256_file(path) != digest:
+        raise SchemaError(f"{path}: checksum does not match {out_dir / MANIFEST}; rerun the stage")
+    return read_table(path, schema)
+
+
+def stage_digest(result: StageResult) -> str:
+    """A hash standing for a stage's outputs, used as the input key of the next stage."""
+    return config_hash(result.manifest["outputs"])

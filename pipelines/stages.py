@@ -1,0 +1,235 @@
+"""The per-dataset stages: ingest -> reference (+ labels) -> features.
+
+Each stage reads its inputs' outputs through the runner (checksums verified), calls the
+rooms' pure functions, and hands tables and a summary back to the runner.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from gnss_outliers.features import schemas as S
+from gnss_outliers.features.errors import MissingDataError
+from gnss_outliers.features.tables import sha256_file
+
+from .config import (Catalog, DatasetEntry, ExperimentConfig, load_catalog, load_experiment,
+                     missing_files, resolve_data_dir)
+from .runner import StageOutput, StageResult, run_stage, stage_digest
+
+log = logging.getLogger("gnss_outliers")
+
+
+@dataclass
+class DatasetContext:
+    """One dataset inside one experiment: where its inputs are and its outputs go."""
+
+    name: str
+    entry: DatasetEntry
+    data_dir: Path
+    cfg: ExperimentConfig
+    root: Path
+    force: frozenset[str] = frozenset()
+    out_overrides: tuple[tuple[str, Path], ...] = ()
+
+    def stage_dir(self, stage: str) -> Path:
+        return dict(self.out_overrides).get(stage, self.root / stage)
+
+    def forced(self, stage: str) -> bool:
+        return stage in self.force or "all" in self.force
+
+
+def dataset_context(cfg: ExperimentConfig, name: str, data_dir: Path,
+                    catalog: Catalog | None = None, out_root: Path | None = None,
+                    force=()) -> DatasetContext:
+    catalog = catalog or load_catalog()
+    if name not in catalog.datasets:
+        raise MissingDataError(f"unknown dataset '{name}'; the catalog has "
+                               f"{sorted(catalog.datasets)}")
+    entry = catalog.datasets[name]
+    root = out_root or Path(cfg.artifacts_dir) / cfg.experiment / name
+    return DatasetContext(name, entry, data_dir, cfg, root, frozenset(force))
+
+
+def _require_files(ctx: DatasetContext) -> dict[str, Path | list[Path]]:
+    missing = missing_files(ctx.entry, ctx.data_dir)
+    if missing:
+        listing = "\n  ".join(str(p) for p in missing)
+        raise MissingDataError(
+            f"dataset '{ctx.name}': missing file(s)\n  {listing}\n"
+            f"data directory: {ctx.data_dir} (set --data-dir or GNSS_OUTLIERS_DATA)\n"
+            f"the files come from: {ctx.entry.source}")
+    out: dict[str, Path | list[Path]] = {}
+    for role, rel in ctx.entry.files.items():
+        paths = [ctx.data_dir / r for r in ([rel] if isinstance(rel, str) else rel)]
+        if role in ctx.entry.optional_files:
+            paths = [p for p in paths if p.is_file()]
+            if not paths:
+                continue
+        out[role] = paths[0] if isinstance(rel, str) else paths
+    return out
+
+
+def _input_hashes(files: dict) -> dict[str, str]:
+    flat = {}
+    for role, p in files.items():
+        for i, q in enumerate(p if isinstance(p, list) else [p]):
+            flat[f"{role}[{i}]"] = sha256_file(q)
+    return flat
+
+
+def absolute_sequences(entry: DatasetEntry, t_first_gps_s: float) -> dict[str, tuple[float, float]]:
+    """The catalog's sequences (seconds from the first epoch) in GPS seconds."""
+    return {k: (t_first_gps_s + a, t_first_gps_s + b) for k, (a, b) in entry.sequences.items()}
+
+
+# --------------------------------------------------------------------------- ingest
+
+def _ingest_compute(ctx: DatasetContext, files: dict) -> StageOutput:
+    from gnss_outliers.features import ingest as ing
+    from gnss_outliers.features.wls import WlsSettings, wls_summary
+
+    st = ctx.cfg.stages.ingest
+    e = ctx.entry
+    if e.reader == "synthetic":
+        from gnss_outliers.features.synthetic_drive import (drive_statistics, generate_drive,
+                                                            settings_for)
+        params = dict(e.synthetic)
+        preset = params.pop("preset", ctx.name)
+        drive = generate_drive(settings_for(preset, **params))
+        result = ing.finish_observations(drive.observations, drive.ground_truth, drive.odometry,
+                                         ing.IngestSettings(elevation_mask_deg=st.elevation_mask_deg,
+                                                            rss_window=st.rss_window))
+        result.report["synthetic"] = drive.report
+        result.report["drive_statistics"] = drive_statistics(drive.observations)
+    elif e.reader == "rinex":
+        result = ing.ingest_rinex(files["obs"], files["nav"], files.get("ground_truth"),
+                                  e.constellations,
+                                  ing.IngestSettings(elevation_mask_deg=st.elevation_mask_deg,
+                                                     cn0_mask_dbhz=st.cn0_mask_dbhz,
+                                                     rss_window=st.rss_window))
+    elif e.reader == "librsf":
+        result = ing.ingest_librsf(files["input"], files.get("ground_truth"), e.t0_gps_s,
+                                   raw_path=files.get("raw"),
+                                   settings=ing.IngestSettings(
+                                       elevation_mask_deg=st.elevation_mask_deg,
+                                       cn0_mask_dbhz=st.cn0_mask_dbhz,
+                                       rss_window=st.rss_window))
+    else:
+        result = ing.ingest_smartloc_raw(files["raw"])
+    tables = {"observations": (result.observations, S.OBSERVATIONS),
+              "wls": (result.wls, S.WLS)}
+    if result.ground_truth is not None:
+        tables["ground_truth"] = (result.ground_truth, S.GROUND_TRUTH)
+    if result.odometry is not None:
+        tables["odometry"] = (result.odometry, S.ODOMETRY)
+    obs = result.observations
+    summary = {"dataset": ctx.name, "epochs": int(obs["time_gps_s"].nunique()),
+               "sat_epochs": int(len(obs)),
+               "constellations": sorted(obs["gnss"].unique().tolist()), **result.report}
+    return StageOutput(tables, summary)
+
+
+def ingest(ctx: DatasetContext) -> StageResult:
+    files = {} if ctx.entry.reader == "synthetic" else _require_files(ctx)
+    key = {"dataset": ctx.name, "entry": ctx.entry.model_dump(mode="json"),
+           "inputs": _input_hashes(files), "settings": ctx.cfg.stages.ingest.model_dump()}
+    return run_stage("ingest", ctx.stage_dir("ingest"), key,
+                     lambda: _ingest_compute(ctx, files), force=ctx.forced("ingest"),
+                     provenance={"dataset": ctx.name})
+
+
+def _optional(res: StageResult, name: str, schema) -> pd.DataFrame | None:
+    if f"{name}.parquet" not in res.manifest["outputs"]:
+        return None
+    return res.table(name, schema)
+
+
+# --------------------------------------------------------------------------- reference
+
+def _reference_compute(ctx: DatasetContext, ing_res: StageResult) -> StageOutput:
+    from gnss_outliers.estimation.reference import (ReferenceSettings, pseudorange_error,
+                                                    solve_reference)
+    from gnss_outliers.features.labels import (LabelSettings, error_statistics, label_agreement,
+                                               make_labels)
+
+    obs = ing_res.table("observations", S.OBSERVATIONS)
+    gt = _optional(ing_res, "ground_truth", S.GROUND_TRUTH)
+    odom = _optional(ing_res, "odometry", S.ODOMETRY)
+    wls = ing_res.table("wls", S.WLS)
+    st = ctx.cfg.stages.reference
+    reference, info = solve_reference(obs, gt, odom, wls,
+                                      ReferenceSettings(kernel=st.kernel,
+                                                        gt_prior_sigma_m=st.gt_prior_sigma_m))
+    pr_error = pseudorange_error(obs, reference)
+    threshold = ctx.entry.label_threshold_m or ctx.cfg.stages.labels.threshold_m
+    labels = make_labels(obs, pr_error, LabelSettings(threshold_m=threshold))
+    summary = {"dataset": ctx.name, "epochs": int(reference.shape[0]),
+               "sat_epochs": int(len(labels)), **info,
+               "label_threshold_m": threshold,
+               "label_rules": labels["label_rule"].value_counts().to_dict(),
+               **error_statistics(pr_error, obs["gnss"].to_numpy(), labels["is_nlos"].to_numpy())}
+    threshold_labels = np.abs(pr_error) > threshold
+    if "true_pr_error_m" in obs.columns:
+        diff = pr_error - obs["true_pr_error_m"].to_numpy()
+        summary["pr_error_vs_truth_rms_m"] = float(np.sqrt(np.nanmean(diff ** 2)))
+        summary["threshold_vs_true_nlos"] = label_agreement(threshold_labels,
+                                                            obs["true_nlos"].to_numpy())
+    if "nlos" in obs.columns and (obs["nlos"] >= 0).any():
+        known = obs["nlos"].to_numpy() >= 0
+        summary["threshold_vs_dataset_nlos"] = label_agreement(
+            threshold_labels[known], obs["nlos"].to_numpy()[known] == 1)
+    return StageOutput({"reference": (reference, S.REFERENCE), "labels": (labels, S.LABELS)},
+                       summary)
+
+
+def reference(ctx: DatasetContext) -> StageResult:
+    ing_res = ingest(ctx)
+    key = {"ingest": stage_digest(ing_res), "settings": ctx.cfg.stages.reference.model_dump(),
+           "labels": ctx.cfg.stages.labels.model_dump(),
+           "threshold": ctx.entry.label_threshold_m}
+    return run_stage("reference", ctx.stage_dir("reference"), key,
+                     lambda: _reference_compute(ctx, ing_res), force=ctx.forced("reference"),
+                     provenance={"dataset": ctx.name})
+
+
+# --------------------------------------------------------------------------- features
+
+def _features_compute(ctx: DatasetContext, ing_res: StageResult,
+                      ref_res: StageResult) -> StageOutput:
+    from gnss_outliers.features.assemble import build_features, feature_summary
+
+    obs = ing_res.table("observations", S.OBSERVATIONS)
+    labels = ref_res.table("labels", S.LABELS)
+    t_first = float(obs["time_gps_s"].min())
+    feats, report = build_features(obs, labels, ctx.name, absolute_sequences(ctx.entry, t_first))
+    summary = {"dataset": ctx.name, **feature_summary(feats), "build": report}
+    return StageOutput({"features": (feats, S.FEATURES)}, summary)
+
+
+def features(ctx: DatasetContext) -> StageResult:
+    ing_res = ingest(ctx)
+    ref_res = reference(ctx)
+    key = {"ingest": stage_digest(ing_res), "reference": stage_digest(ref_res),
+           "sequences": ctx.entry.sequences}
+    return run_stage("features", ctx.stage_dir("features"), key,
+                     lambda: _features_compute(ctx, ing_res, ref_res),
+                     force=ctx.forced("features"), provenance={"dataset": ctx.name})
+
+
+STAGES = {"ingest": ingest, "reference": reference, "features": features}
+
+
+def run_dataset_command(args) -> dict:
+    cfg = load_experiment(args.config)
+    ctx = dataset_context(cfg, args.dataset, resolve_data_dir(args.data_dir),
+                          force=(args.command,) if args.force else ())
+    if args.out:
+        # --out names this stage's folder; upstream stages stay in the default tree.
+        ctx.out_overrides = ((args.command, Path(args.out)),)
+    res = STAGES[args.command](ctx)
+    return {**res.summary, "out_dir": str(res.out_dir), "cached": res.skipped}

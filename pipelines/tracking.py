@@ -1,0 +1,85 @@
+"""MLflow, offline by default: a SQLite store under the artifacts folder (the registry works).
+
+The tracking URI comes from the config, else ``MLFLOW_TRACKING_URI``, else
+``sqlite:///<artifacts>/mlflow.db``; run artifacts go to ``<artifacts>/mlartifacts``.
+Never MLflow's silent default (``./mlflow.db`` wherever the command happens to run).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import subprocess
+from contextlib import contextmanager
+from pathlib import Path
+
+log = logging.getLogger("gnss_outliers")
+
+
+def tracking_uri(configured: str | None, artifacts_dir: str | Path) -> str:
+    if configured:
+        return configured
+    env = os.environ.get("MLFLOW_TRACKING_URI")
+    if env:
+        return env
+    db = Path(artifacts_dir).resolve() / "mlflow.db"
+    db.parent.mkdir(parents=True, exist_ok=True)
+    return f"sqlite:///{db}"
+
+
+def git_revision(repo: Path | None = None) -> str:
+    repo = repo or Path(__file__).resolve().parents[1]
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True,
+                             text=True, timeout=5)
+        rev = out.stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=repo, capture_output=True,
+                               text=True, timeout=5).stdout.strip()
+        return (rev + ("-dirty" if dirty else "")) if rev else "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def mlflow_client(uri: str):
+    import mlflow
+    from mlflow.tracking import MlflowClient
+    mlflow.set_tracking_uri(uri)
+    return MlflowClient(tracking_uri=uri)
+
+
+def ensure_experiment(name: str, uri: str, artifacts_dir: str | Path) -> str:
+    """The experiment's id, creating it with artifacts under ``artifacts_dir/mlartifacts``."""
+    import mlflow
+    mlflow.set_tracking_uri(uri)
+    exp = mlflow.get_experiment_by_name(name)
+    if exp is not None:
+        return exp.experiment_id
+    loc = None
+    if uri.startswith("sqlite:"):
+        loc = (Path(artifacts_dir).resolve() / "mlartifacts").as_uri()
+    return mlflow.create_experiment(name, artifact_location=loc)
+
+
+@contextmanager
+def tracked_run(experiment: str, uri: str, artifacts_dir: str | Path, run_name: str,
+                tags: dict | None = None):
+    """An MLflow run with the git revision tagged; yields the ``mlflow`` module."""
+    import mlflow
+    exp_id = ensure_experiment(experiment, uri, artifacts_dir)
+    with mlflow.start_run(experiment_id=exp_id, run_name=run_name,
+                          tags={"git_revision": git_revision(), **(tags or {})}):
+        yield mlflow
+
+
+def flatten_metrics(d: dict, prefix: str = "") -> dict[str, float]:
+    """Numeric leaves of a nested summary as ``a.b.c`` -> float (NaN and strings dropped)."""
+    out = {}
+    for k, v in d.items():
+        name = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(flatten_metrics(v, name + "."))
+        elif isinstance(v, bool):
+            continue
+        elif isinstance(v, (int, float)) and v == v:
+            out[name.replace("@", "_at_")] = float(v)
+    return out
