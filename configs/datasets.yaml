@@ -30,7 +30,7 @@ datasets:
       raw: smartloc_berlin_potsdamer_platz/raw_excerpt/tu_chemnitz_berlin_1_raw.csv
     optional_files: [raw]
     constellations: [G, R]
-    t0_gps_s: 1149246641.5   # GPS week 1900, TOW 126641.5 (raw file) = libRSF t = 0
+    t0_gps_s: 1149246641.7   # GPS week 1900, TOW 126641.7: libRSF t = 0, found by matching pseudoranges with the raw file
     sequences:
       berlin_first_half: [0.0, 142.0]
       berlin_second_half: [142.0, 290.0]
@@ -42,7 +42,7 @@ datasets:
       input: smartloc_berlin_potsdamer_platz/librsf_rtklib/Berlin_Potsdamer_Platz_RTK_Input.txt
       ground_truth: smartloc_berlin_potsdamer_platz/librsf_rtklib/Berlin_Potsdamer_Platz_RTK_GT.txt
     constellations: [G, R]
-    t0_gps_s: 1149246641.5
+    t0_gps_s: 1149246641.7
     sequences:
       berlin_first_half: [0.0, 142.0]
       berlin_second_half: [142.0, 290.0]

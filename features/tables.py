@@ -1,7 +1,13 @@
 """Parquet storage of schema-checked tables: provenance in the file metadata, atomic writes.
 
 A table is written to a temporary name in the same folder, flushed and renamed, so a reader
-never sees a half-written file under the final name.
+never sees a half-written file under the final name. Temporary files left by a killed writer
+are removed by the next write of the same table.
+
+Large tables are written as a partitioned dataset (:class:`PartitionedWriter`,
+:func:`write_partitioned`): one Parquet part per partition and chunk, each atomic, and a
+``_MANIFEST.json`` with every part's checksum written last. :func:`read_partitioned` refuses a
+folder without a valid manifest, so a run killed half-way is never read as complete.
 """
 
 from __future__ import annotations
@@ -9,7 +15,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 from pathlib import Path
+from urllib.parse import quote
 
 import pandas as pd
 import pyarrow as pa
@@ -19,6 +27,43 @@ from .errors import SchemaError
 from .schemas import TableSchema
 
 _META_KEY = b"gnss_outliers"
+MANIFEST_NAME = "_MANIFEST.json"
+_TMP_RE = re.compile(r"^\.(?P<name>.+)\.tmp-(?P<pid>\d+)$")
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _remove_stale_tmp(path: Path) -> None:
+    """Delete ``.<name>.tmp-<pid>`` files next to ``path`` whose writer process is gone."""
+    if not path.parent.is_dir():
+        return
+    for p in path.parent.glob(f".{path.name}.tmp-*"):
+        m = _TMP_RE.match(p.name)
+        if m and m["name"] == path.name and not _pid_alive(int(m["pid"])):
+            p.unlink(missing_ok=True)
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
@@ -34,15 +79,18 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file and an atomic rename."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    _remove_stale_tmp(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     with open(tmp, "wb") as f:
         f.write(data)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+    _fsync_dir(path.parent)
 
 
 def atomic_write_json(path: str | Path, obj) -> None:
+    """Write ``obj`` as indented, key-sorted JSON through :func:`atomic_write_bytes`."""
     atomic_write_bytes(path, json.dumps(obj, indent=2, sort_keys=True, default=str).encode())
 
 
@@ -61,11 +109,17 @@ def write_table(df: pd.DataFrame, path: str | Path, schema: TableSchema,
     table = table.replace_schema_metadata({**existing,
                                            _META_KEY: json.dumps(meta, default=str).encode()})
     path.parent.mkdir(parents=True, exist_ok=True)
+    _remove_stale_tmp(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    pq.write_table(table, tmp, compression="zstd")
-    with open(tmp, "rb+") as f:
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        pq.write_table(table, tmp, compression="zstd")
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
     return sha256_file(path)
 
 
@@ -84,8 +138,9 @@ def read_table(path: str | Path, schema: TableSchema) -> pd.DataFrame:
     try:
         meta = read_metadata(path)
         df = pq.read_table(path).to_pandas()
-    except (pa.ArrowInvalid, OSError) as exc:
-        raise SchemaError(f"{path}: not a readable Parquet table ({exc})") from None
+    except (pa.ArrowException, OSError, ValueError) as exc:
+        raise SchemaError(f"table '{schema.name}': {path} is not a readable Parquet table "
+                          f"({exc})") from None
     if meta.get("table") not in (None, schema.name):
         raise SchemaError(f"{path}: holds table '{meta.get('table')}', expected '{schema.name}'")
     if meta.get("schema_version") not in (None, schema.version):
@@ -93,4 +148,146 @@ def read_table(path: str | Path, schema: TableSchema) -> pd.DataFrame:
                           f"this code reads version {schema.version}")
     df = schema.validate(df, where=str(path))
     df.attrs["provenance"] = meta
+    return df
+
+
+def _partition_dir(cols: tuple[str, ...], values: tuple) -> str:
+    return "/".join(f"{c}={quote(str(v), safe='')}" for c, v in zip(cols, values))
+
+
+class PartitionedWriter:
+    """Write a table chunk by chunk as a partitioned Parquet dataset under ``root``.
+
+    Layout ``root/<col>=<value>/.../part-<chunk:05d>.parquet``; the partition columns stay in
+    the files. Opening the writer deletes an old manifest (the old dataset is no longer
+    complete); :meth:`close` writes the new manifest last and removes files it does not list.
+    Use as a context manager: an exception leaves no manifest. Part names depend only on the
+    chunk order, so the same chunks give byte-identical files.
+    """
+
+    def __init__(self, root: str | Path, schema: TableSchema, partition_cols=(),
+                 provenance: dict | None = None):
+        self.root = Path(root)
+        self.schema = schema
+        self.partition_cols = tuple(partition_cols)
+        unknown = [c for c in self.partition_cols if c not in schema.names]
+        if unknown:
+            raise SchemaError(f"table '{schema.name}': partition column(s) {unknown} "
+                              f"not in the schema")
+        self.provenance = dict(provenance or {})
+        self.parts: list[dict] = []
+        self._chunk = 0
+        self._closed = False
+        self.root.mkdir(parents=True, exist_ok=True)
+        (self.root / MANIFEST_NAME).unlink(missing_ok=True)
+        _fsync_dir(self.root)
+
+    def write(self, df: pd.DataFrame) -> list[dict]:
+        """Validate ``df`` and write one part per partition value; returns the new parts."""
+        if self._closed:
+            raise RuntimeError("PartitionedWriter is closed")
+        idx = self._chunk
+        self._chunk += 1
+        df = self.schema.validate(df, where=f"{self.root} chunk {idx}")
+        if not len(df):
+            return []
+        groups = ([((), df)] if not self.partition_cols else
+                  df.groupby(list(self.partition_cols), sort=True, dropna=False))
+        new = []
+        for key, part in groups:
+            key = key if isinstance(key, tuple) else (key,)
+            rel = Path(_partition_dir(self.partition_cols, key)) / f"part-{idx:05d}.parquet"
+            digest = write_table(part, self.root / rel, self.schema,
+                                 {**self.provenance, "chunk": idx})
+            entry = {"path": rel.as_posix(), "sha256": digest, "rows": int(len(part)),
+                     "partition": {c: str(v) for c, v in zip(self.partition_cols, key)}}
+            self.parts.append(entry)
+            new.append(entry)
+        return new
+
+    def close(self) -> dict:
+        """Write the manifest (last) and delete unlisted files; returns the manifest."""
+        if self._closed:
+            raise RuntimeError("PartitionedWriter is closed")
+        self._closed = True
+        manifest = {"table": self.schema.name, "schema_version": self.schema.version,
+                    "partition_cols": list(self.partition_cols),
+                    "rows": int(sum(p["rows"] for p in self.parts)),
+                    "chunks": self._chunk, "parts": self.parts, "provenance": self.provenance}
+        listed = {self.root / p["path"] for p in self.parts}
+        for f in self.root.rglob("*.parquet"):
+            if f not in listed:
+                f.unlink()
+        for f in self.root.rglob(".*.tmp-*"):
+            f.unlink(missing_ok=True)
+        atomic_write_json(self.root / MANIFEST_NAME, manifest)
+        return manifest
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None and not self._closed:
+            self.close()
+        self._closed = True
+        return False
+
+
+def write_partitioned(df: pd.DataFrame, root: str | Path, partition_cols, schema: TableSchema,
+                      provenance: dict | None = None) -> dict:
+    """Write ``df`` as one chunk of a partitioned dataset; returns the manifest."""
+    with PartitionedWriter(root, schema, partition_cols, provenance) as w:
+        w.write(df)
+        return w.close()
+
+
+def read_manifest(root: str | Path, schema: TableSchema | None = None,
+                  verify: bool = True) -> dict:
+    """The manifest of a partitioned dataset, checked: it exists and parses, names ``schema``,
+    and (``verify``) every listed part exists with its recorded SHA-256. SchemaError if not."""
+    root = Path(root)
+    mpath = root / MANIFEST_NAME
+    if not mpath.is_file():
+        raise SchemaError(f"{root}: no {MANIFEST_NAME}: the partitioned table is incomplete "
+                          f"(a writer did not finish) or not a table")
+    try:
+        manifest = json.loads(mpath.read_text())
+        parts = manifest["parts"]
+        table = manifest["table"]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise SchemaError(f"{mpath}: unreadable manifest ({exc})") from None
+    if schema is not None:
+        if table != schema.name:
+            raise SchemaError(f"{root}: holds table '{table}', expected '{schema.name}'")
+        if manifest.get("schema_version") != schema.version:
+            raise SchemaError(f"{root}: schema version {manifest.get('schema_version')}, "
+                              f"this code reads version {schema.version}")
+    if verify:
+        for p in parts:
+            f = root / p["path"]
+            if not f.is_file():
+                raise SchemaError(f"{root}: part {p['path']} listed in the manifest is missing")
+            if sha256_file(f) != p["sha256"]:
+                raise SchemaError(f"{root}: part {p['path']} does not match its checksum")
+    return manifest
+
+
+def read_partitioned(root: str | Path, schema: TableSchema, verify: bool = True,
+                     partitions: dict | None = None) -> pd.DataFrame:
+    """Read a dataset written by :class:`PartitionedWriter` (only the parts its manifest
+    lists, in order), optionally only the parts whose partition values match ``partitions``
+    (``{col: value}``); validated against ``schema``."""
+    root = Path(root)
+    manifest = read_manifest(root, schema, verify=verify)
+    want = {k: str(v) for k, v in (partitions or {}).items()}
+    frames = [read_table(root / p["path"], schema) for p in manifest["parts"]
+              if all(p["partition"].get(k) == v for k, v in want.items())]
+    if frames:
+        df = pd.concat(frames, ignore_index=True)
+    else:
+        df = pd.DataFrame({c.name: pd.Series(dtype=object if c.dtype == "string" else c.dtype)
+                           for c in schema.columns if c.required})
+    df = schema.validate(df, where=str(root))
+    df.attrs["provenance"] = manifest.get("provenance", {})
+    df.attrs["manifest_rows"] = manifest.get("rows")
     return df

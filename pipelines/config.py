@@ -100,7 +100,9 @@ class IngestSettings(_Strict):
 
 class ReferenceStage(_Strict):
     kernel: Literal["gaussian", "huber", "cauchy"] = "cauchy"
-    gt_prior_sigma_m: float = Field(0.5, gt=0)
+    kernel_k: float = Field(1.0, gt=0, description="kernel constant on the whitened residual")
+    gt_sigma_m: float = Field(0.05, gt=0, description="ground-truth position prior std")
+    solver: Literal["batch", "incremental"] = "batch"
 
 
 class LabelStage(_Strict):
@@ -142,10 +144,21 @@ class TrainStage(_Strict):
 
 
 class EvaluateStage(_Strict):
-    train_sets: tuple[str, ...] = ()
+    train_sets: tuple[str, ...] = Field((), description="dataset names; 'a+b' trains on both")
     test_sets: tuple[str, ...] = ()
+    models: tuple[str, ...] = Field((), description="models to evaluate; empty: stages.train.models"
+                                    " (both threshold baselines are always added)")
     importance_repeats: int = Field(5, ge=1, le=100)
     importance_rows: int = Field(20000, ge=100)
+    scatter_points: int = Field(3000, ge=100, description="points per predicted-vs-true panel")
+
+    @field_validator("models")
+    @classmethod
+    def _known_models(cls, v):
+        bad = [m for m in v if m not in MODEL_KINDS]
+        if bad:
+            raise ValueError(f"unknown model(s) {bad}; known: {list(MODEL_KINDS)}")
+        return v
 
 
 class LocalizeStage(_Strict):
@@ -153,10 +166,11 @@ class LocalizeStage(_Strict):
     variants: tuple[str, ...] = ("gaussian", "cauchy_95")
     strategies: tuple[str, ...] = ()
     strategy_base: str = "cauchy_95"
+    prior_base: str = Field("mhgmm_mpma", description="base variant of the 'prior' strategy")
     online: bool = True
     odometry: bool = True
 
-    @field_validator("variants", "strategy_base")
+    @field_validator("variants", "strategy_base", "prior_base")
     @classmethod
     def _known_variants(cls, v):
         vals = (v,) if isinstance(v, str) else v
@@ -261,9 +275,9 @@ def load_experiment(path: str | Path, catalog: Catalog | None = None) -> Experim
     path = Path(path)
     cfg = _validate(ExperimentConfig, load_yaml(path), path)
     catalog = catalog or load_catalog()
-    named = set(cfg.datasets) | set(cfg.stages.train.train_sets) | set(
-        cfg.stages.evaluate.train_sets) | set(cfg.stages.evaluate.test_sets) | set(
-        cfg.stages.localize.datasets)
+    train_sets = (*cfg.stages.train.train_sets, *cfg.stages.evaluate.train_sets)
+    named = set(cfg.datasets) | {part for name in train_sets for part in name.split("+")} | set(
+        cfg.stages.evaluate.test_sets) | set(cfg.stages.localize.datasets)
     unknown = sorted(n for n in named if n not in catalog.datasets)
     if unknown:
         raise ConfigError(f"{path}: field 'datasets': unknown dataset(s) {unknown}; "

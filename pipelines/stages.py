@@ -89,38 +89,50 @@ def absolute_sequences(entry: DatasetEntry, t_first_gps_s: float) -> dict[str, t
 
 # --------------------------------------------------------------------------- ingest
 
-def _ingest_compute(ctx: DatasetContext, files: dict) -> StageOutput:
-    from gnss_outliers.features import ingest as ing
-    from gnss_outliers.features.wls import WlsSettings, wls_summary
+def _ingest_settings(ctx: DatasetContext):
+    from gnss_outliers.features.ingest import IngestSettings
+    from gnss_outliers.features.preprocess import PreprocessSettings
+    from gnss_outliers.features.wls import WlsSettings
 
     st = ctx.cfg.stages.ingest
+    return IngestSettings(
+        preprocess=PreprocessSettings(elevation_mask_deg=st.elevation_mask_deg,
+                                      cn0_mask_dbhz=st.cn0_mask_dbhz or None),
+        wls=WlsSettings(rss_window=st.rss_window))
+
+
+def _ingest_compute(ctx: DatasetContext, files: dict) -> StageOutput:
+    from gnss_outliers.features import ingest as ing
+    from gnss_outliers.features.wls import solve_wls, wls_summary
+
+    settings = _ingest_settings(ctx)
     e = ctx.entry
     if e.reader == "synthetic":
         from gnss_outliers.features.synthetic_drive import (drive_statistics, generate_drive,
                                                             settings_for)
         params = dict(e.synthetic)
-        preset = params.pop("preset", ctx.name)
-        drive = generate_drive(settings_for(preset, **params))
-        result = ing.finish_observations(drive.observations, drive.ground_truth, drive.odometry,
-                                         ing.IngestSettings(elevation_mask_deg=st.elevation_mask_deg,
-                                                            rss_window=st.rss_window))
-        result.report["synthetic"] = drive.report
-        result.report["drive_statistics"] = drive_statistics(drive.observations)
+        drive = generate_drive(settings_for(params.pop("preset", ctx.name), **params))
+        wls, obs = solve_wls(drive.observations, settings.wls)
+        result = ing.IngestResult(obs, drive.ground_truth, drive.odometry, wls,
+                                  {"synthetic": drive.report,
+                                   "drive_statistics": drive_statistics(drive.observations),
+                                   "wls_summary": wls_summary(wls, drive.ground_truth)})
     elif e.reader == "rinex":
         result = ing.ingest_rinex(files["obs"], files["nav"], files.get("ground_truth"),
-                                  e.constellations,
-                                  ing.IngestSettings(elevation_mask_deg=st.elevation_mask_deg,
-                                                     cn0_mask_dbhz=st.cn0_mask_dbhz,
-                                                     rss_window=st.rss_window))
+                                  e.constellations, settings)
     elif e.reader == "librsf":
         result = ing.ingest_librsf(files["input"], files.get("ground_truth"), e.t0_gps_s,
-                                   raw_path=files.get("raw"),
-                                   settings=ing.IngestSettings(
-                                       elevation_mask_deg=st.elevation_mask_deg,
-                                       cn0_mask_dbhz=st.cn0_mask_dbhz,
-                                       rss_window=st.rss_window))
+                                   raw_path=files.get("raw"), settings=settings)
     else:
-        result = ing.ingest_smartloc_raw(files["raw"])
+        from gnss_outliers.features.smartloc_raw import read_smartloc_raw
+        obs, gt = read_smartloc_raw(files["raw"])
+        wls = pd.DataFrame({"time_gps_s": np.sort(obs["time_gps_s"].unique())})
+        wls = wls.assign(x_m=np.nan, y_m=np.nan, z_m=np.nan, n_sats=0, ok=False)
+        result = ing.IngestResult(obs, gt, None, wls, {
+            "note": "raw excerpt: no navigation data, so no satellite positions; its NLOS "
+                    "labels are joined onto smartloc_berlin's observations (nlos column)",
+            "labelled": int((obs["nlos"] >= 0).sum()),
+            "nlos_labelled": int((obs["nlos"] == 1).sum())})
     tables = {"observations": (result.observations, S.OBSERVATIONS),
               "wls": (result.wls, S.WLS)}
     if result.ground_truth is not None:
@@ -157,14 +169,19 @@ def _reference_compute(ctx: DatasetContext, ing_res: StageResult) -> StageOutput
     from gnss_outliers.features.labels import (LabelSettings, error_statistics, label_agreement,
                                                make_labels)
 
+    if ctx.entry.reader == "smartloc_raw":
+        raise MissingDataError(
+            f"dataset '{ctx.name}' has no satellite positions (no navigation data), so no "
+            "reference solution; its NLOS labels are used through smartloc_berlin")
     obs = ing_res.table("observations", S.OBSERVATIONS)
     gt = _optional(ing_res, "ground_truth", S.GROUND_TRUTH)
     odom = _optional(ing_res, "odometry", S.ODOMETRY)
     wls = ing_res.table("wls", S.WLS)
     st = ctx.cfg.stages.reference
     reference, info = solve_reference(obs, gt, odom, wls,
-                                      ReferenceSettings(kernel=st.kernel,
-                                                        gt_prior_sigma_m=st.gt_prior_sigma_m))
+                                      ReferenceSettings(kernel=st.kernel, kernel_k=st.kernel_k,
+                                                        gt_sigma_m=st.gt_sigma_m,
+                                                        solver=st.solver))
     pr_error = pseudorange_error(obs, reference)
     threshold = ctx.entry.label_threshold_m or ctx.cfg.stages.labels.threshold_m
     labels = make_labels(obs, pr_error, LabelSettings(threshold_m=threshold))
@@ -172,7 +189,10 @@ def _reference_compute(ctx: DatasetContext, ing_res: StageResult) -> StageOutput
                "sat_epochs": int(len(labels)), **info,
                "label_threshold_m": threshold,
                "label_rules": labels["label_rule"].value_counts().to_dict(),
-               **error_statistics(pr_error, obs["gnss"].to_numpy(), labels["is_nlos"].to_numpy())}
+               "labelling": labels.attrs.get("report", {}),
+               **error_statistics(labels["pr_error_m"].to_numpy(),
+                                  labels["sv_id"].str[0].to_numpy(),
+                                  labels["is_nlos"].to_numpy())}
     threshold_labels = np.abs(pr_error) > threshold
     if "true_pr_error_m" in obs.columns:
         diff = pr_error - obs["true_pr_error_m"].to_numpy()
@@ -206,8 +226,8 @@ def _features_compute(ctx: DatasetContext, ing_res: StageResult,
     obs = ing_res.table("observations", S.OBSERVATIONS)
     labels = ref_res.table("labels", S.LABELS)
     t_first = float(obs["time_gps_s"].min())
-    feats, report = build_features(obs, labels, ctx.name, absolute_sequences(ctx.entry, t_first))
-    summary = {"dataset": ctx.name, **feature_summary(feats), "build": report}
+    feats = build_features(obs, labels, ctx.name, absolute_sequences(ctx.entry, t_first))
+    summary = {"dataset": ctx.name, **feature_summary(feats), "build": feats.attrs["report"]}
     return StageOutput({"features": (feats, S.FEATURES)}, summary)
 
 

@@ -1,0 +1,53 @@
+"""Localizer on the real drives: batch and online 2-D error and ms per epoch.
+
+Usage: python benchmarks/bench_localizer.py [DATA_DIR] [VARIANT ...]  (default: gaussian;
+variants from ``estimation.variants.make_noise``). TST: GNSS only; Berlin: with odometry.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+from bench_reference import load_berlin, load_tst
+
+from gnss_outliers.estimation.evaluation import summarize
+from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
+from gnss_outliers.estimation.variants import make_noise
+
+
+def main(argv):
+    data_dir = Path(argv[1] if len(argv) > 1 else os.environ.get("GNSS_OUTLIERS_DATA", "."))
+    variants = argv[2:] or ["gaussian"]
+    for name, loader, use_odo in (("TST G+C", load_tst, False), ("Berlin libRSF", load_berlin, True)):
+        obs, gt, odo, wls = loader(data_dir)
+        # Score only where ground truth exists (TST: 485 of 1760 epochs).
+        t0, t1 = gt["time_gps_s"].min(), gt["time_gps_s"].max()
+        obs = obs[obs["time_gps_s"].between(t0 - 5, t1 + 5)]
+        for v in variants:
+            loc = Localizer(make_noise(v), LocalizerSettings(use_odometry=use_odo))
+            a = time.perf_counter()
+            tb = loc.run_batch(obs, odo, wls)
+            b = time.perf_counter()
+            ev_b = [e for e in loc.events if e["event"] != "fault"]
+            to = loc.run_online(obs, odo, wls)
+            c = time.perf_counter()
+            ev_o = [e for e in loc.events if e["event"] != "fault"]
+            s = summarize(pd.concat([tb, to]), gt)["overall"]
+            print(f"{name} {v}: batch {s['err2d_mean_m']:.2f} m mean / {s['err2d_std_m']:.2f} std"
+                  f" / {s['err2d_p95_m']:.2f} p95 ({b - a:.2f} s, "
+                  f"{(b - a) * 1e3 / len(tb):.2f} ms/epoch); online {s['online_err2d_mean_m']:.2f}"
+                  f" m / {s['online_err2d_std_m']:.2f} / {s['online_err2d_p95_m']:.2f} "
+                  f"({s['online_solve_ms_mean']:.2f} +- {s['online_solve_ms_std']:.2f} ms/epoch),"
+                  f" smoothed {s['online_smoothed_err2d_mean_m']:.2f} m; epochs {len(tb)}, "
+                  f"diverged {s['online_diverged_epochs']}, bridged {s['online_bridged_epochs']}")
+            print(f"    events batch {ev_b[:4]} online {ev_o[:4]}")
+    print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
+
+
+if __name__ == "__main__":
+    main(sys.argv)

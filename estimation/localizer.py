@@ -1,0 +1,498 @@
+"""Robust GNSS localizer: batch Levenberg-Marquardt and online fixed-lag smoothing.
+
+The graph is the one of ``graph.py``; the pseudorange noise comes from a
+``PseudorangeNoise`` variant. Per-satellite overrides for closed-loop strategies are read from
+optional observation columns: ``exclude`` (bool: leave the row out), ``sigma_scale``
+(multiplies the a-priori sigma) and ``pr_correction_m`` (subtracted from the pseudorange).
+An ``adjust`` callable, when given, maps the observations DataFrame to one with those columns
+(applied once before the run).
+
+Every epoch gets a state. An epoch with fewer than ``min_sats`` usable satellites is bridged by
+the motion prior (status 'bridged'); a solve that fails (e.g. a kernel that zeroes every weight
+of an epoch: ``IndeterminantSystemException``) is caught and the epoch bridged; an estimate that
+jumps beyond ``divergence_step_m`` from the prediction, strays beyond ``divergence_wls_m`` from
+a valid WLS fix, or is not finite is reported as diverged and the solver restarts from WLS
+(status 'reinitialised'). Pseudoranges whose residual at the initial guess exceeds
+``gross_error_m`` are left out and reported as faults.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import gtsam
+import numpy as np
+import pandas as pd
+
+from gnss_outliers.features.constants import C_MPS
+from gnss_outliers.features.errors import MissingDataError
+
+from . import graph as G
+from .clock import init_clocks
+from .noise_models import FactorNoise, PseudorangeNoise
+
+
+@dataclass
+class LocalizerSettings:
+    """Tuning of the localizer (units in the names)."""
+
+    motion_q_m2ps3: float = 1.0
+    clock_bias_q_m2ps: float = 1.0
+    clock_drift_q_m2ps3: float = 1.0
+    use_odometry: bool = True
+    vertical_velocity_sigma_mps: float | None = 1.0
+    fixed_lag_s: float = 10.0
+    max_iterations: int = 50
+    online_extra_updates: int = 2
+    max_noise_rounds: int = 4
+    elevation_mask_deg: float = 0.0
+    min_sats: int = 4
+    gross_error_m: float = 1000.0
+    divergence_step_m: float = 300.0
+    divergence_wls_m: float = 500.0
+    jump_threshold_m: float = 3000.0
+    prior_position_sigma_m: float = 30.0
+    prior_velocity_sigma_mps: float = 10.0
+    prior_clock_sigma_m: float = 100.0
+    prior_drift_sigma_mps: float = 10.0
+    warm_start_gaussian: bool = True
+    odometry_noise: G.OdometryNoise = field(default_factory=G.OdometryNoise)
+
+    def process_noise(self) -> G.ProcessNoise:
+        return G.ProcessNoise(motion_q=self.motion_q_m2ps3, clock_bias_q=self.clock_bias_q_m2ps,
+                              clock_drift_q=self.clock_drift_q_m2ps3)
+
+
+def _is_solver_failure(exc: Exception) -> bool:
+    return isinstance(exc, (RuntimeError, ValueError)) or "Indeterminant" in type(exc).__name__
+
+
+class _Gaussian:
+    """Plain Gaussian noise used for warm starts and fall-backs."""
+
+    name = "gaussian"
+    iterative = False
+
+    def factor_noise(self, sv_ids, sigma_m, residual_m):
+        return [FactorNoise(gtsam.noiseModel.Isotropic.Sigma(1, float(s))) for s in sigma_m]
+
+    def observe(self, *a, **k):
+        pass
+
+
+def _interp_wls(wls: pd.DataFrame | None, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """WLS positions (K,3) at epoch times, gaps filled by interpolation, and an ok mask."""
+    if wls is None or len(wls) == 0:
+        raise MissingDataError("localizer: an initial WLS table is required")
+    w = wls.sort_values("time_gps_s")
+    ok = w["ok"].to_numpy(bool) & np.isfinite(w[["x_m", "y_m", "z_m"]].to_numpy()).all(axis=1)
+    if not ok.any():
+        raise MissingDataError("localizer: the WLS table has no valid epoch")
+    tw = w["time_gps_s"].to_numpy(np.float64)[ok]
+    xyz = w[["x_m", "y_m", "z_m"]].to_numpy(np.float64)[ok]
+    out = np.column_stack([np.interp(times, tw, xyz[:, i]) for i in range(3)])
+    ok_at = np.isin(times, tw)
+    return out, ok_at
+
+
+class Localizer:
+    """GNSS (+ odometry) factor-graph localizer for one noise-model variant."""
+
+    def __init__(self, noise: PseudorangeNoise, settings: LocalizerSettings | None = None,
+                 adjust: Callable[[pd.DataFrame], pd.DataFrame] | None = None):
+        self.noise = noise
+        self.settings = settings or LocalizerSettings()
+        self.adjust = adjust
+        self.events: list[dict] = []
+        self.last_residuals: pd.DataFrame | None = None
+        self.last_states: pd.DataFrame | None = None  # batch: position, velocity, clocks (m)
+
+    # ------------------------------------------------------------------ set-up
+    def _setup(self, observations, odometry, wls):
+        s = self.settings
+        obs = self.adjust(observations) if self.adjust is not None else observations
+        ep = G.prepare_epochs(obs, s.elevation_mask_deg)
+        if ep.n == 0:
+            raise MissingDataError("localizer: no observations")
+        x0, wls_ok = _interp_wls(wls, ep.times)
+        sub = obs.iloc[ep.row_index[ep.usable]]
+        ci = init_clocks(sub, ep.times, x0, s.jump_threshold_m)
+        gnss = ci.gnss or ep.constellations()
+        ref = gnss[0] if "G" not in gnss else "G"
+        isb = {g: float(np.median(ci.clock_m[:, i] - ci.clock_m[:, gnss.index(ref)]))
+               for i, g in enumerate(gnss)}
+        od = G.odometry_at_epochs(odometry, ep.times) if s.use_odometry else None
+        frame = G.local_frame(x0[0])
+        v0 = np.zeros_like(x0)
+        if ep.n > 1:
+            dt = np.diff(ep.times)
+            v = np.diff(x0, axis=0) / dt[:, None]
+            v0[1:] = v
+            v0[0] = v[0]
+            v0 = pd.DataFrame(v0).rolling(9, center=True, min_periods=1).median().to_numpy()
+            v0 = np.clip(v0, -40.0, 40.0)
+        return ep, x0, wls_ok, ci, gnss, ref, isb, od, frame, v0
+
+    def _gross_mask(self, ep, k, x, clocks_m, t):
+        """Usable rows of epoch k whose residual at (x, clocks) is within the gross bound."""
+        sl = ep.rows(k)
+        use = ep.usable[sl].copy()
+        if not use.any():
+            return use, None
+        res = G.epoch_residuals(ep, k, x, clocks_m)
+        # The median per constellation absorbs a clock that is off at the initial guess.
+        dev = res.copy()
+        for g in set(ep.gnss[sl][use]):
+            m = use & (ep.gnss[sl] == g)
+            dev[m] = res[m] - np.median(res[m])
+        bad = use & (np.abs(dev) > self.settings.gross_error_m)
+        for i in np.flatnonzero(bad):
+            self.events.append({"event": "fault", "time_gps_s": float(t),
+                                "sv_id": str(ep.sv_id[sl][i]), "residual_m": float(dev[i])})
+        return use & ~bad, res
+
+    def _transition(self, ep, k0, k1, gnss, ref, isb, od, frame, jump_m):
+        s = self.settings
+        t0, t1 = ep.times[k0], ep.times[k1]
+        dt = t1 - t0
+        fs = [G.motion_factor(k0, k1, t0, t1, s.motion_q_m2ps3)]
+        fs += G.clock_factors(k0, k1, dt, gnss, ref, jump_m, isb, s.process_noise())
+        if od is not None:
+            fs += G.odometry_factors(k0, k1, t0, t1, od, frame[:2], s.odometry_noise)
+        return fs
+
+    def _unary(self, k, frame):
+        s = self.settings
+        if s.vertical_velocity_sigma_mps:
+            return [G.vertical_velocity_factor(k, frame[2], s.vertical_velocity_sigma_mps)]
+        return []
+
+    def _priors(self, k, x, v, clocks_m, drift, gnss):
+        s = self.settings
+        return G.epoch_prior_factors(k, x, v, clocks_m, drift, gnss, s.prior_position_sigma_m,
+                                     s.prior_velocity_sigma_mps, s.prior_clock_sigma_m,
+                                     s.prior_drift_sigma_mps)
+
+    # ------------------------------------------------------------------ batch
+    def run_batch(self, observations: pd.DataFrame, odometry: pd.DataFrame | None,
+                  wls: pd.DataFrame) -> pd.DataFrame:
+        """Smooth a whole sequence at once (LM); returns a TRAJECTORY table, mode 'batch'."""
+        self.events = []
+        s = self.settings
+        t_start = time.perf_counter()
+        ep, x0, wls_ok, ci, gnss, ref, isb, od, frame, v0 = self._setup(observations, odometry,
+                                                                         wls)
+        values = gtsam.Values()
+        static = gtsam.NonlinearFactorGraph()
+        masks, n_sats = [], np.zeros(ep.n, np.int64)
+        for k in range(ep.n):
+            clk = {g: ci.clock_m[k, i] for i, g in enumerate(gnss)}
+            G.insert_epoch_values(values, k, x0[k], v0[k], clk, ci.drift_mps[k], gnss)
+            m, _ = self._gross_mask(ep, k, x0[k], clk, ep.times[k])
+            masks.append(m)
+            n_sats[k] = int(m.sum())
+            if k == 0:
+                for f in self._priors(0, x0[0], v0[0], clk, ci.drift_mps[0], gnss):
+                    static.add(f)
+            else:
+                jump = ci.jump_m[k] if ci.jump[k] else None
+                for f in self._transition(ep, k - 1, k, gnss, ref, isb, od, frame, jump):
+                    static.add(f)
+            for f in self._unary(k, frame):
+                static.add(f)
+        if ci.n_jumps:
+            self.events.append({"event": "clock_jumps", "count": ci.n_jumps})
+
+        def solve(noise, init, residuals):
+            g = gtsam.NonlinearFactorGraph(static)
+            hyps = []
+            for k in range(ep.n):
+                sl = ep.rows(k)
+                m = masks[k]
+                if not m.any():
+                    hyps.append(np.zeros(0, int))
+                    continue
+                res = None if residuals is None else residuals[k][m]
+                fn = noise.factor_noise(list(ep.sv_id[sl][m]), ep.sigma_m[sl][m], res)
+                hyps.append(np.array([f.hypothesis for f in fn]))
+                for f in G.pseudorange_factors(ep, k, m, fn):
+                    g.add(f)
+            p = gtsam.LevenbergMarquardtParams()
+            p.setMaxIterations(s.max_iterations)
+            return gtsam.LevenbergMarquardtOptimizer(g, init, p).optimize(), hyps
+
+        def all_residuals(vals):
+            out = []
+            for k in range(ep.n):
+                x, _, clk, _ = G.read_epoch(vals, k, gnss)
+                out.append(G.epoch_residuals(ep, k, x, clk))
+            return out
+
+        est = values
+        failed = False
+        try:
+            if s.warm_start_gaussian and self.noise.name != "gaussian":
+                est, _ = solve(_Gaussian(), est, None)
+            res = all_residuals(est) if s.warm_start_gaussian else None
+            est, hyps = solve(self.noise, est, res)
+            if self.noise.iterative:
+                for _ in range(s.max_noise_rounds - 1):
+                    new, new_hyps = solve(self.noise, est, all_residuals(est))
+                    same = all(np.array_equal(a, b) for a, b in zip(hyps, new_hyps))
+                    est, hyps = new, new_hyps
+                    if same:
+                        break
+        except Exception as exc:  # noqa: BLE001 - a failed solve must not stop the run
+            if not _is_solver_failure(exc):
+                raise
+            self.events.append({"event": "solve_failed", "mode": "batch", "error": str(exc)[:200]})
+            try:
+                est, _ = solve(_Gaussian(), values, None)
+            except Exception as exc2:  # noqa: BLE001
+                if not _is_solver_failure(exc2):
+                    raise
+                failed = True
+        elapsed_ms = (time.perf_counter() - t_start) * 1e3
+        xyz = np.zeros((ep.n, 3))
+        status = np.array(["ok"] * ep.n, dtype=object)
+        res_all = []
+        states = []
+        for k in range(ep.n):
+            if failed:
+                xyz[k] = x0[k]
+                status[k] = "diverged"
+                continue
+            x, v, clk, d = G.read_epoch(est, k, gnss)
+            xyz[k] = x
+            states.append((ep.times[k], *x, *v, d, *[clk[g] for g in gnss]))
+            res_all.append((k, G.epoch_residuals(ep, k, x, clk)))
+            if not np.isfinite(x).all() or (wls_ok[k] and
+                                           np.linalg.norm(x - x0[k]) > s.divergence_wls_m):
+                self.events.append({"event": "diverged", "time_gps_s": float(ep.times[k]),
+                                    "mode": "batch"})
+                xyz[k] = x0[k]
+                status[k] = "reinitialised"
+            elif n_sats[k] < s.min_sats:
+                status[k] = "bridged"
+        self._store_residuals(ep, res_all)
+        self.last_states = pd.DataFrame(states, columns=[
+            "time_gps_s", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "clock_drift_mps",
+            *[f"clock_{g}_m" for g in gnss]])
+        nb = int((status == "bridged").sum())
+        if nb:
+            self.events.append({"event": "bridged", "mode": "batch", "count": nb})
+        return self._table(ep, xyz, np.full(ep.n, elapsed_ms / ep.n), "batch", n_sats, status)
+
+    # ------------------------------------------------------------------ online
+    def _new_smoother(self):
+        return gtsam.IncrementalFixedLagSmoother(self.settings.fixed_lag_s,
+                                                 G.isam2_params(self._gnss))
+
+    def run_online(self, observations: pd.DataFrame, odometry: pd.DataFrame | None,
+                   wls: pd.DataFrame) -> pd.DataFrame:
+        """Epoch-by-epoch fixed-lag smoothing. Rows (mode 'online') hold the estimate available
+        at each epoch; columns ``x_smoothed_m, y_smoothed_m, z_smoothed_m`` the estimate of
+        that epoch when it left the smoother's window."""
+        self.events = []
+        s = self.settings
+        ep, x0, wls_ok, ci, gnss, ref, isb, od, frame, v0 = self._setup(observations, odometry,
+                                                                         wls)
+        self._gnss = gnss
+        xyz = np.zeros((ep.n, 3))
+        smooth = np.full((ep.n, 3), np.nan)
+        solve_ms = np.zeros(ep.n)
+        n_sats = np.zeros(ep.n, np.int64)
+        status = np.array(["ok"] * ep.n, dtype=object)
+        res_all = []
+        sm = None
+        first_k = 0   # first epoch of the current smoother
+        prev = None   # (x, v, clocks_m, drift) of the previous epoch
+        pending: dict[int, float] = {}  # epoch -> time, still inside the window
+        residuals = None
+
+        def harvest(force=False):
+            t_now = ep.times[k]
+            for j in list(pending):
+                if force or pending[j] < t_now - s.fixed_lag_s + 1.0:
+                    try:
+                        smooth[j] = sm.calculateEstimatePoint3(G.X(j))
+                    except Exception:  # noqa: BLE001 - already marginalised
+                        pass
+                    del pending[j]
+
+        for k in range(ep.n):
+            t = ep.times[k]
+            t0 = time.perf_counter()
+            reinit = sm is None
+            if not reinit:
+                px, pv, pclk, pd_ = prev
+                dt = t - ep.times[k - 1]
+                xp = px + pv * dt
+                clk = {g: pclk[g] + pd_ * dt for g in gnss}
+                jump = None
+                if ci.jump[k]:
+                    jump = ci.jump_m[k]
+                    clk = {g: clk[g] + jump for g in gnss}
+                vp, drift = pv, pd_
+            else:
+                xp, vp = x0[k], v0[k]
+                clk = {g: ci.clock_m[k, i] for i, g in enumerate(gnss)}
+                drift = ci.drift_mps[k]
+            mask, res0 = self._gross_mask(ep, k, xp, clk, t)
+            n_sats[k] = int(mask.sum())
+            sl = ep.rows(k)
+            fac = gtsam.NonlinearFactorGraph()
+            vals = gtsam.Values()
+            G.insert_epoch_values(vals, k, xp, vp, clk, drift, gnss)
+            if reinit:
+                for f in self._priors(k, xp, vp, clk, drift, gnss):
+                    fac.add(f)
+                first_k = k
+            else:
+                for f in self._transition(ep, k - 1, k, gnss, ref, isb, od, frame, jump):
+                    fac.add(f)
+            for f in self._unary(k, frame):
+                fac.add(f)
+            base = gtsam.NonlinearFactorGraph(fac)
+            hyps = None
+            if mask.any():
+                r = None if (reinit or res0 is None) else res0[mask]
+                fn = self.noise.factor_noise(list(ep.sv_id[sl][mask]), ep.sigma_m[sl][mask], r)
+                hyps = [f.hypothesis for f in fn]
+                for f in G.pseudorange_factors(ep, k, mask, fn):
+                    fac.add(f)
+            stamps = {key: float(t) for key in vals.keys()}
+            bridged = n_sats[k] < s.min_sats
+            try:
+                if sm is None:
+                    sm = self._new_smoother()
+                sm.update(fac, vals, stamps)
+                for _ in range(s.online_extra_updates):
+                    sm.update()
+                est = sm.calculateEstimate()
+                x, v, c, d = G.read_epoch(est, k, gnss)
+                if self.noise.iterative and mask.any():
+                    x, v, c, d = self._online_rounds(sm, ep, k, mask, gnss, hyps, x, c)
+            except Exception as exc:  # noqa: BLE001 - a failed solve must not stop the run
+                if not _is_solver_failure(exc):
+                    raise
+                self.events.append({"event": "solve_failed", "time_gps_s": float(t),
+                                    "error": str(exc)[:120]})
+                # The smoother may be inconsistent now: restart it from the prediction.
+                sm = self._new_smoother()
+                pending.clear()
+                base_p = gtsam.NonlinearFactorGraph()
+                for f in self._priors(k, xp, vp, clk, drift, gnss):
+                    base_p.add(f)
+                for f in self._unary(k, frame):
+                    base_p.add(f)
+                sm.update(base_p, vals, stamps)
+                x, v, c, d = xp, vp, clk, drift
+                bridged = True
+            diverged = (not (np.isfinite(x).all() and np.isfinite(v).all())
+                        or (not reinit and np.linalg.norm(x - xp) > s.divergence_step_m)
+                        or (wls_ok[k] and np.linalg.norm(x - x0[k]) > s.divergence_wls_m))
+            if diverged:
+                self.events.append({"event": "diverged", "time_gps_s": float(t), "mode": "online"})
+                sm, (x, v, c, d) = self._reinit(ep, k, x0, v0, ci, gnss, frame, mask)
+                pending.clear()
+                status[k] = "reinitialised"
+            elif bridged:
+                status[k] = "bridged"
+            pending[k] = t
+            harvest()
+            solve_ms[k] = (time.perf_counter() - t0) * 1e3
+            res = G.epoch_residuals(ep, k, x, c)
+            res_all.append((k, res))
+            moved = 0.0 if prev is None else float(np.linalg.norm(x - prev[0]))
+            if mask.any():
+                self.noise.observe(list(ep.sv_id[sl][mask]), res[mask], ep.sigma_m[sl][mask],
+                                   moved)
+            xyz[k] = x
+            prev = (x, v, c, d)
+        harvest(force=True)
+        smooth = np.where(np.isfinite(smooth), smooth, xyz)
+        self._store_residuals(ep, res_all)
+        nb = int((status == "bridged").sum())
+        if nb:
+            self.events.append({"event": "bridged", "mode": "online", "count": nb})
+        out = self._table(ep, xyz, solve_ms, "online", n_sats, status)
+        out["x_smoothed_m"], out["y_smoothed_m"], out["z_smoothed_m"] = smooth.T
+        return out
+
+    def _online_rounds(self, sm, ep, k, mask, gnss, hyps, x, c):
+        """Alternate hypotheses and the continuous solve for epoch k (adaptive noise)."""
+        sl = ep.rows(k)
+        sv, sig = list(ep.sv_id[sl][mask]), ep.sigma_m[sl][mask]
+        for _ in range(self.settings.max_noise_rounds - 1):
+            res = G.epoch_residuals(ep, k, x, c)[mask]
+            fn = self.noise.factor_noise(sv, sig, res)
+            new = [f.hypothesis for f in fn]
+            if new == hyps:
+                break
+            hyps = new
+            idx = self._pr_factor_indices(sm, k)
+            fac = gtsam.NonlinearFactorGraph()
+            for f in G.pseudorange_factors(ep, k, mask, fn):
+                fac.add(f)
+            sm.update(fac, gtsam.Values(), {}, idx)
+            est = sm.calculateEstimate()
+            x, _, c, _ = G.read_epoch(est, k, gnss)
+        est = sm.calculateEstimate()
+        return G.read_epoch(est, k, gnss)
+
+    @staticmethod
+    def _pr_factor_indices(sm, k):
+        """Slots of epoch k's pseudorange factors in the smoother's graph."""
+        graph = sm.getFactors()
+        xk = G.X(k)
+        out = []
+        for i in range(graph.size()):
+            f = graph.at(i)
+            if f is not None and isinstance(f, gtsam.PseudorangeFactor) and f.keys()[0] == xk:
+                out.append(i)
+        return out
+
+    def _reinit(self, ep, k, x0, v0, ci, gnss, frame, mask):
+        """A fresh smoother at epoch k from WLS (Gaussian pseudoranges for this epoch)."""
+        sm = self._new_smoother()
+        clk = {g: ci.clock_m[k, i] for i, g in enumerate(gnss)}
+        fac = gtsam.NonlinearFactorGraph()
+        vals = gtsam.Values()
+        G.insert_epoch_values(vals, k, x0[k], v0[k], clk, ci.drift_mps[k], gnss)
+        for f in self._priors(k, x0[k], v0[k], clk, ci.drift_mps[k], gnss):
+            fac.add(f)
+        for f in self._unary(k, frame):
+            fac.add(f)
+        stamps = {key: float(ep.times[k]) for key in vals.keys()}
+        sm.update(fac, vals, stamps)
+        est = sm.calculateEstimate()
+        return sm, G.read_epoch(est, k, gnss)
+
+    # ------------------------------------------------------------------ output
+    def _store_residuals(self, ep, res_all):
+        """Residuals (m) of the final estimate, one row per observation, for feedback."""
+        if not res_all:
+            self.last_residuals = None
+            return
+        ks = [k for k, _ in res_all]
+        sl = [np.arange(ep.start[k], ep.start[k + 1]) for k in ks]
+        idx = np.concatenate(sl)
+        self.last_residuals = pd.DataFrame({
+            "time_gps_s": np.repeat(ep.times[ks], [len(a) for a in sl]),
+            "sv_id": ep.sv_id[idx], "residual_m": np.concatenate([r for _, r in res_all]),
+            "used": ep.usable[idx]})
+
+    def _table(self, ep, xyz, solve_ms, mode, n_sats, status):
+        xyz = np.asarray(xyz, np.float64)
+        if not np.isfinite(xyz).all():  # never hand NaN on
+            raise AssertionError("non-finite trajectory")
+        return pd.DataFrame({"time_gps_s": ep.times, "x_m": xyz[:, 0], "y_m": xyz[:, 1],
+                             "z_m": xyz[:, 2], "err2d_m": np.nan, "solve_ms": solve_ms,
+                             "mode": mode, "variant": getattr(self.noise, "name", "unknown"),
+                             "n_sats": n_sats, "status": status.astype(object)})
+
+
+__all__ = ["Localizer", "LocalizerSettings", "C_MPS"]

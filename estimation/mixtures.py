@@ -1,0 +1,235 @@
+"""Pseudorange noise models: Gaussian, static M-estimators, adaptive GMM and MH-GMM (± MPMA).
+
+All classes implement ``noise_models.PseudorangeNoise``.
+
+``GaussianNoise``, ``RobustKernelNoise``: static, on the a-priori σ; they ignore feedback.
+
+``GMMNoise`` (after Pfeifer): every satellite keeps a sliding window of its residuals from the
+solved estimates (``observe``), fitted by variational Bayesian EM (``vbgmm.VBGMM``, warm
+started from the previous fit). It is a *max-mixture*: each pseudorange gets the Gaussian
+component k maximising π_k N(ε; μ_k, σ_k²) of its current residual (shift μ_k, σ_k), so the
+choice is re-made while the localizer iterates; before the first solve the dominant
+component is used. Until a satellite's window holds ``min_samples`` residuals it falls back
+to a Cauchy kernel on the a-priori σ.
+
+``MHGMMNoise``: the paper's multi-hypothesis model. Per pseudorange a discrete d:
+d = 0 -> Cauchy-robust whitened residual on the a-priori σ (no shift);
+d = 1 -> Λ_k^{1/2}(ε − μ_k*), a Gaussian on the selected mixture component k* (the dominant
+one by default), μ_k* = μ_k, or μ_k + Δμ with MPMA (``mpma.py``, Σ̃ = Δr²/9). d is chosen by
+comparing the paper's pseudo-probabilities with the same normaliser |Λ|^{1/2}/(2π)^{1/2}:
+p(ε|d=0) ∝ 1 − exp(−m²/2) and p(ε|d=1) ∝ exp(−m²/2), m² = Λ_k (ε − μ_k*)², so d = 1 exactly
+when m² < 2 ln 2.
+
+Why an alternation and not GTSAM's hybrid module: d is chosen DCSAM-style, alternating with
+the continuous solve through the localizer's ``iterative`` loop (fix d from the current
+residuals, re-solve, until no d changes). A ``HybridNonlinearFactor`` would need the
+localizer to build hybrid factors with discrete keys and to switch to ``HybridSmoother``
+(losing the native fixed-lag smoothers the online runs use), only Gaussian hypotheses
+linearize inside it (the Cauchy one must be recast as a unit-noise factor with residual
+sign(e)·√(2ρ(e))), and its mode choice weighs each hypothesis by its Gaussian normaliser,
+not by the paper's pseudo-probability 1 − exp(−m²/2), which is no Gaussian. The alternation
+keeps the contract at the noise-model level (one ``FactorNoise`` per pseudorange) and
+reproduces the paper's rule exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Sequence
+
+import numpy as np
+
+from .kernels import KERNELS, gaussian_noise, robust_noise, tuning_constant
+from .mpma import mpma_mean
+from .noise_models import FactorNoise
+from .vbgmm import GMM1D, VBGMM
+
+_D1_THRESHOLD = 2.0 * math.log(2.0)  # m² below which p(ε|d=1) > p(ε|d=0)
+
+
+class GaussianNoise:
+    """Plain Gaussian on the a-priori σ."""
+
+    name = "gaussian"
+    iterative = False
+
+    def factor_noise(self, sv_ids: Sequence[str], sigma_m: np.ndarray,
+                     residual_m: np.ndarray | None) -> list[FactorNoise]:
+        return [FactorNoise(gaussian_noise(s)) for s in np.asarray(sigma_m, dtype=float)]
+
+    def observe(self, sv_ids, residual_m, sigma_m, motion_delta_m) -> None:
+        return None
+
+
+class RobustKernelNoise:
+    """A static M-estimator (``kernel`` in kernels.KERNELS) on the a-priori σ, its constant
+    from ``efficiency`` (%) or given as ``c``."""
+
+    iterative = False
+
+    def __init__(self, kernel: str, efficiency: float | None = 95, c: float | None = None,
+                 name: str | None = None):
+        if kernel not in KERNELS:
+            raise ValueError(f"unknown kernel '{kernel}'; valid: {', '.join(KERNELS)}")
+        self.kernel = kernel
+        self.efficiency = efficiency
+        self.c = float(c) if c is not None else tuning_constant(kernel, efficiency)
+        self.name = name or (f"{kernel}_{int(round(efficiency))}" if c is None
+                             else f"{kernel}_c{self.c:g}")
+
+    def factor_noise(self, sv_ids: Sequence[str], sigma_m: np.ndarray,
+                     residual_m: np.ndarray | None) -> list[FactorNoise]:
+        return [FactorNoise(robust_noise(self.kernel, self.c, s))
+                for s in np.asarray(sigma_m, dtype=float)]
+
+    def observe(self, sv_ids, residual_m, sigma_m, motion_delta_m) -> None:
+        return None
+
+
+class _WindowedMixtures:
+    """Per-satellite residual windows (``window`` samples) and their VB-GMM posteriors, refitted
+    lazily every ``refit_every`` new residuals; ``cauchy_efficiency`` (%) sets the Cauchy
+    fallback / d = 0 hypothesis; ``fixed_zero`` pins one component at 0 m."""
+
+    iterative = True
+
+    def __init__(self, window: int = 30, min_samples: int = 15, n_components: int = 3,
+                 fixed_zero: bool = False, cauchy_efficiency: float = 80,
+                 refit_every: int = 3, vb: VBGMM | None = None):
+        if min_samples > window:
+            raise ValueError(f"min_samples ({min_samples}) exceeds the window ({window})")
+        self.window = int(window)
+        self.min_samples = int(min_samples)
+        self.refit_every = max(1, int(refit_every))
+        self.vb = vb or VBGMM(n_components=n_components, min_samples=min_samples,
+                              fixed_means=(0.0,) if fixed_zero else ())
+        self.cauchy_c = tuning_constant("cauchy", cauchy_efficiency)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every window and fit."""
+        self._windows: dict[str, deque] = {}
+        self._fits: dict[str, GMM1D | None] = {}
+        self._new: dict[str, int] = {}
+        self.motion_delta_m = 0.0
+        self.n_fits = 0
+
+    def observe(self, sv_ids: Sequence[str], residual_m: np.ndarray, sigma_m: np.ndarray,
+                motion_delta_m: float) -> None:
+        res = np.asarray(residual_m, dtype=float)
+        for sv, r in zip(sv_ids, res):
+            if not np.isfinite(r):
+                continue
+            w = self._windows.get(sv)
+            if w is None:
+                w = self._windows[sv] = deque(maxlen=self.window)
+            w.append(float(r))
+            self._new[sv] = self._new.get(sv, 0) + 1
+        if motion_delta_m is not None and np.isfinite(motion_delta_m):
+            self.motion_delta_m = float(motion_delta_m)
+
+    def mixture(self, sv: str) -> GMM1D | None:
+        """The current posterior of satellite ``sv`` (refitted, warm, once ``refit_every`` new
+        residuals arrived or at its first full window), or None while its window is shorter
+        than ``min_samples``."""
+        n_new = self._new.get(sv, 0)
+        if n_new and (n_new >= self.refit_every or sv not in self._fits):
+            w = self._windows[sv]
+            if len(w) >= self.min_samples:
+                self._new[sv] = 0
+                self._fits[sv] = self.vb.fit(np.fromiter(w, float, len(w)),
+                                             warm_start=self._fits.get(sv))
+                self.n_fits += 1
+        return self._fits.get(sv)
+
+    def _fallback(self, sigma: float) -> FactorNoise:
+        return FactorNoise(robust_noise("cauchy", self.cauchy_c, sigma), 0.0, 0)
+
+
+class GMMNoise(_WindowedMixtures):
+    """Adaptive per-satellite GMM as a max-mixture (see the module docstring)."""
+
+    name = "gmm"
+
+    def __init__(self, mode: str = "max_mixture", **kw):
+        if mode not in ("max_mixture", "dominant"):
+            raise ValueError(f"mode must be 'max_mixture' or 'dominant', got '{mode}'")
+        self.mode = mode
+        super().__init__(**kw)
+
+    def factor_noise(self, sv_ids: Sequence[str], sigma_m: np.ndarray,
+                     residual_m: np.ndarray | None) -> list[FactorNoise]:
+        sigma = np.asarray(sigma_m, dtype=float)
+        out = []
+        for i, sv in enumerate(sv_ids):
+            g = self.mixture(sv)
+            if g is None:
+                out.append(self._fallback(sigma[i]))
+                continue
+            if residual_m is None or self.mode == "dominant" or not np.isfinite(residual_m[i]):
+                k = g.dominant
+            else:
+                k = int(g.most_likely(residual_m[i]))
+            out.append(FactorNoise(gaussian_noise(math.sqrt(g.variances[k])),
+                                   float(g.means[k]), k))
+        return out
+
+
+class MHGMMNoise(_WindowedMixtures):
+    """The paper's multi-hypothesis GMM noise model, with or without MPMA.
+
+    component: 'dominant' (the paper's k*, the largest weight) or 'max_likelihood'
+    (k* maximising π_k N(ε; μ_k, σ_k²) of the current residual).
+    """
+
+    def __init__(self, mpma: bool = False, component: str = "dominant", **kw):
+        if component not in ("dominant", "max_likelihood"):
+            raise ValueError(f"component must be 'dominant' or 'max_likelihood', got '{component}'")
+        self.mpma = bool(mpma)
+        self.component = component
+        self.name = "mhgmm_mpma" if self.mpma else "mhgmm"
+        super().__init__(**kw)
+
+    def hypotheses(self, residual_m: np.ndarray, means: np.ndarray, precisions: np.ndarray,
+                   motion_delta_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """(d, μ*) for residuals against the selected components (vectorised)."""
+        eps = np.asarray(residual_m, dtype=float)
+        mu = (mpma_mean(eps, means, precisions, motion_delta_m) if self.mpma
+              else np.asarray(means, dtype=float))
+        m2 = precisions * (eps - mu) ** 2
+        return (m2 < _D1_THRESHOLD).astype(int), mu
+
+    def factor_noise(self, sv_ids: Sequence[str], sigma_m: np.ndarray,
+                     residual_m: np.ndarray | None) -> list[FactorNoise]:
+        sigma = np.asarray(sigma_m, dtype=float)
+        n = len(sv_ids)
+        means = np.full(n, np.nan)
+        precs = np.full(n, np.nan)
+        for i, sv in enumerate(sv_ids):
+            g = self.mixture(sv)
+            if g is None:
+                continue
+            if (self.component == "max_likelihood" and residual_m is not None
+                    and np.isfinite(residual_m[i])):
+                k = int(g.most_likely(residual_m[i]))
+            else:
+                k = g.dominant
+            means[i], precs[i] = g.means[k], g.precisions[k]
+        ready = np.isfinite(means)
+        d = np.zeros(n, dtype=int)
+        mu = np.zeros(n)
+        if residual_m is not None:
+            res = np.asarray(residual_m, dtype=float)
+            ok = ready & np.isfinite(res)
+            if ok.any():
+                d[ok], mu[ok] = self.hypotheses(res[ok], means[ok], precs[ok],
+                                                self.motion_delta_m)
+        out = []
+        for i in range(n):
+            if d[i] == 1:
+                out.append(FactorNoise(gaussian_noise(1.0 / math.sqrt(precs[i])),
+                                       float(mu[i]), 1))
+            else:
+                out.append(self._fallback(sigma[i]))
+        return out

@@ -1,0 +1,31 @@
+"""A-priori pseudorange standard deviation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+#: sigma^2 = A + B * 10^(-C/N0 / 10), m^2: fitted to TST's median |error| per C/N0 bin.
+SIGMA_FLOOR_M2 = 1.0
+SIGMA_CN0_COEF_M2 = 5.6e4
+
+
+def sigma_from_cn0(cn0_dbhz) -> np.ndarray:
+    """A-priori pseudorange std (m) from C/N0 (dB-Hz); NaN C/N0 gets the 20 dB-Hz value."""
+    cn0 = np.asarray(cn0_dbhz, dtype=np.float64)
+    cn0 = np.where(np.isfinite(cn0), cn0, 20.0)
+    return np.sqrt(SIGMA_FLOOR_M2 + SIGMA_CN0_COEF_M2 * 10.0 ** (-cn0 / 10.0))
+
+
+def pseudorange_sigma(observations: pd.DataFrame) -> np.ndarray:
+    """A-priori std (m) for each row: sqrt(pr_var_m2) where the source gives a finite positive
+    variance, else the C/N0 model; multiplied by the optional ``sigma_scale`` column."""
+    sigma = sigma_from_cn0(observations["cn0_dbhz"].to_numpy())
+    if "pr_var_m2" in observations.columns:
+        var = observations["pr_var_m2"].to_numpy(dtype=np.float64)
+        given = np.isfinite(var) & (var > 0)
+        sigma = np.where(given, np.sqrt(np.where(given, var, 1.0)), sigma)
+    if "sigma_scale" in observations.columns:
+        scale = observations["sigma_scale"].to_numpy(dtype=np.float64)
+        sigma = sigma * np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
+    return sigma

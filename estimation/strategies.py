@@ -1,0 +1,282 @@
+"""How learned predictions enter the localizer: four strategies over any base variant.
+
+A prediction per pseudorange (``p_nlos`` in [0, 1] and ``pr_error_pred_m``, the expected
+measured-minus-modelled error in metres; PREDICTIONS schema) changes the localizer's input
+through the per-satellite hooks of the observations table (``exclude``, ``sigma_scale``,
+``pr_correction_m``, read by ``graph.prepare_epochs``) or, for ``prior``, the noise model:
+
+``exclude``  drop pseudoranges with p_nlos > threshold (the decision threshold from the model
+             manifest), but never below ``min_sats`` per epoch: the lowest-p ones are kept.
+``inflate``  σ² ← σ² + p_nlos · e_pred² + p_nlos · σ_nlos², i.e. the a-priori variance plus the
+             expected extra variance of an NLOS error of predicted size (``σ_nlos`` covers the
+             regression's own uncertainty); applied as ``sigma_scale`` = sqrt(σ_new² / σ²).
+``correct``  subtract the predicted error, weighted by p_nlos: ρ ← ρ − p_nlos · e_pred
+             (``pr_correction_m``; weight 1 when ``correct_weighted`` is False).
+``prior``    the prediction is the prior of the two-hypothesis selector (see
+             :class:`PriorNoise`): P(d = 0, outlier) = p_nlos, P(d = 1, inlier) = 1 − p_nlos.
+
+Any strategy combines with any base variant (``variants.make_noise``): the hooks act on
+the measurements and leave the noise model as it is; ``prior`` wraps it.
+
+Causality (online use): the features of epoch t (el, az, C/N0, the WLS residual of that
+epoch and the windowed RSS behind it) are computed per epoch from data up to t, so
+predictions computed for a whole table equal those computed epoch by epoch; the
+predictor's track windows only look backwards (``OnlinePredictor``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import pandas as pd
+
+from .kernels import gaussian_noise
+from .localizer import Localizer
+from .noise_models import FactorNoise
+from .sigma import pseudorange_sigma
+from .variants import make_noise
+
+STRATEGY_NAMES = ("exclude", "inflate", "correct", "prior")
+PRIOR_COLUMN = "p_nlos_prior"
+
+
+@dataclass(frozen=True)
+class StrategySettings:
+    """threshold: p_nlos above which ``exclude`` drops a pseudorange (None: the model's own
+    decision threshold, else 0.5); min_sats: satellites ``exclude`` always keeps per epoch;
+    sigma_nlos_m: the regression uncertainty added to an inflated σ (m); max_inflation:
+    cap on σ_new/σ; correct_weighted: ``correct`` subtracts p·e (True) or e (False);
+    max_correction_m: |correction| cap (m); prior_floor: clip of p_nlos in the prior."""
+
+    threshold: float | None = None
+    min_sats: int = 5
+    sigma_nlos_m: float = 0.0
+    max_inflation: float = 100.0
+    correct_weighted: bool = True
+    max_correction_m: float = 200.0
+    prior_floor: float = 0.05
+
+
+def attach_predictions(observations: pd.DataFrame, predictions: pd.DataFrame) -> pd.DataFrame:
+    """``observations`` with ``p_nlos`` and ``pr_error_pred_m`` merged in by (time, sv);
+    rows without a prediction get p_nlos = 0, e_pred = 0 (treated as LOS, left alone)."""
+    obs = observations.drop(columns=[c for c in ("p_nlos", "pr_error_pred_m")
+                                     if c in observations.columns])
+    pred = predictions[["time_gps_s", "sv_id", "p_nlos", "pr_error_pred_m"]]
+    out = obs.merge(pred, on=["time_gps_s", "sv_id"], how="left", validate="one_to_one")
+    out["p_nlos"] = np.clip(out["p_nlos"].fillna(0.0).to_numpy(np.float64), 0.0, 1.0)
+    out["pr_error_pred_m"] = out["pr_error_pred_m"].fillna(0.0).to_numpy(np.float64)
+    return out
+
+
+def _epoch_rank(times: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """1-based rank of each row's p within its epoch (ascending, ties by row order)."""
+    order = np.lexsort((p, times))
+    t_sorted = times[order]
+    first = np.r_[True, t_sorted[1:] != t_sorted[:-1]]
+    start = np.maximum.accumulate(np.where(first, np.arange(len(order)), 0))
+    rank = np.empty(len(order), dtype=np.int64)
+    rank[order] = np.arange(len(order)) - start + 1
+    return rank
+
+
+def apply_strategy(strategy: str, observations: pd.DataFrame, predictions: pd.DataFrame,
+                   settings: StrategySettings = StrategySettings(),
+                   model_threshold: float | None = None) -> pd.DataFrame:
+    """Observations with the hook columns of ``strategy`` set from ``predictions``.
+
+    Returns a new frame; for ``prior`` only the column ``p_nlos_prior`` is added (the noise
+    model reads it through :class:`PriorNoise`)."""
+    if strategy not in STRATEGY_NAMES:
+        raise ValueError(f"unknown strategy '{strategy}'; valid: {', '.join(STRATEGY_NAMES)}")
+    obs = attach_predictions(observations, predictions)
+    p = obs["p_nlos"].to_numpy(np.float64)
+    e = obs["pr_error_pred_m"].to_numpy(np.float64)
+    e = np.where(np.isfinite(e), e, 0.0)
+    if strategy == "exclude":
+        thr = settings.threshold if settings.threshold is not None else (
+            model_threshold if model_threshold is not None else 0.5)
+        rank = _epoch_rank(obs["time_gps_s"].to_numpy(np.float64), p)
+        drop = (p > thr) & (rank > settings.min_sats)
+        prior = obs["exclude"].fillna(False).to_numpy(bool) if "exclude" in obs else False
+        obs["exclude"] = drop | prior
+    elif strategy == "inflate":
+        base = obs.drop(columns=["sigma_scale"]) if "sigma_scale" in obs else obs
+        sigma = pseudorange_sigma(base)
+        var = sigma ** 2 + p * e ** 2 + p * settings.sigma_nlos_m ** 2
+        scale = np.minimum(np.sqrt(var) / sigma, settings.max_inflation)
+        if "sigma_scale" in obs:
+            old = obs["sigma_scale"].to_numpy(np.float64)
+            scale = scale * np.where(np.isfinite(old) & (old > 0), old, 1.0)
+        obs["sigma_scale"] = scale
+    elif strategy == "correct":
+        corr = (p * e) if settings.correct_weighted else e
+        corr = np.clip(corr, -settings.max_correction_m, settings.max_correction_m)
+        if "pr_correction_m" in obs:
+            old = obs["pr_correction_m"].to_numpy(np.float64)
+            corr = corr + np.where(np.isfinite(old), old, 0.0)
+        obs["pr_correction_m"] = corr
+    else:
+        obs[PRIOR_COLUMN] = np.clip(p, settings.prior_floor, 1.0 - settings.prior_floor)
+    return obs
+
+
+class PriorNoise:
+    """A base noise model whose outlier/inlier choice is steered by a predicted prior.
+
+    Two hypotheses per pseudorange, as in the paper's MH-GMM: d = 0 (outlier) takes the base
+    model's noise when the base is itself robust, else a Cauchy kernel at 95 %
+    efficiency; d = 1 (inlier) a Gaussian: for an MH-GMM base its selected mixture component
+    (mean μ*, precision Λ), otherwise the a-priori σ with μ* = 0. With m² = Λ(ε − μ*)² the
+    pseudo-likelihoods are p(ε|d=0) ∝ 1 − exp(−m²/2), p(ε|d=1) ∝ exp(−m²/2); with the
+    prior P(d = 0) = p_nlos the posterior picks d = 1 exactly when
+
+        (1 − p) exp(−m²/2) > p (1 − exp(−m²/2))   ⇔   m² < −2 ln p,
+
+    which is the base MH-GMM's rule m² < 2 ln 2 at p = ½. The prior of each row arrives via
+    :meth:`set_prior` (the localizer's per-epoch hook) or :meth:`set_priors` (a lookup by
+    (epoch time, sv) used together with :meth:`begin_epoch`).
+    """
+
+    iterative = True
+
+    def __init__(self, base, floor: float = 0.05):
+        self.base = base
+        self.name = f"{base.name}+prior"
+        self.floor = float(floor)
+        self._index: dict[float, dict[str, float]] = {}
+        self._epoch_prior: dict[str, float] = {}
+
+    # -- where the priors come from
+    def set_priors(self, time_gps_s: np.ndarray, sv_id: Sequence[str], p_nlos: np.ndarray):
+        """All priors up front, keyed by (epoch time, sv)."""
+        self._index: dict[float, dict[str, float]] = {}
+        for t, s, p in zip(np.asarray(time_gps_s, float), sv_id, np.asarray(p_nlos, float)):
+            self._index.setdefault(float(t), {})[str(s)] = float(p)
+
+    def begin_epoch(self, time_gps_s: float) -> None:
+        """Select the priors of the epoch about to be built."""
+        self._epoch_prior = self._index.get(float(time_gps_s), {})
+
+    def set_prior(self, sv_ids: Sequence[str], p_nlos: np.ndarray) -> None:
+        """The priors of the epoch about to be built, directly."""
+        self._epoch_prior = {str(s): float(p) for s, p in zip(sv_ids, p_nlos)}
+
+    def priors(self, sv_ids: Sequence[str]) -> np.ndarray:
+        p = np.array([self._epoch_prior.get(str(s), 0.5) for s in sv_ids], dtype=np.float64)
+        return np.clip(p, self.floor, 1.0 - self.floor)
+
+    # -- the PseudorangeNoise contract
+    def _inlier_components(self, sv_ids, sigma: np.ndarray, residual_m):
+        n = len(sv_ids)
+        mu = np.zeros(n)
+        prec = 1.0 / sigma ** 2
+        mixture = getattr(self.base, "mixture", None)
+        if mixture is None:
+            return mu, prec
+        mpma = getattr(self.base, "mpma", False)
+        for i, sv in enumerate(sv_ids):
+            g = mixture(sv)
+            if g is None:  # window not full yet: the a-priori Gaussian
+                continue
+            k = g.dominant
+            mu[i], prec[i] = g.means[k], g.precisions[k]
+        if mpma and residual_m is not None:
+            from .mpma import mpma_mean
+            res = np.asarray(residual_m, dtype=float)
+            ready = np.array([mixture(sv) is not None for sv in sv_ids])
+            ok = ready & np.isfinite(res)
+            if ok.any():
+                mu[ok] = mpma_mean(res[ok], mu[ok], prec[ok], self.base.motion_delta_m)
+        return mu, prec
+
+    def _outlier_noise(self, sv_ids, sigma, residual_m) -> list[FactorNoise]:
+        if getattr(self.base, "mixture", None) is not None:
+            return [self.base._fallback(s) for s in sigma]
+        if self.base.name == "gaussian":
+            from .kernels import robust_noise, tuning_constant
+            c = tuning_constant("cauchy", 95)
+            return [FactorNoise(robust_noise("cauchy", c, s), 0.0, 0) for s in sigma]
+        return [FactorNoise(f.noise, f.shift_m, 0)
+                for f in self.base.factor_noise(sv_ids, sigma, residual_m)]
+
+    def factor_noise(self, sv_ids: Sequence[str], sigma_m: np.ndarray,
+                     residual_m: np.ndarray | None) -> list[FactorNoise]:
+        sigma = np.asarray(sigma_m, dtype=float)
+        t = getattr(sv_ids[0], "time_gps_s", None) if len(sv_ids) else None
+        if t is not None:
+            self.begin_epoch(t)
+        p = self.priors(sv_ids)
+        mu, prec = self._inlier_components(sv_ids, sigma, residual_m)
+        ready = np.isfinite(mu) & np.isfinite(prec)
+        if residual_m is None:
+            # no residual yet: choose by the prior alone
+            d = (ready & (p < 0.5)).astype(int)
+        else:
+            res = np.asarray(residual_m, dtype=float)
+            m2 = np.where(ready & np.isfinite(res), prec * (res - np.nan_to_num(mu)) ** 2, np.inf)
+            d = (m2 < -2.0 * np.log(p)).astype(int)
+        outlier = self._outlier_noise(sv_ids, sigma, residual_m)
+        out = []
+        for i in range(len(sv_ids)):
+            if d[i] == 1:
+                out.append(FactorNoise(gaussian_noise(1.0 / math.sqrt(prec[i])), float(mu[i]), 1))
+            else:
+                out.append(outlier[i])
+        return out
+
+    def observe(self, sv_ids, residual_m, sigma_m, motion_delta_m) -> None:
+        self.base.observe(sv_ids, residual_m, sigma_m, motion_delta_m)
+
+
+class EpochSv(str):
+    """A satellite id that also carries its epoch time (s), so a noise model called with a
+    list of ids knows which epoch it is building (equal to and hashing as the plain id)."""
+
+    time_gps_s: float
+
+
+def tag_epochs(sv_id: np.ndarray, times: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """Object array of :class:`EpochSv` for grouped rows (epoch k = rows start[k]:start[k+1])."""
+    out = np.empty(len(sv_id), dtype=object)
+    for k in range(len(times)):
+        t = float(times[k])
+        for i in range(int(start[k]), int(start[k + 1])):
+            s = EpochSv(sv_id[i])
+            s.time_gps_s = t
+            out[i] = s
+    return out
+
+
+class StrategyLocalizer(Localizer):
+    """The localizer with per-epoch priors for :class:`PriorNoise`.
+
+    ``Localizer`` hands its noise model the satellite ids of one epoch but not the epoch;
+    here the ids carry their epoch time (:class:`EpochSv`), which ``PriorNoise`` reads to pick
+    that epoch's priors. Any other noise model sees ordinary ids."""
+
+    def _setup(self, observations, odometry, wls):
+        out = super()._setup(observations, odometry, wls)
+        if isinstance(self.noise, PriorNoise):
+            ep = out[0]
+            ep.sv_id = tag_epochs(ep.sv_id, ep.times, ep.start)
+        return out
+
+
+def make_strategy_noise(base_variant: str, strategy: str | None,
+                        settings: StrategySettings = StrategySettings(), **params):
+    """The noise model for ``base_variant`` under ``strategy`` (None: the bare variant)."""
+    base = make_noise(base_variant, **params)
+    if strategy == "prior":
+        return PriorNoise(base, settings.prior_floor)
+    return base
+
+
+def variant_label(base_variant: str, strategy: str | None, model: str | None = None) -> str:
+    """Row label of a closed-loop variant, e.g. ``xgboost:inflate/cauchy_95``."""
+    if not strategy:
+        return base_variant
+    return f"{model or 'pred'}:{strategy}/{base_variant}"

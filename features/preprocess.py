@@ -1,0 +1,159 @@
+"""RINEX observations + broadcast navigation -> OBSERVATIONS table (satellite states,
+satellite clock, broadcast ionosphere and troposphere, elevation/azimuth, masks)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from .constants import C_MPS, F_B1I_HZ, F_L1_HZ, GPS_BDS_OFFSET_S
+from .corrections import klobuchar_iono_m, saastamoinen_tropo_m
+from .ephemeris import satellite_states
+from .geometry import ecef_to_geodetic, elevation_azimuth
+from .rinex_nav import SUPPORTED, NavData
+from .rinex_obs import RinexObs
+from .schemas import OBSERVATIONS
+from .wls import WlsSettings, solve_epochs
+
+_FREQ = {"G": F_L1_HZ, "J": F_L1_HZ, "E": F_L1_HZ, "C": F_B1I_HZ}
+
+
+@dataclass(frozen=True)
+class PreprocessSettings:
+    """``elevation_mask_deg``: drop satellites below (default 10 deg, best WLS on TST of
+    0/5/10/15); ``cn0_mask_dbhz``: drop below (None = keep all); ``constellations``: letters to
+    keep (None = all with ephemerides); ``tx_iterations``: transmit-time iterations;
+    ``max_eph_age_s``: per-letter override of the ephemeris age limit (default 4 h);
+    ``max_height_jump_m``: first-WLS epochs whose height is farther than this from the
+    sequence median do not give geometry (the nearest plausible epoch does)."""
+
+    elevation_mask_deg: float = 10.0
+    cn0_mask_dbhz: float | None = None
+    constellations: tuple | None = None
+    tx_iterations: int = 2
+    max_eph_age_s: dict | None = None
+    max_height_jump_m: float = 500.0
+
+
+def _count(report, key, n):
+    if n:
+        report[key] = report.get(key, 0) + int(n)
+
+
+def fill_positions(times: np.ndarray, xyz: np.ndarray, ok: np.ndarray, fallback=None):
+    """Per-epoch receiver position for geometry: the WLS where ok, else the nearest ok epoch in
+    time, else ``fallback`` (3,), else NaN."""
+    out = np.array(xyz, dtype=np.float64, copy=True)
+    good = np.flatnonzero(ok)
+    if len(good) == 0:
+        out[:] = np.nan if fallback is None else np.asarray(fallback, dtype=np.float64)
+        return out
+    j = np.searchsorted(times[good], times)
+    lo = good[np.clip(j - 1, 0, len(good) - 1)]
+    hi = good[np.clip(j, 0, len(good) - 1)]
+    near = np.where(np.abs(times[lo] - times) <= np.abs(times[hi] - times), lo, hi)
+    bad = ~ok
+    out[bad] = xyz[near[bad]]
+    return out
+
+
+def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings = PreprocessSettings(),
+                     wls_settings: WlsSettings = WlsSettings()):
+    """Turn raw RINEX observations into an OBSERVATIONS table; returns (observations, report).
+
+    Steps: transmit time t_tx = t_rx - rho/c - dt_sv (iterated); satellite states at t_tx;
+    clock_sv_m = c*dt_sv (polynomial + relativistic - TGD); a first WLS without atmosphere
+    for the receiver position; el/az from it; Klobuchar (BeiDou: BDSA/BDSB when present, else
+    GPS coefficients, scaled to B1I) and Saastamoinen; elevation and C/N0 masks. Rows lost at
+    each step are counted in the report.
+    """
+    report: dict = {}
+    df = raw.table
+    want = set(settings.constellations) if settings.constellations else set(SUPPORTED)
+    keep = df["gnss"].isin(want & set(SUPPORTED)).to_numpy()
+    _count(report, "unsupported_constellation", int((~keep).sum()))
+    df = df[keep].reset_index(drop=True)
+    sv = df["sv_id"].to_numpy()
+    t_rx = df["time_gps_s"].to_numpy(dtype=np.float64)
+    pr = df["pseudorange_m"].to_numpy(dtype=np.float64)
+    clk = np.zeros(len(df))
+    for _ in range(max(settings.tx_iterations, 1)):
+        t_tx = t_rx - pr / C_MPS - np.nan_to_num(clk)
+        pos, vel, clk = satellite_states(nav, sv, t_tx, settings.max_eph_age_s)
+    has = np.isfinite(pos).all(axis=1) & np.isfinite(clk)
+    _count(report, "no_ephemeris", int((~has).sum()))
+    if (~has).any():
+        report["no_ephemeris_sv"] = sorted(set(sv[~has].tolist()))
+    df = df[has].reset_index(drop=True)
+    pos, vel, clk = pos[has], vel[has], clk[has]
+    gnss = df["gnss"].to_numpy().astype(str)
+    clock_sv_m = C_MPS * clk
+
+    # first WLS (no atmosphere, no mask) for the receiver position of each epoch
+    times, epoch = np.unique(df["time_gps_s"].to_numpy(dtype=np.float64), return_inverse=True)
+    systems, cidx = np.unique(gnss, return_inverse=True)
+    var = wls_settings.var_floor_m2 + wls_settings.var_scale_m2 * 10.0 ** (
+        -df["cn0_dbhz"].to_numpy() / 10.0)
+    order = np.argsort(epoch, kind="stable")
+    x0 = raw.header.get("approx_xyz")
+    # geometry only needs metres-level positions: a plain (non-robust) pass is enough
+    first = WlsSettings(**{**wls_settings.__dict__, "robust": "none"})
+    xyz, _, ok, _, _ = solve_epochs(times, epoch[order], cidx[order], len(systems), pos[order],
+                                    (df["pseudorange_m"].to_numpy() + clock_sv_m)[order],
+                                    var[order], first, x0)
+    # geometry needs a plausible position: poorly conditioned epochs can be km off vertically
+    if ok.any():
+        h_first = ecef_to_geodetic(xyz[ok])[2]
+        h_bad = np.abs(h_first - np.median(h_first)) > settings.max_height_jump_m
+        ok = ok.copy()
+        ok[np.flatnonzero(ok)[h_bad]] = False
+    report["first_wls_ok_epochs"] = int(ok.sum())
+    rx = fill_positions(times, xyz, ok, x0 if x0 is not None and np.linalg.norm(x0) > 1e6
+                        else None)[epoch]
+    has_rx = np.isfinite(rx).all(axis=1)
+    _count(report, "no_receiver_position", int((~has_rx).sum()))
+    el, az = np.full(len(df), np.nan), np.full(len(df), np.nan)
+    if has_rx.any():
+        el[has_rx], az[has_rx] = elevation_azimuth(rx[has_rx], pos[has_rx])
+    lat, lon, h = (np.full(len(df), np.nan) for _ in range(3))
+    if has_rx.any():
+        lat[has_rx], lon[has_rx], h[has_rx] = ecef_to_geodetic(rx[has_rx])
+
+    iono = np.zeros(len(df))
+    gps_ab = (nav.iono.get("GPSA"), nav.iono.get("GPSB"))
+    bds_ab = (nav.iono.get("BDSA"), nav.iono.get("BDSB"))
+    for s in np.unique(gnss):
+        m = (gnss == s) & has_rx
+        ab = bds_ab if s == "C" and bds_ab[0] is not None and bds_ab[1] is not None else gps_ab
+        if ab[0] is None or ab[1] is None:
+            _count(report, f"no_iono_coefficients_{s}", int(m.sum()))
+            continue
+        tow = df["time_gps_s"].to_numpy()[m] - (GPS_BDS_OFFSET_S if s == "C" else 0.0)
+        iono[m] = klobuchar_iono_m(ab[0], ab[1], lat[m], lon[m], np.radians(el[m]),
+                                   np.radians(az[m]), tow, _FREQ.get(s, F_L1_HZ))
+    tropo = np.zeros(len(df))
+    tropo[has_rx] = saastamoinen_tropo_m(lat[has_rx], h[has_rx], np.radians(el[has_rx]))
+
+    out = pd.DataFrame({
+        "time_gps_s": df["time_gps_s"].to_numpy(dtype=np.float64),
+        "sv_id": df["sv_id"].to_numpy(),
+        "gnss": gnss.astype(object),
+        "pseudorange_m": df["pseudorange_m"].to_numpy(dtype=np.float64),
+        "cn0_dbhz": df["cn0_dbhz"].to_numpy(dtype=np.float64),
+        "doppler_hz": df["doppler_hz"].to_numpy(dtype=np.float64),
+        "x_sv_m": pos[:, 0], "y_sv_m": pos[:, 1], "z_sv_m": pos[:, 2],
+        "vx_sv_mps": vel[:, 0], "vy_sv_mps": vel[:, 1], "vz_sv_mps": vel[:, 2],
+        "clock_sv_m": clock_sv_m, "iono_m": iono, "tropo_m": tropo,
+        "el_deg": el, "az_deg": az,
+    })
+    keep = has_rx & (el >= settings.elevation_mask_deg)
+    _count(report, "below_elevation_mask", int((has_rx & ~keep).sum()))
+    if settings.cn0_mask_dbhz is not None:
+        low = keep & (out["cn0_dbhz"].to_numpy() < settings.cn0_mask_dbhz)
+        _count(report, "below_cn0_mask", int(low.sum()))
+        keep &= ~low
+    out = out[keep].sort_values(["time_gps_s", "sv_id"], kind="stable").reset_index(drop=True)
+    report["observations"] = len(out)
+    return OBSERVATIONS.validate(out, "preprocess_rinex"), report

@@ -1,0 +1,287 @@
+"""The contract every outlier model keeps, the registry, and time-block splits.
+
+Contract
+--------
+- ``Model(params: dict | None = None)``: the constructor only stores hyper-parameters,
+  merged over the class's ``DEFAULTS`` and validated (unknown name or wrong type ->
+  ValueError naming it). Nothing is learned or computed there.
+- ``fit(train, val=None) -> self``: ``train`` and ``val`` are frames in the FEATURES schema
+  (``features/schemas.py``): the inputs ``params["feature_names"]`` (default FEATURE_NAMES:
+  el_deg, az_deg, cn0_dbhz, residual_ls_m, rss_ls_m, raw units), the labels ``is_nlos`` and
+  ``pr_error_m``, the keys ``time_gps_s``, ``sv_id`` and ``dataset``/``sequence``.
+  ``val`` serves early stopping and the decision threshold (``tune_threshold``); the caller
+  splits by time blocks (:func:`time_block_split`), never by shuffled rows.
+  Learned state ends in ``_``: ``feature_names_``, ``threshold_``, ``training_data_sha256_``,
+  ``label_rule_``, ``n_train_rows_`` and the model's own.
+- ``predict_proba(df) -> p_nlos (N,)`` and ``predict_error(df) -> pr_error_pred_m (N,)``
+  (metres, measured minus modelled), one value per row of ``df`` in its order;
+  ``predict(df)`` gives both. ``df`` must hold every column in ``feature_names_``, numeric
+  and finite; otherwise a ValueError names the column.
+- ``save(dir)`` writes a data-only artifact folder (manifest, ONNX graph, native parameters;
+  see ``models/export.py``); ``Model.load(dir)`` (or :func:`load_model`) verifies the
+  checksums and restores a model that predicts the same values.
+- Normalisation: models that need it (SVM, deep nets) standardise each feature with the mean
+  and standard deviation of the *training* rows; the statistics travel in the manifest and
+  inside the ONNX graph, so consumers feed raw units. C/N0 scales differ across receivers:
+  features are never rescaled per dataset. Trees and thresholds use raw units.
+- Inputs are encoded by ``encode(df)`` into the arrays the ONNX graph takes (layout
+  ``table``: ``features`` (N, F); ``track_window``: ``x`` (N, T, F) + ``mask`` (N, T);
+  ``epoch_set``: ``x`` (E, S, T, F) + ``mask`` (E, S, T)) and ``predict_encoded`` maps them
+  back to rows; permutation importance permutes these arrays.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+from typing import ClassVar
+
+import numpy as np
+import pandas as pd
+
+from gnss_outliers.features.schemas import FEATURE_NAMES
+
+MODEL_KINDS = ("cn0_threshold", "elevation_threshold", "svm", "svm_balanced", "xgboost",
+               "lstm", "te_lstm")
+
+_REGISTRY_MODULES = {
+    "cn0_threshold": ("baselines", "CN0ThresholdModel"),
+    "elevation_threshold": ("baselines", "ElevationThresholdModel"),
+    "svm": ("svm", "SVMModel"),
+    "svm_balanced": ("svm", "BalancedSVMModel"),
+    "xgboost": ("xgb", "XGBoostModel"),
+    "lstm": ("deep", "LSTMModel"),
+    "te_lstm": ("deep", "TELSTMModel"),
+}
+
+LABEL_COLUMN = "is_nlos"
+TARGET_COLUMN = "pr_error_m"
+
+COMMON_DEFAULTS = {
+    "feature_names": tuple(FEATURE_NAMES),
+    "seed": 0,
+    "tune_threshold": True,
+}
+
+
+def model_class(kind: str):
+    """The class registered under ``kind``."""
+    if kind not in _REGISTRY_MODULES:
+        raise ValueError(f"unknown model kind '{kind}'; known: {list(MODEL_KINDS)}")
+    mod, name = _REGISTRY_MODULES[kind]
+    return getattr(importlib.import_module(f"{__package__}.{mod}"), name)
+
+
+def build_model(kind: str, params: dict | None = None):
+    """A new, unfitted model of ``kind`` with ``params`` over its defaults."""
+    return model_class(kind)(params)
+
+
+def load_model(path):
+    """Load any saved model folder (the kind is read from its manifest)."""
+    from .export import read_manifest
+    manifest = read_manifest(path)
+    return model_class(manifest["model_kind"]).load(path)
+
+
+def frame_sha256(df: pd.DataFrame, columns) -> str:
+    """SHA-256 over the values of ``columns`` of ``df`` (row order matters)."""
+    h = hashlib.sha256()
+    for c in columns:
+        if c not in df.columns:
+            continue
+        h.update(c.encode())
+        h.update(pd.util.hash_pandas_object(df[c], index=False).to_numpy().tobytes())
+    return h.hexdigest()
+
+
+def time_block_split(df: pd.DataFrame, fractions=(0.7, 0.15, 0.15)):
+    """Split each (dataset, sequence) by time into consecutive blocks.
+
+    Epochs (distinct ``time_gps_s``) of every group are cut at the cumulative ``fractions``;
+    all satellites of one epoch land in the same block. Returns one frame per fraction.
+    """
+    fr = np.asarray(fractions, dtype=float)
+    if fr.ndim != 1 or len(fr) < 1 or np.any(fr < 0) or not np.isclose(fr.sum(), 1.0):
+        raise ValueError(f"fractions must be non-negative and sum to 1, got {fractions}")
+    keys = [c for c in ("dataset", "sequence") if c in df.columns]
+    codes = (df.groupby(keys, sort=False, dropna=False).ngroup().to_numpy()
+             if keys else np.zeros(len(df), dtype=np.int64))
+    t = df["time_gps_s"].to_numpy(np.float64)
+    block = np.zeros(len(df), dtype=np.int64)
+    edges = np.cumsum(fr)[:-1]
+    for g in np.unique(codes):
+        sel = codes == g
+        times = np.unique(t[sel])
+        # rank of each epoch within its group, as a fraction of the group's epochs
+        r = np.searchsorted(times, t[sel]) / max(len(times), 1)
+        block[sel] = np.searchsorted(edges, r, side="right")
+    return tuple(df[block == i] for i in range(len(fr)))
+
+
+def _check_type(kind: str, name: str, value, default):
+    if default is None or isinstance(default, str) and name in ("pos_weight",):
+        return
+    if isinstance(default, bool):
+        ok = isinstance(value, (bool, np.bool_))
+    elif isinstance(default, int):
+        ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+    elif isinstance(default, float):
+        ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+    elif isinstance(default, tuple):
+        ok = isinstance(value, (tuple, list)) and all(isinstance(v, str) for v in value)
+    elif isinstance(default, str):
+        ok = isinstance(value, str)
+    else:
+        ok = True
+    if not ok:
+        raise ValueError(f"model '{kind}': parameter '{name}' must be like {default!r}, "
+                         f"got {value!r}")
+
+
+class OutlierModel:
+    """Base class implementing the shared half of the contract (see module docstring)."""
+
+    kind: ClassVar[str] = ""
+    version: ClassVar[str] = "1"
+    layout: ClassVar[str] = "table"
+    DEFAULTS: ClassVar[dict] = {}
+
+    def __init__(self, params: dict | None = None):
+        defaults = {**COMMON_DEFAULTS, **self.DEFAULTS}
+        params = dict(params or {})
+        unknown = sorted(set(params) - set(defaults))
+        if unknown:
+            raise ValueError(f"model '{self.kind}': unknown parameter(s) {unknown}; "
+                             f"known: {sorted(defaults)}")
+        for k, v in params.items():
+            _check_type(self.kind, k, v, defaults[k])
+        merged = {**defaults, **params}
+        merged["feature_names"] = tuple(merged["feature_names"])
+        if not merged["feature_names"]:
+            raise ValueError(f"model '{self.kind}': parameter 'feature_names' is empty")
+        self._validate(merged)
+        self.params = merged
+
+    def _validate(self, params: dict) -> None:
+        """Per-model checks of parameter values (raise ValueError naming the parameter)."""
+
+    def __repr__(self):
+        return f"{type(self).__name__}({self.params!r})"
+
+    # ------------------------------------------------------------------ fitting
+    def fit(self, train: pd.DataFrame, val: pd.DataFrame | None = None):
+        names = tuple(self.params["feature_names"])
+        self.check_features(train, names, labels=True)
+        if val is not None:
+            self.check_features(val, names, labels=True)
+        self.feature_names_ = names
+        self.n_train_rows_ = int(len(train))
+        self.training_data_sha256_ = frame_sha256(
+            train, ["time_gps_s", "sv_id", *names, LABEL_COLUMN, TARGET_COLUMN])
+        rules = sorted(map(str, pd.unique(train["label_rule"]))) if "label_rule" in train else []
+        self.label_rule_ = ",".join(rules)
+        self.threshold_ = 0.5
+        self._fit(train, val)
+        if self.params["tune_threshold"] and val is not None and len(val):
+            from .metrics import tune_threshold
+            self.threshold_ = float(tune_threshold(
+                val[LABEL_COLUMN].to_numpy(bool), self.predict_proba(val))[0])
+        return self
+
+    def _fit(self, train: pd.DataFrame, val: pd.DataFrame | None) -> None:
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ predicting
+    @staticmethod
+    def check_features(df: pd.DataFrame, names, labels: bool = False) -> None:
+        """Raise ValueError naming any missing, non-numeric or non-finite feature column."""
+        need = list(names) + ([LABEL_COLUMN, TARGET_COLUMN] if labels else [])
+        need += ["time_gps_s", "sv_id"]
+        missing = [c for c in need if c not in df.columns]
+        if missing:
+            raise ValueError(f"features table lacks column(s) {missing} "
+                             f"(model features: {list(names)})")
+        for c in names:
+            s = df[c]
+            if not pd.api.types.is_numeric_dtype(s) or pd.api.types.is_bool_dtype(s):
+                raise ValueError(f"feature column '{c}' must be numeric, has dtype {s.dtype}")
+            if not np.all(np.isfinite(s.to_numpy(np.float64))):
+                raise ValueError(f"feature column '{c}' holds NaN or infinite values")
+
+    def _require_fitted(self):
+        if not hasattr(self, "feature_names_"):
+            raise RuntimeError(f"model '{self.kind}' is not fitted")
+
+    def encode(self, df: pd.DataFrame):
+        """``(arrays, rows)``: the ONNX input arrays for ``df`` and, for epoch sets, the
+        (E, S) row index of each slot (None otherwise)."""
+        self._require_fitted()
+        self.check_features(df, self.feature_names_)
+        return self._encode(df)
+
+    def _encode(self, df):
+        x = df.loc[:, list(self.feature_names_)].to_numpy(np.float32)
+        return {"features": x}, None
+
+    def predict_encoded(self, arrays: dict, rows=None, n_rows: int | None = None):
+        """``(p_nlos, pr_error_pred_m)`` per row (float64) from encoded arrays."""
+        p, e = self._predict_arrays(arrays)
+        p, e = np.asarray(p, np.float64), np.asarray(e, np.float64)
+        if rows is None:
+            return p.reshape(-1), e.reshape(-1)
+        valid = rows >= 0
+        out_p = np.empty(n_rows, np.float64)
+        out_e = np.empty(n_rows, np.float64)
+        out_p[rows[valid]] = p[valid]
+        out_e[rows[valid]] = e[valid]
+        return out_p, out_e
+
+    def _predict_arrays(self, arrays: dict):
+        raise NotImplementedError
+
+    def predict(self, df: pd.DataFrame):
+        """``(p_nlos, pr_error_pred_m)`` (N,) float64 each, in ``df``'s row order."""
+        arrays, rows = self.encode(df)
+        return self.predict_encoded(arrays, rows, len(df))
+
+    def predict_proba(self, df: pd.DataFrame) -> np.ndarray:
+        return self.predict(df)[0]
+
+    def predict_error(self, df: pd.DataFrame) -> np.ndarray:
+        return self.predict(df)[1]
+
+    def predict_label(self, df: pd.DataFrame) -> np.ndarray:
+        """Boolean NLOS decision at ``threshold_``."""
+        return self.predict_proba(df) >= self.threshold_
+
+    # ------------------------------------------------------------------ persistence
+    def window_length(self) -> int:
+        return 1
+
+    def normalisation(self) -> dict | None:
+        """Feature standardisation the model applies (mean/std per feature), or None."""
+        return None
+
+    def native_state(self) -> tuple[dict, dict[str, bytes]]:
+        """``(json_state, files)``: learned state as JSON-able values plus native files."""
+        raise NotImplementedError
+
+    def restore_native(self, state: dict, files: dict[str, bytes]) -> None:
+        raise NotImplementedError
+
+    def onnx_model(self):
+        """The ``onnx.ModelProto`` computing ``(p_nlos, pr_error_pred_m)`` from raw inputs."""
+        raise NotImplementedError
+
+    def save(self, path, metrics: dict | None = None, mlflow_run_id: str | None = None,
+             overwrite: bool = True):
+        """Write the artifact folder (see ``models/export.py``); returns its path."""
+        from .export import export_artifact
+        return export_artifact(self, path, metrics=metrics, mlflow_run_id=mlflow_run_id,
+                               overwrite=overwrite)
+
+    @classmethod
+    def load(cls, path):
+        from .export import load_artifact
+        return load_artifact(cls, path)

@@ -1,0 +1,261 @@
+"""The closed-loop comparison: robust baselines and learned predictions inside the localizer.
+
+For each dataset of ``stages.localize.datasets``:
+
+- OOD: models trained on train sets that do not contain the dataset, scored on all its
+  epochs;
+- ID: models trained on a train set that contains it, scored only on its held-out block
+  (the last split block of every sequence: epochs no model saw in training).
+
+Rows of each group: gaussian, each M-estimator kernel at its best efficiency (lowest mean
+2-D error on that dataset among the variants run), gmm, mhgmm, mhgmm_mpma, and every
+learned model x strategy (on ``strategy_base``; ``prior`` on ``prior_base``). Columns: 2-D
+error mean/std/p95 (m), availability, diverged epochs, ms per epoch. One localizer run per
+(dataset, variant, model, strategy) serves both groups; the groups only score different
+epochs. Figures (Agg PNGs): trajectories in local ENU over ground truth, 2-D error CDFs and
+error over time with the sequences shaded.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from gnss_outliers.features import schemas as S
+from gnss_outliers.features.tables import atomic_write_bytes, atomic_write_json, read_table
+
+from .config import ExperimentConfig
+from .localize import (MESTIMATORS, LocalizeJob, _clean, _row, best_per_kernel, heldout_times,
+                       kernel_table, markdown_table, noise_table, run_jobs, text_table)
+from .stages import absolute_sequences, dataset_context, features, ingest
+
+log = logging.getLogger("gnss_outliers")
+
+TABLE_COLUMNS = ("dataset", "group", "train_set", "variant", "err2d_mean_m", "err2d_std_m",
+                 "err2d_p95_m", "availability", "diverged_epochs", "ms_per_epoch")
+
+
+def _contains(train_set: str, dataset: str) -> bool:
+    return dataset in train_set.split("+")
+
+
+def closed_loop_jobs(cfg: ExperimentConfig, datasets, trained: list[dict]) -> list[LocalizeJob]:
+    """Baseline jobs per dataset and variant, learned jobs per dataset, trained model and
+    strategy. trained: dicts with ``train_set``, ``kind`` and ``artifact`` (folder)."""
+    st = cfg.stages.localize
+    jobs = []
+    for d in datasets:
+        for v in st.variants:
+            jobs.append(LocalizeJob(d, v))
+        for t in trained:
+            group = "ID" if _contains(t["train_set"], d) else "OOD"
+            for s in st.strategies:
+                base = st.prior_base if s == "prior" else st.strategy_base
+                jobs.append(LocalizeJob(d, base, s, model=str(t["artifact"]),
+                                        model_label=t["kind"], group=group,
+                                        train_set=t["train_set"]))
+    return jobs
+
+
+def _score(traj: pd.DataFrame, gt: pd.DataFrame | None, seqs: dict, mode: str) -> dict:
+    from gnss_outliers.estimation.evaluation import summarize
+    if gt is None or traj.empty:
+        return {"overall": {}}
+    return summarize(traj, gt, seqs)
+
+
+def _pick_rows(results: list[dict], dataset: str) -> list[dict]:
+    """The baseline rows of the table: gaussian, best efficiency per kernel, mixtures."""
+    base = [r for r in results if r["dataset"] == dataset and not r.get("strategy")]
+    best = best_per_kernel(base, dataset)
+    keep = {"gaussian", "gmm", "mhgmm", "mhgmm_mpma", *best.values()}
+    order = ["gaussian", *best.values(), "gmm", "mhgmm", "mhgmm_mpma"]
+    rows = [r for r in base if r["variant"] in keep]
+    return sorted(rows, key=lambda r: order.index(r["variant"]))
+
+
+def closed_loop(config_path, cfg: ExperimentConfig, data_dir: Path, trained: list[dict],
+                force=()) -> dict:
+    """Run every job (cached), score the groups, write tables, figures and summary.json."""
+    st = cfg.stages.localize
+    datasets = st.datasets or cfg.datasets
+    for d in datasets:  # upstream stages once, in this process, before the fan-out
+        ctx = dataset_context(cfg, d, data_dir, force=force)
+        ingest(ctx)
+        if any(_contains(t["train_set"], d) for t in trained):
+            features(ctx)
+    jobs = closed_loop_jobs(cfg, datasets, trained)
+    results = run_jobs(config_path, cfg, data_dir, jobs,
+                       force=tuple(f for f in force if f == "localize"), desc="closed loop")
+    out_dir = Path(cfg.artifacts_dir) / cfg.experiment / "closed_loop"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    mode = "online" if st.online else "batch"
+    rows, text = [], []
+    summary: dict = {"mode": mode, "datasets": {}}
+    for d in datasets:
+        ctx = dataset_context(cfg, d, data_dir)
+        ing = ingest(ctx)
+        outs = ing.manifest["outputs"]
+        gt = ing.table("ground_truth", S.GROUND_TRUTH) if "ground_truth.parquet" in outs else None
+        t_first = float(ing.table("wls", S.WLS)["time_gps_s"].min())
+        seqs = absolute_sequences(ctx.entry, t_first)
+        res_d = [r for r in results if r["dataset"] == d]
+        groups = []
+        if any(r.get("group") == "OOD" for r in res_d) or not any(
+                r.get("group") == "ID" for r in res_d):
+            groups.append("OOD")
+        if any(r.get("group") == "ID" for r in res_d):
+            groups.append("ID")
+        held = heldout_times(ctx, cfg) if "ID" in groups else None
+        baselines = _pick_rows(results, d)
+        d_sum = {"best_per_kernel": best_per_kernel(res_d, d), "groups": {}}
+        trajs: dict[str, dict[str, pd.DataFrame]] = {}
+        for g in groups:
+            chosen = baselines + [r for r in res_d if r.get("group") == g]
+            g_rows, g_traj = [], {}
+            for r in chosen:
+                traj = read_table(Path(r["out_dir"]) / "trajectory.parquet", S.TRAJECTORY)
+                if g == "ID":
+                    traj = traj[np.isin(traj["time_gps_s"].to_numpy(), held)]
+                stats = _score(traj, gt, seqs, mode)
+                row = _row(stats["overall"], mode) if stats["overall"] else dict(r["row"])
+                label = r["label"]
+                g_traj[label] = traj
+                g_rows.append({"dataset": d, "group": g, "train_set": r.get("train_set", ""),
+                               "variant": label, **{k: row[k] for k in
+                                                    ("err2d_mean_m", "err2d_std_m",
+                                                     "err2d_p95_m", "availability",
+                                                     "diverged_epochs")},
+                               "ms_per_epoch": row["solve_ms_mean"],
+                               "sequences": stats if g == "ID" else r.get("sequences"),
+                               "events": r.get("events", [])[:10]})
+            rows += g_rows
+            trajs[g] = g_traj
+            d_sum["groups"][g] = _clean([{k: v for k, v in x.items()} for x in g_rows])
+            df = pd.DataFrame([{k: x[k] for k in TABLE_COLUMNS} for x in g_rows])
+            title = (f"== {d} [{g}] closed loop, {mode}, "
+                     f"{'held-out block' if g == 'ID' else 'all epochs'}")
+            text += [title, text_table(df.drop(columns=["dataset", "group"])), ""]
+            stem = f"{d}_{g}"
+            atomic_write_bytes(out_dir / f"{stem}.csv", df.to_csv(index=False).encode())
+            atomic_write_bytes(out_dir / f"{stem}.md", markdown_table(df).encode())
+            if gt is not None:
+                for name, png in figures(g_traj, gt, seqs, f"{d} [{g}]").items():
+                    atomic_write_bytes(out_dir / f"{stem}_{name}.png", png)
+        # the paper's robust tables from the same baseline runs
+        kt = kernel_table(results, d)
+        nt = noise_table(results, d)
+        if not kt.empty:
+            atomic_write_bytes(out_dir / f"{d}_kernels.md", markdown_table(kt).encode())
+            atomic_write_bytes(out_dir / f"{d}_kernels.csv", kt.to_csv(index=False).encode())
+        if not nt.empty:
+            atomic_write_bytes(out_dir / f"{d}_noise_models.md", markdown_table(nt).encode())
+        summary["datasets"][d] = d_sum
+    full = pd.DataFrame([{k: x[k] for k in TABLE_COLUMNS} for x in rows])
+    atomic_write_bytes(out_dir / "closed_loop.csv", full.to_csv(index=False).encode())
+    atomic_write_bytes(out_dir / "closed_loop.md", markdown_table(full).encode())
+    summary["rows"] = _clean([{k: x[k] for k in TABLE_COLUMNS} for x in rows])
+    summary["out_dir"] = str(out_dir)
+    atomic_write_json(out_dir / "summary.json", _clean(summary))
+    table_text = "\n".join(text)
+    atomic_write_bytes(out_dir / "closed_loop.txt", table_text.encode())
+    return {**summary, "_text": table_text, "_frame": full}
+
+
+# --------------------------------------------------------------------------- figures
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight", metadata={"Software": None})
+    _plt().close(fig)
+    return buf.getvalue()
+
+
+def _focus(trajs: dict[str, pd.DataFrame], n: int = 6) -> list[str]:
+    """The labels to draw: gaussian, the lowest-error M-estimator, mhgmm_mpma and the best
+    learned rows (at most n)."""
+    def err(lbl):
+        e = trajs[lbl]["err2d_m"].to_numpy(np.float64)
+        e = e[np.isfinite(e)]
+        return float(e.mean()) if len(e) else math.inf
+    labels = list(trajs)
+    pick = [lbl for lbl in ("gaussian", "mhgmm_mpma") if lbl in trajs]
+    mest = sorted([lbl for lbl in labels if lbl in MESTIMATORS], key=err)[:1]
+    learned = sorted([lbl for lbl in labels if ":" in lbl], key=err)
+    out = pick[:1] + mest + pick[1:] + learned
+    return out[:n]
+
+
+def figures(trajs: dict[str, pd.DataFrame], gt: pd.DataFrame, seqs: dict[str, tuple],
+            title: str) -> dict[str, bytes]:
+    """{'trajectories', 'error_cdf', 'error_time'} PNG bytes."""
+    from gnss_outliers.estimation.evaluation import ground_truth_at
+    from gnss_outliers.features.geometry import ecef_to_enu
+    plt = _plt()
+    gts = gt.sort_values("time_gps_s")
+    ref = gts[["x_m", "y_m", "z_m"]].to_numpy(np.float64)[0]
+    out = {}
+    focus = _focus(trajs)
+
+    fig, ax = plt.subplots(figsize=(6.0, 5.5))
+    g_enu = ecef_to_enu(gts[["x_m", "y_m", "z_m"]].to_numpy(np.float64), ref)
+    ax.plot(g_enu[:, 0], g_enu[:, 1], "k-", lw=2.0, label="ground truth")
+    for lbl in focus:
+        tr = trajs[lbl]
+        gt_at = ground_truth_at(gt, tr["time_gps_s"].to_numpy())
+        ok = np.isfinite(gt_at).all(axis=1)
+        if not ok.any():
+            continue
+        e = ecef_to_enu(tr[["x_m", "y_m", "z_m"]].to_numpy(np.float64)[ok], ref)
+        ax.plot(e[:, 0], e[:, 1], lw=0.9, label=lbl)
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(fontsize=7)
+    ax.set_title(f"{title}: trajectories", fontsize=9)
+    out["trajectories"] = _png(fig)
+
+    fig, ax = plt.subplots(figsize=(6.0, 4.0))
+    for lbl, tr in trajs.items():
+        e = np.sort(tr["err2d_m"].to_numpy(np.float64))
+        e = e[np.isfinite(e)]
+        if len(e):
+            ax.plot(e, np.arange(1, len(e) + 1) / len(e), lw=1.2 if lbl in focus else 0.6,
+                    label=lbl)
+    ax.set_xscale("symlog", linthresh=1.0)
+    ax.set_xlabel("2-D error (m)")
+    ax.set_ylabel("fraction of epochs")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=6, ncol=2)
+    ax.set_title(f"{title}: 2-D error CDF", fontsize=9)
+    out["error_cdf"] = _png(fig)
+
+    fig, ax = plt.subplots(figsize=(8.0, 3.6))
+    t0 = float(gts["time_gps_s"].min())
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, (name, (a, b)) in enumerate(seqs.items()):
+        ax.axvspan(a - t0, b - t0, color=colours[i % len(colours)], alpha=0.08)
+        ax.text((a + b) / 2 - t0, 1.0, name, transform=ax.get_xaxis_transform(), ha="center",
+                va="bottom", fontsize=7)
+    for lbl in focus:
+        tr = trajs[lbl]
+        ax.plot(tr["time_gps_s"].to_numpy() - t0, tr["err2d_m"].to_numpy(), lw=0.8, label=lbl)
+    ax.set_yscale("symlog", linthresh=1.0)
+    ax.set_xlabel("time since first ground-truth epoch (s)")
+    ax.set_ylabel("2-D error (m)")
+    ax.legend(fontsize=7)
+    ax.set_title(f"{title}: error over time", fontsize=9, pad=14)
+    out["error_time"] = _png(fig)
+    return out

@@ -1,0 +1,614 @@
+"""Cross-evaluation: every model trained on every train set, scored in and out of distribution.
+
+For each train set (one dataset or ``a+b``) and each model (the configured ones plus both
+threshold baselines) one *job* trains on the train block of a time-block split, tunes the
+decision threshold on the validation block, then scores
+
+- in distribution (ID): the held-out test block of each of its own datasets;
+- out of distribution (OOD): every other test set, whole.
+
+Each test is scored against every label the test set has: ``label`` (the training target:
+the dataset's own NLOS label where given, synthetic truth, else the error threshold),
+``threshold`` (|pr_error_m| above the label threshold), ``synthetic_truth`` (``true_nlos``)
+and ``dataset`` (the given ``nlos_given`` >= 0 rows, e.g. the smartLoc city-model labels).
+
+Outputs (``artifacts/<experiment>/evaluate``): ``matrix.csv`` (one row per model x train set
+x test set x label source x class), ``importance.csv`` (permutation importance per model x
+feature on ID and OOD tests), PNG figures, ``report.md`` and ``summary.json``; everything
+is logged to one MLflow run. Jobs fan out through ``parallel.backend``; every job is seeded
+from the experiment seed alone, so the backend does not change the numbers.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from gnss_outliers.features.errors import MissingDataError
+from gnss_outliers.features.schemas import FEATURE_NAMES, FEATURES
+
+from .config import ConfigError, ExperimentConfig, config_hash, load_experiment, resolve_data_dir
+from .runner import StageOutput, run_stage
+from .tracking import tracked_run, tracking_uri
+from .training import (BASELINES, fit_timed, frame_digest, label_threshold_m, load_feature_tables,
+                       model_params, parse_train_set, split_blocks)
+
+log = logging.getLogger("gnss_outliers")
+
+LABEL_SOURCES = ("label", "threshold", "synthetic_truth", "dataset")
+DEEP_KINDS = ("lstm", "te_lstm")
+
+
+# --------------------------------------------------------------------------- jobs
+
+@dataclass(frozen=True)
+class JobSpec:
+    """One (train set, model) job; plain data so that any backend can ship it."""
+
+    kind: str
+    params: dict
+    train_set: tuple[str, ...]
+    test_sets: tuple[str, ...]
+    split: tuple[float, float, float]
+    thresholds_m: dict = field(default_factory=dict)
+    importance_repeats: int = 5
+    importance_rows: int = 20000
+    scatter_points: int = 3000
+    seed: int = 0
+
+    @property
+    def train_name(self) -> str:
+        return "+".join(self.train_set)
+
+
+def label_sets(df: pd.DataFrame, threshold_m: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Label source -> (row mask, NLOS labels on those rows) for the labels ``df`` holds."""
+    out = {"label": (np.ones(len(df), bool), df["is_nlos"].to_numpy(bool))}
+    err = df["pr_error_m"].to_numpy(np.float64)
+    out["threshold"] = (np.isfinite(err), np.abs(err) > threshold_m)
+    if "true_nlos" in df.columns:
+        t = df["true_nlos"]
+        ok = t.notna().to_numpy()
+        if ok.any():
+            out["synthetic_truth"] = (ok, t.fillna(False).to_numpy(bool))
+    if "nlos_given" in df.columns:
+        g = df["nlos_given"].to_numpy(np.int64)
+        ok = g >= 0
+        if ok.any():
+            out["dataset"] = (ok, g == 1)
+    return out
+
+
+def subsample_epochs(df: pd.DataFrame, max_rows: int, n_chunks: int = 10) -> pd.DataFrame:
+    """At most about ``max_rows`` rows as ``n_chunks`` runs of consecutive epochs spread over
+    the span (runs keep the track history a sequence model reads)."""
+    if len(df) <= max_rows:
+        return df
+    t = df["time_gps_s"].to_numpy(np.float64)
+    epochs = np.unique(t)
+    keep_frac = max_rows / len(df)
+    chunks = np.array_split(epochs, n_chunks)
+    chosen = np.concatenate([c[:max(1, int(len(c) * keep_frac))] for c in chunks if len(c)])
+    return df[np.isin(t, chosen)]
+
+
+def _cell_rows(spec: JobSpec, test_set: str, test_kind: str, df: pd.DataFrame, p: np.ndarray,
+               e: np.ndarray, threshold: float, train_s: float) -> tuple[list[dict], dict]:
+    from gnss_outliers.models.metrics import classification_metrics, regression_metrics
+
+    reg = regression_metrics(df["pr_error_m"].to_numpy(np.float64), e)
+    rows, confusion = [], {}
+    yp_all = p >= threshold
+    for source, (mask, y) in label_sets(df, spec.thresholds_m.get(test_set, 10.0)).items():
+        y, yp = y[mask], yp_all[mask]
+        m = classification_metrics(y, yp)
+        confusion[source] = [[int(np.sum(~y & ~yp)), int(np.sum(~y & yp))],
+                             [int(np.sum(y & ~yp)), int(np.sum(y & yp))]]
+        for cls in ("LOS", "NLOS"):
+            c = cls.lower()
+            rows.append({"model": spec.kind, "train_set": spec.train_name, "test_set": test_set,
+                         "test_kind": test_kind, "label_source": source, "class": cls,
+                         "precision": m[f"{c}_precision"], "recall": m[f"{c}_recall"],
+                         "f1": m[f"{c}_f1"], "accuracy": m["accuracy"],
+                         "support": int(m[f"n_{c}"]), "n_rows": int(mask.sum()),
+                         "threshold": float(threshold), "train_s": float(train_s), **reg})
+    return rows, confusion
+
+
+def run_job(spec: JobSpec, tables: dict[str, pd.DataFrame] | None = None) -> dict:
+    """Train one model on one train set and score it on every test set (see module doc)."""
+    from gnss_outliers.models.importance import permutation_importance
+
+    tables = tables if tables is not None else _WORKER_TABLES
+    train_df = pd.concat([tables[n] for n in spec.train_set], ignore_index=True)
+    blocks = split_blocks(train_df, spec.split)
+    model, train_s = fit_timed(spec.kind, spec.params, blocks["train"], blocks["val"])
+    tests = [(n, "ID", blocks["test"][blocks["test"]["dataset"] == n]) for n in spec.train_set]
+    tests += [(n, "OOD", tables[n]) for n in spec.test_sets if n not in spec.train_set]
+    rows, confusion, scatter, importance = [], {}, {}, []
+    rng = np.random.default_rng(spec.seed)
+    for name, kind, df in tests:
+        if not len(df):
+            continue
+        p, e = model.predict(df)
+        r, c = _cell_rows(spec, name, kind, df, p, e, model.threshold_, train_s)
+        rows += r
+        confusion[name] = c
+        k = min(len(df), spec.scatter_points)
+        idx = np.sort(rng.choice(len(df), k, replace=False))
+        scatter[name] = (df["pr_error_m"].to_numpy(np.float64)[idx], e[idx])
+        sub = subsample_epochs(df, spec.importance_rows)
+        if spec.kind not in BASELINES and sub["is_nlos"].nunique() == 2:
+            imp = permutation_importance(model, sub, n_repeats=spec.importance_repeats,
+                                         seed=spec.seed, scores=("nlos_f1",))
+            imp.insert(0, "test_kind", kind)
+            imp.insert(0, "test_set", name)
+            imp.insert(0, "train_set", spec.train_name)
+            imp.insert(0, "model", spec.kind)
+            imp["n_rows"] = int(len(sub))
+            importance.append(imp)
+    return {"kind": spec.kind, "train_set": spec.train_name, "rows": rows,
+            "confusion": confusion, "scatter": scatter, "train_s": train_s,
+            "threshold": float(model.threshold_),
+            "importance": (pd.concat(importance, ignore_index=True) if importance
+                           else pd.DataFrame())}
+
+
+_WORKER_TABLES: dict[str, pd.DataFrame] = {}
+
+
+def _init_worker(tables):
+    global _WORKER_TABLES
+    _WORKER_TABLES = tables
+    try:
+        import torch
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover
+        pass
+
+
+def run_jobs(specs: list[JobSpec], tables: dict[str, pd.DataFrame], backend: str = "sequential",
+             n_jobs: int = 1) -> list[dict]:
+    """Results of ``run_job`` for every spec, in the order of ``specs`` whatever the backend.
+
+    Backends: ``sequential``; ``threads`` (a thread pool; models release the GIL in numpy,
+    XGBoost and torch); ``processes`` (a spawn-started process pool, the tables sent once per
+    worker); ``dask`` and ``ray`` when those are installed.
+    """
+    n_jobs = max(1, min(n_jobs, len(specs)))
+    # longest first: deep models, then the rest, for a better packing of the pool
+    order = sorted(range(len(specs)), key=lambda i: (specs[i].kind not in DEEP_KINDS, i))
+    results: dict[int, dict] = {}
+    if backend == "sequential" or n_jobs == 1 and backend in ("threads", "processes"):
+        for i in order:
+            results[i] = run_job(specs[i], tables)
+    elif backend == "threads":
+        from concurrent.futures import ThreadPoolExecutor
+        with ThreadPoolExecutor(max_workers=n_jobs) as ex:
+            futs = {i: ex.submit(run_job, specs[i], tables) for i in order}
+            results = {i: f.result() for i, f in futs.items()}
+    elif backend == "processes":
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+        # spawn, not fork: a forked child inherits torch's and OpenMP's thread state
+        with ProcessPoolExecutor(max_workers=n_jobs, mp_context=mp.get_context("spawn"),
+                                 initializer=_init_worker, initargs=(tables,)) as ex:
+            futs = {i: ex.submit(run_job, specs[i]) for i in order}
+            results = {i: f.result() for i, f in futs.items()}
+    elif backend == "dask":
+        try:
+            import dask
+        except ImportError:
+            raise ConfigError("parallel.backend 'dask': dask is not installed") from None
+        tasks = [dask.delayed(run_job)(specs[i], tables) for i in order]
+        out = dask.compute(*tasks, scheduler="processes", num_workers=n_jobs)
+        results = dict(zip(order, out))
+    elif backend == "ray":
+        try:
+            import ray
+        except ImportError:
+            raise ConfigError("parallel.backend 'ray': ray is not installed") from None
+        ray.init(num_cpus=n_jobs, ignore_reinit_error=True, include_dashboard=False)
+        ref = ray.put(tables)
+        remote = ray.remote(num_cpus=1)(run_job)
+        out = ray.get([remote.remote(specs[i], ref) for i in order])
+        results = dict(zip(order, out))
+    else:
+        raise ConfigError(f"unknown parallel backend '{backend}'")
+    return [results[i] for i in range(len(specs))]
+
+
+# --------------------------------------------------------------------------- the stage
+
+def evaluation_models(cfg: ExperimentConfig) -> tuple[str, ...]:
+    models = cfg.stages.evaluate.models or cfg.stages.train.models
+    return tuple(dict.fromkeys([*models, *BASELINES]))
+
+
+def job_specs(cfg: ExperimentConfig) -> list[JobSpec]:
+    ev = cfg.stages.evaluate
+    if not ev.train_sets:
+        raise ConfigError("stages.evaluate.train_sets is empty: nothing to evaluate")
+    train_sets = [parse_train_set(t) for t in ev.train_sets]
+    test_sets = tuple(ev.test_sets) or tuple(dict.fromkeys(n for t in train_sets for n in t))
+    names = sorted({n for t in train_sets for n in t} | set(test_sets))
+    thresholds = {n: label_threshold_m(cfg, n) for n in names}
+    return [JobSpec(kind=k, params=model_params(cfg, k), train_set=t, test_sets=test_sets,
+                    split=tuple(cfg.stages.train.split), thresholds_m=thresholds,
+                    importance_repeats=ev.importance_repeats, importance_rows=ev.importance_rows,
+                    scatter_points=ev.scatter_points, seed=cfg.seed)
+            for t in train_sets for k in evaluation_models(cfg)]
+
+
+def evaluate(cfg: ExperimentConfig, data_dir=None, out_dir=None, *,
+             tables: dict[str, pd.DataFrame] | None = None, force: bool = False,
+             backend: str | None = None, n_jobs: int | None = None) -> dict:
+    """Run the cross-evaluation of ``cfg`` and write the evaluate folder; returns the summary.
+
+    ``tables``: feature tables by dataset name instead of running the upstream stages;
+    ``backend``/``n_jobs`` override ``cfg.parallel``.
+    """
+    specs = job_specs(cfg)
+    names = sorted({n for s in specs for n in (*s.train_set, *s.test_sets)})
+    if tables is None:
+        tables, digests = load_feature_tables(cfg, names, data_dir)
+    else:
+        missing = [n for n in names if n not in tables]
+        if missing:
+            raise MissingDataError(f"no feature table given for {missing}")
+        tables = {n: FEATURES.validate(tables[n], where=f"evaluate: {n}") for n in names}
+        digests = {n: frame_digest(tables[n]) for n in names}
+    out_dir = Path(out_dir) if out_dir else Path(cfg.artifacts_dir) / cfg.experiment / "evaluate"
+    backend = backend or cfg.parallel.backend
+    n_jobs = n_jobs or cfg.parallel.n_jobs
+    uri = tracking_uri(cfg.tracking.uri, cfg.artifacts_dir)
+    experiment = cfg.tracking.experiment or cfg.experiment
+    key = {"features": digests, "specs": [s.__dict__ for s in specs],
+           "tracking": [uri, experiment]}
+    res = run_stage("evaluate", out_dir, key,
+                    lambda: _evaluate_compute(cfg, specs, tables, digests, backend, n_jobs,
+                                              uri, experiment),
+                    force=force, provenance={"experiment": cfg.experiment})
+    return {**res.summary, "out_dir": str(out_dir), "cached": res.skipped}
+
+
+def _evaluate_compute(cfg, specs, tables, digests, backend, n_jobs, uri, experiment):
+    t0 = time.perf_counter()
+    results = run_jobs(specs, tables, backend, n_jobs)
+    jobs_s = time.perf_counter() - t0
+    matrix = pd.DataFrame.from_records([r for res in results for r in res["rows"]])
+    imps = [res["importance"] for res in results if len(res["importance"])]
+    importance = pd.concat(imps, ignore_index=True) if imps else pd.DataFrame(
+        columns=["model", "train_set", "test_set", "test_kind", "score", "feature"])
+    names = sorted(tables)
+    agreement = label_disagreement(tables, {n: label_threshold_m(cfg, n) for n in names})
+    receivers = receiver_statistics(tables)
+    figures = make_figures(results, matrix, importance, specs)
+    headline = headline_numbers(matrix)
+    report = render_report(cfg, matrix, importance, agreement, receivers, headline, figures,
+                           backend, n_jobs, jobs_s, results)
+    files = {"matrix.csv": matrix.to_csv(index=False, float_format="%.6g",
+                                         lineterminator="\n").encode(),
+             "importance.csv": importance.to_csv(index=False, float_format="%.6g",
+                                                 lineterminator="\n").encode(),
+             "report.md": report.encode(),
+             **{f"figures/{k}": v for k, v in figures.items()}}
+    summary = {"experiment": cfg.experiment, "jobs": len(specs), "backend": backend,
+               "n_jobs": n_jobs, "jobs_wall_s": round(jobs_s, 2),
+               "models": sorted({s.kind for s in specs}),
+               "train_sets": sorted({s.train_name for s in specs}),
+               "test_sets": sorted({n for s in specs for n in (*s.test_sets, *s.train_set)}),
+               "matrix_rows": int(len(matrix)), "headline": headline,
+               "label_agreement": agreement, "receivers": receivers,
+               "train_s": {f"{r['kind']}@{r['train_set']}": round(r["train_s"], 3)
+                           for r in results},
+               "data_sha256": digests}
+    with tracked_run(experiment, uri, cfg.artifacts_dir, "crosseval",
+                     tags={"stage": "evaluate", **{f"data_sha256.{n}": d
+                                                   for n, d in digests.items()}}) as mlflow:
+        run_id = mlflow.active_run().info.run_id
+        mlflow.log_params({"models": ",".join(summary["models"]),
+                           "train_sets": ",".join(summary["train_sets"]),
+                           "test_sets": ",".join(summary["test_sets"]),
+                           "backend": backend, "n_jobs": n_jobs, "seed": cfg.seed,
+                           "config_hash": config_hash(cfg)})
+        mlflow.log_dict(cfg.model_dump(mode="json"), "config/resolved_config.json")
+        metrics = {"jobs_wall_s": jobs_s}
+        for key, d in headline.items():
+            for m, v in d.items():
+                if v == v:
+                    metrics[f"{key}.{m}".replace("+", "_plus_").replace("@", "_at_")] = v
+        mlflow.log_metrics(metrics)
+        with tempfile.TemporaryDirectory() as td:
+            for rel, data in files.items():
+                p = Path(td) / rel
+                p.parent.mkdir(parents=True, exist_ok=True)
+                p.write_bytes(data)
+            mlflow.log_artifacts(td, artifact_path="evaluate")
+        summary["mlflow"] = {"run_id": run_id, "tracking_uri": uri, "experiment": experiment}
+    return StageOutput({}, summary, files)
+
+
+# --------------------------------------------------------------------------- analysis
+
+def label_disagreement(tables: dict[str, pd.DataFrame], thresholds: dict[str, float]) -> dict:
+    """Per dataset: how threshold labels agree with synthetic truth / the dataset's labels."""
+    from gnss_outliers.features.labels import label_agreement
+    out = {}
+    for name, df in tables.items():
+        sets = label_sets(df, thresholds[name])
+        mask_t, y_t = sets["threshold"]
+        d = {}
+        for ref in ("synthetic_truth", "dataset"):
+            if ref in sets:
+                mask_r, y_r = sets[ref]
+                both = mask_t & mask_r
+                if both.any():
+                    d[f"threshold_vs_{ref}"] = label_agreement(y_t[both], y_r[both])
+        if d:
+            out[name] = d
+    return out
+
+
+def receiver_statistics(tables: dict[str, pd.DataFrame]) -> dict:
+    """C/N0 scale per dataset (receiver): medians overall, of LOS and of high (> 60 deg)
+    LOS signals, and the NLOS rate."""
+    out = {}
+    for name, df in tables.items():
+        c = df["cn0_dbhz"].to_numpy(np.float64)
+        los = ~df["is_nlos"].to_numpy(bool)
+        high = los & (df["el_deg"].to_numpy(np.float64) > 60)
+        out[name] = {"rows": int(len(df)), "nlos_fraction": float(np.mean(~los)),
+                     "cn0_median_dbhz": float(np.median(c)),
+                     "cn0_los_median_dbhz": float(np.median(c[los])) if los.any() else None,
+                     "cn0_high_los_median_dbhz": float(np.median(c[high])) if high.any() else None,
+                     "cn0_p10_p90_dbhz": [float(np.percentile(c, 10)),
+                                          float(np.percentile(c, 90))]}
+    return out
+
+
+def nlos_f1_table(matrix: pd.DataFrame, label_source: str = "label") -> pd.DataFrame:
+    """NLOS F1 with rows (model, train set) and columns test sets, plus a same-shape frame of
+    booleans marking the ID cells."""
+    m = matrix[(matrix["class"] == "NLOS") & (matrix["label_source"] == label_source)]
+    f1 = m.pivot_table(index=["model", "train_set"], columns="test_set", values="f1",
+                       aggfunc="first", sort=True)
+    kind = m.pivot_table(index=["model", "train_set"], columns="test_set",
+                         values="test_kind", aggfunc="first", sort=True)
+    return f1, kind.reindex_like(f1) == "ID"
+
+
+def headline_numbers(matrix: pd.DataFrame) -> dict:
+    """Per ``model@train_set``: NLOS F1 on its ID test (mean over its datasets) and mean over
+    the OOD test sets (``nlos_f1_id``, ``nlos_f1_ood``), and the same for the C/N0 baseline
+    trained on the same set."""
+    out = {}
+    m = matrix[(matrix["class"] == "NLOS") & (matrix["label_source"] == "label")]
+    for (model, train), g in m.groupby(["model", "train_set"], sort=True):
+        idf = g[g["test_kind"] == "ID"]["f1"]
+        oodf = g[g["test_kind"] == "OOD"]["f1"]
+        reg = matrix[(matrix["model"] == model) & (matrix["train_set"] == train)
+                     & (matrix["label_source"] == "label") & (matrix["class"] == "NLOS")]
+        out[f"{model}@{train}"] = {
+            "nlos_f1_id": float(idf.mean()) if len(idf) else float("nan"),
+            "nlos_f1_ood": float(oodf.mean()) if len(oodf) else float("nan"),
+            "rmse_m_id": float(reg[reg["test_kind"] == "ID"]["rmse_m"].mean()),
+            "rmse_m_ood": float(reg[reg["test_kind"] == "OOD"]["rmse_m"].mean())
+            if (reg["test_kind"] == "OOD").any() else float("nan")}
+    return out
+
+
+# --------------------------------------------------------------------------- figures
+
+def _safe(s: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in s)
+
+
+def make_figures(results, matrix, importance, specs) -> dict[str, bytes]:
+    from . import plots
+    figs = {}
+    kinds = list(dict.fromkeys(s.kind for s in specs))
+    trains = list(dict.fromkeys(s.train_name for s in specs))
+    tests = list(dict.fromkeys(n for s in specs for n in (*s.train_set, *s.test_sets)))
+    by_job = {(r["kind"], r["train_set"]): r for r in results}
+    for t in trains:
+        counts = {(k, ts): np.array(by_job[(k, t)]["confusion"][ts]["label"])
+                  for k in kinds for ts in tests if ts in by_job[(k, t)]["confusion"]}
+        figs[f"confusion_{_safe(t)}.png"] = plots.confusion_grid_png(
+            counts, kinds, tests, f"trained on {t}")
+    for k in kinds:
+        panels = []
+        for t in trains:
+            r = by_job[(k, t)]
+            for ts, (e, ep) in r["scatter"].items():
+                if ts in parse_train_set(t):
+                    panels.append((f"{t} (ID)", e, ep))
+        figs[f"error_scatter_{_safe(k)}.png"] = plots.scatter_grid_png(
+            panels, f"{k}: predicted vs true pseudorange error")
+    if len(importance):
+        imp = importance[importance["score"] == "nlos_f1"]
+        for k in imp["model"].unique():
+            g = imp[imp["model"] == k]
+            table = {}
+            agg = g.groupby(["train_set", "test_kind", "feature"], sort=True).agg(
+                mean=("importance_mean", "mean"), std=("importance_std", "mean"))
+            for (t, tk, f), row in agg.iterrows():
+                table[(f"{t} {tk}", f)] = (row["mean"], row["std"])
+            groups = list(dict.fromkeys(grp for grp, _ in table))
+            feats = [f for f in FEATURE_NAMES if f in set(g["feature"])]
+            figs[f"importance_{_safe(k)}.png"] = plots.importance_grid_png(
+                table, feats, groups, f"{k}: permutation importance (ID and OOD tests)")
+    f1, is_id = nlos_f1_table(matrix)
+    figs["nlos_f1_heatmap.png"] = plots.heatmap_png(
+        f1.to_numpy(), [f"{a} | {b}" for a, b in f1.index], list(f1.columns),
+        "NLOS F1, rows: model | train set; framed: in distribution", highlight=is_id.to_numpy())
+    return figs
+
+
+# --------------------------------------------------------------------------- report
+
+def _fmt(v, nd=2):
+    return "n/a" if v is None or v != v else f"{v:.{nd}f}"
+
+
+def _md_table(df: pd.DataFrame, nd: int = 2) -> str:
+    cols = [str(c) for c in df.columns]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for _, r in df.iterrows():
+        lines.append("| " + " | ".join(_fmt(v, nd) if isinstance(v, float) else str(v)
+                                       for v in r.tolist()) + " |")
+    return "\n".join(lines)
+
+
+def findings(matrix: pd.DataFrame, headline: dict) -> list[str]:
+    """Sentences read off the numbers: what held out of distribution and what did not."""
+    out = []
+    m = matrix[(matrix["class"] == "NLOS") & (matrix["label_source"] == "label")]
+    learned = m[~m["model"].isin(BASELINES)]
+    base = m[m["model"] == "cn0_threshold"].set_index(["train_set", "test_set"])["f1"]
+    if len(learned):
+        idf = learned[learned["test_kind"] == "ID"]
+        oodf = learned[learned["test_kind"] == "OOD"]
+        if len(idf) and len(oodf):
+            out.append(f"Averaged over the learned models and train sets, NLOS F1 is "
+                       f"{idf['f1'].mean():.2f} in distribution and {oodf['f1'].mean():.2f} "
+                       f"out of distribution (C/N0 baseline: "
+                       f"{m[(m['model'] == 'cn0_threshold') & (m['test_kind'] == 'ID')]['f1'].mean():.2f}"
+                       f" and "
+                       f"{m[(m['model'] == 'cn0_threshold') & (m['test_kind'] == 'OOD')]['f1'].mean():.2f}).")
+        # per model: ID vs OOD and wins against the C/N0 rule trained on the same data
+        for model, g in learned.groupby("model", sort=True):
+            gi, go = g[g["test_kind"] == "ID"], g[g["test_kind"] == "OOD"]
+            b = np.array([base.get((t, s), np.nan) for t, s in zip(g["train_set"], g["test_set"])])
+            beats = g["f1"].to_numpy() > b + 0.01
+            ood_mask = (g["test_kind"] == "OOD").to_numpy()
+            out.append(f"`{model}`: ID {gi['f1'].mean():.2f}, OOD {go['f1'].mean():.2f} "
+                       f"(ratio {go['f1'].mean() / gi['f1'].mean() if gi['f1'].mean() > 0 else float('nan'):.2f}); "
+                       f"beats the C/N0 rule of its train set in {int(beats[~ood_mask].sum())}/"
+                       f"{int((~ood_mask).sum())} ID and {int(beats[ood_mask].sum())}/"
+                       f"{int(ood_mask.sum())} OOD cells.")
+        if len(oodf):
+            held = oodf.merge(idf[["model", "train_set", "f1"]].groupby(
+                ["model", "train_set"], as_index=False).mean(), on=["model", "train_set"],
+                suffixes=("", "_id"))
+            held["ratio"] = held["f1"] / held["f1_id"].where(held["f1_id"] > 0)
+            good = held.sort_values("ratio", ascending=False).head(3)
+            bad = held.sort_values("ratio").head(3)
+            out.append("Held best out of distribution: " + "; ".join(
+                f"{r.model} {r.train_set}→{r.test_set} {r.f1:.2f} (ID {r.f1_id:.2f})"
+                for r in good.itertuples()) + ".")
+            out.append("Dropped most: " + "; ".join(
+                f"{r.model} {r.train_set}→{r.test_set} {r.f1:.2f} (ID {r.f1_id:.2f})"
+                for r in bad.itertuples()) + ".")
+    big_neg = [c for c in matrix.columns if c.startswith("rmse_bin_-inf")]
+    if big_neg:
+        r = matrix[(matrix["class"] == "NLOS") & (matrix["label_source"] == "label")
+                   & (matrix["test_kind"] == "ID")]
+        col = big_neg[0]
+        out.append(f"Errors below {col.split('_')[3]} m are predicted with an RMSE of "
+                   f"{r[col].mean():.1f} m on average (overall RMSE {r['rmse_m'].mean():.1f} m): "
+                   f"large negative errors are not learned.")
+    return out
+
+
+def render_report(cfg, matrix, importance, agreement, receivers, headline, figures, backend,
+                  n_jobs, jobs_s, results) -> str:
+    f1, is_id = nlos_f1_table(matrix)
+    f1_show = f1.copy()
+    f1_show.columns = [str(c) for c in f1_show.columns]
+    f1_show = f1_show.reset_index()
+    for c in f1.columns:
+        f1_show[str(c)] = [f"**{v:.2f}**" if flag else _fmt(v) for v, flag in
+                           zip(f1[c].to_numpy(), is_id[c].to_numpy())]
+    lines = [f"# Cross-evaluation: {cfg.experiment}", "",
+             f"{len(results)} jobs (train set × model) on backend `{backend}` with {n_jobs} "
+             f"workers took {jobs_s:.1f} s. Split by time blocks "
+             f"{list(cfg.stages.train.split)} (train/validation/test) within every sequence; "
+             f"ID = the test block of the training dataset, OOD = a whole other dataset. "
+             f"Seed {cfg.seed}.", "",
+             "## What held out of distribution", ""]
+    lines += [f"- {s}" for s in findings(matrix, headline)]
+    lines += ["", "## NLOS F1 (training labels; bold = in distribution)", "",
+              _md_table(f1_show), "", "![NLOS F1 heat map](figures/nlos_f1_heatmap.png)", ""]
+    m = matrix[matrix["label_source"] == "label"]
+    per_class = m.pivot_table(index=["model", "train_set", "test_set"], columns="class",
+                              values=["precision", "recall", "f1"], aggfunc="first")
+    per_class.columns = [f"{cls} {met}" for met, cls in per_class.columns]
+    per_class = per_class[[c for c in ("LOS precision", "LOS recall", "LOS f1", "NLOS precision",
+                                       "NLOS recall", "NLOS f1") if c in per_class.columns]]
+    acc = m[m["class"] == "NLOS"].set_index(["model", "train_set", "test_set"])
+    per_class["accuracy"] = acc["accuracy"]
+    per_class["rmse_m"] = acc["rmse_m"]
+    lines += ["## Per-class metrics and error RMSE", "", _md_table(per_class.reset_index()), ""]
+    other = matrix[(matrix["label_source"] != "label") & (matrix["class"] == "NLOS")]
+    lines += ["## Other labels", "",
+              "The same predictions scored against threshold labels (|error| above the label "
+              "threshold), synthetic truth and the dataset's own NLOS labels where present:", ""]
+    if len(other):
+        t = other.pivot_table(index=["model", "train_set"], columns=["test_set", "label_source"],
+                              values="f1", aggfunc="first")
+        t.columns = [f"{a} [{b}]" for a, b in t.columns]
+        lines += [_md_table(t.reset_index()), ""]
+    lines += ["How the labels disagree (threshold labels scored against the reference labels):",
+              ""]
+    for name, d in agreement.items():
+        for k, a in d.items():
+            parts = ", ".join(f"{kk} {(_fmt(vv) if isinstance(vv, float) else vv)}"
+                              for kk, vv in a.items() if not isinstance(vv, (dict, list)))
+            lines.append(f"- {name}, {k.replace('_', ' ')}: {parts}")
+    if not agreement:
+        lines.append("- no test set carries labels other than threshold labels")
+    lines += ["", "## Receivers and normalisation", "",
+              "| dataset | rows | NLOS rate | C/N0 median | LOS median | high-LOS median |",
+              "|---|---|---|---|---|---|"]
+    for name, r in receivers.items():
+        lines.append(f"| {name} | {r['rows']} | {_fmt(r['nlos_fraction'])} | "
+                     f"{_fmt(r['cn0_median_dbhz'], 1)} | {_fmt(r['cn0_los_median_dbhz'], 1)} | "
+                     f"{_fmt(r['cn0_high_los_median_dbhz'], 1)} |")
+    lines += ["",
+              "C/N0 scales differ across receivers (antenna gain, front end, the estimator of "
+              "the tracking loop), so the same dB-Hz value means different signal quality on "
+              "different data. Nothing is normalised per receiver here: the SVM and the deep "
+              "models standardise every feature with the mean and standard deviation of their "
+              "*training* rows, and those statistics travel inside the exported ONNX graph, so a "
+              "deployed model needs no statistics of the data it is applied to (online use "
+              "has none at the start). The price is visible above: a receiver whose C/N0 reads "
+              "lower looks like an NLOS-heavy drive to a model trained elsewhere, which is part "
+              "of the OOD drop; the C/N0 rule, tuned on the training set, suffers the same "
+              "shift. Residual features (`residual_ls_m`, `rss_ls_m`) are in metres and "
+              "receiver-independent.", ""]
+    if len(importance):
+        imp = importance[importance["score"] == "nlos_f1"]
+        t = imp.groupby(["model", "test_kind", "feature"], sort=True)["importance_mean"].mean()
+        t = t.unstack("feature")
+        lines += ["## Permutation importance (drop in NLOS F1, mean over train and test sets)",
+                  "", _md_table(t.reset_index(), 3), ""]
+        lines += [f"![{k}](figures/{k})" for k in figures if k.startswith("importance_")]
+        lines.append("")
+    lines += ["## Figures", ""]
+    lines += [f"![{k}](figures/{k})" for k in figures
+              if k.startswith(("confusion_", "error_scatter_"))]
+    lines += ["", "## Training time (s)", "",
+              "| model | train set | train s | threshold |", "|---|---|---|---|"]
+    for r in results:
+        lines.append(f"| {r['kind']} | {r['train_set']} | {r['train_s']:.2f} | "
+                     f"{r['threshold']:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def run_evaluate_command(args) -> dict:
+    """``gnss-outliers evaluate CONFIG``."""
+    cfg = load_experiment(args.config)
+    summary = evaluate(cfg, resolve_data_dir(getattr(args, "data_dir", None)))
+    summary["_text"] = json.dumps({k: summary[k] for k in
+                                   ("experiment", "jobs", "backend", "n_jobs", "jobs_wall_s",
+                                    "matrix_rows", "out_dir", "cached") if k in summary},
+                                  indent=2) + f"\nreport: {summary['out_dir']}/report.md"
+    return summary

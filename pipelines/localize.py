@@ -1,0 +1,501 @@
+"""The localize stage and the robust-localizer comparison (``localize``, ``compare``).
+
+``localize``: one localizer variant on one dataset, optionally closed-loop (a learned model
+or a predictions table entering through a strategy, ``estimation/strategies.py``). Writes
+``trajectory.parquet`` (TRAJECTORY) and ``summary.json`` (per sequence and overall: 2-D error
+mean/std/p95, availability, diverged epochs, ms per epoch, and events such as "diverged at
+t = 123.0 s") through the runner, so an unchanged run is reused.
+
+``compare CONFIG``: the paper's two tables for each dataset of ``stages.localize.datasets``:
+kernel x efficiency x sequence mean 2-D error, and the noise models (gaussian, the best
+M-estimator by the first table, gmm, mhgmm, mhgmm_mpma) x 2-D error mean/std and
+computation ms per epoch mean/std. CSV + markdown under ``<artifacts>/<experiment>/compare``.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import json
+import logging
+import math
+import multiprocessing
+import re
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from gnss_outliers.features import schemas as S
+from gnss_outliers.features.errors import MissingDataError
+from gnss_outliers.features.tables import atomic_write_bytes, atomic_write_json, sha256_file
+
+from .config import (VARIANT_EFFICIENCIES, VARIANT_KERNELS, ConfigError, ExperimentConfig,
+                     config_hash, load_experiment, resolve_data_dir)
+from .runner import StageOutput, StageResult, run_stage, stage_digest
+from .stages import DatasetContext, absolute_sequences, dataset_context, features, ingest
+
+log = logging.getLogger("gnss_outliers")
+
+MESTIMATORS = tuple(f"{k}_{e}" for k in VARIANT_KERNELS for e in VARIANT_EFFICIENCIES)
+NOISE_MODELS = ("gaussian", "gmm", "mhgmm", "mhgmm_mpma")
+ROW_FIELDS = ("err2d_mean_m", "err2d_std_m", "err2d_p95_m", "availability", "diverged_epochs",
+              "solve_ms_mean", "solve_ms_std")
+MAX_EVENTS = 50
+
+
+@dataclass(frozen=True)
+class LocalizeJob:
+    """One localizer run. model: artifact folder or ``models:/NAME@ALIAS``; model_label: the
+    short name in tables (e.g. ``xgboost``); predictions: a PREDICTIONS Parquet instead of a
+    model; scope: 'all' epochs or 'heldout' (the last split block of each sequence);
+    group: a tag for the closed-loop table (e.g. 'OOD', 'ID')."""
+
+    dataset: str
+    variant: str
+    strategy: str | None = None
+    model: str | None = None
+    model_label: str | None = None
+    predictions: str | None = None
+    scope: str = "all"
+    group: str = ""
+    train_set: str = ""
+    out_dir: str | None = None
+
+    @property
+    def label(self) -> str:
+        from gnss_outliers.estimation.strategies import variant_label
+        return variant_label(self.variant, self.strategy, self.model_label or (
+            "predictions" if self.predictions else None))
+
+    def folder_name(self) -> str:
+        name = re.sub(r"[^A-Za-z0-9_.-]+", "-", self.label).strip("-")
+        pre = "-".join(x for x in (self.group, self.train_set) if x)
+        return f"{pre}_{name}" if pre else name
+
+
+# --------------------------------------------------------------------------- predictions
+
+def _resolve_model(cfg: ExperimentConfig, model: str) -> Path:
+    """An artifact folder for ``model`` (a folder, or ``models:/NAME@ALIAS|VERSION``)."""
+    if model.startswith(("models:/", "runs:/")):
+        from . import training
+        from .tracking import tracking_uri
+        return Path(training.resolve_model_uri(
+            model, tracking_uri(cfg.tracking.uri, cfg.artifacts_dir),
+            cache_dir=Path(cfg.artifacts_dir) / "model_cache"))
+    p = Path(model)
+    if not (p / "manifest.json").is_file():
+        raise MissingDataError(f"{p}: not a model artifact folder (no manifest.json)")
+    return p
+
+
+def artifact_threshold(artifact: Path) -> float | None:
+    """The decision threshold recorded in an artifact's manifest (label.decision_threshold)."""
+    man = json.loads((Path(artifact) / "manifest.json").read_text())
+    v = (man.get("label") or {}).get("decision_threshold")
+    return float(v) if isinstance(v, (int, float)) else None
+
+
+def model_predictions(artifact: Path, observations: pd.DataFrame, online: bool) -> pd.DataFrame:
+    """PREDICTIONS for the rows of ``observations`` whose features are finite (the rows a
+    features table keeps), from an exported artifact.
+
+    online: epoch by epoch through ``OnlinePredictor`` (epoch t sees data up to t only);
+    otherwise the whole table at once with ``ArtifactPredictor`` (the same values for
+    causal models, which every exported layout is)."""
+    from gnss_outliers.estimation import predictor as P
+    ap = P.ArtifactPredictor(artifact)
+    names = list(ap.feature_names)
+    obs = observations.sort_values(["time_gps_s", "sv_id"], kind="stable")
+    ok = np.isfinite(obs[names].to_numpy(np.float64)).all(axis=1)
+    obs = obs[ok].reset_index(drop=True)
+    if not online:
+        p, e = ap.predict(obs)
+        return P.predictions_frame(obs, p, e, ap.model_id)
+    op = P.OnlinePredictor(ap)
+    t = obs["time_gps_s"].to_numpy(np.float64)
+    sv = obs["sv_id"].astype(str).to_numpy()
+    x = obs[names].to_numpy(np.float64)
+    bounds = np.flatnonzero(np.r_[True, t[1:] != t[:-1], True])
+    p = np.empty(len(obs))
+    e = np.empty(len(obs))
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        p[a:b], e[a:b] = op.update(float(t[a]), sv[a:b], x[a:b])
+    return P.predictions_frame(obs, p, e, ap.model_id)
+
+
+# --------------------------------------------------------------------------- the stage
+
+def _localizer_settings(cfg: ExperimentConfig):
+    from gnss_outliers.estimation.localizer import LocalizerSettings
+    st = cfg.stages.localize
+    return LocalizerSettings(use_odometry=st.odometry,
+                             elevation_mask_deg=cfg.stages.ingest.elevation_mask_deg)
+
+
+def heldout_times(ctx: DatasetContext, cfg: ExperimentConfig) -> np.ndarray:
+    """Epoch times of the held-out (last) split block of every sequence of a dataset."""
+    from gnss_outliers.models.base import time_block_split
+    feats = features(ctx).table("features", S.FEATURES)
+    blocks = time_block_split(feats[["time_gps_s", "dataset", "sequence"]],
+                              cfg.stages.train.split)
+    return np.unique(blocks[-1]["time_gps_s"].to_numpy(np.float64))
+
+
+def _event_lines(events: list[dict], t_first: float) -> list[str]:
+    lines = []
+    for e in events:
+        kind = e.get("event", "?")
+        if "time_gps_s" in e:
+            where = f" at t = {e['time_gps_s'] - t_first:.1f} s"
+        else:
+            where = ""
+        extra = ""
+        if "count" in e:
+            extra = f" ({e['count']} epochs)" if kind == "bridged" else f" ({e['count']})"
+        if "sv_id" in e:
+            extra += f" {e['sv_id']}"
+        if "mode" in e:
+            extra += f" [{e['mode']}]"
+        lines.append(f"{kind}{where}{extra}")
+    return lines
+
+
+def _row(block: dict, mode: str) -> dict:
+    """The table row (mode-free field names) from one summarize() block."""
+    pre = "online_" if mode == "online" else ""
+    return {f: block.get(pre + f, float("nan")) for f in ROW_FIELDS}
+
+
+def _clean(obj):
+    """JSON-safe: NaN -> None."""
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, (np.floating,)):
+        return _clean(float(obj))
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    return obj
+
+
+def _localize_compute(cfg: ExperimentConfig, ctx: DatasetContext, job: LocalizeJob,
+                      ing_res: StageResult, artifact: Path | None) -> StageOutput:
+    from gnss_outliers.estimation.evaluation import add_errors, summarize
+    from gnss_outliers.estimation.strategies import (PRIOR_COLUMN, StrategyLocalizer,
+                                                     StrategySettings, apply_strategy,
+                                                     make_strategy_noise)
+
+    obs = ing_res.table("observations", S.OBSERVATIONS)
+    outs = ing_res.manifest["outputs"]
+    gt = ing_res.table("ground_truth", S.GROUND_TRUTH) if "ground_truth.parquet" in outs else None
+    odom = ing_res.table("odometry", S.ODOMETRY) if "odometry.parquet" in outs else None
+    wls = ing_res.table("wls", S.WLS)
+    online = cfg.stages.localize.online
+    mode = "online" if online else "batch"
+
+    preds = None
+    threshold = None
+    pred_info: dict = {}
+    if job.strategy:
+        if job.predictions:
+            preds = S.PREDICTIONS.validate(pd.read_parquet(job.predictions), job.predictions)
+        else:
+            t0 = time.perf_counter()
+            preds = model_predictions(artifact, obs, online)
+            threshold = artifact_threshold(artifact)
+            pred_info["predict_ms_per_epoch"] = 1e3 * (time.perf_counter() - t0) / max(
+                obs["time_gps_s"].nunique(), 1)
+        pred_info["rows_predicted"] = int(len(preds))
+        pred_info["mean_p_nlos"] = float(preds["p_nlos"].mean()) if len(preds) else float("nan")
+    st = StrategySettings()
+    noise = make_strategy_noise(job.variant, job.strategy, st)
+    adjust = None
+    if preds is not None:
+
+        def adjust(o, _p=preds, _s=job.strategy):
+            return apply_strategy(_s, o, _p, st, model_threshold=threshold)
+
+        if job.strategy == "prior":
+            prior_obs = apply_strategy("prior", obs, preds, st)
+            noise.set_priors(prior_obs["time_gps_s"].to_numpy(), prior_obs["sv_id"].to_numpy(),
+                             prior_obs[PRIOR_COLUMN].to_numpy())
+        if job.strategy == "exclude":
+            n_ex = int(apply_strategy("exclude", obs, preds, st, threshold)["exclude"].sum())
+            pred_info["excluded_rows"] = n_ex
+            pred_info["excluded_fraction"] = n_ex / max(len(obs), 1)
+    loc = StrategyLocalizer(noise, _localizer_settings(cfg), adjust=adjust)
+    t0 = time.perf_counter()
+    traj = loc.run_online(obs, odom, wls) if online else loc.run_batch(obs, odom, wls)
+    wall_s = time.perf_counter() - t0
+    traj["variant"] = job.label
+    if gt is not None:
+        traj = add_errors(traj, gt)
+    t_first = float(obs["time_gps_s"].min())
+    seqs = absolute_sequences(ctx.entry, t_first)
+    scored = traj
+    if job.scope == "heldout":
+        keep = np.isin(traj["time_gps_s"].to_numpy(), heldout_times(ctx, cfg))
+        scored = traj[keep]
+    summary: dict = {"dataset": ctx.name, "variant": job.variant, "strategy": job.strategy,
+                     "model": job.model_label or job.model, "label": job.label, "mode": mode,
+                     "scope": job.scope, "group": job.group, "train_set": job.train_set,
+                     "epochs": int(len(traj)),
+                     "scored_epochs": int(len(scored)), "localizer_wall_s": round(wall_s, 3),
+                     **pred_info}
+    if gt is not None and len(scored):
+        stats = summarize(scored, gt, seqs)
+        summary["sequences"] = stats
+        summary["row"] = _row(stats["overall"], mode)
+    else:
+        st_ = scored["status"].to_numpy() if len(scored) else np.array([])
+        ms = scored["solve_ms"].to_numpy(np.float64) if len(scored) else np.array([np.nan])
+        summary["row"] = {**{f: float("nan") for f in ROW_FIELDS},
+                          "availability": float(np.mean(st_ != "diverged")) if len(st_) else
+                          float("nan"),
+                          "diverged_epochs": int(np.isin(st_, ["diverged",
+                                                               "reinitialised"]).sum()),
+                          "solve_ms_mean": float(np.nanmean(ms)),
+                          "solve_ms_std": float(np.nanstd(ms))}
+    lines = _event_lines(loc.events, t_first)
+    summary["events"] = lines[:MAX_EVENTS]
+    summary["n_events"] = len(lines)
+    extra = [c for c in ("x_smoothed_m", "y_smoothed_m", "z_smoothed_m") if c in traj]
+    table = traj[[*S.TRAJECTORY.names, *extra]]
+    return StageOutput({"trajectory": (table, S.TRAJECTORY)}, _clean(summary))
+
+
+def job_dir(cfg: ExperimentConfig, job: LocalizeJob) -> Path:
+    if job.out_dir:
+        return Path(job.out_dir)
+    return Path(cfg.artifacts_dir) / cfg.experiment / job.dataset / "localize" / job.folder_name()
+
+
+def localize(cfg: ExperimentConfig, ctx: DatasetContext, job: LocalizeJob) -> StageResult:
+    """Run (or reuse) one localizer job; the key covers the ingest outputs, the settings,
+    the model artifact's manifest or the predictions file, and the scoring scope."""
+    if job.strategy and not (job.model or job.predictions):
+        raise ConfigError(f"strategy '{job.strategy}' needs --model or --predictions")
+    if (job.model or job.predictions) and not job.strategy:
+        raise ConfigError("--model/--predictions need --strategy (exclude, inflate, correct, "
+                          "prior)")
+    ing_res = ingest(ctx)
+    artifact = _resolve_model(cfg, job.model) if job.model else None
+    key = {"ingest": stage_digest(ing_res), "variant": job.variant, "strategy": job.strategy,
+           "localize": cfg.stages.localize.model_dump(mode="json",
+                                                      exclude={"datasets", "variants",
+                                                               "strategies", "strategy_base"}),
+           "elevation_mask": cfg.stages.ingest.elevation_mask_deg,
+           "model": sha256_file(artifact / "manifest.json") if artifact else None,
+           "predictions": sha256_file(job.predictions) if job.predictions else None,
+           "scope": job.scope, "label": job.label}
+    if job.scope == "heldout":
+        key["split"] = list(cfg.stages.train.split)
+        key["features"] = stage_digest(features(ctx))
+    return run_stage("localize", job_dir(cfg, job), key,
+                     lambda: _localize_compute(cfg, ctx, job, ing_res, artifact),
+                     force=ctx.forced("localize"), provenance={"dataset": ctx.name})
+
+
+def run_localize_command(args) -> dict:
+    cfg = load_experiment(args.config)
+    ctx = dataset_context(cfg, args.dataset, resolve_data_dir(args.data_dir),
+                          force=("localize",) if args.force else ())
+    job = LocalizeJob(args.dataset, args.variant, args.strategy, args.model,
+                      _model_label(args.model) if args.model else None, args.predictions,
+                      out_dir=args.out)
+    res = localize(cfg, ctx, job)
+    return {**res.summary, "out_dir": str(res.out_dir), "cached": res.skipped}
+
+
+def _model_label(model: str) -> str:
+    if model.startswith("models:/"):
+        return model[len("models:/"):]
+    return Path(model).name
+
+
+# --------------------------------------------------------------------------- fan-out
+
+def _run_job(config_path: str, data_dir: str, job: LocalizeJob, force: tuple = ()) -> dict:
+    """Worker entry point (top level, so process pools can pickle it)."""
+    logging.basicConfig(level=logging.WARNING)
+    cfg = load_experiment(config_path)
+    ctx = dataset_context(cfg, job.dataset, Path(data_dir), force=force)
+    res = localize(cfg, ctx, job)
+    return {**res.summary, "out_dir": str(res.out_dir), "cached": res.skipped}
+
+
+def run_jobs(config_path: str | Path, cfg: ExperimentConfig, data_dir: Path,
+             jobs: list[LocalizeJob], force: tuple = (), desc: str = "localize") -> list[dict]:
+    """Run jobs with the configured backend (sequential, threads or processes), in order of
+    ``jobs``; progress is logged. dask/ray fall back to processes."""
+    from tqdm import tqdm
+    backend, n = cfg.parallel.backend, cfg.parallel.n_jobs
+    args = [(str(config_path), str(data_dir), j, tuple(force)) for j in jobs]
+    results: list[dict | None] = [None] * len(jobs)
+    bar = tqdm(total=len(jobs), desc=desc, unit="run", disable=None)
+    if backend == "sequential" or n == 1 or len(jobs) <= 1:
+        for i, a in enumerate(args):
+            results[i] = _run_job(*a)
+            bar.update(1)
+    else:
+        if backend == "threads":
+            pool = cf.ThreadPoolExecutor(max_workers=n)
+        else:
+            # spawn: torch/gtsam threads in the parent must not be forked
+            pool = cf.ProcessPoolExecutor(max_workers=n,
+                                          mp_context=multiprocessing.get_context("spawn"))
+        with pool:
+            futs = {pool.submit(_run_job, *a): i for i, a in enumerate(args)}
+            for fut in cf.as_completed(futs):
+                i = futs[fut]
+                results[i] = fut.result()
+                bar.update(1)
+                log.info("%s %s/%s: %s", desc, jobs[i].dataset, jobs[i].label,
+                         "cached" if results[i]["cached"] else "done")
+    bar.close()
+    return results  # type: ignore[return-value]
+
+
+# --------------------------------------------------------------------------- compare
+
+def _fmt(v, nd: int = 2) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "nan"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    return f"{v:.{nd}f}"
+
+
+def markdown_table(df: pd.DataFrame, nd: int = 2) -> str:
+    cols = list(df.columns)
+    lines = ["| " + " | ".join(map(str, cols)) + " |", "|" + "---|" * len(cols)]
+    for _, r in df.iterrows():
+        lines.append("| " + " | ".join(_fmt(r[c], nd) if not isinstance(r[c], str) else r[c]
+                                       for c in cols) + " |")
+    return "\n".join(lines)
+
+
+def text_table(df: pd.DataFrame, nd: int = 2) -> str:
+    cells = [[str(c) for c in df.columns]]
+    for _, r in df.iterrows():
+        cells.append([r[c] if isinstance(r[c], str) else _fmt(r[c], nd) for c in df.columns])
+    w = [max(len(row[i]) for row in cells) for i in range(len(df.columns))]
+    out = []
+    for j, row in enumerate(cells):
+        out.append("  ".join(c.ljust(w[i]) if i == 0 else c.rjust(w[i])
+                             for i, c in enumerate(row)))
+        if j == 0:
+            out.append("  ".join("-" * x for x in w))
+    return "\n".join(out)
+
+
+def kernel_table(results: list[dict], dataset: str) -> pd.DataFrame:
+    """Efficiency x kernel rows, one column per sequence plus 'overall' (mean 2-D error)."""
+    rows = []
+    for r in results:
+        if r["dataset"] != dataset or r["variant"] not in MESTIMATORS or r.get("strategy"):
+            continue
+        kernel, eff = r["variant"].rsplit("_", 1)
+        row = {"efficiency_pct": int(eff), "kernel": kernel}
+        seqs = r.get("sequences") or {}
+        pre = "online_" if r["mode"] == "online" else ""
+        for name, block in seqs.items():
+            if name != "overall":
+                row[name] = block.get(pre + "err2d_mean_m")
+        row["overall"] = (seqs.get("overall") or {}).get(pre + "err2d_mean_m")
+        rows.append(row)
+    df = pd.DataFrame(rows)
+    if df.empty:
+        return df
+    order = {k: i for i, k in enumerate(VARIANT_KERNELS)}
+    df = df.sort_values(["efficiency_pct", "kernel"], ascending=[False, True],
+                        key=lambda s: s.map(order) if s.name == "kernel" else s)
+    return df.astype({c: float for c in df.columns if c not in ("kernel", "efficiency_pct")})
+
+
+def best_mestimator(results: list[dict], dataset: str | None = None) -> str | None:
+    """The M-estimator variant with the lowest overall mean 2-D error (diverging runs and
+    NaN lose); over all datasets (mean of per-dataset errors) when ``dataset`` is None."""
+    best = {}
+    for r in results:
+        if r["variant"] in MESTIMATORS and not r.get("strategy") and (
+                dataset is None or r["dataset"] == dataset):
+            e = (r.get("row") or {}).get("err2d_mean_m")
+            e = float("inf") if e is None or not math.isfinite(e) else e
+            best.setdefault(r["variant"], []).append(e)
+    if not best:
+        return None
+    return min(best, key=lambda v: (np.mean(best[v]), v))
+
+
+def best_per_kernel(results: list[dict], dataset: str | None = None) -> dict[str, str]:
+    """{kernel: its best efficiency's variant name} by overall mean 2-D error."""
+    out = {}
+    for k in VARIANT_KERNELS:
+        sub = [r for r in results if r["variant"].startswith(k + "_")]
+        b = best_mestimator(sub, dataset)
+        if b:
+            out[k] = b
+    return out
+
+
+def noise_table(results: list[dict], dataset: str) -> pd.DataFrame:
+    best = best_mestimator(results, dataset)
+    rows = []
+    for name in ("gaussian", best, "gmm", "mhgmm", "mhgmm_mpma"):
+        if name is None:
+            continue
+        hit = [r for r in results if r["dataset"] == dataset and r["variant"] == name
+               and not r.get("strategy")]
+        if not hit:
+            continue
+        row = hit[0]["row"]
+        label = f"M-estimator ({name})" if name == best else name
+        rows.append({"noise_model": label, "err2d_mean_m": row["err2d_mean_m"],
+                     "err2d_std_m": row["err2d_std_m"], "ms_mean": row["solve_ms_mean"],
+                     "ms_std": row["solve_ms_std"], "diverged_epochs": row["diverged_epochs"]})
+    return pd.DataFrame(rows)
+
+
+def run_compare_command(args) -> dict:
+    cfg = load_experiment(args.config)
+    data_dir = resolve_data_dir(args.data_dir)
+    return compare(args.config, cfg, data_dir)
+
+
+def compare(config_path, cfg: ExperimentConfig, data_dir: Path, force=()) -> dict:
+    st = cfg.stages.localize
+    datasets = st.datasets or cfg.datasets
+    variants = st.variants
+    for name in datasets:  # ingest once, in this process, before the fan-out
+        ingest(dataset_context(cfg, name, data_dir, force=force))
+    jobs = [LocalizeJob(d, v) for d in datasets for v in variants]
+    results = run_jobs(config_path, cfg, data_dir, jobs,
+                       force=tuple(f for f in force if f == "localize"), desc="compare")
+    out_dir = Path(cfg.artifacts_dir) / cfg.experiment / "compare"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    text, summary = [], {"datasets": {}}
+    for d in datasets:
+        kt = kernel_table(results, d)
+        nt = noise_table(results, d)
+        for stem, df in ((f"{d}_kernels", kt), (f"{d}_noise_models", nt)):
+            atomic_write_bytes(out_dir / f"{stem}.csv", df.to_csv(index=False).encode())
+            atomic_write_bytes(out_dir / f"{stem}.md", markdown_table(df).encode())
+        best = best_mestimator(results, d)
+        summary["datasets"][d] = {"best_mestimator": best,
+                                  "kernels": _clean(kt.to_dict(orient="records")),
+                                  "noise_models": _clean(nt.to_dict(orient="records"))}
+        text += [f"== {d}: mean 2-D error (m), kernel x efficiency x sequence", text_table(kt),
+                 "", f"== {d}: noise models (best M-estimator: {best})", text_table(nt), ""]
+    summary["best_mestimator_overall"] = best_mestimator(results)
+    summary["best_per_kernel"] = best_per_kernel(results)
+    summary["out_dir"] = str(out_dir)
+    atomic_write_json(out_dir / "summary.json", summary)
+    atomic_write_bytes(out_dir / "tables.txt", "\n".join(text).encode())
+    return {**summary, "_text": "\n".join(text)}

@@ -1,0 +1,192 @@
+"""PNG figures of the training and evaluation stages (matplotlib, non-interactive Agg backend).
+
+Every function returns the PNG bytes, so callers write them atomically and log them.
+"""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight", metadata={"Software": None})
+    _plt().close(fig)
+    return buf.getvalue()
+
+
+def confusion_counts(y_true, y_pred) -> np.ndarray:
+    """2x2 counts, rows true (LOS, NLOS), columns predicted (LOS, NLOS)."""
+    y = np.asarray(y_true, bool)
+    yp = np.asarray(y_pred, bool)
+    return np.array([[np.sum(~y & ~yp), np.sum(~y & yp)],
+                     [np.sum(y & ~yp), np.sum(y & yp)]], dtype=np.int64)
+
+
+def confusion_png(y_true, y_pred, title: str) -> bytes:
+    plt = _plt()
+    cm = confusion_counts(y_true, y_pred)
+    fig, ax = plt.subplots(figsize=(3.4, 3.0))
+    rows = cm.sum(axis=1, keepdims=True)
+    frac = np.divide(cm, rows, out=np.zeros(cm.shape), where=rows > 0)
+    ax.imshow(frac, cmap="Blues", vmin=0, vmax=1)
+    for i in range(2):
+        for j in range(2):
+            ax.text(j, i, f"{cm[i, j]}\n{frac[i, j]:.2f}", ha="center", va="center",
+                    color="white" if frac[i, j] > 0.6 else "black", fontsize=9)
+    ax.set_xticks([0, 1], ["LOS", "NLOS"])
+    ax.set_yticks([0, 1], ["LOS", "NLOS"])
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("label")
+    ax.set_title(title, fontsize=9)
+    return _png(fig)
+
+
+def error_scatter_png(err_true_m, err_pred_m, title: str, max_points: int = 20000,
+                      seed: int = 0) -> bytes:
+    """Predicted vs true pseudorange error (m) with the identity line."""
+    plt = _plt()
+    e = np.asarray(err_true_m, np.float64)
+    ep = np.asarray(err_pred_m, np.float64)
+    if len(e) > max_points:
+        idx = np.sort(np.random.default_rng(seed).choice(len(e), max_points, replace=False))
+        e, ep = e[idx], ep[idx]
+    fig, ax = plt.subplots(figsize=(3.8, 3.4))
+    ax.scatter(e, ep, s=3, alpha=0.3, linewidths=0)
+    if len(e):
+        lo, hi = np.nanpercentile(np.concatenate([e, ep]), [0.5, 99.5])
+        lo, hi = min(lo, -10.0), max(hi, 10.0)
+        ax.plot([lo, hi], [lo, hi], "k--", lw=0.8)
+        ax.set_xlim(lo, hi)
+        ax.set_ylim(lo, hi)
+    ax.set_xlabel("true pseudorange error [m]")
+    ax.set_ylabel("predicted error [m]")
+    ax.set_title(title, fontsize=9)
+    return _png(fig)
+
+
+def importance_png(names, means, stds, title: str) -> bytes:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(4.2, 0.35 * len(names) + 1.0))
+    y = np.arange(len(names))
+    ax.barh(y, means, xerr=stds, color="tab:blue", alpha=0.8)
+    ax.set_yticks(y, list(names))
+    ax.invert_yaxis()
+    ax.axvline(0, color="k", lw=0.6)
+    ax.set_xlabel("drop in NLOS F1 when permuted")
+    ax.set_title(title, fontsize=9)
+    return _png(fig)
+
+
+def heatmap_png(values: np.ndarray, row_labels, col_labels, title: str,
+                cbar_label: str = "NLOS F1", highlight=None) -> bytes:
+    """Values in [0, 1] as a heat map; cells where ``highlight`` is True get a red frame
+    (the in-distribution cells)."""
+    plt = _plt()
+    v = np.asarray(values, np.float64)
+    fig, ax = plt.subplots(figsize=(1.3 * v.shape[1] + 2.5, 0.42 * v.shape[0] + 1.4))
+    im = ax.imshow(v, cmap="viridis", vmin=0, vmax=1, aspect="auto")
+    if highlight is not None:
+        from matplotlib.patches import Rectangle
+        for i, j in zip(*np.nonzero(np.asarray(highlight, bool))):
+            ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec="red", lw=1.5))
+    for i in range(v.shape[0]):
+        for j in range(v.shape[1]):
+            if np.isfinite(v[i, j]):
+                ax.text(j, i, f"{v[i, j]:.2f}", ha="center", va="center", fontsize=8,
+                        color="white" if v[i, j] < 0.55 else "black")
+    ax.set_xticks(np.arange(v.shape[1]), list(col_labels), rotation=30, ha="right", fontsize=8)
+    ax.set_yticks(np.arange(v.shape[0]), list(row_labels), fontsize=8)
+    ax.set_title(title, fontsize=9)
+    fig.colorbar(im, ax=ax, label=cbar_label, fraction=0.05)
+    return _png(fig)
+
+
+def curves_png(history: dict[str, list[float]], title: str) -> bytes:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(4.0, 3.0))
+    for k, vals in history.items():
+        ax.plot(np.arange(1, len(vals) + 1), vals, label=k)
+    ax.set_xlabel("epoch")
+    ax.legend(fontsize=7)
+    ax.set_title(title, fontsize=9)
+    return _png(fig)
+
+
+def confusion_grid_png(counts: dict, rows, cols, title: str) -> bytes:
+    """A grid of small confusion matrices: ``counts[(row, col)]`` is a 2x2 array (true x
+    predicted, LOS then NLOS); missing cells stay blank."""
+    plt = _plt()
+    fig, axes = plt.subplots(len(rows), len(cols), figsize=(1.7 * len(cols) + 1.2,
+                                                            1.5 * len(rows) + 0.8),
+                             squeeze=False)
+    for i, r in enumerate(rows):
+        for j, c in enumerate(cols):
+            ax = axes[i][j]
+            ax.set_xticks([])
+            ax.set_yticks([])
+            cm = counts.get((r, c))
+            if cm is not None:
+                cm = np.asarray(cm)
+                tot = cm.sum(axis=1, keepdims=True)
+                frac = np.divide(cm, tot, out=np.zeros(cm.shape), where=tot > 0)
+                ax.imshow(frac, cmap="Blues", vmin=0, vmax=1)
+                for a in range(2):
+                    for b in range(2):
+                        ax.text(b, a, f"{frac[a, b]:.2f}", ha="center", va="center", fontsize=7,
+                                color="white" if frac[a, b] > 0.6 else "black")
+            if i == 0:
+                ax.set_title(str(c), fontsize=7)
+            if j == 0:
+                ax.set_ylabel(str(r), fontsize=7)
+    fig.suptitle(title + "  (rows: label LOS/NLOS, columns: predicted LOS/NLOS)", fontsize=8)
+    return _png(fig)
+
+
+def scatter_grid_png(panels, title: str) -> bytes:
+    """Predicted vs true error panels: ``panels`` is a list of (title, e_true, e_pred)."""
+    plt = _plt()
+    n = max(len(panels), 1)
+    fig, axes = plt.subplots(1, n, figsize=(3.0 * n, 3.0), squeeze=False)
+    for ax, (t, e, ep) in zip(axes[0], panels):
+        e, ep = np.asarray(e, np.float64), np.asarray(ep, np.float64)
+        ax.scatter(e, ep, s=3, alpha=0.3, linewidths=0)
+        if len(e):
+            lo, hi = np.nanpercentile(np.concatenate([e, ep]), [0.5, 99.5])
+            lo, hi = min(lo, -10.0), max(hi, 10.0)
+            ax.plot([lo, hi], [lo, hi], "k--", lw=0.8)
+            ax.set_xlim(lo, hi)
+            ax.set_ylim(lo, hi)
+        ax.set_title(t, fontsize=8)
+        ax.set_xlabel("true error [m]", fontsize=8)
+    axes[0][0].set_ylabel("predicted error [m]", fontsize=8)
+    fig.suptitle(title, fontsize=9)
+    return _png(fig)
+
+
+def importance_grid_png(table, features, groups, title: str) -> bytes:
+    """Grouped horizontal bars: ``table[(group, feature)] = (mean, std)``."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.5, 0.5 * len(features) * max(len(groups), 1) ** 0.5 + 1.5))
+    h = 0.8 / max(len(groups), 1)
+    y = np.arange(len(features))
+    for k, g in enumerate(groups):
+        m = [table.get((g, f), (np.nan, 0.0))[0] for f in features]
+        s = [table.get((g, f), (np.nan, 0.0))[1] for f in features]
+        ax.barh(y + k * h, m, height=h, xerr=s, label=str(g), alpha=0.85)
+    ax.set_yticks(y + 0.4 - h / 2, list(features), fontsize=8)
+    ax.invert_yaxis()
+    ax.axvline(0, color="k", lw=0.6)
+    ax.set_xlabel("drop in NLOS F1 when permuted")
+    ax.legend(fontsize=6, loc="lower right")
+    ax.set_title(title, fontsize=9)
+    return _png(fig)

@@ -1,0 +1,437 @@
+"""The train stage: one model on one or more datasets' feature tables, tracked in MLflow.
+
+``train_model`` loads the labelled feature tables (the ``features`` stage), splits every
+(dataset, sequence) into consecutive time blocks (train / validation / test; rows are never
+shuffled across blocks, so the test block is later in time than anything the model saw), fits
+the model, lets it tune its decision threshold on the validation block, and scores the test
+block next to the threshold baselines fitted on the same training block.
+
+Outputs in the stage folder (``artifacts/<experiment>/<dataset>/train/<kind>`` by default):
+``summary.json`` (per-class metrics, regression errors, class balance, training time,
+baselines), ``predictions.parquet`` (PREDICTIONS schema over every row, with the block it
+belongs to), ``nlos_gnssfgo.csv`` (``tow, prn, isLOS``), PNG figures, and the exported model
+artifact folder ``model/`` (written under a temporary name and renamed). The MLflow run gets
+the resolved config, data hashes, git revision, metrics, per-epoch curves, the figures and the
+artifact folder, which is registered as a version of ``<prefix>-<kind>``; the run id is kept in
+the artifact's manifest.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import logging
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from gnss_outliers.features.errors import MissingDataError
+from gnss_outliers.features.schemas import FEATURES, PREDICTIONS
+
+from .config import ConfigError, ExperimentConfig, MODEL_KINDS, config_hash, load_catalog, \
+    load_experiment, resolve_data_dir
+from .runner import StageOutput, run_stage, stage_digest
+from .tracking import flatten_metrics, tracked_run, tracking_uri
+
+log = logging.getLogger("gnss_outliers")
+
+BASELINES = ("cn0_threshold", "elevation_threshold")
+BLOCKS = ("train", "val", "test")
+GPS_WEEK_S = 604800.0
+
+
+# --------------------------------------------------------------------------- data
+
+def parse_train_set(name: str | list | tuple) -> tuple[str, ...]:
+    """``'a+b'`` (or a list) -> ('a', 'b'): a train set may combine datasets."""
+    parts = name.split("+") if isinstance(name, str) else list(name)
+    parts = tuple(p.strip() for p in parts if p.strip())
+    if not parts:
+        raise ConfigError(f"empty train set name {name!r}")
+    return parts
+
+
+def load_feature_tables(cfg: ExperimentConfig, names, data_dir: Path | None = None,
+                        force=()) -> tuple[dict[str, pd.DataFrame], dict[str, str]]:
+    """Each dataset's FEATURES table (running the upstream stages as needed) and a digest of
+    each features stage's outputs."""
+    from . import stages
+
+    data_dir = Path(data_dir) if data_dir is not None else resolve_data_dir()
+    tables, digests = {}, {}
+    catalog = load_catalog()
+    for name in names:
+        ctx = stages.dataset_context(cfg, name, data_dir, catalog=catalog, force=force)
+        res = stages.features(ctx)
+        tables[name] = res.table("features", FEATURES)
+        digests[name] = stage_digest(res)
+    return tables, digests
+
+
+def frame_digest(df: pd.DataFrame) -> str:
+    from gnss_outliers.models.base import frame_sha256
+    return frame_sha256(df, FEATURES.names)[:16]
+
+
+def label_threshold_m(cfg: ExperimentConfig, dataset: str) -> float:
+    """The |error| threshold (m) the dataset's threshold labels use."""
+    entry = load_catalog().datasets.get(dataset)
+    thr = entry.label_threshold_m if entry is not None else None
+    return float(thr or cfg.stages.labels.threshold_m)
+
+
+def split_blocks(df: pd.DataFrame, fractions) -> dict[str, pd.DataFrame]:
+    from gnss_outliers.models.base import time_block_split
+    parts = time_block_split(df, tuple(fractions))
+    return dict(zip(BLOCKS, parts))
+
+
+def class_balance(df: pd.DataFrame) -> dict:
+    y = df["is_nlos"].to_numpy(bool)
+    return {"rows": int(len(y)), "n_los": int((~y).sum()), "n_nlos": int(y.sum()),
+            "nlos_fraction": float(y.mean()) if len(y) else float("nan")}
+
+
+def model_params(cfg: ExperimentConfig, kind: str) -> dict:
+    """The config's parameters for ``kind`` with the experiment seed unless one is given."""
+    params = dict(cfg.stages.train.params.get(kind, {}))
+    params.setdefault("seed", int(cfg.seed))
+    return params
+
+
+# --------------------------------------------------------------------------- scoring
+
+def score(model, df: pd.DataFrame) -> tuple[dict, np.ndarray, np.ndarray]:
+    """Test metrics of a fitted model on ``df`` (labels ``is_nlos``, target ``pr_error_m``):
+    ``(metrics, p_nlos, pr_error_pred_m)``."""
+    from gnss_outliers.models.metrics import evaluate
+    p, e = model.predict(df)
+    m = evaluate(df["is_nlos"].to_numpy(bool), p, df["pr_error_m"].to_numpy(np.float64), e,
+                 threshold=model.threshold_)
+    return m, p, e
+
+
+def fit_timed(kind: str, params: dict, train: pd.DataFrame, val: pd.DataFrame):
+    """``(model, seconds)``: a model of ``kind`` fitted on ``train`` (threshold on ``val``)."""
+    from gnss_outliers.models.base import build_model
+    try:
+        import torch
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover
+        pass
+    try:
+        model = build_model(kind, params)
+    except ValueError as exc:
+        raise ConfigError(f"stages.train.params.{kind}: {exc}") from None
+    t0 = time.perf_counter()
+    model.fit(train, val)
+    return model, time.perf_counter() - t0
+
+
+def training_history(model) -> dict[str, list[float]]:
+    """Per-epoch curves a model exposes as ``history_`` (dict of lists or list of dicts)."""
+    h = getattr(model, "history_", None)
+    if not h:
+        return {}
+    if isinstance(h, dict):
+        return {str(k): [float(x) for x in v] for k, v in h.items()
+                if isinstance(v, (list, tuple, np.ndarray))}
+    out: dict[str, list[float]] = {}
+    for row in h:
+        for k, v in row.items():
+            if isinstance(v, (int, float, np.floating)) and not isinstance(v, bool):
+                out.setdefault(str(k), []).append(float(v))
+    return out
+
+
+def gnssfgo_csv(times_gps_s, sv_ids, is_nlos) -> bytes:
+    """The NLOS list gnssFGO reads: ``tow`` (GPS seconds of week), ``prn`` (``G05``),
+    ``isLOS`` (1 LOS, 0 NLOS)."""
+    t = np.asarray(times_gps_s, np.float64)
+    df = pd.DataFrame({"tow": np.round(np.mod(t, GPS_WEEK_S), 3),
+                       "prn": np.asarray(sv_ids, dtype=object),
+                       "isLOS": (~np.asarray(is_nlos, bool)).astype(np.int64)})
+    return df.to_csv(index=False, lineterminator="\n").encode()
+
+
+# --------------------------------------------------------------------------- registry
+
+def _client(uri: str | None):
+    import mlflow
+    from mlflow.tracking import MlflowClient
+    uri = uri or mlflow.get_tracking_uri()
+    return MlflowClient(tracking_uri=uri)
+
+
+def register_artifact(name: str, artifact_uri: str, run_id: str, uri: str,
+                      tags: dict | None = None) -> str:
+    """Register the logged artifact folder ``artifact_uri`` as a new version of ``name``;
+    returns the version. (MLflow 3's ``register_model`` wants a logged MLflow Model for a
+    ``runs:/`` URI, which a data-only folder is not, so the version is created directly.)"""
+    from mlflow.exceptions import MlflowException
+    client = _client(uri)
+    try:
+        client.get_registered_model(name)
+    except MlflowException:
+        client.create_registered_model(name)
+    mv = client.create_model_version(name, source=artifact_uri, run_id=run_id,
+                                     tags={k: str(v) for k, v in (tags or {}).items()})
+    return str(mv.version)
+
+
+def set_alias(name: str, version: str | int, alias: str, uri: str | None = None) -> None:
+    """Point ``models:/<name>@<alias>`` at ``version`` (e.g. alias ``champion``)."""
+    _client(uri).set_registered_model_alias(name, alias, str(version))
+
+
+def get_alias_version(name: str, alias: str, uri: str | None = None) -> str | None:
+    """The version ``alias`` points at, or None when the alias is not set."""
+    from mlflow.exceptions import MlflowException
+    try:
+        return str(_client(uri).get_model_version_by_alias(name, alias).version)
+    except MlflowException:
+        return None
+
+
+def resolve_model_uri(model_uri: str | Path, uri: str | None = None,
+                      cache_dir: str | Path | None = None) -> Path:
+    """A local artifact folder for ``models:/NAME@ALIAS``, ``models:/NAME/VERSION``,
+    ``runs:/ID/PATH`` or a local folder (returned as is). Registry artifacts are downloaded
+    once per version into ``cache_dir`` (default: a folder under the system temp dir) and
+    their checksums verified."""
+    from gnss_outliers.models.export import read_verified
+
+    s = str(model_uri)
+    if not s.startswith(("models:/", "runs:/")):
+        p = Path(s)
+        if not p.is_dir():
+            raise MissingDataError(f"model artifact folder {p} does not exist")
+        read_verified(p)
+        return p
+    import mlflow
+    from mlflow.exceptions import MlflowException
+    if uri:
+        mlflow.set_tracking_uri(uri)
+    key = s
+    if s.startswith("models:/"):
+        rest = s[len("models:/"):]
+        client = _client(uri)
+        try:
+            if "@" in rest:
+                name, alias = rest.split("@", 1)
+                mv = client.get_model_version_by_alias(name, alias)
+            else:
+                name, version = rest.rsplit("/", 1)
+                mv = client.get_model_version(name, version)
+        except (MlflowException, ValueError) as exc:
+            raise MissingDataError(f"{s}: not in the model registry at "
+                                   f"{mlflow.get_tracking_uri()} ({exc})") from None
+        key = f"{mv.name}/{mv.version}"
+        source = mv.source
+    else:
+        source = s
+    base = Path(cache_dir) if cache_dir else Path(tempfile.gettempdir()) / "gnss_outliers_models"
+    dst = base / key.replace(":/", "_").replace("/", "_").replace("@", "_")
+    if (dst / "manifest.json").is_file():
+        try:
+            read_verified(dst)
+            return dst
+        except ValueError:
+            shutil.rmtree(dst, ignore_errors=True)
+    tmp = dst.with_name(f".{dst.name}.tmp-{time.time_ns()}")
+    tmp.mkdir(parents=True)
+    try:
+        got = Path(mlflow.artifacts.download_artifacts(artifact_uri=source, dst_path=str(tmp)))
+        read_verified(got)
+        if dst.exists():
+            shutil.rmtree(dst, ignore_errors=True)
+        got.replace(dst)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return dst
+
+
+# --------------------------------------------------------------------------- the stage
+
+def default_train_dir(cfg: ExperimentConfig, names, kind: str) -> Path:
+    return Path(cfg.artifacts_dir) / cfg.experiment / "+".join(names) / "train" / kind
+
+
+def _mlflow_config(cfg: ExperimentConfig) -> tuple[str, str]:
+    uri = tracking_uri(cfg.tracking.uri, cfg.artifacts_dir)
+    return uri, cfg.tracking.experiment or cfg.experiment
+
+
+def train_model(cfg: ExperimentConfig, dataset_names, kind: str, out_dir=None, data_dir=None,
+                *, tables: dict[str, pd.DataFrame] | None = None, force: bool = False) -> dict:
+    """Train ``kind`` on the datasets ``dataset_names`` and write the train stage folder.
+
+    ``tables``: feature tables by dataset name, instead of running the upstream stages.
+    Returns the summary (also in ``summary.json``), with ``out_dir``, ``artifact`` and
+    ``cached``.
+    """
+    names = parse_train_set(dataset_names)
+    if kind not in MODEL_KINDS:
+        raise ConfigError(f"unknown model '{kind}'; known: {list(MODEL_KINDS)}")
+    if tables is None:
+        tables, digests = load_feature_tables(cfg, names, data_dir)
+    else:
+        missing = [n for n in names if n not in tables]
+        if missing:
+            raise MissingDataError(f"no feature table given for {missing}")
+        tables = {n: FEATURES.validate(tables[n], where=f"train: {n}") for n in names}
+        digests = {n: frame_digest(tables[n]) for n in names}
+    out_dir = Path(out_dir) if out_dir else default_train_dir(cfg, names, kind)
+    uri, experiment = _mlflow_config(cfg)
+    params = model_params(cfg, kind)
+    key = {"features": digests, "kind": kind, "params": params, "seed": cfg.seed,
+           "split": list(cfg.stages.train.split), "tracking": [uri, experiment],
+           "register": cfg.stages.train.register_models,
+           "prefix": cfg.tracking.registered_model_prefix}
+    if not force and not _artifact_ok(out_dir / "model"):
+        force = True
+    res = run_stage("train", out_dir, key,
+                    lambda: _train_compute(cfg, names, kind, params, tables, digests, out_dir,
+                                           uri, experiment),
+                    force=force, provenance={"dataset": "+".join(names), "model_kind": kind})
+    return {**res.summary, "out_dir": str(out_dir), "artifact": str(out_dir / "model"),
+            "cached": res.skipped}
+
+
+def _artifact_ok(path: Path) -> bool:
+    from gnss_outliers.models.export import read_verified
+    try:
+        read_verified(path)
+        return True
+    except (ValueError, OSError):
+        return False
+
+
+def _train_compute(cfg, names, kind, params, tables, digests, out_dir: Path, uri: str,
+                   experiment: str) -> StageOutput:
+    df = pd.concat([tables[n] for n in names], ignore_index=True)
+    df = df.sort_values(["dataset", "time_gps_s", "sv_id"], kind="stable", ignore_index=True)
+    blocks = split_blocks(df, cfg.stages.train.split)
+    train, val, test = blocks["train"], blocks["val"], blocks["test"]
+    if not len(train) or not len(test):
+        raise MissingDataError(f"{'+'.join(names)}: split {list(cfg.stages.train.split)} leaves "
+                               f"{len(train)} training and {len(test)} test rows")
+    if train["is_nlos"].nunique() < 2:
+        raise MissingDataError(f"{'+'.join(names)}: the training block holds one class only")
+
+    model, train_s = fit_timed(kind, params, train, val)
+    t0 = time.perf_counter()
+    test_metrics, p_test, e_test = score(model, test)
+    predict_ms = (time.perf_counter() - t0) * 1e3
+    val_metrics = score(model, val)[0] if len(val) else {}
+
+    baselines = {}
+    for b in BASELINES:
+        if b == kind:
+            continue
+        bm, _ = fit_timed(b, model_params(cfg, b), train, val)
+        bmet = score(bm, test)[0]
+        bmet["feature_threshold"] = float(bm.feature_threshold_)
+        baselines[b] = bmet
+
+    summary = {
+        "dataset": "+".join(names), "datasets": list(names), "model_kind": kind,
+        "label_rule": model.label_rule_, "split": list(cfg.stages.train.split),
+        "class_balance": {b: class_balance(blocks[b]) for b in BLOCKS},
+        "decision_threshold": float(model.threshold_),
+        "test": test_metrics, "val": val_metrics,
+        "baselines": baselines,
+        "train_s": round(train_s, 3), "predict_test_ms": round(predict_ms, 2),
+        "params": {k: (list(v) if isinstance(v, tuple) else v) for k, v in model.params.items()},
+        "data_sha256": {"features": digests, "training_rows": model.training_data_sha256_},
+    }
+    history = training_history(model)
+
+    # predictions over every row (deep models see the full history of each track)
+    p_all, e_all = model.predict(df)
+    block_of = np.empty(len(df), dtype=object)
+    for b in BLOCKS:
+        block_of[blocks[b].index.to_numpy()] = b
+
+    files: dict[str, bytes] = {}
+    from . import plots
+    files["confusion_test.png"] = plots.confusion_png(
+        test["is_nlos"].to_numpy(bool), p_test >= model.threshold_,
+        f"{kind} on {'+'.join(names)} (test block)")
+    files["error_scatter_test.png"] = plots.error_scatter_png(
+        test["pr_error_m"].to_numpy(), e_test, f"{kind}: predicted vs true error (test)",
+        seed=cfg.seed)
+    if history:
+        files["training_curves.png"] = plots.curves_png(history, f"{kind} training")
+    files["nlos_gnssfgo.csv"] = gnssfgo_csv(df["time_gps_s"], df["sv_id"],
+                                            p_all >= model.threshold_)
+
+    prefix = cfg.tracking.registered_model_prefix
+    reg_name = f"{prefix}-{kind}"
+    with tracked_run(experiment, uri, cfg.artifacts_dir, f"train-{kind}-{'+'.join(names)}",
+                     tags={"stage": "train", "model_kind": kind, "dataset": "+".join(names),
+                           **{f"data_sha256.{n}": d for n, d in digests.items()},
+                           "training_data_sha256": model.training_data_sha256_}) as mlflow:
+        run = mlflow.active_run()
+        run_id = run.info.run_id
+        summary["mlflow"] = {"run_id": run_id, "tracking_uri": uri, "experiment": experiment}
+        mlflow.log_params({"model_kind": kind, "datasets": "+".join(names),
+                           "split": ",".join(map(str, cfg.stages.train.split)),
+                           "seed": cfg.seed, "config_hash": config_hash(cfg),
+                           **{f"model.{k}": str(v)[:500] for k, v in model.params.items()}})
+        mlflow.log_dict(cfg.model_dump(mode="json"), "config/resolved_config.json")
+        for name, vals in history.items():
+            for step, v in enumerate(vals):
+                if np.isfinite(v):
+                    mlflow.log_metric(f"epoch.{name}", v, step=step)
+        mlflow.log_metrics({**flatten_metrics(test_metrics, "test."),
+                            **flatten_metrics(val_metrics, "val."),
+                            **flatten_metrics(baselines, "baseline."),
+                            "train_s": train_s})
+        # the artifact carries the run id; written under a temporary name, then renamed
+        art = model.save(out_dir / "model", metrics={"test": test_metrics},
+                         mlflow_run_id=run_id)
+        mlflow.log_artifacts(str(art), artifact_path="model")
+        version = None
+        if cfg.stages.train.register_models:
+            version = register_artifact(
+                reg_name, f"{run.info.artifact_uri}/model", run_id, uri,
+                tags={"dataset": "+".join(names), "nlos_f1_test": test_metrics["nlos_f1"]})
+            summary["mlflow"].update({"registered_model": reg_name, "version": version})
+        summary["model_id"] = f"{reg_name}/{version}" if version else f"{kind}:{run_id}"
+        with tempfile.TemporaryDirectory() as td:
+            for rel, data in files.items():
+                (Path(td) / rel).write_bytes(data)
+            (Path(td) / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+            mlflow.log_artifacts(td, artifact_path="outputs")
+
+    preds = pd.DataFrame({"time_gps_s": df["time_gps_s"].to_numpy(np.float64),
+                          "sv_id": df["sv_id"].to_numpy(object),
+                          "p_nlos": p_all, "pr_error_pred_m": e_all,
+                          "model_id": summary["model_id"], "dataset": df["dataset"].to_numpy(object),
+                          "block": block_of, "is_nlos_pred": p_all >= model.threshold_})
+    if len(names) > 1 and preds.duplicated(["time_gps_s", "sv_id"]).any():
+        # keys collide across datasets only when they share epochs; keep one table per dataset
+        tables_out = {f"predictions_{n}": (preds[preds["dataset"] == n], PREDICTIONS)
+                      for n in names}
+    else:
+        tables_out = {"predictions": (preds, PREDICTIONS)}
+    log.info("train %s on %s: NLOS F1 %.3f (C/N0 baseline %.3f), %.1f s", kind, "+".join(names),
+             test_metrics["nlos_f1"], baselines.get("cn0_threshold", test_metrics)["nlos_f1"],
+             train_s)
+    return StageOutput(tables_out, summary, files)
+
+
+def run_train_command(args) -> dict:
+    """``gnss-outliers train --dataset NAME[+NAME] --model KIND``."""
+    cfg = load_experiment(args.config)
+    names = parse_train_set(args.dataset)
+    summary = train_model(cfg, names, args.model, args.out, resolve_data_dir(args.data_dir),
+                          force=bool(getattr(args, "force", False)))
+    keep = ("dataset", "model_kind", "test", "baselines", "train_s", "class_balance",
+            "decision_threshold", "mlflow", "out_dir", "artifact", "cached", "model_id")
+    return {k: summary[k] for k in keep if k in summary}

@@ -1,0 +1,168 @@
+"""Localizer: accuracy on synthetic drives, outages, gross faults, zero weights, adaptivity."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pandas as pd
+import pytest
+from _synth import make_scenario
+
+from gnss_outliers.estimation.evaluation import add_errors, summarize
+from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
+from gnss_outliers.estimation.noise_models import FactorNoise
+from gnss_outliers.features.schemas import TRAJECTORY
+
+
+class Gaussian:
+    name = "gaussian"
+    iterative = False
+
+    def factor_noise(self, sv_ids, sigma_m, residual_m):
+        return [FactorNoise(gtsam.noiseModel.Isotropic.Sigma(1, float(s))) for s in sigma_m]
+
+    def observe(self, sv_ids, residual_m, sigma_m, motion_delta_m):
+        pass
+
+
+class Tukey(Gaussian):
+    """Tukey with a tiny threshold from ``t_zero`` on: every weight of those epochs is 0."""
+
+    name = "tukey_test"
+
+    def __init__(self, k=4.6851):
+        self.k = k
+
+    def factor_noise(self, sv_ids, sigma_m, residual_m):
+        return [FactorNoise(gtsam.noiseModel.Robust.Create(
+            gtsam.noiseModel.mEstimator.Tukey.Create(self.k),
+            gtsam.noiseModel.Isotropic.Sigma(1, float(s)))) for s in sigma_m]
+
+
+class TwoHypotheses(Gaussian):
+    """Adaptive: a pseudorange whose residual exceeds 20 m is explained by a +50 m bias."""
+
+    name = "two_hyp"
+    iterative = True
+
+    def __init__(self):
+        self.observed = 0
+
+    def factor_noise(self, sv_ids, sigma_m, residual_m):
+        out = []
+        for i, s in enumerate(sigma_m):
+            h = int(residual_m is not None and residual_m[i] > 20.0)
+            out.append(FactorNoise(gtsam.noiseModel.Isotropic.Sigma(1, float(s)),
+                                   shift_m=50.0 * h, hypothesis=h))
+        return out
+
+    def observe(self, sv_ids, residual_m, sigma_m, motion_delta_m):
+        assert np.isfinite(residual_m).all() and motion_delta_m >= 0
+        self.observed += 1
+
+
+def _check(tr, mode, n):
+    TRAJECTORY.validate(tr)
+    assert len(tr) == n and (tr["mode"] == mode).all()
+    assert np.isfinite(tr[["x_m", "y_m", "z_m", "solve_ms"]].to_numpy()).all()
+
+
+@pytest.mark.parametrize("use_odo", [False, True])
+def test_gaussian_batch_and_online_accuracy(use_odo):
+    sc = make_scenario(seed=5, n_epochs=100, jump_at=40)
+    loc = Localizer(Gaussian(), LocalizerSettings(use_odometry=use_odo))
+    od = sc["odometry"] if use_odo else None
+    tb = loc.run_batch(sc["observations"], od, sc["wls"])
+    to = loc.run_online(sc["observations"], od, sc["wls"])
+    _check(tb, "batch", 100)
+    _check(to, "online", 100)
+    s = summarize(pd.concat([tb, to]), sc["ground_truth"],
+                  {"first": (tb.time_gps_s.iloc[0], tb.time_gps_s.iloc[49])})
+    assert s["overall"]["err2d_mean_m"] < 1.0
+    assert s["overall"]["online_err2d_mean_m"] < 1.5
+    assert s["overall"]["online_smoothed_err2d_mean_m"] < 1.0
+    assert s["first"]["n_epochs"] == 50 and s["overall"]["diverged_epochs"] == 0
+
+
+def test_outage_of_60_s_is_bridged():
+    sc = make_scenario(seed=6, n_epochs=150)
+    obs = sc["observations"].copy()
+    t = obs["time_gps_s"] - obs["time_gps_s"].min()
+    out = (t >= 40) & (t < 100)
+    # 60 s with only 2 satellites (GPS) left, then a stretch with none usable at all.
+    obs["exclude"] = out & ~obs["sv_id"].isin(["G01", "G02"])
+    obs.loc[(t >= 70) & (t < 100), "exclude"] = True
+    wls = sc["wls"].copy()
+    tw = wls["time_gps_s"] - wls["time_gps_s"].min()
+    wls.loc[(tw >= 40) & (tw < 100), "ok"] = False
+    for od in (sc["odometry"], None):
+        loc = Localizer(Gaussian(), LocalizerSettings())
+        for run in (loc.run_batch, loc.run_online):
+            tr = run(obs, od, wls)
+            _check(tr, tr["mode"].iloc[0], 150)
+            assert (tr["status"] == "bridged").sum() == 60
+            assert any(e["event"] == "bridged" and e["count"] == 60 for e in loc.events)
+            err = add_errors(tr, sc["ground_truth"])["err2d_m"].to_numpy()
+            assert np.isfinite(err).all()
+            if od is not None:  # odometry carries the position through the outage
+                assert err.max() < 15.0
+
+
+def test_10_km_fault_is_reported_and_survived():
+    sc = make_scenario(seed=7, n_epochs=60)
+    obs = sc["observations"].copy()
+    t_bad = np.sort(obs["time_gps_s"].unique())[20:25]
+    bad = obs["time_gps_s"].isin(t_bad) & (obs["sv_id"] == "C02")
+    obs.loc[bad, "pseudorange_m"] += 1.0e4
+    loc = Localizer(Gaussian(), LocalizerSettings())
+    for run in (loc.run_batch, loc.run_online):
+        tr = run(obs, sc["odometry"], sc["wls"])
+        _check(tr, tr["mode"].iloc[0], 60)
+        faults = [e for e in loc.events if e["event"] == "fault"]
+        assert len(faults) == 5 and {e["sv_id"] for e in faults} == {"C02"}
+        assert all(abs(e["residual_m"] - 1e4) < 100 for e in faults)
+        assert add_errors(tr, sc["ground_truth"])["err2d_m"].max() < 3.0
+
+
+def test_all_weights_zero_in_epochs_is_survived():
+    sc = make_scenario(seed=8, n_epochs=60)
+    obs = sc["observations"].copy()
+    t = obs["time_gps_s"] - obs["time_gps_s"].min()
+    obs.loc[(t >= 20) & (t < 25), "pseudorange_m"] += 400.0  # Tukey: every weight 0 there
+    loc = Localizer(Tukey(), LocalizerSettings(warm_start_gaussian=False))
+    for run in (loc.run_batch, loc.run_online):
+        tr = run(obs, None, sc["wls"])
+        _check(tr, tr["mode"].iloc[0], 60)
+        err = add_errors(tr, sc["ground_truth"])["err2d_m"].to_numpy()
+        assert np.isfinite(err).all() and err.max() < 10.0
+
+
+def test_iterative_noise_alternates_and_observes():
+    sc = make_scenario(seed=9, n_epochs=50)
+    obs = sc["observations"].copy()
+    bad = obs["sv_id"].isin(["G04"]) & (obs["time_gps_s"] > obs["time_gps_s"].min() + 10)
+    obs.loc[bad, "pseudorange_m"] += 50.0
+    noise = TwoHypotheses()
+    loc = Localizer(noise, LocalizerSettings())
+    tb = loc.run_batch(obs, sc["odometry"], sc["wls"])
+    res = loc.last_residuals
+    assert add_errors(tb, sc["ground_truth"])["err2d_m"].mean() < 1.0
+    assert np.abs(res.loc[res["sv_id"] == "G04", "residual_m"].iloc[20:]).min() > 45
+    to = loc.run_online(obs, sc["odometry"], sc["wls"])
+    assert noise.observed == 50
+    assert add_errors(to, sc["ground_truth"])["err2d_m"].iloc[15:].mean() < 1.5
+
+
+def test_adjust_hook_excludes_a_satellite():
+    sc = make_scenario(seed=10, n_epochs=30)
+
+    def drop_g05(obs):
+        out = obs.copy()
+        out["exclude"] = out["sv_id"] == "G05"
+        return out
+
+    loc = Localizer(Gaussian(), LocalizerSettings(), adjust=drop_g05)
+    tr = loc.run_batch(sc["observations"], None, sc["wls"])
+    assert (tr["n_sats"] == 13).all()
+    used = loc.last_residuals
+    assert not used.loc[used["sv_id"] == "G05", "used"].any()

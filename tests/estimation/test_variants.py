@@ -1,0 +1,146 @@
+"""Noise-model variants: registry, protocol conformance, hypothesis rules, a toy solve."""
+
+from __future__ import annotations
+
+import math
+
+import gtsam
+import numpy as np
+import pytest
+
+from gnss_outliers.estimation import kernels as K
+from gnss_outliers.estimation.mixtures import GMMNoise, MHGMMNoise
+from gnss_outliers.estimation.noise_models import FactorNoise
+from gnss_outliers.estimation.variants import VARIANT_NAMES, make_noise
+
+SV = ["G01", "G02", "C03"]
+SIG = np.array([2.0, 5.0, 10.0])
+
+
+def test_registry_order_and_unknown_name():
+    assert VARIANT_NAMES[0] == "gaussian"
+    assert VARIANT_NAMES[1:5] == ("fair_95", "fair_90", "fair_85", "fair_80")
+    assert VARIANT_NAMES[-3:] == ("gmm", "mhgmm", "mhgmm_mpma")
+    assert len(VARIANT_NAMES) == 1 + 24 + 3
+    with pytest.raises(ValueError, match="valid: gaussian, fair_95"):
+        make_noise("cauchy_70")
+
+
+@pytest.mark.parametrize("name", VARIANT_NAMES)
+def test_every_variant_follows_the_protocol(name):
+    nm = make_noise(name)
+    assert nm.name == name
+    assert isinstance(nm.iterative, bool)
+    for res in (None, np.array([0.5, -3.0, 40.0])):
+        out = nm.factor_noise(SV, SIG, res)
+        assert len(out) == 3 and all(isinstance(f, FactorNoise) for f in out)
+        for f in out:
+            assert f.noise.dim() == 1 and math.isfinite(f.shift_m)
+    nm.observe(SV, np.array([0.1, 0.2, 0.3]), SIG, 1.0)
+
+
+def test_mestimator_variant_uses_derived_constant():
+    nm = make_noise("gm_90")
+    f = nm.factor_noise(["G01"], np.array([4.0]), None)[0]
+    c = K.tuning_constant("gm", 90)
+    assert nm.c == pytest.approx(2.8937, abs=1e-4)
+    # whitened 20 -> weight c^4/(c^2+e^2)^2 of the GM kernel
+    assert f.noise.weight(np.array([80.0 / 4.0])) == pytest.approx(
+        float(K.weight("gm", 20.0, c)), rel=1e-9)
+    assert f.noise is nm.factor_noise(["G09"], np.array([4.0001]), None)[0].noise  # cached
+
+
+def _fill(nm, rng, n=40, sv="G01", outlier_frac=0.3, moved_m=2.0):
+    for _ in range(n):
+        r = rng.normal(25.0, 5.0) if rng.random() < outlier_frac else rng.normal(1.0, 1.0)
+        nm.observe([sv], np.array([r]), np.array([3.0]), moved_m)
+
+
+def test_gmm_falls_back_until_window_is_full(rng):
+    nm = GMMNoise(window=30, min_samples=15)
+    _fill(nm, rng, n=14)
+    f = nm.factor_noise(["G01"], np.array([3.0]), np.array([0.5]))[0]
+    assert f.noise.robust() is not None and f.shift_m == 0.0
+    _fill(nm, rng, n=1)
+    g = nm.mixture("G01")
+    assert g is not None
+    # max-mixture: the residual picks its own component
+    near, far = nm.factor_noise(["G01", "G01"], np.array([3.0, 3.0]), np.array([1.0, 26.0]))
+    assert near.shift_m == pytest.approx(g.means[g.most_likely(1.0)])
+    assert near.hypothesis != far.hypothesis
+    assert far.noise.sigmas()[0] > near.noise.sigmas()[0]
+
+
+def test_mhgmm_hypothesis_rule(rng):
+    nm = MHGMMNoise(window=60, min_samples=15)
+    _fill(nm, rng, n=60)
+    g = nm.mixture("G01")
+    k = g.dominant
+    mu, lam = g.means[k], g.precisions[k]
+    # d = 1 exactly when lam (eps - mu)^2 < 2 ln 2
+    edge = math.sqrt(2 * math.log(2) / lam)
+    inside, outside = mu + 0.99 * edge, mu + 1.01 * edge
+    a, b = nm.factor_noise(["G01", "G01"], np.array([3.0, 3.0]), np.array([inside, outside]))
+    assert (a.hypothesis, b.hypothesis) == (1, 0)
+    assert a.shift_m == pytest.approx(mu) and a.noise.sigmas()[0] == pytest.approx(lam ** -0.5, abs=1e-3)
+    assert b.shift_m == 0.0 and b.noise.robust() is not None
+    # before a solve (no residual) every pseudorange starts under the Cauchy hypothesis
+    assert nm.factor_noise(["G01"], np.array([3.0]), None)[0].hypothesis == 0
+
+
+def test_mhgmm_mpma_shift_follows_motion(rng):
+    plain, mp = MHGMMNoise(mpma=False), MHGMMNoise(mpma=True)
+    for nm in (plain, mp):
+        _fill(nm, np.random.default_rng(7), n=30, moved_m=6.0)
+    g = mp.mixture("G01")
+    k = g.dominant
+    mu, lam = g.means[k], g.precisions[k]
+    eps = mu + 2.0 / math.sqrt(lam)  # outside the plain rule (m^2 = 4 > 1.386)
+    assert plain.factor_noise(["G01"], np.array([3.0]), np.array([eps]))[0].hypothesis == 0
+    f = mp.factor_noise(["G01"], np.array([3.0]), np.array([eps]))[0]
+    s = mp.motion_delta_m ** 2 / 9
+    want = mu + lam * s * (eps - mu) / (1 + lam * s)
+    assert mp.motion_delta_m == 6.0
+    # by hand: lam*S = lam*4; m^2 = 4 / (1 + 4 lam)^2 < 2 ln 2 for lam > 0.1
+    assert lam > 0.1
+    assert f.hypothesis == 1 and f.shift_m == pytest.approx(want)
+
+
+def _toy_solve(nm, z, sig, rounds=6):
+    """Estimate a scalar x from z_i = x + e_i with the variant's factors (prior factors on
+    z_i - shift), alternating hypotheses like the localizer."""
+    key = gtsam.symbol("x", 0)
+    x, res = float(np.median(z)), None
+    sv = [f"G{i:02d}" for i in range(len(z))]
+    for _ in range(rounds):
+        fn = nm.factor_noise(sv, sig, res)
+        g = gtsam.NonlinearFactorGraph()
+        for zi, f in zip(z, fn):
+            g.add(gtsam.PriorFactorDouble(key, float(zi - f.shift_m), f.noise))
+        v = gtsam.Values()
+        v.insert(key, x)
+        x = gtsam.LevenbergMarquardtOptimizer(g, v).optimize().atDouble(key)
+        res = z - x
+        if not nm.iterative:
+            break
+    return x, res
+
+
+def test_toy_solve_rejects_outliers(rng):
+    truth = 10.0
+    err = {}
+    for name in ("gaussian", "cauchy_80", "gm_90", "mhgmm", "mhgmm_mpma"):
+        nm = make_noise(name, **({} if name in ("gaussian", "cauchy_80", "gm_90")
+                                 else {"window": 20, "min_samples": 10}))
+        errs = []
+        for t in range(30):
+            z = truth + rng.normal(0, 1.0, 12)
+            z[:3] += rng.uniform(30, 60, 3)      # three NLOS-like positive biases
+            x, res = _toy_solve(nm, z, np.full(12, 1.0))
+            nm.observe([f"G{i:02d}" for i in range(12)], res, np.full(12, 1.0), 0.5)
+            if t >= 15:
+                errs.append(abs(x - truth))
+        err[name] = float(np.mean(errs))
+    assert err["gaussian"] > 8.0
+    for name in ("cauchy_80", "gm_90", "mhgmm", "mhgmm_mpma"):
+        assert err[name] < 1.0, err

@@ -1,0 +1,131 @@
+"""One conformance test over every registered model, plus the contract's refusals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from _synth_features import FAST_PARAMS, make_features
+
+from gnss_outliers.features.schemas import FEATURE_NAMES
+from gnss_outliers.models.base import MODEL_KINDS, build_model, load_model, model_class
+from gnss_outliers.models.export import ArtifactError, read_manifest
+
+
+def test_every_kind_has_test_settings():
+    assert set(FAST_PARAMS) == set(MODEL_KINDS)
+
+
+@pytest.mark.parametrize("kind", MODEL_KINDS)
+def test_conformance(kind, synth_frames, fitted_models, tmp_path):
+    train, val, test = synth_frames
+    fresh = build_model(kind, FAST_PARAMS[kind])
+    assert not [a for a in vars(fresh) if a.endswith("_")], "constructor must not learn"
+    assert fresh.params["feature_names"] == tuple(FEATURE_NAMES)
+    m = fitted_models[kind]
+    assert m.feature_names_ == tuple(FEATURE_NAMES)
+    p, e = m.predict(test)
+    assert p.shape == e.shape == (len(test),)
+    assert np.all((p >= 0) & (p <= 1)) and np.all(np.isfinite(e))
+    np.testing.assert_array_equal(m.predict_proba(test), p)
+    np.testing.assert_array_equal(m.predict_error(test), e)
+    # informative on the synthetic set: NLOS rows score higher on average
+    # (elevation is only a weak cue there, so its baseline is exempt)
+    y = test["is_nlos"].to_numpy()
+    if kind != "elevation_threshold":
+        assert p[y].mean() > p[~y].mean() + 0.05
+    # rows shuffled -> the same predictions, shuffled (windows follow the keys, not the order)
+    perm = np.random.default_rng(0).permutation(len(test))
+    p_s, e_s = m.predict(test.iloc[perm])
+    np.testing.assert_allclose(p_s, p[perm], atol=1e-6)
+    np.testing.assert_allclose(e_s, e[perm], atol=1e-4)
+    out = m.save(tmp_path / kind)
+    man = read_manifest(out)
+    assert man["model_kind"] == kind and man["feature_names"] == list(FEATURE_NAMES)
+    assert man["training_data_sha256"] == m.training_data_sha256_
+    assert "model.onnx" in man["files"] and "state.json" in man["files"]
+    assert not any(f.endswith((".pkl", ".pickle", ".joblib")) for f in man["files"])
+    for loaded in (load_model(out), model_class(kind).load(out)):
+        assert type(loaded) is type(m) and loaded.threshold_ == m.threshold_
+        p2, e2 = loaded.predict(test)
+        np.testing.assert_allclose(p2, p, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(e2, e, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("kind", MODEL_KINDS)
+def test_feature_schema_mismatch_refused(kind, synth_frames, fitted_models):
+    test = synth_frames[2]
+    m = fitted_models[kind]
+    with pytest.raises(ValueError, match="cn0_dbhz"):
+        m.predict(test.drop(columns=["cn0_dbhz"]))
+    bad = test.copy()
+    bad.loc[bad.index[3], "rss_ls_m"] = np.nan
+    with pytest.raises(ValueError, match="rss_ls_m"):
+        m.predict_proba(bad)
+    bad = test.copy()
+    bad["el_deg"] = bad["el_deg"].astype(str)
+    with pytest.raises(ValueError, match="el_deg"):
+        m.predict_error(bad)
+
+
+def test_model_trained_on_fewer_features_needs_only_those(synth_frames):
+    train, val, test = synth_frames
+    names = ("el_deg", "az_deg", "cn0_dbhz")
+    m = build_model("xgboost", {"n_estimators": 10, "feature_names": names}).fit(train, val)
+    assert m.feature_names_ == names
+    p = m.predict_proba(test.drop(columns=["residual_ls_m", "rss_ls_m"]))
+    assert p.shape == (len(test),)
+
+
+def test_unknown_kind_and_parameter_named():
+    with pytest.raises(ValueError, match="'random_forest'"):
+        build_model("random_forest")
+    with pytest.raises(ValueError, match="n_trees"):
+        build_model("xgboost", {"n_trees": 3})
+    with pytest.raises(ValueError, match="max_depth"):
+        build_model("xgboost", {"max_depth": "deep"})
+    with pytest.raises(ValueError, match="heads"):
+        build_model("te_lstm", {"d_model": 30, "heads": 4})
+    with pytest.raises(ValueError, match="pos_weight"):
+        build_model("lstm", {"pos_weight": -1.0})
+
+
+def test_fit_returns_self_and_load_checks_kind(synth_frames, fitted_models, tmp_path):
+    train, val, _ = synth_frames
+    m = build_model("cn0_threshold")
+    assert m.fit(train, val) is m
+    out = fitted_models["xgboost"].save(tmp_path / "x")
+    with pytest.raises(ArtifactError, match="xgboost"):
+        model_class("svm").load(out)
+    with pytest.raises(FileExistsError):
+        fitted_models["xgboost"].save(out, overwrite=False)
+
+
+def test_cn0_threshold_hand_worked():
+    # NLOS exactly when C/N0 <= 30 dB-Hz: the tuned threshold separates the two sets
+    cn0 = np.array([20.0, 25.0, 30.0, 34.0, 40.0, 45.0])
+    df = pd.DataFrame({"time_gps_s": np.arange(6.0), "sv_id": "G01", "el_deg": 30.0,
+                       "az_deg": 0.0, "cn0_dbhz": cn0, "residual_ls_m": 0.0, "rss_ls_m": 0.0,
+                       "is_nlos": cn0 <= 30, "pr_error_m": np.where(cn0 <= 30, 25.0, 1.0),
+                       "dataset": "d", "sequence": "s"})
+    m = build_model("cn0_threshold").fit(df)
+    assert 30.0 <= m.feature_threshold_ < 34.0
+    p, e = m.predict(df)
+    np.testing.assert_array_equal(p >= 0.5, cn0 <= 30)
+    np.testing.assert_array_equal(e, np.where(cn0 <= 30, 25.0, 1.0))
+
+
+def test_balanced_svm_recovers_nlos_recall_on_imbalanced_data():
+    # the paper's SVM vs SVM*: on an LOS-heavy set the plain SVM at p >= 0.5 misses NLOS
+    df = make_features(n_epochs=300, n_sats=10, seed=3, nlos_rate=0.06)
+    df["is_nlos"] = df["pr_error_m"].abs() > 10
+    df = df.assign(residual_ls_m=0.0, rss_ls_m=0.0)  # harder: no residual cue
+    from _synth_features import split_frames
+    train, _, test = split_frames(df)
+    rec = {}
+    for kind in ("svm", "svm_balanced"):
+        m = build_model(kind, {"n_components": 60, "tune_threshold": False}).fit(train)
+        yp = m.predict_proba(test) >= 0.5
+        y = test["is_nlos"].to_numpy()
+        rec[kind] = (yp & y).sum() / y.sum()
+    assert rec["svm_balanced"] > rec["svm"] + 0.2, rec

@@ -1,0 +1,58 @@
+"""Seeded FEATURES-schema frames for pipeline tests (no upstream stages needed)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from gnss_outliers.features.schemas import FEATURES
+
+
+def synthetic_features(dataset: str, n_epochs: int = 300, n_sats: int = 10, seed: int = 0,
+                       cn0_offset_db: float = 0.0, nlos_rate: float = 0.35,
+                       with_given: bool = False, t0_gps_s: float = 1.24e9) -> pd.DataFrame:
+    """A drive where NLOS signals are weaker (C/N0), lower and carry positive range errors.
+
+    ``cn0_offset_db`` shifts every C/N0 (another receiver's scale); ``nlos_rate`` sets how
+    often a low satellite is blocked.
+    """
+    rng = np.random.default_rng(seed)
+    t = t0_gps_s + np.arange(n_epochs, dtype=np.float64)
+    el0 = rng.uniform(12, 80, n_sats)
+    az0 = rng.uniform(0, 360, n_sats)
+    el = np.clip(el0[None, :] + 3 * np.sin(np.arange(n_epochs)[:, None] / 90.0 + az0), 10, 89)
+    az = (az0[None, :] + 0.05 * np.arange(n_epochs)[:, None]) % 360
+    # blockage persists along a track: a slowly varying latent per satellite
+    latent = np.cumsum(rng.normal(0, 0.25, (n_epochs, n_sats)), axis=0)
+    latent -= latent.mean(axis=0)
+    p_block = 1 / (1 + np.exp(-(latent + (45 - el) / 10 + np.log(nlos_rate / (1 - nlos_rate)))))
+    nlos = rng.random((n_epochs, n_sats)) < p_block
+    cn0 = 30 + 0.2 * el - 9 * nlos + rng.normal(0, 3, el.shape) + cn0_offset_db
+    err = np.where(nlos, rng.exponential(25, el.shape) - 3, rng.normal(0, 2.5, el.shape))
+    # a few large negative errors, as the real data shows
+    err = np.where(nlos & (rng.random(el.shape) < 0.08), -rng.exponential(20, el.shape), err)
+    resid = 0.6 * (err - np.median(err, axis=1, keepdims=True)) + rng.normal(0, 2, el.shape)
+    rss = np.sqrt(pd.DataFrame(resid ** 2).rolling(5, min_periods=1).mean().to_numpy()
+                  * n_sats)
+    sv = np.array([f"G{i + 1:02d}" for i in range(n_sats)], dtype=object)
+    half = t0_gps_s + n_epochs / 2
+    df = pd.DataFrame({
+        "time_gps_s": np.repeat(t, n_sats),
+        "sv_id": np.tile(sv, n_epochs),
+        "gnss": "G",
+        "el_deg": el.ravel(), "az_deg": az.ravel(), "cn0_dbhz": cn0.ravel(),
+        "residual_ls_m": resid.ravel(), "rss_ls_m": rss.ravel(),
+        "pr_error_m": err.ravel(),
+        "is_nlos": nlos.ravel(),
+        "label_rule": "synthetic_truth",
+        "dataset": dataset,
+        "sequence": np.where(np.repeat(t, n_sats) < half, "first_half", "second_half"),
+        "true_nlos": nlos.ravel(),
+        "true_pr_error_m": err.ravel(),
+    })
+    if with_given:
+        # the dataset's own label on the first 10 % of epochs only, with a few disagreements
+        given = np.where(rng.random(len(df)) < 0.1, ~df["is_nlos"], df["is_nlos"]).astype(np.int8)
+        given[df["time_gps_s"].to_numpy() >= t0_gps_s + 0.1 * n_epochs] = -1
+        df["nlos_given"] = given
+    return FEATURES.validate(df, where="synthetic_features")
