@@ -80,12 +80,12 @@ def main() -> None:
     if not args.skip_hour:
         print(f"\n== dense drive, {args.hour_s:.0f} s at {args.hour_rate:g} Hz")
         s = settings_for("synthetic_dense", duration_s=args.hour_s, rate_hz=args.hour_rate)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         d = generate_drive(s)
-        dt = time.perf_counter() - t0
+        dt, cpu = time.perf_counter() - t0, time.process_time() - c0
         peak_gib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
         r = d.report
-        print(f"generation {dt:.1f} s; {r['n_candidates_above_mask']} sat-epochs above the mask "
+        print(f"generation {dt:.1f} s wall, {cpu:.1f} s CPU; {r['n_candidates_above_mask']} sat-epochs above the mask "
               f"({r['n_candidates_above_mask'] / dt:,.0f}/s); {r['n_observations']} observations "
               f"({r['n_observations'] / dt:,.0f}/s); {r['n_epochs']} epochs; "
               f"peak RSS {peak_gib:.2f} GiB")

@@ -44,8 +44,15 @@ class LocalizerSettings:
     use_odometry: bool = True
     vertical_velocity_sigma_mps: float | None = 1.0
     fixed_lag_s: float = 10.0
+    #: Online window in epochs (None: ``fixed_lag_s`` seconds). Epochs, not seconds, bound
+    #: the per-epoch cost whatever the rate (5 Hz Berlin: 10 s would be 50 epochs).
+    fixed_lag_epochs: int | None = 8
     max_iterations: int = 50
-    online_extra_updates: int = 2
+    online_extra_updates: int = 1
+    #: ISAM2 relinearisation thresholds (position m, velocity m/s, clock m, drift m/s) and
+    #: the number of updates between relinearisation checks.
+    relinearize_m: tuple[float, float, float, float] = (0.1, 0.1, 0.1, 0.05)
+    relinearize_skip: int = 1
     max_noise_rounds: int = 4
     elevation_mask_deg: float = 0.0
     min_sats: int = 4
@@ -108,6 +115,8 @@ class Localizer:
         self.events: list[dict] = []
         self.last_residuals: pd.DataFrame | None = None
         self.last_states: pd.DataFrame | None = None  # batch: position, velocity, clocks (m)
+        #: online: CPU time of each epoch (ms, this thread), free of other processes' load
+        self.last_cpu_ms: np.ndarray | None = None
 
     # ------------------------------------------------------------------ set-up
     def _setup(self, observations, odometry, wls):
@@ -286,9 +295,20 @@ class Localizer:
         return self._table(ep, xyz, np.full(ep.n, elapsed_ms / ep.n), "batch", n_sats, status)
 
     # ------------------------------------------------------------------ online
+    def _lag(self) -> float:
+        """Smoother lag in the units of the stamps handed to it (epochs or seconds)."""
+        s = self.settings
+        return float(s.fixed_lag_epochs) if s.fixed_lag_epochs else float(s.fixed_lag_s)
+
+    def _stamp(self, ep, k) -> float:
+        return float(k) if self.settings.fixed_lag_epochs else float(ep.times[k])
+
     def _new_smoother(self):
-        return gtsam.IncrementalFixedLagSmoother(self.settings.fixed_lag_s,
-                                                 G.isam2_params(self._gnss))
+        s = self.settings
+        pos, vel, clk, drift = s.relinearize_m
+        p = G.isam2_params(self._gnss, pos, vel, clk, drift)
+        p.relinearizeSkip = int(s.relinearize_skip)
+        return gtsam.IncrementalFixedLagSmoother(self._lag(), p)
 
     def run_online(self, observations: pd.DataFrame, odometry: pd.DataFrame | None,
                    wls: pd.DataFrame) -> pd.DataFrame:
@@ -303,6 +323,8 @@ class Localizer:
         xyz = np.zeros((ep.n, 3))
         smooth = np.full((ep.n, 3), np.nan)
         solve_ms = np.zeros(ep.n)
+        cpu_ms = np.zeros(ep.n)
+        self.last_cpu_ms = cpu_ms
         n_sats = np.zeros(ep.n, np.int64)
         status = np.array(["ok"] * ep.n, dtype=object)
         res_all = []
@@ -312,10 +334,12 @@ class Localizer:
         pending: dict[int, float] = {}  # epoch -> time, still inside the window
         residuals = None
 
+        lag = self._lag()
+
         def harvest(force=False):
-            t_now = ep.times[k]
+            t_now = self._stamp(ep, k)
             for j in list(pending):
-                if force or pending[j] < t_now - s.fixed_lag_s + 1.0:
+                if force or pending[j] < t_now - lag + 1.0:
                     try:
                         smooth[j] = sm.calculateEstimatePoint3(G.X(j))
                     except Exception:  # noqa: BLE001 - already marginalised
@@ -325,6 +349,7 @@ class Localizer:
         for k in range(ep.n):
             t = ep.times[k]
             t0 = time.perf_counter()
+            c0 = time.thread_time()
             reinit = sm is None
             if not reinit:
                 px, pv, pclk, pd_ = prev
@@ -363,7 +388,7 @@ class Localizer:
                 hyps = [f.hypothesis for f in fn]
                 for f in G.pseudorange_factors(ep, k, mask, fn):
                     fac.add(f)
-            stamps = {key: float(t) for key in vals.keys()}
+            stamps = {key: self._stamp(ep, k) for key in vals.keys()}
             bridged = n_sats[k] < s.min_sats
             try:
                 if sm is None:
@@ -401,9 +426,10 @@ class Localizer:
                 status[k] = "reinitialised"
             elif bridged:
                 status[k] = "bridged"
-            pending[k] = t
+            pending[k] = self._stamp(ep, k)
             harvest()
             solve_ms[k] = (time.perf_counter() - t0) * 1e3
+            cpu_ms[k] = (time.thread_time() - c0) * 1e3
             res = G.epoch_residuals(ep, k, x, c)
             res_all.append((k, res))
             moved = 0.0 if prev is None else float(np.linalg.norm(x - prev[0]))
@@ -466,7 +492,7 @@ class Localizer:
             fac.add(f)
         for f in self._unary(k, frame):
             fac.add(f)
-        stamps = {key: float(ep.times[k]) for key in vals.keys()}
+        stamps = {key: self._stamp(ep, k) for key in vals.keys()}
         sm.update(fac, vals, stamps)
         est = sm.calculateEstimate()
         return sm, G.read_epoch(est, k, gnss)

@@ -110,7 +110,7 @@ class SyntheticSettings:
     diffraction_max_loss_db: float = 12.0
     thermal_floor_m: float = 1.2                # code noise floor + unmodelled residual
     thermal_k_m2: float = 2.5e3                 # sigma^2 = floor^2 + k * 10^(-cn0/10)
-    multipath_cap_m: float = 30.0
+    multipath_cap_m: float = 20.0
     max_reflect_distance_m: float = 400.0
     doppler_sigma_hz: float = 0.05
 
@@ -511,10 +511,12 @@ def generate_drive(settings: SyntheticSettings | None = None, chunk_rays: int = 
     phase0 = r_err.uniform(0.0, 2 * np.pi, n_sv)[si]
     lam = C_MPS / np.array([_FREQ_HZ[g] for g in const.gnss])[si]
     with np.errstate(invalid="ignore"):
-        amp = np.where(refl_ok, 10.0 ** (-refl_loss / 20.0), 0.0)
+        # code multipath of a direct + one reflected ray: relative amplitude a (capped: the
+        # out-of-phase a/(1 - a) blow-up is bounded by the correlator in real receivers),
+        # error ~ a cos(phase) times the delay, saturating at multipath_cap_m
+        amp = np.where(refl_ok, np.minimum(10.0 ** (-refl_loss / 20.0), 0.6), 0.0)
         ph = np.cos(2 * np.pi * np.where(refl_ok, refl_extra, 0.0) / lam + phase0)
-        mp = amp * ph / (1.0 + amp * ph) * np.minimum(np.where(refl_ok, refl_extra, 0.0),
-                                                      s.multipath_cap_m)
+        mp = amp * ph * np.minimum(np.where(refl_ok, refl_extra, 0.0), s.multipath_cap_m)
     extra_diff = np.maximum(edge_v, 0.0) ** 2 * lam / 4.0
     err = np.where(blocked, np.where(use_refl, refl_extra, extra_diff), mp) + thermal
     err = np.where(present, err, 0.0)
@@ -595,7 +597,8 @@ def generate_drive(settings: SyntheticSettings | None = None, chunk_rays: int = 
         "n_buildings": city.n_buildings, "route_m": route_m, "n_stops": n_stops,
         "clock_jumps": n_jumps, "isb_m": dict(s.isb_m),
         "klobuchar_alpha": list(s.klobuchar_alpha), "klobuchar_beta": list(s.klobuchar_beta),
-        "constellations": list(s.constellations), "generation_s": gen_s,
+        "constellations": list(s.constellations), "start_gps_s": s.start_gps_s,
+        "generation_s": gen_s,
         "sat_epochs_per_s": n_cand / gen_s if gen_s > 0 else float("nan"),
     }
     return SyntheticDrive(obs, gt, odo, report, city, clock)
@@ -673,12 +676,69 @@ def _gps_calendar(t_gps_s: np.ndarray):
     return dt, t_gps_s - whole
 
 
-def export_rinex(drive: SyntheticDrive, obs_path, marker: str = "SYNTHETIC") -> None:
-    """Write the drive's observations as a RINEX 3.03 mixed observation file (code, Doppler,
-    C/N0: C1C/D1C/S1C for GPS and Galileo, C2I/D2I/S2I for BeiDou; no carrier phase).
-    Epochs are the true GPS reception times. No navigation file is written: the satellite
-    orbits here are Keplerian elements, not broadcast ephemerides."""
+def _d19(v: float) -> str:
+    return f"{v:19.12E}".replace("E", "D")
+
+
+def _write_nav(drive: SyntheticDrive, nav_path) -> None:
+    """RINEX 3.03 mixed navigation file: one record per satellite every 2 h over the drive
+    (toe on even GPS hours); the Klobuchar terms of the drive go in the header (GPSA/GPSB)."""
     from pathlib import Path
+
+    from .synthetic_orbits import broadcast_elements
+
+    rep = drive.report
+    const = build_constellations(tuple(rep["constellations"]), seed=rep["seed"],
+                                 clock_ref_gps_s=rep["start_gps_s"])
+    t0 = drive.observations["time_gps_s"].min() if len(drive.observations) else rep["start_gps_s"]
+    t1 = drive.observations["time_gps_s"].max() if len(drive.observations) else t0
+    toes = np.arange(np.floor(t0 / 7200.0) * 7200.0, t1 + 7200.0, 7200.0)
+    a, b = rep["klobuchar_alpha"], rep["klobuchar_beta"]
+    out = [_hdr(f"{3.03:9.2f}{'':11}{'N: GNSS NAV DATA':<20}{'M: Mixed':<20}",
+                "RINEX VERSION / TYPE"),
+           _hdr(f"{'gnss-outliers':<20}{'synthetic':<20}{'':<20}", "PGM / RUN BY / DATE"),
+           _hdr("GPSA " + "".join(f"{v:12.4E}".replace("E", "D") for v in a), "IONOSPHERIC CORR"),
+           _hdr("GPSB " + "".join(f"{v:12.4E}".replace("E", "D") for v in b), "IONOSPHERIC CORR"),
+           _hdr("", "END OF HEADER")]
+    for toe in toes:
+        el = broadcast_elements(const, float(toe))
+        for k, sv in enumerate(const.sv_id):
+            cal, frac = _gps_calendar(np.array([el["toe_sys_s"][k]]))
+            c = cal[0].astype(object)
+            g = sv[0]
+            week = int(el["toe_sys_s"][k] // SECONDS_PER_WEEK)
+            iod = float(int(toe // 7200.0) % 256)
+            tgd = el["tgd_s"][k]
+            vals = [
+                [el["af0"][k], el["af1"][k], el["af2"][k]],
+                [iod, 0.0, 0.0, el["m0"][k]],
+                [0.0, el["e"][k], 0.0, el["sqrt_a"][k]],
+                [el["toe_sow"][k], 0.0, el["omega0"][k], 0.0],
+                [el["i0"][k], 0.0, el["omega"][k], el["omega_dot"][k]],
+                [0.0, 1.0 if g == "G" else 0.0, float(week), 0.0],
+                [2.0, 0.0, tgd, iod if g == "G" else tgd],
+                [el["toe_sow"][k], 4.0 if g == "G" else 0.0],
+            ]
+            out.append(f"{sv} {c.year:4d} {c.month:02d} {c.day:02d} {c.hour:02d} {c.minute:02d} "
+                       f"{int(c.second + frac[0]):02d}" + "".join(_d19(v) for v in vals[0]) + "\n")
+            for row in vals[1:]:
+                out.append("    " + "".join(_d19(v) for v in row) + "\n")
+    Path(nav_path).write_text("".join(out))
+
+
+def export_rinex(drive: SyntheticDrive, obs_path, nav_path=None, marker: str = "SYNTHETIC",
+                 receiver_time_tags: bool = False) -> None:
+    """Write the drive's observations as a RINEX 3.03 mixed observation file (code, Doppler,
+    C/N0: C1C/D1C/S1C for GPS and Galileo, C2I/D2I/S2I for BeiDou; no carrier phase) and,
+    with ``nav_path``, a RINEX 3.03 navigation file whose broadcast ephemerides reproduce the
+    synthetic orbits and satellite clocks exactly (no harmonic terms needed: the orbits are
+    Keplerian). Epochs are the true GPS reception times; with ``receiver_time_tags`` they
+    are the receiver's clock readings (true time + bias/c), as a real receiver writes them,
+    so that t_rx - pseudorange/c + dt_sv is the exact transmit time."""
+    from pathlib import Path
+
+    if nav_path is not None:
+        _write_nav(drive, nav_path)
 
     o = drive.observations
     gt = drive.ground_truth
@@ -702,7 +762,11 @@ def export_rinex(drive: SyntheticDrive, obs_path, marker: str = "SYNTHETIC") -> 
 
     t = o["time_gps_s"].to_numpy()
     starts = np.concatenate([[0], np.nonzero(np.diff(t))[0] + 1, [len(t)]])
-    cal, frac = _gps_calendar(t[starts[:-1]])
+    t_tag = t[starts[:-1]]
+    if receiver_time_tags and drive.receiver_clock is not None:
+        clk = drive.receiver_clock.set_index("time_gps_s")["clock_bias_m"]
+        t_tag = t_tag + clk.reindex(t_tag).to_numpy() / C_MPS
+    cal, frac = _gps_calendar(t_tag)
     sv = o["sv_id"].to_numpy()
     pr, dop, cn0 = (o[k].to_numpy() for k in ("pseudorange_m", "doppler_hz", "cn0_dbhz"))
     body = []

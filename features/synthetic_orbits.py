@@ -118,10 +118,16 @@ class Constellation:
         return len(self.sv_id)
 
     @property
+    def is_geo(self) -> np.ndarray:
+        """Geostationary satellites (near-equatorial orbits of sidereal period)."""
+        return (self.a_m > 4.0e7) & (self.i_rad < np.radians(3.0))
+
+    @property
     def raan_rate_radps(self) -> np.ndarray:
-        """J2 nodal regression, rad/s."""
+        """J2 nodal regression, rad/s (none for GEO, kept fixed in longitude)."""
         n = np.sqrt(self.gm / self.a_m ** 3)
-        return -1.5 * n * _J2 * (_RE_M / self.a_m) ** 2 * np.cos(self.i_rad) / (1 - self.e ** 2) ** 2
+        rate = -1.5 * n * _J2 * (_RE_M / self.a_m) ** 2 * np.cos(self.i_rad) / (1 - self.e ** 2) ** 2
+        return np.where(self.is_geo, 0.0, rate)
 
 
 def _walker_galileo() -> list[tuple]:
@@ -210,3 +216,64 @@ def sv_clock_m(const: Constellation, t_gps_s, ecc, sv_index=None) -> np.ndarray:
     rel = -2.0 * np.sqrt(const.gm[idx] * const.a_m[idx]) / C_MPS ** 2 * const.e[idx] * np.sin(ecc)
     poly = const.clock_a0_s[idx] + const.clock_a1[idx] * dt + const.clock_a2_per_s[idx] * dt * dt
     return C_MPS * (poly + rel - const.tgd_s[idx])
+
+
+def _perifocal(raan, inc, argp):
+    """Unit vectors P (perigee), Q (90 deg ahead in the plane), W (orbit normal), each (S,3)."""
+    co, so, ci, si, cw, sw = (np.cos(raan), np.sin(raan), np.cos(inc), np.sin(inc),
+                              np.cos(argp), np.sin(argp))
+    p = np.stack([co * cw - so * sw * ci, so * cw + co * sw * ci, sw * si], axis=-1)
+    q = np.stack([-co * sw - so * cw * ci, -so * sw + co * cw * ci, cw * si], axis=-1)
+    w = np.stack([so * si, -co * si, ci], axis=-1)
+    return p, q, w
+
+
+def broadcast_elements(const: Constellation, toe_gps_s: float) -> dict:
+    """Elements of every satellite in the broadcast-ephemeris convention at ``toe_gps_s``
+    (GPS s): arrays sqrt_a, e, i0, omega0, omega, m0, omega_dot, toe_sow (in the satellite's
+    own time scale: BDT = GPST - 14 s) and the clock terms af0, af1, af2 about toc = toe.
+
+    MEO/IGSO: the node longitude follows Omega0 + (Omega_dot - w_e) tk - w_e toe. BeiDou GEO
+    (BDS-SIS-ICD): the orbit is given in a frame turned by +5 deg about x and by the Earth
+    rotation, so the elements are those of the orbit plane carried into that frame.
+    """
+    from .constants import OMEGA_E_BDS_RADPS, GPS_BDS_OFFSET_S
+
+    is_c = const.gnss == "C"
+    we_sys = np.where(is_c, OMEGA_E_BDS_RADPS, OMEGA_E_RADPS)
+    toe_sys = toe_gps_s - np.where(is_c, GPS_BDS_OFFSET_S, 0.0)
+    toe_sow = np.mod(toe_sys, SECONDS_PER_WEEK)
+    dt = toe_gps_s - T_REF_GPS_S
+    n = np.sqrt(const.gm / const.a_m ** 3)
+    m0 = np.mod(const.m0_rad + n * dt, 2 * np.pi)
+    rate = const.raan_rate_radps
+    omega0 = const.raan_rad + (rate - OMEGA_E_RADPS) * dt + we_sys * toe_sow
+    omega_dot = rate - OMEGA_E_RADPS + we_sys
+    inc, argp = const.i_rad.copy(), const.argp_rad.copy()
+    geo = const.is_geo & is_c
+    if geo.any():
+        # X_GK = Rx(-5 deg) Rz(w_e (T_REF - toe)) P_inertial (vector rotations)
+        ang = OMEGA_E_RADPS * (T_REF_GPS_S - toe_gps_s)
+        ca, sa = np.cos(ang), np.sin(ang)
+        rz = np.array([[ca, -sa, 0.0], [sa, ca, 0.0], [0.0, 0.0, 1.0]])
+        c5, s5 = np.cos(np.radians(-5.0)), np.sin(np.radians(-5.0))
+        rx = np.array([[1.0, 0.0, 0.0], [0.0, c5, -s5], [0.0, s5, c5]])
+        rot = rx @ rz
+        pv, _, wv = _perifocal(const.raan_rad[geo], const.i_rad[geo], const.argp_rad[geo])
+        pv, wv = pv @ rot.T, wv @ rot.T
+        i_g = np.arccos(np.clip(wv[:, 2], -1.0, 1.0))
+        om_g = np.arctan2(wv[:, 0], -wv[:, 1])
+        node = np.stack([np.cos(om_g), np.sin(om_g), np.zeros_like(om_g)], axis=-1)
+        w_g = np.arctan2(np.sum(pv * np.cross(wv, node), axis=1), np.sum(pv * node, axis=1))
+        inc[geo], argp[geo] = i_g, w_g
+        omega0[geo] = om_g + we_sys[geo] * toe_sow[geo]
+        omega_dot[geo] = 0.0
+    dtc = toe_gps_s - const.clock_ref_gps_s
+    return {
+        "sqrt_a": np.sqrt(const.a_m), "e": const.e, "i0": inc,
+        "omega0": np.mod(omega0 + np.pi, 2 * np.pi) - np.pi, "omega": argp, "m0": m0,
+        "omega_dot": omega_dot, "toe_sow": toe_sow, "toe_sys_s": toe_sys,
+        "af0": const.clock_a0_s + const.clock_a1 * dtc + const.clock_a2_per_s * dtc ** 2,
+        "af1": const.clock_a1 + 2 * const.clock_a2_per_s * dtc, "af2": const.clock_a2_per_s,
+        "tgd_s": const.tgd_s,
+    }

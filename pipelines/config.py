@@ -106,7 +106,7 @@ class ReferenceStage(_Strict):
 
 
 class LabelStage(_Strict):
-    threshold_m: float = Field(10.0, gt=0)
+    threshold_m: float = Field(15.0, gt=0, description="|pr_error_m| above this is NLOS where no given label")
 
 
 class WindowSettings(_Strict):

@@ -9,7 +9,8 @@ import pytest
 
 from gnss_outliers.features.constants import C_MPS
 from gnss_outliers.features.corrections import klobuchar_iono_m, saastamoinen_tropo_m
-from gnss_outliers.features.geometry import ecef_to_enu, ecef_to_geodetic, elevation_azimuth, sagnac_m
+from gnss_outliers.features.geometry import (ecef_to_enu, ecef_to_geodetic, elevation_azimuth,
+                                             enu_rotation, sagnac_m)
 from gnss_outliers.features.schemas import GROUND_TRUTH, OBSERVATIONS, ODOMETRY
 from gnss_outliers.features.synthetic_city import build_city, city_from_boxes
 from gnss_outliers.features.synthetic_drive import (PRESETS, SyntheticSettings, drive_statistics,
@@ -262,10 +263,16 @@ def test_route_stays_on_streets_and_odometry_matches_truth():
     assert np.percentile(np.linalg.norm(fd - vm, axis=1), 99) < 0.3
     odo = d.odometry
     assert np.abs(odo["v_fwd_mps"] - v).mean() < 0.2
-    # heading change integrated from the yaw rate follows the path's turns
-    heading = np.unwrap(np.arctan2(gt["vy_mps"], gt["vx_mps"]).to_numpy()[v > 1.0])
-    assert abs(heading[-1] - heading[0]) < 2 * np.pi * 20
+    # the yaw rate integrates to the heading change of the true velocity (turns left and
+    # right alike; gyro bias 1 mrad/s and noise allow a few tenths of a radian)
+    moving = np.flatnonzero(v > 1.0)
+    a, b = moving[0], moving[-1]
+    v_enu = gt[["vx_mps", "vy_mps", "vz_mps"]].to_numpy() @ enu_rotation(
+        np.radians(s.lat_deg), np.radians(s.lon_deg)).T
+    heading = np.unwrap(np.arctan2(v_enu[moving, 1], v_enu[moving, 0]))
+    turned = np.sum(odo["yaw_rate_radps"].to_numpy()[a:b]) / s.rate_hz
     assert (np.abs(odo["yaw_rate_radps"]) > 0.3).any()
+    assert turned == pytest.approx(heading[-1] - heading[0], abs=0.5)
 
 
 def test_presets_order_of_urban_severity():
@@ -315,3 +322,30 @@ def test_export_rinex_round_trip(tmp_path, dense):
     pr = float(row[3:17])
     want = first.set_index("sv_id").loc[sv, "pseudorange_m"]
     assert pr == pytest.approx(want, abs=1e-3)
+
+
+def test_rinex_files_read_back_through_the_package_readers(tmp_path):
+    from gnss_outliers.features.ephemeris import satellite_states
+    from gnss_outliers.features.rinex_nav import read_rinex_nav
+    from gnss_outliers.features.rinex_obs import read_rinex_obs
+
+    s = settings_for("synthetic_suburban", duration_s=30, seed=1)
+    d = generate_drive(s)
+    export_rinex(d, tmp_path / "s.obs", tmp_path / "s.nav")
+    ro = read_rinex_obs(tmp_path / "s.obs").table
+    o = d.observations
+    m = o.merge(ro, on=["time_gps_s", "sv_id"], suffixes=("", "_rx"))
+    assert len(m) == len(o)
+    np.testing.assert_allclose(m["pseudorange_m_rx"], m["pseudorange_m"], atol=1e-3)
+    np.testing.assert_allclose(m["cn0_dbhz_rx"], m["cn0_dbhz"], atol=1e-3)
+    nav = read_rinex_nav(tmp_path / "s.nav")
+    assert nav.iono["GPSA"] == pytest.approx(list(s.klobuchar_alpha), rel=1e-3)
+    g = o.merge(d.ground_truth, on="time_gps_s")
+    rx = g[["x_m", "y_m", "z_m"]].to_numpy()
+    sv = g[["x_sv_m", "y_sv_m", "z_sv_m"]].to_numpy()
+    t_tx = g["time_gps_s"].to_numpy() - (np.linalg.norm(sv - rx, axis=1) + sagnac_m(rx, sv)) / C_MPS
+    assert g["sv_id"].isin(["C01", "C02", "C03", "C04", "C05"]).any()
+    pos, _, clk = satellite_states(nav, g["sv_id"].to_numpy(), t_tx)
+    # every system incl. BeiDou GEO (its own broadcast frame) within a few mm
+    np.testing.assert_allclose(pos, sv, atol=0.01)
+    np.testing.assert_allclose(clk * C_MPS, g["clock_sv_m"], atol=0.01)

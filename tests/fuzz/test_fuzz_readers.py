@@ -240,9 +240,11 @@ def test_nav_for_another_day_gives_no_positions(data_dir, tmp_path, fuzz_cases, 
     p = tmp_path / "nav.19n"
     p.write_text(_nav_base(data_dir))
     good = nav.read_rinex_nav([p])
-    sv = good.table["sv_id"].to_numpy()
-    t_mid = float(np.median(good.table["toe_gps_s"]))
-    pos0, _, _ = eph.satellite_states(good, sv, np.full(len(sv), t_mid))
+    healthy = good.table["healthy"].to_numpy(dtype=bool)
+    sv = good.table["sv_id"].to_numpy()[healthy]
+    toe = good.table["toe_gps_s"].to_numpy()[healthy]
+    assert len(sv), "the excerpt must hold healthy records"
+    pos0, _, _ = eph.satellite_states(good, sv, toe)
     assert np.isfinite(pos0).all()
 
     @settings(max_examples=max(fuzz_cases // 30, 5), deadline=None, database=None,
@@ -250,8 +252,8 @@ def test_nav_for_another_day_gives_no_positions(data_dir, tmp_path, fuzz_cases, 
     @given(st.integers(1, 400).map(lambda d: d * (1 if d % 2 else -1)),
            st.floats(-3600.0, 3600.0))
     def run(shift_days, jitter_s):
-        t = t_mid + shift_days * 86400.0 + jitter_s
-        pos, _, clk = eph.satellite_states(good, sv, np.full(len(sv), t))
+        t = toe + shift_days * 86400.0 + jitter_s
+        pos, _, clk = eph.satellite_states(good, sv, t)
         assert not np.isfinite(pos).any() and not np.isfinite(clk).any(), (
             f"positions from orbits {shift_days} days away from the observations")
         fuzz_tally.add("rinex_nav+ephemeris", "nav_other_day", "no_positions")

@@ -1,0 +1,141 @@
+"""The onnxruntime predictor: parity with the native models, integrity checks, isolation from
+the training stack, online (epoch-by-epoch) prediction and the output formats."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "models"))
+from _synth_features import FAST_PARAMS, make_features, split_frames  # noqa: E402
+
+from gnss_outliers.estimation.predictor import (ArtifactIntegrityError,  # noqa: E402
+                                                ArtifactPredictor, OnlinePredictor,
+                                                gnssfgo_csv, predictions_frame)
+from gnss_outliers.features.schemas import FEATURE_NAMES  # noqa: E402
+from gnss_outliers.models.base import MODEL_KINDS, build_model  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def artifacts(tmp_path_factory):
+    train, val, test = split_frames(make_features(n_epochs=150, n_sats=10, seed=11,
+                                                  n_sequences=2))
+    root = tmp_path_factory.mktemp("artifacts")
+    out = {}
+    for kind in MODEL_KINDS:
+        m = build_model(kind, FAST_PARAMS[kind]).fit(train, val)
+        out[kind] = (m, m.save(root / kind))
+    return out, test
+
+
+@pytest.mark.parametrize("kind", MODEL_KINDS)
+def test_onnx_matches_native(kind, artifacts):
+    models, test = artifacts
+    m, path = models[kind]
+    p_ref, e_ref = m.predict(test)
+    pred = ArtifactPredictor(path)
+    p, e = pred.predict(test)
+    np.testing.assert_allclose(p, p_ref, rtol=0, atol=1e-5)
+    # float32 graph outputs: 1e-5 relative to the error's size in metres
+    assert np.all(np.abs(e - e_ref) <= 1e-5 * np.maximum(1.0, np.abs(e_ref)))
+    assert pred.threshold == pytest.approx(m.threshold_)
+    assert pred.feature_names == tuple(FEATURE_NAMES)
+
+
+@pytest.mark.parametrize("kind", ["xgboost", "lstm", "te_lstm"])
+def test_online_equals_offline(kind, artifacts):
+    models, test = artifacts
+    _, path = models[kind]
+    pred = ArtifactPredictor(path)
+    seq = test[test.sequence == test.sequence.iloc[0]].sort_values(["time_gps_s", "sv_id"])
+    p_off, e_off = pred.predict(seq)
+    online = OnlinePredictor(pred)
+    p_on, e_on = np.empty(len(seq)), np.empty(len(seq))
+    pos = 0
+    for t, ep in seq.groupby("time_gps_s", sort=True):
+        p, e = online.update(t, ep.sv_id.tolist(), ep[list(FEATURE_NAMES)].to_numpy())
+        p_on[pos:pos + len(ep)], e_on[pos:pos + len(ep)] = p, e
+        pos += len(ep)
+    np.testing.assert_allclose(p_on, p_off, atol=1e-5)
+    np.testing.assert_allclose(e_on, e_off, atol=1e-4, rtol=1e-5)
+
+
+def test_tampered_and_missing_files_refused(artifacts, tmp_path):
+    import shutil
+    models, _ = artifacts
+    src = models["xgboost"][1]
+    bad = tmp_path / "bad"
+    shutil.copytree(src, bad)
+    raw = bytearray((bad / "model.onnx").read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    (bad / "model.onnx").write_bytes(bytes(raw))
+    with pytest.raises(ArtifactIntegrityError, match="'model.onnx'"):
+        ArtifactPredictor(bad)
+    shutil.rmtree(bad)
+    shutil.copytree(src, bad)
+    (bad / "xgb_regressor.json").write_text("{}")
+    with pytest.raises(ArtifactIntegrityError, match="xgb_regressor.json"):
+        ArtifactPredictor(bad)
+    (bad / "xgb_regressor.json").unlink()
+    with pytest.raises(ArtifactIntegrityError, match="missing"):
+        ArtifactPredictor(bad)
+    shutil.rmtree(bad)
+    shutil.copytree(src, bad)
+    man = json.loads((bad / "manifest.json").read_text())
+    man["files"].pop("model.onnx")
+    (bad / "manifest.json").write_text(json.dumps(man))
+    with pytest.raises(ArtifactIntegrityError, match="model.onnx"):
+        ArtifactPredictor(bad)
+    from gnss_outliers.models.base import load_model
+    from gnss_outliers.models.export import ArtifactError
+    shutil.rmtree(bad)
+    shutil.copytree(models["lstm"][1], bad)
+    (bad / "state_dict.pt").write_bytes(b"x" + (bad / "state_dict.pt").read_bytes())
+    with pytest.raises(ArtifactError, match="state_dict.pt"):
+        load_model(bad)
+
+
+def test_predictor_does_not_import_training_stack(artifacts, tmp_path):
+    models, test = artifacts
+    test.to_csv(tmp_path / "f.csv", index=False)
+    code = f"""
+import sys, pandas as pd
+from gnss_outliers.estimation.predictor import ArtifactPredictor, OnlinePredictor
+df = pd.read_csv({str(tmp_path / 'f.csv')!r})
+for path in {[str(models[k][1]) for k in MODEL_KINDS]!r}:
+    p, e = ArtifactPredictor(path).predict(df)
+    assert len(p) == len(df)
+banned = [m for m in ("torch", "sklearn", "xgboost", "lightning", "mlflow", "onnxmltools",
+                      "skl2onnx") if m in sys.modules]
+print("BANNED", banned)
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "BANNED []" in r.stdout, r.stdout
+
+
+def test_feature_mismatch_refused(artifacts):
+    models, test = artifacts
+    pred = ArtifactPredictor(models["svm"][1])
+    with pytest.raises(ValueError, match="residual_ls_m"):
+        pred.predict(test.drop(columns=["residual_ls_m"]))
+
+
+def test_predictions_frame_and_gnssfgo_csv():
+    feats = pd.DataFrame({"time_gps_s": [2000 * 604800 + 10.0, 2000 * 604800 + 10.0,
+                                         2000 * 604800 + 9.0],
+                          "sv_id": ["G05", "C14", "G05"]})
+    pf = predictions_frame(feats, [0.9, 0.2, 0.5], [30.0, 1.0, 2.0], "xgboost-abc")
+    assert list(pf.columns) == ["time_gps_s", "sv_id", "p_nlos", "pr_error_pred_m", "model_id"]
+    assert (pf.model_id == "xgboost-abc").all()
+    csv = gnssfgo_csv(pf, threshold=0.5)
+    assert csv.splitlines() == ["tow,prn,isLOS", "9.000,G05,0", "10.000,C14,1", "10.000,G05,0"]
+    assert gnssfgo_csv(pf, 0.95, prn_style="number").splitlines()[1] == "9.000,5,1"
+    with pytest.raises(ValueError):
+        predictions_frame(feats, [0.1], [0.0], "m")
