@@ -27,16 +27,20 @@ TST = {"nlos_fraction_paper_hk": 0.39, "sats_per_epoch_mean": 14.85,
        "mean_abs_error_m_cn0_15_20": 31.0, "mean_abs_error_m_cn0_40_45": 4.0}
 
 
+def _q3(d, keys=("median", "p10", "p90")):
+    return "/".join(f"{d.get(k, np.nan):.1f}" for k in keys)
+
+
 def _row(name, st):
     e = st.get("abs_error_m", {})
     b = st.get("abs_error_by_cn0", {})
     return {
         "preset": name, "sats/epoch": round(st["sats_per_epoch_mean"], 2),
         "NLOS": round(st["nlos_fraction"], 3),
-        "cn0 all med/p10/p90": "/".join(f"{st['cn0_all'][k]:.1f}" for k in ("median", "p10", "p90")),
-        "cn0 LOS": "/".join(f"{st['cn0_los'][k]:.1f}" for k in ("median", "p10", "p90")),
-        "cn0 NLOS": "/".join(f"{st['cn0_nlos'][k]:.1f}" for k in ("median", "p10", "p90")),
-        "|e| p50/p90/p95/p99": "/".join(f"{e.get(k, np.nan):.1f}" for k in ("p50", "p90", "p95", "p99")),
+        "cn0 all med/p10/p90": _q3(st["cn0_all"]),
+        "cn0 LOS": _q3(st.get("cn0_los", {})),
+        "cn0 NLOS": _q3(st.get("cn0_nlos", {})),
+        "|e| p50/p90/p95/p99": _q3(e, ("p50", "p90", "p95", "p99")),
         ">10m": round(st.get("frac_abs_error_gt_10m", np.nan), 3),
         ">30m": round(st.get("frac_abs_error_gt_30m", np.nan), 3),
         ">50m": round(st.get("frac_abs_error_gt_50m", np.nan), 3),
@@ -85,8 +89,9 @@ def main() -> None:
         dt, cpu = time.perf_counter() - t0, time.process_time() - c0
         peak_gib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
         r = d.report
-        print(f"generation {dt:.1f} s wall, {cpu:.1f} s CPU; {r['n_candidates_above_mask']} sat-epochs above the mask "
-              f"({r['n_candidates_above_mask'] / dt:,.0f}/s); {r['n_observations']} observations "
+        n_se = r["n_candidates_above_mask"]
+        print(f"generation {dt:.1f} s wall, {cpu:.1f} s CPU; {n_se} sat-epochs above the mask "
+              f"({n_se / dt:,.0f}/s); {r['n_observations']} observations "
               f"({r['n_observations'] / dt:,.0f}/s); {r['n_epochs']} epochs; "
               f"peak RSS {peak_gib:.2f} GiB")
 

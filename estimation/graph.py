@@ -100,9 +100,11 @@ class Epochs:
         return sorted(set(self.gnss[self.usable].tolist()) or set(self.gnss.tolist()))
 
 
-def prepare_epochs(observations: pd.DataFrame, elevation_mask_deg: float = 0.0) -> Epochs:
+def prepare_epochs(observations: pd.DataFrame, elevation_mask_deg: float = 0.0,
+                   use_source_variance: bool = True) -> Epochs:
     """Group ``observations`` (OBSERVATIONS schema, optional ``sigma_scale``,
-    ``pr_correction_m``, ``exclude`` columns) into epochs."""
+    ``pr_correction_m``, ``exclude`` columns) into epochs; sigmas from
+    ``sigma.pseudorange_sigma`` (``use_source_variance``: the file's ``pr_var_m2``)."""
     obs = observations.reset_index(drop=True)
     order = np.lexsort((obs["sv_id"].to_numpy().astype(str), obs["time_gps_s"].to_numpy()))
     obs = obs.iloc[order].reset_index(drop=True)
@@ -111,7 +113,7 @@ def prepare_epochs(observations: pd.DataFrame, elevation_mask_deg: float = 0.0) 
     start = np.append(start, len(t))
     sat = obs[["x_sv_m", "y_sv_m", "z_sv_m"]].to_numpy(np.float64)
     rho = corrected_pseudorange(obs)
-    sigma = pseudorange_sigma(obs)
+    sigma = pseudorange_sigma(obs, use_source_variance)
     usable = np.isfinite(rho) & np.isfinite(sat).all(axis=1) & np.isfinite(sigma)
     if "el_deg" in obs.columns and elevation_mask_deg > 0:
         el = obs["el_deg"].to_numpy(np.float64)
@@ -237,10 +239,12 @@ def odometry_at_epochs(odometry: pd.DataFrame | None, times: np.ndarray,
 class OdometryNoise:
     """Extra noise of the odometry factors: distance slip (fraction of the distance),
     heading random walk (rad^2/s), speed below which the vehicle counts as stopped (m/s),
-    zero-velocity sigma (m/s)."""
+    zero-velocity sigma (m/s). On Berlin the integrated yaw rate drifts 0.3 rad from the
+    ground-truth heading over 290 s (about 3e-4 rad^2/s) and the integrated speed is 0.7 %
+    long: 2 % and 1e-4 rad^2/s hold the shape without forcing the drift."""
 
-    slip_fraction: float = 0.05
-    heading_q: float = 1e-3
+    slip_fraction: float = 0.02
+    heading_q: float = 1e-4
     stop_speed_mps: float = 0.2
     zero_velocity_sigma_mps: float = 0.05
 

@@ -55,6 +55,9 @@ class LocalizerSettings:
     relinearize_skip: int = 1
     max_noise_rounds: int = 4
     elevation_mask_deg: float = 0.0
+    #: a-priori sigma from the source's ``pr_var_m2`` (True) or the C/N0 model (False: on
+    #: Berlin the libRSF variances, 25-196 m^2 nearly flat in C/N0, cost 4-9 m of accuracy)
+    use_source_variance: bool = False
     min_sats: int = 4
     gross_error_m: float = 1000.0
     divergence_step_m: float = 300.0
@@ -122,7 +125,7 @@ class Localizer:
     def _setup(self, observations, odometry, wls):
         s = self.settings
         obs = self.adjust(observations) if self.adjust is not None else observations
-        ep = G.prepare_epochs(obs, s.elevation_mask_deg)
+        ep = G.prepare_epochs(obs, s.elevation_mask_deg, s.use_source_variance)
         if ep.n == 0:
             raise MissingDataError("localizer: no observations")
         x0, wls_ok = _interp_wls(wls, ep.times)

@@ -17,11 +17,13 @@ def sigma_from_cn0(cn0_dbhz) -> np.ndarray:
     return np.sqrt(SIGMA_FLOOR_M2 + SIGMA_CN0_COEF_M2 * 10.0 ** (-cn0 / 10.0))
 
 
-def pseudorange_sigma(observations: pd.DataFrame) -> np.ndarray:
-    """A-priori std (m) for each row: sqrt(pr_var_m2) where the source gives a finite positive
-    variance, else the C/N0 model; multiplied by the optional ``sigma_scale`` column."""
+def pseudorange_sigma(observations: pd.DataFrame, use_source_variance: bool = True
+                      ) -> np.ndarray:
+    """A-priori std (m) for each row: with ``use_source_variance``, sqrt(pr_var_m2) where the
+    source gives a finite positive variance, else the C/N0 model; multiplied by the optional
+    ``sigma_scale`` column."""
     sigma = sigma_from_cn0(observations["cn0_dbhz"].to_numpy())
-    if "pr_var_m2" in observations.columns:
+    if use_source_variance and "pr_var_m2" in observations.columns:
         var = observations["pr_var_m2"].to_numpy(dtype=np.float64)
         given = np.isfinite(var) & (var > 0)
         sigma = np.where(given, np.sqrt(np.where(given, var, 1.0)), sigma)

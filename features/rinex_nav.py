@@ -10,6 +10,9 @@ Times: every epoch is converted to continuous GPS seconds. BeiDou records are in
 Error policy: a damaged record (unreadable epoch or number, record cut short) raises
 ``InputFileError`` naming the file and line; GLONASS/SBAS/IRNSS records are skipped and
 counted (``report['unsupported_<S>']``), as are exact duplicate records (``duplicate_records``).
+A satellite number must be two digits (a blank counts as a leading zero). A file whose header
+is followed by no record is valid: it gives an empty table with the dtypes of a full one
+(string ids, float64 values, bool ``healthy``), so that lookups answer "no ephemeris".
 """
 
 from __future__ import annotations
@@ -109,6 +112,8 @@ def _read_one(path, iono: dict, report: dict) -> list[dict]:
             nl = {"G": 8, "R": 4, "E": 8}[sysl]
             first_col, cont_col = 22, 3
             sv = f"{sysl}{line[0:2].replace(' ', '0')}"
+        if not (len(sv) == 3 and sv[1:].isdigit() and sv[1:].isascii()):
+            raise InputFileError(path, f"garbled satellite number '{sv[1:]}'", line=i + 1)
         if i + nl > n:
             raise InputFileError(path, f"record cut short ({n - i} of {nl} lines)", line=i + 1)
         if sysl not in SUPPORTED:
@@ -146,6 +151,13 @@ def _read_one(path, iono: dict, report: dict) -> list[dict]:
     return recs
 
 
+def _empty_table(cols: list[str]) -> pd.DataFrame:
+    """The table of a file without records, with the dtypes a non-empty one has."""
+    dtypes = {"sv_id": "str", "gnss": "str", "healthy": bool, "_line": np.int64}
+    return pd.DataFrame({c: pd.Series(dtype=dtypes.get(c, np.float64))
+                         for c in cols + ["_line"]})
+
+
 def read_rinex_nav(paths) -> NavData:
     """Read and merge one or more RINEX navigation files (path or list of paths)."""
     if isinstance(paths, (str, Path)):
@@ -158,7 +170,7 @@ def read_rinex_nav(paths) -> NavData:
     cols = ["sv_id", "gnss", "toc_gps_s", "toe_gps_s", "af0", "af1", "af2", *_ORBIT_NAMES,
             "tgd_s", "healthy"]
     if not recs:
-        return NavData(pd.DataFrame(columns=cols), iono, report, tuple(map(str, paths)))
+        return NavData(_empty_table(cols), iono, report, tuple(map(str, paths)))
     df = pd.DataFrame.from_records(recs)
     g = df["gnss"].to_numpy()
     is_c = g == "C"

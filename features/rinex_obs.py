@@ -5,7 +5,7 @@ What raises and what is a counted skip (``RinexObs.report``):
 - Structural damage raises ``InputFileError(path, reason, line=N)``: no ``END OF HEADER``, a
   malformed ``SYS / # / OBS TYPES`` code, an unreadable epoch line, a body line that is
   neither an epoch line nor a satellite record (garbled), a numeric field that is not F14.3
-  (garbled or truncated inside a value), an unsupported time system, an empty body.
+  (garbled, a blank inside the number, or truncated inside a value), an unsupported time system, an empty body.
 - Missing or duplicated content is skipped and counted: blank/zero pseudorange
   (``missing_pseudorange``), blank or NaN C/N0 (``missing_cn0``), a satellite listed twice in
   one epoch (``duplicate_satellite``), an epoch repeating the previous time
@@ -163,8 +163,28 @@ def _fields_to_float(mat: np.ndarray, start: int, line_no: np.ndarray, path, cod
         raise InputFileError(path, f"garbled or truncated {code} value "
                                    f"'{sub[k].tobytes().decode('ascii', 'replace')}'",
                              line=int(line_no[k]), field=code)
+    # F14.3 is right-aligned: once a field has begun, no blank may follow ('0 23364005.976')
+    nonblank = sub != 32
+    inner_blank = (np.logical_or.accumulate(nonblank, axis=1) & ~nonblank).any(axis=1)
+    if inner_blank.any():
+        k = int(np.flatnonzero(inner_blank)[0])
+        raise InputFileError(path, f"garbled {code} value (blank inside the number) "
+                                   f"'{sub[k].tobytes().decode('ascii', 'replace')}'",
+                             line=int(line_no[k]), field=code)
     sub[blank] = np.frombuffer(b"           nan", dtype=np.uint8)
-    return sub.view("S14").ravel().astype(np.float64)
+    s14 = sub.view("S14").ravel()
+    try:
+        return s14.astype(np.float64)
+    except ValueError:
+        # a sign or point in the wrong place ('12-45678.123'): find the first bad field
+        for k, v in enumerate(s14):
+            try:
+                float(v)
+            except ValueError:
+                raise InputFileError(path, f"garbled {code} value "
+                                           f"'{v.decode('ascii', 'replace')}'",
+                                     line=int(line_no[k]), field=code) from None
+        raise InputFileError(path, f"unreadable {code} values", field=code) from None
 
 
 _ALLOWED = np.zeros(256, dtype=bool)

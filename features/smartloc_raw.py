@@ -10,6 +10,8 @@ pseudoranges in time alignment.
 
 from __future__ import annotations
 
+import csv
+import re
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +21,7 @@ from .constants import SECONDS_PER_WEEK
 from .errors import InputFileError
 from .geometry import geodetic_to_ecef
 from .schemas import GROUND_TRUTH
+from .urbannav_gt import check_geodetic
 
 GNSS_NAME_LETTER = {"GPS": "G", "GLONASS": "R", "SBAS": "S", "GALILEO": "E", "BEIDOU": "C",
                     "QZSS": "J"}
@@ -42,36 +45,73 @@ def read_smartloc_raw(path):
     pr_var_m2 (prStdev^2), nlos int8 (1 NLOS, 0 LOS, -1 for '#'), and NaN for the columns that
     need navigation data (x/y/z_sv_m, clock_sv_m, iono_m, tropo_m, el_deg, az_deg).
     ground_truth: one ECEF row per epoch from the GT latitude/longitude/height.
+
+    Error policy: a line with more or fewer fields than the header, an unreadable or
+    non-finite number, a non-integer week or satellite number, an unknown ``gnssId``, a
+    ground-truth latitude/longitude/height out of range or an NLOS label other than 0/1/#
+    raises ``InputFileError`` naming the line. A repeated (time, satellite) keeps the first
+    and is counted in ``observations.attrs['report']['duplicate_observations']``.
     """
     path = Path(path)
     try:
-        df = pd.read_csv(path, sep=";", dtype=str, keep_default_na=False)
+        # QUOTE_NONE: a stray '"' must not join lines into one quoted field
+        df = pd.read_csv(path, sep=";", dtype=str, keep_default_na=False, na_filter=False,
+                         quoting=csv.QUOTE_NONE, skip_blank_lines=False, encoding="utf-8")
     except pd.errors.EmptyDataError:
         raise InputFileError(path, "empty file") from None
+    except pd.errors.ParserError as exc:
+        m = re.search(r"line (\d+), saw (\d+)", str(exc))
+        line = int(m.group(1)) if m else None
+        raise InputFileError(path, "wrong number of fields" + (f" ({m.group(2)})" if m else ""),
+                             line=line) from None
+    except UnicodeDecodeError as exc:
+        raise InputFileError(path, f"not UTF-8 text ({exc.reason})") from None
+    line_no = np.arange(len(df)) + 2            # line 1 is the header
+    # with na_filter off, a missing trailing field is the only source of None/NaN
+    short = df.isna().any(axis=1).to_numpy()
+    blank = (df.fillna("").apply(lambda c: c.str.strip()) == "").all(axis=1).to_numpy()
+    if (short & ~blank).any():
+        k = int(np.flatnonzero(short & ~blank)[0])
+        raise InputFileError(path, f"line has fewer than {df.shape[1]} fields",
+                             line=int(line_no[k]))
+    df, line_no = df[~blank].reset_index(drop=True), line_no[~blank]
     if df.empty:
         raise InputFileError(path, "no data rows")
     cols = {k: _find(df.columns, v, path) for k, v in _COLS.items()}
 
-    def num(key):
-        s = pd.to_numeric(df[cols[key]], errors="coerce").to_numpy(dtype=np.float64)
+    def num(key, integer=False):
+        raw = df[cols[key]]
+        s = pd.to_numeric(raw.str.strip(), errors="coerce").to_numpy(dtype=np.float64)
         bad = ~np.isfinite(s)
+        if integer:
+            bad |= np.isfinite(s) & (s != np.round(s))
         if bad.any():
-            raise InputFileError(path, f"unreadable number '{df[cols[key]].iloc[int(np.flatnonzero(bad)[0])]}'",
-                                 line=int(np.flatnonzero(bad)[0]) + 2, field=cols[key])
+            k = int(np.flatnonzero(bad)[0])
+            what = "an integer" if integer and np.isfinite(s[k]) else "a finite number"
+            raise InputFileError(path, f"'{raw.iloc[k]}' is not {what}", line=int(line_no[k]),
+                                 field=cols[key])
         return s
 
-    t = num("week") * SECONDS_PER_WEEK + num("tow")
+    t = num("week", integer=True) * SECONDS_PER_WEEK + num("tow")
     t = np.round(t, 3)
     names = df[cols["gnss"]].str.strip().str.upper()
     letters = names.map(GNSS_NAME_LETTER)
     if letters.isna().any():
         k = int(np.flatnonzero(letters.isna().to_numpy())[0])
-        raise InputFileError(path, f"unknown gnssId '{names.iloc[k]}'", line=k + 2,
+        raise InputFileError(path, f"unknown gnssId '{names.iloc[k]}'", line=int(line_no[k]),
                              field=cols["gnss"])
-    svn = num("sv").astype(int)
+    svn = num("sv", integer=True).astype(np.int64)
     svn = np.where(letters.to_numpy() == "S", svn - 100, svn)
+    if ((svn < 0) | (svn > 99)).any():
+        k = int(np.flatnonzero((svn < 0) | (svn > 99))[0])
+        raise InputFileError(path, "satellite number out of range", line=int(line_no[k]),
+                             field=cols["sv"])
     sv = [f"{a}{b:02d}" for a, b in zip(letters.to_numpy(), svn)]
     lab = df[cols["nlos"]].str.strip()
+    if not lab.isin(["0", "1", "#"]).all():
+        k = int(np.flatnonzero(~lab.isin(["0", "1", "#"]).to_numpy())[0])
+        raise InputFileError(path, f"NLOS label '{lab.iloc[k]}' is not 0, 1 or #",
+                             line=int(line_no[k]), field=cols["nlos"])
     nlos = np.where(lab == "1", 1, np.where(lab == "0", 0, -1)).astype(np.int8)
     nan = np.full(len(df), np.nan)
     obs = pd.DataFrame({"time_gps_s": t, "sv_id": np.array(sv, dtype=object),
@@ -81,14 +121,20 @@ def read_smartloc_raw(path):
                         "x_sv_m": nan, "y_sv_m": nan, "z_sv_m": nan, "clock_sv_m": nan,
                         "iono_m": nan, "tropo_m": nan, "el_deg": nan, "az_deg": nan,
                         "nlos": nlos})
-    obs = obs[~obs.duplicated(["time_gps_s", "sv_id"])].sort_values(
-        ["time_gps_s", "sv_id"], kind="stable").reset_index(drop=True)
-    ep = pd.DataFrame({"time_gps_s": t, "lat": num("lat"), "lon": num("lon"), "h": num("h")})
+    report: dict = {}
+    dup = obs.duplicated(["time_gps_s", "sv_id"], keep="first").to_numpy()
+    if dup.any():
+        report["duplicate_observations"] = int(dup.sum())
+    obs = obs[~dup].sort_values(["time_gps_s", "sv_id"], kind="stable").reset_index(drop=True)
+    lat, lon, h = num("lat"), num("lon"), num("h")
+    check_geodetic(path, lat, lon, h, line_no)
+    ep = pd.DataFrame({"time_gps_s": t, "lat": lat, "lon": lon, "h": h})
     ep = ep.drop_duplicates("time_gps_s").sort_values("time_gps_s")
     xyz = geodetic_to_ecef(np.radians(ep["lat"].to_numpy()), np.radians(ep["lon"].to_numpy()),
                            ep["h"].to_numpy())
     gt = pd.DataFrame({"time_gps_s": ep["time_gps_s"].to_numpy(), "x_m": xyz[:, 0],
                        "y_m": xyz[:, 1], "z_m": xyz[:, 2]})
+    obs.attrs["report"] = report
     return obs, GROUND_TRUTH.validate(gt, str(path))
 
 

@@ -39,6 +39,12 @@ class City:
     grid_ny: int
     cell_buildings: np.ndarray
     cell_max_h: np.ndarray
+    closed_edges: frozenset = frozenset()   # street segments built over: {((i,j),(k,l)), ...}
+
+    def edge_open(self, a: tuple, b: tuple) -> bool:
+        """Whether the street segment between intersections a=(i, j) and b is drivable."""
+        return (tuple(a), tuple(b)) not in self.closed_edges and \
+            (tuple(b), tuple(a)) not in self.closed_edges
 
     @property
     def n_buildings(self) -> int:
@@ -94,14 +100,17 @@ def build_city(n_blocks_x: int, n_blocks_y: int, block_m: float, street_m: float
                height_max_m: float, lots_max: int = 3, setback_max_m: float = 2.0,
                empty_lot_fraction: float = 0.0, tall_fraction: float = 0.0,
                tall_factor: float = 2.5, rotation_deg: float = 0.0, cell_m: float = 25.0,
-               avenue_m: float | None = None, avenue_every: int = 3, seed: int = 0) -> City:
+               avenue_m: float | None = None, avenue_every: int = 3,
+               closed_street_fraction: float = 0.0, seed: int = 0) -> City:
     """Blocks of ``block_m`` x ``block_m`` separated by streets ``street_m`` wide (centre-line
     pitch ``block_m + street_m``), centred on the origin. Each block is cut into 1..lots_max
     by 1..lots_max lots; a lot stays empty with ``empty_lot_fraction``, otherwise holds one
     building set back 0..setback_max_m from the lot edges, of log-normal height (median,
     sigma of log) clipped to [min, max]; ``tall_fraction`` of buildings are ``tall_factor``
     times taller (towers). With ``avenue_m``, every ``avenue_every``-th street (counting
-    from the middle one) is an avenue that wide."""
+    from the middle one) is an avenue that wide. ``closed_street_fraction`` of the interior
+    side-street segments (never avenues) are built over, which makes T-junctions: facades
+    across the end of a street."""
     rng = np.random.default_rng([int(seed), 0xC17])
 
     def lines(n_blocks):
@@ -134,13 +143,34 @@ def build_city(n_blocks_x: int, n_blocks_y: int, block_m: float, street_m: float
                     if rng.random() < tall_fraction:
                         h *= tall_factor
                     boxes.append((x0, x1, y0, y1, float(np.clip(h, height_min_m, height_max_m))))
+    closed = set()
+    if closed_street_fraction > 0:
+        rc = np.random.default_rng([int(seed), 0xC17, 1])
+        # segment of street line x = sx[i] between y lines j, j+1 (and the transpose)
+        for i in range(1, n_blocks_x):
+            for j in range(n_blocks_y):
+                if wx[i] == street_m and rc.random() < closed_street_fraction:
+                    closed.add(((i, j), (i, j + 1)))
+                    h = height_median_m * np.exp(height_sigma * rc.standard_normal())
+                    boxes.append((sx[i] - wx[i] / 2, sx[i] + wx[i] / 2, sy[j] + wy[j] / 2,
+                                  sy[j + 1] - wy[j + 1] / 2,
+                                  float(np.clip(h, height_min_m, height_max_m))))
+        for j in range(1, n_blocks_y):
+            for i in range(n_blocks_x):
+                if wy[j] == street_m and rc.random() < closed_street_fraction:
+                    closed.add(((i, j), (i + 1, j)))
+                    h = height_median_m * np.exp(height_sigma * rc.standard_normal())
+                    boxes.append((sx[i] + wx[i] / 2, sx[i + 1] - wx[i + 1] / 2,
+                                  sy[j] - wy[j] / 2, sy[j] + wy[j] / 2,
+                                  float(np.clip(h, height_min_m, height_max_m))))
     arr = np.array(boxes, dtype=np.float64).reshape(-1, 5)
     x0g, y0g, nx, ny, table, max_h = index_buildings(arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3],
                                                      arr[:, 4], cell_m)
     return City(xmin=arr[:, 0], xmax=arr[:, 1], ymin=arr[:, 2], ymax=arr[:, 3], height=arr[:, 4],
                 street_x_m=sx, street_y_m=sy, street_m=float(street_m),
                 rotation_deg=float(rotation_deg), cell_m=float(cell_m), grid_x0=x0g, grid_y0=y0g,
-                grid_nx=nx, grid_ny=ny, cell_buildings=table, cell_max_h=max_h)
+                grid_nx=nx, grid_ny=ny, cell_buildings=table, cell_max_h=max_h,
+                closed_edges=frozenset(closed))
 
 
 def city_from_boxes(boxes, street_x_m=(), street_y_m=(), street_m: float = 0.0,

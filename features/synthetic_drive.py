@@ -11,12 +11,17 @@ with ``p_sv`` at the true transmit time in the ECEF frame of that instant, ``ion
 ``true_pr_error_m`` everything it does not model: NLOS extra path (facade reflection or roof
 edge diffraction), LOS multipath off nearby walls, thermal noise. ``time_gps_s`` is the true
 GPS time of reception (the receiver clock error is in the pseudoranges only).
+
+A satellite whose direct ray is blocked is received (``true_nlos``) by its best facade
+reflection or, failing that, diffracted over a roof edge when the knife-edge loss is at most
+``diffraction_max_loss_db`` (0 turns diffraction off); otherwise, or when its C/N0 falls under
+``cn0_min_dbhz``, it is absent. ``nlos`` is -1 (unknown) as from a real receiver.
 """
 
 from __future__ import annotations
 
 import time as _time
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 import pandas as pd
@@ -57,6 +62,7 @@ class SyntheticSettings:
     street_m: float = 18.0
     avenue_m: float | None = 32.0               # every avenue_every-th street this wide
     avenue_every: int = 3
+    closed_street_fraction: float = 0.0         # side-street segments built over (T-junctions)
     height_median_m: float = 30.0
     height_sigma: float = 0.5
     height_min_m: float = 12.0
@@ -167,9 +173,12 @@ def _check(s: SyntheticSettings) -> None:
             bad(name, "must be > 0")
     if s.height_min_m > s.height_max_m:
         bad("height_min_m", "must not exceed height_max_m")
+    if not (0 < s.lane_offset_m < s.street_m / 2):
+        bad("lane_offset_m", "must be in (0, street_m / 2)")
     if 2 * s.turn_radius_m + 2 * s.lane_offset_m >= s.block_m + s.street_m:
         bad("turn_radius_m", "too large for the block pitch")
-    for name in ("stop_probability", "p_straight", "empty_lot_fraction", "tall_fraction"):
+    for name in ("stop_probability", "p_straight", "empty_lot_fraction", "tall_fraction",
+                 "closed_street_fraction"):
         if not (0.0 <= getattr(s, name) <= 1.0):
             bad(name, "must be in [0, 1]")
     if not (0.0 <= s.elevation_mask_deg < 90.0):
@@ -217,9 +226,11 @@ def _rng(seed: int, tag: int) -> np.random.Generator:
 # route and vehicle motion
 # ---------------------------------------------------------------------------------------
 
-def _walk_nodes(s: SyntheticSettings, n_edges: int, rng) -> tuple[np.ndarray, np.ndarray]:
-    """Random walk over street intersections (grid indices), no U-turns; interior streets
-    only when the city has at least 3 blocks each way."""
+def _walk_nodes(s: SyntheticSettings, city: City, n_edges: int, rng
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Random walk over street intersections (grid indices) on open street segments, no
+    U-turns but at dead ends; interior streets only when the city has at least 3 blocks
+    each way."""
     nx, ny = s.n_blocks_x + 1, s.n_blocks_y + 1
     lo_x, hi_x = (1, nx - 2) if nx >= 4 else (0, nx - 1)
     lo_y, hi_y = (1, ny - 2) if ny >= 4 else (0, ny - 1)
@@ -233,11 +244,17 @@ def _walk_nodes(s: SyntheticSettings, n_edges: int, rng) -> tuple[np.ndarray, np
         for k, wk in ((d, s.p_straight), ((d + 1) % 4, (1 - s.p_straight) / 2),
                       ((d + 3) % 4, (1 - s.p_straight) / 2)):
             ni, nj = i + dirs[k][0], j + dirs[k][1]
-            if lo_x <= ni <= hi_x and lo_y <= nj <= hi_y:
+            if lo_x <= ni <= hi_x and lo_y <= nj <= hi_y and city.edge_open((i, j), (ni, nj)):
                 opts.append(k)
                 w.append(wk + 1e-9)
-        if not opts:                    # dead end of a one-street town: turn back
-            opts, w = [(d + 2) % 4], [1.0]
+        if not opts:                    # dead end: turn back (at the start: any open way)
+            back = [k for k in range(4) if lo_x <= i + dirs[k][0] <= hi_x
+                    and lo_y <= j + dirs[k][1] <= hi_y
+                    and city.edge_open((i, j), (i + dirs[k][0], j + dirs[k][1]))]
+            if not back:
+                raise ValueError("synthetic settings: field 'closed_street_fraction' = "
+                                 f"{s.closed_street_fraction}: the start has no open street")
+            opts, w = ([(d + 2) % 4] if (d + 2) % 4 in back else back[:1]), [1.0]
         w = np.asarray(w) / np.sum(w)
         d = opts[int(rng.choice(len(opts), p=w))]
         i, j = i + dirs[d][0], j + dirs[d][1]
@@ -278,6 +295,16 @@ def _path(s: SyntheticSettings, city: City, nodes, dseq, ds: float):
             cur = stop_pt
             continue
         d_out = dvec[dseq[k + 1]]
+        if dseq[k + 1] == (dseq[k] + 2) % 4:
+            # dead end: U-turn to the left on a half circle about the street centre line
+            centre = pts[k + 1] - (city.street_m / 2 + 2.0) * d_in
+            p1 = centre + off * right(d_in)
+            pieces.append(("line", cur, psi_in, float(np.dot(p1 - cur, d_in)), 0.0, v_edge[k],
+                           bool(stops[k])))
+            v_turn = min(v_edge[k], np.sqrt(s.lateral_accel_mps2 * off))
+            pieces.append(("arc", p1, psi_in, np.pi * off, 1.0 / off, v_turn, False))
+            cur = centre + off * right(d_out)
+            continue
         left = (d_in[0] * d_out[1] - d_in[1] * d_out[0]) > 0
         corner = pts[k + 1] + off * right(d_in) + off * right(d_out)
         r = s.turn_radius_m + (2 * off if left else 0.0)
@@ -346,7 +373,7 @@ def _motion(s: SyntheticSettings, city: City):
     pitch = s.block_m + max(s.street_m, s.avenue_m or 0.0)
     n_edges = int(np.ceil(s.duration_s * s.cruise_speed_mps / pitch)) + 4
     for _ in range(12):
-        nodes, dseq = _walk_nodes(s, n_edges, _rng(s.seed, 10))
+        nodes, dseq = _walk_nodes(s, city, n_edges, _rng(s.seed, 10))
         x, y, head, kap, vlim, sarc, stop_idx = _path(s, city, nodes, dseq, ds=0.2)
         v = _speed_profile(vlim, sarc, stop_idx, s)
         dt = 2.0 * np.diff(sarc) / np.maximum(v[:-1] + v[1:], 1e-3)
@@ -375,7 +402,8 @@ def _motion(s: SyntheticSettings, city: City):
     yaw_rate = np.interp(s_t, sarc, kap) * v_t
     pos = np.stack([px, py, np.full(n_ep, s.antenna_height_m)], axis=1)
     vel = np.stack([v_t * np.cos(psi), v_t * np.sin(psi), np.zeros(n_ep)], axis=1)
-    return t, pos, vel, psi, v_t, yaw_rate, float(s_t[-1]), int((dwell[:np.searchsorted(t_dep, t[-1])] > 0).sum())
+    n_stops = int((dwell[:np.searchsorted(t_dep, t[-1])] > 0).sum())
+    return t, pos, vel, psi, v_t, yaw_rate, float(s_t[-1]), n_stops
 
 
 # ---------------------------------------------------------------------------------------
@@ -423,7 +451,7 @@ def generate_drive(settings: SyntheticSettings | None = None, chunk_rays: int = 
                       setback_max_m=s.setback_max_m, empty_lot_fraction=s.empty_lot_fraction,
                       tall_fraction=s.tall_fraction, rotation_deg=s.city_rotation_deg,
                       cell_m=s.cell_m, avenue_m=s.avenue_m, avenue_every=s.avenue_every,
-                      seed=s.seed)
+                      closed_street_fraction=s.closed_street_fraction, seed=s.seed)
     t_rel, pos_c, vel_c, psi, speed, yaw_rate, route_m, n_stops = _motion(s, city)
     n_ep = len(t_rel)
     t_gps = s.start_gps_s + t_rel
@@ -555,7 +583,8 @@ def generate_drive(settings: SyntheticSettings | None = None, chunk_rays: int = 
     vsv = (p_a - p_b) / 0.02
     u_e = (psv - rxi) / np.linalg.norm(psv - rxi, axis=1)[:, None]
     u_arr_e = np.where((blocked & use_refl)[:, None], arr_dir @ r_e2c, u_e)
-    dclk_sv = C_MPS * (const.clock_a1[si] + 2 * const.clock_a2_per_s[si] * (t_tx - const.clock_ref_gps_s))
+    dclk_sv = C_MPS * (const.clock_a1[si]
+                       + 2 * const.clock_a2_per_s[si] * (t_tx - const.clock_ref_gps_s))
     rate = np.sum(vsv * u_e, axis=1) - np.sum(vrx[ti] * u_arr_e, axis=1) + drift[ti] - dclk_sv
     dop = -rate / lam + _rng(s.seed, 50).normal(0.0, s.doppler_sigma_hz, n_obs)
 
@@ -579,7 +608,8 @@ def generate_drive(settings: SyntheticSettings | None = None, chunk_rays: int = 
     odo = ODOMETRY.validate(pd.DataFrame({
         "time_gps_s": t_gps,
         "v_fwd_mps": speed * scale + r_odo.normal(0.0, s.odo_speed_sigma_mps, n_ep),
-        "yaw_rate_radps": yaw_rate + gyro_bias + r_odo.normal(0.0, s.odo_yaw_rate_sigma_radps, n_ep),
+        "yaw_rate_radps": (yaw_rate + gyro_bias
+                           + r_odo.normal(0.0, s.odo_yaw_rate_sigma_radps, n_ep)),
         "var_v_fwd_m2ps2": np.full(n_ep, s.odo_speed_sigma_mps ** 2),
         "var_yaw_rate_rad2ps2": np.full(n_ep, s.odo_yaw_rate_sigma_radps ** 2)}),
         where="synthetic drive")
@@ -753,7 +783,8 @@ def export_rinex(drive: SyntheticDrive, obs_path, nav_path=None, marker: str = "
     ]
     for g in systems:
         ty = _RINEX_TYPES[g]
-        lines.append(_hdr(f"{g}  {len(ty):3d}" + "".join(f" {t}" for t in ty), "SYS / # / OBS TYPES"))
+        lines.append(_hdr(f"{g}  {len(ty):3d}" + "".join(f" {t}" for t in ty),
+                          "SYS / # / OBS TYPES"))
     t0, f0 = _gps_calendar(np.array([o["time_gps_s"].min()]))
     c = t0[0].astype(object)
     lines.append(_hdr(f"{c.year:6d}{c.month:6d}{c.day:6d}{c.hour:6d}{c.minute:6d}"

@@ -126,7 +126,8 @@ class Constellation:
     def raan_rate_radps(self) -> np.ndarray:
         """J2 nodal regression, rad/s (none for GEO, kept fixed in longitude)."""
         n = np.sqrt(self.gm / self.a_m ** 3)
-        rate = -1.5 * n * _J2 * (_RE_M / self.a_m) ** 2 * np.cos(self.i_rad) / (1 - self.e ** 2) ** 2
+        rate = (-1.5 * n * _J2 * (_RE_M / self.a_m) ** 2 * np.cos(self.i_rad)
+                / (1 - self.e ** 2) ** 2)
         return np.where(self.is_geo, 0.0, rate)
 
 

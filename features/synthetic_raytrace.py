@@ -190,7 +190,8 @@ def reflect(city: City, origins, dirs, max_reflect_s_m: float = np.inf) -> Refle
         hmx, hmy = (hx[idx], hy[idx])
         hmx = -hmx if axis == 0 else hmx
         hmy = -hmy if axis == 1 else hmy
-        q = np.stack([o[idx, 0] + s * hmx, o[idx, 1] + s * hmy, o[idx, 2] + s * tan_el[idx]], axis=1)
+        q = np.stack([o[idx, 0] + s * hmx, o[idx, 1] + s * hmy, o[idx, 2] + s * tan_el[idx]],
+                     axis=1)
         # step back off the wall, towards the receiver side, before tracing to the satellite
         q[:, axis] += np.sign(u[idx, axis]) * 1e-6
         leg = trace(city, q, u[idx], stop_at_first_hit=True)

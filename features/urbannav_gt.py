@@ -13,38 +13,64 @@ from .geometry import geodetic_to_ecef
 from .schemas import GROUND_TRUTH
 
 
+# Plausible receiver heights above the ellipsoid (m): below the Dead Sea shore to well above
+# any road or airfield. A value outside is a damaged file, not a place.
+HEIGHT_RANGE_M = (-1000.0, 20000.0)
+
+
+def check_geodetic(path, lat_deg, lon_deg, h_m, line_no) -> None:
+    """Raise InputFileError naming the first line whose latitude (deg, [-90, 90]), longitude
+    (deg, [-180, 360]) or height (m, ``HEIGHT_RANGE_M``) is non-finite or out of range."""
+    lat, lon, h = (np.asarray(v, dtype=np.float64) for v in (lat_deg, lon_deg, h_m))
+    with np.errstate(invalid="ignore"):
+        bad_ll = ~((np.abs(lat) <= 90.0) & (lon >= -180.0) & (lon <= 360.0))
+        bad_h = ~((h >= HEIGHT_RANGE_M[0]) & (h <= HEIGHT_RANGE_M[1]))
+    bad = bad_ll | bad_h
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        what = ("latitude/longitude" if bad_ll[k] else "height") + " out of range"
+        raise InputFileError(path, f"{what} ({lat[k]!r}, {lon[k]!r}, {h[k]!r})",
+                             line=int(np.asarray(line_no)[k]))
+
+
 def read_urbannav_gt(path) -> pd.DataFrame:
     """Read an UrbanNav ground-truth CSV into a GROUND_TRUTH table (ECEF, continuous GPS s).
 
-    Raises InputFileError naming the line for a row that does not hold five numbers or whose
-    latitude/longitude is out of range, and for an empty file; a repeated time is an error too
-    (the table is keyed by time).
+    Raises InputFileError naming the line for a row that does not hold exactly five finite
+    numbers (an integer GPS week first), whose latitude/longitude/height is out of range
+    (``check_geodetic``), for a repeated time (the table is keyed by time) and for an empty
+    file.
     """
     path = Path(path)
     text = path.read_text(encoding="ascii", errors="replace")
-    rows = [ln for ln in text.splitlines()]
-    data = []
-    for i, ln in enumerate(rows):
+    data, line_no = [], []
+    for i, ln in enumerate(text.splitlines()):
         if not ln.strip():
             continue
         parts = ln.split(",")
-        if len(parts) < 5:
+        if len(parts) != 5:
             raise InputFileError(path, f"expected 5 comma-separated values, got {len(parts)}",
                                  line=i + 1)
         try:
-            vals = [float(p) for p in parts[:5]]
+            vals = [float(p) for p in parts]
         except ValueError:
             raise InputFileError(path, "unreadable number", line=i + 1) from None
-        if not (-90 <= vals[2] <= 90 and -180 <= vals[3] <= 360) or not np.isfinite(vals).all():
-            raise InputFileError(path, "latitude/longitude out of range", line=i + 1)
+        if not np.isfinite(vals).all():
+            raise InputFileError(path, "non-finite number", line=i + 1)
+        if vals[0] != round(vals[0]) or not 0 <= vals[0] < 1e5 or not 0 <= vals[1] < 604800:
+            raise InputFileError(path, "GPS week/time of week out of range", line=i + 1)
         data.append(vals)
+        line_no.append(i + 1)
     if not data:
         raise InputFileError(path, "empty ground-truth file")
     a = np.asarray(data)
+    line_no = np.asarray(line_no)
+    check_geodetic(path, a[:, 2], a[:, 3], a[:, 4], line_no)
     xyz = geodetic_to_ecef(np.radians(a[:, 2]), np.radians(a[:, 3]), a[:, 4])
     df = pd.DataFrame({"time_gps_s": a[:, 0] * SECONDS_PER_WEEK + a[:, 1],
                        "x_m": xyz[:, 0], "y_m": xyz[:, 1], "z_m": xyz[:, 2]})
-    if df["time_gps_s"].duplicated().any():
-        k = int(np.flatnonzero(df["time_gps_s"].duplicated().to_numpy())[0])
-        raise InputFileError(path, "repeated ground-truth time", line=k + 1)
+    rep = df["time_gps_s"].duplicated().to_numpy()
+    if rep.any():
+        raise InputFileError(path, "repeated ground-truth time",
+                             line=int(line_no[np.flatnonzero(rep)[0]]))
     return GROUND_TRUTH.validate(df.sort_values("time_gps_s").reset_index(drop=True), str(path))

@@ -169,6 +169,8 @@ class LocalizeStage(_Strict):
     prior_base: str = Field("mhgmm_mpma", description="base variant of the 'prior' strategy")
     online: bool = True
     odometry: bool = True
+    localizer: dict[str, float | int | bool] = Field(
+        default_factory=dict, description="LocalizerSettings overrides, e.g. fixed_lag_s")
 
     @field_validator("variants", "strategy_base", "prior_base")
     @classmethod

@@ -100,7 +100,8 @@ def subsample_epochs(df: pd.DataFrame, max_rows: int, n_chunks: int = 10) -> pd.
 
 
 def _cell_rows(spec: JobSpec, test_set: str, test_kind: str, df: pd.DataFrame, p: np.ndarray,
-               e: np.ndarray, threshold: float, train_s: float) -> tuple[list[dict], dict]:
+               e: np.ndarray, threshold: float) -> tuple[list[dict], dict]:
+    """Matrix rows (per label source and class) and confusion counts of one test."""
     from gnss_outliers.models.metrics import classification_metrics, regression_metrics
 
     reg = regression_metrics(df["pr_error_m"].to_numpy(np.float64), e)
@@ -118,7 +119,7 @@ def _cell_rows(spec: JobSpec, test_set: str, test_kind: str, df: pd.DataFrame, p
                          "precision": m[f"{c}_precision"], "recall": m[f"{c}_recall"],
                          "f1": m[f"{c}_f1"], "accuracy": m["accuracy"],
                          "support": int(m[f"n_{c}"]), "n_rows": int(mask.sum()),
-                         "threshold": float(threshold), "train_s": float(train_s), **reg})
+                         "threshold": float(threshold), **reg})
     return rows, confusion
 
 
@@ -138,7 +139,7 @@ def run_job(spec: JobSpec, tables: dict[str, pd.DataFrame] | None = None) -> dic
         if not len(df):
             continue
         p, e = model.predict(df)
-        r, c = _cell_rows(spec, name, kind, df, p, e, model.threshold_, train_s)
+        r, c = _cell_rows(spec, name, kind, df, p, e, model.threshold_)
         rows += r
         confusion[name] = c
         k = min(len(df), spec.scatter_points)

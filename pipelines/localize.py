@@ -129,10 +129,19 @@ def model_predictions(artifact: Path, observations: pd.DataFrame, online: bool) 
 # --------------------------------------------------------------------------- the stage
 
 def _localizer_settings(cfg: ExperimentConfig):
+    """LocalizerSettings from the config (``stages.localize.localizer`` overrides by name)."""
+    import dataclasses
+
     from gnss_outliers.estimation.localizer import LocalizerSettings
     st = cfg.stages.localize
-    return LocalizerSettings(use_odometry=st.odometry,
-                             elevation_mask_deg=cfg.stages.ingest.elevation_mask_deg)
+    known = {f.name for f in dataclasses.fields(LocalizerSettings)}
+    bad = sorted(set(st.localizer) - known)
+    if bad:
+        raise ConfigError(f"stages.localize.localizer: unknown setting(s) {bad}; known: "
+                          f"{sorted(known)}")
+    return LocalizerSettings(**{"use_odometry": st.odometry,
+                                "elevation_mask_deg": cfg.stages.ingest.elevation_mask_deg,
+                                **st.localizer})
 
 
 def heldout_times(ctx: DatasetContext, cfg: ExperimentConfig) -> np.ndarray:
@@ -289,7 +298,8 @@ def localize(cfg: ExperimentConfig, ctx: DatasetContext, job: LocalizeJob) -> St
     key = {"ingest": stage_digest(ing_res), "variant": job.variant, "strategy": job.strategy,
            "localize": cfg.stages.localize.model_dump(mode="json",
                                                       exclude={"datasets", "variants",
-                                                               "strategies", "strategy_base"}),
+                                                               "strategies", "strategy_base",
+                                                               "prior_base"}),
            "elevation_mask": cfg.stages.ingest.elevation_mask_deg,
            "model": sha256_file(artifact / "manifest.json") if artifact else None,
            "predictions": sha256_file(job.predictions) if job.predictions else None,

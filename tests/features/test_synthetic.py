@@ -191,7 +191,8 @@ def test_reflection_off_walls_of_constant_y():
 
 
 def test_knife_edge_loss_values():
-    # ITU-R P.526: J(0) = 6.9 + 20 log10(1.004988 - 0.1) = 6.9 - 0.8671 = 6.0329 dB; no loss below v = -0.78
+    # ITU-R P.526: J(0) = 6.9 + 20 log10(1.004988 - 0.1) = 6.9 - 0.8671 = 6.0329 dB;
+    # no loss below v = -0.78
     np.testing.assert_allclose(knife_edge_loss_db([0.0, -1.0]), [6.0329, 0.0], atol=1e-4)
     assert knife_edge_loss_db([2.0])[0] > knife_edge_loss_db([1.0])[0] > 6.0
 
@@ -213,7 +214,8 @@ def test_grid_walk_matches_brute_force(rng):
         ay1, ay2 = (city.ymin - o[:, 1:2]) / hy[:, None], (city.ymax - o[:, 1:2]) / hy[:, None]
     s_in = np.maximum(np.minimum(ax1, ax2), np.minimum(ay1, ay2))
     s_out = np.minimum(np.maximum(ax1, ax2), np.maximum(ay1, ay2))
-    hit = (s_in < s_out) & (s_out > 0) & (city.height - (1.5 + np.maximum(s_in, 0) * te[:, None]) > 0)
+    z_in = 1.5 + np.maximum(s_in, 0) * te[:, None]
+    hit = (s_in < s_out) & (s_out > 0) & (city.height - z_in > 0)
     np.testing.assert_array_equal(got.blocked, hit.any(axis=1))
     first = np.where(hit, np.maximum(s_in, 0), np.inf).min(axis=1)
     np.testing.assert_allclose(got.hit_s_m[got.blocked], first[got.blocked], rtol=1e-9)
@@ -349,3 +351,22 @@ def test_rinex_files_read_back_through_the_package_readers(tmp_path):
     # every system incl. BeiDou GEO (its own broadcast frame) within a few mm
     np.testing.assert_allclose(pos, sv, atol=0.01)
     np.testing.assert_allclose(clk * C_MPS, g["clock_sv_m"], atol=0.01)
+
+
+def test_closed_streets_are_built_over_and_never_driven():
+    s = settings_for("synthetic_dense", duration_s=200, seed=4, closed_street_fraction=0.3)
+    d = generate_drive(s)
+    city = d.city
+    assert len(city.closed_edges) > 0
+    (i, j), (k, l) = sorted(city.closed_edges)[0]
+    # the middle of a closed segment lies inside a building
+    mx = 0.5 * (city.street_x_m[i] + city.street_x_m[k])
+    my = 0.5 * (city.street_y_m[j] + city.street_y_m[l])
+    assert ((mx > city.xmin) & (mx < city.xmax) & (my > city.ymin) & (my < city.ymax)).any()
+    from gnss_outliers.features.geometry import geodetic_to_ecef
+    origin = geodetic_to_ecef(np.radians(s.lat_deg), np.radians(s.lon_deg), s.h_m)[0]
+    enu = ecef_to_enu(d.ground_truth[["x_m", "y_m", "z_m"]].to_numpy(), origin)
+    pc = enu @ city.enu_to_city().T
+    inside = ((pc[:, None, 0] > city.xmin) & (pc[:, None, 0] < city.xmax)
+              & (pc[:, None, 1] > city.ymin) & (pc[:, None, 1] < city.ymax)).any(axis=1)
+    assert not inside.any()

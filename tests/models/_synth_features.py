@@ -73,8 +73,8 @@ FAST_PARAMS = {
     "svm": {"n_components": 60},
     "svm_balanced": {"n_components": 60},
     "xgboost": {"n_estimators": 40, "max_depth": 4},
-    "lstm": {"max_epochs": 3, "hidden": 16, "window_length": 5, "batch_size": 64},
-    "te_lstm": {"max_epochs": 3, "batch_size": 16, "hidden": 16, "d_model": 16, "heads": 2, "window_length": 5},
+    "lstm": {"num_threads": 1, "max_epochs": 3, "hidden": 16, "window_length": 5, "batch_size": 64},
+    "te_lstm": {"num_threads": 1, "max_epochs": 3, "batch_size": 16, "hidden": 16, "d_model": 16, "heads": 2, "window_length": 5},
 }
 """Small settings so that fitting every model kind in a test takes seconds."""
 

@@ -1,0 +1,119 @@
+"""The localize command: trajectory + summary without NaN, cached on rerun, closed loop with
+an offline predictions table, and the comparison tables' selection logic."""
+
+from __future__ import annotations
+
+import json
+import math
+import textwrap
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from gnss_outliers.features import schemas as S
+from gnss_outliers.features.tables import read_table
+from gnss_outliers.pipelines import cli
+from gnss_outliers.pipelines.localize import (best_mestimator, best_per_kernel, kernel_table,
+                                              noise_table)
+
+
+@pytest.fixture(scope="module")
+def cfg_path(tmp_path_factory):
+    root = tmp_path_factory.mktemp("loc")
+    p = root / "exp.yaml"
+    p.write_text(textwrap.dedent(f"""\
+        experiment: localize_test
+        datasets: [synthetic_dense]
+        artifacts_dir: {root / 'artifacts'}
+        stages:
+          localize: {{online: true, odometry: true}}
+        parallel: {{backend: sequential, n_jobs: 1}}
+        """))
+    return p
+
+
+def _run(argv, capsys):
+    rc = cli.main(argv)
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    return json.loads(out)
+
+
+def _no_nan(obj, where="summary"):
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            _no_nan(v, f"{where}.{k}")
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            _no_nan(v, f"{where}[{i}]")
+    elif isinstance(obj, float):
+        assert math.isfinite(obj), where
+
+
+@pytest.mark.slow  # generates a 600 s drive and runs the online localizer twice (~25 s)
+def test_localize_writes_trajectory_and_summary(cfg_path, tmp_path, capsys):
+    out = _run(["localize", "--config", str(cfg_path), "--dataset", "synthetic_dense",
+                "--variant", "cauchy_95"], capsys)
+    assert not out["cached"]
+    folder = out["out_dir"]
+    traj = read_table(f"{folder}/trajectory.parquet", S.TRAJECTORY)
+    assert len(traj) == out["epochs"] > 500
+    assert np.isfinite(traj[["x_m", "y_m", "z_m", "err2d_m", "solve_ms"]].to_numpy()).all()
+    assert set(traj["mode"]) == {"online"} and set(traj["variant"]) == {"cauchy_95"}
+    summary = json.loads(open(f"{folder}/summary.json").read())
+    _no_nan(summary)
+    row = summary["row"]
+    assert 0 < row["err2d_mean_m"] < 50 and row["availability"] > 0.9
+    assert {"overall", "dense_first_half", "dense_second_half"} <= set(summary["sequences"])
+    assert all(isinstance(e, str) for e in summary["events"])
+
+    # unchanged inputs: reused
+    again = _run(["localize", "--config", str(cfg_path), "--dataset", "synthetic_dense",
+                  "--variant", "cauchy_95"], capsys)
+    assert again["cached"] and again["row"] == row
+
+    # closed loop from an offline predictions table: the truth, through 'exclude'
+    obs = read_table(f"{folder}/../../ingest/observations.parquet", S.OBSERVATIONS)
+    pred = pd.DataFrame({"time_gps_s": obs["time_gps_s"], "sv_id": obs["sv_id"],
+                         "p_nlos": obs["true_nlos"].astype(float),
+                         "pr_error_pred_m": obs["true_pr_error_m"], "model_id": "oracle"})
+    pq = tmp_path / "oracle.parquet"
+    pred.to_parquet(pq)
+    ex = _run(["localize", "--config", str(cfg_path), "--dataset", "synthetic_dense",
+               "--variant", "cauchy_95", "--strategy", "exclude", "--predictions", str(pq)],
+              capsys)
+    _no_nan(ex)
+    assert ex["label"] == "predictions:exclude/cauchy_95" and ex["excluded_rows"] > 0
+    assert ex["row"]["err2d_mean_m"] < row["err2d_mean_m"]
+
+
+def test_strategy_without_predictions_is_a_config_error(cfg_path, capsys):
+    rc = cli.main(["localize", "--config", str(cfg_path), "--dataset", "synthetic_dense",
+                   "--variant", "gaussian", "--strategy", "inflate"])
+    assert rc == cli.EXIT_BAD_INPUT
+    assert "needs --model or --predictions" in capsys.readouterr().err
+
+
+def _result(dataset, variant, err, seqs=None, ms=10.0):
+    row = {"err2d_mean_m": err, "err2d_std_m": 1.0, "err2d_p95_m": 2 * err,
+           "availability": 1.0, "diverged_epochs": 0, "solve_ms_mean": ms, "solve_ms_std": 1.0}
+    blocks = {"overall": {"online_err2d_mean_m": err},
+              **{k: {"online_err2d_mean_m": v} for k, v in (seqs or {}).items()}}
+    return {"dataset": dataset, "variant": variant, "strategy": None, "mode": "online",
+            "row": row, "sequences": blocks}
+
+
+def test_tables_pick_the_best_efficiency_and_treat_nan_as_worst():
+    res = [_result("a", "cauchy_95", 5.0, {"s1": 4.0}), _result("a", "cauchy_80", 4.0),
+           _result("a", "welsch_80", float("nan")), _result("a", "gm_90", 4.5),
+           _result("a", "gaussian", 20.0), _result("a", "mhgmm_mpma", 3.0),
+           _result("b", "welsch_80", 1.0)]
+    assert best_mestimator(res, "a") == "cauchy_80"
+    assert best_per_kernel(res, "a") == {"cauchy": "cauchy_80", "gm": "gm_90",
+                                         "welsch": "welsch_80"}
+    kt = kernel_table(res, "a")
+    assert kt.iloc[0][["efficiency_pct", "kernel"]].tolist() == [95, "cauchy"]
+    assert kt.set_index("kernel").loc["cauchy"].query("efficiency_pct == 95")["s1"].item() == 4.0
+    nt = noise_table(res, "a")
+    assert nt["noise_model"].tolist() == ["gaussian", "M-estimator (cauchy_80)", "mhgmm_mpma"]

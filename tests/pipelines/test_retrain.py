@@ -1,0 +1,135 @@
+"""Scheduled retraining: the lock (a second run exits 3) and the champion/challenger rule
+against a real MLflow registry (SQLite in a temporary folder)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from gnss_outliers.pipelines import cli, training
+from gnss_outliers.pipelines.config import Promotion, load_experiment
+from gnss_outliers.pipelines.retrain import decide, lock_path, promote_if_better
+
+
+def _config(tmp_path, **extra) -> str:
+    p = tmp_path / "exp.yaml"
+    body = textwrap.dedent(f"""\
+        experiment: retrain_test
+        datasets: [synthetic_dense, synthetic_suburban]
+        artifacts_dir: {tmp_path / 'artifacts'}
+        tracking: {{uri: "sqlite:///{tmp_path / 'mlflow.db'}"}}
+        promotion: {{metric: nlos_f1_ood, higher_is_better: true, min_improvement: 0.0}}
+        """)
+    for k, v in extra.items():
+        body += f"{k}: {v}\n"
+    p.write_text(body)
+    return str(p)
+
+
+def test_second_run_exits_3_while_the_lock_is_held(tmp_path, capsys):
+    cfg_path = _config(tmp_path)
+    lock = lock_path(load_experiment(cfg_path))
+    lock.parent.mkdir(parents=True)
+    holder = subprocess.Popen(
+        [sys.executable, "-c", textwrap.dedent(f"""\
+            import sys, time
+            from filelock import FileLock
+            lock = FileLock({str(lock)!r}); lock.acquire()
+            print("held", flush=True); sys.stdin.read()
+            """)],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        rc = cli.main(["retrain", cfg_path])
+        err = capsys.readouterr().err
+    finally:
+        holder.stdin.close()
+        holder.wait(timeout=20)
+    assert rc == cli.EXIT_LOCKED == 3
+    assert "another retrain of experiment 'retrain_test' is running" in err
+    assert str(lock) in err
+
+
+def test_lock_is_free_again_after_the_holder_exits(tmp_path):
+    from gnss_outliers.pipelines.retrain import acquire_lock
+    cfg = load_experiment(_config(tmp_path))
+    lock = acquire_lock(cfg)
+    lock.release()
+    again = acquire_lock(cfg)  # no LockedError
+    again.release()
+
+
+@pytest.mark.parametrize("higher,new,old,action", [
+    (True, 0.70, 0.80, "refused"), (True, 0.85, 0.80, "promoted"),
+    (True, 0.80, 0.80, "promoted"), (False, 3.0, 2.0, "refused"),
+    (False, 1.5, 2.0, "promoted"), (True, 0.5, None, "first_champion"),
+    (True, float("nan"), 0.8, "refused")])
+def test_decision_rule(higher, new, old, action):
+    rule = Promotion(metric="m_ood", higher_is_better=higher, min_improvement=0.0)
+    assert decide(new, old, rule).action == action
+
+
+def test_min_improvement_is_required():
+    rule = Promotion(metric="m_ood", min_improvement=0.05)
+    assert decide(0.84, 0.80, rule).action == "refused"
+    assert decide(0.86, 0.80, rule).action == "promoted"
+
+
+# --------------------------------------------------------------------------- registry
+
+def _table(name: str, n: int, seed: int) -> pd.DataFrame:
+    """FEATURES rows whose NLOS label is exactly C/N0 < 30 dB-Hz."""
+    rng = np.random.default_rng(seed)
+    cn0 = rng.uniform(15, 50, n)
+    nlos = cn0 < 30
+    return pd.DataFrame({
+        "time_gps_s": np.repeat(np.arange(n // 5, dtype=float), 5)[:n] + 1e9,
+        "sv_id": np.tile([f"G{i:02d}" for i in range(1, 6)], n // 5 + 1)[:n], "gnss": "G",
+        "el_deg": rng.uniform(10, 80, n), "az_deg": rng.uniform(0, 360, n), "cn0_dbhz": cn0,
+        "residual_ls_m": rng.normal(0, 5, n), "rss_ls_m": rng.uniform(0, 20, n),
+        "pr_error_m": np.where(nlos, 30.0, 1.0), "is_nlos": nlos,
+        "label_rule": "synthetic_truth", "dataset": name, "sequence": "all"})
+
+
+def _artifact(tmp_path, tag: str, train: pd.DataFrame, flip: bool):
+    from gnss_outliers.models.base import build_model
+    t = train.copy()
+    if flip:  # a worse model: trained on inverted labels, its rule points the wrong way
+        t["is_nlos"] = ~t["is_nlos"]
+    m = build_model("cn0_threshold", {"tune_threshold": False}).fit(t)
+    return m.save(tmp_path / tag)
+
+
+@pytest.mark.slow  # MLflow's SQLite schema set-up alone takes ~15-30 s
+def test_promotion_refused_for_worse_and_granted_for_better_challenger(tmp_path):
+    cfg = load_experiment(_config(tmp_path))
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    tables = {"synthetic_dense": _table("synthetic_dense", 1000, 1),
+              "synthetic_suburban": _table("synthetic_suburban", 1000, 2)}
+    train = tables["synthetic_dense"]
+    name = "gnss-outliers-cn0_threshold"
+
+    def register(tag, flip):
+        art = _artifact(tmp_path, tag, train, flip)
+        return art, training.register_artifact(name, str(art), run_id=None, uri=uri)
+
+    good, v1 = register("good", False)
+    d1 = promote_if_better(cfg, name, v1, good, "synthetic_dense", tables, uri)
+    assert d1.action == "first_champion"
+    assert training.get_alias_version(name, "champion", uri) == v1
+
+    bad, v2 = register("bad", True)
+    d2 = promote_if_better(cfg, name, v2, bad, "synthetic_dense", tables, uri)
+    assert d2.action == "refused" and d2.challenger_score < d2.champion_score
+    assert training.get_alias_version(name, "champion", uri) == v1
+    assert training.get_alias_version(name, "challenger", uri) == v2
+
+    better, v3 = register("better", False)
+    d3 = promote_if_better(cfg, name, v3, better, "synthetic_dense", tables, uri)
+    assert d3.action == "promoted" and d3.challenger_score >= d3.champion_score
+    assert training.get_alias_version(name, "champion", uri) == v3

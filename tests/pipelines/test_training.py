@@ -1,0 +1,165 @@
+"""The train stage: summary, artifact, predictions, MLflow run and registry, read back."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+from feature_frames import synthetic_features
+
+from gnss_outliers.features.errors import MissingDataError
+from gnss_outliers.features.schemas import PREDICTIONS
+from gnss_outliers.models.base import load_model
+from gnss_outliers.models.export import read_verified
+from gnss_outliers.pipelines import training
+from gnss_outliers.pipelines.config import ConfigError, ExperimentConfig
+from gnss_outliers.pipelines.runner import load_output
+
+SMALL = {"xgboost": {"n_estimators": 20, "max_depth": 3},
+         "svm": {"n_components": 30, "max_iter": 10},
+         "lstm": {"window_length": 3, "hidden": 4, "max_epochs": 1, "batch_size": 512}}
+
+
+def _cfg(tmp_path, **train) -> ExperimentConfig:
+    return ExperimentConfig.model_validate({
+        "experiment": "t", "datasets": ["synthetic_dense"], "artifacts_dir": str(tmp_path / "a"),
+        "tracking": {"uri": f"sqlite:///{tmp_path / 'a' / 'mlflow.db'}"},
+        "stages": {"train": {"params": SMALL, **train}}})
+
+
+@pytest.fixture(scope="module")
+def tables():
+    return {"synthetic_dense": synthetic_features("synthetic_dense", n_epochs=160, n_sats=8,
+                                                  seed=3)}
+
+
+def test_train_writes_summary_artifact_predictions_and_mlflow(tmp_path, tables):
+    from mlflow.tracking import MlflowClient
+
+    cfg = _cfg(tmp_path)
+    s = training.train_model(cfg, ["synthetic_dense"], "xgboost", tables=tables)
+    out = tmp_path / "a" / "t" / "synthetic_dense" / "train" / "xgboost"
+    assert s["out_dir"] == str(out) and not s["cached"]
+
+    # summary.json: per-class metrics, regression, timing, balance, baselines
+    disk = json.loads((out / "summary.json").read_text())
+    for k in ("los_precision", "los_recall", "los_f1", "nlos_precision", "nlos_recall",
+              "nlos_f1", "accuracy", "rmse_m", "mae_m"):
+        assert 0 <= disk["test"][k] < np.inf, k
+    assert disk["train_s"] > 0
+    bal = disk["class_balance"]
+    assert sum(bal[b]["rows"] for b in ("train", "val", "test")) == 160 * 8
+    assert bal["test"]["n_nlos"] + bal["test"]["n_los"] == bal["test"]["rows"]
+    base = disk["baselines"]["cn0_threshold"]
+    assert 0 < base["nlos_f1"] <= 1 and np.isfinite(base["feature_threshold"])
+    assert "elevation_threshold" in disk["baselines"]
+
+    # the artifact: checksums valid, run id recorded, model reloads and predicts the same
+    manifest, _ = read_verified(out / "model")
+    run_id = disk["mlflow"]["run_id"]
+    assert manifest["mlflow_run_id"] == run_id and manifest["model_kind"] == "xgboost"
+    preds = load_output(out, "predictions", PREDICTIONS)
+    assert len(preds) == 160 * 8 and preds["p_nlos"].between(0, 1).all()
+    model = load_model(out / "model")
+    df = tables["synthetic_dense"]
+    merged = df.merge(preds, on=["time_gps_s", "sv_id"])
+    np.testing.assert_allclose(model.predict_proba(merged), merged["p_nlos"], rtol=1e-6)
+    # blocks follow time within each sequence: train < val < test
+    for _, g in merged.groupby("sequence"):
+        t = {b: g.loc[g["block"] == b, "time_gps_s"] for b in ("train", "val", "test")}
+        assert t["train"].max() < t["val"].min() and t["val"].max() < t["test"].min()
+    # the test metrics are those of the test block's predictions
+    test = merged[merged["block"] == "test"]
+    yp = test["p_nlos"] >= disk["decision_threshold"]
+    tp = int((yp & test["is_nlos"]).sum())
+    prec = tp / max(int(yp.sum()), 1)
+    assert disk["test"]["nlos_precision"] == pytest.approx(prec)
+
+    # gnssFGO csv: tow within the week, isLOS the negation of the decision
+    csv = pd.read_csv(out / "nlos_gnssfgo.csv")
+    assert list(csv.columns) == ["tow", "prn", "isLOS"]
+    assert csv["tow"].between(0, 604800).all()
+    j = csv.merge(preds.assign(tow=np.round(np.mod(preds["time_gps_s"], 604800), 3)),
+                  left_on=["tow", "prn"], right_on=["tow", "sv_id"])
+    assert len(j) == len(csv)
+    assert ((j["isLOS"] == 1) == ~j["is_nlos_pred"]).all()
+
+    # MLflow read back: metrics, params, tags, artifacts, registered version
+    client = MlflowClient(tracking_uri=cfg.tracking.uri)
+    run = client.get_run(run_id)
+    assert run.data.metrics["test.nlos_f1"] == pytest.approx(disk["test"]["nlos_f1"])
+    assert run.data.metrics["baseline.cn0_threshold.nlos_f1"] == pytest.approx(base["nlos_f1"])
+    assert run.data.params["model_kind"] == "xgboost"
+    assert run.data.tags["git_revision"] and run.data.tags["data_sha256.synthetic_dense"]
+    arts = {a.path for a in client.list_artifacts(run_id, "model")}
+    assert "model/manifest.json" in arts and "model/model.onnx" in arts
+    assert {a.path for a in client.list_artifacts(run_id, "config")} == {
+        "config/resolved_config.json"}
+    versions = client.search_model_versions("name='gnss-outliers-xgboost'")
+    assert [v.run_id for v in versions] == [run_id]
+    assert disk["mlflow"]["version"] == versions[0].version
+
+    # aliases: champion -> version 1 -> a local verified folder with the same manifest
+    training.set_alias("gnss-outliers-xgboost", versions[0].version, "champion",
+                       cfg.tracking.uri)
+    assert training.get_alias_version("gnss-outliers-xgboost", "champion",
+                                      cfg.tracking.uri) == versions[0].version
+    assert training.get_alias_version("gnss-outliers-xgboost", "challenger",
+                                      cfg.tracking.uri) is None
+    local = training.resolve_model_uri("models:/gnss-outliers-xgboost@champion",
+                                       cfg.tracking.uri, cache_dir=tmp_path / "cache")
+    assert read_verified(local)[0]["files"] == manifest["files"]
+    with pytest.raises(MissingDataError, match="not in the model registry"):
+        training.resolve_model_uri("models:/gnss-outliers-xgboost@nope", cfg.tracking.uri,
+                                   cache_dir=tmp_path / "cache")
+
+    # unchanged inputs: the stage is reused and no second run is logged
+    s2 = training.train_model(cfg, ["synthetic_dense"], "xgboost", tables=tables)
+    assert s2["cached"]
+    exp = client.get_experiment_by_name("t")
+    assert len(client.search_runs([exp.experiment_id])) == 1
+
+
+def test_deep_model_and_baseline_train(tmp_path, tables):
+    cfg = _cfg(tmp_path, register_models=False)
+    s = training.train_model(cfg, ["synthetic_dense"], "lstm", tables=tables)
+    assert s["model_kind"] == "lstm" and "version" not in s["mlflow"]
+    manifest, _ = read_verified(s["artifact"])
+    assert manifest["input"]["layout"] == "track_window"
+    b = training.train_model(cfg, ["synthetic_dense"], "cn0_threshold", tables=tables)
+    # the baseline does not repeat itself among its baselines
+    assert set(b["baselines"]) == {"elevation_threshold"}
+
+
+def test_bad_inputs_are_named(tmp_path, tables):
+    cfg = _cfg(tmp_path)
+    with pytest.raises(MissingDataError, match="no feature table"):
+        training.train_model(cfg, ["smartloc_berlin"], "svm", tables=tables)
+    one_class = {"synthetic_dense": tables["synthetic_dense"].assign(is_nlos=False)}
+    with pytest.raises(MissingDataError, match="one class"):
+        training.train_model(cfg, ["synthetic_dense"], "svm", tables=one_class)
+    bad = ExperimentConfig.model_validate({**cfg.model_dump(), "stages": {
+        "train": {"params": {"svm": {"n_componentz": 3}}}}})
+    with pytest.raises(ConfigError, match="n_componentz"):
+        training.train_model(bad, ["synthetic_dense"], "svm", tables=tables)
+    assert training.parse_train_set("a+b") == ("a", "b")
+
+
+def test_cli_train_prints_summary(tmp_path, tables, monkeypatch, capsys):
+    from gnss_outliers.pipelines import cli
+
+    cfg_path = tmp_path / "c.yaml"
+    cfg_path.write_text(yaml.safe_dump(_cfg(tmp_path, register_models=False)
+                                       .model_dump(mode="json")))
+    monkeypatch.setattr(training, "load_feature_tables",
+                        lambda cfg, names, data_dir=None, force=(): (
+                            {n: tables[n] for n in names}, {n: "x" for n in names}))
+    rc = cli.main(["train", "--dataset", "synthetic_dense", "--model", "svm", "--config",
+                   str(cfg_path), "--out", str(tmp_path / "out")])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["model_kind"] == "svm" and out["out_dir"] == str(tmp_path / "out")
+    assert (tmp_path / "out" / "model" / "manifest.json").is_file()
