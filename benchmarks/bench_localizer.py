@@ -1,7 +1,10 @@
 """Localizer on the real drives: batch and online 2-D error and ms per epoch.
 
-Usage: python benchmarks/bench_localizer.py [DATA_DIR] [VARIANT ...]  (default: gaussian;
-variants from ``estimation.variants.make_noise``). TST: GNSS only; Berlin: with odometry.
+Usage: python benchmarks/bench_localizer.py [DATA_DIR] [VARIANT ...]  (default: gaussian,
+cauchy_95, gm_90; variants from ``estimation.variants.make_noise``). TST: GNSS only, scored
+where ground truth exists (485 of 1760 epochs, 5 s margin); Berlin: with odometry.
+Online cost is printed as wall ms per epoch and as this thread's CPU ms per epoch (the latter
+is free of other processes' load on a shared machine).
 """
 
 from __future__ import annotations
@@ -22,10 +25,10 @@ from gnss_outliers.estimation.variants import make_noise
 
 def main(argv):
     data_dir = Path(argv[1] if len(argv) > 1 else os.environ.get("GNSS_OUTLIERS_DATA", "."))
-    variants = argv[2:] or ["gaussian"]
-    for name, loader, use_odo in (("TST G+C", load_tst, False), ("Berlin libRSF", load_berlin, True)):
+    variants = argv[2:] or ["gaussian", "cauchy_95", "gm_90"]
+    rows = []
+    for name, loader, use_odo in (("TST", load_tst, False), ("Berlin", load_berlin, True)):
         obs, gt, odo, wls = loader(data_dir)
-        # Score only where ground truth exists (TST: 485 of 1760 epochs).
         t0, t1 = gt["time_gps_s"].min(), gt["time_gps_s"].max()
         obs = obs[obs["time_gps_s"].between(t0 - 5, t1 + 5)]
         for v in variants:
@@ -35,17 +38,27 @@ def main(argv):
             b = time.perf_counter()
             ev_b = [e for e in loc.events if e["event"] != "fault"]
             to = loc.run_online(obs, odo, wls)
-            c = time.perf_counter()
+            cpu = loc.last_cpu_ms
             ev_o = [e for e in loc.events if e["event"] != "fault"]
             s = summarize(pd.concat([tb, to]), gt)["overall"]
-            print(f"{name} {v}: batch {s['err2d_mean_m']:.2f} m mean / {s['err2d_std_m']:.2f} std"
-                  f" / {s['err2d_p95_m']:.2f} p95 ({b - a:.2f} s, "
-                  f"{(b - a) * 1e3 / len(tb):.2f} ms/epoch); online {s['online_err2d_mean_m']:.2f}"
-                  f" m / {s['online_err2d_std_m']:.2f} / {s['online_err2d_p95_m']:.2f} "
-                  f"({s['online_solve_ms_mean']:.2f} +- {s['online_solve_ms_std']:.2f} ms/epoch),"
-                  f" smoothed {s['online_smoothed_err2d_mean_m']:.2f} m; epochs {len(tb)}, "
-                  f"diverged {s['online_diverged_epochs']}, bridged {s['online_bridged_epochs']}")
-            print(f"    events batch {ev_b[:4]} online {ev_o[:4]}")
+            rows.append((name, v, s, cpu, b - a, len(tb)))
+            print(f"{name} {v}: batch {s['err2d_mean_m']:.2f} m mean / {s['err2d_p95_m']:.2f} p95"
+                  f" ({b - a:.1f} s); online {s['online_err2d_mean_m']:.2f} / "
+                  f"{s['online_err2d_p95_m']:.2f} p95, smoothed "
+                  f"{s['online_smoothed_err2d_mean_m']:.2f}; wall {s['online_solve_ms_mean']:.2f}"
+                  f" +- {s['online_solve_ms_std']:.2f} ms/epoch, CPU {cpu.mean():.2f} +- "
+                  f"{cpu.std():.2f} ms/epoch; epochs {len(tb)}, availability "
+                  f"{s['online_availability']:.3f}, diverged {s['online_diverged_epochs']}, "
+                  f"bridged {s['online_bridged_epochs']}", flush=True)
+            print(f"    events batch {ev_b[:4]} online {ev_o[:4]}", flush=True)
+    print("\n| dataset | variant | batch mean | batch p95 | online mean | online p95 |"
+          " online wall ms/epoch | online CPU ms/epoch |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, v, s, cpu, _, _ in rows:
+        print(f"| {name} | {v} | {s['err2d_mean_m']:.2f} | {s['err2d_p95_m']:.2f} | "
+              f"{s['online_err2d_mean_m']:.2f} | {s['online_err2d_p95_m']:.2f} | "
+              f"{s['online_solve_ms_mean']:.2f} ± {s['online_solve_ms_std']:.2f} | "
+              f"{cpu.mean():.2f} ± {cpu.std():.2f} |")
     print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
 
 

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from gnss_outliers.estimation.reference import (ReferenceSettings, pseudorange_error,
                                                 solve_reference)
@@ -24,7 +25,14 @@ from gnss_outliers.features.rinex_obs import read_rinex_obs
 from gnss_outliers.features.urbannav_gt import read_urbannav_gt
 from gnss_outliers.features.wls import solve_wls
 
-BERLIN_T0_GPS_S = 126641.5  # libRSF t = 0 at raw TOW 126641.5 (week left out: relative use)
+_CATALOG = Path(__file__).resolve().parents[1] / "configs" / "datasets.yaml"
+
+
+def berlin_t0_gps_s() -> float:
+    """libRSF t = 0 of smartLoc Berlin in GPS seconds (GPS week 1900, TOW 126641.7), from the
+    dataset catalog."""
+    with open(_CATALOG, encoding="utf-8") as f:
+        return float(yaml.safe_load(f)["datasets"]["smartloc_berlin"]["t0_gps_s"])
 
 
 def load_tst(data_dir: Path, constellations=("G", "C")):
@@ -41,8 +49,9 @@ def load_tst(data_dir: Path, constellations=("G", "C")):
 def load_berlin(data_dir: Path):
     """(observations, ground_truth, odometry, wls) of smartLoc Berlin (libRSF files)."""
     d = data_dir / "smartloc_berlin_potsdamer_platz" / "librsf"
-    obs, odo = read_librsf_input(d / "Berlin_Potsdamer_Platz_Input.txt", BERLIN_T0_GPS_S)
-    gt = read_librsf_gt(d / "Berlin_Potsdamer_Platz_GT.txt", BERLIN_T0_GPS_S)
+    t0 = berlin_t0_gps_s()
+    obs, odo = read_librsf_input(d / "Berlin_Potsdamer_Platz_Input.txt", t0)
+    gt = read_librsf_gt(d / "Berlin_Potsdamer_Platz_GT.txt", t0)
     wls, obs = solve_wls(obs)
     return obs, gt, odo, wls
 

@@ -68,6 +68,10 @@ class LocalizerSettings:
     prior_clock_sigma_m: float = 100.0
     prior_drift_sigma_mps: float = 10.0
     warm_start_gaussian: bool = True
+    #: online: Gaussian pseudoranges for this long after a (re)start of the smoother, the
+    #: online counterpart of the batch's Gaussian warm start (a robust kernel started far
+    #: off down-weights every satellite alike and follows the motion model for tens of s)
+    online_warmup_s: float = 10.0
     odometry_noise: G.OdometryNoise = field(default_factory=G.OdometryNoise)
 
     def process_noise(self) -> G.ProcessNoise:
@@ -90,6 +94,9 @@ class _Gaussian:
 
     def observe(self, *a, **k):
         pass
+
+
+_GAUSSIAN = _Gaussian()
 
 
 def _interp_wls(wls: pd.DataFrame | None, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -220,6 +227,15 @@ class Localizer:
         def solve(noise, init, residuals):
             g = gtsam.NonlinearFactorGraph(static)
             hyps = []
+            # An adaptive model relearns its windows every residual-driven round, causally:
+            # epoch k's noise sees the previous round's residuals of epochs before k only.
+            adaptive = (residuals is not None and noise.iterative
+                        and callable(getattr(noise, "reset", None)))
+            motion = getattr(noise, "uses_motion", False)
+            if adaptive:
+                noise.reset()
+                xyz_prev = np.array([G.read_epoch(init, j, gnss)[0] for j in range(ep.n)])
+                moved = np.r_[0.0, np.linalg.norm(np.diff(xyz_prev, axis=0), axis=1)]
             for k in range(ep.n):
                 sl = ep.rows(k)
                 m = masks[k]
@@ -227,7 +243,10 @@ class Localizer:
                     hyps.append(np.zeros(0, int))
                     continue
                 res = None if residuals is None else residuals[k][m]
-                fn = noise.factor_noise(list(ep.sv_id[sl][m]), ep.sigma_m[sl][m], res)
+                kw = {"motion_delta_m": float(moved[k])} if adaptive and motion else {}
+                fn = noise.factor_noise(list(ep.sv_id[sl][m]), ep.sigma_m[sl][m], res, **kw)
+                if adaptive:
+                    noise.observe(list(ep.sv_id[sl][m]), res, ep.sigma_m[sl][m], float(moved[k]))
                 hyps.append(np.array([f.hypothesis for f in fn]))
                 for f in G.pseudorange_factors(ep, k, m, fn):
                     g.add(f)
@@ -368,6 +387,9 @@ class Localizer:
                 xp, vp = x0[k], v0[k]
                 clk = {g: ci.clock_m[k, i] for i, g in enumerate(gnss)}
                 drift = ci.drift_mps[k]
+            if reinit:
+                t_chain = t
+            noise = self.noise if t - t_chain >= s.online_warmup_s else _GAUSSIAN
             mask, res0 = self._gross_mask(ep, k, xp, clk, t)
             n_sats[k] = int(mask.sum())
             sl = ep.rows(k)
@@ -387,7 +409,10 @@ class Localizer:
             hyps = None
             if mask.any():
                 r = None if (reinit or res0 is None) else res0[mask]
-                fn = self.noise.factor_noise(list(ep.sv_id[sl][mask]), ep.sigma_m[sl][mask], r)
+                kw = ({"motion_delta_m": float(np.linalg.norm(xp - prev[0]))}
+                      if getattr(noise, "uses_motion", False) and not reinit else {})
+                fn = noise.factor_noise(list(ep.sv_id[sl][mask]), ep.sigma_m[sl][mask], r,
+                                             **kw)
                 hyps = [f.hypothesis for f in fn]
                 for f in G.pseudorange_factors(ep, k, mask, fn):
                     fac.add(f)
@@ -401,7 +426,7 @@ class Localizer:
                     sm.update()
                 est = sm.calculateEstimate()
                 x, v, c, d = G.read_epoch(est, k, gnss)
-                if self.noise.iterative and mask.any():
+                if noise.iterative and mask.any():
                     x, v, c, d = self._online_rounds(sm, ep, k, mask, gnss, hyps, x, c)
             except Exception as exc:  # noqa: BLE001 - a failed solve must not stop the run
                 if not _is_solver_failure(exc):
@@ -425,6 +450,7 @@ class Localizer:
             if diverged:
                 self.events.append({"event": "diverged", "time_gps_s": float(t), "mode": "online"})
                 sm, (x, v, c, d) = self._reinit(ep, k, x0, v0, ci, gnss, frame, mask)
+                t_chain = t  # restarted from WLS: warm up again
                 pending.clear()
                 status[k] = "reinitialised"
             elif bridged:

@@ -55,10 +55,13 @@ class GaussianNoise:
     iterative = False
 
     def factor_noise(self, sv_ids: Sequence[str], sigma_m: np.ndarray,
-                     residual_m: np.ndarray | None) -> list[FactorNoise]:
+                     residual_m: np.ndarray | None, motion_delta_m=None) -> list[FactorNoise]:
         return [FactorNoise(gaussian_noise(s)) for s in np.asarray(sigma_m, dtype=float)]
 
     def observe(self, sv_ids, residual_m, sigma_m, motion_delta_m) -> None:
+        return None
+
+    def reset(self) -> None:
         return None
 
 
@@ -79,26 +82,36 @@ class RobustKernelNoise:
                              else f"{kernel}_c{self.c:g}")
 
     def factor_noise(self, sv_ids: Sequence[str], sigma_m: np.ndarray,
-                     residual_m: np.ndarray | None) -> list[FactorNoise]:
+                     residual_m: np.ndarray | None, motion_delta_m=None) -> list[FactorNoise]:
         return [FactorNoise(robust_noise(self.kernel, self.c, s))
                 for s in np.asarray(sigma_m, dtype=float)]
 
     def observe(self, sv_ids, residual_m, sigma_m, motion_delta_m) -> None:
         return None
 
+    def reset(self) -> None:
+        return None
+
 
 class _WindowedMixtures:
     """Per-satellite residual windows (``window`` samples) and their VB-GMM posteriors, refitted
     lazily every ``refit_every`` new residuals; ``cauchy_efficiency`` (%) sets the Cauchy
-    fallback / d = 0 hypothesis; ``fixed_zero`` pins one component at 0 m."""
+    fallback / d = 0 hypothesis; ``fixed_zero`` pins one component at 0 m; ``sigma_floor``
+    bounds a component's σ from below by that multiple of the pseudorange's a-priori σ (0: no
+    bound; a window of residuals from the solved estimate is narrower than the truth, since
+    the estimate followed it)."""
 
     iterative = True
+    uses_motion = False
 
     def __init__(self, window: int = 30, min_samples: int = 15, n_components: int = 3,
                  fixed_zero: bool = False, cauchy_efficiency: float = 80,
-                 refit_every: int = 3, vb: VBGMM | None = None):
+                 refit_every: int = 3, sigma_floor: float = 0.0, vb: VBGMM | None = None):
         if min_samples > window:
             raise ValueError(f"min_samples ({min_samples}) exceeds the window ({window})")
+        if sigma_floor < 0:
+            raise ValueError(f"sigma_floor must be >= 0, got {sigma_floor}")
+        self.sigma_floor = float(sigma_floor)
         self.window = int(window)
         self.min_samples = int(min_samples)
         self.refit_every = max(1, int(refit_every))
@@ -146,6 +159,16 @@ class _WindowedMixtures:
     def _fallback(self, sigma: float) -> FactorNoise:
         return FactorNoise(robust_noise("cauchy", self.cauchy_c, sigma), 0.0, 0)
 
+    def _floored_var(self, var, sigma) -> np.ndarray:
+        """Component variance(s) bounded below by (sigma_floor · a-priori σ)²."""
+        return np.maximum(var, (self.sigma_floor * np.asarray(sigma, dtype=float)) ** 2)
+
+    @staticmethod
+    def _degenerate(g: GMM1D) -> bool:
+        """A fit not to be trusted: no component or non-finite parameters."""
+        return (g.n_components == 0 or not np.isfinite(g.means).all()
+                or not (np.isfinite(g.variances) & (g.variances > 0)).all())
+
 
 class GMMNoise(_WindowedMixtures):
     """Adaptive per-satellite GMM as a max-mixture (see the module docstring)."""
@@ -159,20 +182,22 @@ class GMMNoise(_WindowedMixtures):
         super().__init__(**kw)
 
     def factor_noise(self, sv_ids: Sequence[str], sigma_m: np.ndarray,
-                     residual_m: np.ndarray | None) -> list[FactorNoise]:
+                     residual_m: np.ndarray | None, motion_delta_m=None) -> list[FactorNoise]:
         sigma = np.asarray(sigma_m, dtype=float)
         out = []
         for i, sv in enumerate(sv_ids):
             g = self.mixture(sv)
-            if g is None:
+            if g is None or self._degenerate(g):
                 out.append(self._fallback(sigma[i]))
                 continue
+            var = self._floored_var(g.variances, sigma[i])
             if residual_m is None or self.mode == "dominant" or not np.isfinite(residual_m[i]):
                 k = g.dominant
             else:
-                k = int(g.most_likely(residual_m[i]))
-            out.append(FactorNoise(gaussian_noise(math.sqrt(g.variances[k])),
-                                   float(g.means[k]), k))
+                # the max-mixture choice on the floored components
+                lp = np.log(g.weights) - 0.5 * (np.log(var) + (residual_m[i] - g.means) ** 2 / var)
+                k = int(np.argmax(lp))
+            out.append(FactorNoise(gaussian_noise(math.sqrt(var[k])), float(g.means[k]), k))
         return out
 
 
@@ -180,7 +205,9 @@ class MHGMMNoise(_WindowedMixtures):
     """The paper's multi-hypothesis GMM noise model, with or without MPMA.
 
     component: 'dominant' (the paper's k*, the largest weight) or 'max_likelihood'
-    (k* maximising π_k N(ε; μ_k, σ_k²) of the current residual).
+    (k* maximising π_k N(ε; μ_k, σ_k²) of the current residual). With MPMA the localizer
+    passes the predicted motion of the epoch (``motion_delta_m``); without it the last motion
+    given (to ``factor_noise`` or ``observe``) is used.
     """
 
     def __init__(self, mpma: bool = False, component: str = "dominant", **kw):
@@ -190,6 +217,10 @@ class MHGMMNoise(_WindowedMixtures):
         self.component = component
         self.name = "mhgmm_mpma" if self.mpma else "mhgmm"
         super().__init__(**kw)
+
+    @property
+    def uses_motion(self) -> bool:
+        return self.mpma
 
     def hypotheses(self, residual_m: np.ndarray, means: np.ndarray, precisions: np.ndarray,
                    motion_delta_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -201,21 +232,24 @@ class MHGMMNoise(_WindowedMixtures):
         return (m2 < _D1_THRESHOLD).astype(int), mu
 
     def factor_noise(self, sv_ids: Sequence[str], sigma_m: np.ndarray,
-                     residual_m: np.ndarray | None) -> list[FactorNoise]:
+                     residual_m: np.ndarray | None, motion_delta_m=None) -> list[FactorNoise]:
+        if motion_delta_m is not None and np.isfinite(motion_delta_m):
+            self.motion_delta_m = float(motion_delta_m)
         sigma = np.asarray(sigma_m, dtype=float)
         n = len(sv_ids)
         means = np.full(n, np.nan)
         precs = np.full(n, np.nan)
         for i, sv in enumerate(sv_ids):
             g = self.mixture(sv)
-            if g is None:
+            if g is None or self._degenerate(g):
                 continue
             if (self.component == "max_likelihood" and residual_m is not None
                     and np.isfinite(residual_m[i])):
                 k = int(g.most_likely(residual_m[i]))
             else:
                 k = g.dominant
-            means[i], precs[i] = g.means[k], g.precisions[k]
+            means[i] = g.means[k]
+            precs[i] = 1.0 / self._floored_var(g.variances[k], sigma[i])
         ready = np.isfinite(means)
         d = np.zeros(n, dtype=int)
         mu = np.zeros(n)

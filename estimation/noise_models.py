@@ -38,7 +38,8 @@ class PseudorangeNoise(Protocol):
                      residual_m: np.ndarray | None) -> list[FactorNoise]:
         """Noise for one epoch's pseudoranges (sigma_m: a-priori std in metres; residual_m:
         current residuals measured-minus-modelled from the latest estimate, or None before
-        the first solve)."""
+        the first solve). A model with ``uses_motion`` True also takes the keyword
+        ``motion_delta_m`` (m, the predicted motion into this epoch; None: the last one)."""
         ...
 
     def observe(self, sv_ids: Sequence[str], residual_m: np.ndarray, sigma_m: np.ndarray,
@@ -52,3 +53,26 @@ class PseudorangeNoise(Protocol):
         """True when factor_noise depends on residual_m, so the localizer re-solves an epoch
         (alternating discrete and continuous) until the hypotheses stop changing."""
         ...
+
+    def reset(self) -> None:
+        """Forget everything learned from ``observe`` (optional: static models need none; the
+        localizer calls it, when present on an iterative model, before each batch round that
+        refills the windows in time order)."""
+        ...
+
+
+#: Optional attribute of a ``PseudorangeNoise``: True when ``factor_noise`` accepts
+#: ``motion_delta_m`` (the localizer then passes the predicted motion of the epoch).
+USES_MOTION_ATTR = "uses_motion"
+
+
+def uses_motion(noise) -> bool:
+    """Whether ``noise`` wants the predicted motion passed to ``factor_noise``."""
+    return bool(getattr(noise, USES_MOTION_ATTR, False))
+
+
+def reset_noise(noise) -> None:
+    """Call ``noise.reset()`` when the model has one (static models: nothing to forget)."""
+    fn = getattr(noise, "reset", None)
+    if callable(fn):
+        fn()

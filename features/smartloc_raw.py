@@ -10,8 +10,6 @@ pseudoranges in time alignment.
 
 from __future__ import annotations
 
-import csv
-import re
 from pathlib import Path
 
 import numpy as np
@@ -54,27 +52,24 @@ def read_smartloc_raw(path):
     """
     path = Path(path)
     try:
-        # QUOTE_NONE: a stray '"' must not join lines into one quoted field
-        df = pd.read_csv(path, sep=";", dtype=str, keep_default_na=False, na_filter=False,
-                         quoting=csv.QUOTE_NONE, skip_blank_lines=False, encoding="utf-8")
-    except pd.errors.EmptyDataError:
-        raise InputFileError(path, "empty file") from None
-    except pd.errors.ParserError as exc:
-        m = re.search(r"line (\d+), saw (\d+)", str(exc))
-        line = int(m.group(1)) if m else None
-        raise InputFileError(path, "wrong number of fields" + (f" ({m.group(2)})" if m else ""),
-                             line=line) from None
+        text = path.read_bytes().decode("utf-8")
     except UnicodeDecodeError as exc:
         raise InputFileError(path, f"not UTF-8 text ({exc.reason})") from None
-    line_no = np.arange(len(df)) + 2            # line 1 is the header
-    # with na_filter off, a missing trailing field is the only source of None/NaN
-    short = df.isna().any(axis=1).to_numpy()
-    blank = (df.fillna("").apply(lambda c: c.str.strip()) == "").all(axis=1).to_numpy()
-    if (short & ~blank).any():
-        k = int(np.flatnonzero(short & ~blank)[0])
-        raise InputFileError(path, f"line has fewer than {df.shape[1]} fields",
-                             line=int(line_no[k]))
-    df, line_no = df[~blank].reset_index(drop=True), line_no[~blank]
+    if not text.strip():
+        raise InputFileError(path, "empty file")
+    # split by hand, not with a CSV parser: no quoting (a stray '"' must not join lines), and
+    # a line with more or fewer fields than the header is named, not padded or refused vaguely
+    lines = [ln[:-1] if ln.endswith("\r") else ln for ln in text.split("\n")]
+    header = lines[0].split(";")
+    if len(header) < 2:
+        raise InputFileError(path, "first line is not a ';'-separated header", line=1)
+    body = [(i + 1, ln.split(";")) for i, ln in enumerate(lines[1:], 1) if ln.strip()]
+    for ln_no, parts in body:
+        if len(parts) != len(header):
+            raise InputFileError(path, f"line has {len(parts)} fields, the header "
+                                       f"{len(header)}", line=ln_no)
+    line_no = np.array([r[0] for r in body], dtype=np.int64)
+    df = pd.DataFrame([r[1] for r in body], columns=header, dtype=object)
     if df.empty:
         raise InputFileError(path, "no data rows")
     cols = {k: _find(df.columns, v, path) for k, v in _COLS.items()}
@@ -100,13 +95,13 @@ def read_smartloc_raw(path):
         k = int(np.flatnonzero(letters.isna().to_numpy())[0])
         raise InputFileError(path, f"unknown gnssId '{names.iloc[k]}'", line=int(line_no[k]),
                              field=cols["gnss"])
-    svn = num("sv", integer=True).astype(np.int64)
+    svn = num("sv", integer=True)
     svn = np.where(letters.to_numpy() == "S", svn - 100, svn)
-    if ((svn < 0) | (svn > 99)).any():
+    if ((svn < 0) | (svn > 99)).any():          # before the cast: 1e30 is an integer too
         k = int(np.flatnonzero((svn < 0) | (svn > 99))[0])
         raise InputFileError(path, "satellite number out of range", line=int(line_no[k]),
                              field=cols["sv"])
-    sv = [f"{a}{b:02d}" for a, b in zip(letters.to_numpy(), svn)]
+    sv = [f"{a}{b:02d}" for a, b in zip(letters.to_numpy(), svn.astype(np.int64))]
     lab = df[cols["nlos"]].str.strip()
     if not lab.isin(["0", "1", "#"]).all():
         k = int(np.flatnonzero(~lab.isin(["0", "1", "#"]).to_numpy())[0])

@@ -85,7 +85,8 @@ def closed_loop(config_path, cfg: ExperimentConfig, data_dir: Path, trained: lis
     st = cfg.stages.localize
     datasets = st.datasets or cfg.datasets
     for d in datasets:  # upstream stages once, in this process, before the fan-out
-        ctx = dataset_context(cfg, d, data_dir, force=force)
+        # (forcing them is the caller's business: experiment.prepare_datasets)
+        ctx = dataset_context(cfg, d, data_dir)
         ingest(ctx)
         if any(_contains(t["train_set"], d) for t in trained):
             features(ctx)

@@ -100,7 +100,11 @@ class IngestSettings(_Strict):
 
 class ReferenceStage(_Strict):
     kernel: Literal["gaussian", "huber", "cauchy"] = "cauchy"
-    kernel_k: float = Field(1.0, gt=0, description="kernel constant on the whitened residual")
+    kernel_k: float = Field(0.5, gt=0, description="kernel constant on the whitened residual")
+    # A TCXO's white-frequency and frequency random-walk noise (h0 ~ 2e-19, h-2 ~ 2e-20):
+    # tighter than this lets NLOS-biased epochs drag the clock; looser lets it wander.
+    clock_bias_q_m2ps: float = Field(0.01, gt=0)
+    clock_drift_q_m2ps3: float = Field(0.04, gt=0)
     gt_sigma_m: float = Field(0.05, gt=0, description="ground-truth position prior std")
     solver: Literal["batch", "incremental"] = "batch"
 

@@ -181,6 +181,8 @@ def _reference_compute(ctx: DatasetContext, ing_res: StageResult) -> StageOutput
     reference, info = solve_reference(obs, gt, odom, wls,
                                       ReferenceSettings(kernel=st.kernel, kernel_k=st.kernel_k,
                                                         gt_sigma_m=st.gt_sigma_m,
+                                                        clock_bias_q_m2ps=st.clock_bias_q_m2ps,
+                                                        clock_drift_q_m2ps3=st.clock_drift_q_m2ps3,
                                                         solver=st.solver))
     pr_error = pseudorange_error(obs, reference)
     threshold = ctx.entry.label_threshold_m or ctx.cfg.stages.labels.threshold_m

@@ -166,3 +166,46 @@ def test_adjust_hook_excludes_a_satellite():
     assert (tr["n_sats"] == 13).all()
     used = loc.last_residuals
     assert not used.loc[used["sv_id"] == "G05", "used"].any()
+
+
+@pytest.fixture(scope="module")
+def tst_real(tst_dir):
+    """UrbanNav TST (GPS + BeiDou) cut to the ground truth's span: (obs, gt, wls)."""
+    from gnss_outliers.features.preprocess import PreprocessSettings, preprocess_rinex
+    from gnss_outliers.features.rinex_nav import read_rinex_nav
+    from gnss_outliers.features.rinex_obs import read_rinex_obs
+    from gnss_outliers.features.urbannav_gt import read_urbannav_gt
+    from gnss_outliers.features.wls import solve_wls
+
+    gnss = ("G", "C")
+    raw = read_rinex_obs(tst_dir / "COM3_190428_124409.obs", constellations=gnss)
+    nav = read_rinex_nav([tst_dir / "hksc1180.19n", tst_dir / "hksc1180.19b"])
+    obs, _ = preprocess_rinex(raw, nav, PreprocessSettings(constellations=gnss))
+    gt = read_urbannav_gt(tst_dir / "groundTruth_TST.csv")
+    t0, t1 = gt["time_gps_s"].min(), gt["time_gps_s"].max()
+    obs = obs[obs["time_gps_s"].between(t0 - 0.5, t1 + 0.5)]
+    wls, obs = solve_wls(obs)
+    return obs, gt, wls
+
+
+def test_real_tst_cauchy_batch_and_online(tst_real):
+    """Measured: batch 5.7 m, online 6.7 m mean 2-D (485 epochs); bounds with margin."""
+    from gnss_outliers.estimation.variants import make_noise
+
+    obs, gt, wls = tst_real
+    loc = Localizer(make_noise("cauchy_95"), LocalizerSettings(use_odometry=False))
+    tb = loc.run_batch(obs, None, wls)
+    # The receiver resets its clock 12 times inside the ground truth's span.
+    assert [e["count"] for e in loc.events if e["event"] == "clock_jumps"] == [12]
+    to = loc.run_online(obs, None, wls)
+    s = summarize(pd.concat([tb, to]), gt)["overall"]
+    n = obs["time_gps_s"].nunique()
+    assert n >= 480  # of the ground truth's 485 epochs
+    for tr in (tb, to):
+        _check(tr, tr["mode"].iloc[0], n)
+        assert (tr["status"] != "diverged").all()
+    assert s["availability"] == 1.0 and s["online_availability"] == 1.0
+    assert s["n_scored"] == n and s["online_n_scored"] == n
+    assert s["err2d_mean_m"] < 8.0 and s["err2d_p95_m"] < 22.0
+    assert s["online_err2d_mean_m"] < 9.5 and s["online_err2d_p95_m"] < 26.0
+    assert s["online_smoothed_err2d_mean_m"] < 8.0

@@ -125,3 +125,148 @@ def test_ground_truth_bad_line(tmp_path):
     with pytest.raises(InputFileError, match="unreadable") as e:
         read_urbannav_gt(p)
     assert e.value.line == 2
+
+
+# ------------------------------------------------------------------ regressions found by fuzzing
+
+def test_obs_blank_inside_a_number_names_line(tmp_path):
+    for bad in ("0 20604864.859", "  2060-864.859", "  2060.864.859"):
+        text = _hdr() + _epoch(33.997, SATS).replace("  20604864.859", bad)
+        with pytest.raises(InputFileError, match="garbled C1C") as e:
+            read_rinex_obs(_write(tmp_path, text))
+        assert e.value.line == N_HDR + 3 and e.value.field == "C1C"
+
+
+def _nav2(prn="1"):
+    """A RINEX 2 GPS navigation file with one record for satellite ``prn`` (I2 field)."""
+    def lab(text, label):
+        return f"{text:<60}{label}\n"
+    vals = ["-3.328546881676D-06", "-8.526512829121D-12", " 0.000000000000D+00",
+            " 1.100000000000D+02", "-4.709375000000D+01", " 4.164458999867D-09",
+            " 2.214944693794D+00", "-2.458691596985D-06", " 8.707020082511D-03",
+            " 4.800036549568D-06", " 5.153657373428D+03", " 5.616000000000D+05",
+            "-9.685754776001D-08", "-2.355786246810D+00", "-8.568167686462D-08",
+            " 9.752761803733D-01", " 2.955312500000D+02", " 6.931059621197D-01",
+            "-8.031048714940D-09", "-3.910877396236D-10", " 1.000000000000D+00",
+            " 2.051000000000D+03", " 0.000000000000D+00", " 2.000000000000D+00",
+            " 0.000000000000D+00", " 5.587935447693D-09", " 1.100000000000D+02",
+            " 5.544180000000D+05", " 4.000000000000D+00", " 0.000000000000D+00"]
+    text = (lab("     2.10           N: GPS NAV DATA", "RINEX VERSION / TYPE")
+            + lab("", "END OF HEADER"))
+    text += f"{prn:>2} 19  4 27 12  0  0.0" + "".join(vals[:3]) + "\n"
+    for k in range(7):
+        text += "   " + "".join(vals[3 + 4 * k:7 + 4 * k]) + "\n"
+    return text
+
+
+def test_nav_rinex2_prn_must_be_two_digits(tmp_path):
+    good = read_rinex_nav(_write(tmp_path, _nav2("1"), "ok.19n"))
+    assert list(good.table["sv_id"]) == ["G01"] and good.table["sqrt_a"].iloc[0] == 5153.657373428
+    for bad in (".1", "1.", "-1", "x1"):
+        with pytest.raises(InputFileError, match="satellite number") as e:
+            read_rinex_nav(_write(tmp_path, _nav2(bad), "bad.19n"))
+        assert e.value.line == 3
+
+
+def test_nav_rinex3_prn_must_be_two_digits(tmp_path, tst_dir):
+    lines = (tst_dir / "hksc1180.19n").read_text().splitlines()
+    lines[7] = "G.1" + lines[7][3:]
+    with pytest.raises(InputFileError, match="satellite number") as e:
+        read_rinex_nav(_write(tmp_path, "\n".join(lines) + "\n", "bad.19n"))
+    assert e.value.line == 8
+
+
+def test_nav_header_only_gives_typed_empty_table(tmp_path):
+    from gnss_outliers.features.ephemeris import satellite_states
+
+    full = read_rinex_nav(_write(tmp_path, _nav2("1"), "ok.19n"))
+    head = _nav2().split("END OF HEADER")[0] + "END OF HEADER\n"
+    empty = read_rinex_nav(_write(tmp_path, head, "head.19n"))
+    assert len(empty.table) == 0
+    assert list(empty.table.columns) == list(full.table.columns)
+    assert empty.table.dtypes.to_dict() == full.table.dtypes.to_dict()
+    assert empty.table["toe_gps_s"].dtype == np.float64 and empty.table["healthy"].dtype == bool
+    pos, _, clk = satellite_states(empty, np.array(["G01"], dtype=object),
+                                   np.array([full.table["toe_gps_s"].iloc[0]]))
+    assert np.isnan(pos).all() and np.isnan(clk).all()
+
+
+_SMARTLOC_HDR = ("GPSWeek [weeks];GPSSecondsOfWeek [s];Longitude (GT Lon) [deg];"
+                 "Latitude (GT Lat) [deg];Height above ellipsoid (GT Height) [m];"
+                 "prMes;cno;prStdev;gnssId;svId;NLOS\n")
+
+
+def _smartloc_row(tow=126641.5, sv=12, gnss="GPS", h="76.0", nlos="0", pr="19834597.871"):
+    return f"1900;{tow};13.3736577;52.5045602;{h};{pr};50;0.32;{gnss};{sv};{nlos}\n"
+
+
+def _smartloc(rows):
+    return _SMARTLOC_HDR + "".join(rows)
+
+
+def test_smartloc_raw_field_count_names_line(tmp_path):
+    from gnss_outliers.features.smartloc_raw import read_smartloc_raw
+
+    rows = [_smartloc_row(sv=s) for s in (12, 15, 17)]
+    obs, gt = read_smartloc_raw(_write(tmp_path, _smartloc(rows), "raw.csv"))
+    assert list(obs["sv_id"]) == ["G12", "G15", "G17"] and obs.attrs["report"] == {}
+    assert len(gt) == 1
+    extra = rows[:1] + [rows[1].rstrip("\n") + ";x\n"] + rows[2:]
+    with pytest.raises(InputFileError, match="line has 12 fields, the header 11") as e:
+        read_smartloc_raw(_write(tmp_path, _smartloc(extra), "raw.csv"))
+    assert e.value.line == 3
+    short = rows[:2] + [rows[2].rsplit(";", 1)[0] + "\n"]
+    with pytest.raises(InputFileError, match="line has 10 fields") as e:
+        read_smartloc_raw(_write(tmp_path, _smartloc(short), "raw.csv"))
+    assert e.value.line == 4
+    # a stray quote must not join the following lines into one field
+    quoted = rows[:1] + [rows[1].replace("GPS", 'G"PS')] + rows[2:]
+    with pytest.raises(InputFileError, match="unknown gnssId") as e:
+        read_smartloc_raw(_write(tmp_path, _smartloc(quoted), "raw.csv"))
+    assert e.value.line == 3
+
+
+def test_smartloc_raw_duplicates_are_counted(tmp_path):
+    from gnss_outliers.features.smartloc_raw import read_smartloc_raw
+
+    rows = [_smartloc_row(sv=12), _smartloc_row(sv=15), _smartloc_row(sv=12, pr="1.0"),
+            _smartloc_row(tow=126641.7, sv=12)]
+    obs, _ = read_smartloc_raw(_write(tmp_path, _smartloc(rows), "raw.csv"))
+    assert obs.attrs["report"] == {"duplicate_observations": 1}
+    assert len(obs) == 3
+    first = obs[(obs["sv_id"] == "G12") & (obs["time_gps_s"] == 1900 * 604800 + 126641.5)]
+    assert first["pseudorange_m"].tolist() == [19834597.871]     # the first one is kept
+
+
+def test_smartloc_raw_bad_values_name_line(tmp_path):
+    from gnss_outliers.features.smartloc_raw import read_smartloc_raw
+
+    for kw, what in ((dict(h="6.6e290"), "height out of range"), (dict(sv="12.5"), "integer"), (dict(sv="1e30"), "out of range"),
+                     (dict(nlos="2"), "NLOS label"), (dict(pr="inf"), "finite")):
+        rows = [_smartloc_row(sv=15), _smartloc_row(**{"sv": 12, **kw})]
+        with pytest.raises(InputFileError, match=what) as e:
+            read_smartloc_raw(_write(tmp_path, _smartloc(rows), "raw.csv"))
+        assert e.value.line == 3, what
+
+
+def test_ground_truth_range_checks_name_line(tmp_path):
+    good = "2051,46701,22.3,114.1,6.5\n"
+    for bad, what in (("2051,46702,22.3,114.1,6.6e290", "height out of range"),
+                      ("2051,46702,22.3,114.1,-2000", "height out of range"),
+                      ("2051,46702,91.0,114.1,6.5", "latitude/longitude out of range"),
+                      ("2051,46702,22.3,114.1,nan", "non-finite"),
+                      ("2051,0,46702,22.3,114.1,6.5", "expected 5"),
+                      ("2051.5,46702,22.3,114.1,6.5", "week")):
+        p = _write(tmp_path, good + "\n" + bad + "\n", "gt.csv")
+        with pytest.raises(InputFileError, match=what) as e:
+            read_urbannav_gt(p)
+        assert e.value.line == 3, what
+    gt = read_urbannav_gt(_write(tmp_path, good + "2051,46702,22.3,114.1,8848.0\n", "gt.csv"))
+    assert np.isfinite(gt[["x_m", "y_m", "z_m"]].to_numpy()).all() and len(gt) == 2
+
+
+def test_ground_truth_repeated_time_names_its_line(tmp_path):
+    p = _write(tmp_path, "2051,46701,22.3,114.1,6.5\n\n2051,46701,22.3,114.1,6.6\n", "gt.csv")
+    with pytest.raises(InputFileError, match="repeated") as e:
+        read_urbannav_gt(p)
+    assert e.value.line == 3

@@ -72,8 +72,7 @@ def artifacts(drive, tmp_path_factory):
     root = tmp_path_factory.mktemp("art")
     for kind, params in (("xgboost", {"n_estimators": 20, "max_depth": 3}),
                          ("lstm", {"hidden": 8, "max_epochs": 1, "window_length": 5})):
-        m = build_model(kind, params).fit(feats.iloc[: len(feats) // 2],
-                                          feats.iloc[len(feats) // 2:])
+        m = build_model(kind, params).fit(feats.iloc[:800], feats.iloc[800:1000])
         out[kind] = m.save(root / kind)
     return out, obs
 

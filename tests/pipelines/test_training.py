@@ -100,7 +100,7 @@ def test_train_writes_summary_artifact_predictions_and_mlflow(tmp_path, tables):
         "config/resolved_config.json"}
     versions = client.search_model_versions("name='gnss-outliers-xgboost'")
     assert [v.run_id for v in versions] == [run_id]
-    assert disk["mlflow"]["version"] == versions[0].version
+    assert disk["mlflow"]["version"] == str(versions[0].version)
 
     # aliases: champion -> version 1 -> a local verified folder with the same manifest
     training.set_alias("gnss-outliers-xgboost", versions[0].version, "champion",

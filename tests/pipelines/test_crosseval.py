@@ -1,0 +1,167 @@
+"""Cross-evaluation: matrix contents, determinism, backends, labels and the report."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from feature_frames import synthetic_features
+
+from gnss_outliers.pipelines import crosseval
+from gnss_outliers.pipelines.config import ConfigError, ExperimentConfig
+
+SMALL = {"xgboost": {"n_estimators": 15, "max_depth": 3},
+         "svm": {"n_components": 20, "max_iter": 5}}
+SETS = ("synthetic_dense", "smartloc_berlin")
+
+
+def _cfg(tmp_path, **parallel) -> ExperimentConfig:
+    return ExperimentConfig.model_validate({
+        "experiment": "ce", "datasets": list(SETS), "artifacts_dir": str(tmp_path / "a"),
+        "tracking": {"uri": f"sqlite:///{tmp_path / 'a' / 'mlflow.db'}"},
+        "parallel": {"backend": "sequential", "n_jobs": 2, **parallel},
+        "stages": {"train": {"models": ["svm", "xgboost"], "params": SMALL},
+                   "evaluate": {"train_sets": list(SETS), "test_sets": list(SETS),
+                                "importance_repeats": 2, "importance_rows": 400,
+                                "scatter_points": 200}}})
+
+
+@pytest.fixture(scope="module")
+def tables():
+    return {"synthetic_dense": synthetic_features("synthetic_dense", n_epochs=120, n_sats=6,
+                                                  seed=5),
+            "smartloc_berlin": synthetic_features("smartloc_berlin", n_epochs=120, n_sats=7,
+                                                  seed=6, cn0_offset_db=-4, nlos_rate=0.5,
+                                                  with_given=True)}
+
+
+@pytest.fixture(scope="module")
+def first_run(tmp_path_factory, tables):
+    tmp = tmp_path_factory.mktemp("ce1")
+    cfg = _cfg(tmp)
+    return cfg, crosseval.evaluate(cfg, tables=tables, out_dir=tmp / "out")
+
+
+def test_matrix_covers_models_sets_labels_and_classes(first_run, tables):
+    cfg, s = first_run
+    out = s["out_dir"]
+    m = pd.read_csv(f"{out}/matrix.csv")
+    models = {"svm", "xgboost", "cn0_threshold", "elevation_threshold"}
+    assert set(m["model"]) == models and s["jobs"] == 8
+    # label sources: every test set has label + threshold; synthetic truth on both frames;
+    # the dataset's own labels only where nlos_given >= 0
+    src = m.groupby("test_set")["label_source"].unique().map(set).to_dict()
+    assert src["synthetic_dense"] == {"label", "threshold", "synthetic_truth"}
+    assert src["smartloc_berlin"] == {"label", "threshold", "synthetic_truth", "dataset"}
+    # train dense: dense ID (3 sources) + berlin OOD (4); train berlin: its test block lies
+    # after the labelled excerpt (3) + dense OOD (3); two classes each
+    assert len(m) == len(models) * ((3 + 4) + (3 + 3)) * 2
+    assert set(m["class"]) == {"LOS", "NLOS"}
+    kind = m.set_index(["train_set", "test_set"])["test_kind"]
+    assert (kind.loc[("synthetic_dense", "synthetic_dense")] == "ID").all()
+    assert (kind.loc[("synthetic_dense", "smartloc_berlin")] == "OOD").all()
+    for col in ("precision", "recall", "f1", "accuracy"):
+        assert m[col].between(0, 1).all()
+    # supports of the two classes add up to the rows scored; OOD scores the whole table
+    sup = m.groupby(["model", "train_set", "test_set", "label_source"])
+    assert (sup["support"].sum() == sup["n_rows"].first()).all()
+    ood = m[(m["test_kind"] == "OOD") & (m["label_source"] == "label")]
+    assert (ood["n_rows"] == ood["test_set"].map({k: len(v) for k, v in tables.items()})).all()
+    nd = m[m["label_source"] == "dataset"]
+    assert (nd["n_rows"] <= (tables["smartloc_berlin"]["nlos_given"] >= 0).sum()).all()
+    # error-binned RMSE columns, including the large negative errors
+    assert {"rmse_m", "mae_m", "rmse_bin_-inf_-30", "n_bin_-inf_-30"} <= set(m.columns)
+
+
+def test_importance_report_figures_and_mlflow(first_run):
+    from mlflow.tracking import MlflowClient
+
+    cfg, s = first_run
+    out = s["out_dir"]
+    imp = pd.read_csv(f"{out}/importance.csv")
+    assert set(imp["model"]) == {"svm", "xgboost"}  # baselines read one feature only
+    assert set(imp["test_kind"]) == {"ID", "OOD"}
+    assert imp.groupby(["model", "train_set", "test_set"]).size().eq(5).all()
+    report = open(f"{out}/report.md").read()
+    for fig in ("nlos_f1_heatmap.png", "confusion_synthetic_dense.png",
+                "error_scatter_svm.png", "importance_xgboost.png"):
+        assert f"figures/{fig}" in report
+        with open(f"{out}/figures/{fig}", "rb") as f:
+            assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+    assert "normalised per receiver" in report or "Nothing is normalised per receiver" in report
+    assert "threshold vs dataset" in report
+    client = MlflowClient(tracking_uri=cfg.tracking.uri)
+    run = client.get_run(s["mlflow"]["run_id"])
+    arts = {a.path for a in client.list_artifacts(run.info.run_id, "evaluate")}
+    assert {"evaluate/matrix.csv", "evaluate/report.md", "evaluate/figures"} <= arts
+    key = "svm@synthetic_dense.nlos_f1_id"
+    assert run.data.metrics[key] == pytest.approx(s["headline"]["svm@synthetic_dense"][
+        "nlos_f1_id"])
+
+
+def test_same_seed_same_numbers_and_backends_agree(first_run, tables, tmp_path):
+    cfg, s = first_run
+    again = crosseval.evaluate(_cfg(tmp_path, backend="threads"), tables=tables,
+                               out_dir=tmp_path / "again")
+    for f in ("matrix.csv", "importance.csv"):
+        with open(f"{s['out_dir']}/{f}", "rb") as a, open(f"{again['out_dir']}/{f}", "rb") as b:
+            assert a.read() == b.read(), f
+    # the process pool (spawned workers) gives the same job results
+    specs = [sp for sp in crosseval.job_specs(cfg) if sp.kind in ("xgboost", "cn0_threshold")]
+    seq = crosseval.run_jobs(specs, tables, "sequential")
+    proc = crosseval.run_jobs(specs, tables, "processes", n_jobs=2)
+    for a, b in zip(seq, proc):
+        assert (a["kind"], a["train_set"]) == (b["kind"], b["train_set"])
+        pd.testing.assert_frame_equal(pd.DataFrame(a["rows"]), pd.DataFrame(b["rows"]))
+        pd.testing.assert_frame_equal(a["importance"], b["importance"])
+
+
+def test_label_sets_and_disagreement_by_hand():
+    df = pd.DataFrame({"is_nlos": [True, False, True, False],
+                       "pr_error_m": [20.0, -30.0, 5.0, 1.0],
+                       "true_nlos": [True, True, False, False],
+                       "nlos_given": np.array([1, -1, 0, 0], np.int8)})
+    sets = crosseval.label_sets(df, threshold_m=10.0)
+    assert sets["threshold"][1].tolist() == [True, True, False, False]
+    assert sets["dataset"][0].tolist() == [True, False, True, True]
+    assert sets["dataset"][1][sets["dataset"][0]].tolist() == [True, False, False]
+    ag = crosseval.label_disagreement({"d": df}, {"d": 10.0})["d"]
+    # threshold [T, T, F, F] vs truth [T, T, F, F]: full agreement
+    assert ag["threshold_vs_synthetic_truth"]["agreement"] == 1.0
+    # on the three rows with a given label: threshold [T, F, F] vs given [T, F, F]
+    assert ag["threshold_vs_dataset"]["n"] == 3 and ag["threshold_vs_dataset"]["tp"] == 1
+
+
+def test_findings_read_the_numbers():
+    rows = []
+    for model, tk, ts, f1 in (("xgboost", "ID", "a", 0.8), ("xgboost", "OOD", "b", 0.4),
+                              ("cn0_threshold", "ID", "a", 0.6), ("cn0_threshold", "OOD", "b",
+                                                                    0.5)):
+        rows.append({"model": model, "train_set": "a", "test_set": ts, "test_kind": tk,
+                     "label_source": "label", "class": "NLOS", "f1": f1, "rmse_m": 5.0,
+                     "rmse_bin_-inf_-30": 40.0})
+    m = pd.DataFrame(rows)
+    text = " ".join(crosseval.findings(m, crosseval.headline_numbers(m)))
+    assert "0.80 in distribution and 0.40 out of distribution" in text
+    assert "(C/N0 baseline: 0.60 and 0.50)" in text
+    assert "beats the C/N0 rule of its train set in 1/1 ID and 0/1 OOD cells" in text
+    assert "xgboost a→b 0.40 (ID 0.80)" in text
+
+
+def test_subsample_keeps_whole_epochs(tables):
+    df = tables["synthetic_dense"]
+    sub = crosseval.subsample_epochs(df, 200)
+    assert len(sub) <= 200 + 6 * 10
+    counts = sub.groupby("time_gps_s").size()
+    assert (counts == 6).all()  # every satellite of a chosen epoch is kept
+    assert crosseval.subsample_epochs(df, 10 ** 6) is df
+
+
+def test_config_errors(tmp_path, tables):
+    cfg = ExperimentConfig.model_validate({"experiment": "x", "datasets": ["synthetic_dense"]})
+    with pytest.raises(ConfigError, match="train_sets is empty"):
+        crosseval.job_specs(cfg)
+    with pytest.raises(ConfigError, match="not installed|unknown"):
+        crosseval.run_jobs(crosseval.job_specs(_cfg(tmp_path))[:1], tables, "ray")
