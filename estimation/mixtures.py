@@ -175,10 +175,11 @@ class GMMNoise(_WindowedMixtures):
 
     name = "gmm"
 
-    def __init__(self, mode: str = "max_mixture", **kw):
+    def __init__(self, mode: str = "max_mixture", gate_sigma: float | None = None, **kw):
         if mode not in ("max_mixture", "dominant"):
             raise ValueError(f"mode must be 'max_mixture' or 'dominant', got '{mode}'")
         self.mode = mode
+        self.gate_sigma = None if gate_sigma is None else float(gate_sigma)
         super().__init__(**kw)
 
     def factor_noise(self, sv_ids: Sequence[str], sigma_m: np.ndarray,
@@ -197,6 +198,12 @@ class GMMNoise(_WindowedMixtures):
                 # the max-mixture choice on the floored components
                 lp = np.log(g.weights) - 0.5 * (np.log(var) + (residual_m[i] - g.means) ** 2 / var)
                 k = int(np.argmax(lp))
+            if (self.gate_sigma is not None and residual_m is not None
+                    and abs(residual_m[i] - g.means[k]) > self.gate_sigma * math.sqrt(var[k])):
+                # no component explains the residual: the Cauchy guard, not a wide Gaussian
+                out.append(FactorNoise(robust_noise("cauchy", self.cauchy_c, sigma[i]), 0.0,
+                                       g.n_components))
+                continue
             out.append(FactorNoise(gaussian_noise(math.sqrt(var[k])), float(g.means[k]), k))
         return out
 

@@ -21,7 +21,7 @@ import math
 import multiprocessing
 import re
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +32,7 @@ from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.tables import atomic_write_bytes, atomic_write_json, sha256_file
 
 from .config import (VARIANT_EFFICIENCIES, VARIANT_KERNELS, ConfigError, ExperimentConfig,
-                     config_hash, load_experiment, resolve_data_dir)
+                     load_experiment, resolve_data_dir)
 from .runner import StageOutput, StageResult, run_stage, stage_digest
 from .stages import DatasetContext, absolute_sequences, dataset_context, features, ingest
 

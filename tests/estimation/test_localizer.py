@@ -205,7 +205,7 @@ def test_real_tst_cauchy_batch_and_online(tst_real):
         _check(tr, tr["mode"].iloc[0], n)
         assert (tr["status"] != "diverged").all()
     assert s["availability"] == 1.0 and s["online_availability"] == 1.0
-    assert s["n_scored"] == n and s["online_n_scored"] == n
+    assert s["n_scored"] >= n - 1 and s["online_n_scored"] >= n - 1  # an end epoch off GT
     assert s["err2d_mean_m"] < 8.0 and s["err2d_p95_m"] < 22.0
     assert s["online_err2d_mean_m"] < 9.5 and s["online_err2d_p95_m"] < 26.0
     assert s["online_smoothed_err2d_mean_m"] < 8.0

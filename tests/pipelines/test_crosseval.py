@@ -96,7 +96,7 @@ def test_importance_report_figures_and_mlflow(first_run):
     run = client.get_run(s["mlflow"]["run_id"])
     arts = {a.path for a in client.list_artifacts(run.info.run_id, "evaluate")}
     assert {"evaluate/matrix.csv", "evaluate/report.md", "evaluate/figures"} <= arts
-    key = "svm@synthetic_dense.nlos_f1_id"
+    key = "svm_at_synthetic_dense.nlos_f1_id"  # MLflow metric names allow no "@"
     assert run.data.metrics[key] == pytest.approx(s["headline"]["svm@synthetic_dense"][
         "nlos_f1_id"])
 

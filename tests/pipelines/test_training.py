@@ -106,7 +106,7 @@ def test_train_writes_summary_artifact_predictions_and_mlflow(tmp_path, tables):
     training.set_alias("gnss-outliers-xgboost", versions[0].version, "champion",
                        cfg.tracking.uri)
     assert training.get_alias_version("gnss-outliers-xgboost", "champion",
-                                      cfg.tracking.uri) == versions[0].version
+                                      cfg.tracking.uri) == str(versions[0].version)
     assert training.get_alias_version("gnss-outliers-xgboost", "challenger",
                                       cfg.tracking.uri) is None
     local = training.resolve_model_uri("models:/gnss-outliers-xgboost@champion",
