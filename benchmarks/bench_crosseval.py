@@ -28,6 +28,7 @@ def main(argv=None) -> int:
     ap.add_argument("config", nargs="?", default=str(CONFIG_DIR / "crosseval.yaml"))
     ap.add_argument("--backend", default="processes")
     ap.add_argument("--n-jobs", type=int, default=2)
+    ap.add_argument("--out", default=None, help="keep the outputs here (default: discarded)")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     cfg = load_experiment(args.config)
@@ -40,7 +41,8 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as td:
         cfg = cfg.model_copy(update={"tracking": Tracking(uri=f"sqlite:///{Path(td) / 'm.db'}")})
         t0 = time.perf_counter()
-        s = evaluate(cfg, out_dir=Path(td) / "evaluate", tables=tables, force=True,
+        out = Path(args.out) if args.out else Path(td) / "evaluate"
+        s = evaluate(cfg, out_dir=out, tables=tables, force=True,
                      backend=args.backend, n_jobs=args.n_jobs)
         wall = time.perf_counter() - t0
     self_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

@@ -73,10 +73,39 @@ class LocalizerSettings:
     #: off down-weights every satellite alike and follows the motion model for tens of s)
     online_warmup_s: float = 10.0
     odometry_noise: G.OdometryNoise = field(default_factory=G.OdometryNoise)
+    #: One-sided innovation gate (None: off). Before a solve, the residuals of an epoch at the
+    #: predicted state (online: previous estimate propagated by the motion model; batch: the
+    #: Gaussian warm start) are taken relative to a low quantile per constellation, which
+    #: a receiver clock pulled by NLOS cannot move much; a satellite more than
+    #: ``innovation_gate_m`` + ``innovation_gate_sigma`` x sigma *above* it has its sigma
+    #: multiplied by ``innovation_inflate`` (0: left out). One-sided because NLOS and
+    #: multipath only delay the signal. At least ``min_sats`` satellites stay un-gated.
+    innovation_gate_m: float | None = None
+    innovation_gate_sigma: float = 3.0
+    innovation_quantile: float = 0.3
+    innovation_inflate: float = 0.0
 
     def process_noise(self) -> G.ProcessNoise:
         return G.ProcessNoise(motion_q=self.motion_q_m2ps3, clock_bias_q=self.clock_bias_q_m2ps,
                               clock_drift_q=self.clock_drift_q_m2ps3)
+
+
+def innovation_gate(residual_m: np.ndarray, sigma_m: np.ndarray, gnss: np.ndarray,
+                    gate_m: float, gate_sigma: float, quantile: float, min_keep: int
+                    ) -> np.ndarray:
+    """True for rows whose residual (m) lies more than ``gate_m + gate_sigma * sigma_m`` above
+    the ``quantile`` of their constellation's residuals (one-sided: NLOS only delays). The
+    ``min_keep`` rows lowest above their offset are never gated."""
+    r = np.asarray(residual_m, np.float64)
+    excess = np.zeros(len(r))
+    for g in np.unique(gnss):
+        m = gnss == g
+        excess[m] = r[m] - np.quantile(r[m], quantile)
+    gated = excess > gate_m + gate_sigma * np.asarray(sigma_m, np.float64)
+    if (~gated).sum() < min_keep:
+        keep = np.argsort(excess / np.maximum(sigma_m, 1e-3))[:min_keep]
+        gated[keep] = False
+    return gated
 
 
 def _is_solver_failure(exc: Exception) -> bool:
@@ -266,7 +295,12 @@ class Localizer:
         try:
             if s.warm_start_gaussian and self.noise.name != "gaussian":
                 est, _ = solve(_Gaussian(), est, None)
-            res = all_residuals(est) if s.warm_start_gaussian else None
+            seed = getattr(self.noise, "seed_noise", None) if self.noise.iterative else None
+            if seed is not None:
+                # an adaptive model's windows start from a robust pass, not from the Gaussian
+                # one whose outlier-pulled residuals it would learn as mean shifts
+                est, _ = solve(seed, est, None)
+            res = all_residuals(est) if (s.warm_start_gaussian or seed is not None) else None
             est, hyps = solve(self.noise, est, res)
             if self.noise.iterative:
                 for _ in range(s.max_noise_rounds - 1):
@@ -391,8 +425,11 @@ class Localizer:
                 t_chain = t
             noise = self.noise if t - t_chain >= s.online_warmup_s else _GAUSSIAN
             mask, res0 = self._gross_mask(ep, k, xp, clk, t)
-            n_sats[k] = int(mask.sum())
             sl = ep.rows(k)
+            sig_k = ep.sigma_m[sl].copy()
+            if not reinit:
+                mask = self._apply_gate(ep, k, mask, res0, sig_k)
+            n_sats[k] = int(mask.sum())
             fac = gtsam.NonlinearFactorGraph()
             vals = gtsam.Values()
             G.insert_epoch_values(vals, k, xp, vp, clk, drift, gnss)
@@ -411,8 +448,7 @@ class Localizer:
                 r = None if (reinit or res0 is None) else res0[mask]
                 kw = ({"motion_delta_m": float(np.linalg.norm(xp - prev[0]))}
                       if getattr(noise, "uses_motion", False) and not reinit else {})
-                fn = noise.factor_noise(list(ep.sv_id[sl][mask]), ep.sigma_m[sl][mask], r,
-                                             **kw)
+                fn = noise.factor_noise(list(ep.sv_id[sl][mask]), sig_k[mask], r, **kw)
                 hyps = [f.hypothesis for f in fn]
                 for f in G.pseudorange_factors(ep, k, mask, fn):
                     fac.add(f)
@@ -475,6 +511,23 @@ class Localizer:
             self.events.append({"event": "bridged", "mode": "online", "count": nb})
         out = self._table(ep, xyz, solve_ms, "online", n_sats, status)
         out["x_smoothed_m"], out["y_smoothed_m"], out["z_smoothed_m"] = smooth.T
+        return out
+
+    def _apply_gate(self, ep, k, mask, res, sigma):
+        """The innovation gate on epoch k's usable rows ``mask`` at residuals ``res``: gated
+        rows get ``sigma`` (modified in place) inflated, or leave the mask. Returns the mask."""
+        s = self.settings
+        if s.innovation_gate_m is None or res is None or mask.sum() <= s.min_sats:
+            return mask
+        sl = ep.rows(k)
+        idx = np.flatnonzero(mask)
+        gated = innovation_gate(res[idx], sigma[idx], ep.gnss[sl][idx], s.innovation_gate_m,
+                                s.innovation_gate_sigma, s.innovation_quantile, s.min_sats)
+        if s.innovation_inflate > 0:
+            sigma[idx[gated]] *= s.innovation_inflate
+            return mask
+        out = mask.copy()
+        out[idx[gated]] = False
         return out
 
     def _online_rounds(self, sm, ep, k, mask, gnss, hyps, x, c):

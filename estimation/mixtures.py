@@ -105,8 +105,8 @@ class _WindowedMixtures:
     uses_motion = False
 
     def __init__(self, window: int = 30, min_samples: int = 15, n_components: int = 3,
-                 fixed_zero: bool = False, cauchy_efficiency: float = 80,
-                 refit_every: int = 3, sigma_floor: float = 0.0, vb: VBGMM | None = None):
+                 fixed_zero: bool = False, cauchy_efficiency: float = 85,
+                 refit_every: int = 3, sigma_floor: float = 1.0, vb: VBGMM | None = None):
         if min_samples > window:
             raise ValueError(f"min_samples ({min_samples}) exceeds the window ({window})")
         if sigma_floor < 0:
@@ -156,6 +156,12 @@ class _WindowedMixtures:
                 self.n_fits += 1
         return self._fits.get(sv)
 
+    @property
+    def seed_noise(self) -> RobustKernelNoise:
+        """The static model of the pass whose residuals seed the windows in batch (the
+        Cauchy fallback)."""
+        return RobustKernelNoise("cauchy", c=self.cauchy_c, name="cauchy_seed")
+
     def _fallback(self, sigma: float) -> FactorNoise:
         return FactorNoise(robust_noise("cauchy", self.cauchy_c, sigma), 0.0, 0)
 
@@ -171,11 +177,13 @@ class _WindowedMixtures:
 
 
 class GMMNoise(_WindowedMixtures):
-    """Adaptive per-satellite GMM as a max-mixture (see the module docstring)."""
+    """Adaptive per-satellite GMM as a max-mixture (see the module docstring); ``gate_sigma``:
+    a residual beyond that many σ of its chosen component gets the Cauchy guard instead (None:
+    never), without which a wide outlier component pulls the solution away."""
 
     name = "gmm"
 
-    def __init__(self, mode: str = "max_mixture", gate_sigma: float | None = None, **kw):
+    def __init__(self, mode: str = "max_mixture", gate_sigma: float | None = 2.0, **kw):
         if mode not in ("max_mixture", "dominant"):
             raise ValueError(f"mode must be 'max_mixture' or 'dominant', got '{mode}'")
         self.mode = mode

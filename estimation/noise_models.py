@@ -61,6 +61,10 @@ class PseudorangeNoise(Protocol):
         ...
 
 
+#: Optional attribute of an iterative ``PseudorangeNoise``: ``seed_noise``, a static model
+#: whose batch solve gives the residuals of the first adaptive round.
+SEED_NOISE_ATTR = "seed_noise"
+
 #: Optional attribute of a ``PseudorangeNoise``: True when ``factor_noise`` accepts
 #: ``motion_delta_m`` (the localizer then passes the predicted motion of the epoch).
 USES_MOTION_ATTR = "uses_motion"

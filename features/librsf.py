@@ -11,8 +11,9 @@ and ``tropo_m`` are zero; ``pr_var_m2`` is the file's variance; ``el_deg`` is th
 ``az_deg`` is computed from a receiver position (the argument, else a per-epoch WLS).
 Satellite positions are taken as given (the frame of transmit time, as the model expects).
 
-Error policy: a line with the wrong number of fields or an unreadable number raises
-``InputFileError`` with its line number; an unknown record type is counted in
+Error policy: a line with the wrong number of fields, an unreadable or non-finite number or a
+satellite id / system code that is not an integer in 0..1000 raises ``InputFileError`` with
+its line number; an unknown record type is counted in
 ``report['unknown_records']``; a repeated (time, satellite) is counted and dropped.
 """
 
@@ -97,7 +98,13 @@ def read_librsf_input(path, t0_gps_s: float, rx_xyz=None, wls_settings=None):
     if not pr_rows:
         raise InputFileError(path, "no pseudorange3/range3 lines")
     pr_rows.sort(key=lambda r: r[0])
-    m, _ = _matrix(path, pr_rows, 10, "pseudorange3")
+    m, pr_lines = _matrix(path, pr_rows, 10, "pseudorange3")
+    ids = m[:, 6:8]
+    bad = ((ids != np.round(ids)) | (ids < 0) | (ids > 1000)).any(axis=1)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise InputFileError(path, "satellite id or system code is not an integer in 0..1000",
+                             line=int(pr_lines[k]), field="pseudorange3")
     sys_code = m[:, 7].astype(int)
     sv = librsf_sv_id(m[:, 6], sys_code)
     obs = pd.DataFrame({

@@ -153,6 +153,9 @@ def _fields_to_float(mat: np.ndarray, start: int, line_no: np.ndarray, path, cod
     n = sub.shape[0]
     if n == 0:
         return np.empty(0)
+    if sub.shape[1] < 14:
+        # every line ends before this field does (trailing blanks dropped): pad with blanks
+        sub = np.hstack([sub, np.full((n, 14 - sub.shape[1]), 32, dtype=np.uint8)])
     blank = (sub == 32).all(axis=1)
     ok_char = _ALLOWED[sub].all(axis=1)
     digits = (sub[:, 11:14] >= 48) & (sub[:, 11:14] <= 57)

@@ -124,6 +124,7 @@ def export_artifact(model, path, metrics: dict | None = None, mlflow_run_id: str
     }
     files["manifest.json"] = json.dumps(manifest, indent=2, sort_keys=True).encode()
     path.parent.mkdir(parents=True, exist_ok=True)
+    _remove_dead_writers_folders(path)
     tag = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
     tmp = path.with_name(f".{path.name}.tmp-{tag}")
     tmp.mkdir()
@@ -144,6 +145,27 @@ def export_artifact(model, path, metrics: dict | None = None, mlflow_run_id: str
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return path
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _remove_dead_writers_folders(path: Path) -> None:
+    """Delete ``.<name>.tmp-<pid>-<tag>`` / ``.old-`` folders left by a killed exporter."""
+    for p in path.parent.glob(f".{path.name}.*-*-*"):
+        kind, _, rest = p.name[len(path.name) + 2:].partition("-")
+        pid = rest.split("-", 1)[0]
+        if kind in ("tmp", "old") and pid.isdigit() and not _pid_alive(int(pid)):
+            shutil.rmtree(p, ignore_errors=True)
 
 
 def _jsonable(v):

@@ -9,8 +9,9 @@ decision threshold on the validation block, then scores
 
 Each test is scored against every label the test set has: ``label`` (the training target:
 the dataset's own NLOS label where given, synthetic truth, else the error threshold),
-``threshold`` (|pr_error_m| above the label threshold), ``synthetic_truth`` (``true_nlos``)
-and ``dataset`` (the given ``nlos_given`` >= 0 rows, e.g. the smartLoc city-model labels).
+``threshold`` (|pr_error_m| above the label threshold), ``synthetic_truth`` (``true_nlos``),
+``dataset`` (the given ``nlos_given`` >= 0 rows, e.g. the smartLoc city-model labels) and
+``threshold_given_rows`` (threshold labels on those same rows, to compare like for like).
 
 Outputs (``artifacts/<experiment>/evaluate``): ``matrix.csv`` (one row per model x train set
 x test set x label source x class), ``importance.csv`` (permutation importance per model x
@@ -24,6 +25,7 @@ from __future__ import annotations
 import json
 import logging
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,7 +44,6 @@ from .training import (BASELINES, fit_timed, frame_digest, label_threshold_m, lo
 
 log = logging.getLogger("gnss_outliers")
 
-LABEL_SOURCES = ("label", "threshold", "synthetic_truth", "dataset")
 DEEP_KINDS = ("lstm", "te_lstm")
 
 
@@ -83,6 +84,8 @@ def label_sets(df: pd.DataFrame, threshold_m: float) -> dict[str, tuple[np.ndarr
         ok = g >= 0
         if ok.any():
             out["dataset"] = (ok, g == 1)
+            # threshold labels on the same rows, so the two label kinds compare like for like
+            out["threshold_given_rows"] = (ok & out["threshold"][0], out["threshold"][1])
     return out
 
 
@@ -130,7 +133,13 @@ def run_job(spec: JobSpec, tables: dict[str, pd.DataFrame] | None = None) -> dic
     tables = tables if tables is not None else _WORKER_TABLES
     train_df = pd.concat([tables[n] for n in spec.train_set], ignore_index=True)
     blocks = split_blocks(train_df, spec.split)
-    model, train_s = fit_timed(spec.kind, spec.params, blocks["train"], blocks["val"])
+    if spec.kind in DEEP_KINDS:
+        # Lightning seeds torch's global generator: two deep fits in one process (the thread
+        # backend) must not interleave, or their initial weights depend on the timing
+        with _DEEP_FIT_LOCK:
+            model, train_s = fit_timed(spec.kind, spec.params, blocks["train"], blocks["val"])
+    else:
+        model, train_s = fit_timed(spec.kind, spec.params, blocks["train"], blocks["val"])
     tests = [(n, "ID", blocks["test"][blocks["test"]["dataset"] == n]) for n in spec.train_set]
     tests += [(n, "OOD", tables[n]) for n in spec.test_sets if n not in spec.train_set]
     rows, confusion, scatter, importance = [], {}, {}, []
@@ -163,6 +172,7 @@ def run_job(spec: JobSpec, tables: dict[str, pd.DataFrame] | None = None) -> dic
 
 
 _WORKER_TABLES: dict[str, pd.DataFrame] = {}
+_DEEP_FIT_LOCK = threading.Lock()
 
 
 def _init_worker(tables):
@@ -508,14 +518,35 @@ def findings(matrix: pd.DataFrame, headline: dict) -> list[str]:
             out.append("Dropped most: " + "; ".join(
                 f"{r.model} {r.train_set}→{r.test_set} {r.f1:.2f} (ID {r.f1_id:.2f})"
                 for r in bad.itertuples()) + ".")
-    big_neg = [c for c in matrix.columns if c.startswith("rmse_bin_-inf")]
-    if big_neg:
-        r = matrix[(matrix["class"] == "NLOS") & (matrix["label_source"] == "label")
-                   & (matrix["test_kind"] == "ID")]
-        col = big_neg[0]
-        out.append(f"Errors below {col.split('_')[3]} m are predicted with an RMSE of "
-                   f"{r[col].mean():.1f} m on average (overall RMSE {r['rmse_m'].mean():.1f} m): "
-                   f"large negative errors are not learned.")
+    r = matrix[(matrix["class"] == "NLOS") & (matrix["label_source"] == "label")
+               & (matrix["test_kind"] == "ID")]
+    parts = []
+    for lo, hi, text in (("-inf", "-30", "below -30 m"), ("-30", "-10", "from -30 to -10 m"),
+                         ("30", "inf", "above +30 m")):
+        col, ncol = f"rmse_bin_{lo}_{hi}", f"n_bin_{lo}_{hi}"
+        if col in r.columns and ncol in r.columns and r[ncol].sum() > 0:
+            w = r[ncol].to_numpy(np.float64)
+            v = r[col].to_numpy(np.float64)
+            ok = w > 0
+            rms = float(np.sqrt(np.sum(w[ok] * v[ok] ** 2) / np.sum(w[ok])))
+            parts.append(f"{text} {rms:.1f} m (n = {int(w.sum())})")
+    if parts:
+        out.append("Error regression on the ID tests, RMSE by true error: " + ", ".join(parts)
+                   + f", against {r['rmse_m'].mean():.1f} m over all rows: the rare large "
+                   f"negative errors are the worst predicted.")
+    if "dataset" in set(matrix["label_source"]) or "synthetic_truth" in set(
+            matrix["label_source"]):
+        n = matrix[matrix["class"] == "NLOS"].pivot_table(
+            index=["model", "train_set", "test_set"], columns="label_source", values="f1",
+            aggfunc="first")
+        for ref, thr in (("dataset", "threshold_given_rows"), ("synthetic_truth", "threshold")):
+            if ref in n.columns and thr in n.columns:
+                d = (n[thr] - n[ref]).dropna()
+                if len(d):
+                    out.append(f"Scored against threshold labels instead of "
+                               f"{ref.replace('_', ' ')} labels, NLOS F1 changes by "
+                               f"{d.mean():+.2f} on average (range {d.min():+.2f} to "
+                               f"{d.max():+.2f}, {len(d)} cells).")
     return out
 
 

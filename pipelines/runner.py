@@ -128,5 +128,7 @@ def load_output(out_dir: str | Path, name: str, schema: TableSchema,
 
 
 def stage_digest(result: StageResult) -> str:
-    """A hash standing for a stage's outputs, used as the input key of the next stage."""
-    return config_hash(result.manifest["outputs"])
+    """A hash standing for a stage's outputs, used as the input key of the next stage.
+
+    The summary is left out: it carries wall times, which differ between identical runs."""
+    return config_hash({k: v for k, v in result.manifest["outputs"].items() if k != SUMMARY})

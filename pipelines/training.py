@@ -18,7 +18,6 @@ the artifact's manifest.
 
 from __future__ import annotations
 
-import io
 import json
 import logging
 import shutil
@@ -32,8 +31,8 @@ import pandas as pd
 from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.schemas import FEATURES, PREDICTIONS
 
-from .config import ConfigError, ExperimentConfig, MODEL_KINDS, config_hash, load_catalog, \
-    load_experiment, resolve_data_dir
+from .config import (MODEL_KINDS, ConfigError, ExperimentConfig, config_hash, load_catalog,
+                     load_experiment, resolve_data_dir)
 from .runner import StageOutput, run_stage, stage_digest
 from .tracking import flatten_metrics, tracked_run, tracking_uri
 

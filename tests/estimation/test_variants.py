@@ -72,7 +72,7 @@ def test_gmm_falls_back_until_window_is_full(rng):
 
 
 def test_mhgmm_hypothesis_rule(rng):
-    nm = MHGMMNoise(window=60, min_samples=15)
+    nm = MHGMMNoise(window=60, min_samples=15, sigma_floor=0.0)
     _fill(nm, rng, n=60)
     g = nm.mixture("G01")
     k = g.dominant
@@ -89,7 +89,7 @@ def test_mhgmm_hypothesis_rule(rng):
 
 
 def test_mhgmm_mpma_shift_follows_motion(rng):
-    plain, mp = MHGMMNoise(mpma=False), MHGMMNoise(mpma=True)
+    plain, mp = MHGMMNoise(mpma=False, sigma_floor=0.0), MHGMMNoise(mpma=True, sigma_floor=0.0)
     for nm in (plain, mp):
         _fill(nm, np.random.default_rng(7), n=30, moved_m=6.0)
     g = mp.mixture("G01")
@@ -104,6 +104,16 @@ def test_mhgmm_mpma_shift_follows_motion(rng):
     # by hand: lam*S = lam*4; m^2 = 4 / (1 + 4 lam)^2 < 2 ln 2 for lam > 0.1
     assert lam > 0.1
     assert f.hypothesis == 1 and f.shift_m == pytest.approx(want)
+    # the predicted motion of the current epoch, when given, replaces the observed one
+    assert mp.uses_motion and not plain.uses_motion
+    f0 = mp.factor_noise(["G01"], np.array([3.0]), np.array([eps]), motion_delta_m=0.0)[0]
+    assert mp.motion_delta_m == 0.0 and f0.hypothesis == 0  # no motion: no shift
+    f3 = mp.factor_noise(["G01"], np.array([3.0]), np.array([eps]), motion_delta_m=3.0)[0]
+    s3 = 1.0  # 3^2 / 9
+    assert f3.shift_m == pytest.approx(mu + lam * s3 * (eps - mu) / (1 + lam * s3))
+    # later rounds of the same epoch (no keyword) keep that motion
+    again = mp.factor_noise(["G01"], np.array([3.0]), np.array([eps]))[0]
+    assert again.shift_m == pytest.approx(f3.shift_m)
 
 
 def _toy_solve(nm, z, sig, rounds=6):
@@ -144,3 +154,111 @@ def test_toy_solve_rejects_outliers(rng):
     assert err["gaussian"] > 8.0
     for name in ("cauchy_80", "gm_90", "mhgmm", "mhgmm_mpma"):
         assert err[name] < 1.0, err
+
+
+def test_component_sigma_is_floored_by_the_a_priori_sigma(rng):
+    for cls in (GMMNoise, MHGMMNoise):
+        nm = cls(window=40, min_samples=15, sigma_floor=1.0)
+        _fill(nm, rng, n=40, outlier_frac=0.0)  # LOS window: sigma about 1 m
+        g = nm.mixture("G01")
+        assert math.sqrt(g.variances[g.dominant]) < 2.0
+        f = nm.factor_noise(["G01"], np.array([4.0]), np.array([g.means[g.dominant]]))[0]
+        assert not hasattr(f.noise, "robust") and f.noise.sigmas()[0] == pytest.approx(4.0)
+    with pytest.raises(ValueError, match="sigma_floor"):
+        GMMNoise(sigma_floor=-1.0)
+
+
+def test_gmm_gate_sends_unexplained_residuals_to_cauchy(rng):
+    nm = GMMNoise(window=40, min_samples=15, sigma_floor=0.0, gate_sigma=2.0)
+    _fill(nm, rng, n=40, outlier_frac=0.0)
+    g = nm.mixture("G01")
+    k = g.dominant
+    sd = math.sqrt(g.variances[k])
+    near, far = nm.factor_noise(["G01", "G01"], np.array([3.0, 3.0]),
+                                np.array([g.means[k] + 1.5 * sd, g.means[k] + 2.5 * sd]))
+    assert not hasattr(near.noise, "robust") and near.shift_m == pytest.approx(g.means[k])
+    assert far.noise.robust() is not None and far.shift_m == 0.0
+    assert far.hypothesis == g.n_components
+    ungated = GMMNoise(window=40, min_samples=15, sigma_floor=0.0, gate_sigma=None)
+    _fill(ungated, np.random.default_rng(3), n=40, outlier_frac=0.0)
+    assert not hasattr(ungated.factor_noise(["G01"], np.array([3.0]), np.array([80.0]))[0].noise, "robust")
+
+
+@pytest.mark.parametrize("name", VARIANT_NAMES)
+def test_reset_forgets_the_windows(name, rng):
+    nm = make_noise(name)
+    nm.reset()  # every variant has one (a no-op for static models)
+    if not nm.iterative:
+        return
+    _fill(nm, rng, n=30)
+    assert nm.mixture("G01") is not None
+    nm.reset()
+    assert nm.mixture("G01") is None
+    f = nm.factor_noise(["G01"], np.array([3.0]), np.array([0.5]))[0]
+    assert f.noise.robust() is not None and f.shift_m == 0.0  # the Cauchy fallback again
+
+
+class _MotionSpy(MHGMMNoise):
+    """mhgmm_mpma recording the predicted motion the localizer hands to factor_noise."""
+
+    def __init__(self, **kw):
+        super().__init__(mpma=True, **kw)
+        self.given = []
+
+    def factor_noise(self, sv_ids, sigma_m, residual_m, motion_delta_m=None):
+        if motion_delta_m is not None:
+            self.given.append(motion_delta_m)
+        return super().factor_noise(sv_ids, sigma_m, residual_m, motion_delta_m=motion_delta_m)
+
+
+def _biased_drive(bias_m=30.0, sv="G03"):
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).parent))
+    from _synth import make_scenario
+
+    sc = make_scenario(seed=4, n_epochs=60, speed=10.0)
+    obs = sc["observations"].copy()
+    obs.loc[obs["sv_id"] == sv, "pseudorange_m"] += bias_m  # a constant NLOS-like bias
+    return sc, obs
+
+
+def test_batch_fills_windows_and_learns_the_bias_as_a_mean_shift():
+    from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
+
+    sc, obs = _biased_drive()
+    adaptive = MHGMMNoise(window=30, min_samples=10)
+    # min_samples beyond the drive: the windows never fill, i.e. the Cauchy fallback throughout
+    fallback = MHGMMNoise(window=100, min_samples=100)
+    trajs = {}
+    for key, nm in (("adaptive", adaptive), ("fallback", fallback)):
+        trajs[key] = Localizer(nm, LocalizerSettings(use_odometry=False)).run_batch(
+            obs, None, sc["wls"])
+    g = adaptive.mixture("G03")
+    assert g is not None and fallback.mixture("G03") is None
+    assert g.means[g.dominant] == pytest.approx(30.0, abs=3.0)  # the bias, learned in batch
+    # the biased satellite now enters with d = 1 and a shift near the bias
+    res = np.array([g.means[g.dominant]])
+    f = adaptive.factor_noise(["G03"], np.array([2.0]), res)[0]
+    assert f.hypothesis == 1 and f.shift_m == pytest.approx(30.0, abs=3.0)
+    xyz_a = trajs["adaptive"][["x_m", "y_m", "z_m"]].to_numpy()
+    xyz_f = trajs["fallback"][["x_m", "y_m", "z_m"]].to_numpy()
+    assert np.max(np.linalg.norm(xyz_a - xyz_f, axis=1)) > 1e-3  # adaptive != fallback
+    gt = sc["ground_truth"][["x_m", "y_m", "z_m"]].to_numpy()
+    err_a = np.linalg.norm(xyz_a - gt, axis=1)[20:].mean()
+    err_f = np.linalg.norm(xyz_f - gt, axis=1)[20:].mean()
+    # a Cauchy already rejects a constant 30 m bias: the mixture must not lose to it
+    assert err_a < 1.0 and err_a <= err_f + 0.2, (err_a, err_f)
+
+
+def test_online_passes_the_predicted_motion_to_mpma():
+    from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
+
+    sc, obs = _biased_drive()
+    spy = _MotionSpy(window=30, min_samples=10)
+    Localizer(spy, LocalizerSettings(use_odometry=False)).run_online(obs, None, sc["wls"])
+    given = np.array(spy.given)
+    assert len(given) >= 50
+    # 10 m/s at 1 s epochs: the prediction moves about 10 m
+    assert np.median(given[5:]) == pytest.approx(10.0, abs=1.5)
+    assert spy.mixture("G03") is not None

@@ -270,3 +270,24 @@ def test_ground_truth_repeated_time_names_its_line(tmp_path):
     with pytest.raises(InputFileError, match="repeated") as e:
         read_urbannav_gt(p)
     assert e.value.line == 3
+
+
+def test_obs_lines_ending_before_a_field_read_as_blank(tmp_path):
+    # every body line ends before the S1C field starts: a blank field, not a crash
+    text = _hdr() + "> 2019  4 28 12 44 33.9970000  0  1\nG02  21600712.022\n"
+    r = read_rinex_obs(_write(tmp_path, text))
+    assert r.report == {"missing_cn0": 1} and len(r.table) == 0
+
+
+def test_librsf_satellite_id_must_be_a_small_integer(tmp_path):
+    from gnss_outliers.features.librsf import read_librsf_input
+
+    line = "pseudorange3 0.2 21000000.0 25.0 15000000.0 10000000.0 20000000.0 {} 1 45.0 40.0\n"
+    ok = _write(tmp_path, line.format("12") + line.format("15"), "in.txt")
+    obs, _ = read_librsf_input(ok, 1.2e9, rx_xyz=(3783000.0, 899000.0, 5036000.0))
+    assert list(obs["sv_id"]) == ["G12", "G15"]
+    for bad in ("1e30", "12.5", "-3"):
+        p = _write(tmp_path, line.format("12") + line.format(bad), "in.txt")
+        with pytest.raises(InputFileError, match="not an integer") as e:
+            read_librsf_input(p, 1.2e9, rx_xyz=(3783000.0, 899000.0, 5036000.0))
+        assert e.value.line == 2

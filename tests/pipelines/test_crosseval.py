@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 
 import numpy as np
 import pandas as pd
@@ -54,10 +53,11 @@ def test_matrix_covers_models_sets_labels_and_classes(first_run, tables):
     # the dataset's own labels only where nlos_given >= 0
     src = m.groupby("test_set")["label_source"].unique().map(set).to_dict()
     assert src["synthetic_dense"] == {"label", "threshold", "synthetic_truth"}
-    assert src["smartloc_berlin"] == {"label", "threshold", "synthetic_truth", "dataset"}
-    # train dense: dense ID (3 sources) + berlin OOD (4); train berlin: its test block lies
+    assert src["smartloc_berlin"] == {"label", "threshold", "synthetic_truth", "dataset",
+                                      "threshold_given_rows"}
+    # train dense: dense ID (3 sources) + berlin OOD (5); train berlin: its test block lies
     # after the labelled excerpt (3) + dense OOD (3); two classes each
-    assert len(m) == len(models) * ((3 + 4) + (3 + 3)) * 2
+    assert len(m) == len(models) * ((3 + 5) + (3 + 3)) * 2
     assert set(m["class"]) == {"LOS", "NLOS"}
     kind = m.set_index(["train_set", "test_set"])["test_kind"]
     assert (kind.loc[("synthetic_dense", "synthetic_dense")] == "ID").all()
@@ -127,6 +127,7 @@ def test_label_sets_and_disagreement_by_hand():
     assert sets["threshold"][1].tolist() == [True, True, False, False]
     assert sets["dataset"][0].tolist() == [True, False, True, True]
     assert sets["dataset"][1][sets["dataset"][0]].tolist() == [True, False, False]
+    assert sets["threshold_given_rows"][0].tolist() == [True, False, True, True]
     ag = crosseval.label_disagreement({"d": df}, {"d": 10.0})["d"]
     # threshold [T, T, F, F] vs truth [T, T, F, F]: full agreement
     assert ag["threshold_vs_synthetic_truth"]["agreement"] == 1.0
@@ -141,13 +142,14 @@ def test_findings_read_the_numbers():
                                                                     0.5)):
         rows.append({"model": model, "train_set": "a", "test_set": ts, "test_kind": tk,
                      "label_source": "label", "class": "NLOS", "f1": f1, "rmse_m": 5.0,
-                     "rmse_bin_-inf_-30": 40.0})
+                     "rmse_bin_-inf_-30": 40.0, "n_bin_-inf_-30": 4})
     m = pd.DataFrame(rows)
     text = " ".join(crosseval.findings(m, crosseval.headline_numbers(m)))
     assert "0.80 in distribution and 0.40 out of distribution" in text
     assert "(C/N0 baseline: 0.60 and 0.50)" in text
     assert "beats the C/N0 rule of its train set in 1/1 ID and 0/1 OOD cells" in text
     assert "xgboost a→b 0.40 (ID 0.80)" in text
+    assert "below -30 m 40.0 m (n = 8)" in text  # both ID rows, 4 errors each
 
 
 def test_subsample_keeps_whole_epochs(tables):

@@ -253,17 +253,14 @@ def test_sigkill_during_training_and_export(clean_run, clean_train, tmp_path):
     assert not out["cached"]
     state = _check_stage_folders(_tree(work))
     assert state["train/xgboost"] and all(state.values()), state
-    # a dead exporter's temporary folder may stay behind (see the xfail test below); nothing
-    # else may, and it is never taken for the artifact
-    left = [p for p in _tree(work).rglob(".*.tmp-*") if not p.name.startswith(".model.tmp-")]
+    # no temporary folder of the killed exporter stays behind, and none is taken for the artifact
+    left = list(_tree(work).rglob(".*.tmp-*"))
     assert not left, left
     assert _model_files(work) == _model_files(clean)
     pd.testing.assert_frame_equal(_predictions(clean), _predictions(work), check_exact=True)
     ArtifactPredictor(tdir / "model")
 
 
-@pytest.mark.xfail(strict=True, reason="models/export.py leaves the .<name>.tmp-<pid>-<tag> "
-                   "folder of a killed exporter behind (features/tables.py clears its own)")
 def test_export_clears_dead_writers_temporary_folder(clean_train, tmp_path):
     from gnss_outliers.models.base import load_model
 
