@@ -31,7 +31,8 @@ MANIFEST_NAME = "_MANIFEST.json"
 _TMP_RE = re.compile(r"^\.(?P<name>.+)\.tmp-(?P<pid>\d+)$")
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` still runs (a temporary file's writer, say)."""
     if pid == os.getpid():
         return True
     try:
@@ -49,7 +50,7 @@ def _remove_stale_tmp(path: Path) -> None:
         return
     for p in path.parent.glob(f".{path.name}.tmp-*"):
         m = _TMP_RE.match(p.name)
-        if m and m["name"] == path.name and not _pid_alive(int(m["pid"])):
+        if m and m["name"] == path.name and not pid_alive(int(m["pid"])):
             p.unlink(missing_ok=True)
 
 

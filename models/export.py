@@ -34,6 +34,8 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
+from gnss_outliers.features.tables import pid_alive
+
 ARTIFACT_FORMAT = "gnss_outliers.model_artifact"
 ARTIFACT_FORMAT_VERSION = 1
 OUTPUT_NAMES = ("p_nlos", "pr_error_pred_m")
@@ -147,24 +149,12 @@ def export_artifact(model, path, metrics: dict | None = None, mlflow_run_id: str
     return path
 
 
-def _pid_alive(pid: int) -> bool:
-    if pid == os.getpid():
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def _remove_dead_writers_folders(path: Path) -> None:
     """Delete ``.<name>.tmp-<pid>-<tag>`` / ``.old-`` folders left by a killed exporter."""
     for p in path.parent.glob(f".{path.name}.*-*-*"):
         kind, _, rest = p.name[len(path.name) + 2:].partition("-")
         pid = rest.split("-", 1)[0]
-        if kind in ("tmp", "old") and pid.isdigit() and not _pid_alive(int(pid)):
+        if kind in ("tmp", "old") and pid.isdigit() and not pid_alive(int(pid)):
             shutil.rmtree(p, ignore_errors=True)
 
 

@@ -35,6 +35,15 @@ class ConfigError(ValueError):
     """A config file that does not parse or validate; the message names file and field."""
 
 
+def _only_known(values, known, what: str):
+    """Pydantic validator body: refuse names not in ``known``, listing the valid ones."""
+    vals = (values,) if isinstance(values, str) else values
+    bad = [v for v in vals if v not in known]
+    if bad:
+        raise ValueError(f"unknown {what} {bad}; known: {list(known)}")
+    return values
+
+
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -61,10 +70,7 @@ class DatasetEntry(_Strict):
     @field_validator("constellations")
     @classmethod
     def _known_constellations(cls, v):
-        bad = [c for c in v if c not in CONSTELLATIONS]
-        if bad:
-            raise ValueError(f"unknown constellation(s) {bad}; known: {list(CONSTELLATIONS)}")
-        return v
+        return _only_known(v, CONSTELLATIONS, "constellation(s)")
 
     @field_validator("sequences")
     @classmethod
@@ -127,10 +133,7 @@ class TrainStage(_Strict):
     @field_validator("models")
     @classmethod
     def _known_models(cls, v):
-        bad = [m for m in v if m not in MODEL_KINDS]
-        if bad:
-            raise ValueError(f"unknown model(s) {bad}; known: {list(MODEL_KINDS)}")
-        return v
+        return _only_known(v, MODEL_KINDS, "model(s)")
 
     @field_validator("split")
     @classmethod
@@ -159,10 +162,7 @@ class EvaluateStage(_Strict):
     @field_validator("models")
     @classmethod
     def _known_models(cls, v):
-        bad = [m for m in v if m not in MODEL_KINDS]
-        if bad:
-            raise ValueError(f"unknown model(s) {bad}; known: {list(MODEL_KINDS)}")
-        return v
+        return _only_known(v, MODEL_KINDS, "model(s)")
 
 
 class LocalizeStage(_Strict):
@@ -190,10 +190,7 @@ class LocalizeStage(_Strict):
     @field_validator("strategies")
     @classmethod
     def _known_strategies(cls, v):
-        bad = [x for x in v if x not in STRATEGIES]
-        if bad:
-            raise ValueError(f"unknown strategy(ies) {bad}; known: {list(STRATEGIES)}")
-        return v
+        return _only_known(v, STRATEGIES, "strategy(ies)")
 
 
 class Stages(_Strict):
