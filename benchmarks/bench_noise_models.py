@@ -64,7 +64,7 @@ def _load(dataset: str, data: Path):
     d = data / "smartloc_berlin_potsdamer_platz"
     return ing.ingest_librsf(d / "librsf" / "Berlin_Potsdamer_Platz_Input.txt",
                              d / "librsf" / "Berlin_Potsdamer_Platz_GT.txt",
-                             1149246641.5, settings=settings)
+                             1149246641.7, settings=settings)
 
 
 def _err2d(traj, gt) -> np.ndarray:

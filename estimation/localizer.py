@@ -73,17 +73,18 @@ class LocalizerSettings:
     #: off down-weights every satellite alike and follows the motion model for tens of s)
     online_warmup_s: float = 10.0
     odometry_noise: G.OdometryNoise = field(default_factory=G.OdometryNoise)
-    #: One-sided innovation gate (None: off). Before a solve, the residuals of an epoch at the
+    #: One-sided innovation gate (None: off; on Berlin it took the online Cauchy 22 -> 15 m). Before a solve, the residuals of an epoch at the
     #: predicted state (online: previous estimate propagated by the motion model; batch: the
-    #: Gaussian warm start) are taken relative to a low quantile per constellation, which
-    #: a receiver clock pulled by NLOS cannot move much; a satellite more than
-    #: ``innovation_gate_m`` + ``innovation_gate_sigma`` x sigma *above* it has its sigma
-    #: multiplied by ``innovation_inflate`` (0: left out). One-sided because NLOS and
-    #: multipath only delay the signal. At least ``min_sats`` satellites stay un-gated.
-    innovation_gate_m: float | None = None
+    #: Gaussian warm start, then each robust round) are taken relative to a low quantile per
+    #: constellation, which a receiver clock pulled by NLOS cannot move much; a satellite
+    #: more than ``innovation_gate_m`` + ``innovation_gate_sigma`` x sigma *above* it is left
+    #: out of that epoch. One-sided because NLOS and multipath only delay the signal. At
+    #: least ``min_sats`` satellites stay in.
+    innovation_gate_m: float | None = 10.0
     innovation_gate_sigma: float = 3.0
     innovation_quantile: float = 0.3
-    innovation_inflate: float = 0.0
+    #: batch: extra robust solves, each after re-gating at the previous solve's residuals
+    gate_rounds: int = 1
 
     def process_noise(self) -> G.ProcessNoise:
         return G.ProcessNoise(motion_q=self.motion_q_m2ps3, clock_bias_q=self.clock_bias_q_m2ps,
@@ -252,6 +253,7 @@ class Localizer:
                 static.add(f)
         if ci.n_jumps:
             self.events.append({"event": "clock_jumps", "count": ci.n_jumps})
+        masks0 = list(masks)  # before any innovation gate
 
         def solve(noise, init, residuals):
             g = gtsam.NonlinearFactorGraph(static)
@@ -301,7 +303,14 @@ class Localizer:
                 # one whose outlier-pulled residuals it would learn as mean shifts
                 est, _ = solve(seed, est, None)
             res = all_residuals(est) if (s.warm_start_gaussian or seed is not None) else None
+            gate = s.innovation_gate_m is not None and res is not None
+            if gate:
+                self._gate_batch(ep, masks, masks0, n_sats, res)
             est, hyps = solve(self.noise, est, res)
+            for _ in range(s.gate_rounds if gate else 0):
+                res = all_residuals(est)
+                self._gate_batch(ep, masks, masks0, n_sats, res)
+                est, hyps = solve(self.noise, est, res)
             if self.noise.iterative:
                 for _ in range(s.max_noise_rounds - 1):
                     new, new_hyps = solve(self.noise, est, all_residuals(est))
@@ -426,9 +435,8 @@ class Localizer:
             noise = self.noise if t - t_chain >= s.online_warmup_s else _GAUSSIAN
             mask, res0 = self._gross_mask(ep, k, xp, clk, t)
             sl = ep.rows(k)
-            sig_k = ep.sigma_m[sl].copy()
             if not reinit:
-                mask = self._apply_gate(ep, k, mask, res0, sig_k)
+                mask = self._apply_gate(ep, k, mask, res0)
             n_sats[k] = int(mask.sum())
             fac = gtsam.NonlinearFactorGraph()
             vals = gtsam.Values()
@@ -448,7 +456,8 @@ class Localizer:
                 r = None if (reinit or res0 is None) else res0[mask]
                 kw = ({"motion_delta_m": float(np.linalg.norm(xp - prev[0]))}
                       if getattr(noise, "uses_motion", False) and not reinit else {})
-                fn = noise.factor_noise(list(ep.sv_id[sl][mask]), sig_k[mask], r, **kw)
+                fn = noise.factor_noise(list(ep.sv_id[sl][mask]), ep.sigma_m[sl][mask], r,
+                                        **kw)
                 hyps = [f.hypothesis for f in fn]
                 for f in G.pseudorange_factors(ep, k, mask, fn):
                     fac.add(f)
@@ -513,19 +522,23 @@ class Localizer:
         out["x_smoothed_m"], out["y_smoothed_m"], out["z_smoothed_m"] = smooth.T
         return out
 
-    def _apply_gate(self, ep, k, mask, res, sigma):
-        """The innovation gate on epoch k's usable rows ``mask`` at residuals ``res``: gated
-        rows get ``sigma`` (modified in place) inflated, or leave the mask. Returns the mask."""
+    def _gate_batch(self, ep, masks, masks0, n_sats, residuals):
+        """Re-gate every epoch of a batch from ``masks0`` at ``residuals`` (in place)."""
+        for k in range(ep.n):
+            masks[k] = self._apply_gate(ep, k, masks0[k], residuals[k])
+            n_sats[k] = int(masks[k].sum())
+
+    def _apply_gate(self, ep, k, mask, res):
+        """Epoch k's usable rows ``mask`` less those the innovation gate rejects at residuals
+        ``res`` (m, all rows of the epoch)."""
         s = self.settings
         if s.innovation_gate_m is None or res is None or mask.sum() <= s.min_sats:
             return mask
         sl = ep.rows(k)
         idx = np.flatnonzero(mask)
-        gated = innovation_gate(res[idx], sigma[idx], ep.gnss[sl][idx], s.innovation_gate_m,
-                                s.innovation_gate_sigma, s.innovation_quantile, s.min_sats)
-        if s.innovation_inflate > 0:
-            sigma[idx[gated]] *= s.innovation_inflate
-            return mask
+        gated = innovation_gate(res[idx], ep.sigma_m[sl][idx], ep.gnss[sl][idx],
+                                s.innovation_gate_m, s.innovation_gate_sigma,
+                                s.innovation_quantile, s.min_sats)
         out = mask.copy()
         out[idx[gated]] = False
         return out

@@ -28,7 +28,27 @@ from .noise_models import FactorNoise
 
 _KERNELS = {"cauchy": gtsam.noiseModel.mEstimator.Cauchy,
             "huber": gtsam.noiseModel.mEstimator.Huber,
-            "gaussian": None}
+            "gaussian": None,
+            "lower_cauchy": "lower_cauchy"}
+
+
+def lower_cauchy(k_long: float, k_short: float):
+    """A Cauchy kernel with constant ``k_long`` for pseudoranges measured *longer* than
+    modelled (NLOS, multipath delay: ``PseudorangeFactor``'s error modelled - measured is
+    negative there) and ``k_short`` for shorter ones, which no reflection explains.
+    (GTSAM's AsymmetricCauchy is robust on the positive side: the wrong one here.)"""
+    # The kernel sees the whitened right-hand side b = -error of the linear system, so a
+    # long (NLOS) pseudorange arrives positive.
+    def weight(e):
+        c = k_long if e > 0 else k_short
+        return 1.0 / (1.0 + (e / c) ** 2)
+
+    def loss(e):
+        c = k_long if e > 0 else k_short
+        return 0.5 * c * c * np.log1p((e / c) ** 2)
+    # Scalar reweighting hands the kernel the signed whitened error (Block: its norm).
+    return gtsam.noiseModel.mEstimator.Custom(
+        weight, loss, gtsam.noiseModel.mEstimator.Base.ReweightScheme.Scalar, "lower_cauchy")
 
 
 @dataclass
@@ -40,6 +60,8 @@ class ReferenceSettings:
     gt_sigma_m: float = 0.05
     kernel: str = "cauchy"
     kernel_k: float = 1.0
+    #: 'lower_cauchy' only: the Cauchy constant for pseudoranges shorter than modelled
+    kernel_k_short: float = 0.65
     solver: str = "batch"
     elevation_mask_deg: float = 0.0
     clock_bias_q_m2ps: float = 1.0
@@ -55,17 +77,25 @@ class _KernelNoise:
 
     iterative = False
 
-    def __init__(self, kernel: str, k: float):
+    def __init__(self, kernel: str, k: float, k_short: float = 0.65):
+        if kernel not in _KERNELS:
+            raise ValueError(f"unknown reference kernel '{kernel}'; valid: {', '.join(_KERNELS)}")
         self.name = kernel
         self._m = _KERNELS[kernel]
         self._k = k
+        self._k_short = k_short
+
+    def _kernel(self):
+        if self._m == "lower_cauchy":
+            return lower_cauchy(self._k, self._k_short)
+        return self._m.Create(self._k)
 
     def factor_noise(self, sv_ids, sigma_m, residual_m):
         out = []
         for s in sigma_m:
             base = gtsam.noiseModel.Isotropic.Sigma(1, float(s))
             out.append(FactorNoise(base if self._m is None else
-                                   gtsam.noiseModel.Robust.Create(self._m.Create(self._k), base)))
+                                   gtsam.noiseModel.Robust.Create(self._kernel(), base)))
         return out
 
     def observe(self, *a, **k):
@@ -113,7 +143,7 @@ def solve_reference(observations: pd.DataFrame, ground_truth: pd.DataFrame | Non
            for i, g in enumerate(gnss)}
     pn = G.ProcessNoise(motion_q=s.motion_q_m2ps3, clock_bias_q=s.clock_bias_q_m2ps,
                         clock_drift_q=s.clock_drift_q_m2ps3)
-    noise = _KernelNoise(s.kernel, s.kernel_k)
+    noise = _KernelNoise(s.kernel, s.kernel_k, s.kernel_k_short)
     pos_noise = gtsam.noiseModel.Isotropic.Sigma(3, s.gt_sigma_m)
 
     def epoch_graph(k):

@@ -69,12 +69,14 @@ def _score(traj: pd.DataFrame, gt: pd.DataFrame | None, seqs: dict, mode: str) -
     return summarize(traj, gt, seqs)
 
 
-def _pick_rows(results: list[dict], dataset: str) -> list[dict]:
-    """The baseline rows of the table: gaussian, best efficiency per kernel, mixtures."""
+def _pick_rows(results: list[dict], dataset: str, also=()) -> list[dict]:
+    """The baseline rows of the table: gaussian, best efficiency per kernel, mixtures, and
+    the bases of the strategies (``also``) so each learned row has its bare counterpart."""
     base = [r for r in results if r["dataset"] == dataset and not r.get("strategy")]
     best = best_per_kernel(base, dataset)
-    keep = {"gaussian", "gmm", "mhgmm", "mhgmm_mpma", *best.values()}
-    order = ["gaussian", *best.values(), "gmm", "mhgmm", "mhgmm_mpma"]
+    order = list(dict.fromkeys(["gaussian", *best.values(), *also, "gmm", "mhgmm",
+                                "mhgmm_mpma"]))
+    keep = set(order)
     rows = [r for r in base if r["variant"] in keep]
     return sorted(rows, key=lambda r: order.index(r["variant"]))
 
@@ -113,7 +115,7 @@ def closed_loop(config_path, cfg: ExperimentConfig, data_dir: Path, trained: lis
         if any(r.get("group") == "ID" for r in res_d):
             groups.append("ID")
         held = heldout_times(ctx, cfg) if "ID" in groups else None
-        baselines = _pick_rows(results, d)
+        baselines = _pick_rows(results, d, (st.strategy_base, st.prior_base))
         d_sum = {"best_per_kernel": best_per_kernel(res_d, d), "groups": {}}
         trajs: dict[str, dict[str, pd.DataFrame]] = {}
         for g in groups:

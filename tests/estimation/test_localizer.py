@@ -209,3 +209,41 @@ def test_real_tst_cauchy_batch_and_online(tst_real):
     assert s["err2d_mean_m"] < 8.0 and s["err2d_p95_m"] < 22.0
     assert s["online_err2d_mean_m"] < 9.5 and s["online_err2d_p95_m"] < 26.0
     assert s["online_smoothed_err2d_mean_m"] < 8.0
+
+
+def test_innovation_gate_is_one_sided_and_keeps_min_sats():
+    from gnss_outliers.estimation.localizer import innovation_gate
+
+    # A clock offset of 100 m common to all; +40 m (NLOS-like) is gated, -40 m is not.
+    r = 100.0 + np.array([0.0, 1.0, -1.0, 0.5, 40.0, -40.0, 2.0])
+    sig = np.full(7, 2.0)
+    g = np.array(["G"] * 7)
+    gated = innovation_gate(r, sig, g, 10.0, 3.0, 0.3, 4)
+    np.testing.assert_array_equal(gated, [0, 0, 0, 0, 1, 0, 0])
+    # Per constellation: a BeiDou clock 300 m off does not gate BeiDou.
+    r2 = np.r_[r[:4], r[:4] + 300.0]
+    gated2 = innovation_gate(r2, np.full(8, 2.0), np.array(["G"] * 4 + ["C"] * 4), 10.0, 3.0,
+                             0.3, 4)
+    assert not gated2.any()
+    # Everything far above a low cluster of 2: the 4 lowest (30, 31) stay.
+    r3 = np.array([0.0, 0.5, 30.0, 31.0, 32.0, 60.0])
+    gated3 = innovation_gate(r3, np.full(6, 1.0), np.array(["G"] * 6), 5.0, 0.0, 0.0, 4)
+    np.testing.assert_array_equal(gated3, [0, 0, 0, 0, 1, 1])
+
+
+@pytest.mark.parametrize("mode", ["batch", "online"])
+def test_innovation_gate_leaves_out_a_long_pseudorange(mode):
+    sc = make_scenario(seed=11, n_epochs=40)
+    obs = sc["observations"].copy()
+    late = obs["time_gps_s"] >= np.sort(obs["time_gps_s"].unique())[20]
+    obs.loc[late & (obs["sv_id"] == "G05"), "pseudorange_m"] += 80.0
+    loc = Localizer(Gaussian(), LocalizerSettings(innovation_gate_m=10.0))
+    tr = getattr(loc, f"run_{mode}")(obs, None, sc["wls"])
+    assert (tr["n_sats"].to_numpy()[25:] == 13).all()
+    off = Localizer(Gaussian(), LocalizerSettings(innovation_gate_m=None))
+    tr_off = getattr(off, f"run_{mode}")(obs, None, sc["wls"])
+    assert (tr_off["n_sats"].to_numpy()[25:] == 14).all()
+    gt = sc["ground_truth"]
+    e_on = add_errors(tr, gt)["err2d_m"].to_numpy()[25:].mean()
+    e_off = add_errors(tr_off, gt)["err2d_m"].to_numpy()[25:].mean()
+    assert e_on < 0.5 * e_off

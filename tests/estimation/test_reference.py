@@ -53,3 +53,33 @@ def test_epochs_outside_ground_truth_are_nan():
     err = pseudorange_error(obs, ref)
     inside = obs["time_gps_s"].between(gt["time_gps_s"].min(), gt["time_gps_s"].max()).to_numpy()
     assert np.isfinite(err[inside]).all() and np.isnan(err[~inside]).all()
+
+
+def test_lower_cauchy_resists_long_pseudoranges_more_than_short():
+    """Three clean measurements of a scalar at 0 and one outlier 5 sigma long or short: the
+    long one (measured > modelled, factor error negative) must pull less."""
+    import gtsam
+
+    from gnss_outliers.estimation.reference import lower_cauchy
+
+    def solve(z_out):
+        g = gtsam.NonlinearFactorGraph()
+        noise = gtsam.noiseModel.Robust.Create(lower_cauchy(0.5, 3.0),
+                                               gtsam.noiseModel.Isotropic.Sigma(1, 1.0))
+        for z in (0.0, 0.0, 0.0, z_out):
+            g.add(gtsam.PriorFactorDouble(0, z, noise))
+        v = gtsam.Values()
+        v.insert(0, 0.0)
+        return gtsam.LevenbergMarquardtOptimizer(g, v).optimize().atDouble(0)
+
+    long_, short = solve(5.0), solve(-5.0)
+    assert 0.0 < long_ < 0.05
+    assert -1.0 < short < -0.3
+
+
+def test_lower_cauchy_reference_recovers_planted_error():
+    sc, obs, i, truth = _planted(seed=3)
+    ref, _ = solve_reference(obs, sc["ground_truth"], None, sc["wls"],
+                             ReferenceSettings(kernel="lower_cauchy", kernel_k=0.5))
+    err = pseudorange_error(obs, ref)
+    assert abs(err[i] - truth[i]) < 0.5 and np.abs(err - truth).max() < 1.0

@@ -181,7 +181,8 @@ def test_gmm_gate_sends_unexplained_residuals_to_cauchy(rng):
     assert far.hypothesis == g.n_components
     ungated = GMMNoise(window=40, min_samples=15, sigma_floor=0.0, gate_sigma=None)
     _fill(ungated, np.random.default_rng(3), n=40, outlier_frac=0.0)
-    assert not hasattr(ungated.factor_noise(["G01"], np.array([3.0]), np.array([80.0]))[0].noise, "robust")
+    wide = ungated.factor_noise(["G01"], np.array([3.0]), np.array([80.0]))[0]
+    assert not hasattr(wide.noise, "robust")
 
 
 @pytest.mark.parametrize("name", VARIANT_NAMES)
