@@ -2,7 +2,8 @@
 
 Usage: python benchmarks/bench_localizer.py [DATA_DIR] [VARIANT ...]  (default: gaussian,
 cauchy_95, gm_90; variants from ``estimation.variants.make_noise``). TST: GNSS only, scored
-where ground truth exists (485 of 1760 epochs, 5 s margin); Berlin: with odometry.
+where ground truth exists (485 of 1760 epochs, 5 s margin); Berlin (libRSF and RTKLIB
+preprocessing): with odometry.
 Online cost is printed as wall ms per epoch and as this thread's CPU ms per epoch (the latter
 is free of other processes' load on a shared machine).
 """
@@ -16,7 +17,7 @@ import time
 from pathlib import Path
 
 import pandas as pd
-from bench_reference import load_berlin, load_tst
+from bench_reference import load_berlin, load_berlin_rtklib, load_tst
 
 from gnss_outliers.estimation.evaluation import summarize
 from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
@@ -27,7 +28,8 @@ def main(argv):
     data_dir = Path(argv[1] if len(argv) > 1 else os.environ.get("GNSS_OUTLIERS_DATA", "."))
     variants = argv[2:] or ["gaussian", "cauchy_95", "gm_90"]
     rows = []
-    for name, loader, use_odo in (("TST", load_tst, False), ("Berlin", load_berlin, True)):
+    for name, loader, use_odo in (("TST", load_tst, False), ("Berlin", load_berlin, True),
+                                  ("Berlin RTKLIB", load_berlin_rtklib, True)):
         obs, gt, odo, wls = loader(data_dir)
         t0, t1 = gt["time_gps_s"].min(), gt["time_gps_s"].max()
         obs = obs[obs["time_gps_s"].between(t0 - 5, t1 + 5)]

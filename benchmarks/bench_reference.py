@@ -56,6 +56,16 @@ def load_berlin(data_dir: Path):
     return obs, gt, odo, wls
 
 
+def load_berlin_rtklib(data_dir: Path):
+    """The same drive preprocessed with RTKLIB (``range3`` lines, same t0): (obs, gt, odo, wls)."""
+    d = data_dir / "smartloc_berlin_potsdamer_platz" / "librsf_rtklib"
+    t0 = berlin_t0_gps_s()
+    obs, odo = read_librsf_input(d / "Berlin_Potsdamer_Platz_RTK_Input.txt", t0)
+    gt = read_librsf_gt(d / "Berlin_Potsdamer_Platz_RTK_GT.txt", t0)
+    wls, obs = solve_wls(obs)
+    return obs, gt, odo, wls
+
+
 def main(argv):
     data_dir = Path(argv[1] if len(argv) > 1 else os.environ.get("GNSS_OUTLIERS_DATA", "."))
     for name, loader in (("TST G+C", load_tst), ("Berlin libRSF", load_berlin)):

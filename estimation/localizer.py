@@ -85,6 +85,9 @@ class LocalizerSettings:
     innovation_quantile: float = 0.3
     #: batch: extra robust solves, each after re-gating at the previous solve's residuals
     gate_rounds: int = 1
+    #: gate adaptive (``iterative``) noise models too; off: they learn the biases the gate
+    #: would hide from them
+    gate_adaptive: bool = False
 
     def process_noise(self) -> G.ProcessNoise:
         return G.ProcessNoise(motion_q=self.motion_q_m2ps3, clock_bias_q=self.clock_bias_q_m2ps,
@@ -303,7 +306,8 @@ class Localizer:
                 # one whose outlier-pulled residuals it would learn as mean shifts
                 est, _ = solve(seed, est, None)
             res = all_residuals(est) if (s.warm_start_gaussian or seed is not None) else None
-            gate = s.innovation_gate_m is not None and res is not None
+            gate = (s.innovation_gate_m is not None and res is not None
+                    and (s.gate_adaptive or not self.noise.iterative))
             if gate:
                 self._gate_batch(ep, masks, masks0, n_sats, res)
             est, hyps = solve(self.noise, est, res)
@@ -532,7 +536,8 @@ class Localizer:
         """Epoch k's usable rows ``mask`` less those the innovation gate rejects at residuals
         ``res`` (m, all rows of the epoch)."""
         s = self.settings
-        if s.innovation_gate_m is None or res is None or mask.sum() <= s.min_sats:
+        if (s.innovation_gate_m is None or res is None or mask.sum() <= s.min_sats
+                or (self.noise.iterative and not s.gate_adaptive)):
             return mask
         sl = ep.rows(k)
         idx = np.flatnonzero(mask)

@@ -99,7 +99,11 @@ class _WindowedMixtures:
     fallback / d = 0 hypothesis; ``fixed_zero`` pins one component at 0 m; ``sigma_floor``
     bounds a component's σ from below by that multiple of the pseudorange's a-priori σ (0: no
     bound; a window of residuals from the solved estimate is narrower than the truth, since
-    the estimate followed it)."""
+    the estimate followed it).
+
+    The satellites of an epoch that are due for a refit are fitted together
+    (``VBGMM.fit_many``), and each posterior is copied into a padded table (weights, means,
+    variances per component) so an epoch's components are gathered by one indexing step."""
 
     iterative = True
     uses_motion = False
@@ -127,6 +131,15 @@ class _WindowedMixtures:
         self._new: dict[str, int] = {}
         self.motion_delta_m = 0.0
         self.n_fits = 0
+        # row 0 of the table: "no usable fit" (Cauchy fallback)
+        self._row: dict[str, int] = {}
+        k = max(1, self.vb.n_components)
+        self._tab_ok = np.zeros(8, bool)
+        self._tab_dom = np.zeros(8, np.int64)
+        self._tab_nc = np.zeros(8, np.int64)
+        self._tab_w = np.zeros((8, k))
+        self._tab_m = np.zeros((8, k))
+        self._tab_v = np.ones((8, k))
 
     def observe(self, sv_ids: Sequence[str], residual_m: np.ndarray, sigma_m: np.ndarray,
                 motion_delta_m: float) -> None:
@@ -142,18 +155,66 @@ class _WindowedMixtures:
         if motion_delta_m is not None and np.isfinite(motion_delta_m):
             self.motion_delta_m = float(motion_delta_m)
 
+    def _refresh(self, sv_ids: Sequence[str]) -> None:
+        """Refit, together and warm started, every satellite of ``sv_ids`` that got
+        ``refit_every`` new residuals (or any, before its first fit) and holds at least
+        ``min_samples``."""
+        due = []
+        for sv in dict.fromkeys(sv_ids):
+            n_new = self._new.get(sv, 0)
+            if (n_new and (n_new >= self.refit_every or sv not in self._fits)
+                    and len(self._windows[sv]) >= self.min_samples):
+                due.append(sv)
+        if not due:
+            return
+        xs = [np.fromiter(self._windows[sv], float, len(self._windows[sv])) for sv in due]
+        fits = self.vb.fit_many(xs, [self._fits.get(sv) for sv in due])
+        for sv, g in zip(due, fits):
+            self._new[sv] = 0
+            self._fits[sv] = g
+            self.n_fits += 1
+            self._store(sv, g)
+
+    def _store(self, sv: str, g: GMM1D | None) -> None:
+        row = self._row.get(sv)
+        if row is None:
+            row = self._row[sv] = len(self._row) + 1
+            if row >= self._tab_ok.size:
+                grow = lambda a, fill: np.concatenate([a, np.full_like(a, fill)])  # noqa: E731
+                self._tab_ok, self._tab_dom = grow(self._tab_ok, False), grow(self._tab_dom, 0)
+                self._tab_nc = grow(self._tab_nc, 0)
+                self._tab_w, self._tab_m = grow(self._tab_w, 0.0), grow(self._tab_m, 0.0)
+                self._tab_v = grow(self._tab_v, 1.0)
+        ok = g is not None and not self._degenerate(g)
+        self._tab_ok[row] = ok
+        if not ok:
+            return
+        k = g.n_components
+        if k > self._tab_w.shape[1]:
+            pad = k - self._tab_w.shape[1]
+            self._tab_w = np.pad(self._tab_w, ((0, 0), (0, pad)))
+            self._tab_m = np.pad(self._tab_m, ((0, 0), (0, pad)))
+            self._tab_v = np.pad(self._tab_v, ((0, 0), (0, pad)), constant_values=1.0)
+        self._tab_w[row] = 0.0
+        self._tab_m[row] = 0.0
+        self._tab_v[row] = 1.0
+        self._tab_w[row, :k] = g.weights
+        self._tab_m[row, :k] = g.means
+        self._tab_v[row, :k] = g.variances
+        self._tab_dom[row] = g.dominant
+        self._tab_nc[row] = k
+
+    def _gather(self, sv_ids: Sequence[str]):
+        """Refresh the fits of ``sv_ids`` and return their table rows (0: no usable fit)."""
+        self._refresh(sv_ids)
+        get = self._row.get
+        return np.fromiter((get(sv, 0) for sv in sv_ids), np.int64, len(sv_ids))
+
     def mixture(self, sv: str) -> GMM1D | None:
         """The current posterior of satellite ``sv`` (refitted, warm, once ``refit_every`` new
         residuals arrived or at its first full window), or None while its window is shorter
         than ``min_samples``."""
-        n_new = self._new.get(sv, 0)
-        if n_new and (n_new >= self.refit_every or sv not in self._fits):
-            w = self._windows[sv]
-            if len(w) >= self.min_samples:
-                self._new[sv] = 0
-                self._fits[sv] = self.vb.fit(np.fromiter(w, float, len(w)),
-                                             warm_start=self._fits.get(sv))
-                self.n_fits += 1
+        self._refresh([sv])
         return self._fits.get(sv)
 
     @property
@@ -193,26 +254,37 @@ class GMMNoise(_WindowedMixtures):
     def factor_noise(self, sv_ids: Sequence[str], sigma_m: np.ndarray,
                      residual_m: np.ndarray | None, motion_delta_m=None) -> list[FactorNoise]:
         sigma = np.asarray(sigma_m, dtype=float)
+        rows = self._gather(sv_ids)
+        n = rows.size
+        ok = self._tab_ok[rows]
+        means, w = self._tab_m[rows], self._tab_w[rows]
+        var = self._floored_var(self._tab_v[rows], sigma[:, None])
+        k = self._tab_dom[rows].copy()
+        res = None if residual_m is None else np.asarray(residual_m, dtype=float)
+        if res is not None and self.mode == "max_mixture":
+            # the max-mixture choice on the floored components (padding: weight 0)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                lp = np.log(w) - 0.5 * (np.log(var) + (res[:, None] - means) ** 2 / var)
+            fin = np.isfinite(res)
+            k[fin] = np.argmax(lp[fin], axis=1)
+        i = np.arange(n)
+        mu, vk = means[i, k], var[i, k]
+        sd = np.sqrt(vk)
+        gated = np.zeros(n, bool)
+        if self.gate_sigma is not None and res is not None:
+            # no component explains the residual: the Cauchy guard, not a wide Gaussian
+            with np.errstate(invalid="ignore"):
+                gated = np.abs(res - mu) > self.gate_sigma * sd
+        nc = self._tab_nc[rows]
         out = []
-        for i, sv in enumerate(sv_ids):
-            g = self.mixture(sv)
-            if g is None or self._degenerate(g):
-                out.append(self._fallback(sigma[i]))
-                continue
-            var = self._floored_var(g.variances, sigma[i])
-            if residual_m is None or self.mode == "dominant" or not np.isfinite(residual_m[i]):
-                k = g.dominant
+        for j in range(n):
+            if not ok[j]:
+                out.append(self._fallback(sigma[j]))
+            elif gated[j]:
+                out.append(FactorNoise(robust_noise("cauchy", self.cauchy_c, sigma[j]), 0.0,
+                                       int(nc[j])))
             else:
-                # the max-mixture choice on the floored components
-                lp = np.log(g.weights) - 0.5 * (np.log(var) + (residual_m[i] - g.means) ** 2 / var)
-                k = int(np.argmax(lp))
-            if (self.gate_sigma is not None and residual_m is not None
-                    and abs(residual_m[i] - g.means[k]) > self.gate_sigma * math.sqrt(var[k])):
-                # no component explains the residual: the Cauchy guard, not a wide Gaussian
-                out.append(FactorNoise(robust_noise("cauchy", self.cauchy_c, sigma[i]), 0.0,
-                                       g.n_components))
-                continue
-            out.append(FactorNoise(gaussian_noise(math.sqrt(var[k])), float(g.means[k]), k))
+                out.append(FactorNoise(gaussian_noise(float(sd[j])), float(mu[j]), int(k[j])))
         return out
 
 
@@ -251,34 +323,32 @@ class MHGMMNoise(_WindowedMixtures):
         if motion_delta_m is not None and np.isfinite(motion_delta_m):
             self.motion_delta_m = float(motion_delta_m)
         sigma = np.asarray(sigma_m, dtype=float)
-        n = len(sv_ids)
-        means = np.full(n, np.nan)
-        precs = np.full(n, np.nan)
-        for i, sv in enumerate(sv_ids):
-            g = self.mixture(sv)
-            if g is None or self._degenerate(g):
-                continue
-            if (self.component == "max_likelihood" and residual_m is not None
-                    and np.isfinite(residual_m[i])):
-                k = int(g.most_likely(residual_m[i]))
-            else:
-                k = g.dominant
-            means[i] = g.means[k]
-            precs[i] = 1.0 / self._floored_var(g.variances[k], sigma[i])
-        ready = np.isfinite(means)
+        rows = self._gather(sv_ids)
+        n = rows.size
+        ready = self._tab_ok[rows]
         d = np.zeros(n, dtype=int)
         mu = np.zeros(n)
-        if residual_m is not None:
+        precs = np.ones(n)
+        if residual_m is not None and ready.any():
             res = np.asarray(residual_m, dtype=float)
+            k = self._tab_dom[rows]
+            if self.component == "max_likelihood":
+                w, m, v = self._tab_w[rows], self._tab_m[rows], self._tab_v[rows]
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    lp = np.log(w) - 0.5 * np.log(v) - 0.5 * (res[:, None] - m) ** 2 / v
+                fin = np.isfinite(res)
+                k = np.where(fin, np.argmax(np.where(np.isnan(lp), -np.inf, lp), axis=1), k)
+            i = np.arange(n)
+            precs = 1.0 / self._floored_var(self._tab_v[rows][i, k], sigma)
             ok = ready & np.isfinite(res)
             if ok.any():
-                d[ok], mu[ok] = self.hypotheses(res[ok], means[ok], precs[ok],
+                d[ok], mu[ok] = self.hypotheses(res[ok], self._tab_m[rows][i, k][ok], precs[ok],
                                                 self.motion_delta_m)
+        sd = 1.0 / np.sqrt(precs)
         out = []
-        for i in range(n):
-            if d[i] == 1:
-                out.append(FactorNoise(gaussian_noise(1.0 / math.sqrt(precs[i])),
-                                       float(mu[i]), 1))
+        for j in range(n):
+            if d[j] == 1:
+                out.append(FactorNoise(gaussian_noise(float(sd[j])), float(mu[j]), 1))
             else:
-                out.append(self._fallback(sigma[i]))
+                out.append(self._fallback(sigma[j]))
         return out

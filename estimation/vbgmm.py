@@ -13,6 +13,7 @@ line-of-sight mode), for which q(λ_k) alone is learned.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 from scipy.special import digamma
@@ -97,14 +98,99 @@ class VBGMM:
     min_variance: float = 1e-4
 
     # ------------------------------------------------------------------ helpers
-    def _prior(self, x: np.ndarray) -> tuple[float, float]:
-        m0 = float(np.median(x)) if self.m0 is None else float(self.m0)
-        # a robust (MAD) scale: the sample variance of a window with outliers would make the
-        # prior inflate the narrow line-of-sight component
-        mad = 1.4826 * float(np.median(np.abs(x - np.median(x))))
-        var = max(mad * mad, self.min_variance)
-        W0 = 1.0 / (self.nu0 * var) if self.W0 is None else float(self.W0)
+    def _prior_many(self, X: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per row of the NaN-padded X: m0 (the median unless set) and W0 (1/(ν0·s²), s the
+        MAD scale, unless set). A robust scale: the sample variance of a window with outliers
+        would make the prior inflate the narrow line-of-sight component."""
+        rows = np.arange(X.shape[0])
+        lo, hi = (n - 1) // 2, n // 2
+
+        def median(a):  # NaN sorts last, so the first n entries of a sorted row are the data
+            a = np.sort(a, axis=1)
+            return 0.5 * (a[rows, lo] + a[rows, hi])
+
+        med = median(X)
+        mad = 1.4826 * median(np.abs(X - med[:, None]))
+        var = np.maximum(mad * mad, self.min_variance)
+        m0 = med if self.m0 is None else np.full(X.shape[0], float(self.m0))
+        W0 = 1.0 / (self.nu0 * var) if self.W0 is None else np.full(X.shape[0], float(self.W0))
         return m0, W0
+
+    def _m_step_many(self, X0, R, fixed, m0, W0):
+        """Conjugate updates per set and component ([S, K]); padded rows carry R = 0."""
+        pinned = np.isfinite(fixed)
+        Nk = R.sum(axis=1) + 1e-12
+        xbar = (R * X0[:, :, None]).sum(axis=1) / Nk
+        xbar = np.where(pinned, fixed, xbar)
+        Sk = (R * (X0[:, :, None] - xbar[:, None, :]) ** 2).sum(axis=1) / Nk
+        m0 = m0[:, None]
+        alpha = self.alpha0 + Nk
+        beta = np.where(pinned, np.inf, self.beta0 + Nk)
+        m = np.where(pinned, fixed, (self.beta0 * m0 + Nk * xbar) / (self.beta0 + Nk))
+        nu = self.nu0 + Nk
+        # a pinned mean has no Normal part: its Gamma update has no prior-mean term
+        spread = np.where(pinned, 0.0, self.beta0 * Nk / (self.beta0 + Nk) * (xbar - m0) ** 2)
+        W_inv = 1.0 / W0[:, None] + Nk * Sk + spread
+        W_inv = np.maximum(W_inv, nu * self.min_variance)
+        return Nk, alpha, beta, m, nu, 1.0 / W_inv
+
+    @staticmethod
+    def _e_step_many(X0, valid, act, alpha, beta, m, nu, W):
+        """Responsibilities [S, N, K]: zero for inactive components and padded rows."""
+        e_ln_pi = digamma(alpha) - digamma(np.where(act, alpha, 0.0).sum(axis=1))[:, None]
+        e_ln_lam = digamma(0.5 * nu) + np.log(2.0) + np.log(W)
+        const = e_ln_pi + 0.5 * e_ln_lam - 0.5 * _LN_2PI
+        quad = (1.0 / beta)[:, None, :] + (nu * W)[:, None, :] * (X0[:, :, None] - m[:, None, :]) ** 2
+        ln_rho = np.where(act[:, None, :], const[:, None, :] - 0.5 * quad, -np.inf)
+        ln_rho -= ln_rho.max(axis=2, keepdims=True)
+        r = np.exp(ln_rho)
+        r /= r.sum(axis=2, keepdims=True)
+        return r * valid[:, :, None]
+
+    def _merge_many(self, X0, valid, R, m, nu, W, fixed, act, which) -> np.ndarray:
+        """For each set in ``which``: merge the pair of components that a single Gaussian
+        explains best, if the pair's extra log likelihood over one moment-matched Gaussian is
+        below the BIC penalty (3/2) ln N_pair of its three extra parameters; responsibilities
+        are summed. Edits R, act in place; returns which sets merged."""
+        S, _, K = R.shape
+        var = 1.0 / (nu * W)
+        pinned = np.isfinite(fixed)
+        pairs = [(i, j) for i in range(K) for j in range(i + 1, K)]
+        if not pairs:
+            return np.zeros(S, bool)
+        gains = np.full((S, len(pairs)), np.inf)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for p, (i, j) in enumerate(pairs):
+                ok = which & act[:, i] & act[:, j] & ~(pinned[:, i] & pinned[:, j])
+                if not ok.any():
+                    continue
+                ri, rj = R[:, :, i], R[:, :, j]
+                rp = ri + rj
+                n_pair = rp.sum(axis=1)
+                wi = (ri.sum(axis=1) / n_pair)[:, None]
+                li = (np.log(np.maximum(wi, 1e-300))
+                      - 0.5 * (np.log(var[:, i, None]) + (X0 - m[:, i, None]) ** 2 / var[:, i, None]))
+                lj = (np.log(np.maximum(1.0 - wi, 1e-300))
+                      - 0.5 * (np.log(var[:, j, None]) + (X0 - m[:, j, None]) ** 2 / var[:, j, None]))
+                l2 = np.logaddexp(li, lj)
+                pin = np.where(pinned[:, i], fixed[:, i], fixed[:, j])
+                mm = np.where(np.isfinite(pin), pin, (rp * X0).sum(axis=1) / n_pair)[:, None]
+                vm = np.maximum((rp * (X0 - mm) ** 2).sum(axis=1) / n_pair,
+                                self.min_variance)[:, None]
+                l1 = -0.5 * (np.log(vm) + (X0 - mm) ** 2 / vm)
+                gain = (np.where(valid, rp * (l2 - l1), 0.0)).sum(axis=1) \
+                    - self.merge_penalty * np.log(n_pair)
+                gain = np.where(n_pair < 2.0, -np.inf, gain)
+                gains[:, p] = np.where(ok & ~np.isnan(gain), gain, np.inf)
+        best = np.argmin(gains, axis=1)
+        merged = gains[np.arange(S), best] < 0.0
+        for s in np.flatnonzero(merged):
+            i, j = pairs[best[s]]
+            keep, drop = (j, i) if pinned[s, j] else (i, j)
+            R[s, :, keep] += R[s, :, drop]
+            R[s, :, drop] = 0.0
+            act[s, drop] = False
+        return merged
 
     def _fixed_vector(self, k: int) -> np.ndarray:
         f = np.full(k, np.nan)
@@ -135,105 +221,99 @@ class VBGMM:
                 r[near, j] = 1.0
         return r / r.sum(axis=1, keepdims=True), fixed
 
-    def _m_step(self, x, r, fixed, m0, W0):
-        Nk = r.sum(axis=0) + 1e-12
-        xbar = (r * x[:, None]).sum(axis=0) / Nk
-        xbar = np.where(np.isfinite(fixed), fixed, xbar)
-        Sk = (r * (x[:, None] - xbar) ** 2).sum(axis=0) / Nk
-        alpha = self.alpha0 + Nk
-        beta = np.where(np.isfinite(fixed), np.inf, self.beta0 + Nk)
-        m = np.where(np.isfinite(fixed), fixed, (self.beta0 * m0 + Nk * xbar) / (self.beta0 + Nk))
-        nu = self.nu0 + Nk
-        # a pinned mean has no Normal part: its Gamma update has no prior-mean term
-        spread = np.where(np.isfinite(fixed), 0.0,
-                          self.beta0 * Nk / (self.beta0 + Nk) * (xbar - m0) ** 2)
-        W_inv = 1.0 / W0 + Nk * Sk + spread
-        W_inv = np.maximum(W_inv, nu * self.min_variance)
-        return Nk, alpha, beta, m, nu, 1.0 / W_inv
-
-    @staticmethod
-    def _e_step(x, alpha, beta, m, nu, W):
-        e_ln_pi = digamma(alpha) - digamma(alpha.sum())
-        e_ln_lam = digamma(0.5 * nu) + np.log(2.0) + np.log(W)
-        quad = 1.0 / beta + nu * W * (x[:, None] - m) ** 2
-        ln_rho = e_ln_pi + 0.5 * e_ln_lam - 0.5 * _LN_2PI - 0.5 * quad
-        ln_rho -= ln_rho.max(axis=1, keepdims=True)
-        r = np.exp(ln_rho)
-        return r / r.sum(axis=1, keepdims=True)
-
-    def _merge(self, x, r, m, nu, W, fixed) -> tuple[np.ndarray, np.ndarray, bool]:
-        """Merge the pair of components that a single Gaussian explains best, if the pair's
-        extra log likelihood over one moment-matched Gaussian is below the BIC penalty
-        (3/2) ln N_pair of its three extra parameters; responsibilities are summed."""
-        var = 1.0 / (nu * W)
-        k = m.size
-        best, best_gain = None, np.inf
-        for i in range(k):
-            for j in range(i + 1, k):
-                if np.isfinite(fixed[i]) and np.isfinite(fixed[j]):
-                    continue
-                rp = r[:, i] + r[:, j]
-                n_pair = rp.sum()
-                if n_pair < 2.0:
-                    gain = -np.inf
-                else:
-                    wi = r[:, i].sum() / n_pair
-                    li = np.log(max(wi, 1e-300)) - 0.5 * (np.log(var[i]) + (x - m[i]) ** 2 / var[i])
-                    lj = (np.log(max(1.0 - wi, 1e-300))
-                          - 0.5 * (np.log(var[j]) + (x - m[j]) ** 2 / var[j]))
-                    l2 = np.logaddexp(li, lj)
-                    pin = fixed[i] if np.isfinite(fixed[i]) else fixed[j]
-                    mm = pin if np.isfinite(pin) else float((rp * x).sum() / n_pair)
-                    vm = max(float((rp * (x - mm) ** 2).sum() / n_pair), self.min_variance)
-                    l1 = -0.5 * (np.log(vm) + (x - mm) ** 2 / vm)
-                    gain = float((rp * (l2 - l1)).sum()) - self.merge_penalty * np.log(n_pair)
-                if gain < best_gain:
-                    best, best_gain = (i, j), gain
-        if best is None or best_gain >= 0.0:
-            return r, fixed, False
-        i, j = best
-        keep, drop = (j, i) if np.isfinite(fixed[j]) else (i, j)
-        r = r.copy()
-        r[:, keep] += r[:, drop]
-        sel = np.arange(k) != drop
-        return r[:, sel], fixed[sel], True
-
     # ------------------------------------------------------------------ API
     def fit(self, x, warm_start: GMM1D | None = None) -> GMM1D | None:
         """Fit the mixture to the samples x (1-D); None when fewer than ``min_samples``.
         ``warm_start``: a previous posterior whose components initialise q."""
-        x = np.asarray(x, dtype=float).ravel()
-        x = x[np.isfinite(x)]
-        if x.size < max(self.min_samples, 2):
-            return None
-        m0, W0 = self._prior(x)
-        r, fixed = self._init_resp(x, warm_start)
-        converged = False
-        it = 0
-        prev_nk = None
+        return self.fit_many([x], [warm_start])[0]
+
+    def fit_many(self, xs: Sequence, warm_starts: Sequence[GMM1D | None] | None = None
+                 ) -> list[GMM1D | None]:
+        """Fit one mixture per sample set in ``xs`` (e.g. one residual window per satellite)
+        at once: the sets are padded into an [S, N] array and the EM runs in lock step, each
+        set with its own prior, pruning, merging and convergence test, so every result is
+        the one ``fit`` alone would give. None for sets shorter than ``min_samples``."""
+        warm_starts = list(warm_starts) if warm_starts is not None else [None] * len(xs)
+        if len(warm_starts) != len(xs):
+            raise ValueError(f"{len(xs)} sample sets but {len(warm_starts)} warm starts")
+        clean = []
+        for x in xs:
+            x = np.asarray(x, dtype=float).ravel()
+            clean.append(x[np.isfinite(x)])
+        out: list[GMM1D | None] = [None] * len(clean)
+        idx = [i for i, x in enumerate(clean) if x.size >= max(self.min_samples, 2)]
+        if not idx:
+            return out
+        fits = self._fit_padded([clean[i] for i in idx], [warm_starts[i] for i in idx])
+        for i, g in zip(idx, fits):
+            out[i] = g
+        return out
+
+    # ------------------------------------------------------------------ batched EM
+    def _fit_padded(self, xs: list[np.ndarray], warms: list[GMM1D | None]) -> list[GMM1D]:
+        S = len(xs)
+        n = np.array([x.size for x in xs])
+        N = int(n.max())
+        X = np.full((S, N), np.nan)
+        for s, x in enumerate(xs):
+            X[s, :x.size] = x
+        valid = np.isfinite(X)
+        X0 = np.where(valid, X, 0.0)
+        m0, W0 = self._prior_many(X, n)
+
+        inits = [self._init_resp(x, w) for x, w in zip(xs, warms)]
+        K = max(r.shape[1] for r, _ in inits)
+        R = np.zeros((S, N, K))
+        fixed = np.full((S, K), np.nan)
+        act = np.zeros((S, K), bool)
+        for s, (r, f) in enumerate(inits):
+            R[s, :n[s], :r.shape[1]] = r
+            fixed[s, :f.size] = f
+            act[s, :r.shape[1]] = True
+
+        running = np.ones(S, bool)
+        converged = np.zeros(S, bool)
+        n_iter = np.zeros(S, np.int64)
+        prev_nk = np.zeros((S, K))
+        has_prev = np.zeros(S, bool)
+        thr = np.maximum(self.prune_weight * n, 1e-6)
         for it in range(1, self.max_iter + 1):
-            Nk, alpha, beta, m, nu, W = self._m_step(x, r, fixed, m0, W0)
-            keep = Nk >= max(self.prune_weight * x.size, 1e-6)
-            if not keep.all() and keep.any():
-                r, fixed = r[:, keep], fixed[keep]
-                r /= r.sum(axis=1, keepdims=True)
-                prev_nk = None
+            if not running.any():
+                break
+            n_iter[running] = it
+            Nk, alpha, beta, m, nu, W = self._m_step_many(X0, R, fixed, m0, W0)
+            keep = act & (Nk >= thr[:, None])
+            prune = running & (keep != act).any(axis=1) & keep.any(axis=1)
+            if prune.any():
+                act[prune] = keep[prune]
+                R[prune] *= act[prune][:, None, :]
+                R[prune] /= np.where(valid[prune], R[prune].sum(axis=2), 1.0)[..., None]
+                has_prev[prune] = False
+            step = running & ~prune
+            if not step.any():
                 continue
-            r_new = self._e_step(x, alpha, beta, m, nu, W)
-            done = prev_nk is not None and np.max(np.abs(Nk - prev_nk)) < self.tol * x.size
-            # two components splitting one mode converge slowly: try merging every 10 steps
-            if done or it % 10 == 0:
-                r_m, fixed, merged = self._merge(x, r_new, m, nu, W, fixed)
-                if merged:
-                    r, prev_nk = r_m, None
-                    continue
-                if done:
-                    converged = True
-                    r = r_new
-                    break
-            prev_nk = Nk
-            r = r_new
-        Nk, alpha, beta, m, nu, W = self._m_step(x, r, fixed, m0, W0)
-        return GMM1D(weights=alpha / alpha.sum(), means=m, variances=1.0 / (nu * W),
-                     alpha=alpha, beta=beta, nu=nu, W=W, fixed=fixed.copy(),
-                     n_samples=int(x.size), n_iter=it, converged=converged)
+            R_new = self._e_step_many(X0, valid, act, alpha, beta, m, nu, W)
+            dnk = np.where(act, np.abs(Nk - prev_nk), 0.0).max(axis=1)
+            done = step & has_prev & (dnk < self.tol * n)
+            merged = np.zeros(S, bool)
+            try_merge = done if it % 10 else step
+            if try_merge.any():
+                merged = self._merge_many(X0, valid, R_new, m, nu, W, fixed, act, try_merge)
+            finish = done & ~merged
+            converged |= finish
+            upd = step & ~finish
+            # sets that merged restart their convergence test; the rest remember their Nk
+            has_prev[upd] = ~merged[upd]
+            prev_nk[upd] = Nk[upd]
+            R[step] = R_new[step]
+            running &= ~finish
+        Nk, alpha, beta, m, nu, W = self._m_step_many(X0, R, fixed, m0, W0)
+        out = []
+        for s in range(S):
+            a = act[s]
+            al = alpha[s, a]
+            out.append(GMM1D(weights=al / al.sum(), means=m[s, a], variances=1.0 / (nu[s, a] * W[s, a]),
+                             alpha=al, beta=beta[s, a], nu=nu[s, a], W=W[s, a],
+                             fixed=fixed[s, a].copy(), n_samples=int(n[s]), n_iter=int(n_iter[s]),
+                             converged=bool(converged[s])))
+        return out

@@ -39,7 +39,7 @@ from gnss_outliers.features.schemas import FEATURE_NAMES, FEATURES
 from .config import ConfigError, ExperimentConfig, config_hash, load_experiment, resolve_data_dir
 from .runner import StageOutput, run_stage
 from .tracking import tracked_run, tracking_uri
-from .training import (BASELINES, fit_timed, frame_digest, label_threshold_m, load_feature_tables,
+from .training import (BASELINES, code_digest, fit_timed, frame_digest, label_threshold_m, load_feature_tables,
                        model_params, parse_train_set, split_blocks)
 
 log = logging.getLogger("gnss_outliers")
@@ -282,7 +282,7 @@ def evaluate(cfg: ExperimentConfig, data_dir=None, out_dir=None, *,
     uri = tracking_uri(cfg.tracking.uri, cfg.artifacts_dir)
     experiment = cfg.tracking.experiment or cfg.experiment
     key = {"features": digests, "specs": [s.__dict__ for s in specs],
-           "tracking": [uri, experiment]}
+           "tracking": [uri, experiment], "code": code_digest()}
     res = run_stage("evaluate", out_dir, key,
                     lambda: _evaluate_compute(cfg, specs, tables, digests, backend, n_jobs,
                                               uri, experiment),
@@ -520,20 +520,22 @@ def findings(matrix: pd.DataFrame, headline: dict) -> list[str]:
                 for r in bad.itertuples()) + ".")
     r = matrix[(matrix["class"] == "NLOS") & (matrix["label_source"] == "label")
                & (matrix["test_kind"] == "ID")]
-    parts = []
+    parts, worst = [], None
     for lo, hi, text in (("-inf", "-30", "below -30 m"), ("-30", "-10", "from -30 to -10 m"),
-                         ("30", "inf", "above +30 m")):
+                         ("10", "30", "from +10 to +30 m"), ("30", "inf", "above +30 m")):
         col, ncol = f"rmse_bin_{lo}_{hi}", f"n_bin_{lo}_{hi}"
         if col in r.columns and ncol in r.columns and r[ncol].sum() > 0:
             w = r[ncol].to_numpy(np.float64)
             v = r[col].to_numpy(np.float64)
             ok = w > 0
             rms = float(np.sqrt(np.sum(w[ok] * v[ok] ** 2) / np.sum(w[ok])))
-            parts.append(f"{text} {rms:.1f} m (n = {int(w.sum())})")
+            parts.append(f"{text} {rms:.1f} m")
+            if worst is None or rms > worst[1]:
+                worst = (text, rms)
     if parts:
-        out.append("Error regression on the ID tests, RMSE by true error: " + ", ".join(parts)
-                   + f", against {r['rmse_m'].mean():.1f} m over all rows: the rare large "
-                   f"negative errors are the worst predicted.")
+        out.append("Error regression on the ID tests (all cells pooled), RMSE by true error: "
+                   + ", ".join(parts) + f"; {r['rmse_m'].mean():.1f} m over all rows. The "
+                   f"worst predicted are the errors {worst[0]}.")
     if "dataset" in set(matrix["label_source"]) or "synthetic_truth" in set(
             matrix["label_source"]):
         n = matrix[matrix["class"] == "NLOS"].pivot_table(

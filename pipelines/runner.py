@@ -9,6 +9,8 @@ their checksums is recomputed, so a run killed half way is redone, never read ha
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
 import logging
 import time
@@ -52,6 +54,18 @@ class StageResult:
         return load_output(self.out_dir, name, schema, self.manifest)
 
 
+@functools.lru_cache(maxsize=1)
+def code_identity() -> str:
+    """Hash of the package's own source files, so cached results go stale when code changes."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256(__version__.encode())
+    for room in ("features", "estimation", "models", "pipelines"):
+        for f in sorted((root / room).glob("*.py")):
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def _valid_manifest(out_dir: Path, key: str) -> dict | None:
     mpath = out_dir / MANIFEST
     if not mpath.is_file():
@@ -78,7 +92,8 @@ def run_stage(stage: str, out_dir: str | Path, key_material: dict,
     the package version is added. provenance goes into every table's Parquet metadata.
     """
     out_dir = Path(out_dir)
-    key_material = {**key_material, "stage": stage, "version": __version__}
+    key_material = {**key_material, "stage": stage, "version": __version__,
+                    "code": code_identity()}
     key = config_hash(key_material)
     if not force:
         manifest = _valid_manifest(out_dir, key)

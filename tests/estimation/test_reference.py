@@ -57,7 +57,8 @@ def test_epochs_outside_ground_truth_are_nan():
 
 def test_lower_cauchy_resists_long_pseudoranges_more_than_short():
     """Three clean measurements of a scalar at 0 and one outlier 5 sigma long or short: the
-    long one (measured > modelled, factor error negative) must pull less."""
+    long one (measured > modelled, factor error negative) must pull less (the short one here
+    even wins: the clean three then look long to the kernel)."""
     import gtsam
 
     from gnss_outliers.estimation.reference import lower_cauchy
@@ -74,7 +75,7 @@ def test_lower_cauchy_resists_long_pseudoranges_more_than_short():
 
     long_, short = solve(5.0), solve(-5.0)
     assert 0.0 < long_ < 0.05
-    assert -1.0 < short < -0.3
+    assert short < -1.0
 
 
 def test_lower_cauchy_reference_recovers_planted_error():

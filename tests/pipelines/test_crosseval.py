@@ -149,7 +149,8 @@ def test_findings_read_the_numbers():
     assert "(C/N0 baseline: 0.60 and 0.50)" in text
     assert "beats the C/N0 rule of its train set in 1/1 ID and 0/1 OOD cells" in text
     assert "xgboost a→b 0.40 (ID 0.80)" in text
-    assert "below -30 m 40.0 m (n = 8)" in text  # both ID rows, 4 errors each
+    assert "below -30 m 40.0 m; 5.0 m over all rows" in text
+    assert "worst predicted are the errors below -30 m" in text
 
 
 def test_subsample_keeps_whole_epochs(tables):
