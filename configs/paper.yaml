@@ -9,8 +9,6 @@ datasets: [urbannav_hk_tst, smartloc_berlin]
 seed: 0
 stages:
   ingest: {elevation_mask_deg: 10.0, rss_window: 5}
-  reference: {kernel: cauchy, kernel_k: 1.0, gt_sigma_m: 0.05}
-  labels: {threshold_m: 10.0}
   train:
     models: [cn0_threshold, svm_balanced, xgboost, lstm, te_lstm]
     split: [0.7, 0.15, 0.15]

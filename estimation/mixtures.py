@@ -99,7 +99,8 @@ class _WindowedMixtures:
     fallback / d = 0 hypothesis; ``fixed_zero`` pins one component at 0 m; ``sigma_floor``
     bounds a component's σ from below by that multiple of the pseudorange's a-priori σ (0: no
     bound; a window of residuals from the solved estimate is narrower than the truth, since
-    the estimate followed it).
+    the estimate followed it); ``warm_max_iter`` caps the EM iterations of a warm refit
+    (None: run to convergence).
 
     The satellites of an epoch that are due for a refit are fitted together
     (``VBGMM.fit_many``), and each posterior is copied into a padded table (weights, means,
@@ -110,7 +111,8 @@ class _WindowedMixtures:
 
     def __init__(self, window: int = 30, min_samples: int = 15, n_components: int = 3,
                  fixed_zero: bool = False, cauchy_efficiency: float = 85,
-                 refit_every: int = 3, sigma_floor: float = 1.0, vb: VBGMM | None = None):
+                 refit_every: int = 3, sigma_floor: float = 1.0, warm_max_iter: int | None = None,
+                 vb: VBGMM | None = None):
         if min_samples > window:
             raise ValueError(f"min_samples ({min_samples}) exceeds the window ({window})")
         if sigma_floor < 0:
@@ -120,7 +122,8 @@ class _WindowedMixtures:
         self.min_samples = int(min_samples)
         self.refit_every = max(1, int(refit_every))
         self.vb = vb or VBGMM(n_components=n_components, min_samples=min_samples,
-                              fixed_means=(0.0,) if fixed_zero else ())
+                              fixed_means=(0.0,) if fixed_zero else (),
+                              warm_max_iter=warm_max_iter)
         self.cauchy_c = tuning_constant("cauchy", cauchy_efficiency)
         self.reset()
 

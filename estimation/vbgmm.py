@@ -92,6 +92,9 @@ class VBGMM:
     fixed_means: tuple[float, ...] = ()
     min_samples: int = 10
     max_iter: int = 200
+    #: cap for a warm-started fit (None: ``max_iter``): a window refitted every few epochs
+    #: continues from the last posterior, so its EM goes on across refits
+    warm_max_iter: int | None = None
     tol: float = 1e-5
     prune_weight: float = 1e-2
     merge_penalty: float = 1.5
@@ -271,6 +274,9 @@ class VBGMM:
             fixed[s, :f.size] = f
             act[s, :r.shape[1]] = True
 
+        limit = np.array([self.max_iter if (w is None or w.n_components == 0
+                           or self.warm_max_iter is None) else min(self.warm_max_iter, self.max_iter)
+                          for w in warms])
         running = np.ones(S, bool)
         converged = np.zeros(S, bool)
         n_iter = np.zeros(S, np.int64)
@@ -278,6 +284,7 @@ class VBGMM:
         has_prev = np.zeros(S, bool)
         thr = np.maximum(self.prune_weight * n, 1e-6)
         for it in range(1, self.max_iter + 1):
+            running &= n_iter < limit
             if not running.any():
                 break
             n_iter[running] = it

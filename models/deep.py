@@ -85,10 +85,12 @@ class OutlierLitModule(_lightning().LightningModule):
 
 
 class _BestWeights(_lightning().Callback):
-    """Keeps a copy of the network weights at the lowest validation loss."""
+    """Keeps a copy of the network weights at the lowest validation loss, and the per-epoch
+    curves (``history``: one dict per epoch of the epoch-level logged losses)."""
 
     def __init__(self):
         self.best, self.state, self.epoch = float("inf"), None, -1
+        self.history: list[dict] = []
 
     def on_validation_epoch_end(self, trainer, pl_module):
         if trainer.sanity_checking:
@@ -97,6 +99,13 @@ class _BestWeights(_lightning().Callback):
         if v is not None and float(v) < self.best:
             self.best, self.epoch = float(v), trainer.current_epoch
             self.state = copy.deepcopy(pl_module.net.state_dict())
+
+    def on_train_epoch_end(self, trainer, pl_module):
+        # Lightning runs the epoch's validation before this hook: both losses are current.
+        row = {"epoch": trainer.current_epoch}
+        row.update({k: float(v) for k, v in trainer.callback_metrics.items()
+                    if k.endswith("loss")})
+        self.history.append(row)
 
 
 class DeepModel(OutlierModel):
@@ -223,6 +232,7 @@ class DeepModel(OutlierModel):
         self.best_epoch_ = int(best.epoch)
         self.best_val_loss_ = float(best.best)
         self.epochs_run_ = int(trainer.current_epoch)
+        self.history_ = best.history
         self.head_ = OutputHead(net.cpu(), self.err_mean_, self.err_std_).eval()
 
     def _batch_size(self) -> int:
@@ -257,7 +267,8 @@ class DeepModel(OutlierModel):
         state = {"mean": self.mean_.tolist(), "std": self.std_.tolist(),
                  "err_mean": self.err_mean_, "err_std": self.err_std_,
                  "pos_weight": self.pos_weight_, "best_epoch": self.best_epoch_,
-                 "best_val_loss": self.best_val_loss_, "epochs_run": self.epochs_run_}
+                 "best_val_loss": self.best_val_loss_, "epochs_run": self.epochs_run_,
+                 "history": self.history_}
         return state, {"state_dict.pt": buf.getvalue()}
 
     def restore_native(self, state, files):
@@ -268,6 +279,7 @@ class DeepModel(OutlierModel):
         self.best_epoch_ = int(state["best_epoch"])
         self.best_val_loss_ = float(state["best_val_loss"])
         self.epochs_run_ = int(state["epochs_run"])
+        self.history_ = list(state.get("history", []))
         head = OutputHead(self._make_net(), self.err_mean_, self.err_std_)
         sd = torch.load(io.BytesIO(files["state_dict.pt"]), weights_only=True)
         head.load_state_dict(sd)

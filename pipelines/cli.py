@@ -75,6 +75,9 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "run":
             p.add_argument("--force", action="append", default=[], metavar="STAGE",
                            help="rerun this stage even if cached (repeatable)")
+        elif name in ("evaluate", "compare"):
+            p.add_argument("--force", action="store_true",
+                           help="recompute even if inputs are unchanged")
     return ap
 
 

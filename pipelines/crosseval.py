@@ -39,7 +39,7 @@ from gnss_outliers.features.schemas import FEATURE_NAMES, FEATURES
 from .config import ConfigError, ExperimentConfig, config_hash, load_experiment, resolve_data_dir
 from .runner import StageOutput, run_stage
 from .tracking import tracked_run, tracking_uri
-from .training import (BASELINES, code_digest, fit_timed, frame_digest, label_threshold_m, load_feature_tables,
+from .training import (BASELINES, fit_timed, frame_digest, label_threshold_m, load_feature_tables,
                        model_params, parse_train_set, split_blocks)
 
 log = logging.getLogger("gnss_outliers")
@@ -282,7 +282,7 @@ def evaluate(cfg: ExperimentConfig, data_dir=None, out_dir=None, *,
     uri = tracking_uri(cfg.tracking.uri, cfg.artifacts_dir)
     experiment = cfg.tracking.experiment or cfg.experiment
     key = {"features": digests, "specs": [s.__dict__ for s in specs],
-           "tracking": [uri, experiment], "code": code_digest()}
+           "tracking": [uri, experiment]}
     res = run_stage("evaluate", out_dir, key,
                     lambda: _evaluate_compute(cfg, specs, tables, digests, backend, n_jobs,
                                               uri, experiment),
@@ -640,7 +640,8 @@ def render_report(cfg, matrix, importance, agreement, receivers, headline, figur
 def run_evaluate_command(args) -> dict:
     """``gnss-outliers evaluate CONFIG``."""
     cfg = load_experiment(args.config)
-    summary = evaluate(cfg, resolve_data_dir(getattr(args, "data_dir", None)))
+    summary = evaluate(cfg, resolve_data_dir(getattr(args, "data_dir", None)),
+                       force=bool(getattr(args, "force", False)))
     summary["_text"] = json.dumps({k: summary[k] for k in
                                    ("experiment", "jobs", "backend", "n_jobs", "jobs_wall_s",
                                     "matrix_rows", "out_dir", "cached") if k in summary},

@@ -256,15 +256,6 @@ def resolve_model_uri(model_uri: str | Path, uri: str | None = None,
 
 # --------------------------------------------------------------------------- the stage
 
-def code_digest() -> str:
-    """A hash of the train/evaluate/plot code: a change there recomputes cached results."""
-    import hashlib
-    h = hashlib.sha256()
-    for name in ("training.py", "crosseval.py", "plots.py"):
-        h.update((Path(__file__).parent / name).read_bytes())
-    return h.hexdigest()[:16]
-
-
 def default_train_dir(cfg: ExperimentConfig, names, kind: str) -> Path:
     return Path(cfg.artifacts_dir) / cfg.experiment / "+".join(names) / "train" / kind
 
@@ -299,7 +290,7 @@ def train_model(cfg: ExperimentConfig, dataset_names, kind: str, out_dir=None, d
     key = {"features": digests, "kind": kind, "params": params, "seed": cfg.seed,
            "split": list(cfg.stages.train.split), "tracking": [uri, experiment],
            "register": cfg.stages.train.register_models,
-           "prefix": cfg.tracking.registered_model_prefix, "code": code_digest()}
+           "prefix": cfg.tracking.registered_model_prefix}
     if not force and not _artifact_ok(out_dir / "model"):
         force = True
     res = run_stage("train", out_dir, key,
