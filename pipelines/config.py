@@ -105,8 +105,11 @@ class IngestSettings(_Strict):
 
 
 class ReferenceStage(_Strict):
-    kernel: Literal["gaussian", "huber", "cauchy"] = "cauchy"
+    # lower_cauchy: NLOS only lengthens a pseudorange, so long residuals get a harder Cauchy
+    # than short ones and do not drag the clock (synthetic truth: 0.44 m RMS vs 0.58 m).
+    kernel: Literal["gaussian", "huber", "cauchy", "lower_cauchy"] = "lower_cauchy"
     kernel_k: float = Field(0.5, gt=0, description="kernel constant on the whitened residual")
+    kernel_k_short: float = Field(0.65, gt=0, description="lower_cauchy: constant for short ones")
     # A TCXO's white-frequency and frequency random-walk noise (h0 ~ 2e-19, h-2 ~ 2e-20):
     # tighter than this lets NLOS-biased epochs drag the clock; looser lets it wander.
     clock_bias_q_m2ps: float = Field(0.01, gt=0)

@@ -180,6 +180,7 @@ def _reference_compute(ctx: DatasetContext, ing_res: StageResult) -> StageOutput
     st = ctx.cfg.stages.reference
     reference, info = solve_reference(obs, gt, odom, wls,
                                       ReferenceSettings(kernel=st.kernel, kernel_k=st.kernel_k,
+                                                        kernel_k_short=st.kernel_k_short,
                                                         gt_sigma_m=st.gt_sigma_m,
                                                         clock_bias_q_m2ps=st.clock_bias_q_m2ps,
                                                         clock_drift_q_m2ps3=st.clock_drift_q_m2ps3,
