@@ -76,8 +76,9 @@ class VBGMM:
 
     n_components: components at a cold start; alpha0 < 1 lets unused components die out;
     beta0, m0, nu0, W0: Normal-Wishart prior (m0 None: the median; W0 None: 1/(ν0·s²) with s
-    the MAD scale of x, i.e. the prior precision matches the bulk of the samples); fixed_means: a mean per component or NaN for a free one
-    (e.g. (0.0,) pins the first component at 0); min_samples: fewer samples give None;
+    the MAD scale of x, i.e. the prior precision matches the bulk of the samples);
+    fixed_means: a mean per component or NaN for a free one (e.g. (0.0,) pins the first
+    component at 0); min_samples: fewer samples give None;
     prune_weight: components with less expected mass than this fraction are dropped;
     merge_penalty: two components are merged when one Gaussian explains their samples to
     within merge_penalty·ln(N_pair) in log likelihood (1.5: the BIC of three parameters).
@@ -143,7 +144,8 @@ class VBGMM:
         e_ln_pi = digamma(alpha) - digamma(np.where(act, alpha, 0.0).sum(axis=1))[:, None]
         e_ln_lam = digamma(0.5 * nu) + np.log(2.0) + np.log(W)
         const = e_ln_pi + 0.5 * e_ln_lam - 0.5 * _LN_2PI
-        quad = (1.0 / beta)[:, None, :] + (nu * W)[:, None, :] * (X0[:, :, None] - m[:, None, :]) ** 2
+        quad = ((1.0 / beta)[:, None, :]
+                + (nu * W)[:, None, :] * (X0[:, :, None] - m[:, None, :]) ** 2)
         ln_rho = np.where(act[:, None, :], const[:, None, :] - 0.5 * quad, -np.inf)
         ln_rho -= ln_rho.max(axis=2, keepdims=True)
         r = np.exp(ln_rho)
@@ -171,10 +173,11 @@ class VBGMM:
                 rp = ri + rj
                 n_pair = rp.sum(axis=1)
                 wi = (ri.sum(axis=1) / n_pair)[:, None]
+                vi, vj = var[:, i, None], var[:, j, None]
                 li = (np.log(np.maximum(wi, 1e-300))
-                      - 0.5 * (np.log(var[:, i, None]) + (X0 - m[:, i, None]) ** 2 / var[:, i, None]))
+                      - 0.5 * (np.log(vi) + (X0 - m[:, i, None]) ** 2 / vi))
                 lj = (np.log(np.maximum(1.0 - wi, 1e-300))
-                      - 0.5 * (np.log(var[:, j, None]) + (X0 - m[:, j, None]) ** 2 / var[:, j, None]))
+                      - 0.5 * (np.log(vj) + (X0 - m[:, j, None]) ** 2 / vj))
                 l2 = np.logaddexp(li, lj)
                 pin = np.where(pinned[:, i], fixed[:, i], fixed[:, j])
                 mm = np.where(np.isfinite(pin), pin, (rp * X0).sum(axis=1) / n_pair)[:, None]
@@ -274,8 +277,9 @@ class VBGMM:
             fixed[s, :f.size] = f
             act[s, :r.shape[1]] = True
 
-        limit = np.array([self.max_iter if (w is None or w.n_components == 0
-                           or self.warm_max_iter is None) else min(self.warm_max_iter, self.max_iter)
+        cap = self.max_iter if self.warm_max_iter is None else min(self.warm_max_iter,
+                                                                    self.max_iter)
+        limit = np.array([cap if (w is not None and w.n_components > 0) else self.max_iter
                           for w in warms])
         running = np.ones(S, bool)
         converged = np.zeros(S, bool)
@@ -319,7 +323,8 @@ class VBGMM:
         for s in range(S):
             a = act[s]
             al = alpha[s, a]
-            out.append(GMM1D(weights=al / al.sum(), means=m[s, a], variances=1.0 / (nu[s, a] * W[s, a]),
+            out.append(GMM1D(weights=al / al.sum(), means=m[s, a],
+                             variances=1.0 / (nu[s, a] * W[s, a]),
                              alpha=al, beta=beta[s, a], nu=nu[s, a], W=W[s, a],
                              fixed=fixed[s, a].copy(), n_samples=int(n[s]), n_iter=int(n_iter[s]),
                              converged=bool(converged[s])))

@@ -104,3 +104,35 @@ def test_logpdf_normalised(rng):
     assert np.trapezoid(np.exp(g.logpdf(grid)), grid) == pytest.approx(1.0, abs=1e-4)
     assert g.most_likely(np.array([0.1, 30.0])).tolist() == [
         int(np.argmin(g.means)), int(np.argmax(g.means))]
+
+
+def test_fit_many_equals_one_fit_per_set(rng):
+    # windows of different lengths, one too short, mixed cold and warm starts, a pinned mean:
+    # the lock-step batch must give each set exactly its own fit
+    for fixed in ((), (0.0,)):
+        vb = VBGMM(n_components=3, min_samples=10, fixed_means=fixed)
+        xs = [planted(rng, n)[0] for n in (40, 25, 9, 60, 30)]
+        xs.append(rng.normal(2.0, 1.0, 30))  # a single mode: components pruned or merged
+        warm = [None, vb.fit(planted(rng, 40)[0]), None, None, vb.fit(xs[4][5:]), None]
+        many = vb.fit_many(xs, warm)
+        assert many[2] is None
+        for x, w, g in zip(xs, warm, many):
+            one = vb.fit(x, warm_start=w)
+            if one is None:
+                assert g is None
+                continue
+            assert (g.n_components, g.n_iter, g.converged) == (one.n_components, one.n_iter,
+                                                               one.converged)
+            for f in ("weights", "means", "variances", "alpha", "beta", "nu", "W", "fixed"):
+                np.testing.assert_allclose(getattr(g, f), getattr(one, f), rtol=1e-12, atol=0)
+    with pytest.raises(ValueError, match="warm starts"):
+        vb.fit_many(xs, warm[:2])
+
+
+def test_warm_max_iter_caps_only_warm_fits(rng):
+    x, _ = planted(rng, 300)
+    cold = VBGMM(n_components=3).fit(x)
+    capped = VBGMM(n_components=3, warm_max_iter=2)
+    assert capped.fit(x).n_iter == cold.n_iter          # a cold start runs to convergence
+    g = capped.fit(x[::-1] + 3.0, warm_start=cold)      # a shifted window, far from the warm fit
+    assert g.n_iter == 2 and not g.converged
