@@ -571,15 +571,22 @@ class Localizer:
 
     @staticmethod
     def _pr_factor_indices(sm, k):
-        """Slots of epoch k's pseudorange factors in the smoother's graph."""
+        """Slots of epoch k's pseudorange factors in the smoother's graph.
+
+        Epochs enter in time order and removed slots stay empty, so the graph only grows:
+        scan back from the end and stop at the first pseudorange factor of another epoch
+        (a forward scan cost ~10 ms per call late in a drive)."""
         graph = sm.getFactors()
         xk = G.X(k)
         out = []
-        for i in range(graph.size()):
+        for i in range(graph.size() - 1, -1, -1):
             f = graph.at(i)
-            if f is not None and isinstance(f, gtsam.PseudorangeFactor) and f.keys()[0] == xk:
-                out.append(i)
-        return out
+            if f is None or not isinstance(f, gtsam.PseudorangeFactor):
+                continue
+            if f.keys()[0] != xk:
+                break
+            out.append(i)
+        return out[::-1]
 
     def _reinit(self, ep, k, x0, v0, ci, gnss, frame, mask):
         """A fresh smoother at epoch k from WLS (Gaussian pseudoranges for this epoch)."""
