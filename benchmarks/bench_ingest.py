@@ -13,8 +13,6 @@ import time
 import tracemalloc
 from pathlib import Path
 
-import torch
-
 from gnss_outliers.features.preprocess import preprocess_rinex
 from gnss_outliers.features.rinex_nav import read_rinex_nav
 from gnss_outliers.features.rinex_obs import read_rinex_obs
@@ -22,7 +20,6 @@ from gnss_outliers.features.wls import solve_wls
 
 
 def main() -> None:
-    torch.set_num_threads(1)
     root = Path(sys.argv[1] if len(sys.argv) > 1 else os.environ["GNSS_OUTLIERS_DATA"])
     d = root / "urbannav_hk_tst_20190428"
     repeats = 5

@@ -72,6 +72,16 @@ class LocalizerSettings:
     #: online counterpart of the batch's Gaussian warm start (a robust kernel started far
     #: off down-weights every satellite alike and follows the motion model for tens of s)
     online_warmup_s: float = 10.0
+    # Lock-on guard (online): when more than lock_on_fraction of an epoch's pseudoranges sit
+    # beyond lock_on_sigma of the solution, the kernel has rejected the satellites rather than
+    # the outliers (a redescending kernel after a poor prediction); the epoch is re-solved
+    # Gaussian first, then robust from there (a one-epoch graduated non-convexity). Not for
+    # mixtures: they model the outliers, and half an epoch beyond 3 sigma is normal there.
+    # Only when the solution is also lock_on_wls_m away from the epoch's own WLS fix: a bias
+    # common to every satellite (all weights rightly zero) leaves the position near WLS.
+    lock_on_sigma: float = 3.0
+    lock_on_fraction: float | None = 0.5
+    lock_on_wls_m: float = 15.0
     odometry_noise: G.OdometryNoise = field(default_factory=G.OdometryNoise)
     #: One-sided innovation gate (None: off; on Berlin it took the online Cauchy 22 -> 15 m). Before a solve, the residuals of an epoch at the
     #: predicted state (online: previous estimate propagated by the motion model; batch: the
@@ -477,6 +487,11 @@ class Localizer:
                 x, v, c, d = G.read_epoch(est, k, gnss)
                 if noise.iterative and mask.any():
                     x, v, c, d = self._online_rounds(sm, ep, k, mask, gnss, hyps, x, c)
+                if (noise is not _GAUSSIAN and not noise.iterative and wls_ok[k]
+                        and np.linalg.norm(x - x0[k]) > s.lock_on_wls_m
+                        and self._locked_on(ep, k, mask, x, c)):
+                    self.events.append({"event": "lock_on_resolved", "time_gps_s": float(t)})
+                    x, v, c, d = self._resolve_epoch(sm, ep, k, mask, gnss, noise, x, c)
             except Exception as exc:  # noqa: BLE001 - a failed solve must not stop the run
                 if not _is_solver_failure(exc):
                     raise
@@ -568,6 +583,30 @@ class Localizer:
             x, _, c, _ = G.read_epoch(est, k, gnss)
         est = sm.calculateEstimate()
         return G.read_epoch(est, k, gnss)
+
+    def _locked_on(self, ep, k, mask, x, c) -> bool:
+        """Whether most of epoch k's pseudoranges are far off the solution (see settings)."""
+        s = self.settings
+        if s.lock_on_fraction is None or mask.sum() < s.min_sats:
+            return False
+        sl = ep.rows(k)
+        z = np.abs(G.epoch_residuals(ep, k, x, c)[mask]) / ep.sigma_m[sl][mask]
+        return float(np.mean(z > s.lock_on_sigma)) > s.lock_on_fraction
+
+    def _resolve_epoch(self, sm, ep, k, mask, gnss, noise, x, c):
+        """Re-solve epoch k with Gaussian pseudoranges, then with ``noise`` from there."""
+        sl = ep.rows(k)
+        sv, sig = list(ep.sv_id[sl][mask]), ep.sigma_m[sl][mask]
+        for nm in (_GAUSSIAN, noise):
+            res = None if nm is _GAUSSIAN else G.epoch_residuals(ep, k, x, c)[mask]
+            fac = gtsam.NonlinearFactorGraph()
+            for f in G.pseudorange_factors(ep, k, mask, nm.factor_noise(sv, sig, res)):
+                fac.add(f)
+            sm.update(fac, gtsam.Values(), {}, self._pr_factor_indices(sm, k))
+            for _ in range(self.settings.online_extra_updates):
+                sm.update()
+            x, v, c, d = G.read_epoch(sm.calculateEstimate(), k, gnss)
+        return x, v, c, d
 
     @staticmethod
     def _pr_factor_indices(sm, k):

@@ -247,3 +247,23 @@ def test_innovation_gate_leaves_out_a_long_pseudorange(mode):
     e_on = add_errors(tr, gt)["err2d_m"].to_numpy()[25:].mean()
     e_off = add_errors(tr_off, gt)["err2d_m"].to_numpy()[25:].mean()
     assert e_on < 0.5 * e_off
+
+
+def test_lock_on_guard_recovers_a_redescending_kernel_online():
+    """On the generated suburban drive, Geman-McClure online locks onto a wrong solution for
+    ~100 s (every satellite rejected, the motion prior drifting) unless the guard re-solves
+    such epochs Gaussian first; batch is unaffected."""
+    from gnss_outliers.estimation.variants import make_noise
+    from gnss_outliers.features.synthetic_drive import generate_drive, settings_for
+    from gnss_outliers.features.wls import solve_wls
+
+    drive = generate_drive(settings_for("synthetic_suburban", duration_s=600, rate_hz=1, seed=2))
+    wls, obs = solve_wls(drive.observations)
+    errs = {}
+    for frac in (0.5, None):
+        loc = Localizer(make_noise("gm_90"), LocalizerSettings(lock_on_fraction=frac))
+        tr = add_errors(loc.run_online(obs, drive.odometry, wls), drive.ground_truth)
+        errs[frac] = tr["err2d_m"].mean()
+        if frac is not None:
+            assert any(e["event"] == "lock_on_resolved" for e in loc.events)
+    assert errs[0.5] < 5.0 and errs[None] > 2 * errs[0.5], errs
