@@ -28,7 +28,17 @@ fuzz: $(STAMP)
 	$(BIN)/python -m pytest -q tests/fuzz --fuzz-cases=$${FUZZ_CASES:-10000}
 
 bench: $(STAMP)
-	for f in benchmarks/bench_*.py; do $(BIN)/python $$f || exit 1; done
+	@test -n "$$GNSS_OUTLIERS_DATA" || { echo "set GNSS_OUTLIERS_DATA to the real data directory"; exit 2; }
+	$(BIN)/python benchmarks/bench_ingest.py
+	$(BIN)/python benchmarks/bench_synthetic.py
+	$(BIN)/python benchmarks/bench_reference.py
+	$(BIN)/python benchmarks/bench_localizer.py
+	$(BIN)/python benchmarks/bench_noise_models.py --part isolation
+	$(BIN)/python benchmarks/bench_online_flat.py --duration 3600
+	$(BIN)/python benchmarks/bench_closed_loop.py
+	$(BIN)/python benchmarks/bench_features_scale.py --multiples 1,4,16
+	$(BIN)/python benchmarks/bench_models.py --epochs-per-seq 3600
+	$(BIN)/python benchmarks/bench_crosseval.py
 
 clean:
 	rm -rf $(VENV) artifacts/*/ mlruns

@@ -14,5 +14,6 @@ stages:
                huber_95, huber_90, huber_85, huber_80, tukey_95, tukey_90, tukey_85, tukey_80,
                gmm, mhgmm, mhgmm_mpma]
     online: true
+    batch: true
     odometry: true
 parallel: {backend: processes, n_jobs: 2}

@@ -175,6 +175,7 @@ class LocalizeStage(_Strict):
     strategy_base: str = "cauchy_95"
     prior_base: str = Field("mhgmm_mpma", description="base variant of the 'prior' strategy")
     online: bool = True
+    batch: bool = Field(False, description="with online: also run batch (summary gets both)")
     odometry: bool = True
     localizer: dict[str, float | int | bool] = Field(
         default_factory=dict, description="LocalizerSettings overrides, e.g. fixed_lag_s")

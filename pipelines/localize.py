@@ -242,6 +242,9 @@ def _localize_compute(cfg: ExperimentConfig, ctx: DatasetContext, job: LocalizeJ
     t0 = time.perf_counter()
     traj = loc.run_online(obs, odom, wls) if online else loc.run_batch(obs, odom, wls)
     wall_s = time.perf_counter() - t0
+    if online and cfg.stages.localize.batch:
+        # the smoothed whole-sequence solution beside the real-time one (err2d_* fields)
+        traj = pd.concat([loc.run_batch(obs, odom, wls), traj], ignore_index=True)
     traj["variant"] = job.label
     if gt is not None:
         traj = add_errors(traj, gt)
@@ -467,9 +470,14 @@ def noise_table(results: list[dict], dataset: str) -> pd.DataFrame:
             continue
         row = hit[0]["row"]
         label = f"M-estimator ({name})" if name == best else name
-        rows.append({"noise_model": label, "err2d_mean_m": row["err2d_mean_m"],
-                     "err2d_std_m": row["err2d_std_m"], "ms_mean": row["solve_ms_mean"],
-                     "ms_std": row["solve_ms_std"], "diverged_epochs": row["diverged_epochs"]})
+        out = {"noise_model": label, "err2d_mean_m": row["err2d_mean_m"],
+               "err2d_std_m": row["err2d_std_m"], "ms_mean": row["solve_ms_mean"],
+               "ms_std": row["solve_ms_std"], "diverged_epochs": row["diverged_epochs"]}
+        overall = (hit[0].get("sequences") or {}).get("overall") or {}
+        if hit[0]["mode"] == "online" and "err2d_mean_m" in overall:
+            out["batch_err2d_mean_m"] = overall["err2d_mean_m"]
+            out["batch_err2d_std_m"] = overall["err2d_std_m"]
+        rows.append(out)
     return pd.DataFrame(rows)
 
 
