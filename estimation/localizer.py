@@ -487,7 +487,8 @@ class Localizer:
                 x, v, c, d = G.read_epoch(est, k, gnss)
                 if noise.iterative and mask.any():
                     x, v, c, d = self._online_rounds(sm, ep, k, mask, gnss, hyps, x, c)
-                if (noise is not _GAUSSIAN and not noise.iterative and wls_ok[k]
+                if (noise is not _GAUSSIAN and getattr(noise, "name", "") != "gaussian"
+                        and not noise.iterative and wls_ok[k]
                         and np.linalg.norm(x - x0[k]) > s.lock_on_wls_m
                         and self._locked_on(ep, k, mask, x, c)):
                     self.events.append({"event": "lock_on_resolved", "time_gps_s": float(t)})
