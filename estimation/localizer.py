@@ -47,6 +47,11 @@ class LocalizerSettings:
     #: Online window in epochs (None: ``fixed_lag_s`` seconds). Epochs, not seconds, bound
     #: the per-epoch cost whatever the rate (5 Hz Berlin: 10 s would be 50 epochs).
     fixed_lag_epochs: int | None = 8
+    # ISAM2 keeps a slot for every factor it ever removed, so its cost creeps up over a long
+    # drive (3.5 -> 7.6 ms per epoch over an hour); a fresh smoother every so many epochs,
+    # started from the prediction with these prior sigmas, keeps the cost flat.
+    restart_every_epochs: int | None = 600
+    restart_sigmas: tuple[float, float, float, float] = (1.0, 0.3, 1.0, 0.1)
     max_iterations: int = 50
     online_extra_updates: int = 1
     #: ISAM2 relinearisation thresholds (position m, velocity m/s, clock m, drift m/s) and
@@ -429,8 +434,13 @@ class Localizer:
             t = ep.times[k]
             t0 = time.perf_counter()
             c0 = time.thread_time()
+            restart = (sm is not None and s.restart_every_epochs is not None
+                       and k - first_k >= s.restart_every_epochs)
+            if restart:
+                harvest(force=True)
+                sm = None
             reinit = sm is None
-            if not reinit:
+            if prev is not None and (not reinit or restart):
                 px, pv, pclk, pd_ = prev
                 dt = t - ep.times[k - 1]
                 xp = px + pv * dt
@@ -444,18 +454,22 @@ class Localizer:
                 xp, vp = x0[k], v0[k]
                 clk = {g: ci.clock_m[k, i] for i, g in enumerate(gnss)}
                 drift = ci.drift_mps[k]
-            if reinit:
+            if reinit and not restart:
                 t_chain = t
             noise = self.noise if t - t_chain >= s.online_warmup_s else _GAUSSIAN
             mask, res0 = self._gross_mask(ep, k, xp, clk, t)
             sl = ep.rows(k)
-            if not reinit:
+            if not reinit or restart:
                 mask = self._apply_gate(ep, k, mask, res0)
             n_sats[k] = int(mask.sum())
             fac = gtsam.NonlinearFactorGraph()
             vals = gtsam.Values()
             G.insert_epoch_values(vals, k, xp, vp, clk, drift, gnss)
-            if reinit:
+            if restart:
+                for f in G.epoch_prior_factors(k, xp, vp, clk, drift, gnss, *s.restart_sigmas):
+                    fac.add(f)
+                first_k = k
+            elif reinit:
                 for f in self._priors(k, xp, vp, clk, drift, gnss):
                     fac.add(f)
                 first_k = k

@@ -267,3 +267,16 @@ def test_lock_on_guard_recovers_a_redescending_kernel_online():
         if frac is not None:
             assert any(e["event"] == "lock_on_resolved" for e in loc.events)
     assert errs[0.5] < 5.0 and errs[None] > 2 * errs[0.5], errs
+
+
+def test_periodic_smoother_restart_keeps_the_solution():
+    """Restarting the fixed-lag smoother every 20 epochs (from the prediction) bounds its
+    cost over long drives; the estimate must stay as good as one smoother throughout."""
+    sc = make_scenario(seed=11, n_epochs=120)
+    errs = {}
+    for every in (20, None):
+        loc = Localizer(Gaussian(), LocalizerSettings(restart_every_epochs=every))
+        tr = loc.run_online(sc["observations"], sc["odometry"], sc["wls"])
+        _check(tr, "online", 120)
+        errs[every] = add_errors(tr, sc["ground_truth"])["err2d_m"].mean()
+    assert errs[20] < errs[None] + 0.3, errs
