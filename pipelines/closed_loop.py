@@ -18,7 +18,6 @@ error over time with the sequences shaded.
 
 from __future__ import annotations
 
-import io
 import logging
 import math
 from pathlib import Path
@@ -30,6 +29,7 @@ from gnss_outliers.features import schemas as S
 from gnss_outliers.features.tables import atomic_write_bytes, atomic_write_json, read_table
 
 from .config import ExperimentConfig
+from .plots import _plt, _png
 from .localize import (MESTIMATORS, LocalizeJob, _clean, _row, best_per_kernel, heldout_times,
                        kernel_table, markdown_table, noise_table, run_jobs, text_table)
 from .stages import absolute_sequences, dataset_context, features, ingest
@@ -171,20 +171,6 @@ def closed_loop(config_path, cfg: ExperimentConfig, data_dir: Path, trained: lis
 
 
 # --------------------------------------------------------------------------- figures
-
-def _plt():
-    import matplotlib
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-    return plt
-
-
-def _png(fig) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight", metadata={"Software": None})
-    _plt().close(fig)
-    return buf.getvalue()
-
 
 def _focus(trajs: dict[str, pd.DataFrame], n: int = 6) -> list[str]:
     """The labels to draw: gaussian, the lowest-error M-estimator, mhgmm_mpma and the best

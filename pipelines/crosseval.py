@@ -33,13 +33,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gnss_outliers.features.errors import MissingDataError
-from gnss_outliers.features.schemas import FEATURE_NAMES, FEATURES
+from gnss_outliers.features.schemas import FEATURE_NAMES
 
 from .config import ConfigError, ExperimentConfig, config_hash, load_experiment, resolve_data_dir
 from .runner import StageOutput, run_stage
 from .tracking import tracked_run, tracking_uri
-from .training import (BASELINES, fit_timed, frame_digest, label_threshold_m, load_feature_tables,
+from .training import (BASELINES, fit_timed, given_or_loaded_tables, label_threshold_m,
                        model_params, parse_train_set, split_blocks)
 
 log = logging.getLogger("gnss_outliers")
@@ -268,14 +267,7 @@ def evaluate(cfg: ExperimentConfig, data_dir=None, out_dir=None, *,
     """
     specs = job_specs(cfg)
     names = sorted({n for s in specs for n in (*s.train_set, *s.test_sets)})
-    if tables is None:
-        tables, digests = load_feature_tables(cfg, names, data_dir)
-    else:
-        missing = [n for n in names if n not in tables]
-        if missing:
-            raise MissingDataError(f"no feature table given for {missing}")
-        tables = {n: FEATURES.validate(tables[n], where=f"evaluate: {n}") for n in names}
-        digests = {n: frame_digest(tables[n]) for n in names}
+    tables, digests = given_or_loaded_tables(cfg, names, data_dir, tables, "evaluate")
     out_dir = Path(out_dir) if out_dir else Path(cfg.artifacts_dir) / cfg.experiment / "evaluate"
     backend = backend or cfg.parallel.backend
     n_jobs = n_jobs or cfg.parallel.n_jobs

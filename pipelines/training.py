@@ -256,6 +256,18 @@ def resolve_model_uri(model_uri: str | Path, uri: str | None = None,
 
 # --------------------------------------------------------------------------- the stage
 
+def given_or_loaded_tables(cfg, names, data_dir, tables, stage: str):
+    """(tables, digests) for ``names``: the given feature frames (validated), else the
+    feature stages' outputs."""
+    if tables is None:
+        return load_feature_tables(cfg, names, data_dir)
+    missing = [n for n in names if n not in tables]
+    if missing:
+        raise MissingDataError(f"no feature table given for {missing}")
+    tables = {n: FEATURES.validate(tables[n], where=f"{stage}: {n}") for n in names}
+    return tables, {n: frame_digest(tables[n]) for n in names}
+
+
 def default_train_dir(cfg: ExperimentConfig, names, kind: str) -> Path:
     return Path(cfg.artifacts_dir) / cfg.experiment / "+".join(names) / "train" / kind
 
@@ -276,14 +288,7 @@ def train_model(cfg: ExperimentConfig, dataset_names, kind: str, out_dir=None, d
     names = parse_train_set(dataset_names)
     if kind not in MODEL_KINDS:
         raise ConfigError(f"unknown model '{kind}'; known: {list(MODEL_KINDS)}")
-    if tables is None:
-        tables, digests = load_feature_tables(cfg, names, data_dir)
-    else:
-        missing = [n for n in names if n not in tables]
-        if missing:
-            raise MissingDataError(f"no feature table given for {missing}")
-        tables = {n: FEATURES.validate(tables[n], where=f"train: {n}") for n in names}
-        digests = {n: frame_digest(tables[n]) for n in names}
+    tables, digests = given_or_loaded_tables(cfg, names, data_dir, tables, "train")
     out_dir = Path(out_dir) if out_dir else default_train_dir(cfg, names, kind)
     uri, experiment = _mlflow_config(cfg)
     params = model_params(cfg, kind)
