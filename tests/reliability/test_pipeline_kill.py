@@ -168,11 +168,12 @@ def test_sigkill_inside_each_pipeline_stage(clean_run, tmp_path):
     root = tmp_path / "work"
     _config(root)
     tree = _tree(root)
-    # (stage, largest kill delay in s after the stage folder appears): the synthetic drive
-    # takes seconds to ingest and to solve; the feature stage well under a second
-    for stage, max_delay in (("ingest", 2.0), ("reference", 2.0), ("features", 0.05)):
+    # kill at a random point of the first half of each stage's computation, scaled by how
+    # long that stage took in the uninterrupted run (stage speeds change with the code)
+    for stage in STAGE_TABLES:
+        wall = json.loads((_tree(clean_run) / stage / "summary.json").read_text())["stage_wall_s"]
         p = _spawn(root, "features")
-        _kill_when(p, _in_progress(tree / stage), float(rng.uniform(0.0, max_delay)),
+        _kill_when(p, _in_progress(tree / stage), float(rng.uniform(0.0, 0.5 * wall)),
                    f"kill in {stage}")
         state = _check_stage_folders(tree)
         assert stage in state, f"no {stage} folder after the kill"
