@@ -242,9 +242,14 @@ def test_sigkill_during_training_and_export(clean_run, clean_train, tmp_path):
                and not (tdir / "manifest.json").exists(), 0.0, "kill during export")
     assert not (tdir / "manifest.json").exists()
     for half in tdir.glob(".model.tmp-*"):
-        # a half-written artifact folder is never read as valid
-        with pytest.raises(ArtifactIntegrityError):
+        # a half-written artifact folder is never read as valid: it is refused unless the
+        # kill came after its last file (the manifest, written last) and before the rename
+        try:
             ArtifactPredictor(half)
+        except ArtifactIntegrityError:
+            continue
+        listed = json.loads((half / "manifest.json").read_text())["files"]
+        assert all((half / f).is_file() for f in listed), f"{half} loaded while incomplete"
     if (tdir / "model").exists():
         # the rename is the commit: what sits under the final name is complete
         ArtifactPredictor(tdir / "model")
