@@ -46,24 +46,25 @@ def load_tst(data_dir: Path, constellations=("G", "C")):
     return obs, gt, None, wls
 
 
-def load_berlin(data_dir: Path):
-    """(observations, ground_truth, odometry, wls) of smartLoc Berlin (libRSF files)."""
-    d = data_dir / "smartloc_berlin_potsdamer_platz" / "librsf"
+def _load_librsf(folder: Path, stem: str):
+    """(observations, ground_truth, odometry, wls) from ``<stem>_Input.txt`` / ``_GT.txt``."""
     t0 = berlin_t0_gps_s()
-    obs, odo = read_librsf_input(d / "Berlin_Potsdamer_Platz_Input.txt", t0)
-    gt = read_librsf_gt(d / "Berlin_Potsdamer_Platz_GT.txt", t0)
+    obs, odo = read_librsf_input(folder / f"{stem}_Input.txt", t0)
+    gt = read_librsf_gt(folder / f"{stem}_GT.txt", t0)
     wls, obs = solve_wls(obs)
     return obs, gt, odo, wls
+
+
+def load_berlin(data_dir: Path):
+    """(observations, ground_truth, odometry, wls) of smartLoc Berlin (libRSF files)."""
+    return _load_librsf(data_dir / "smartloc_berlin_potsdamer_platz" / "librsf",
+                        "Berlin_Potsdamer_Platz")
 
 
 def load_berlin_rtklib(data_dir: Path):
     """The same drive preprocessed with RTKLIB (``range3`` lines, same t0): (obs, gt, odo, wls)."""
-    d = data_dir / "smartloc_berlin_potsdamer_platz" / "librsf_rtklib"
-    t0 = berlin_t0_gps_s()
-    obs, odo = read_librsf_input(d / "Berlin_Potsdamer_Platz_RTK_Input.txt", t0)
-    gt = read_librsf_gt(d / "Berlin_Potsdamer_Platz_RTK_GT.txt", t0)
-    wls, obs = solve_wls(obs)
-    return obs, gt, odo, wls
+    return _load_librsf(data_dir / "smartloc_berlin_potsdamer_platz" / "librsf_rtklib",
+                        "Berlin_Potsdamer_Platz_RTK")
 
 
 def main(argv):

@@ -17,6 +17,18 @@ def _plt():
     return plt
 
 
+def _error_scatter(ax, e, ep) -> None:
+    """Predicted vs true error (m) with the identity line, axes from the 0.5-99.5 %
+    range of both, at least +-10 m."""
+    ax.scatter(e, ep, s=3, alpha=0.3, linewidths=0)
+    if len(e):
+        lo, hi = np.nanpercentile(np.concatenate([e, ep]), [0.5, 99.5])
+        lo, hi = min(lo, -10.0), max(hi, 10.0)
+        ax.plot([lo, hi], [lo, hi], "k--", lw=0.8)
+        ax.set_xlim(lo, hi)
+        ax.set_ylim(lo, hi)
+
+
 def _png(fig) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight", metadata={"Software": None})
@@ -61,13 +73,7 @@ def error_scatter_png(err_true_m, err_pred_m, title: str, max_points: int = 2000
         idx = np.sort(np.random.default_rng(seed).choice(len(e), max_points, replace=False))
         e, ep = e[idx], ep[idx]
     fig, ax = plt.subplots(figsize=(3.8, 3.4))
-    ax.scatter(e, ep, s=3, alpha=0.3, linewidths=0)
-    if len(e):
-        lo, hi = np.nanpercentile(np.concatenate([e, ep]), [0.5, 99.5])
-        lo, hi = min(lo, -10.0), max(hi, 10.0)
-        ax.plot([lo, hi], [lo, hi], "k--", lw=0.8)
-        ax.set_xlim(lo, hi)
-        ax.set_ylim(lo, hi)
+    _error_scatter(ax, e, ep)
     ax.set_xlabel("true pseudorange error [m]")
     ax.set_ylabel("predicted error [m]")
     ax.set_title(title, fontsize=9)
@@ -159,13 +165,7 @@ def scatter_grid_png(panels, title: str) -> bytes:
     fig, axes = plt.subplots(1, n, figsize=(3.0 * n, 3.0), squeeze=False)
     for ax, (t, e, ep) in zip(axes[0], panels):
         e, ep = np.asarray(e, np.float64), np.asarray(ep, np.float64)
-        ax.scatter(e, ep, s=3, alpha=0.3, linewidths=0)
-        if len(e):
-            lo, hi = np.nanpercentile(np.concatenate([e, ep]), [0.5, 99.5])
-            lo, hi = min(lo, -10.0), max(hi, 10.0)
-            ax.plot([lo, hi], [lo, hi], "k--", lw=0.8)
-            ax.set_xlim(lo, hi)
-            ax.set_ylim(lo, hi)
+        _error_scatter(ax, e, ep)
         ax.set_title(t, fontsize=8)
         ax.set_xlabel("true error [m]", fontsize=8)
     axes[0][0].set_ylabel("predicted error [m]", fontsize=8)
