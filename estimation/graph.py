@@ -239,23 +239,31 @@ def odometry_at_epochs(odometry: pd.DataFrame | None, times: np.ndarray,
 class OdometryNoise:
     """Extra noise of the odometry factors: distance slip (fraction of the distance),
     heading random walk (rad^2/s), speed below which the vehicle counts as stopped (m/s),
-    zero-velocity sigma (m/s). On Berlin the integrated yaw rate drifts 0.3 rad from the
-    ground-truth heading over 290 s (about 3e-4 rad^2/s) and the integrated speed is 0.7 %
-    long: 2 % and 1e-4 rad^2/s hold the shape without forcing the drift."""
+    zero-velocity sigma (m/s), and the sigma of the local up velocity while the odometry
+    runs (m/s; None: only the localizer's loose land-vehicle factor). On Berlin the
+    integrated yaw rate drifts 0.3 rad from the ground-truth heading over 290 s (about
+    3e-4 rad^2/s) and the integrated speed is 0.7 % long: 2 % and 1e-4 rad^2/s hold the shape
+    without forcing the drift. A wheel odometer measures no vertical speed in the body frame
+    (smartLoc's files give 0 +- 0.03 m/s); holding it ties the height of every epoch to its
+    neighbours, which took the Berlin batch error from 10.3 to 8.6 m (Fair 90 %)."""
 
     slip_fraction: float = 0.02
     heading_q: float = 1e-4
     stop_speed_mps: float = 0.2
     zero_velocity_sigma_mps: float = 0.05
+    vertical_sigma_mps: float | None = 0.03
 
 
 def odometry_factors(k0: int, k1: int, t0: float, t1: float, od: OdometryAtEpochs,
-                     h_en: np.ndarray, on: OdometryNoise) -> list[gtsam.NonlinearFactor]:
-    """Distance and heading-change factors between epochs k0, k1; h_en: (2,3) ECEF -> east,
-    north rows."""
+                     frame: np.ndarray, on: OdometryNoise) -> list[gtsam.NonlinearFactor]:
+    """Distance and heading-change factors between epochs k0, k1, and the up velocity of k1
+    held at 0; frame: (3,3) ECEF -> east, north, up rows."""
     out = []
     if not (od.valid[k0] and od.valid[k1]):
         return out
+    h_en = frame[:2]
+    if on.vertical_sigma_mps:
+        out.append(vertical_velocity_factor(k1, frame[2], on.vertical_sigma_mps))
     dt = max(t1 - t0, 1e-3)
     s0, s1 = od.speed[k0], od.speed[k1]
     d = od.dist[k1] - od.dist[k0]
@@ -275,6 +283,47 @@ def odometry_factors(k0: int, k1: int, t0: float, t1: float, od: OdometryAtEpoch
         out.append(linear_factor([(V(k1), s0 * h_en, np.zeros(3)),
                                   (V(k0), -s1 * rot @ h_en, np.zeros(3))], np.zeros(2), sig))
     return out
+
+
+@dataclass
+class HeadingAnchor:
+    """Last known direction of travel: unit east/north vector and the odometry's integrated
+    heading (rad) at that epoch. Kept across stops, where the velocity carries no direction."""
+
+    direction_en: np.ndarray
+    heading: float
+
+
+def update_heading_anchor(anchor: HeadingAnchor | None, od: OdometryAtEpochs | None, k: int,
+                          v: np.ndarray, frame: np.ndarray, on: OdometryNoise
+                          ) -> HeadingAnchor | None:
+    """The anchor after epoch k's estimate ``v`` (ECEF m/s): renewed while the vehicle moves
+    and the estimate agrees in speed, else kept."""
+    if od is None or not od.valid[k] or od.speed[k] < on.stop_speed_mps:
+        return anchor
+    v_en = frame[:2] @ np.asarray(v, np.float64)
+    n = float(np.linalg.norm(v_en))
+    if n < 0.5 * od.speed[k]:
+        return anchor
+    return HeadingAnchor(v_en / n, float(od.heading[k]))
+
+
+def predicted_velocity(v_prev: np.ndarray, anchor: HeadingAnchor | None,
+                       od: OdometryAtEpochs | None, k: int, frame: np.ndarray,
+                       on: OdometryNoise) -> np.ndarray:
+    """Velocity (ECEF m/s) at epoch k predicted from the odometry: its speed along the
+    anchor's direction turned by the heading change since; ``v_prev`` without odometry or
+    anchor. After a stop a zero velocity leaves the distance factor without a direction and
+    the heading factor then holds whichever one the solver picked: backwards as often as not."""
+    if anchor is None or od is None or not od.valid[k]:
+        return v_prev
+    if od.speed[k] < on.stop_speed_mps:
+        return np.zeros(3)
+    dpsi = od.heading[k] - anchor.heading
+    c, s = np.cos(dpsi), np.sin(dpsi)
+    d = np.array([[c, -s], [s, c]]) @ anchor.direction_en
+    up = float(frame[2] @ np.asarray(v_prev, np.float64))
+    return frame[:2].T @ (od.speed[k] * d) + frame[2] * up
 
 
 def vertical_velocity_factor(k: int, up: np.ndarray, sigma_mps: float) -> gtsam.NonlinearFactor:

@@ -227,7 +227,7 @@ class Localizer:
         fs = [G.motion_factor(k0, k1, t0, t1, s.motion_q_m2ps3)]
         fs += G.clock_factors(k0, k1, dt, gnss, ref, jump_m, isb, s.process_noise())
         if od is not None:
-            fs += G.odometry_factors(k0, k1, t0, t1, od, frame[:2], s.odometry_noise)
+            fs += G.odometry_factors(k0, k1, t0, t1, od, frame, s.odometry_noise)
         return fs
 
     def _unary(self, k, frame):
@@ -415,6 +415,7 @@ class Localizer:
         sm = None
         first_k = 0   # first epoch of the current smoother
         prev = None   # (x, v, clocks_m, drift) of the previous epoch
+        anchor = None  # last direction of travel (odometry only)
         pending: dict[int, float] = {}  # epoch -> time, still inside the window
         residuals = None
 
@@ -443,13 +444,14 @@ class Localizer:
             if prev is not None and (not reinit or restart):
                 px, pv, pclk, pd_ = prev
                 dt = t - ep.times[k - 1]
-                xp = px + pv * dt
+                pv_next = G.predicted_velocity(pv, anchor, od, k, frame, s.odometry_noise)
+                xp = px + 0.5 * (pv + pv_next) * dt
                 clk = {g: pclk[g] + pd_ * dt for g in gnss}
                 jump = None
                 if ci.jump[k]:
                     jump = ci.jump_m[k]
                     clk = {g: clk[g] + jump for g in gnss}
-                vp, drift = pv, pd_
+                vp, drift = pv_next, pd_
             else:
                 xp, vp = x0[k], v0[k]
                 clk = {g: ci.clock_m[k, i] for i, g in enumerate(gnss)}
@@ -546,6 +548,7 @@ class Localizer:
                                    moved)
             xyz[k] = x
             prev = (x, v, c, d)
+            anchor = G.update_heading_anchor(anchor, od, k, v, frame, s.odometry_noise)
         harvest(force=True)
         smooth = np.where(np.isfinite(smooth), smooth, xyz)
         self._store_residuals(ep, res_all)

@@ -2,7 +2,8 @@
 
 All classes implement ``noise_models.PseudorangeNoise``.
 
-``GaussianNoise``, ``RobustKernelNoise``: static, on the a-priori σ; they ignore feedback.
+``GaussianNoise``, ``RobustKernelNoise``, ``OneSidedCauchyNoise``: static, on the a-priori
+σ; they ignore feedback.
 
 ``GMMNoise`` (after Pfeifer): every satellite keeps a sliding window of its residuals from the
 solved estimates (``observe``), fitted by variational Bayesian EM (``vbgmm.VBGMM``, warm
@@ -40,6 +41,7 @@ from typing import Sequence
 
 import numpy as np
 
+from . import one_sided
 from .kernels import KERNELS, gaussian_noise, robust_noise, tuning_constant
 from .mpma import mpma_mean
 from .noise_models import FactorNoise
@@ -93,10 +95,37 @@ class RobustKernelNoise:
         return None
 
 
+class OneSidedCauchyNoise:
+    """The one-sided Cauchy (``one_sided.py``) on the a-priori σ: ``c_long`` from
+    ``efficiency`` (%) or given, ``c_short`` the symmetric Cauchy's 95 % constant."""
+
+    iterative = False
+
+    def __init__(self, efficiency: float | None = 60, c_long: float | None = None):
+        self.efficiency = efficiency
+        self.c_long = (float(c_long) if c_long is not None
+                       else one_sided.tuning_constant(efficiency))
+        self.c_short = one_sided.short_constant()
+        self.name = (f"{one_sided.NAME}_{int(round(efficiency))}" if c_long is None
+                     else f"{one_sided.NAME}_c{self.c_long:g}")
+
+    def factor_noise(self, sv_ids: Sequence[str], sigma_m: np.ndarray,
+                     residual_m: np.ndarray | None, motion_delta_m=None) -> list[FactorNoise]:
+        return [FactorNoise(one_sided.robust_noise(self.c_long, self.c_short, s))
+                for s in np.asarray(sigma_m, dtype=float)]
+
+    def observe(self, sv_ids, residual_m, sigma_m, motion_delta_m) -> None:
+        return None
+
+    def reset(self) -> None:
+        return None
+
+
 class _WindowedMixtures:
     """Per-satellite residual windows (``window`` samples) and their VB-GMM posteriors, refitted
     lazily every ``refit_every`` new residuals; ``cauchy_efficiency`` (%) sets the Cauchy
-    fallback / d = 0 hypothesis; ``fixed_zero`` pins one component at 0 m; ``sigma_floor``
+    fallback / d = 0 hypothesis, ``one_sided_efficiency`` (%, None: the paper's symmetric
+    Cauchy) makes it the one-sided Cauchy of ``one_sided.py`` instead; ``fixed_zero`` pins one component at 0 m; ``sigma_floor``
     bounds a component's σ from below by that multiple of the pseudorange's a-priori σ (0: no
     bound; a window of residuals from the solved estimate is narrower than the truth, since
     the estimate followed it); ``warm_max_iter`` caps the EM iterations of a warm refit
@@ -112,7 +141,7 @@ class _WindowedMixtures:
     def __init__(self, window: int = 30, min_samples: int = 15, n_components: int = 3,
                  fixed_zero: bool = False, cauchy_efficiency: float = 85,
                  refit_every: int = 3, sigma_floor: float = 1.0, warm_max_iter: int | None = None,
-                 vb: VBGMM | None = None):
+                 vb: VBGMM | None = None, one_sided_efficiency: float | None = None):
         if min_samples > window:
             raise ValueError(f"min_samples ({min_samples}) exceeds the window ({window})")
         if sigma_floor < 0:
@@ -125,6 +154,8 @@ class _WindowedMixtures:
                               fixed_means=(0.0,) if fixed_zero else (),
                               warm_max_iter=warm_max_iter)
         self.cauchy_c = tuning_constant("cauchy", cauchy_efficiency)
+        self._one_sided = (None if one_sided_efficiency is None
+                           else OneSidedCauchyNoise(one_sided_efficiency))
         self.reset()
 
     def reset(self) -> None:
@@ -221,13 +252,19 @@ class _WindowedMixtures:
         return self._fits.get(sv)
 
     @property
-    def seed_noise(self) -> RobustKernelNoise:
+    def seed_noise(self) -> RobustKernelNoise | OneSidedCauchyNoise:
         """The static model of the pass whose residuals seed the windows in batch (the
         Cauchy fallback)."""
+        if self._one_sided is not None:
+            return self._one_sided
         return RobustKernelNoise("cauchy", c=self.cauchy_c, name="cauchy_seed")
 
-    def _fallback(self, sigma: float) -> FactorNoise:
-        return FactorNoise(robust_noise("cauchy", self.cauchy_c, sigma), 0.0, 0)
+    def _fallback(self, sigma: float, hypothesis: int = 0) -> FactorNoise:
+        """The robust guard on the a-priori σ (no fit yet, d = 0, or no component fits)."""
+        if self._one_sided is not None:
+            o = self._one_sided
+            return FactorNoise(one_sided.robust_noise(o.c_long, o.c_short, sigma), 0.0, hypothesis)
+        return FactorNoise(robust_noise("cauchy", self.cauchy_c, sigma), 0.0, hypothesis)
 
     def _floored_var(self, var, sigma) -> np.ndarray:
         """Component variance(s) bounded below by (sigma_floor · a-priori σ)²."""
@@ -284,8 +321,7 @@ class GMMNoise(_WindowedMixtures):
             if not ok[j]:
                 out.append(self._fallback(sigma[j]))
             elif gated[j]:
-                out.append(FactorNoise(robust_noise("cauchy", self.cauchy_c, sigma[j]), 0.0,
-                                       int(nc[j])))
+                out.append(self._fallback(sigma[j], int(nc[j])))
             else:
                 out.append(FactorNoise(gaussian_noise(float(sd[j])), float(mu[j]), int(k[j])))
         return out

@@ -25,30 +25,12 @@ from .clock import init_clocks
 from .evaluation import ground_truth_at
 from .localizer import Localizer, LocalizerSettings
 from .noise_models import FactorNoise
+from .one_sided import mestimator as one_sided_cauchy
 
 _KERNELS = {"cauchy": gtsam.noiseModel.mEstimator.Cauchy,
             "huber": gtsam.noiseModel.mEstimator.Huber,
             "gaussian": None,
             "lower_cauchy": "lower_cauchy"}
-
-
-def lower_cauchy(k_long: float, k_short: float):
-    """A Cauchy kernel with constant ``k_long`` for pseudoranges measured *longer* than
-    modelled (NLOS, multipath delay: ``PseudorangeFactor``'s error modelled - measured is
-    negative there) and ``k_short`` for shorter ones, which no reflection explains.
-    (GTSAM's AsymmetricCauchy is robust on the positive side: the wrong one here.)"""
-    # The kernel sees the whitened right-hand side b = -error of the linear system, so a
-    # long (NLOS) pseudorange arrives positive.
-    def weight(e):
-        c = k_long if e > 0 else k_short
-        return 1.0 / (1.0 + (e / c) ** 2)
-
-    def loss(e):
-        c = k_long if e > 0 else k_short
-        return 0.5 * c * c * np.log1p((e / c) ** 2)
-    # Scalar reweighting hands the kernel the signed whitened error (Block: its norm).
-    return gtsam.noiseModel.mEstimator.Custom(
-        weight, loss, gtsam.noiseModel.mEstimator.Base.ReweightScheme.Scalar, "lower_cauchy")
 
 
 @dataclass
@@ -87,7 +69,7 @@ class _KernelNoise:
 
     def _kernel(self):
         if self._m == "lower_cauchy":
-            return lower_cauchy(self._k, self._k_short)
+            return one_sided_cauchy(self._k, self._k_short)
         return self._m.Create(self._k)
 
     def factor_noise(self, sv_ids, sigma_m, residual_m):
@@ -216,7 +198,7 @@ def _reference_fgo(observations, odometry, wls, s: ReferenceSettings):
                            clock_drift_q_m2ps3=s.clock_drift_q_m2ps3,
                            elevation_mask_deg=s.elevation_mask_deg,
                            max_iterations=s.max_iterations, jump_threshold_m=s.jump_threshold_m)
-    loc = Localizer(_KernelNoise(s.kernel, s.kernel_k), ls)
+    loc = Localizer(_KernelNoise(s.kernel, s.kernel_k, s.kernel_k_short), ls)
     loc.run_batch(observations, odometry, wls)
     out = loc.last_states.copy()
     out["mode"] = "multi_sensor_fgo"

@@ -30,7 +30,7 @@ from gnss_outliers.features.tables import atomic_write_bytes, atomic_write_json,
 
 from .config import ExperimentConfig
 from .plots import _plt, _png
-from .localize import (MESTIMATORS, LocalizeJob, _clean, _row, best_per_kernel, heldout_times,
+from .localize import (KERNEL_ROWS, LocalizeJob, _clean, _row, best_per_kernel, heldout_times,
                        kernel_table, markdown_table, noise_table, run_jobs, text_table)
 from .stages import absolute_sequences, dataset_context, features, ingest
 
@@ -181,7 +181,7 @@ def _focus(trajs: dict[str, pd.DataFrame], n: int = 6) -> list[str]:
         return float(e.mean()) if len(e) else math.inf
     labels = list(trajs)
     pick = [lbl for lbl in ("gaussian", "mhgmm_mpma") if lbl in trajs]
-    mest = sorted([lbl for lbl in labels if lbl in MESTIMATORS], key=err)[:1]
+    mest = sorted([lbl for lbl in labels if lbl in KERNEL_ROWS], key=err)[:1]
     learned = sorted([lbl for lbl in labels if ":" in lbl], key=err)
     out = pick[:1] + mest + pick[1:] + learned
     return out[:n]

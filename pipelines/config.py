@@ -23,9 +23,13 @@ DEFAULT_DATA_DIR = REPO_ROOT.parent / "shared" / "data"
 CONSTELLATIONS = ("G", "R", "E", "C", "J")
 VARIANT_KERNELS = ("fair", "cauchy", "gm", "welsch", "huber", "tukey")
 VARIANT_EFFICIENCIES = (95, 90, 85, 80)
+#: the one-sided Cauchy (robust against long pseudoranges) and its efficiencies
+ONE_SIDED_KERNEL = "lcauchy"
+ONE_SIDED_EFFICIENCIES = (80, 70, 60, 50)
+ONE_SIDED_VARIANTS = tuple(f"{ONE_SIDED_KERNEL}_{e}" for e in ONE_SIDED_EFFICIENCIES)
 VARIANTS = ("gaussian",
             *(f"{k}_{e}" for k in VARIANT_KERNELS for e in VARIANT_EFFICIENCIES),
-            "gmm", "mhgmm", "mhgmm_mpma")
+            *ONE_SIDED_VARIANTS, "gmm", "mhgmm", "mhgmm_mpma")
 MODEL_KINDS = ("cn0_threshold", "elevation_threshold", "svm", "svm_balanced", "xgboost",
                "lstm", "te_lstm")
 STRATEGIES = ("exclude", "inflate", "correct", "prior")
@@ -188,7 +192,8 @@ class LocalizeStage(_Strict):
         if bad:
             raise ValueError(f"unknown variant(s) {bad}; known: gaussian, "
                              f"<kernel>_<eff> for kernels {list(VARIANT_KERNELS)} and "
-                             f"efficiencies {list(VARIANT_EFFICIENCIES)}, gmm, mhgmm, mhgmm_mpma")
+                             f"efficiencies {list(VARIANT_EFFICIENCIES)}, {', '.join(ONE_SIDED_VARIANTS)}, "
+                             "gmm, mhgmm, mhgmm_mpma")
         return v
 
     @field_validator("strategies")

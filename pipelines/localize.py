@@ -7,8 +7,9 @@ mean/std/p95, availability, diverged epochs, ms per epoch, and events such as "d
 t = 123.0 s") through the runner, so an unchanged run is reused.
 
 ``compare CONFIG``: the paper's two tables for each dataset of ``stages.localize.datasets``:
-kernel x efficiency x sequence mean 2-D error, and the noise models (gaussian, the best
-M-estimator by the first table, gmm, mhgmm, mhgmm_mpma) x 2-D error mean/std and
+kernel x efficiency x sequence mean 2-D error (the six symmetric kernels and the one-sided
+Cauchy), and the noise models (gaussian, the best symmetric M-estimator by the first table,
+the best one-sided Cauchy, gmm, mhgmm, mhgmm_mpma) x 2-D error mean/std and
 computation ms per epoch mean/std. CSV + markdown under ``<artifacts>/<experiment>/compare``.
 """
 
@@ -31,14 +32,16 @@ from gnss_outliers.features import schemas as S
 from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.tables import atomic_write_bytes, atomic_write_json, sha256_file
 
-from .config import (VARIANT_EFFICIENCIES, VARIANT_KERNELS, ConfigError, ExperimentConfig,
-                     load_experiment, resolve_data_dir)
+from .config import (ONE_SIDED_KERNEL, ONE_SIDED_VARIANTS, VARIANT_EFFICIENCIES, VARIANT_KERNELS,
+                     ConfigError, ExperimentConfig, load_experiment, resolve_data_dir)
 from .runner import StageOutput, StageResult, run_stage, stage_digest
 from .stages import DatasetContext, absolute_sequences, dataset_context, features, ingest
 
 log = logging.getLogger("gnss_outliers")
 
+#: the paper's symmetric M-estimators; the one-sided Cauchy rows are ONE_SIDED_VARIANTS
 MESTIMATORS = tuple(f"{k}_{e}" for k in VARIANT_KERNELS for e in VARIANT_EFFICIENCIES)
+KERNEL_ROWS = MESTIMATORS + ONE_SIDED_VARIANTS
 NOISE_MODELS = ("gaussian", "gmm", "mhgmm", "mhgmm_mpma")
 ROW_FIELDS = ("err2d_mean_m", "err2d_std_m", "err2d_p95_m", "availability", "diverged_epochs",
               "solve_ms_mean", "solve_ms_std")
@@ -412,7 +415,7 @@ def kernel_table(results: list[dict], dataset: str) -> pd.DataFrame:
     """Efficiency x kernel rows, one column per sequence plus 'overall' (mean 2-D error)."""
     rows = []
     for r in results:
-        if r["dataset"] != dataset or r["variant"] not in MESTIMATORS or r.get("strategy"):
+        if r["dataset"] != dataset or r["variant"] not in KERNEL_ROWS or r.get("strategy"):
             continue
         kernel, eff = r["variant"].rsplit("_", 1)
         row = {"efficiency_pct": int(eff), "kernel": kernel}
@@ -426,18 +429,20 @@ def kernel_table(results: list[dict], dataset: str) -> pd.DataFrame:
     df = pd.DataFrame(rows)
     if df.empty:
         return df
-    order = {k: i for i, k in enumerate(VARIANT_KERNELS)}
+    order = {k: i for i, k in enumerate(VARIANT_KERNELS + (ONE_SIDED_KERNEL,))}
     df = df.sort_values(["efficiency_pct", "kernel"], ascending=[False, True],
                         key=lambda s: s.map(order) if s.name == "kernel" else s)
     return df.astype({c: float for c in df.columns if c not in ("kernel", "efficiency_pct")})
 
 
-def best_mestimator(results: list[dict], dataset: str | None = None) -> str | None:
-    """The M-estimator variant with the lowest overall mean 2-D error (diverging runs and
-    NaN lose); over all datasets (mean of per-dataset errors) when ``dataset`` is None."""
+def best_mestimator(results: list[dict], dataset: str | None = None,
+                    names: tuple[str, ...] = MESTIMATORS) -> str | None:
+    """The variant of ``names`` (default: the symmetric M-estimators) with the lowest overall
+    mean 2-D error (diverging runs and NaN lose); over all datasets (mean of per-dataset
+    errors) when ``dataset`` is None."""
     best = {}
     for r in results:
-        if r["variant"] in MESTIMATORS and not r.get("strategy") and (
+        if r["variant"] in names and not r.get("strategy") and (
                 dataset is None or r["dataset"] == dataset):
             e = (r.get("row") or {}).get("err2d_mean_m")
             e = float("inf") if e is None or not math.isfinite(e) else e
@@ -450,9 +455,9 @@ def best_mestimator(results: list[dict], dataset: str | None = None) -> str | No
 def best_per_kernel(results: list[dict], dataset: str | None = None) -> dict[str, str]:
     """{kernel: its best efficiency's variant name} by overall mean 2-D error."""
     out = {}
-    for k in VARIANT_KERNELS:
+    for k in VARIANT_KERNELS + (ONE_SIDED_KERNEL,):
         sub = [r for r in results if r["variant"].startswith(k + "_")]
-        b = best_mestimator(sub, dataset)
+        b = best_mestimator(sub, dataset, KERNEL_ROWS)
         if b:
             out[k] = b
     return out
@@ -460,8 +465,9 @@ def best_per_kernel(results: list[dict], dataset: str | None = None) -> dict[str
 
 def noise_table(results: list[dict], dataset: str) -> pd.DataFrame:
     best = best_mestimator(results, dataset)
+    best_one_sided = best_mestimator(results, dataset, ONE_SIDED_VARIANTS)
     rows = []
-    for name in ("gaussian", best, "gmm", "mhgmm", "mhgmm_mpma"):
+    for name in ("gaussian", best, best_one_sided, "gmm", "mhgmm", "mhgmm_mpma"):
         if name is None:
             continue
         hit = [r for r in results if r["dataset"] == dataset and r["variant"] == name
@@ -469,7 +475,8 @@ def noise_table(results: list[dict], dataset: str) -> pd.DataFrame:
         if not hit:
             continue
         row = hit[0]["row"]
-        label = f"M-estimator ({name})" if name == best else name
+        label = (f"M-estimator ({name})" if name == best else
+                 f"one-sided M-estimator ({name})" if name == best_one_sided else name)
         out = {"noise_model": label, "err2d_mean_m": row["err2d_mean_m"],
                "err2d_std_m": row["err2d_std_m"], "ms_mean": row["solve_ms_mean"],
                "ms_std": row["solve_ms_std"], "diverged_epochs": row["diverged_epochs"]}
@@ -507,6 +514,8 @@ def compare(config_path, cfg: ExperimentConfig, data_dir: Path, force=()) -> dic
             atomic_write_bytes(out_dir / f"{stem}.md", markdown_table(df).encode())
         best = best_mestimator(results, d)
         summary["datasets"][d] = {"best_mestimator": best,
+                                  "best_one_sided": best_mestimator(results, d,
+                                                                    ONE_SIDED_VARIANTS),
                                   "kernels": _clean(kt.to_dict(orient="records")),
                                   "noise_models": _clean(nt.to_dict(orient="records"))}
         text += [f"== {d}: mean 2-D error (m), kernel x efficiency x sequence", text_table(kt),

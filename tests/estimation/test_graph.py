@@ -108,7 +108,7 @@ def test_heading_factor_zero_on_consistent_velocities():
     od = G.OdometryAtEpochs(speed=np.array([10.0, 12.0]), dist=np.array([0.0, 11.0]),
                             heading=np.array([0.0, 0.1]), var_speed=np.full(2, 0.01),
                             var_yaw_rate=np.full(2, 1e-5), valid=np.ones(2, bool))
-    fs = G.odometry_factors(0, 1, 0.0, 1.0, od, r[:2], G.OdometryNoise())
+    fs = G.odometry_factors(0, 1, 0.0, 1.0, od, r, G.OdometryNoise(vertical_sigma_mps=None))
     rng_f, head_f = fs
     psi0 = 0.4
     v0 = r.T @ np.array([10 * np.cos(psi0), 10 * np.sin(psi0), 0.0])
@@ -142,3 +142,18 @@ def test_sigma_model():
     df = pd.DataFrame({"cn0_dbhz": [45.0, 30.0], "pr_var_m2": [np.nan, 16.0],
                        "sigma_scale": [2.0, 1.0]})
     np.testing.assert_allclose(pseudorange_sigma(df), [2 * np.sqrt(1 + 5.6e4 * 10 ** -4.5), 4.0])
+
+
+def test_odometry_holds_the_up_velocity_while_it_runs():
+    r = G.local_frame(np.array([-2.42e6, 5.38e6, 2.40e6]))
+    od = G.OdometryAtEpochs(speed=np.array([10.0, 10.0]), dist=np.array([0.0, 10.0]),
+                            heading=np.zeros(2), var_speed=np.full(2, 0.01),
+                            var_yaw_rate=np.full(2, 1e-5), valid=np.ones(2, bool))
+    up_f = G.odometry_factors(0, 1, 0.0, 1.0, od, r, G.OdometryNoise(vertical_sigma_mps=0.03))[0]
+    vals = gtsam.Values()
+    vals.insert(G.V(1), r.T @ np.array([6.0, 8.0, 0.0]))
+    assert up_f.error(vals) == pytest.approx(0.0, abs=1e-12)
+    vals.update(G.V(1), r.T @ np.array([6.0, 8.0, 0.03]))  # 1 sigma up: error 1/2
+    assert up_f.error(vals) == pytest.approx(0.5, rel=1e-9)
+    od.valid[1] = False
+    assert G.odometry_factors(0, 1, 0.0, 1.0, od, r, G.OdometryNoise()) == []

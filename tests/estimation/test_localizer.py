@@ -8,6 +8,7 @@ import pandas as pd
 import pytest
 from _synth import make_scenario
 
+from gnss_outliers.estimation import graph as G
 from gnss_outliers.estimation.evaluation import add_errors, summarize
 from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
 from gnss_outliers.estimation.noise_models import FactorNoise
@@ -249,26 +250,6 @@ def test_innovation_gate_leaves_out_a_long_pseudorange(mode):
     assert e_on < 0.5 * e_off
 
 
-def test_lock_on_guard_recovers_a_redescending_kernel_online():
-    """On the generated suburban drive, Geman-McClure online locks onto a wrong solution for
-    ~100 s (every satellite rejected, the motion prior drifting) unless the guard re-solves
-    such epochs Gaussian first; batch is unaffected."""
-    from gnss_outliers.estimation.variants import make_noise
-    from gnss_outliers.features.synthetic_drive import generate_drive, settings_for
-    from gnss_outliers.features.wls import solve_wls
-
-    drive = generate_drive(settings_for("synthetic_suburban", duration_s=600, rate_hz=1, seed=2))
-    wls, obs = solve_wls(drive.observations)
-    errs = {}
-    for frac in (0.5, None):
-        loc = Localizer(make_noise("gm_90"), LocalizerSettings(lock_on_fraction=frac))
-        tr = add_errors(loc.run_online(obs, drive.odometry, wls), drive.ground_truth)
-        errs[frac] = tr["err2d_m"].mean()
-        if frac is not None:
-            assert any(e["event"] == "lock_on_resolved" for e in loc.events)
-    assert errs[0.5] < 5.0 and errs[None] > 2 * errs[0.5], errs
-
-
 def test_periodic_smoother_restart_keeps_the_solution():
     """Restarting the fixed-lag smoother every 20 epochs (from the prediction) bounds its
     cost over long drives; the estimate must stay as good as one smoother throughout."""
@@ -280,3 +261,58 @@ def test_periodic_smoother_restart_keeps_the_solution():
         _check(tr, "online", 120)
         errs[every] = add_errors(tr, sc["ground_truth"])["err2d_m"].mean()
     assert errs[20] < errs[None] + 0.3, errs
+
+
+def test_lock_on_guard_recovers_a_redescending_kernel_online(tst_real):
+    """On TST, Tukey 85 % online locks onto wrong solutions (every satellite rejected, the
+    motion prior drifting) unless the guard re-solves such epochs Gaussian first. (The case
+    it was built for on the generated drives, a restart after a stop in the wrong
+    direction, is now prevented by the heading anchor: see the next test.)"""
+    from gnss_outliers.estimation.variants import make_noise
+
+    obs, gt, wls = tst_real
+    errs = {}
+    for frac in (0.5, None):
+        loc = Localizer(make_noise("tukey_85"),
+                        LocalizerSettings(use_odometry=False, lock_on_fraction=frac))
+        to = loc.run_online(obs, None, wls)
+        errs[frac] = summarize(to, gt)["overall"]["online_err2d_mean_m"]
+        if frac is not None:
+            assert any(e["event"] == "lock_on_resolved" for e in loc.events)
+    assert errs[0.5] < 8.0 and errs[None] > 1.4 * errs[0.5], errs  # measured 6.7, 11.0
+
+
+def test_restart_after_a_stop_keeps_the_direction_of_travel():
+    """Generated suburban drive with stops: online, the first epochs after a stop used to
+    start from a zero velocity, the distance factor then picked a direction and the heading
+    factor held it, backwards half the time (36 m mean for Geman-McClure). The prediction
+    along the last direction of travel, turned by the odometry's yaw since, keeps it."""
+    from gnss_outliers.estimation.variants import make_noise
+    from gnss_outliers.features.synthetic_drive import generate_drive, settings_for
+    from gnss_outliers.features.wls import solve_wls
+
+    drive = generate_drive(settings_for("synthetic_suburban", duration_s=600, rate_hz=1, seed=2))
+    assert (drive.odometry["v_fwd_mps"].abs() < 0.2).any()  # the drive has stops
+    wls, obs = solve_wls(drive.observations)
+    loc = Localizer(make_noise("gm_90"), LocalizerSettings())
+    tr = add_errors(loc.run_online(obs, drive.odometry, wls), drive.ground_truth)
+    assert tr["err2d_m"].mean() < 2.5 and tr["err2d_m"].max() < 15.0
+
+
+def test_heading_anchor_prediction():
+    frame = G.local_frame(np.array([-2.42e6, 5.38e6, 2.40e6]))
+    od = G.OdometryAtEpochs(speed=np.array([5.0, 0.0, 4.0]), dist=np.zeros(3),
+                            heading=np.array([0.0, 0.1, np.pi / 2]), var_speed=np.ones(3),
+                            var_yaw_rate=np.ones(3), valid=np.ones(3, bool))
+    on = G.OdometryNoise()
+    v_east = frame[:2].T @ np.array([5.0, 0.0])
+    anchor = G.update_heading_anchor(None, od, 0, v_east, frame, on)
+    np.testing.assert_allclose(anchor.direction_en, [1.0, 0.0], atol=1e-12)
+    # stopped at epoch 1: zero velocity predicted, the anchor kept
+    assert np.allclose(G.predicted_velocity(v_east, anchor, od, 1, frame, on), 0.0)
+    assert G.update_heading_anchor(anchor, od, 1, np.zeros(3), frame, on) is anchor
+    # moving again after a 90 deg left turn: 4 m/s north
+    v2 = G.predicted_velocity(np.zeros(3), anchor, od, 2, frame, on)
+    np.testing.assert_allclose(frame[:2] @ v2, [0.0, 4.0], atol=1e-9)
+    # without odometry the previous velocity stands
+    assert G.predicted_velocity(v_east, anchor, None, 2, frame, on) is v_east

@@ -55,29 +55,6 @@ def test_epochs_outside_ground_truth_are_nan():
     assert np.isfinite(err[inside]).all() and np.isnan(err[~inside]).all()
 
 
-def test_lower_cauchy_resists_long_pseudoranges_more_than_short():
-    """Three clean measurements of a scalar at 0 and one outlier 5 sigma long or short: the
-    long one (measured > modelled, factor error negative) must pull less (the short one here
-    even wins: the clean three then look long to the kernel)."""
-    import gtsam
-
-    from gnss_outliers.estimation.reference import lower_cauchy
-
-    def solve(z_out):
-        g = gtsam.NonlinearFactorGraph()
-        noise = gtsam.noiseModel.Robust.Create(lower_cauchy(0.5, 3.0),
-                                               gtsam.noiseModel.Isotropic.Sigma(1, 1.0))
-        for z in (0.0, 0.0, 0.0, z_out):
-            g.add(gtsam.PriorFactorDouble(0, z, noise))
-        v = gtsam.Values()
-        v.insert(0, 0.0)
-        return gtsam.LevenbergMarquardtOptimizer(g, v).optimize().atDouble(0)
-
-    long_, short = solve(5.0), solve(-5.0)
-    assert 0.0 < long_ < 0.05
-    assert short < -1.0
-
-
 def test_lower_cauchy_reference_recovers_planted_error():
     sc, obs, i, truth = _planted(seed=3)
     ref, _ = solve_reference(obs, sc["ground_truth"], None, sc["wls"],

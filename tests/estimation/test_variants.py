@@ -21,7 +21,8 @@ def test_registry_order_and_unknown_name():
     assert VARIANT_NAMES[0] == "gaussian"
     assert VARIANT_NAMES[1:5] == ("fair_95", "fair_90", "fair_85", "fair_80")
     assert VARIANT_NAMES[-3:] == ("gmm", "mhgmm", "mhgmm_mpma")
-    assert len(VARIANT_NAMES) == 1 + 24 + 3
+    assert VARIANT_NAMES[25:29] == ("lcauchy_80", "lcauchy_70", "lcauchy_60", "lcauchy_50")
+    assert len(VARIANT_NAMES) == 1 + 24 + 4 + 3
     with pytest.raises(ValueError, match="valid: gaussian, fair_95"):
         make_noise("cauchy_70")
 
