@@ -1,9 +1,9 @@
 """Localizer on the real drives: batch and online 2-D error and ms per epoch.
 
 Usage: python benchmarks/bench_localizer.py [DATA_DIR] [VARIANT ...]  (default: gaussian,
-cauchy_95, gm_90; variants from ``estimation.variants.make_noise``). TST: GNSS only, scored
-where ground truth exists (485 of 1760 epochs, 5 s margin); Berlin (libRSF and RTKLIB
-preprocessing): with odometry.
+cauchy_95, gm_90, lcauchy_80, lcauchy_50; variants from ``estimation.variants.make_noise``).
+TST: GNSS only, scored where ground truth exists (485 of 1760 epochs, 5 s margin); Berlin
+(libRSF and RTKLIB preprocessing): with odometry.
 Online cost is printed as wall ms per epoch and as this thread's CPU ms per epoch (the latter
 is free of other processes' load on a shared machine).
 """
@@ -26,7 +26,7 @@ from gnss_outliers.estimation.variants import make_noise
 
 def main(argv):
     data_dir = Path(argv[1] if len(argv) > 1 else os.environ.get("GNSS_OUTLIERS_DATA", "."))
-    variants = argv[2:] or ["gaussian", "cauchy_95", "gm_90"]
+    variants = argv[2:] or ["gaussian", "cauchy_95", "gm_90", "lcauchy_80", "lcauchy_50"]
     rows = []
     for name, loader, use_odo in (("TST", load_tst, False), ("Berlin", load_berlin, True),
                                   ("Berlin RTKLIB", load_berlin_rtklib, True)):

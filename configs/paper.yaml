@@ -21,11 +21,12 @@ stages:
   localize:
     datasets: [urbannav_hk_tst, smartloc_berlin]
     # each M-estimator at its best efficiency by `compare configs/robust.yaml` (online mean
-    # over TST and Berlin), the mixtures, and every learned model x strategy
-    variants: [gaussian, fair_90, cauchy_90, gm_95, welsch_95, huber_80, tukey_90,
+    # over its datasets, summary.json's best_per_kernel), the mixtures, and every learned
+    # model x strategy; the strategies run on the best static kernel there (one-sided 80 %)
+    variants: [gaussian, fair_95, cauchy_90, gm_95, welsch_90, huber_85, tukey_90, lcauchy_80,
                gmm, mhgmm, mhgmm_mpma]
     strategies: [exclude, inflate, correct, prior]
-    strategy_base: fair_90
+    strategy_base: lcauchy_80
     prior_base: mhgmm_mpma
     online: true
     odometry: true

@@ -125,11 +125,11 @@ class _WindowedMixtures:
     """Per-satellite residual windows (``window`` samples) and their VB-GMM posteriors, refitted
     lazily every ``refit_every`` new residuals; ``cauchy_efficiency`` (%) sets the Cauchy
     fallback / d = 0 hypothesis, ``one_sided_efficiency`` (%, None: the paper's symmetric
-    Cauchy) makes it the one-sided Cauchy of ``one_sided.py`` instead; ``fixed_zero`` pins one component at 0 m; ``sigma_floor``
-    bounds a component's σ from below by that multiple of the pseudorange's a-priori σ (0: no
-    bound; a window of residuals from the solved estimate is narrower than the truth, since
-    the estimate followed it); ``warm_max_iter`` caps the EM iterations of a warm refit
-    (None: run to convergence).
+    Cauchy) makes it the one-sided Cauchy of ``one_sided.py`` instead; ``fixed_zero`` pins
+    one component at 0 m; ``sigma_floor`` bounds a component's σ from below by that multiple
+    of the pseudorange's a-priori σ (0: no bound; a window of residuals from the solved
+    estimate is narrower than the truth, since the estimate followed it); ``warm_max_iter``
+    caps the EM iterations of a warm refit (None: run to convergence).
 
     The satellites of an epoch that are due for a refit are fitted together
     (``VBGMM.fit_many``), and each posterior is copied into a padded table (weights, means,

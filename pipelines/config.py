@@ -192,8 +192,8 @@ class LocalizeStage(_Strict):
         if bad:
             raise ValueError(f"unknown variant(s) {bad}; known: gaussian, "
                              f"<kernel>_<eff> for kernels {list(VARIANT_KERNELS)} and "
-                             f"efficiencies {list(VARIANT_EFFICIENCIES)}, {', '.join(ONE_SIDED_VARIANTS)}, "
-                             "gmm, mhgmm, mhgmm_mpma")
+                             f"efficiencies {list(VARIANT_EFFICIENCIES)}, "
+                             f"{', '.join(ONE_SIDED_VARIANTS)}, gmm, mhgmm, mhgmm_mpma")
         return v
 
     @field_validator("strategies")

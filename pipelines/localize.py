@@ -412,7 +412,8 @@ def text_table(df: pd.DataFrame, nd: int = 2) -> str:
 
 
 def kernel_table(results: list[dict], dataset: str) -> pd.DataFrame:
-    """Efficiency x kernel rows, one column per sequence plus 'overall' (mean 2-D error)."""
+    """Efficiency x kernel rows, one column per sequence plus 'overall' (mean 2-D error of
+    the run's mode) and, for online runs that also solved in batch, 'batch_overall'."""
     rows = []
     for r in results:
         if r["dataset"] != dataset or r["variant"] not in KERNEL_ROWS or r.get("strategy"):
@@ -424,7 +425,10 @@ def kernel_table(results: list[dict], dataset: str) -> pd.DataFrame:
         for name, block in seqs.items():
             if name != "overall":
                 row[name] = block.get(pre + "err2d_mean_m")
-        row["overall"] = (seqs.get("overall") or {}).get(pre + "err2d_mean_m")
+        overall = seqs.get("overall") or {}
+        row["overall"] = overall.get(pre + "err2d_mean_m")
+        if pre and "err2d_mean_m" in overall:
+            row["batch_overall"] = overall["err2d_mean_m"]
         rows.append(row)
     df = pd.DataFrame(rows)
     if df.empty:

@@ -98,7 +98,8 @@ def test_strategy_without_predictions_is_a_config_error(cfg_path, capsys):
 def _result(dataset, variant, err, seqs=None, ms=10.0):
     row = {"err2d_mean_m": err, "err2d_std_m": 1.0, "err2d_p95_m": 2 * err,
            "availability": 1.0, "diverged_epochs": 0, "solve_ms_mean": ms, "solve_ms_std": 1.0}
-    blocks = {"overall": {"online_err2d_mean_m": err},
+    blocks = {"overall": {"online_err2d_mean_m": err, "err2d_mean_m": err - 1.0,
+                          "err2d_std_m": 1.0},
               **{k: {"online_err2d_mean_m": v} for k, v in (seqs or {}).items()}}
     return {"dataset": dataset, "variant": variant, "strategy": None, "mode": "online",
             "row": row, "sequences": blocks}
@@ -115,5 +116,7 @@ def test_tables_pick_the_best_efficiency_and_treat_nan_as_worst():
     kt = kernel_table(res, "a")
     assert kt.iloc[0][["efficiency_pct", "kernel"]].tolist() == [95, "cauchy"]
     assert kt.set_index("kernel").loc["cauchy"].query("efficiency_pct == 95")["s1"].item() == 4.0
+    assert kt.set_index("kernel").loc["cauchy"].query("efficiency_pct == 80")[
+        "batch_overall"].item() == 3.0
     nt = noise_table(res, "a")
     assert nt["noise_model"].tolist() == ["gaussian", "M-estimator (cauchy_80)", "mhgmm_mpma"]
