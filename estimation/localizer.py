@@ -417,7 +417,6 @@ class Localizer:
         prev = None   # (x, v, clocks_m, drift) of the previous epoch
         anchor = None  # last direction of travel (odometry only)
         pending: dict[int, float] = {}  # epoch -> time, still inside the window
-        residuals = None
 
         lag = self._lag()
 
@@ -480,7 +479,6 @@ class Localizer:
                     fac.add(f)
             for f in self._unary(k, frame):
                 fac.add(f)
-            base = gtsam.NonlinearFactorGraph(fac)
             hyps = None
             if mask.any():
                 r = None if (reinit or res0 is None) else res0[mask]

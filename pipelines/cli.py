@@ -12,7 +12,6 @@ import argparse
 import json
 import logging
 import sys
-from pathlib import Path
 
 from gnss_outliers import __version__
 from gnss_outliers.features.errors import InputFileError, MissingDataError, SchemaError
