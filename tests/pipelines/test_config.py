@@ -94,3 +94,12 @@ def test_missing_files_are_listed(tmp_path):
     missing = missing_files(entry, tmp_path)
     assert {p.name for p in missing} == {"COM3_190428_124409.obs", "hksc1180.19n",
                                          "hksc1180.19b", "groundTruth_TST.csv"}
+
+
+def test_config_variant_names_match_the_estimation_registry():
+    """pipelines.config keeps its own list (validating a config must not import GTSAM);
+    it must name exactly the variants estimation.variants can build, in the same order."""
+    from gnss_outliers.estimation.variants import VARIANT_NAMES
+    from gnss_outliers.pipelines.config import VARIANTS
+
+    assert tuple(VARIANTS) == tuple(VARIANT_NAMES)
