@@ -254,6 +254,12 @@ class OdometryNoise:
     vertical_sigma_mps: float | None = 0.03
 
 
+def rotation_2d(angle_rad: float) -> np.ndarray:
+    """(2,2) counter-clockwise rotation in the east/north plane."""
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    return np.array([[c, -s], [s, c]])
+
+
 def odometry_factors(k0: int, k1: int, t0: float, t1: float, od: OdometryAtEpochs,
                      frame: np.ndarray, on: OdometryNoise) -> list[gtsam.NonlinearFactor]:
     """Distance and heading-change factors between epochs k0, k1, and the up velocity of k1
@@ -276,8 +282,7 @@ def odometry_factors(k0: int, k1: int, t0: float, t1: float, od: OdometryAtEpoch
         out.append(gtsam.RangeFactor3(X(k0), X(k1), float(d), _iso(1, sig_d)))
     if s0 >= on.stop_speed_mps:
         dpsi = od.heading[k1] - od.heading[k0]
-        c, s = np.cos(dpsi), np.sin(dpsi)
-        rot = np.array([[c, -s], [s, c]])
+        rot = rotation_2d(dpsi)
         sig_psi = np.sqrt(od.var_yaw_rate[k1] * dt * dt + on.heading_q * dt)
         sig = np.sqrt((s0 * s1 * sig_psi) ** 2 + (s0 + s1) ** 2 * od.var_speed[k1]) + 1e-3
         out.append(linear_factor([(V(k1), s0 * h_en, np.zeros(3)),
@@ -320,8 +325,7 @@ def predicted_velocity(v_prev: np.ndarray, anchor: HeadingAnchor | None,
     if od.speed[k] < on.stop_speed_mps:
         return np.zeros(3)
     dpsi = od.heading[k] - anchor.heading
-    c, s = np.cos(dpsi), np.sin(dpsi)
-    d = np.array([[c, -s], [s, c]]) @ anchor.direction_en
+    d = rotation_2d(dpsi) @ anchor.direction_en
     up = float(frame[2] @ np.asarray(v_prev, np.float64))
     return frame[:2].T @ (od.speed[k] * d) + frame[2] * up
 
