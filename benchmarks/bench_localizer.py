@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 import pandas as pd
-from bench_reference import load_berlin, load_berlin_rtklib, load_tst
+from bench_reference import localizer_drives
 
 from gnss_outliers.estimation.evaluation import summarize
 from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
@@ -28,11 +28,7 @@ def main(argv):
     data_dir = Path(argv[1] if len(argv) > 1 else os.environ.get("GNSS_OUTLIERS_DATA", "."))
     variants = argv[2:] or ["gaussian", "cauchy_95", "gm_90", "lcauchy_80", "lcauchy_50"]
     rows = []
-    for name, loader, use_odo in (("TST", load_tst, False), ("Berlin", load_berlin, True),
-                                  ("Berlin RTKLIB", load_berlin_rtklib, True)):
-        obs, gt, odo, wls = loader(data_dir)
-        t0, t1 = gt["time_gps_s"].min(), gt["time_gps_s"].max()
-        obs = obs[obs["time_gps_s"].between(t0 - 5, t1 + 5)]
+    for name, obs, gt, odo, wls, use_odo in localizer_drives(data_dir):
         for v in variants:
             loc = Localizer(make_noise(v), LocalizerSettings(use_odometry=use_odo))
             a = time.perf_counter()

@@ -14,6 +14,9 @@ jumps beyond ``divergence_step_m`` from the prediction, strays beyond ``divergen
 a valid WLS fix, or is not finite is reported as diverged and the solver restarts from WLS
 (status 'reinitialised'). Pseudoranges whose residual at the initial guess exceeds
 ``gross_error_m`` are left out and reported as faults.
+
+Online, the fixed-lag smoother is the default; ``online_solver='window'`` re-solves a sliding
+window at every epoch instead (``window.py``).
 """
 
 from __future__ import annotations
@@ -32,6 +35,10 @@ from gnss_outliers.features.errors import MissingDataError
 from . import graph as G
 from .clock import init_clocks
 from .noise_models import FactorNoise, PseudorangeNoise
+from .window import run_window
+
+
+ONLINE_SOLVERS = ("fixed_lag", "window")
 
 
 @dataclass
@@ -53,6 +60,12 @@ class LocalizerSettings:
     restart_every_epochs: int | None = 600
     restart_sigmas: tuple[float, float, float, float] = (1.0, 0.3, 1.0, 0.1)
     max_iterations: int = 50
+    #: online estimator: 'fixed_lag' (incremental smoothing, ISAM2) or 'window' (the last
+    #: ``window_s`` seconds re-solved by ``window_iterations`` Gauss-Newton steps at every
+    #: epoch, see ``window.py``: more accurate under long NLOS stretches, several times the cost)
+    online_solver: str = "fixed_lag"
+    window_s: float = 30.0
+    window_iterations: int = 1
     online_extra_updates: int = 1
     #: ISAM2 relinearisation thresholds (position m, velocity m/s, clock m, drift m/s) and
     #: the number of updates between relinearisation checks.
@@ -103,6 +116,14 @@ class LocalizerSettings:
     #: gate adaptive (``iterative``) noise models too; off: they learn the biases the gate
     #: would hide from them
     gate_adaptive: bool = False
+
+    def __post_init__(self):
+        if self.online_solver not in ONLINE_SOLVERS:
+            raise ValueError(f"online_solver must be one of {ONLINE_SOLVERS}, got "
+                             f"'{self.online_solver}'")
+        if self.window_s <= 0 or self.window_iterations < 1:
+            raise ValueError(f"window_s must be > 0 s and window_iterations >= 1, got "
+                             f"{self.window_s} and {self.window_iterations}")
 
     def process_noise(self) -> G.ProcessNoise:
         return G.ProcessNoise(motion_q=self.motion_q_m2ps3, clock_bias_q=self.clock_bias_q_m2ps,
@@ -162,6 +183,52 @@ def _interp_wls(wls: pd.DataFrame | None, times: np.ndarray) -> tuple[np.ndarray
     return out, ok_at
 
 
+class OnlineRecord:
+    """What an online run keeps per epoch (estimate, estimate on leaving the window, wall and
+    CPU ms, satellites used, status, residuals) and the bookkeeping that closes an epoch."""
+
+    def __init__(self, loc: Localizer, ep: G.Epochs):
+        n = ep.n
+        self.loc, self.ep = loc, ep
+        self.xyz = np.zeros((n, 3))
+        self.smooth = np.full((n, 3), np.nan)
+        self.solve_ms = np.zeros(n)
+        self.cpu_ms = np.zeros(n)
+        loc.last_cpu_ms = self.cpu_ms
+        self.n_sats = np.zeros(n, np.int64)
+        self.status = np.array(["ok"] * n, dtype=object)
+        self.res_all: list[tuple[int, np.ndarray]] = []
+
+    def close_epoch(self, k: int, mask: np.ndarray, x: np.ndarray, clocks_m: dict,
+                    x_prev: np.ndarray | None, t0: float, c0: float) -> None:
+        """Epoch k's time (from ``perf_counter`` t0 and ``thread_time`` c0), its residuals at
+        the estimate, handed to the noise model (an adaptive one learns from them)."""
+        ep = self.ep
+        self.solve_ms[k] = (time.perf_counter() - t0) * 1e3
+        self.cpu_ms[k] = (time.thread_time() - c0) * 1e3
+        res = G.epoch_residuals(ep, k, x, clocks_m)
+        self.res_all.append((k, res))
+        moved = 0.0 if x_prev is None else float(np.linalg.norm(x - x_prev))
+        if mask.any():
+            sl = ep.rows(k)
+            self.loc.noise.observe(list(ep.sv_id[sl][mask]), res[mask], ep.sigma_m[sl][mask],
+                                   moved)
+        self.xyz[k] = x
+
+    def table(self) -> pd.DataFrame:
+        """The TRAJECTORY table (mode 'online') with the ``*_smoothed_m`` columns (the online
+        estimate where an epoch never left the window); stores the residuals."""
+        loc, ep = self.loc, self.ep
+        smooth = np.where(np.isfinite(self.smooth), self.smooth, self.xyz)
+        loc._store_residuals(ep, self.res_all)
+        nb = int((self.status == "bridged").sum())
+        if nb:
+            loc.events.append({"event": "bridged", "mode": "online", "count": nb})
+        out = loc._table(ep, self.xyz, self.solve_ms, "online", self.n_sats, self.status)
+        out["x_smoothed_m"], out["y_smoothed_m"], out["z_smoothed_m"] = smooth.T
+        return out
+
+
 class Localizer:
     """GNSS (+ odometry) factor-graph localizer for one noise-model variant."""
 
@@ -219,6 +286,20 @@ class Localizer:
             self.events.append({"event": "fault", "time_gps_s": float(t),
                                 "sv_id": str(ep.sv_id[sl][i]), "residual_m": float(dev[i])})
         return use & ~bad, res
+
+    def _predict(self, ep, k, prev, anchor, od, frame, ci, gnss):
+        """(x, v, clocks_m, drift, jump_m or None) of epoch k predicted from the previous
+        epoch's estimate ``prev`` = (x, v, clocks_m, drift): motion model, odometry speed along
+        the anchored direction of travel, clock drift, and a detected receiver clock reset."""
+        px, pv, pclk, pd_ = prev
+        dt = ep.times[k] - ep.times[k - 1]
+        v = G.predicted_velocity(pv, anchor, od, k, frame, self.settings.odometry_noise)
+        clk = {g: pclk[g] + pd_ * dt for g in gnss}
+        jump = None
+        if ci.jump[k]:
+            jump = ci.jump_m[k]
+            clk = {g: clk[g] + jump for g in gnss}
+        return px + 0.5 * (pv + v) * dt, v, clk, pd_, jump
 
     def _transition(self, ep, k0, k1, gnss, ref, isb, od, frame, jump_m):
         s = self.settings
@@ -398,20 +479,17 @@ class Localizer:
                    wls: pd.DataFrame) -> pd.DataFrame:
         """Epoch-by-epoch fixed-lag smoothing. Rows (mode 'online') hold the estimate available
         at each epoch; columns ``x_smoothed_m, y_smoothed_m, z_smoothed_m`` the estimate of
-        that epoch when it left the smoother's window."""
+        that epoch when it left the smoother's window. ``settings.online_solver = 'window'``
+        re-solves a sliding window instead (``window.run_window``)."""
+        if self.settings.online_solver == "window":
+            return run_window(self, observations, odometry, wls)
         self.events = []
         s = self.settings
         ep, x0, wls_ok, ci, gnss, ref, isb, od, frame, v0 = self._setup(observations, odometry,
                                                                          wls)
         self._gnss = gnss
-        xyz = np.zeros((ep.n, 3))
-        smooth = np.full((ep.n, 3), np.nan)
-        solve_ms = np.zeros(ep.n)
-        cpu_ms = np.zeros(ep.n)
-        self.last_cpu_ms = cpu_ms
-        n_sats = np.zeros(ep.n, np.int64)
-        status = np.array(["ok"] * ep.n, dtype=object)
-        res_all = []
+        rec = OnlineRecord(self, ep)
+        smooth, n_sats, status = rec.smooth, rec.n_sats, rec.status
         sm = None
         first_k = 0   # first epoch of the current smoother
         prev = None   # (x, v, clocks_m, drift) of the previous epoch
@@ -441,16 +519,8 @@ class Localizer:
                 sm = None
             reinit = sm is None
             if prev is not None and (not reinit or restart):
-                px, pv, pclk, pd_ = prev
-                dt = t - ep.times[k - 1]
-                pv_next = G.predicted_velocity(pv, anchor, od, k, frame, s.odometry_noise)
-                xp = px + 0.5 * (pv + pv_next) * dt
-                clk = {g: pclk[g] + pd_ * dt for g in gnss}
-                jump = None
-                if ci.jump[k]:
-                    jump = ci.jump_m[k]
-                    clk = {g: clk[g] + jump for g in gnss}
-                vp, drift = pv_next, pd_
+                xp, vp, clk, drift, jump = self._predict(ep, k, prev, anchor, od, frame, ci,
+                                                         gnss)
             else:
                 xp, vp = x0[k], v0[k]
                 clk = {g: ci.clock_m[k, i] for i, g in enumerate(gnss)}
@@ -536,26 +606,11 @@ class Localizer:
                 status[k] = "bridged"
             pending[k] = self._stamp(ep, k)
             harvest()
-            solve_ms[k] = (time.perf_counter() - t0) * 1e3
-            cpu_ms[k] = (time.thread_time() - c0) * 1e3
-            res = G.epoch_residuals(ep, k, x, c)
-            res_all.append((k, res))
-            moved = 0.0 if prev is None else float(np.linalg.norm(x - prev[0]))
-            if mask.any():
-                self.noise.observe(list(ep.sv_id[sl][mask]), res[mask], ep.sigma_m[sl][mask],
-                                   moved)
-            xyz[k] = x
+            rec.close_epoch(k, mask, x, c, None if prev is None else prev[0], t0, c0)
             prev = (x, v, c, d)
             anchor = G.update_heading_anchor(anchor, od, k, v, frame, s.odometry_noise)
         harvest(force=True)
-        smooth = np.where(np.isfinite(smooth), smooth, xyz)
-        self._store_residuals(ep, res_all)
-        nb = int((status == "bridged").sum())
-        if nb:
-            self.events.append({"event": "bridged", "mode": "online", "count": nb})
-        out = self._table(ep, xyz, solve_ms, "online", n_sats, status)
-        out["x_smoothed_m"], out["y_smoothed_m"], out["z_smoothed_m"] = smooth.T
-        return out
+        return rec.table()
 
     def _gate_batch(self, ep, masks, masks0, n_sats, residuals):
         """Re-gate every epoch of a batch from ``masks0`` at ``residuals`` (in place)."""

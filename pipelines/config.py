@@ -33,6 +33,8 @@ VARIANTS = ("gaussian",
 MODEL_KINDS = ("cn0_threshold", "elevation_threshold", "svm", "svm_balanced", "xgboost",
                "lstm", "te_lstm")
 STRATEGIES = ("exclude", "inflate", "correct", "prior")
+#: ``LocalizerSettings.online_solver`` values (estimation.localizer.ONLINE_SOLVERS)
+ONLINE_SOLVERS = ("fixed_lag", "window")
 
 
 class ConfigError(ValueError):
@@ -181,7 +183,7 @@ class LocalizeStage(_Strict):
     online: bool = True
     batch: bool = Field(False, description="with online: also run batch (summary gets both)")
     odometry: bool = True
-    localizer: dict[str, float | int | bool] = Field(
+    localizer: dict[str, float | int | bool | str] = Field(
         default_factory=dict, description="LocalizerSettings overrides, e.g. fixed_lag_s")
 
     @field_validator("variants", "strategy_base", "prior_base")
@@ -200,6 +202,13 @@ class LocalizeStage(_Strict):
     @classmethod
     def _known_strategies(cls, v):
         return _only_known(v, STRATEGIES, "strategy(ies)")
+
+    @field_validator("localizer")
+    @classmethod
+    def _known_online_solver(cls, v):
+        if "online_solver" in v:
+            _only_known((v["online_solver"],), ONLINE_SOLVERS, "online solver")
+        return v
 
 
 class Stages(_Strict):

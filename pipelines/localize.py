@@ -142,9 +142,12 @@ def _localizer_settings(cfg: ExperimentConfig):
     if bad:
         raise ConfigError(f"stages.localize.localizer: unknown setting(s) {bad}; known: "
                           f"{sorted(known)}")
-    return LocalizerSettings(**{"use_odometry": st.odometry,
-                                "elevation_mask_deg": cfg.stages.ingest.elevation_mask_deg,
-                                **st.localizer})
+    try:
+        return LocalizerSettings(**{"use_odometry": st.odometry,
+                                    "elevation_mask_deg": cfg.stages.ingest.elevation_mask_deg,
+                                    **st.localizer})
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"stages.localize.localizer: {exc}") from None
 
 
 def heldout_times(ctx: DatasetContext, cfg: ExperimentConfig) -> np.ndarray:

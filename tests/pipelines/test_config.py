@@ -47,6 +47,8 @@ BAD = [
      "stages.localize.strategies"),
     ("experiment: x\ndatasets: [synthetic_dense]\nstages: {train: {split: [0.5, 0.2, 0.2]}}\n",
      "stages.train.split"),
+    ("experiment: x\ndatasets: [synthetic_dense]\n"
+     "stages: {localize: {localizer: {online_solver: kalman}}}\n", "stages.localize.localizer"),
     ("experiment: x\ndatasets: [synthetic_dense]\nparallel: {backend: mpi}\n", "parallel.backend"),
     ("experiment: x\ndatasets: [synthetic_dense]\nparallel: {n_jobs: 0}\n", "parallel.n_jobs"),
     ("experiment: 'a b'\ndatasets: [synthetic_dense]\n", "experiment"),
@@ -103,3 +105,10 @@ def test_config_variant_names_match_the_estimation_registry():
     from gnss_outliers.pipelines.config import VARIANTS
 
     assert tuple(VARIANTS) == tuple(VARIANT_NAMES)
+
+
+def test_config_online_solvers_match_the_localizer():
+    from gnss_outliers.estimation.localizer import ONLINE_SOLVERS as LOCALIZER_SOLVERS
+    from gnss_outliers.pipelines.config import ONLINE_SOLVERS
+
+    assert ONLINE_SOLVERS == LOCALIZER_SOLVERS

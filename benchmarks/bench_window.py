@@ -1,0 +1,83 @@
+"""Online solvers on the real drives: fixed-lag smoothing vs the sliding-window re-solve.
+
+Usage: python benchmarks/bench_window.py [DATA_DIR] [VARIANT ...]  (default: cauchy_90,
+lcauchy_80, lcauchy_50, mhgmm_mpma). For each drive and variant: the online 2-D error (mean,
+p95), the error of each epoch's estimate when it left the window ("delayed": the fixed lag's
+8 epochs, the window's 30 s), wall and CPU ms per epoch. Same loaders and scoring as
+``bench_localizer.py`` (TST without, Berlin with odometry).
+
+Then an oracle on the Berlin files: Gaussian pseudoranges with every one more than 10 m off
+left out, the error taken from the ground truth (Sagnac term included, receiver clock as the
+25 % quantile per constellation and epoch) -- what perfect outlier exclusion would give
+online with this graph.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from bench_reference import localizer_drives
+
+from gnss_outliers.estimation.evaluation import summarize
+from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
+from gnss_outliers.estimation.variants import make_noise
+from gnss_outliers.features.geometry import sagnac_m
+
+
+def oracle_exclusion(obs, gt, bound_m: float = 10.0) -> np.ndarray:
+    """True for pseudoranges more than ``bound_m`` off the ground truth (see module doc)."""
+    t = obs["time_gps_s"].to_numpy()
+    rx = np.column_stack([np.interp(t, gt["time_gps_s"], gt[c]) for c in ("x_m", "y_m", "z_m")])
+    sv = obs[["x_sv_m", "y_sv_m", "z_sv_m"]].to_numpy()
+    e = obs["pseudorange_m"] - np.linalg.norm(sv - rx, axis=1) - sagnac_m(rx, sv)
+    e = e - e.groupby([obs["time_gps_s"], obs["gnss"]]).transform(lambda x: x.quantile(0.25))
+    return np.abs(e.to_numpy()) > bound_m
+
+
+def main(argv):
+    data_dir = Path(argv[1] if len(argv) > 1 else os.environ.get("GNSS_OUTLIERS_DATA", "."))
+    variants = argv[2:] or ["cauchy_90", "lcauchy_80", "lcauchy_50", "mhgmm_mpma"]
+    rows = []
+    for name, obs, gt, odo, wls, use_odo in localizer_drives(data_dir):
+        for v in variants:
+            for solver in ("fixed_lag", "window"):
+                loc = Localizer(make_noise(v), LocalizerSettings(use_odometry=use_odo,
+                                                                 online_solver=solver))
+                a = time.perf_counter()
+                tr = loc.run_online(obs, odo, wls)
+                wall = time.perf_counter() - a
+                s = summarize(tr, gt)["overall"]
+                cpu = loc.last_cpu_ms
+                rows.append((name, v, solver, s, cpu))
+                print(f"{name} {v} {solver}: online {s['online_err2d_mean_m']:.2f} m "
+                      f"(p95 {s['online_err2d_p95_m']:.2f}), delayed "
+                      f"{s['online_smoothed_err2d_mean_m']:.2f}; {s['online_solve_ms_mean']:.2f}"
+                      f" +- {s['online_solve_ms_std']:.2f} ms/epoch wall, CPU {cpu.mean():.2f};"
+                      f" {wall:.1f} s, diverged {s['online_diverged_epochs']}", flush=True)
+        if use_odo:
+            cut = obs.assign(exclude=oracle_exclusion(obs, gt))
+            for solver in ("fixed_lag", "window"):
+                loc = Localizer(make_noise("gaussian"), LocalizerSettings(online_solver=solver))
+                s = summarize(loc.run_online(cut, odo, wls), gt)["overall"]
+                rows.append((name, "oracle: error > 10 m out, gaussian", solver, s,
+                             loc.last_cpu_ms))
+                print(f"{name} oracle {solver}: online {s['online_err2d_mean_m']:.2f} m, delayed"
+                      f" {s['online_smoothed_err2d_mean_m']:.2f}", flush=True)
+    print("\n| drive | variant | solver | online mean | online p95 | delayed mean |"
+          " wall ms/epoch | CPU ms/epoch |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, v, solver, s, cpu in rows:
+        print(f"| {name} | {v} | {solver} | {s['online_err2d_mean_m']:.2f} | "
+              f"{s['online_err2d_p95_m']:.2f} | {s['online_smoothed_err2d_mean_m']:.2f} | "
+              f"{s['online_solve_ms_mean']:.2f} ± {s['online_solve_ms_std']:.2f} | "
+              f"{cpu.mean():.2f} |")
+    print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
+
+
+if __name__ == "__main__":
+    main(sys.argv)
