@@ -287,6 +287,12 @@ class Localizer:
                                 "sv_id": str(ep.sv_id[sl][i]), "residual_m": float(dev[i])})
         return use & ~bad, res
 
+    @staticmethod
+    def _wls_state(k, x0, v0, ci, gnss):
+        """(x, v, clocks_m, drift) of epoch k from the WLS fixes and the clock initialisation:
+        the start of a chain, batch or online."""
+        return x0[k], v0[k], {g: ci.clock_m[k, i] for i, g in enumerate(gnss)}, ci.drift_mps[k]
+
     def _predict(self, ep, k, prev, anchor, od, frame, ci, gnss):
         """(x, v, clocks_m, drift, jump_m or None) of epoch k predicted from the previous
         epoch's estimate ``prev`` = (x, v, clocks_m, drift): motion model, odometry speed along
@@ -336,13 +342,13 @@ class Localizer:
         static = gtsam.NonlinearFactorGraph()
         masks, n_sats = [], np.zeros(ep.n, np.int64)
         for k in range(ep.n):
-            clk = {g: ci.clock_m[k, i] for i, g in enumerate(gnss)}
-            G.insert_epoch_values(values, k, x0[k], v0[k], clk, ci.drift_mps[k], gnss)
-            m, _ = self._gross_mask(ep, k, x0[k], clk, ep.times[k])
+            state = self._wls_state(k, x0, v0, ci, gnss)
+            G.insert_epoch_values(values, k, *state, gnss)
+            m, _ = self._gross_mask(ep, k, x0[k], state[2], ep.times[k])
             masks.append(m)
             n_sats[k] = int(m.sum())
             if k == 0:
-                for f in self._priors(0, x0[0], v0[0], clk, ci.drift_mps[0], gnss):
+                for f in self._priors(0, *state, gnss):
                     static.add(f)
             else:
                 jump = ci.jump_m[k] if ci.jump[k] else None
@@ -522,9 +528,7 @@ class Localizer:
                 xp, vp, clk, drift, jump = self._predict(ep, k, prev, anchor, od, frame, ci,
                                                          gnss)
             else:
-                xp, vp = x0[k], v0[k]
-                clk = {g: ci.clock_m[k, i] for i, g in enumerate(gnss)}
-                drift = ci.drift_mps[k]
+                xp, vp, clk, drift = self._wls_state(k, x0, v0, ci, gnss)
             if reinit and not restart:
                 t_chain = t
             noise = self.noise if t - t_chain >= s.online_warmup_s else _GAUSSIAN
@@ -701,11 +705,11 @@ class Localizer:
     def _reinit(self, ep, k, x0, v0, ci, gnss, frame, mask):
         """A fresh smoother at epoch k from WLS (Gaussian pseudoranges for this epoch)."""
         sm = self._new_smoother()
-        clk = {g: ci.clock_m[k, i] for i, g in enumerate(gnss)}
+        state = self._wls_state(k, x0, v0, ci, gnss)
         fac = gtsam.NonlinearFactorGraph()
         vals = gtsam.Values()
-        G.insert_epoch_values(vals, k, x0[k], v0[k], clk, ci.drift_mps[k], gnss)
-        for f in self._priors(k, x0[k], v0[k], clk, ci.drift_mps[k], gnss):
+        G.insert_epoch_values(vals, k, *state, gnss)
+        for f in self._priors(k, *state, gnss):
             fac.add(f)
         for f in self._unary(k, frame):
             fac.add(f)

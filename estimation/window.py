@@ -89,9 +89,7 @@ def run_window(loc: Localizer, observations: pd.DataFrame, odometry: pd.DataFram
         start = prev is None
         if start:
             t_chain = t
-            xp, vp = x0[k], v0[k]
-            clk = {g: ci.clock_m[k, i] for i, g in enumerate(gnss)}
-            drift = ci.drift_mps[k]
+            xp, vp, clk, drift = loc._wls_state(k, x0, v0, ci, gnss)
             first = k
             prior = _graph(loc._priors(k, xp, vp, clk, drift, gnss))
         else:
@@ -151,9 +149,7 @@ def run_window(loc: Localizer, observations: pd.DataFrame, odometry: pd.DataFram
                     or (wls_ok[k] and np.linalg.norm(x - x0[k]) > s.divergence_wls_m))
         if diverged:
             loc.events.append({"event": "diverged", "time_gps_s": float(t), "mode": "online"})
-            x, v = x0[k], v0[k]
-            c = {g: ci.clock_m[k, i] for i, g in enumerate(gnss)}
-            d = ci.drift_mps[k]
+            x, v, c, d = loc._wls_state(k, x0, v0, ci, gnss)
             t_chain = t  # restarted from WLS: warm up again
             status[k] = "reinitialised"
         elif bridged:
