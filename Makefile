@@ -34,6 +34,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_reference.py
 	$(BIN)/python benchmarks/bench_localizer.py
 	$(BIN)/python benchmarks/bench_window.py
+	$(BIN)/python benchmarks/bench_window.py --sweep
 	$(BIN)/python benchmarks/bench_noise_models.py --part isolation
 	$(BIN)/python benchmarks/bench_online_flat.py --duration 3600
 	$(BIN)/python benchmarks/bench_closed_loop.py

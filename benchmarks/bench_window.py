@@ -1,7 +1,8 @@
 """Online solvers on the real drives: fixed-lag smoothing vs the sliding-window re-solve.
 
 Usage: python benchmarks/bench_window.py [DATA_DIR] [VARIANT ...]  (default: cauchy_90,
-lcauchy_80, lcauchy_50, mhgmm_mpma). For each drive and variant: the online 2-D error (mean,
+lcauchy_80, lcauchy_50, mhgmm_mpma); ``--sweep`` instead: the one-sided Cauchy 50 % on the
+Berlin files at windows of 5, 10 and 30 s (error against cost). For each drive and variant: the online 2-D error (mean,
 p95), the error of each epoch's estimate when it left the window ("delayed": the fixed lag's
 8 epochs, the window's 30 s), wall and CPU ms per epoch. Same loaders and scoring as
 ``bench_localizer.py`` (TST without, Berlin with odometry).
@@ -39,9 +40,26 @@ def oracle_exclusion(obs, gt, bound_m: float = 10.0) -> np.ndarray:
     return np.abs(e.to_numpy()) > bound_m
 
 
+def sweep(data_dir: Path) -> None:
+    print("| drive | window s | online mean | delayed mean | ms / epoch |\n|---|---|---|---|---|")
+    for name, obs, gt, odo, wls, use_odo in localizer_drives(data_dir):
+        if not use_odo:
+            continue
+        for w in (5.0, 10.0, 30.0):
+            loc = Localizer(make_noise("lcauchy_50"),
+                            LocalizerSettings(online_solver="window", window_s=w))
+            s = summarize(loc.run_online(obs, odo, wls), gt)["overall"]
+            print(f"| {name} | {w:g} | {s['online_err2d_mean_m']:.2f} | "
+                  f"{s['online_smoothed_err2d_mean_m']:.2f} | {s['online_solve_ms_mean']:.2f} ± "
+                  f"{s['online_solve_ms_std']:.2f} |", flush=True)
+
+
 def main(argv):
-    data_dir = Path(argv[1] if len(argv) > 1 else os.environ.get("GNSS_OUTLIERS_DATA", "."))
-    variants = argv[2:] or ["cauchy_90", "lcauchy_80", "lcauchy_50", "mhgmm_mpma"]
+    args = [a for a in argv[1:] if a != "--sweep"]
+    data_dir = Path(args[0] if args else os.environ.get("GNSS_OUTLIERS_DATA", "."))
+    if "--sweep" in argv:
+        return sweep(data_dir)
+    variants = args[1:] or ["cauchy_90", "lcauchy_80", "lcauchy_50", "mhgmm_mpma"]
     rows = []
     for name, obs, gt, odo, wls, use_odo in localizer_drives(data_dir):
         for v in variants:
