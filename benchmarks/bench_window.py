@@ -2,9 +2,11 @@
 
 Usage: python benchmarks/bench_window.py [DATA_DIR] [VARIANT ...]  (default: cauchy_90,
 lcauchy_80, lcauchy_50, mhgmm_mpma); ``--sweep`` instead: the one-sided Cauchy 50 % on the
-Berlin files at windows of 5, 10 and 30 s (error against cost). For each drive and variant: the online 2-D error (mean,
-p95), the error of each epoch's estimate when it left the window ("delayed": the fixed lag's
-8 epochs, the window's 30 s), wall and CPU ms per epoch. Same loaders and scoring as
+Berlin files at windows of 5, 10 and 30 s (error against cost).
+
+For each drive and variant: the online 2-D error (mean, p95), the error of each epoch's
+estimate when it left the window ("delayed": the fixed lag's 8 epochs, the window's 30 s),
+wall and CPU ms per epoch. Same loaders and scoring as
 ``bench_localizer.py`` (TST without, Berlin with odometry).
 
 Then an oracle on the Berlin files: Gaussian pseudoranges with every one more than 10 m off

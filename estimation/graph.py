@@ -341,6 +341,11 @@ def local_frame(xyz: np.ndarray) -> np.ndarray:
     return enu_rotation(float(lat), float(lon))
 
 
+def epoch_keys(k: int, gnss: list[str]) -> list[int]:
+    """Keys of epoch k's states, in the order position, velocity, drift, clocks."""
+    return [X(k), V(k), D(k)] + [B(g, k) for g in gnss]
+
+
 def insert_epoch_values(values: gtsam.Values, k: int, x: np.ndarray, v: np.ndarray,
                         clocks_m: dict[str, float], drift_mps: float, gnss: list[str]) -> None:
     """Initial values of epoch k (clocks given in metres, stored in seconds)."""

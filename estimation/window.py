@@ -31,12 +31,6 @@ if TYPE_CHECKING:
     from .localizer import Localizer
 
 
-def _epoch_keys(k: int, gnss: list[str]) -> list[int]:
-    """Keys of epoch k's states (elimination in time order keeps the window's system banded:
-    a third faster than COLAMD's ordering here)."""
-    return [G.X(k), G.V(k), G.D(k)] + [G.B(g, k) for g in gnss]
-
-
 def run_window(loc: Localizer, observations: pd.DataFrame, odometry: pd.DataFrame | None,
                wls: pd.DataFrame) -> pd.DataFrame:
     """Epoch-by-epoch sliding-window estimate of ``loc``'s problem (mode 'online'): the
@@ -68,7 +62,7 @@ def run_window(loc: Localizer, observations: pd.DataFrame, odometry: pd.DataFram
             if marginalise:
                 try:
                     prior = _marginalise(prior, own[i], links[i + 1], values,
-                                         _epoch_keys(i, gnss))
+                                         G.epoch_keys(i, gnss))
                 except Exception as exc:  # noqa: BLE001 - as a failed solve
                     if not _is_solver_failure(exc):
                         raise
@@ -76,7 +70,7 @@ def run_window(loc: Localizer, observations: pd.DataFrame, odometry: pd.DataFram
                                        "time_gps_s": float(ep.times[i + 1])})
                     prior = _graph(loc._priors(i + 1, *G.read_epoch(values, i + 1, gnss),
                                                gnss))
-            for key in _epoch_keys(i, gnss):
+            for key in G.epoch_keys(i, gnss):
                 values.erase(key)
             own.pop(i)
             links.pop(i, None)
@@ -173,12 +167,13 @@ def _solve(loc: Localizer, values: gtsam.Values, prior: gtsam.NonlinearFactorGra
            links: dict, first: int, k: int, gnss: list[str]) -> gtsam.Values:
     """``window_iterations`` Gauss-Newton steps on epochs first..k."""
     g = gtsam.NonlinearFactorGraph(prior)
+    # elimination in time order keeps the window's system banded: a third faster than COLAMD
     order = gtsam.Ordering()
     for i in range(first, k + 1):
         g.push_back(own[i])
         if i > first:
             g.push_back(links[i])
-        for key in _epoch_keys(i, gnss):
+        for key in G.epoch_keys(i, gnss):
             order.push_back(key)
     for _ in range(loc.settings.window_iterations):
         values = values.retract(g.linearize(values).optimize(order))
