@@ -37,7 +37,8 @@ def main():
     torch.set_num_threads(1)
     from gnss_outliers.estimation.predictor import ArtifactPredictor, OnlinePredictor
     from gnss_outliers.features.schemas import FEATURE_NAMES, FEATURES
-    from gnss_outliers.models.base import MODEL_KINDS, build_model, time_block_split
+    from gnss_outliers.models.base import build_model, time_block_split
+    from gnss_outliers.models.registry import MODEL_KINDS
     from gnss_outliers.models.metrics import evaluate
 
     kinds = [k for k in args.kinds.split(",") if k] or list(MODEL_KINDS)

@@ -2,7 +2,7 @@
 
 The artifact folder (written by ``gnss_outliers.models.export``) holds ``manifest.json``,
 ``model.onnx`` and native files. Every file the manifest lists is checked against its sha256
-before use; a missing or altered file is refused with an :class:`ArtifactIntegrityError`
+before use; a missing or altered file is refused with an :class:`ArtifactError`
 naming it. The graph takes raw-unit features in the manifest's order (normalisation is
 inside it) in one of three layouts: ``table`` (N, F), ``track_window`` (N, T, F) + mask,
 ``epoch_set`` (E, S, T, F) + mask; windows are built by ``features.windows``.
@@ -24,6 +24,7 @@ import numpy as np
 import onnxruntime as ort
 import pandas as pd
 
+from gnss_outliers.features.errors import ArtifactError
 from gnss_outliers.features.schemas import PREDICTIONS
 from gnss_outliers.features.windows import epoch_sets, track_windows
 
@@ -32,35 +33,31 @@ ARTIFACT_FORMAT_VERSION = 1
 SECONDS_PER_WEEK = 604800.0
 
 
-class ArtifactIntegrityError(ValueError):
-    """An artifact file is missing, altered or the manifest is not one this code reads."""
-
-
 def _verified_files(path: Path) -> tuple[dict, dict[str, bytes]]:
     mpath = path / "manifest.json"
     if not mpath.is_file():
-        raise ArtifactIntegrityError(f"{path}: no manifest.json (not a model artifact folder)")
+        raise ArtifactError(f"{path}: no manifest.json (not a model artifact folder)")
     try:
         manifest = json.loads(mpath.read_bytes())
     except json.JSONDecodeError as exc:
-        raise ArtifactIntegrityError(f"{mpath}: not valid JSON ({exc})") from None
+        raise ArtifactError(f"{mpath}: not valid JSON ({exc})") from None
     if manifest.get("format") != ARTIFACT_FORMAT or \
             manifest.get("format_version") != ARTIFACT_FORMAT_VERSION:
-        raise ArtifactIntegrityError(
+        raise ArtifactError(
             f"{mpath}: format {manifest.get('format')!r} v{manifest.get('format_version')}, "
             f"this code reads {ARTIFACT_FORMAT!r} v{ARTIFACT_FORMAT_VERSION}")
     listed = manifest.get("files") or {}
     onnx_name = manifest.get("onnx", {}).get("file", "model.onnx")
     if onnx_name not in listed:
-        raise ArtifactIntegrityError(f"{mpath}: the ONNX file '{onnx_name}' has no checksum")
+        raise ArtifactError(f"{mpath}: the ONNX file '{onnx_name}' has no checksum")
     data = {}
     for name, digest in listed.items():
         f = path / name
         if not f.is_file():
-            raise ArtifactIntegrityError(f"{path}: file '{name}' listed in the manifest is missing")
+            raise ArtifactError(f"{path}: file '{name}' listed in the manifest is missing")
         b = f.read_bytes()
         if hashlib.sha256(b).hexdigest() != digest:
-            raise ArtifactIntegrityError(
+            raise ArtifactError(
                 f"{path}: file '{name}' does not match its sha256 in the manifest "
                 f"(tampered or corrupted); refusing to use the artifact")
         data[name] = b

@@ -29,3 +29,8 @@ class SchemaError(ValueError):
 
 class MissingDataError(FileNotFoundError):
     """A dataset's files are not in the data directory; the message lists them and their source."""
+
+
+class ArtifactError(ValueError):
+    """A model artifact folder is incomplete, tampered with (a file fails its checksum), of
+    another kind, or not a format this code reads; the message names the folder and file."""

@@ -25,6 +25,7 @@ import pyarrow.parquet as pq
 
 from .errors import SchemaError
 from .schemas import TableSchema
+from .strict_json import dumps_strict
 
 _META_KEY = b"gnss_outliers"
 MANIFEST_NAME = "_MANIFEST.json"
@@ -91,8 +92,9 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
 
 
 def atomic_write_json(path: str | Path, obj) -> None:
-    """Write ``obj`` as indented, key-sorted JSON through :func:`atomic_write_bytes`."""
-    atomic_write_bytes(path, json.dumps(obj, indent=2, sort_keys=True, default=str).encode())
+    """Write ``obj`` as indented, key-sorted strict JSON (NaN and infinities as null) through
+    :func:`atomic_write_bytes`."""
+    atomic_write_bytes(path, dumps_strict(obj).encode())
 
 
 def write_table(df: pd.DataFrame, path: str | Path, schema: TableSchema,
@@ -108,7 +110,7 @@ def write_table(df: pd.DataFrame, path: str | Path, schema: TableSchema,
     table = pa.Table.from_pandas(df.reset_index(drop=True), preserve_index=False)
     existing = table.schema.metadata or {}
     table = table.replace_schema_metadata({**existing,
-                                           _META_KEY: json.dumps(meta, default=str).encode()})
+                                           _META_KEY: dumps_strict(meta, indent=None).encode()})
     path.parent.mkdir(parents=True, exist_ok=True)
     _remove_stale_tmp(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")

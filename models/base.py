@@ -33,7 +33,6 @@ Contract
 from __future__ import annotations
 
 import hashlib
-import importlib
 from typing import ClassVar
 
 import numpy as np
@@ -41,18 +40,7 @@ import pandas as pd
 
 from gnss_outliers.features.schemas import FEATURE_NAMES
 
-MODEL_KINDS = ("cn0_threshold", "elevation_threshold", "svm", "svm_balanced", "xgboost",
-               "lstm", "te_lstm")
-
-_REGISTRY_MODULES = {
-    "cn0_threshold": ("baselines", "CN0ThresholdModel"),
-    "elevation_threshold": ("baselines", "ElevationThresholdModel"),
-    "svm": ("svm", "SVMModel"),
-    "svm_balanced": ("svm", "BalancedSVMModel"),
-    "xgboost": ("xgb", "XGBoostModel"),
-    "lstm": ("deep", "LSTMModel"),
-    "te_lstm": ("deep", "TELSTMModel"),
-}
+from .registry import model_class
 
 LABEL_COLUMN = "is_nlos"
 TARGET_COLUMN = "pr_error_m"
@@ -62,14 +50,6 @@ COMMON_DEFAULTS = {
     "seed": 0,
     "tune_threshold": True,
 }
-
-
-def model_class(kind: str):
-    """The class registered under ``kind``."""
-    if kind not in _REGISTRY_MODULES:
-        raise ValueError(f"unknown model kind '{kind}'; known: {list(MODEL_KINDS)}")
-    mod, name = _REGISTRY_MODULES[kind]
-    return getattr(importlib.import_module(f"{__package__}.{mod}"), name)
 
 
 def build_model(kind: str, params: dict | None = None):
@@ -275,11 +255,11 @@ class OutlierModel:
         raise NotImplementedError
 
     def save(self, path, metrics: dict | None = None, mlflow_run_id: str | None = None,
-             overwrite: bool = True):
+             overwrite: bool = True, training: dict | None = None):
         """Write the artifact folder (see ``models/export.py``); returns its path."""
         from .export import export_artifact
         return export_artifact(self, path, metrics=metrics, mlflow_run_id=mlflow_run_id,
-                               overwrite=overwrite)
+                               overwrite=overwrite, training=training)
 
     @classmethod
     def load(cls, path):

@@ -14,7 +14,8 @@ Manifest fields: ``format``, ``format_version``, ``model_kind``, ``model_version
 shapes and dtypes), ``normalisation`` (per-feature mean/std fitted on training rows, applied
 inside the graph, or null), ``label`` (column, rule, regression target, decision threshold),
 ``training_data_sha256``, ``n_train_rows``, ``metrics``, ``mlflow_run_id`` (optional, set by
-the caller), ``onnx`` (file, opsets, outputs) and ``files`` (name -> sha256).
+the caller), ``training`` (datasets, train set, the time spans the model saw; set by the
+caller), ``onnx`` (file, opsets, outputs) and ``files`` (name -> sha256).
 
 The folder is written under a temporary name beside the target and renamed into place.
 """
@@ -34,6 +35,8 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
+from gnss_outliers.features.errors import ArtifactError
+from gnss_outliers.features.strict_json import dumps_strict, to_strict
 from gnss_outliers.features.tables import pid_alive
 
 ARTIFACT_FORMAT = "gnss_outliers.model_artifact"
@@ -45,10 +48,6 @@ LAYOUT_INPUTS = {
     "track_window": [("x", "float32", ["N", "T", "F"]), ("mask", "bool", ["N", "T"])],
     "epoch_set": [("x", "float32", ["E", "S", "T", "F"]), ("mask", "bool", ["E", "S", "T"])],
 }
-
-
-class ArtifactError(ValueError):
-    """An artifact folder is incomplete, tampered with or of another kind."""
 
 
 def sha256_bytes(data: bytes) -> str:
@@ -77,19 +76,21 @@ def npy_load(data: bytes) -> np.ndarray:
 
 # ---------------------------------------------------------------------- writing
 def export_artifact(model, path, metrics: dict | None = None, mlflow_run_id: str | None = None,
-                    overwrite: bool = True) -> Path:
-    """Write ``model`` (fitted) as an artifact folder at ``path``; returns ``path``."""
+                    overwrite: bool = True, training: dict | None = None) -> Path:
+    """Write ``model`` (fitted) as an artifact folder at ``path``; returns ``path``.
+    ``training``: what the model was trained on (datasets, train set name, the time spans of
+    its training and validation blocks), recorded in the manifest."""
     model._require_fitted()
     path = Path(path)
     if path.exists() and not overwrite:
         raise FileExistsError(f"artifact folder {path} exists")
     state, native = model.native_state()
-    common = {k: _jsonable(getattr(model, k)) for k in
+    common = {k: to_strict(getattr(model, k)) for k in
               ("feature_names_", "threshold_", "training_data_sha256_", "label_rule_",
                "n_train_rows_")}
     files: dict[str, bytes] = {
-        "state.json": json.dumps({"params": _jsonable(model.params), "common": common,
-                                  "state": _jsonable(state)}, indent=2, sort_keys=True).encode(),
+        "state.json": dumps_strict({"params": model.params, "common": common,
+                                    "state": state}).encode(),
         "model.onnx": model.onnx_model().SerializeToString(),
     }
     for name, data in native.items():
@@ -118,13 +119,14 @@ def export_artifact(model, path, metrics: dict | None = None, mlflow_run_id: str
                   "regression_target": "pr_error_m", "decision_threshold": model.threshold_},
         "training_data_sha256": model.training_data_sha256_,
         "n_train_rows": model.n_train_rows_,
-        "metrics": _jsonable(metrics or {}),
+        "metrics": to_strict(metrics or {}),
         "mlflow_run_id": mlflow_run_id,
+        "training": to_strict(training or {}),
         "onnx": {"file": "model.onnx", "outputs": list(OUTPUT_NAMES),
                  "opsets": {o.domain or "ai.onnx": o.version for o in onnx_proto.opset_import}},
         "files": {name: sha256_bytes(data) for name, data in sorted(files.items())},
     }
-    files["manifest.json"] = json.dumps(manifest, indent=2, sort_keys=True).encode()
+    files["manifest.json"] = dumps_strict(manifest).encode()
     path.parent.mkdir(parents=True, exist_ok=True)
     _remove_dead_writers_folders(path)
     tag = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
@@ -156,18 +158,6 @@ def _remove_dead_writers_folders(path: Path) -> None:
         pid = rest.split("-", 1)[0]
         if kind in ("tmp", "old") and pid.isdigit() and not pid_alive(int(pid)):
             shutil.rmtree(p, ignore_errors=True)
-
-
-def _jsonable(v):
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    if isinstance(v, np.generic):
-        return v.item()
-    return v
 
 
 # ---------------------------------------------------------------------- reading

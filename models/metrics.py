@@ -43,6 +43,20 @@ def classification_metrics(y_true, y_pred) -> dict:
     return out
 
 
+def average_precision(y_true, p) -> float:
+    """Area under the NLOS precision-recall curve, as average precision (the mean of the
+    precision at each NLOS row's rank); NaN without NLOS rows."""
+    y = np.asarray(y_true, bool).reshape(-1)
+    p = np.asarray(p, np.float64).reshape(-1)
+    order = np.argsort(-p, kind="stable")
+    ys = y[order]
+    n_pos = int(ys.sum())
+    if not n_pos:
+        return float("nan")
+    precision = np.cumsum(ys) / np.arange(1, len(ys) + 1)
+    return float(np.sum(precision[ys]) / n_pos)
+
+
 def regression_metrics(err_true, err_pred, bins=DEFAULT_ERROR_BINS_M) -> dict:
     """RMSE and MAE (m) overall and RMSE per true-error bin.
 

@@ -1,109 +1,234 @@
-"""The ``gnss-outliers`` command line.
+"""The ``gnss-outliers`` command line: a thin layer over the Python API that only formats.
 
-Per-dataset stages take ``--dataset NAME`` (a catalog name); experiment commands take a
-config file. Every stage writes Parquet tables, ``summary.json`` and ``manifest.json``
-into its output folder and prints the summary. Exit codes: 0 ok, 2 bad input or config,
-3 another run holds the lock.
+Per-dataset commands take ``--dataset NAME`` (a catalog name); experiment commands take a
+config (a YAML path, or a built-in name such as ``demo``). Every stage writes Parquet tables,
+``summary.json`` and ``manifest.json`` into its folder under the workspace and prints its
+summary. Exit codes: 0 ok, 2 bad input, config or option, 3 another run holds the lock.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 
 from gnss_outliers import __version__
 from gnss_outliers.features.errors import InputFileError, MissingDataError, SchemaError
+from gnss_outliers.models.registry import MODELS
 
-from .config import CONFIG_DIR, MODEL_KINDS, STRATEGIES, VARIANTS, ConfigError
+from .errors import ConfigError, LockedError
+from gnss_outliers.features.strict_json import dumps_strict
 
 EXIT_BAD_INPUT = 2
 EXIT_LOCKED = 3
 
+STRATEGY_CHOICES = ("exclude", "inflate", "correct", "prior")
 
-class LockedError(RuntimeError):
-    """Another run holds the experiment's lock."""
+DATA_DIR_HELP = ("real data root; files of the catalog are looked up under it (default: "
+                 "$GNSS_OUTLIERS_DATA, else the shared data folder beside a source checkout, "
+                 "else ./data)")
 
 
-def _dataset_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--dataset", required=True, help="catalog name, e.g. urbannav_hk_tst")
-    _common(p)
+class _Formatter(argparse.RawDescriptionHelpFormatter):
+    pass
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", default=str(CONFIG_DIR / "default.yaml"),
-                   help="experiment config whose stage settings apply (default: %(default)s)")
-    p.add_argument("--data-dir", default=None,
-                   help="real data root (default: $GNSS_OUTLIERS_DATA)")
-    p.add_argument("--out", default=None, help="output folder (default under artifacts/)")
+    """Options every command takes."""
+    p.add_argument("--data-dir", default=None, metavar="DIR", help=DATA_DIR_HELP)
+    p.add_argument("--catalog", action="append", default=[], metavar="FILE",
+                   help="a dataset catalog (YAML) merged over the built-in one; repeatable "
+                        "(also $GNSS_OUTLIERS_CATALOG, a path list)")
+    p.add_argument("--workspace", default=None, metavar="DIR",
+                   help="root of every output and of the MLflow store (default: "
+                        "$GNSS_OUTLIERS_WORKSPACE, else the config's 'workspace', else "
+                        "./artifacts)")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+
+
+def _stage_options(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--config", default="default", metavar="CONFIG",
+                   help="experiment config whose stage settings apply: a YAML file or a "
+                        "built-in name (default: %(default)s)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help=f"folder for this command's {what} (default: in the workspace); "
+                        "upstream stages stay in the workspace")
     p.add_argument("--force", action="store_true", help="recompute even if inputs are unchanged")
 
 
+def _sub(sub, name: str, helptext: str, example: str) -> argparse.ArgumentParser:
+    p = sub.add_parser(name, help=helptext, description=helptext, formatter_class=_Formatter,
+                       epilog=f"example:\n  {example}")
+    _common(p)
+    return p
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="gnss-outliers", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(
+        prog="gnss-outliers", formatter_class=_Formatter,
+        description="Learned GNSS outlier prediction and robust factor-graph localization.",
+        epilog="examples:\n  gnss-outliers datasets\n"
+               "  gnss-outliers features --dataset synthetic_dense\n"
+               "  gnss-outliers run demo\n"
+               "run 'gnss-outliers COMMAND --help' for a command's options")
     ap.add_argument("--version", action="version", version=f"gnss-outliers {__version__}")
-    ap.add_argument("-v", "--verbose", action="store_true")
-    sub = ap.add_subparsers(dest="command", required=True)
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    for name, helptext in (("ingest", "read raw files: observations, ground truth, WLS"),
-                           ("reference", "GTSAM reference solution and labels"),
-                           ("features", "labelled per-satellite feature table")):
-        _dataset_args(sub.add_parser(name, help=helptext))
+    p = _sub(sub, "datasets", "list the catalog's datasets and whether their files are present",
+             "gnss-outliers datasets --catalog my.yaml --data-dir /data/gnss")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
-    p = sub.add_parser("train", help="train one model on a dataset's feature table")
-    _dataset_args(p)
-    p.add_argument("--model", required=True, choices=MODEL_KINDS)
+    for name, helptext, what in (
+            ("ingest", "read raw files: observations, ground truth, odometry, WLS", "tables"),
+            ("reference", "GTSAM reference solution, pseudorange errors and NLOS labels",
+             "tables"),
+            ("features", "labelled per-satellite feature table", "table")):
+        p = _sub(sub, name, helptext, f"gnss-outliers {name} --dataset urbannav_hk_tst")
+        p.add_argument("--dataset", required=True, metavar="NAME", help="catalog name")
+        _stage_options(p, what)
 
-    p = sub.add_parser("localize", help="run one localizer variant on a dataset")
-    _dataset_args(p)
-    p.add_argument("--variant", required=True, choices=VARIANTS, metavar="VARIANT",
-                   help="gaussian, <kernel>_<eff> (e.g. cauchy_95), gmm, mhgmm, mhgmm_mpma")
-    p.add_argument("--model", default=None,
-                   help="exported artifact folder or models:/NAME@ALIAS (closed loop)")
-    p.add_argument("--strategy", default=None, choices=STRATEGIES)
-    p.add_argument("--predictions", default=None, help="offline predictions Parquet instead")
+    p = _sub(sub, "train", "train one model on one or more datasets' feature tables (pooled)",
+             "gnss-outliers train --dataset urbannav_hk_tst,smartloc_berlin --model xgboost")
+    p.add_argument("--dataset", required=True, metavar="A[,B...]",
+                   help="catalog name(s); several (comma- or '+'-separated) are pooled, each "
+                        "split by its own time blocks")
+    p.add_argument("--model", required=True, choices=tuple(MODELS), metavar="KIND",
+                   help="one of: " + ", ".join(MODELS))
+    _stage_options(p, "stage folder and model artifact")
 
-    for name, helptext in (("evaluate", "cross-evaluation matrix and report"),
-                           ("compare", "robust localizer comparison tables"),
-                           ("run", "every stage of an experiment config"),
-                           ("retrain", "scheduled retraining with champion/challenger")):
-        p = sub.add_parser(name, help=helptext)
-        p.add_argument("config", help="experiment YAML, e.g. configs/demo.yaml")
-        p.add_argument("--data-dir", default=None)
+    p = _sub(sub, "predict", "score an exported model on a dataset",
+             "gnss-outliers predict --dataset smartloc_berlin --model "
+             "models:/demo-xgboost-synthetic_dense@champion --out preds/")
+    p.add_argument("--dataset", required=True, metavar="NAME", help="catalog name")
+    p.add_argument("--model", required=True, metavar="REF",
+                   help="artifact folder, models:/NAME@ALIAS or models:/NAME/VERSION")
+    _stage_options(p, "predictions.parquet and summary.json")
+
+    p = _sub(sub, "localize", "run one localizer variant on a dataset (closed loop with a model)",
+             "gnss-outliers localize --dataset synthetic_dense --variant cauchy_95 "
+             "--model models:/demo-xgboost-synthetic_dense@champion --strategy exclude")
+    p.add_argument("--dataset", required=True, metavar="NAME", help="catalog name")
+    p.add_argument("--variant", required=True, metavar="VARIANT",
+                   help="noise model: gaussian, <kernel>_<eff> (e.g. cauchy_95, lcauchy_50), "
+                        "a mixture (e.g. mhgmm_mpma)")
+    p.add_argument("--model", default=None, metavar="REF",
+                   help="artifact folder or models:/NAME@ALIAS (closed loop)")
+    p.add_argument("--strategy", default=None, choices=STRATEGY_CHOICES,
+                   help="how predictions enter (default with --model: exclude)")
+    p.add_argument("--predictions", default=None, metavar="FILE",
+                   help="a predictions Parquet file instead of --model")
+    p.add_argument("--batch", action="store_true",
+                   help="solve the whole drive at once instead of online")
+    _stage_options(p, "trajectory and summary")
+
+    for name, helptext, example in (
+            ("evaluate", "cross-evaluation matrix and report", "gnss-outliers evaluate crosseval"),
+            ("compare", "robust localizer comparison tables", "gnss-outliers compare robust"),
+            ("run", "every stage of an experiment config", "gnss-outliers run demo"),
+            ("retrain", "scheduled retraining with champion/challenger promotion",
+             "gnss-outliers retrain paper")):
+        p = _sub(sub, name, helptext, example)
+        p.add_argument("config", metavar="CONFIG",
+                       help="experiment YAML file, or a built-in name (demo, robust, paper, ...)")
         if name == "run":
             p.add_argument("--force", action="append", default=[], metavar="STAGE",
-                           help="rerun this stage even if cached (repeatable)")
+                           help="rerun this stage even if cached (repeatable; 'all')")
         elif name in ("evaluate", "compare"):
+            p.add_argument("--out", default=None, metavar="DIR",
+                           help="folder for the tables and report (default: in the workspace)")
             p.add_argument("--force", action="store_true",
                            help="recompute even if inputs are unchanged")
     return ap
 
 
-def _dispatch(args) -> dict:
-    # Imported lazily: `gnss-outliers --help` must not pay for torch and gtsam.
-    if args.command in ("ingest", "reference", "features"):
-        from . import stages
-        return stages.run_dataset_command(args)
-    if args.command == "train":
-        from . import training
-        return training.run_train_command(args)
-    if args.command == "localize":
-        from . import localize
-        return localize.run_localize_command(args)
-    if args.command == "evaluate":
-        from . import crosseval
-        return crosseval.run_evaluate_command(args)
-    if args.command == "compare":
-        from . import localize
-        return localize.run_compare_command(args)
-    if args.command == "run":
-        from . import experiment
-        return experiment.run_experiment_command(args)
-    if args.command == "retrain":
-        from . import retrain
-        return retrain.run_retrain_command(args)
-    raise AssertionError(args.command)
+# --------------------------------------------------------------------------- commands
+
+def _context(args, config=None):
+    from .context import make_context
+    return make_context(config if config is not None else args.config, catalogs=args.catalog,
+                        data_dir=args.data_dir, workspace=args.workspace)
+
+
+def _cmd_datasets(args):
+    from gnss_outliers import api
+    df = api.list_datasets(args.catalog, args.data_dir)
+    if args.json:
+        return df.to_dict(orient="records")
+    lines = [f"{'name':<34} {'reader':<13} {'files':>5}  {'catalog':<24} description"]
+    for r in df.itertuples():
+        state = "ready" if r.ready else f"{r.files_present}/{r.files}"
+        lines.append(f"{r.name:<34} {r.reader:<13} {state:>5}  {r.catalog:<24} {r.description}")
+    return "\n".join(lines)
+
+
+def _cmd_stage(args):
+    from . import stages
+    res = stages.run_dataset_stage(_context(args), args.command, args.dataset, args.out,
+                                   args.force)
+    return {**res.summary, "out_dir": str(res.out_dir), "cached": res.skipped}
+
+
+def _cmd_train(args):
+    from . import training
+    ctx = _context(args)
+    s = training.train_model(ctx, training.parse_train_set(args.dataset), args.model,
+                             args.out, force=args.force)
+    keep = ("dataset", "datasets", "model_kind", "test", "baselines", "train_s",
+            "class_balance", "decision_threshold", "mlflow", "out_dir", "artifact", "cached",
+            "model_id")
+    return {k: s[k] for k in keep if k in s}
+
+
+def _cmd_predict(args):
+    from . import prediction
+    res = prediction.predict(_context(args), args.dataset, args.model, args.out, args.force)
+    return {**res.summary, "out_dir": str(res.out_dir), "cached": res.skipped}
+
+
+def _cmd_localize(args):
+    from gnss_outliers import api
+    ds = api.load_dataset(args.dataset, args.catalog, args.data_dir, config=args.config,
+                          workspace=args.workspace)
+    res = api.localize(ds, args.variant, args.model, args.strategy,
+                       predictions=args.predictions, online=not args.batch, out=args.out,
+                       force=args.force)
+    return {**res.summary, "out_dir": str(res.out_dir), "cached": res.cached}
+
+
+def _cmd_evaluate(args):
+    from . import crosseval
+    s = crosseval.evaluate(_context(args), out_dir=args.out, force=args.force)
+    keep = ("experiment", "jobs", "backend", "n_jobs", "jobs_wall_s", "matrix_rows", "out_dir",
+            "cached")
+    return dumps_strict({k: s[k] for k in keep if k in s}) + f"\nreport: {s['out_dir']}/report.md"
+
+
+def _cmd_compare(args):
+    from . import localize
+    s = localize.compare(_context(args), out_dir=args.out,
+                         force=("localize",) if args.force else ())
+    return s["_text"]
+
+
+def _cmd_run(args):
+    from . import experiment
+    return experiment.run_experiment(_context(args), tuple(args.force or ()))["_text"]
+
+
+def _cmd_retrain(args):
+    from . import retrain
+    ctx = _context(args)
+    lock = retrain.acquire_lock(ctx)
+    try:
+        return retrain.retrain(ctx)["_text"]
+    finally:
+        lock.release()
+
+
+COMMANDS = {"datasets": _cmd_datasets, "ingest": _cmd_stage, "reference": _cmd_stage,
+            "features": _cmd_stage, "train": _cmd_train, "predict": _cmd_predict,
+            "localize": _cmd_localize, "evaluate": _cmd_evaluate, "compare": _cmd_compare,
+            "run": _cmd_run, "retrain": _cmd_retrain}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -111,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(message)s", stream=sys.stderr)
     try:
-        out = _dispatch(args)
+        out = COMMANDS[args.command](args)
     except LockedError as exc:
         print(f"gnss-outliers: {exc}", file=sys.stderr)
         return EXIT_LOCKED
@@ -119,8 +244,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"gnss-outliers: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     if out is not None:
-        text = out.pop("_text", None) if isinstance(out, dict) else None
-        print(text if text else json.dumps(out, indent=2, sort_keys=True, default=str))
+        print(out if isinstance(out, str) else dumps_strict(out))
     return 0
 
 

@@ -26,12 +26,15 @@ import numpy as np
 import pandas as pd
 
 from gnss_outliers.features import schemas as S
-from gnss_outliers.features.tables import atomic_write_bytes, atomic_write_json, read_table
+from gnss_outliers.features.strict_json import to_strict
+from gnss_outliers.features.tables import read_table
 
 from .config import ExperimentConfig
-from .plots import _plt, _png
-from .localize import (KERNEL_ROWS, LocalizeJob, _clean, _row, best_per_kernel, heldout_times,
+from .context import PipelineContext
+from .plots import png_bytes, pyplot
+from .localize import (KERNEL_ROWS, LocalizeJob, table_row, best_per_kernel, heldout_times,
                        kernel_table, markdown_table, noise_table, run_jobs, text_table)
+from .runner import StageOutput, commit_outputs
 from .stages import absolute_sequences, dataset_context, features, ingest
 
 log = logging.getLogger("gnss_outliers")
@@ -81,32 +84,33 @@ def _pick_rows(results: list[dict], dataset: str, also=()) -> list[dict]:
     return sorted(rows, key=lambda r: order.index(r["variant"]))
 
 
-def closed_loop(config_path, cfg: ExperimentConfig, data_dir: Path, trained: list[dict],
-                force=()) -> dict:
-    """Run every job (cached), score the groups, write tables, figures and summary.json."""
+def closed_loop(ctx: PipelineContext, trained: list[dict], force=(),
+                out_dir: str | Path | None = None) -> dict:
+    """Run every job (cached), score the groups, write tables, figures and summary.json
+    into ``out_dir`` (default ``<experiment>/closed_loop``)."""
+    cfg = ctx.config
     st = cfg.stages.localize
     datasets = st.datasets or cfg.datasets
     for d in datasets:  # upstream stages once, in this process, before the fan-out
         # (forcing them is the caller's business: experiment.prepare_datasets)
-        ctx = dataset_context(cfg, d, data_dir)
-        ingest(ctx)
+        dctx = dataset_context(ctx, d)
+        ingest(dctx)
         if any(_contains(t["train_set"], d) for t in trained):
-            features(ctx)
+            features(dctx)
     jobs = closed_loop_jobs(cfg, datasets, trained)
-    results = run_jobs(config_path, cfg, data_dir, jobs,
-                       force=tuple(f for f in force if f == "localize"), desc="closed loop")
-    out_dir = Path(cfg.artifacts_dir) / cfg.experiment / "closed_loop"
-    out_dir.mkdir(parents=True, exist_ok=True)
+    results = run_jobs(ctx, jobs, force=tuple(f for f in force if f == "localize"),
+                       desc="closed loop")
+    out_dir = Path(out_dir) if out_dir else ctx.experiment_dir / "closed_loop"
     mode = "online" if st.online else "batch"
-    rows, text = [], []
+    rows, text, files = [], [], {}
     summary: dict = {"mode": mode, "datasets": {}}
     for d in datasets:
-        ctx = dataset_context(cfg, d, data_dir)
-        ing = ingest(ctx)
+        dctx = dataset_context(ctx, d)
+        ing = ingest(dctx)
         outs = ing.manifest["outputs"]
         gt = ing.table("ground_truth", S.GROUND_TRUTH) if "ground_truth.parquet" in outs else None
         t_first = float(ing.table("wls", S.WLS)["time_gps_s"].min())
-        seqs = absolute_sequences(ctx.entry, t_first)
+        seqs = absolute_sequences(dctx.entry, t_first)
         res_d = [r for r in results if r["dataset"] == d]
         groups = []
         if any(r.get("group") == "OOD" for r in res_d) or not any(
@@ -114,7 +118,7 @@ def closed_loop(config_path, cfg: ExperimentConfig, data_dir: Path, trained: lis
             groups.append("OOD")
         if any(r.get("group") == "ID" for r in res_d):
             groups.append("ID")
-        held = heldout_times(ctx, cfg) if "ID" in groups else None
+        held = heldout_times(dctx) if "ID" in groups else None
         baselines = _pick_rows(results, d, (st.strategy_base, st.prior_base))
         d_sum = {"best_per_kernel": best_per_kernel(res_d, d), "groups": {}}
         trajs: dict[str, dict[str, pd.DataFrame]] = {}
@@ -126,7 +130,7 @@ def closed_loop(config_path, cfg: ExperimentConfig, data_dir: Path, trained: lis
                 if g == "ID":
                     traj = traj[np.isin(traj["time_gps_s"].to_numpy(), held)]
                 stats = _score(traj, gt, seqs, mode)
-                row = _row(stats["overall"], mode) if stats["overall"] else dict(r["row"])
+                row = table_row(stats["overall"], mode) if stats["overall"] else dict(r["row"])
                 label = r["label"]
                 g_traj[label] = traj
                 g_rows.append({"dataset": d, "group": g, "train_set": r.get("train_set", ""),
@@ -139,35 +143,38 @@ def closed_loop(config_path, cfg: ExperimentConfig, data_dir: Path, trained: lis
                                "events": r.get("events", [])[:10]})
             rows += g_rows
             trajs[g] = g_traj
-            d_sum["groups"][g] = _clean([{k: v for k, v in x.items()} for x in g_rows])
+            d_sum["groups"][g] = to_strict([{k: v for k, v in x.items()} for x in g_rows])
             df = pd.DataFrame([{k: x[k] for k in TABLE_COLUMNS} for x in g_rows])
             title = (f"== {d} [{g}] closed loop, {mode}, "
                      f"{'held-out block' if g == 'ID' else 'all epochs'}")
             text += [title, text_table(df.drop(columns=["dataset", "group"])), ""]
             stem = f"{d}_{g}"
-            atomic_write_bytes(out_dir / f"{stem}.csv", df.to_csv(index=False).encode())
-            atomic_write_bytes(out_dir / f"{stem}.md", markdown_table(df).encode())
+            files[f"{stem}.csv"] = df.to_csv(index=False).encode()
+            files[f"{stem}.md"] = markdown_table(df).encode()
             if gt is not None:
                 for name, png in figures(g_traj, gt, seqs, f"{d} [{g}]").items():
-                    atomic_write_bytes(out_dir / f"{stem}_{name}.png", png)
+                    files[f"{stem}_{name}.png"] = png
         # the paper's robust tables from the same baseline runs
         kt = kernel_table(results, d)
         nt = noise_table(results, d)
         if not kt.empty:
-            atomic_write_bytes(out_dir / f"{d}_kernels.md", markdown_table(kt).encode())
-            atomic_write_bytes(out_dir / f"{d}_kernels.csv", kt.to_csv(index=False).encode())
+            files[f"{d}_kernels.md"] = markdown_table(kt).encode()
+            files[f"{d}_kernels.csv"] = kt.to_csv(index=False).encode()
         if not nt.empty:
-            atomic_write_bytes(out_dir / f"{d}_noise_models.md", markdown_table(nt).encode())
+            files[f"{d}_noise_models.md"] = markdown_table(nt).encode()
         summary["datasets"][d] = d_sum
     full = pd.DataFrame([{k: x[k] for k in TABLE_COLUMNS} for x in rows])
-    atomic_write_bytes(out_dir / "closed_loop.csv", full.to_csv(index=False).encode())
-    atomic_write_bytes(out_dir / "closed_loop.md", markdown_table(full).encode())
-    summary["rows"] = _clean([{k: x[k] for k in TABLE_COLUMNS} for x in rows])
+    files["closed_loop.csv"] = full.to_csv(index=False).encode()
+    files["closed_loop.md"] = markdown_table(full).encode()
+    summary["rows"] = to_strict([{k: x[k] for k in TABLE_COLUMNS} for x in rows])
     summary["out_dir"] = str(out_dir)
-    atomic_write_json(out_dir / "summary.json", _clean(summary))
     table_text = "\n".join(text)
-    atomic_write_bytes(out_dir / "closed_loop.txt", table_text.encode())
-    return {**summary, "_text": table_text, "_frame": full}
+    files["closed_loop.txt"] = table_text.encode()
+    commit_outputs("closed_loop", out_dir, StageOutput(summary=summary, files=files),
+                   {"runs": {r["out_dir"]: r["stage_digest"] for r in results},
+                    "trained": [{k: t.get(k) for k in ("train_set", "kind", "model_id")}
+                                for t in trained]})
+    return {**to_strict(summary), "_text": table_text, "_frame": full}
 
 
 # --------------------------------------------------------------------------- figures
@@ -192,7 +199,7 @@ def figures(trajs: dict[str, pd.DataFrame], gt: pd.DataFrame, seqs: dict[str, tu
     """{'trajectories', 'error_cdf', 'error_time'} PNG bytes."""
     from gnss_outliers.estimation.evaluation import ground_truth_at
     from gnss_outliers.features.geometry import ecef_to_enu
-    plt = _plt()
+    plt = pyplot()
     gts = gt.sort_values("time_gps_s")
     ref = gts[["x_m", "y_m", "z_m"]].to_numpy(np.float64)[0]
     out = {}
@@ -214,7 +221,7 @@ def figures(trajs: dict[str, pd.DataFrame], gt: pd.DataFrame, seqs: dict[str, tu
     ax.set_aspect("equal", adjustable="datalim")
     ax.legend(fontsize=7)
     ax.set_title(f"{title}: trajectories", fontsize=9)
-    out["trajectories"] = _png(fig)
+    out["trajectories"] = png_bytes(fig)
 
     fig, ax = plt.subplots(figsize=(6.0, 4.0))
     for lbl, tr in trajs.items():
@@ -229,7 +236,7 @@ def figures(trajs: dict[str, pd.DataFrame], gt: pd.DataFrame, seqs: dict[str, tu
     ax.grid(alpha=0.3)
     ax.legend(fontsize=6, ncol=2)
     ax.set_title(f"{title}: 2-D error CDF", fontsize=9)
-    out["error_cdf"] = _png(fig)
+    out["error_cdf"] = png_bytes(fig)
 
     fig, ax = plt.subplots(figsize=(8.0, 3.6))
     t0 = float(gts["time_gps_s"].min())
@@ -246,5 +253,5 @@ def figures(trajs: dict[str, pd.DataFrame], gt: pd.DataFrame, seqs: dict[str, tu
     ax.set_ylabel("2-D error (m)")
     ax.legend(fontsize=7)
     ax.set_title(f"{title}: error over time", fontsize=9, pad=14)
-    out["error_time"] = _png(fig)
+    out["error_time"] = png_bytes(fig)
     return out

@@ -1,24 +1,44 @@
 """YAML configs validated on load: the dataset catalog and experiment configs.
 
 Every model forbids unknown keys, so a typo is an error naming the file and the field
-(``configs/demo.yaml: field 'stages.train.modles': extra inputs are not permitted``).
+(``demo.yaml: field 'stages.train.modles': extra inputs are not permitted``).
+
+The built-in configs and catalog ship inside the package (``gnss_outliers.configs``, read
+through ``importlib.resources``): ``demo`` or ``configs/demo.yaml`` names the built-in demo
+wherever the command runs, a path that exists names the user's own file. User catalogs
+(``--catalog FILE``, repeatable, and ``$GNSS_OUTLIERS_CATALOG``, a path list) are merged over
+the built-in one: they add datasets, and an entry with a built-in name replaces it.
 """
 
 from __future__ import annotations
 
 import hashlib
+import importlib.resources
 import json
+import logging
 import os
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Literal, Sequence
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-CONFIG_DIR = REPO_ROOT / "configs"
+from gnss_outliers.models.registry import MODEL_KINDS
+
+from .errors import ConfigError
+
+log = logging.getLogger("gnss_outliers")
+
+BUILTIN_PACKAGE = "gnss_outliers.configs"
+CATALOG_FILE = "datasets.yaml"
+DEFAULT_CONFIG = "default"
 DATA_ENV = "GNSS_OUTLIERS_DATA"
-DEFAULT_DATA_DIR = REPO_ROOT.parent / "shared" / "data"
+CATALOG_ENV = "GNSS_OUTLIERS_CATALOG"
+WORKSPACE_ENV = "GNSS_OUTLIERS_WORKSPACE"
+DEFAULT_WORKSPACE = "artifacts"
+#: in a source checkout, the shared data folder beside it (the last fallback of the data dir)
+CHECKOUT_DATA_DIR = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 CONSTELLATIONS = ("G", "R", "E", "C", "J")
 VARIANT_KERNELS = ("fair", "cauchy", "gm", "welsch", "huber", "tukey")
@@ -30,15 +50,9 @@ ONE_SIDED_VARIANTS = tuple(f"{ONE_SIDED_KERNEL}_{e}" for e in ONE_SIDED_EFFICIEN
 VARIANTS = ("gaussian",
             *(f"{k}_{e}" for k in VARIANT_KERNELS for e in VARIANT_EFFICIENCIES),
             *ONE_SIDED_VARIANTS, "gmm", "mhgmm", "mhgmm_mpma")
-MODEL_KINDS = ("cn0_threshold", "elevation_threshold", "svm", "svm_balanced", "xgboost",
-               "lstm", "te_lstm")
 STRATEGIES = ("exclude", "inflate", "correct", "prior")
 #: ``LocalizerSettings.online_solver`` values (estimation.localizer.ONLINE_SOLVERS)
 ONLINE_SOLVERS = ("fixed_lag", "window")
-
-
-class ConfigError(ValueError):
-    """A config file that does not parse or validate; the message names file and field."""
 
 
 def _only_known(values, known, what: str):
@@ -98,8 +112,24 @@ class DatasetEntry(_Strict):
         return self
 
 
-class Catalog(_Strict):
+class CatalogFile(_Strict):
+    """One catalog file: dataset name -> entry."""
+
     datasets: dict[str, DatasetEntry]
+
+
+@dataclass(frozen=True)
+class Catalog:
+    """The merged catalog: the built-in datasets and the user's, with where each came from."""
+
+    datasets: dict[str, DatasetEntry]
+    sources: dict[str, str] = field(default_factory=dict)
+
+    def entry(self, name: str) -> DatasetEntry:
+        if name not in self.datasets:
+            raise ConfigError(f"unknown dataset '{name}'; the catalog has "
+                              f"{sorted(self.datasets)} (add your own with --catalog FILE)")
+        return self.datasets[name]
 
 
 # --------------------------------------------------------------------------- experiment
@@ -222,15 +252,19 @@ class Stages(_Strict):
 
 
 class Tracking(_Strict):
-    uri: str | None = Field(None, description="MLflow tracking URI; default sqlite under artifacts")
+    uri: str | None = Field(None, description="MLflow tracking URI; default sqlite in the workspace")
     experiment: str | None = None
-    registered_model_prefix: str = "gnss-outliers"
 
 
 class Promotion(_Strict):
-    metric: str = "nlos_f1_ood"
+    """Champion/challenger rule of ``retrain`` (``pipelines/retrain.py``)."""
+
+    metric: str = Field("nlos_f1", description="a test metric, e.g. nlos_f1, nlos_pr_auc, "
+                        "accuracy, rmse_m")
+    evaluation: Literal["heldout_and_ood", "heldout", "ood"] = Field(
+        "heldout_and_ood", description="the data both models are scored on (neither saw it)")
     higher_is_better: bool = True
-    min_improvement: float = 0.0
+    min_improvement: float = Field(0.01, ge=0, description="margin the challenger must win by")
     alias: str = "champion"
 
 
@@ -245,7 +279,8 @@ class ExperimentConfig(_Strict):
     experiment: str = Field(pattern=r"^[A-Za-z0-9_.-]+$")
     description: str = ""
     datasets: tuple[str, ...]
-    artifacts_dir: str = "artifacts"
+    workspace: str | None = Field(None, description="root of every output and the MLflow "
+                                  "store; --workspace and $GNSS_OUTLIERS_WORKSPACE override it")
     seed: int = 0
     stages: Stages = Stages()
     tracking: Tracking = Tracking()
@@ -256,64 +291,137 @@ class ExperimentConfig(_Strict):
 
 # --------------------------------------------------------------------------- loading
 
-def _format_errors(path: Path, exc: ValidationError) -> str:
+def _format_errors(label: str, exc: ValidationError) -> str:
     lines = []
     for err in exc.errors():
         loc = ".".join(str(p) for p in err["loc"]) or "<top level>"
-        lines.append(f"{path}: field '{loc}': {err['msg']}")
+        lines.append(f"{label}: field '{loc}': {err['msg']}")
     return "\n".join(lines)
 
 
-def load_yaml(path: str | Path) -> dict:
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: config file not found")
+def builtin_config_names() -> list[str]:
+    """Names of the experiment configs shipped with the package (``demo``, ``robust``, ...)."""
+    root = importlib.resources.files(BUILTIN_PACKAGE)
+    return sorted(p.name[:-5] for p in root.iterdir()
+                  if p.name.endswith(".yaml") and p.name != CATALOG_FILE)
+
+
+def _builtin(name: str):
+    """The packaged resource for ``demo``, ``demo.yaml`` or ``configs/demo.yaml``, else None."""
+    stem = Path(name).name
+    stem = stem[:-5] if stem.endswith(".yaml") else stem
+    if Path(name).parent not in (Path("."), Path("configs")) or not stem:
+        return None
+    res = importlib.resources.files(BUILTIN_PACKAGE) / f"{stem}.yaml"
+    return res if res.is_file() else None
+
+
+def config_source(ref: str | Path) -> tuple[str, str]:
+    """``(text, label)`` of a config: a file that exists, else a built-in of that name.
+    The label names the file in messages."""
+    p = Path(ref).expanduser()
+    if p.is_file():
+        try:
+            return p.read_text(), str(p)
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"{p}: cannot read the config ({exc})") from None
+    res = _builtin(str(ref))
+    if res is not None:
+        return res.read_text(), f"{Path(str(ref)).name.removesuffix('.yaml')}.yaml (built-in)"
+    raise ConfigError(f"{ref}: config file not found (built-in configs: "
+                      f"{', '.join(builtin_config_names())})")
+
+
+def load_yaml(ref: str | Path) -> tuple[dict, str]:
+    """The mapping a YAML config holds and its label (see :func:`config_source`)."""
+    text, label = config_source(ref)
     try:
-        raw = yaml.safe_load(path.read_text())
+        raw = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" line {mark.line + 1}" if mark else ""
-        raise ConfigError(f"{path}{where}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+        raise ConfigError(f"{label}{where}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
     if not isinstance(raw, dict):
-        raise ConfigError(f"{path}: top level must be a mapping, got {type(raw).__name__}")
-    return raw
+        raise ConfigError(f"{label}: top level must be a mapping, got {type(raw).__name__}")
+    return raw, label
 
 
-def _validate(model: type[BaseModel], raw: dict, path: Path):
+def _validate(model: type[BaseModel], raw: dict, label: str):
     try:
         return model.model_validate(raw)
     except ValidationError as exc:
-        raise ConfigError(_format_errors(path, exc)) from None
+        raise ConfigError(_format_errors(label, exc)) from None
 
 
-def load_catalog(path: str | Path | None = None) -> Catalog:
-    path = Path(path) if path else CONFIG_DIR / "datasets.yaml"
-    return _validate(Catalog, load_yaml(path), path)
+def catalog_paths(paths: Sequence[str | Path] = (), env: bool = True) -> list[str]:
+    """User catalog files: ``$GNSS_OUTLIERS_CATALOG`` (a path list) first, then ``paths``."""
+    out = [p for p in os.environ.get(CATALOG_ENV, "").split(os.pathsep) if p] if env else []
+    return [*out, *(str(p) for p in paths)]
 
 
-def load_experiment(path: str | Path, catalog: Catalog | None = None) -> ExperimentConfig:
-    """Load and validate an experiment config; dataset names must be in the catalog."""
-    path = Path(path)
-    cfg = _validate(ExperimentConfig, load_yaml(path), path)
-    catalog = catalog or load_catalog()
+def load_catalog(paths: Sequence[str | Path] = (), env: bool = True) -> Catalog:
+    """The built-in catalog merged with the user catalogs (:func:`catalog_paths`); a user
+    entry with a built-in name replaces it."""
+    raw, label = load_yaml(CATALOG_FILE)
+    base = _validate(CatalogFile, raw, label)
+    datasets = dict(base.datasets)
+    sources = {n: "built-in" for n in datasets}
+    for path in catalog_paths(paths, env):
+        if not Path(path).expanduser().is_file():
+            raise ConfigError(f"{path}: catalog file not found")
+        raw, label = load_yaml(path)
+        user = _validate(CatalogFile, raw, label)
+        for name, entry in user.datasets.items():
+            if name in datasets:
+                log.info("catalog %s: dataset '%s' replaces the one from %s", label, name,
+                         sources[name])
+            datasets[name] = entry
+            sources[name] = label
+    return Catalog(datasets, sources)
+
+
+def load_experiment(ref: str | Path = DEFAULT_CONFIG,
+                    catalog: Catalog | None = None) -> ExperimentConfig:
+    """Load and validate an experiment config (a path, or a built-in name such as ``demo``);
+    dataset names must be in the catalog."""
+    raw, label = load_yaml(ref)
+    cfg = _validate(ExperimentConfig, raw, label)
+    check_datasets(cfg, catalog or load_catalog(), label)
+    return cfg
+
+
+def check_datasets(cfg: ExperimentConfig, catalog: Catalog, label: str = "config") -> None:
+    """Every dataset the config names is in the catalog; else a ConfigError naming them."""
     train_sets = (*cfg.stages.train.train_sets, *cfg.stages.evaluate.train_sets)
     named = set(cfg.datasets) | {part for name in train_sets for part in name.split("+")} | set(
         cfg.stages.evaluate.test_sets) | set(cfg.stages.localize.datasets)
     unknown = sorted(n for n in named if n not in catalog.datasets)
     if unknown:
-        raise ConfigError(f"{path}: field 'datasets': unknown dataset(s) {unknown}; "
+        raise ConfigError(f"{label}: field 'datasets': unknown dataset(s) {unknown}; "
                           f"the catalog has {sorted(catalog.datasets)}")
-    return cfg
 
 
-def resolve_data_dir(cli_value: str | None = None) -> Path:
-    """--data-dir, else $GNSS_OUTLIERS_DATA, else the default beside the repository."""
+def resolve_data_dir(cli_value: str | Path | None = None) -> Path:
+    """--data-dir, else $GNSS_OUTLIERS_DATA, else the shared data folder beside a source
+    checkout, else ./data."""
     if cli_value:
         return Path(cli_value).expanduser()
     env = os.environ.get(DATA_ENV)
     if env:
         return Path(env).expanduser()
-    return DEFAULT_DATA_DIR
+    if CHECKOUT_DATA_DIR.is_dir():
+        return CHECKOUT_DATA_DIR
+    return Path("data")
+
+
+def resolve_workspace(cli_value: str | Path | None = None,
+                      cfg: ExperimentConfig | None = None) -> Path:
+    """--workspace, else $GNSS_OUTLIERS_WORKSPACE, else the config's ``workspace``, else
+    ./artifacts."""
+    for v in (cli_value, os.environ.get(WORKSPACE_ENV), cfg.workspace if cfg else None):
+        if v:
+            return Path(v).expanduser()
+    return Path(DEFAULT_WORKSPACE)
 
 
 def missing_files(entry: DatasetEntry, data_dir: Path) -> list[Path]:

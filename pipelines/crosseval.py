@@ -22,7 +22,6 @@ from the experiment seed alone, so the backend does not change the numbers.
 
 from __future__ import annotations
 
-import json
 import logging
 import tempfile
 import threading
@@ -35,9 +34,11 @@ import pandas as pd
 
 from gnss_outliers.features.schemas import FEATURE_NAMES
 
-from .config import ConfigError, ExperimentConfig, config_hash, load_experiment, resolve_data_dir
+from .config import ExperimentConfig, config_hash
+from .errors import ConfigError
+from .context import PipelineContext
 from .runner import StageOutput, run_stage
-from .tracking import tracked_run, tracking_uri
+from .tracking import tracked_run
 from .training import (BASELINES, fit_timed, given_or_loaded_tables, label_threshold_m,
                        model_params, parse_train_set, split_blocks)
 
@@ -242,14 +243,15 @@ def evaluation_models(cfg: ExperimentConfig) -> tuple[str, ...]:
     return tuple(dict.fromkeys([*models, *BASELINES]))
 
 
-def job_specs(cfg: ExperimentConfig) -> list[JobSpec]:
+def job_specs(ctx: PipelineContext) -> list[JobSpec]:
+    cfg = ctx.config
     ev = cfg.stages.evaluate
     if not ev.train_sets:
         raise ConfigError("stages.evaluate.train_sets is empty: nothing to evaluate")
     train_sets = [parse_train_set(t) for t in ev.train_sets]
     test_sets = tuple(ev.test_sets) or tuple(dict.fromkeys(n for t in train_sets for n in t))
     names = sorted({n for t in train_sets for n in t} | set(test_sets))
-    thresholds = {n: label_threshold_m(cfg, n) for n in names}
+    thresholds = {n: label_threshold_m(ctx, n) for n in names}
     return [JobSpec(kind=k, params=model_params(cfg, k), train_set=t, test_sets=test_sets,
                     split=tuple(cfg.stages.train.split), thresholds_m=thresholds,
                     importance_repeats=ev.importance_repeats, importance_rows=ev.importance_rows,
@@ -257,32 +259,33 @@ def job_specs(cfg: ExperimentConfig) -> list[JobSpec]:
             for t in train_sets for k in evaluation_models(cfg)]
 
 
-def evaluate(cfg: ExperimentConfig, data_dir=None, out_dir=None, *,
+def evaluate(ctx: PipelineContext, out_dir=None, *,
              tables: dict[str, pd.DataFrame] | None = None, force: bool = False,
              backend: str | None = None, n_jobs: int | None = None) -> dict:
-    """Run the cross-evaluation of ``cfg`` and write the evaluate folder; returns the summary.
+    """Run the cross-evaluation of ``ctx.config`` and write the evaluate folder (default
+    ``<experiment>/evaluate``); returns the summary.
 
     ``tables``: feature tables by dataset name instead of running the upstream stages;
-    ``backend``/``n_jobs`` override ``cfg.parallel``.
+    ``backend``/``n_jobs`` override ``config.parallel``.
     """
-    specs = job_specs(cfg)
+    cfg = ctx.config
+    specs = job_specs(ctx)
     names = sorted({n for s in specs for n in (*s.train_set, *s.test_sets)})
-    tables, digests = given_or_loaded_tables(cfg, names, data_dir, tables, "evaluate")
-    out_dir = Path(out_dir) if out_dir else Path(cfg.artifacts_dir) / cfg.experiment / "evaluate"
+    tables, digests = given_or_loaded_tables(ctx, names, tables, "evaluate")
+    out_dir = Path(out_dir) if out_dir else ctx.experiment_dir / "evaluate"
     backend = backend or cfg.parallel.backend
     n_jobs = n_jobs or cfg.parallel.n_jobs
-    uri = tracking_uri(cfg.tracking.uri, cfg.artifacts_dir)
-    experiment = cfg.tracking.experiment or cfg.experiment
     key = {"features": digests, "specs": [s.__dict__ for s in specs],
-           "tracking": [uri, experiment]}
+           "tracking": [ctx.tracking_uri(), ctx.mlflow_experiment]}
     res = run_stage("evaluate", out_dir, key,
-                    lambda: _evaluate_compute(cfg, specs, tables, digests, backend, n_jobs,
-                                              uri, experiment),
+                    lambda: _evaluate_compute(ctx, specs, tables, digests, backend, n_jobs),
                     force=force, provenance={"experiment": cfg.experiment})
     return {**res.summary, "out_dir": str(out_dir), "cached": res.skipped}
 
 
-def _evaluate_compute(cfg, specs, tables, digests, backend, n_jobs, uri, experiment):
+def _evaluate_compute(ctx: PipelineContext, specs, tables, digests, backend, n_jobs):
+    cfg = ctx.config
+    uri, experiment = ctx.tracking_uri(), ctx.mlflow_experiment
     t0 = time.perf_counter()
     results = run_jobs(specs, tables, backend, n_jobs)
     jobs_s = time.perf_counter() - t0
@@ -291,7 +294,7 @@ def _evaluate_compute(cfg, specs, tables, digests, backend, n_jobs, uri, experim
     importance = pd.concat(imps, ignore_index=True) if imps else pd.DataFrame(
         columns=["model", "train_set", "test_set", "test_kind", "score", "feature"])
     names = sorted(tables)
-    agreement = label_disagreement(tables, {n: label_threshold_m(cfg, n) for n in names})
+    agreement = label_disagreement(tables, {n: label_threshold_m(ctx, n) for n in names})
     receivers = receiver_statistics(tables)
     figures = make_figures(results, matrix, importance, specs)
     headline = headline_numbers(matrix)
@@ -313,7 +316,7 @@ def _evaluate_compute(cfg, specs, tables, digests, backend, n_jobs, uri, experim
                "train_s": {f"{r['kind']}@{r['train_set']}": round(r["train_s"], 3)
                            for r in results},
                "data_sha256": digests}
-    with tracked_run(experiment, uri, cfg.artifacts_dir, "crosseval",
+    with tracked_run(experiment, uri, ctx.workspace, "crosseval",
                      tags={"stage": "evaluate", **{f"data_sha256.{n}": d
                                                    for n, d in digests.items()}}) as mlflow:
         run_id = mlflow.active_run().info.run_id
@@ -627,15 +630,3 @@ def render_report(cfg, matrix, importance, agreement, receivers, headline, figur
         lines.append(f"| {r['kind']} | {r['train_set']} | {r['train_s']:.2f} | "
                      f"{r['threshold']:.3f} |")
     return "\n".join(lines) + "\n"
-
-
-def run_evaluate_command(args) -> dict:
-    """``gnss-outliers evaluate CONFIG``."""
-    cfg = load_experiment(args.config)
-    summary = evaluate(cfg, resolve_data_dir(getattr(args, "data_dir", None)),
-                       force=bool(getattr(args, "force", False)))
-    summary["_text"] = json.dumps({k: summary[k] for k in
-                                   ("experiment", "jobs", "backend", "n_jobs", "jobs_wall_s",
-                                    "matrix_rows", "out_dir", "cached") if k in summary},
-                                  indent=2) + f"\nreport: {summary['out_dir']}/report.md"
-    return summary

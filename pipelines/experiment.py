@@ -13,11 +13,13 @@ from __future__ import annotations
 
 import logging
 import time
-from pathlib import Path
 
+from gnss_outliers.features.strict_json import dumps_strict
 from gnss_outliers.features.tables import atomic_write_json
 
-from .config import ConfigError, ExperimentConfig, load_experiment, resolve_data_dir
+from .config import ExperimentConfig, config_hash
+from .errors import ConfigError
+from .context import PipelineContext
 from .stages import dataset_context, features
 
 log = logging.getLogger("gnss_outliers")
@@ -30,19 +32,19 @@ def train_sets(cfg: ExperimentConfig) -> tuple[str, ...]:
     return tuple(cfg.stages.train.train_sets) or tuple(cfg.datasets)
 
 
-def train_all(cfg: ExperimentConfig, data_dir: Path, force=()) -> list[dict]:
+def train_all(ctx: PipelineContext, force=()) -> list[dict]:
     """Train (or reuse) every model on every train set; one dict per model with
     ``train_set``, ``kind``, ``artifact``, ``cached``, ``model_id``, ``mlflow`` and the test
     block's NLOS F1."""
     from tqdm import tqdm
 
     from . import training
+    cfg = ctx.config
     todo = [(t, k) for t in train_sets(cfg) for k in cfg.stages.train.models]
     out = []
     for t, k in tqdm(todo, desc="train", unit="model", disable=None):
         t0 = time.perf_counter()
-        s = training.train_model(cfg, t, k, data_dir=data_dir,
-                                 force=("train" in force or "all" in force))
+        s = training.train_model(ctx, t, k, force=("train" in force or "all" in force))
         log.info("train %s on %s: %s in %.1f s (NLOS F1 %.3f on the test block)", k, t,
                  "reused" if s["cached"] else "trained", time.perf_counter() - t0,
                  s.get("test", {}).get("nlos_f1", float("nan")))
@@ -52,13 +54,14 @@ def train_all(cfg: ExperimentConfig, data_dir: Path, force=()) -> list[dict]:
     return out
 
 
-def prepare_datasets(cfg: ExperimentConfig, data_dir: Path, force=()) -> dict[str, dict]:
+def prepare_datasets(ctx: PipelineContext, force=()) -> dict[str, dict]:
     """ingest -> reference -> features for every dataset of the experiment."""
+    cfg = ctx.config
     names = list(dict.fromkeys([*cfg.datasets, *cfg.stages.localize.datasets]))
     out = {}
     for i, name in enumerate(names, 1):
         t0 = time.perf_counter()
-        res = features(dataset_context(cfg, name, data_dir, force=force))
+        res = features(dataset_context(ctx, name, force=force))
         log.info("[%d/%d] %s: features %s (%d rows) in %.1f s", i, len(names), name,
                  "reused" if res.skipped else "built", res.summary.get("sat_epochs", -1),
                  time.perf_counter() - t0)
@@ -66,27 +69,26 @@ def prepare_datasets(cfg: ExperimentConfig, data_dir: Path, force=()) -> dict[st
     return out
 
 
-def run_experiment(config_path: str | Path, data_dir: Path | None = None, force=()) -> dict:
-    """Run every stage of ``config_path``; returns the summary with ``_text`` (the closed-loop
+def run_experiment(ctx: PipelineContext, force=()) -> dict:
+    """Run every stage of ``ctx.config``; returns the summary with ``_text`` (the closed-loop
     table) for the command line."""
     from . import closed_loop
     bad = [f for f in force if f not in STAGE_NAMES]
     if bad:
         raise ConfigError(f"--force: unknown stage(s) {bad}; known: {list(STAGE_NAMES)}")
-    cfg = load_experiment(config_path)
-    data_dir = data_dir or resolve_data_dir()
+    cfg = ctx.config
     force = tuple(force)
     t_start = time.perf_counter()
     timings = {}
 
     t0 = time.perf_counter()
     log.info("stage 1/4: ingest, reference, features")
-    prepared = prepare_datasets(cfg, data_dir, force)
+    prepared = prepare_datasets(ctx, force)
     timings["datasets_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     log.info("stage 2/4: train %s on %s", list(cfg.stages.train.models), list(train_sets(cfg)))
-    trained = train_all(cfg, data_dir, force)
+    trained = train_all(ctx, force)
     timings["train_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -94,8 +96,7 @@ def run_experiment(config_path: str | Path, data_dir: Path | None = None, force=
     if cfg.stages.evaluate.train_sets:
         from . import crosseval
         log.info("stage 3/4: cross-evaluation")
-        ev = crosseval.evaluate(cfg, data_dir,
-                                force=("evaluate" in force or "all" in force))
+        ev = crosseval.evaluate(ctx, force=("evaluate" in force or "all" in force))
         evaluation = {"out_dir": ev.get("out_dir"), "cached": ev.get("cached"),
                       "headline": ev.get("headline")}
     else:
@@ -105,16 +106,16 @@ def run_experiment(config_path: str | Path, data_dir: Path | None = None, force=
     t0 = time.perf_counter()
     log.info("stage 4/4: closed loop on %s",
              list(cfg.stages.localize.datasets or cfg.datasets))
-    loop = closed_loop.closed_loop(config_path, cfg, data_dir, trained, force)
+    loop = closed_loop.closed_loop(ctx, trained, force)
     timings["closed_loop_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - t_start
-    _log_closed_loop(cfg, loop)
+    _log_closed_loop(ctx, loop)
 
     summary = {"experiment": cfg.experiment, "datasets": prepared, "trained": trained,
                "evaluate": evaluation, "closed_loop": {"out_dir": loop["out_dir"],
                                                        "rows": loop["rows"]},
                "timings_s": {k: round(v, 2) for k, v in timings.items()}}
-    out = Path(cfg.artifacts_dir) / cfg.experiment / "run_summary.json"
+    out = ctx.experiment_dir / "run_summary.json"
     atomic_write_json(out, summary)
     text = (f"experiment {cfg.experiment}: {timings['total_s']:.1f} s "
             f"(datasets {timings['datasets_s']:.1f}, train {timings['train_s']:.1f}, "
@@ -123,10 +124,9 @@ def run_experiment(config_path: str | Path, data_dir: Path | None = None, force=
     return {**summary, "_text": text}
 
 
-def _log_closed_loop(cfg: ExperimentConfig, loop: dict) -> None:
+def _log_closed_loop(ctx: PipelineContext, loop: dict) -> None:
     """One MLflow run with the closed-loop table (metrics named dataset.group.variant.x)."""
-    from .tracking import flatten_metrics, tracked_run, tracking_uri
-    uri = tracking_uri(cfg.tracking.uri, cfg.artifacts_dir)
+    from .tracking import flatten_metrics, tracked_run
     metrics = {}
     for r in loop["rows"]:
         key = f"{r['dataset']}.{r['group']}.{r['train_set'] or 'none'}.{r['variant']}"
@@ -134,11 +134,16 @@ def _log_closed_loop(cfg: ExperimentConfig, loop: dict) -> None:
         metrics.update(flatten_metrics({k: r[k] for k in ("err2d_mean_m", "err2d_p95_m",
                                                           "availability", "ms_per_epoch")
                                         if r.get(k) is not None}, key + "."))
-    with tracked_run(cfg.tracking.experiment or cfg.experiment, uri, cfg.artifacts_dir,
+    st = ctx.config.stages.localize
+    with tracked_run(ctx.mlflow_experiment, ctx.tracking_uri(), ctx.workspace,
                      "closed-loop", tags={"stage": "closed_loop"}) as mlflow:
+        mlflow.log_params({"datasets": ",".join(st.datasets or ctx.config.datasets),
+                           "variants": ",".join(st.variants),
+                           "strategies": ",".join(st.strategies),
+                           "strategy_base": st.strategy_base, "prior_base": st.prior_base,
+                           "mode": "online" if st.online else "batch",
+                           "localizer": dumps_strict(st.localizer, indent=None)[:500],
+                           "seed": ctx.config.seed, "config_hash": config_hash(ctx.config)})
+        mlflow.log_dict(ctx.config.model_dump(mode="json"), "config/resolved_config.json")
         mlflow.log_metrics(metrics)
         mlflow.log_artifacts(loop["out_dir"], artifact_path="closed_loop")
-
-
-def run_experiment_command(args) -> dict:
-    return run_experiment(args.config, resolve_data_dir(args.data_dir), tuple(args.force or ()))

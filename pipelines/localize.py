@@ -16,7 +16,6 @@ computation ms per epoch mean/std. CSV + markdown under ``<artifacts>/<experimen
 from __future__ import annotations
 
 import concurrent.futures as cf
-import json
 import logging
 import math
 import multiprocessing
@@ -29,13 +28,17 @@ import numpy as np
 import pandas as pd
 
 from gnss_outliers.features import schemas as S
-from gnss_outliers.features.errors import MissingDataError
-from gnss_outliers.features.tables import atomic_write_bytes, atomic_write_json, sha256_file
+from gnss_outliers.features.strict_json import to_strict
+from gnss_outliers.features.tables import sha256_file
 
 from .config import (ONE_SIDED_KERNEL, ONE_SIDED_VARIANTS, VARIANT_EFFICIENCIES, VARIANT_KERNELS,
-                     ConfigError, ExperimentConfig, load_experiment, resolve_data_dir)
-from .runner import StageOutput, StageResult, run_stage, stage_digest
+                     ExperimentConfig)
+from .context import PipelineContext
+from .errors import ConfigError
+from .model_registry import artifact_digest, artifact_threshold, resolve_model
+from .runner import StageOutput, StageResult, commit_outputs, run_stage, stage_digest
 from .stages import DatasetContext, absolute_sequences, dataset_context, features, ingest
+from .trajectory_export import FRAME, csv_bytes, geojson_bytes, with_geodetic
 
 log = logging.getLogger("gnss_outliers")
 
@@ -79,27 +82,6 @@ class LocalizeJob:
 
 
 # --------------------------------------------------------------------------- predictions
-
-def _resolve_model(cfg: ExperimentConfig, model: str) -> Path:
-    """An artifact folder for ``model`` (a folder, or ``models:/NAME@ALIAS|VERSION``)."""
-    if model.startswith(("models:/", "runs:/")):
-        from . import training
-        from .tracking import tracking_uri
-        return Path(training.resolve_model_uri(
-            model, tracking_uri(cfg.tracking.uri, cfg.artifacts_dir),
-            cache_dir=Path(cfg.artifacts_dir) / "model_cache"))
-    p = Path(model)
-    if not (p / "manifest.json").is_file():
-        raise MissingDataError(f"{p}: not a model artifact folder (no manifest.json)")
-    return p
-
-
-def artifact_threshold(artifact: Path) -> float | None:
-    """The decision threshold recorded in an artifact's manifest (label.decision_threshold)."""
-    man = json.loads((Path(artifact) / "manifest.json").read_text())
-    v = (man.get("label") or {}).get("decision_threshold")
-    return float(v) if isinstance(v, (int, float)) else None
-
 
 def model_predictions(artifact: Path, observations: pd.DataFrame, online: bool) -> pd.DataFrame:
     """PREDICTIONS for the rows of ``observations`` whose features are finite (the rows a
@@ -150,12 +132,12 @@ def _localizer_settings(cfg: ExperimentConfig):
         raise ConfigError(f"stages.localize.localizer: {exc}") from None
 
 
-def heldout_times(ctx: DatasetContext, cfg: ExperimentConfig) -> np.ndarray:
+def heldout_times(ctx: DatasetContext) -> np.ndarray:
     """Epoch times of the held-out (last) split block of every sequence of a dataset."""
     from gnss_outliers.models.base import time_block_split
     feats = features(ctx).table("features", S.FEATURES)
     blocks = time_block_split(feats[["time_gps_s", "dataset", "sequence"]],
-                              cfg.stages.train.split)
+                              ctx.cfg.stages.train.split)
     return np.unique(blocks[-1]["time_gps_s"].to_numpy(np.float64))
 
 
@@ -178,34 +160,20 @@ def _event_lines(events: list[dict], t_first: float) -> list[str]:
     return lines
 
 
-def _row(block: dict, mode: str) -> dict:
+def table_row(block: dict, mode: str) -> dict:
     """The table row (mode-free field names) from one summarize() block."""
     pre = "online_" if mode == "online" else ""
     return {f: block.get(pre + f, float("nan")) for f in ROW_FIELDS}
 
 
-def _clean(obj):
-    """JSON-safe: NaN -> None."""
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, (np.floating,)):
-        return _clean(float(obj))
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    return obj
-
-
-def _localize_compute(cfg: ExperimentConfig, ctx: DatasetContext, job: LocalizeJob,
-                      ing_res: StageResult, artifact: Path | None) -> StageOutput:
+def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResult,
+                      artifact: Path | None) -> StageOutput:
     from gnss_outliers.estimation.evaluation import add_errors, summarize
     from gnss_outliers.estimation.strategies import (PRIOR_COLUMN, StrategyLocalizer,
                                                      StrategySettings, apply_strategy,
                                                      make_strategy_noise)
 
+    cfg = ctx.cfg
     obs = ing_res.table("observations", S.OBSERVATIONS)
     outs = ing_res.manifest["outputs"]
     gt = ing_res.table("ground_truth", S.GROUND_TRUTH) if "ground_truth.parquet" in outs else None
@@ -258,7 +226,7 @@ def _localize_compute(cfg: ExperimentConfig, ctx: DatasetContext, job: LocalizeJ
     seqs = absolute_sequences(ctx.entry, t_first)
     scored = traj
     if job.scope == "heldout":
-        keep = np.isin(traj["time_gps_s"].to_numpy(), heldout_times(ctx, cfg))
+        keep = np.isin(traj["time_gps_s"].to_numpy(), heldout_times(ctx))
         scored = traj[keep]
     summary: dict = {"dataset": ctx.name, "variant": job.variant, "strategy": job.strategy,
                      "model": job.model_label or job.model, "label": job.label, "mode": mode,
@@ -269,7 +237,7 @@ def _localize_compute(cfg: ExperimentConfig, ctx: DatasetContext, job: LocalizeJ
     if gt is not None and len(scored):
         stats = summarize(scored, gt, seqs)
         summary["sequences"] = stats
-        summary["row"] = _row(stats["overall"], mode)
+        summary["row"] = table_row(stats["overall"], mode)
     else:
         st_ = scored["status"].to_numpy() if len(scored) else np.array([])
         ms = scored["solve_ms"].to_numpy(np.float64) if len(scored) else np.array([np.nan])
@@ -280,59 +248,56 @@ def _localize_compute(cfg: ExperimentConfig, ctx: DatasetContext, job: LocalizeJ
                                                                "reinitialised"]).sum()),
                           "solve_ms_mean": float(np.nanmean(ms)),
                           "solve_ms_std": float(np.nanstd(ms))}
+    summary.update(summary["row"])  # the scored mode's figures at the top level too
+    summary["frame"] = FRAME
     lines = _event_lines(loc.events, t_first)
     summary["events"] = lines[:MAX_EVENTS]
     summary["n_events"] = len(lines)
+    traj = with_geodetic(traj)
     extra = [c for c in ("x_smoothed_m", "y_smoothed_m", "z_smoothed_m") if c in traj]
     table = traj[[*S.TRAJECTORY.names, *extra]]
-    return StageOutput({"trajectory": (table, S.TRAJECTORY)}, _clean(summary))
+    files = {"trajectory.csv": csv_bytes(table),
+             "trajectory.geojson": geojson_bytes(table, {"dataset": ctx.name,
+                                                         "variant": job.label})}
+    return StageOutput({"trajectory": (table, S.TRAJECTORY)}, to_strict(summary), files)
 
 
-def job_dir(cfg: ExperimentConfig, job: LocalizeJob) -> Path:
+def job_dir(ctx: PipelineContext, job: LocalizeJob) -> Path:
     if job.out_dir:
         return Path(job.out_dir)
-    return Path(cfg.artifacts_dir) / cfg.experiment / job.dataset / "localize" / job.folder_name()
+    return ctx.experiment_dir / job.dataset / "localize" / job.folder_name()
 
 
-def localize(cfg: ExperimentConfig, ctx: DatasetContext, job: LocalizeJob) -> StageResult:
+def localize(ctx: DatasetContext, job: LocalizeJob) -> StageResult:
     """Run (or reuse) one localizer job; the key covers the ingest outputs, the settings,
-    the model artifact's manifest or the predictions file, and the scoring scope."""
+    the model artifact's files or the predictions file, and the scoring scope."""
+    cfg = ctx.cfg
     if job.strategy and not (job.model or job.predictions):
         raise ConfigError(f"strategy '{job.strategy}' needs --model or --predictions")
     if (job.model or job.predictions) and not job.strategy:
         raise ConfigError("--model/--predictions need --strategy (exclude, inflate, correct, "
                           "prior)")
     ing_res = ingest(ctx)
-    artifact = _resolve_model(cfg, job.model) if job.model else None
+    artifact = resolve_model(ctx.pipeline, job.model) if job.model else None
     key = {"ingest": stage_digest(ing_res), "variant": job.variant, "strategy": job.strategy,
            "localize": cfg.stages.localize.model_dump(mode="json",
                                                       exclude={"datasets", "variants",
                                                                "strategies", "strategy_base",
                                                                "prior_base"}),
            "elevation_mask": cfg.stages.ingest.elevation_mask_deg,
-           "model": sha256_file(artifact / "manifest.json") if artifact else None,
+           "model": artifact_digest(artifact) if artifact else None,
            "predictions": sha256_file(job.predictions) if job.predictions else None,
            "scope": job.scope, "label": job.label}
     if job.scope == "heldout":
         key["split"] = list(cfg.stages.train.split)
         key["features"] = stage_digest(features(ctx))
-    return run_stage("localize", job_dir(cfg, job), key,
-                     lambda: _localize_compute(cfg, ctx, job, ing_res, artifact),
+    return run_stage("localize", job_dir(ctx.pipeline, job), key,
+                     lambda: _localize_compute(ctx, job, ing_res, artifact),
                      force=ctx.forced("localize"), provenance={"dataset": ctx.name})
 
 
-def run_localize_command(args) -> dict:
-    cfg = load_experiment(args.config)
-    ctx = dataset_context(cfg, args.dataset, resolve_data_dir(args.data_dir),
-                          force=("localize",) if args.force else ())
-    job = LocalizeJob(args.dataset, args.variant, args.strategy, args.model,
-                      _model_label(args.model) if args.model else None, args.predictions,
-                      out_dir=args.out)
-    res = localize(cfg, ctx, job)
-    return {**res.summary, "out_dir": str(res.out_dir), "cached": res.skipped}
-
-
-def _model_label(model: str) -> str:
+def model_label(model: str) -> str:
+    """The short name of a model reference in tables: the registered name or the folder."""
     if model.startswith("models:/"):
         return model[len("models:/"):]
     return Path(model).name
@@ -340,22 +305,21 @@ def _model_label(model: str) -> str:
 
 # --------------------------------------------------------------------------- fan-out
 
-def _run_job(config_path: str, data_dir: str, job: LocalizeJob, force: tuple = ()) -> dict:
+def _run_job(ctx: PipelineContext, job: LocalizeJob, force: tuple = ()) -> dict:
     """Worker entry point (top level, so process pools can pickle it)."""
     logging.basicConfig(level=logging.WARNING)
-    cfg = load_experiment(config_path)
-    ctx = dataset_context(cfg, job.dataset, Path(data_dir), force=force)
-    res = localize(cfg, ctx, job)
-    return {**res.summary, "out_dir": str(res.out_dir), "cached": res.skipped}
+    res = localize(dataset_context(ctx, job.dataset, force=force), job)
+    return {**res.summary, "out_dir": str(res.out_dir), "cached": res.skipped,
+            "stage_digest": stage_digest(res)}
 
 
-def run_jobs(config_path: str | Path, cfg: ExperimentConfig, data_dir: Path,
-             jobs: list[LocalizeJob], force: tuple = (), desc: str = "localize") -> list[dict]:
+def run_jobs(ctx: PipelineContext, jobs: list[LocalizeJob], force: tuple = (),
+             desc: str = "localize") -> list[dict]:
     """Run jobs with the configured backend (sequential, threads or processes), in order of
     ``jobs``; progress is logged. dask/ray fall back to processes."""
     from tqdm import tqdm
-    backend, n = cfg.parallel.backend, cfg.parallel.n_jobs
-    args = [(str(config_path), str(data_dir), j, tuple(force)) for j in jobs]
+    backend, n = ctx.config.parallel.backend, ctx.config.parallel.n_jobs
+    args = [(ctx, j, tuple(force)) for j in jobs]
     results: list[dict | None] = [None] * len(jobs)
     bar = tqdm(total=len(jobs), desc=desc, unit="run", disable=None)
     if backend == "sequential" or n == 1 or len(jobs) <= 1:
@@ -495,41 +459,38 @@ def noise_table(results: list[dict], dataset: str) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def run_compare_command(args) -> dict:
-    cfg = load_experiment(args.config)
-    data_dir = resolve_data_dir(args.data_dir)
-    return compare(args.config, cfg, data_dir)
-
-
-def compare(config_path, cfg: ExperimentConfig, data_dir: Path, force=()) -> dict:
+def compare(ctx: PipelineContext, out_dir: str | Path | None = None, force=()) -> dict:
+    """Every variant of ``stages.localize.variants`` on every dataset (cached runs), and the
+    kernel and noise-model tables in ``out_dir`` (default ``<experiment>/compare``)."""
+    cfg = ctx.config
     st = cfg.stages.localize
     datasets = st.datasets or cfg.datasets
     variants = st.variants
     for name in datasets:  # ingest once, in this process, before the fan-out
-        ingest(dataset_context(cfg, name, data_dir, force=force))
+        ingest(dataset_context(ctx, name, force=force))
     jobs = [LocalizeJob(d, v) for d in datasets for v in variants]
-    results = run_jobs(config_path, cfg, data_dir, jobs,
-                       force=tuple(f for f in force if f == "localize"), desc="compare")
-    out_dir = Path(cfg.artifacts_dir) / cfg.experiment / "compare"
-    out_dir.mkdir(parents=True, exist_ok=True)
-    text, summary = [], {"datasets": {}}
+    results = run_jobs(ctx, jobs, force=tuple(f for f in force if f == "localize"),
+                       desc="compare")
+    out_dir = Path(out_dir) if out_dir else ctx.experiment_dir / "compare"
+    text, files, summary = [], {}, {"datasets": {}}
     for d in datasets:
         kt = kernel_table(results, d)
         nt = noise_table(results, d)
         for stem, df in ((f"{d}_kernels", kt), (f"{d}_noise_models", nt)):
-            atomic_write_bytes(out_dir / f"{stem}.csv", df.to_csv(index=False).encode())
-            atomic_write_bytes(out_dir / f"{stem}.md", markdown_table(df).encode())
+            files[f"{stem}.csv"] = df.to_csv(index=False).encode()
+            files[f"{stem}.md"] = markdown_table(df).encode()
         best = best_mestimator(results, d)
         summary["datasets"][d] = {"best_mestimator": best,
                                   "best_one_sided": best_mestimator(results, d,
                                                                     ONE_SIDED_VARIANTS),
-                                  "kernels": _clean(kt.to_dict(orient="records")),
-                                  "noise_models": _clean(nt.to_dict(orient="records"))}
+                                  "kernels": kt.to_dict(orient="records"),
+                                  "noise_models": nt.to_dict(orient="records")}
         text += [f"== {d}: mean 2-D error (m), kernel x efficiency x sequence", text_table(kt),
                  "", f"== {d}: noise models (best M-estimator: {best})", text_table(nt), ""]
     summary["best_mestimator_overall"] = best_mestimator(results)
     summary["best_per_kernel"] = best_per_kernel(results)
     summary["out_dir"] = str(out_dir)
-    atomic_write_json(out_dir / "summary.json", summary)
-    atomic_write_bytes(out_dir / "tables.txt", "\n".join(text).encode())
-    return {**summary, "_text": "\n".join(text)}
+    files["tables.txt"] = "\n".join(text).encode()
+    commit_outputs("compare", out_dir, StageOutput(summary=summary, files=files),
+                   {"runs": {r["out_dir"]: r["stage_digest"] for r in results}})
+    return {**to_strict(summary), "_text": "\n".join(text)}

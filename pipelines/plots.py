@@ -10,7 +10,7 @@ import io
 import numpy as np
 
 
-def _plt():
+def pyplot():
     import matplotlib
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
@@ -29,10 +29,10 @@ def _error_scatter(ax, e, ep) -> None:
         ax.set_ylim(lo, hi)
 
 
-def _png(fig) -> bytes:
+def png_bytes(fig) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight", metadata={"Software": None})
-    _plt().close(fig)
+    pyplot().close(fig)
     return buf.getvalue()
 
 
@@ -45,7 +45,7 @@ def confusion_counts(y_true, y_pred) -> np.ndarray:
 
 
 def confusion_png(y_true, y_pred, title: str) -> bytes:
-    plt = _plt()
+    plt = pyplot()
     cm = confusion_counts(y_true, y_pred)
     fig, ax = plt.subplots(figsize=(3.4, 3.0))
     rows = cm.sum(axis=1, keepdims=True)
@@ -60,13 +60,13 @@ def confusion_png(y_true, y_pred, title: str) -> bytes:
     ax.set_xlabel("predicted")
     ax.set_ylabel("label")
     ax.set_title(title, fontsize=9)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def error_scatter_png(err_true_m, err_pred_m, title: str, max_points: int = 20000,
                       seed: int = 0) -> bytes:
     """Predicted vs true pseudorange error (m) with the identity line."""
-    plt = _plt()
+    plt = pyplot()
     e = np.asarray(err_true_m, np.float64)
     ep = np.asarray(err_pred_m, np.float64)
     if len(e) > max_points:
@@ -77,11 +77,11 @@ def error_scatter_png(err_true_m, err_pred_m, title: str, max_points: int = 2000
     ax.set_xlabel("true pseudorange error [m]")
     ax.set_ylabel("predicted error [m]")
     ax.set_title(title, fontsize=9)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def importance_png(names, means, stds, title: str) -> bytes:
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(4.2, 0.35 * len(names) + 1.0))
     y = np.arange(len(names))
     ax.barh(y, means, xerr=stds, color="tab:blue", alpha=0.8)
@@ -90,14 +90,14 @@ def importance_png(names, means, stds, title: str) -> bytes:
     ax.axvline(0, color="k", lw=0.6)
     ax.set_xlabel("drop in NLOS F1 when permuted")
     ax.set_title(title, fontsize=9)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def heatmap_png(values: np.ndarray, row_labels, col_labels, title: str,
                 cbar_label: str = "NLOS F1", highlight=None) -> bytes:
     """Values in [0, 1] as a heat map; cells where ``highlight`` is True get a red frame
     (the in-distribution cells)."""
-    plt = _plt()
+    plt = pyplot()
     v = np.asarray(values, np.float64)
     fig, ax = plt.subplots(figsize=(1.3 * v.shape[1] + 2.5, 0.42 * v.shape[0] + 1.4))
     im = ax.imshow(v, cmap="viridis", vmin=0, vmax=1, aspect="auto")
@@ -114,24 +114,24 @@ def heatmap_png(values: np.ndarray, row_labels, col_labels, title: str,
     ax.set_yticks(np.arange(v.shape[0]), list(row_labels), fontsize=8)
     ax.set_title(title, fontsize=9)
     fig.colorbar(im, ax=ax, label=cbar_label, fraction=0.05)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def curves_png(history: dict[str, list[float]], title: str) -> bytes:
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(4.0, 3.0))
     for k, vals in history.items():
         ax.plot(np.arange(1, len(vals) + 1), vals, label=k)
     ax.set_xlabel("epoch")
     ax.legend(fontsize=7)
     ax.set_title(title, fontsize=9)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def confusion_grid_png(counts: dict, rows, cols, title: str) -> bytes:
     """A grid of small confusion matrices: ``counts[(row, col)]`` is a 2x2 array (true x
     predicted, LOS then NLOS); missing cells stay blank."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(len(rows), len(cols), figsize=(1.7 * len(cols) + 1.2,
                                                             1.5 * len(rows) + 0.8),
                              squeeze=False)
@@ -155,12 +155,12 @@ def confusion_grid_png(counts: dict, rows, cols, title: str) -> bytes:
             if j == 0:
                 ax.set_ylabel(str(r), fontsize=7)
     fig.suptitle(title + "  (rows: label LOS/NLOS, columns: predicted LOS/NLOS)", fontsize=8)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def scatter_grid_png(panels, title: str) -> bytes:
     """Predicted vs true error panels: ``panels`` is a list of (title, e_true, e_pred)."""
-    plt = _plt()
+    plt = pyplot()
     n = max(len(panels), 1)
     fig, axes = plt.subplots(1, n, figsize=(3.0 * n, 3.0), squeeze=False)
     for ax, (t, e, ep) in zip(axes[0], panels):
@@ -170,12 +170,12 @@ def scatter_grid_png(panels, title: str) -> bytes:
         ax.set_xlabel("true error [m]", fontsize=8)
     axes[0][0].set_ylabel("predicted error [m]", fontsize=8)
     fig.suptitle(title, fontsize=9)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def importance_grid_png(table, features, groups, title: str) -> bytes:
     """Grouped horizontal bars: ``table[(group, feature)] = (mean, std)``."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 0.5 * len(features) * max(len(groups), 1) ** 0.5 + 1.5))
     h = 0.8 / max(len(groups), 1)
     y = np.arange(len(features))
@@ -189,4 +189,4 @@ def importance_grid_png(table, features, groups, title: str) -> bytes:
     ax.set_xlabel("drop in NLOS F1 when permuted")
     ax.legend(fontsize=6, loc="lower right")
     ax.set_title(title, fontsize=9)
-    return _png(fig)
+    return png_bytes(fig)

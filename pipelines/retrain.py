@@ -2,25 +2,22 @@
 
 Meant for cron or a systemd timer (``docs/scheduling.md``):
 
-1. takes the experiment's lock (``<artifacts>/<experiment>/retrain.lock``, a ``filelock``
+1. takes the experiment's lock (``<workspace>/<experiment>/retrain.lock``, a ``filelock``
    file lock, waiting at most ``lock_timeout_s``); if another run holds it the command exits
    with code 3 and says which lock file it is;
 2. runs ingest -> reference -> features -> train through the runner, so only the stages
    whose inputs changed are recomputed (a new raw file, a changed setting);
-3. every model that was actually retrained is a new registry version: it gets the alias
-   ``challenger``; its out-of-distribution score (``promotion.metric``, e.g.
-   ``nlos_f1_ood``: NLOS F1 on every dataset outside its train set) and the current
-   champion's score on the same data decide: the challenger becomes ``promotion.alias``
-   (``champion``) only if it is not worse by the promotion rule (below);
+3. every model that was retrained is a new version of ``{experiment}-{model}-{train_set}``
+   with the alias ``challenger``. Challenger and champion are scored on **the same
+   evaluation data, which neither was trained on**: the held-out (last) time block of every
+   sequence of the train set's datasets plus every row of the experiment's other datasets
+   (``promotion.evaluation``), less every row inside the time spans either model saw in its
+   training or validation blocks (recorded in each artifact's manifest). The challenger
+   becomes ``promotion.alias`` (``champion``) only if it beats the champion by the margin
+   ``promotion.min_improvement``. A model with no champion yet becomes the first champion;
 4. logs every decision (promoted, refused, first champion, unchanged) to MLflow as a run with
-   tags and params; the closed loop runs afterwards when ``stages.localize.datasets`` is set.
-
-Promotion rule: with s_c the challenger's and s_o the champion's score, promote when
-``s_c - s_o >= min_improvement`` (higher_is_better) or ``s_o - s_c >= min_improvement``
-(lower is better); with min_improvement = 0 a tie promotes. No champion yet: promote.
-A metric ending in ``_ood`` scores on the datasets outside the train set (all their rows);
-``_test`` scores on the train set's own held-out test block; the stem (``nlos_f1``,
-``accuracy``, ``error_mae_m``, ...) is a key of ``models.metrics.evaluate``.
+   both scores, the evaluation data's digest and row count, tags and params; the closed loop
+   runs afterwards when ``stages.localize.datasets`` is set.
 """
 
 from __future__ import annotations
@@ -35,9 +32,13 @@ import numpy as np
 import pandas as pd
 
 from gnss_outliers.features.errors import MissingDataError
+from gnss_outliers.features.strict_json import to_strict
 from gnss_outliers.features.tables import atomic_write_json
 
-from .config import ConfigError, ExperimentConfig, Promotion, load_experiment, resolve_data_dir
+from . import model_registry as registry
+from .config import Promotion
+from .errors import ConfigError, LockedError
+from .context import PipelineContext
 
 log = logging.getLogger("gnss_outliers")
 
@@ -45,17 +46,17 @@ CHALLENGER_ALIAS = "challenger"
 LOCK_NAME = "retrain.lock"
 
 
-def lock_path(cfg: ExperimentConfig) -> Path:
-    return Path(cfg.artifacts_dir) / cfg.experiment / LOCK_NAME
+def lock_path(ctx: PipelineContext) -> Path:
+    return ctx.experiment_dir / LOCK_NAME
 
 
-def acquire_lock(cfg: ExperimentConfig):
+def acquire_lock(ctx: PipelineContext):
     """The experiment's FileLock, acquired; raises ``cli.LockedError`` if another run holds it
     for longer than ``lock_timeout_s``."""
     from filelock import FileLock, Timeout
 
-    from .cli import LockedError
-    path = lock_path(cfg)
+    cfg = ctx.config
+    path = lock_path(ctx)
     path.parent.mkdir(parents=True, exist_ok=True)
     lock = FileLock(str(path), timeout=cfg.lock_timeout_s)
     try:
@@ -71,12 +72,14 @@ def acquire_lock(cfg: ExperimentConfig):
 
 @dataclass(frozen=True)
 class Decision:
-    """What happened to one challenger."""
+    """What happened to one challenger, and the data both were scored on."""
 
     action: str                 # 'promoted', 'refused', 'first_champion', 'unchanged'
     challenger_score: float
     champion_score: float | None
     reason: str
+    evaluation_rows: int = 0
+    evaluation_digest: str = ""
 
 
 def decide(challenger: float, champion: float | None, rule: Promotion) -> Decision:
@@ -97,78 +100,110 @@ def decide(challenger: float, champion: float | None, rule: Promotion) -> Decisi
                     f"gain {gain:+.4f} < {rule.min_improvement:g} (needs {cmp})")
 
 
-def _metric_stem(metric: str) -> tuple[str, str]:
-    for suffix in ("_ood", "_test"):
-        if metric.endswith(suffix):
-            return metric[: -len(suffix)], suffix[1:]
-    return metric, "ood"
+def drop_seen(df: pd.DataFrame, spans: list) -> pd.DataFrame:
+    """``df`` without the rows inside any ``[t_first, t_last]`` of ``spans``."""
+    if not spans or df.empty:
+        return df
+    t = df["time_gps_s"].to_numpy(np.float64)
+    seen = np.zeros(len(df), bool)
+    for t0, t1 in spans:
+        seen |= (t >= t0) & (t <= t1)
+    return df[~seen]
 
 
-def score_artifact(artifact: Path, metric: str, train_set: str,
-                   tables: dict[str, pd.DataFrame], split) -> float:
-    """``metric`` of an exported model on the evaluation data of ``train_set``: for ``_ood``
-    every dataset of ``tables`` outside the train set (pooled), for ``_test`` the held-out
-    block of its own datasets. NaN when there is no such data."""
-    from gnss_outliers.models.base import load_model, time_block_split
-    from gnss_outliers.models.metrics import evaluate
-    stem, where = _metric_stem(metric)
-    inside = set(train_set.split("+"))
-    if where == "ood":
-        parts = [df for n, df in tables.items() if n not in inside]
-    else:
-        parts = [time_block_split(df, tuple(split))[-1] for n, df in tables.items()
-                 if n in inside]
+def evaluation_data(tables: dict[str, pd.DataFrame], train_set: str, split, where: str,
+                    manifests: list[dict]) -> pd.DataFrame:
+    """The rows both models are scored on (module docstring, step 3): held-out blocks of the
+    train set's datasets and/or the other datasets, less what any of ``manifests`` saw."""
+    from gnss_outliers.models.base import time_block_split
+    from .training import parse_train_set
+    inside = set(parse_train_set(train_set))
+    parts = []
+    for name, df in sorted(tables.items()):
+        if name in inside and where in ("heldout_and_ood", "heldout"):
+            part = time_block_split(df, tuple(split))[-1]
+        elif name not in inside and where in ("heldout_and_ood", "ood"):
+            part = df
+        else:
+            continue
+        for m in manifests:
+            part = drop_seen(part, (m.get("training") or {}).get("seen_spans_gps_s", {})
+                             .get(name, []))
+        parts.append(part)
     parts = [p for p in parts if len(p)]
     if not parts:
+        return pd.DataFrame()
+    return pd.concat(parts, ignore_index=True).sort_values(
+        ["dataset", "time_gps_s", "sv_id"], kind="stable", ignore_index=True)
+
+
+def score_artifact(artifact: Path, metric: str, data: pd.DataFrame) -> float:
+    """``metric`` (a key of ``models.metrics.evaluate``, or ``nlos_pr_auc``) of an exported
+    model on ``data`` at the model's own tuned threshold; NaN without data."""
+    from gnss_outliers.models.base import load_model
+    from gnss_outliers.models.metrics import average_precision, evaluate
+    if data.empty:
         return float("nan")
-    df = pd.concat(parts, ignore_index=True).sort_values(["dataset", "time_gps_s", "sv_id"],
-                                                          kind="stable", ignore_index=True)
     model = load_model(artifact)
-    p, e = model.predict(df)
-    m = evaluate(df["is_nlos"].to_numpy(bool), p, df["pr_error_m"].to_numpy(np.float64), e,
-                 threshold=model.threshold_)
-    if stem not in m:
-        raise ConfigError(f"promotion.metric '{metric}': '{stem}' is not a metric; known: "
-                          f"{sorted(m)}")
-    return float(m[stem])
+    p, e = model.predict(data)
+    y = data["is_nlos"].to_numpy(bool)
+    m = evaluate(y, p, data["pr_error_m"].to_numpy(np.float64), e, threshold=model.threshold_)
+    m["nlos_pr_auc"] = average_precision(y, p)
+    if metric not in m:
+        raise ConfigError(f"promotion.metric '{metric}' is not a metric; known: {sorted(m)}")
+    return float(m[metric])
 
 
-def promote_if_better(cfg: ExperimentConfig, name: str, version: str, artifact: Path,
-                      train_set: str, tables: dict[str, pd.DataFrame], uri: str) -> Decision:
+def frame_key(df: pd.DataFrame) -> str:
+    """A short digest of the rows a decision scored on (keys and labels)."""
+    from gnss_outliers.models.base import frame_sha256
+    return frame_sha256(df, ["dataset", "time_gps_s", "sv_id", "is_nlos"])[:16] if len(df) \
+        else "empty"
+
+
+def promote_if_better(ctx: PipelineContext, name: str, version: str, artifact: Path,
+                      train_set: str, tables: dict[str, pd.DataFrame]) -> Decision:
     """Alias the new ``version`` of ``name`` as challenger, score it and the champion on the
-    same data, and move the champion alias when the rule says so."""
-    from . import training
+    same evaluation data (module docstring) and move the champion alias when the rule says."""
+    from gnss_outliers.models.export import read_manifest
+    cfg, uri = ctx.config, ctx.tracking_uri()
     rule = cfg.promotion
-    training.set_alias(name, version, CHALLENGER_ALIAS, uri)
-    s_new = score_artifact(artifact, rule.metric, train_set, tables, cfg.stages.train.split)
-    champ_version = training.get_alias_version(name, rule.alias, uri)
-    s_old = None
+    registry.set_alias(name, version, CHALLENGER_ALIAS, uri)
+    champ_version = registry.get_alias_version(name, rule.alias, uri)
+    champ_dir = None
     if champ_version is not None and champ_version != str(version):
-        champ_dir = training.resolve_model_uri(f"models:/{name}@{rule.alias}", uri,
-                                               cache_dir=Path(cfg.artifacts_dir) / "model_cache")
-        s_old = score_artifact(champ_dir, rule.metric, train_set, tables,
-                               cfg.stages.train.split)
+        champ_dir = registry.resolve_model(ctx, f"models:/{name}@{rule.alias}")
+    manifests = [read_manifest(a) for a in (artifact, champ_dir) if a is not None]
+    data = evaluation_data(tables, train_set, cfg.stages.train.split, rule.evaluation,
+                           manifests)
+    s_new = score_artifact(artifact, rule.metric, data)
+    s_old = score_artifact(champ_dir, rule.metric, data) if champ_dir is not None else None
     d = decide(s_new, s_old, rule)
+    d = Decision(d.action, d.challenger_score, d.champion_score, d.reason, len(data),
+                 frame_key(data))
     if d.action in ("promoted", "first_champion"):
-        training.set_alias(name, version, rule.alias, uri)
+        registry.set_alias(name, version, rule.alias, uri)
     return d
 
 
-def _log_decision(cfg: ExperimentConfig, uri: str, name: str, version: str | None,
+def _log_decision(ctx: PipelineContext, name: str, version: str | None,
                   champion_before: str | None, champion_after: str | None, train_set: str,
                   kind: str, d: Decision) -> str:
     from .tracking import tracked_run
-    with tracked_run(cfg.tracking.experiment or cfg.experiment, uri, cfg.artifacts_dir,
+    cfg = ctx.config
+    with tracked_run(ctx.mlflow_experiment, ctx.tracking_uri(), ctx.workspace,
                      f"retrain-{kind}-{train_set}",
                      tags={"stage": "retrain", "decision": d.action, "registered_model": name,
                            "challenger_version": str(version),
                            "champion_version_before": str(champion_before),
                            "champion_version_after": str(champion_after)}) as mlflow:
         mlflow.log_params({"promotion.metric": cfg.promotion.metric,
+                           "promotion.evaluation": cfg.promotion.evaluation,
                            "promotion.higher_is_better": cfg.promotion.higher_is_better,
                            "promotion.min_improvement": cfg.promotion.min_improvement,
                            "promotion.alias": cfg.promotion.alias, "train_set": train_set,
-                           "model_kind": kind, "reason": d.reason[:500]})
+                           "model_kind": kind, "evaluation_rows": d.evaluation_rows,
+                           "evaluation_digest": d.evaluation_digest, "reason": d.reason[:500]})
         m = {}
         if d.challenger_score is not None and math.isfinite(d.challenger_score):
             m["challenger_score"] = d.challenger_score
@@ -181,17 +216,14 @@ def _log_decision(cfg: ExperimentConfig, uri: str, name: str, version: str | Non
 
 # --------------------------------------------------------------------------- the command
 
-def retrain(config_path: str | Path, data_dir: Path | None = None) -> dict:
+def retrain(ctx: PipelineContext) -> dict:
     """One unattended retraining round (module docstring); the caller holds the lock."""
     from . import experiment, training
-    from .tracking import tracking_uri
-    cfg = load_experiment(config_path)
-    data_dir = data_dir or resolve_data_dir()
-    uri = tracking_uri(cfg.tracking.uri, cfg.artifacts_dir)
+    cfg, uri = ctx.config, ctx.tracking_uri()
     t0 = time.perf_counter()
-    experiment.prepare_datasets(cfg, data_dir)
-    trained = experiment.train_all(cfg, data_dir)
-    tables, _ = training.load_feature_tables(cfg, list(cfg.datasets), data_dir)
+    experiment.prepare_datasets(ctx)
+    trained = experiment.train_all(ctx)
+    tables, _ = training.load_feature_tables(ctx, list(cfg.datasets))
     decisions = []
     for t in trained:
         name = (t.get("mlflow") or {}).get("registered_model")
@@ -201,53 +233,36 @@ def retrain(config_path: str | Path, data_dir: Path | None = None) -> dict:
                 raise ConfigError("retrain needs stages.train.register_models: true")
             raise MissingDataError(f"{t['kind']} on {t['train_set']}: the train stage "
                                    f"recorded no registry version")
-        before = training.get_alias_version(name, cfg.promotion.alias, uri)
-        if t["cached"]:
+        before = registry.get_alias_version(name, cfg.promotion.alias, uri)
+        if t["cached"] and before is not None:
             d = Decision("unchanged", float("nan"), None,
-                         f"inputs unchanged; version {version} stays as it is")
+                         f"inputs unchanged; version {version} stays as it is "
+                         f"(champion: version {before})")
         else:
-            d = promote_if_better(cfg, name, version, Path(t["artifact"]), t["train_set"],
-                                  tables, uri)
-        after = training.get_alias_version(name, cfg.promotion.alias, uri)
-        run_id = _log_decision(cfg, uri, name, version, before, after, t["train_set"],
-                               t["kind"], d)
+            d = promote_if_better(ctx, name, version, Path(t["artifact"]), t["train_set"],
+                                  tables)
+        after = registry.get_alias_version(name, cfg.promotion.alias, uri)
+        run_id = _log_decision(ctx, name, version, before, after, t["train_set"], t["kind"], d)
         log.info("retrain %s on %s: %s (%s)", t["kind"], t["train_set"], d.action, d.reason)
         decisions.append({"model": name, "kind": t["kind"], "train_set": t["train_set"],
                           "version": version, "champion_before": before,
                           "champion_after": after, "action": d.action, "reason": d.reason,
                           "challenger_score": d.challenger_score,
-                          "champion_score": d.champion_score, "mlflow_run_id": run_id})
+                          "champion_score": d.champion_score,
+                          "evaluation_rows": d.evaluation_rows,
+                          "evaluation_digest": d.evaluation_digest, "mlflow_run_id": run_id})
     loop = None
     if cfg.stages.localize.datasets:
         from . import closed_loop
-        loop = closed_loop.closed_loop(config_path, cfg, data_dir, trained)
+        loop = closed_loop.closed_loop(ctx, trained)
     summary = {"experiment": cfg.experiment, "decisions": decisions,
                "closed_loop": loop["out_dir"] if loop else None,
                "wall_s": round(time.perf_counter() - t0, 2)}
-    atomic_write_json(Path(cfg.artifacts_dir) / cfg.experiment / "retrain_summary.json",
-                      _json_safe(summary))
+    atomic_write_json(ctx.experiment_dir / "retrain_summary.json",
+                      to_strict(summary))
     lines = [f"retrain {cfg.experiment}: {len(decisions)} model(s), "
              f"{summary['wall_s']:.1f} s"]
     for x in decisions:
         lines.append(f"  {x['kind']:<14} {x['train_set']:<28} v{x['version']}: {x['action']}"
                      f" - {x['reason']}")
-    return {**_json_safe(summary), "_text": "\n".join(lines)}
-
-
-def _json_safe(obj):
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
-def run_retrain_command(args) -> dict:
-    cfg = load_experiment(args.config)
-    lock = acquire_lock(cfg)
-    try:
-        return retrain(args.config, resolve_data_dir(args.data_dir))
-    finally:
-        lock.release()
+    return {**to_strict(summary), "_text": "\n".join(lines)}

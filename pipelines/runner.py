@@ -40,6 +40,8 @@ class StageOutput:
     tables: dict[str, tuple[pd.DataFrame, TableSchema]] = field(default_factory=dict)
     summary: dict = field(default_factory=dict)
     files: dict[str, bytes] = field(default_factory=dict)
+    #: tables that may legitimately have no rows (any other empty table fails the stage)
+    may_be_empty: frozenset[str] = frozenset()
 
 
 @dataclass
@@ -60,10 +62,22 @@ def code_identity() -> str:
     root = Path(__file__).resolve().parents[1]
     h = hashlib.sha256(__version__.encode())
     for room in ("features", "estimation", "models", "pipelines"):
-        for f in sorted((root / room).glob("*.py")):
-            h.update(f.name.encode())
+        for f in sorted((root / room).rglob("*.py")):
+            h.update(f.relative_to(root).as_posix().encode())
             h.update(f.read_bytes())
     return h.hexdigest()[:16]
+
+
+_REPORTED_REUSE: set[str] = set()
+
+
+def _log_reuse(stage: str, out_dir: Path) -> None:
+    """'inputs unchanged, reusing' once per stage folder and process (a stage is asked for by
+    every stage downstream of it), then at debug level."""
+    where = str(out_dir.resolve())
+    level = logging.DEBUG if where in _REPORTED_REUSE else logging.INFO
+    _REPORTED_REUSE.add(where)
+    log.log(level, "%s: inputs unchanged, reusing %s", stage, out_dir)
 
 
 def _valid_manifest(out_dir: Path, key: str) -> dict | None:
@@ -79,6 +93,11 @@ def _valid_manifest(out_dir: Path, key: str) -> dict | None:
     for rel, digest in manifest.get("outputs", {}).items():
         p = out_dir / rel
         if not p.is_file() or sha256_file(p) != digest:
+            log.warning("%s: %s does not match its checksum in %s; rebuilding the stage",
+                        manifest.get("stage", "stage"), p,
+                        out_dir / MANIFEST) if p.is_file() else log.warning(
+                "%s: %s listed in %s is missing; rebuilding the stage",
+                manifest.get("stage", "stage"), p, out_dir / MANIFEST)
             return None
     return manifest
 
@@ -98,14 +117,31 @@ def run_stage(stage: str, out_dir: str | Path, key_material: dict,
     if not force:
         manifest = _valid_manifest(out_dir, key)
         if manifest is not None:
-            log.info("%s: inputs unchanged, reusing %s", stage, out_dir)
+            _log_reuse(stage, out_dir)
             summary = json.loads((out_dir / SUMMARY).read_text())
             return StageResult(stage, out_dir, summary, True, manifest)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / MANIFEST).unlink(missing_ok=True)
     t0 = time.perf_counter()
     result = compute()
-    wall_s = time.perf_counter() - t0
+    empty = [n for n, (df, _) in result.tables.items() if df.empty and n not in result.may_be_empty]
+    if empty:
+        raise SchemaError(f"{stage} ({out_dir}): the result has no rows in {empty}; nothing "
+                          f"is cached (check the inputs named in the log above)")
+    return commit_outputs(stage, out_dir, result, key_material, key,
+                          time.perf_counter() - t0, provenance)
+
+
+def commit_outputs(stage: str, out_dir: str | Path, result: StageOutput, key_material: dict,
+                   key: str | None = None, wall_s: float = 0.0,
+                   provenance: dict | None = None) -> StageResult:
+    """Write a stage's tables, files and summary into ``out_dir``, then its manifest (the
+    commit point: SHA-256 of every output). Also for folders written outside
+    :func:`run_stage` (``compare``, the closed loop), so every output folder has one."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / MANIFEST).unlink(missing_ok=True)
+    key = key or config_hash(key_material)
     prov = {"stage": stage, "config_hash": key, "code_version": __version__, **(provenance or {})}
     outputs: dict[str, str] = {}
     for name, (df, schema) in result.tables.items():

@@ -17,8 +17,8 @@ from gnss_outliers.features import schemas as S
 from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.tables import sha256_file
 
-from .config import (Catalog, DatasetEntry, ExperimentConfig, load_catalog, load_experiment,
-                     missing_files, resolve_data_dir)
+from .config import DatasetEntry, ExperimentConfig, missing_files
+from .context import PipelineContext
 from .runner import StageOutput, StageResult, run_stage, stage_digest
 
 log = logging.getLogger("gnss_outliers")
@@ -30,11 +30,18 @@ class DatasetContext:
 
     name: str
     entry: DatasetEntry
-    data_dir: Path
-    cfg: ExperimentConfig
+    pipeline: PipelineContext
     root: Path
     force: frozenset[str] = frozenset()
     out_overrides: tuple[tuple[str, Path], ...] = ()
+
+    @property
+    def cfg(self) -> ExperimentConfig:
+        return self.pipeline.config
+
+    @property
+    def data_dir(self) -> Path:
+        return self.pipeline.data_dir
 
     def stage_dir(self, stage: str) -> Path:
         return dict(self.out_overrides).get(stage, self.root / stage)
@@ -43,16 +50,12 @@ class DatasetContext:
         return stage in self.force or "all" in self.force
 
 
-def dataset_context(cfg: ExperimentConfig, name: str, data_dir: Path,
-                    catalog: Catalog | None = None, out_root: Path | None = None,
-                    force=()) -> DatasetContext:
-    catalog = catalog or load_catalog()
-    if name not in catalog.datasets:
-        raise MissingDataError(f"unknown dataset '{name}'; the catalog has "
-                               f"{sorted(catalog.datasets)}")
-    entry = catalog.datasets[name]
-    root = out_root or Path(cfg.artifacts_dir) / cfg.experiment / name
-    return DatasetContext(name, entry, data_dir, cfg, root, frozenset(force))
+def dataset_context(ctx: PipelineContext, name: str, force=(),
+                    out: dict[str, Path] | None = None) -> DatasetContext:
+    """Dataset ``name`` of the catalog in experiment ``ctx``; its stages write under
+    ``<workspace>/<experiment>/<name>/<stage>`` unless ``out`` moves a stage elsewhere."""
+    return DatasetContext(name, ctx.catalog.entry(name), ctx, ctx.experiment_dir / name,
+                          frozenset(force), tuple((out or {}).items()))
 
 
 def _require_files(ctx: DatasetContext) -> dict[str, Path | list[Path]]:
@@ -247,12 +250,10 @@ def features(ctx: DatasetContext) -> StageResult:
 STAGES = {"ingest": ingest, "reference": reference, "features": features}
 
 
-def run_dataset_command(args) -> dict:
-    cfg = load_experiment(args.config)
-    ctx = dataset_context(cfg, args.dataset, resolve_data_dir(args.data_dir),
-                          force=(args.command,) if args.force else ())
-    if args.out:
-        # --out names this stage's folder; upstream stages stay in the default tree.
-        ctx.out_overrides = ((args.command, Path(args.out)),)
-    res = STAGES[args.command](ctx)
-    return {**res.summary, "out_dir": str(res.out_dir), "cached": res.skipped}
+def run_dataset_stage(ctx: PipelineContext, stage: str, dataset: str, out: Path | None = None,
+                      force: bool = False) -> StageResult:
+    """One of ``ingest``, ``reference``, ``features`` (and what it needs) on ``dataset``;
+    ``out`` moves that stage's folder, the upstream stages stay in the workspace."""
+    dctx = dataset_context(ctx, dataset, force=(stage,) if force else (),
+                           out={stage: Path(out)} if out else None)
+    return STAGES[stage](dctx)

@@ -1,7 +1,7 @@
-"""MLflow, offline by default: a SQLite store under the artifacts folder (the registry works).
+"""MLflow, offline by default: a SQLite store in the workspace (the registry works).
 
 The tracking URI comes from the config, else ``MLFLOW_TRACKING_URI``, else
-``sqlite:///<artifacts>/mlflow.db``; run artifacts go to ``<artifacts>/mlartifacts``.
+``sqlite:///<workspace>/mlflow.db``; run artifacts go to ``<workspace>/mlartifacts``.
 Never MLflow's silent default (``./mlflow.db`` wherever the command happens to run).
 """
 
@@ -14,15 +14,18 @@ from contextlib import contextmanager
 from pathlib import Path
 
 log = logging.getLogger("gnss_outliers")
+# MLflow's download progress bars are noise in logs and on a terminal alike
+os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 
 
-def tracking_uri(configured: str | None, artifacts_dir: str | Path) -> str:
+def tracking_uri(configured: str | None, workspace: str | Path) -> str:
+    """The config's URI, else ``$MLFLOW_TRACKING_URI``, else ``sqlite:///<workspace>/mlflow.db``."""
     if configured:
         return configured
     env = os.environ.get("MLFLOW_TRACKING_URI")
     if env:
         return env
-    db = Path(artifacts_dir).resolve() / "mlflow.db"
+    db = Path(workspace).resolve() / "mlflow.db"
     db.parent.mkdir(parents=True, exist_ok=True)
     return f"sqlite:///{db}"
 
@@ -40,15 +43,8 @@ def git_revision(repo: Path | None = None) -> str:
         return "unknown"
 
 
-def mlflow_client(uri: str):
-    import mlflow
-    from mlflow.tracking import MlflowClient
-    mlflow.set_tracking_uri(uri)
-    return MlflowClient(tracking_uri=uri)
-
-
-def ensure_experiment(name: str, uri: str, artifacts_dir: str | Path) -> str:
-    """The experiment's id, creating it with artifacts under ``artifacts_dir/mlartifacts``."""
+def ensure_experiment(name: str, uri: str, workspace: str | Path) -> str:
+    """The experiment's id, creating it with artifacts under ``workspace/mlartifacts``."""
     import mlflow
     mlflow.set_tracking_uri(uri)
     exp = mlflow.get_experiment_by_name(name)
@@ -56,16 +52,16 @@ def ensure_experiment(name: str, uri: str, artifacts_dir: str | Path) -> str:
         return exp.experiment_id
     loc = None
     if uri.startswith("sqlite:"):
-        loc = (Path(artifacts_dir).resolve() / "mlartifacts").as_uri()
+        loc = (Path(workspace).resolve() / "mlartifacts").as_uri()
     return mlflow.create_experiment(name, artifact_location=loc)
 
 
 @contextmanager
-def tracked_run(experiment: str, uri: str, artifacts_dir: str | Path, run_name: str,
+def tracked_run(experiment: str, uri: str, workspace: str | Path, run_name: str,
                 tags: dict | None = None):
     """An MLflow run with the git revision tagged; yields the ``mlflow`` module."""
     import mlflow
-    exp_id = ensure_experiment(experiment, uri, artifacts_dir)
+    exp_id = ensure_experiment(experiment, uri, workspace)
     with mlflow.start_run(experiment_id=exp_id, run_name=run_name,
                           tags={"git_revision": git_revision(), **(tags or {})}):
         yield mlflow

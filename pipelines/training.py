@@ -18,11 +18,12 @@ the artifact's manifest.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
-import shutil
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -31,10 +32,14 @@ import pandas as pd
 from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.schemas import FEATURES, PREDICTIONS
 
-from .config import (MODEL_KINDS, ConfigError, ExperimentConfig, config_hash, load_catalog,
-                     load_experiment, resolve_data_dir)
+from gnss_outliers.models.registry import MODEL_KINDS
+
+from .config import ExperimentConfig, config_hash
+from .errors import ConfigError
+from .context import PipelineContext
+from .model_registry import get_alias_version, log_pyfunc_model, register_model, set_alias
 from .runner import StageOutput, run_stage, stage_digest
-from .tracking import flatten_metrics, tracked_run, tracking_uri
+from .tracking import flatten_metrics, tracked_run
 
 log = logging.getLogger("gnss_outliers")
 
@@ -46,26 +51,43 @@ GPS_WEEK_S = 604800.0
 # --------------------------------------------------------------------------- data
 
 def parse_train_set(name: str | list | tuple) -> tuple[str, ...]:
-    """``'a+b'`` (or a list) -> ('a', 'b'): a train set may combine datasets."""
-    parts = name.split("+") if isinstance(name, str) else list(name)
-    parts = tuple(p.strip() for p in parts if p.strip())
+    """``'a+b'``, ``'a,b'`` (or a list) -> ('a', 'b'): a train set may pool datasets."""
+    parts = name.replace(",", "+").split("+") if isinstance(name, str) else list(name)
+    parts = tuple(dict.fromkeys(p.strip() for p in parts if p.strip()))
     if not parts:
         raise ConfigError(f"empty train set name {name!r}")
     return parts
 
 
-def load_feature_tables(cfg: ExperimentConfig, names, data_dir: Path | None = None,
+#: a pooled train set's joined name longer than this gets a short stable name
+MAX_TRAIN_SET_NAME = 48
+
+
+def train_set_name(names) -> str:
+    """The stable name of a train set: the dataset itself, ``a+b`` for a short pool, else
+    ``pool<N>-<hash>`` (the same datasets in any order give the same name)."""
+    names = parse_train_set(names)
+    joined = "+".join(names)
+    if len(names) == 1 or len(joined) <= MAX_TRAIN_SET_NAME:
+        return joined
+    digest = hashlib.sha256("+".join(sorted(names)).encode()).hexdigest()[:8]
+    return f"pool{len(names)}-{digest}"
+
+
+def registered_model_name(cfg: ExperimentConfig, kind: str, names) -> str:
+    """``{experiment}-{model}-{train_set}``, e.g. ``demo-xgboost-synthetic_dense``."""
+    return f"{cfg.experiment}-{kind}-{train_set_name(names)}"
+
+
+def load_feature_tables(ctx: PipelineContext, names,
                         force=()) -> tuple[dict[str, pd.DataFrame], dict[str, str]]:
     """Each dataset's FEATURES table (running the upstream stages as needed) and a digest of
     each features stage's outputs."""
     from . import stages
 
-    data_dir = Path(data_dir) if data_dir is not None else resolve_data_dir()
     tables, digests = {}, {}
-    catalog = load_catalog()
     for name in names:
-        ctx = stages.dataset_context(cfg, name, data_dir, catalog=catalog, force=force)
-        res = stages.features(ctx)
+        res = stages.features(stages.dataset_context(ctx, name, force=force))
         tables[name] = res.table("features", FEATURES)
         digests[name] = stage_digest(res)
     return tables, digests
@@ -76,11 +98,11 @@ def frame_digest(df: pd.DataFrame) -> str:
     return frame_sha256(df, FEATURES.names)[:16]
 
 
-def label_threshold_m(cfg: ExperimentConfig, dataset: str) -> float:
+def label_threshold_m(ctx: PipelineContext, dataset: str) -> float:
     """The |error| threshold (m) the dataset's threshold labels use."""
-    entry = load_catalog().datasets.get(dataset)
+    entry = ctx.catalog.datasets.get(dataset)
     thr = entry.label_threshold_m if entry is not None else None
-    return float(thr or cfg.stages.labels.threshold_m)
+    return float(thr or ctx.config.stages.labels.threshold_m)
 
 
 def split_blocks(df: pd.DataFrame, fractions) -> dict[str, pd.DataFrame]:
@@ -157,110 +179,62 @@ def gnssfgo_csv(times_gps_s, sv_ids, is_nlos) -> bytes:
     return df.to_csv(index=False, lineterminator="\n").encode()
 
 
-# --------------------------------------------------------------------------- registry
+# --------------------------------------------------------------------------- fitting
 
-def _client(uri: str | None):
-    import mlflow
-    from mlflow.tracking import MlflowClient
-    uri = uri or mlflow.get_tracking_uri()
-    return MlflowClient(tracking_uri=uri)
+@dataclass
+class FitResult:
+    """A model fitted on the training block, its time blocks and its scores."""
 
-
-def register_artifact(name: str, artifact_uri: str, run_id: str, uri: str,
-                      tags: dict | None = None) -> str:
-    """Register the logged artifact folder ``artifact_uri`` as a new version of ``name``;
-    returns the version. (MLflow 3's ``register_model`` wants a logged MLflow Model for a
-    ``runs:/`` URI, which a data-only folder is not, so the version is created directly.)"""
-    from mlflow.exceptions import MlflowException
-    client = _client(uri)
-    try:
-        client.get_registered_model(name)
-    except MlflowException:
-        client.create_registered_model(name)
-    mv = client.create_model_version(name, source=artifact_uri, run_id=run_id,
-                                     tags={k: str(v) for k, v in (tags or {}).items()})
-    return str(mv.version)
+    model: object
+    frame: pd.DataFrame                  # the features, sorted; blocks index into it
+    blocks: dict[str, pd.DataFrame]
+    train_s: float
+    test_metrics: dict
+    val_metrics: dict
+    p_test: np.ndarray
+    e_test: np.ndarray
 
 
-def set_alias(name: str, version: str | int, alias: str, uri: str | None = None) -> None:
-    """Point ``models:/<name>@<alias>`` at ``version`` (e.g. alias ``champion``)."""
-    _client(uri).set_registered_model_alias(name, alias, str(version))
+def fit_on_blocks(df: pd.DataFrame, kind: str, params: dict, split) -> FitResult:
+    """Split a FEATURES table by time blocks (per dataset and sequence), fit ``kind`` on the
+    training block (threshold tuned on the validation block) and score the test block."""
+    if kind not in MODEL_KINDS:
+        raise ConfigError(f"unknown model '{kind}'; known: {list(MODEL_KINDS)}")
+    df = FEATURES.validate(df, where="training features")
+    df = df.sort_values(["dataset", "time_gps_s", "sv_id"], kind="stable", ignore_index=True)
+    blocks = split_blocks(df, split)
+    train, val, test = blocks["train"], blocks["val"], blocks["test"]
+    names = "+".join(sorted(map(str, pd.unique(df["dataset"])))) or "features"
+    if not len(train) or not len(test):
+        raise MissingDataError(f"{names}: split {list(split)} leaves {len(train)} training "
+                               f"and {len(test)} test rows")
+    if train["is_nlos"].nunique() < 2:
+        raise MissingDataError(f"{names}: the training block holds one class only")
+    model, train_s = fit_timed(kind, params, train, val)
+    test_metrics, p_test, e_test = score(model, test)
+    val_metrics = score(model, val)[0] if len(val) else {}
+    return FitResult(model, df, blocks, train_s, test_metrics, val_metrics, p_test, e_test)
 
 
-def get_alias_version(name: str, alias: str, uri: str | None = None) -> str | None:
-    """The version ``alias`` points at, or None when the alias is not set."""
-    from mlflow.exceptions import MlflowException
-    try:
-        return str(_client(uri).get_model_version_by_alias(name, alias).version)
-    except MlflowException:
-        return None
-
-
-def resolve_model_uri(model_uri: str | Path, uri: str | None = None,
-                      cache_dir: str | Path | None = None) -> Path:
-    """A local artifact folder for ``models:/NAME@ALIAS``, ``models:/NAME/VERSION``,
-    ``runs:/ID/PATH`` or a local folder (returned as is). Registry artifacts are downloaded
-    once per version into ``cache_dir`` (default: a folder under the system temp dir) and
-    their checksums verified."""
-    from gnss_outliers.models.export import read_verified
-
-    s = str(model_uri)
-    if not s.startswith(("models:/", "runs:/")):
-        p = Path(s)
-        if not p.is_dir():
-            raise MissingDataError(f"model artifact folder {p} does not exist")
-        read_verified(p)
-        return p
-    import mlflow
-    from mlflow.exceptions import MlflowException
-    if uri:
-        mlflow.set_tracking_uri(uri)
-    key = s
-    if s.startswith("models:/"):
-        rest = s[len("models:/"):]
-        client = _client(uri)
-        try:
-            if "@" in rest:
-                name, alias = rest.split("@", 1)
-                mv = client.get_model_version_by_alias(name, alias)
-            else:
-                name, version = rest.rsplit("/", 1)
-                mv = client.get_model_version(name, version)
-        except (MlflowException, ValueError) as exc:
-            raise MissingDataError(f"{s}: not in the model registry at "
-                                   f"{mlflow.get_tracking_uri()} ({exc})") from None
-        key = f"{mv.name}/{mv.version}"
-        source = mv.source
-    else:
-        source = s
-    base = Path(cache_dir) if cache_dir else Path(tempfile.gettempdir()) / "gnss_outliers_models"
-    dst = base / key.replace(":/", "_").replace("/", "_").replace("@", "_")
-    if (dst / "manifest.json").is_file():
-        try:
-            read_verified(dst)
-            return dst
-        except ValueError:
-            shutil.rmtree(dst, ignore_errors=True)
-    tmp = dst.with_name(f".{dst.name}.tmp-{time.time_ns()}")
-    tmp.mkdir(parents=True)
-    try:
-        got = Path(mlflow.artifacts.download_artifacts(artifact_uri=source, dst_path=str(tmp)))
-        read_verified(got)
-        if dst.exists():
-            shutil.rmtree(dst, ignore_errors=True)
-        got.replace(dst)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return dst
+def seen_spans(blocks: dict[str, pd.DataFrame]) -> dict[str, list[list[float]]]:
+    """Per dataset, the time spans ``[t_first, t_last]`` (GPS s) of the training and
+    validation blocks of each sequence: the data a model has seen, so that a later comparison
+    can leave it out."""
+    seen = pd.concat([blocks["train"], blocks["val"]])
+    out: dict[str, list[list[float]]] = {}
+    for (ds, _seq), g in seen.groupby(["dataset", "sequence"], sort=True):
+        out.setdefault(str(ds), []).append([float(g["time_gps_s"].min()),
+                                            float(g["time_gps_s"].max())])
+    return out
 
 
 # --------------------------------------------------------------------------- the stage
 
-def given_or_loaded_tables(cfg, names, data_dir, tables, stage: str):
+def given_or_loaded_tables(ctx: PipelineContext, names, tables, stage: str):
     """(tables, digests) for ``names``: the given feature frames (validated), else the
     feature stages' outputs."""
     if tables is None:
-        return load_feature_tables(cfg, names, data_dir)
+        return load_feature_tables(ctx, names)
     missing = [n for n in names if n not in tables]
     if missing:
         raise MissingDataError(f"no feature table given for {missing}")
@@ -268,39 +242,35 @@ def given_or_loaded_tables(cfg, names, data_dir, tables, stage: str):
     return tables, {n: frame_digest(tables[n]) for n in names}
 
 
-def default_train_dir(cfg: ExperimentConfig, names, kind: str) -> Path:
-    return Path(cfg.artifacts_dir) / cfg.experiment / "+".join(names) / "train" / kind
+def default_train_dir(ctx: PipelineContext, names, kind: str) -> Path:
+    return ctx.experiment_dir / train_set_name(names) / "train" / kind
 
 
-def _mlflow_config(cfg: ExperimentConfig) -> tuple[str, str]:
-    uri = tracking_uri(cfg.tracking.uri, cfg.artifacts_dir)
-    return uri, cfg.tracking.experiment or cfg.experiment
-
-
-def train_model(cfg: ExperimentConfig, dataset_names, kind: str, out_dir=None, data_dir=None,
-                *, tables: dict[str, pd.DataFrame] | None = None, force: bool = False) -> dict:
-    """Train ``kind`` on the datasets ``dataset_names`` and write the train stage folder.
+def train_model(ctx: PipelineContext, dataset_names, kind: str, out_dir=None, *,
+                tables: dict[str, pd.DataFrame] | None = None, force: bool = False) -> dict:
+    """Train ``kind`` on the datasets ``dataset_names`` (pooled; each split by its own time
+    blocks) and write the train stage folder.
 
     ``tables``: feature tables by dataset name, instead of running the upstream stages.
     Returns the summary (also in ``summary.json``), with ``out_dir``, ``artifact`` and
     ``cached``.
     """
+    cfg = ctx.config
     names = parse_train_set(dataset_names)
     if kind not in MODEL_KINDS:
         raise ConfigError(f"unknown model '{kind}'; known: {list(MODEL_KINDS)}")
-    tables, digests = given_or_loaded_tables(cfg, names, data_dir, tables, "train")
-    out_dir = Path(out_dir) if out_dir else default_train_dir(cfg, names, kind)
-    uri, experiment = _mlflow_config(cfg)
+    tables, digests = given_or_loaded_tables(ctx, names, tables, "train")
+    out_dir = Path(out_dir) if out_dir else default_train_dir(ctx, names, kind)
     params = model_params(cfg, kind)
     key = {"features": digests, "kind": kind, "params": params, "seed": cfg.seed,
-           "split": list(cfg.stages.train.split), "tracking": [uri, experiment],
+           "split": list(cfg.stages.train.split),
+           "tracking": [ctx.tracking_uri(), ctx.mlflow_experiment],
            "register": cfg.stages.train.register_models,
-           "prefix": cfg.tracking.registered_model_prefix}
+           "registered_name": registered_model_name(cfg, kind, names)}
     if not force and not _artifact_ok(out_dir / "model"):
         force = True
     res = run_stage("train", out_dir, key,
-                    lambda: _train_compute(cfg, names, kind, params, tables, digests, out_dir,
-                                           uri, experiment),
+                    lambda: _train_compute(ctx, names, kind, params, tables, digests, out_dir),
                     force=force, provenance={"dataset": "+".join(names), "model_kind": kind})
     return {**res.summary, "out_dir": str(out_dir), "artifact": str(out_dir / "model"),
             "cached": res.skipped}
@@ -315,23 +285,18 @@ def _artifact_ok(path: Path) -> bool:
         return False
 
 
-def _train_compute(cfg, names, kind, params, tables, digests, out_dir: Path, uri: str,
-                   experiment: str) -> StageOutput:
+def _train_compute(ctx: PipelineContext, names, kind, params, tables, digests,
+                   out_dir: Path) -> StageOutput:
+    cfg = ctx.config
     df = pd.concat([tables[n] for n in names], ignore_index=True)
-    df = df.sort_values(["dataset", "time_gps_s", "sv_id"], kind="stable", ignore_index=True)
-    blocks = split_blocks(df, cfg.stages.train.split)
+    fit = fit_on_blocks(df, kind, params, cfg.stages.train.split)
+    model, blocks, train_s, df = fit.model, fit.blocks, fit.train_s, fit.frame
     train, val, test = blocks["train"], blocks["val"], blocks["test"]
-    if not len(train) or not len(test):
-        raise MissingDataError(f"{'+'.join(names)}: split {list(cfg.stages.train.split)} leaves "
-                               f"{len(train)} training and {len(test)} test rows")
-    if train["is_nlos"].nunique() < 2:
-        raise MissingDataError(f"{'+'.join(names)}: the training block holds one class only")
-
-    model, train_s = fit_timed(kind, params, train, val)
+    test_metrics, val_metrics, p_test, e_test = (fit.test_metrics, fit.val_metrics, fit.p_test,
+                                                 fit.e_test)
     t0 = time.perf_counter()
-    test_metrics, p_test, e_test = score(model, test)
+    model.predict(test)
     predict_ms = (time.perf_counter() - t0) * 1e3
-    val_metrics = score(model, val)[0] if len(val) else {}
 
     baselines = {}
     for b in BASELINES:
@@ -374,15 +339,17 @@ def _train_compute(cfg, names, kind, params, tables, digests, out_dir: Path, uri
     files["nlos_gnssfgo.csv"] = gnssfgo_csv(df["time_gps_s"], df["sv_id"],
                                             p_all >= model.threshold_)
 
-    prefix = cfg.tracking.registered_model_prefix
-    reg_name = f"{prefix}-{kind}"
-    with tracked_run(experiment, uri, cfg.artifacts_dir, f"train-{kind}-{'+'.join(names)}",
+    reg_name = registered_model_name(cfg, kind, names)
+    uri = ctx.tracking_uri()
+    with tracked_run(ctx.mlflow_experiment, uri, ctx.workspace,
+                     f"train-{kind}-{train_set_name(names)}",
                      tags={"stage": "train", "model_kind": kind, "dataset": "+".join(names),
                            **{f"data_sha256.{n}": d for n, d in digests.items()},
                            "training_data_sha256": model.training_data_sha256_}) as mlflow:
         run = mlflow.active_run()
         run_id = run.info.run_id
-        summary["mlflow"] = {"run_id": run_id, "tracking_uri": uri, "experiment": experiment}
+        summary["mlflow"] = {"run_id": run_id, "tracking_uri": uri,
+                             "experiment": ctx.mlflow_experiment}
         mlflow.log_params({"model_kind": kind, "datasets": "+".join(names),
                            "split": ",".join(map(str, cfg.stages.train.split)),
                            "seed": cfg.seed, "config_hash": config_hash(cfg),
@@ -397,15 +364,25 @@ def _train_compute(cfg, names, kind, params, tables, digests, out_dir: Path, uri
                             **flatten_metrics(baselines, "baseline."),
                             "train_s": train_s})
         # the artifact carries the run id; written under a temporary name, then renamed
+        training = {"datasets": list(names), "train_set": train_set_name(names),
+                    "seen_spans_gps_s": seen_spans(blocks)}
         art = model.save(out_dir / "model", metrics={"test": test_metrics},
-                         mlflow_run_id=run_id)
-        mlflow.log_artifacts(str(art), artifact_path="model")
+                         mlflow_run_id=run_id, training=training)
+        model_uri = log_pyfunc_model(art, model.feature_names_, test.head(8))
+        summary["mlflow"]["model_uri"] = model_uri
         version = None
         if cfg.stages.train.register_models:
-            version = register_artifact(
-                reg_name, f"{run.info.artifact_uri}/model", run_id, uri,
-                tags={"dataset": "+".join(names), "nlos_f1_test": test_metrics["nlos_f1"]})
+            version = register_model(reg_name, model_uri, tags={
+                "datasets": "+".join(names), "model_kind": kind,
+                "nlos_f1_test": test_metrics["nlos_f1"], "run_id": run_id})
             summary["mlflow"].update({"registered_model": reg_name, "version": version})
+            alias = cfg.promotion.alias
+            if get_alias_version(reg_name, alias, uri) is None:
+                # the first version of an experiment's model is its champion; later ones
+                # are promoted by `retrain` on data neither was trained on
+                set_alias(reg_name, version, alias, uri)
+                summary["mlflow"]["alias"] = alias
+                mlflow.set_tag("promotion", f"first {alias}")
         summary["model_id"] = f"{reg_name}/{version}" if version else f"{kind}:{run_id}"
         with tempfile.TemporaryDirectory() as td:
             for rel, data in files.items():
@@ -428,14 +405,3 @@ def _train_compute(cfg, names, kind, params, tables, digests, out_dir: Path, uri
              test_metrics["nlos_f1"], baselines.get("cn0_threshold", test_metrics)["nlos_f1"],
              train_s)
     return StageOutput(tables_out, summary, files)
-
-
-def run_train_command(args) -> dict:
-    """``gnss-outliers train --dataset NAME[+NAME] --model KIND``."""
-    cfg = load_experiment(args.config)
-    names = parse_train_set(args.dataset)
-    summary = train_model(cfg, names, args.model, args.out, resolve_data_dir(args.data_dir),
-                          force=bool(getattr(args, "force", False)))
-    keep = ("dataset", "model_kind", "test", "baselines", "train_s", "class_balance",
-            "decision_threshold", "mlflow", "out_dir", "artifact", "cached", "model_id")
-    return {k: summary[k] for k in keep if k in summary}

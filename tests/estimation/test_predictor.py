@@ -15,11 +15,13 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "models"))
 from _synth_features import FAST_PARAMS, make_features, split_frames  # noqa: E402
 
-from gnss_outliers.estimation.predictor import (ArtifactIntegrityError,  # noqa: E402
-                                                ArtifactPredictor, OnlinePredictor,
-                                                gnssfgo_csv, predictions_frame)
+from gnss_outliers.estimation.predictor import (ArtifactPredictor,  # noqa: E402
+                                                OnlinePredictor, gnssfgo_csv,
+                                                predictions_frame)
+from gnss_outliers.features.errors import ArtifactError  # noqa: E402
 from gnss_outliers.features.schemas import FEATURE_NAMES  # noqa: E402
-from gnss_outliers.models.base import MODEL_KINDS, build_model  # noqa: E402
+from gnss_outliers.models.base import build_model  # noqa: E402
+from gnss_outliers.models.registry import MODEL_KINDS  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -75,25 +77,24 @@ def test_tampered_and_missing_files_refused(artifacts, tmp_path):
     raw = bytearray((bad / "model.onnx").read_bytes())
     raw[len(raw) // 2] ^= 0xFF
     (bad / "model.onnx").write_bytes(bytes(raw))
-    with pytest.raises(ArtifactIntegrityError, match="'model.onnx'"):
+    with pytest.raises(ArtifactError, match="'model.onnx'"):
         ArtifactPredictor(bad)
     shutil.rmtree(bad)
     shutil.copytree(src, bad)
     (bad / "xgb_regressor.json").write_text("{}")
-    with pytest.raises(ArtifactIntegrityError, match="xgb_regressor.json"):
+    with pytest.raises(ArtifactError, match="xgb_regressor.json"):
         ArtifactPredictor(bad)
     (bad / "xgb_regressor.json").unlink()
-    with pytest.raises(ArtifactIntegrityError, match="missing"):
+    with pytest.raises(ArtifactError, match="missing"):
         ArtifactPredictor(bad)
     shutil.rmtree(bad)
     shutil.copytree(src, bad)
     man = json.loads((bad / "manifest.json").read_text())
     man["files"].pop("model.onnx")
     (bad / "manifest.json").write_text(json.dumps(man))
-    with pytest.raises(ArtifactIntegrityError, match="model.onnx"):
+    with pytest.raises(ArtifactError, match="model.onnx"):
         ArtifactPredictor(bad)
     from gnss_outliers.models.base import load_model
-    from gnss_outliers.models.export import ArtifactError
     shutil.rmtree(bad)
     shutil.copytree(models["lstm"][1], bad)
     (bad / "state_dict.pt").write_bytes(b"x" + (bad / "state_dict.pt").read_bytes())

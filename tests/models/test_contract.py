@@ -8,8 +8,10 @@ import pytest
 from _synth_features import FAST_PARAMS, make_features
 
 from gnss_outliers.features.schemas import FEATURE_NAMES
-from gnss_outliers.models.base import MODEL_KINDS, build_model, load_model, model_class
-from gnss_outliers.models.export import ArtifactError, read_manifest
+from gnss_outliers.models.base import build_model, load_model
+from gnss_outliers.models.registry import MODEL_KINDS, model_class
+from gnss_outliers.features.errors import ArtifactError
+from gnss_outliers.models.export import read_manifest
 
 
 def test_every_kind_has_test_settings():

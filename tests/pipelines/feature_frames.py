@@ -6,6 +6,12 @@ import numpy as np
 import pandas as pd
 
 from gnss_outliers.features.schemas import FEATURES
+from gnss_outliers.pipelines.context import PipelineContext, make_context
+
+
+def context(cfg, data_dir=None) -> PipelineContext:
+    """A pipeline context for an in-memory config (workspace: the config's ``workspace``)."""
+    return make_context(cfg, data_dir=data_dir, workspace=cfg.workspace)
 
 
 def synthetic_features(dataset: str, n_epochs: int = 300, n_sats: int = 10, seed: int = 0,

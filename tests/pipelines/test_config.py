@@ -4,10 +4,11 @@ from pathlib import Path
 
 import pytest
 
-from gnss_outliers.pipelines.config import (CONFIG_DIR, ConfigError, load_catalog,
-                                            load_experiment, missing_files, resolve_data_dir)
+from gnss_outliers.pipelines.config import (builtin_config_names, load_catalog, load_experiment,
+                                            missing_files, resolve_data_dir, resolve_workspace)
+from gnss_outliers.pipelines.errors import ConfigError
 
-EXPERIMENTS = sorted(p for p in CONFIG_DIR.glob("*.yaml") if p.name != "datasets.yaml")
+EXPERIMENTS = builtin_config_names()
 
 
 def test_catalog_loads_with_every_named_dataset():
@@ -18,10 +19,29 @@ def test_catalog_loads_with_every_named_dataset():
     assert cat.datasets["urbannav_hk_tst"].constellations == ("G", "C")
 
 
-@pytest.mark.parametrize("path", EXPERIMENTS, ids=lambda p: p.name)
-def test_every_experiment_config_loads(path):
-    cfg = load_experiment(path)
+def test_builtin_configs_are_the_packaged_files():
+    assert {"default", "demo", "robust", "paper", "crosseval"} <= set(EXPERIMENTS)
+    assert "datasets" not in EXPERIMENTS
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_every_experiment_config_loads(name):
+    cfg = load_experiment(name)
     assert cfg.datasets
+    # the same config by its checkout-relative path, from any directory
+    assert load_experiment(f"configs/{name}.yaml") == cfg
+
+
+def test_a_path_that_exists_wins_over_a_builtin_name(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    Path("demo.yaml").write_text("experiment: mine\ndatasets: [synthetic_open]\n")
+    assert load_experiment("demo.yaml").experiment == "mine"
+    assert load_experiment("demo").experiment == "demo"
+
+
+def test_unknown_config_lists_the_builtins(tmp_path):
+    with pytest.raises(ConfigError, match="config file not found.*demo"):
+        load_experiment(tmp_path / "nope.yaml")
 
 
 def _write(tmp_path: Path, text: str) -> Path:
@@ -77,10 +97,10 @@ def test_catalog_entry_errors_name_the_field(tmp_path):
     p = tmp_path / "cat.yaml"
     p.write_text("datasets:\n  x:\n    reader: librsf\n    files: {input: a.txt}\n")
     with pytest.raises(ConfigError, match=r"field 'datasets.x': .*t0_gps_s"):
-        load_catalog(p)
+        load_catalog([p])
     p.write_text("datasets:\n  x:\n    reader: synthetic\n    constellations: [G, Q]\n")
     with pytest.raises(ConfigError, match=r"field 'datasets.x.constellations'"):
-        load_catalog(p)
+        load_catalog([p])
 
 
 def test_data_dir_resolution(monkeypatch, tmp_path):
@@ -89,6 +109,55 @@ def test_data_dir_resolution(monkeypatch, tmp_path):
     assert resolve_data_dir("/elsewhere") == Path("/elsewhere")
     monkeypatch.delenv("GNSS_OUTLIERS_DATA")
     assert resolve_data_dir(None).name == "data"
+
+
+def test_workspace_resolution(monkeypatch, tmp_path):
+    monkeypatch.delenv("GNSS_OUTLIERS_WORKSPACE", raising=False)
+    cfg = load_experiment("demo")
+    assert resolve_workspace(None, cfg) == Path("artifacts")
+    assert resolve_workspace(None, cfg.model_copy(update={"workspace": "w"})) == Path("w")
+    monkeypatch.setenv("GNSS_OUTLIERS_WORKSPACE", str(tmp_path))
+    assert resolve_workspace(None, cfg.model_copy(update={"workspace": "w"})) == tmp_path
+    assert resolve_workspace("cli", cfg) == Path("cli")
+
+
+USER_CATALOG = """datasets:
+  mydrive:
+    reader: rinex
+    description: my own drive
+    files:
+      obs: mine/drive.obs
+      nav: [mine/drive.nav]
+    constellations: [G, C]
+"""
+
+
+def test_user_catalog_merges_over_the_builtin_one(tmp_path, monkeypatch):
+    p = tmp_path / "my.yaml"
+    p.write_text(USER_CATALOG)
+    monkeypatch.delenv("GNSS_OUTLIERS_CATALOG", raising=False)
+    cat = load_catalog([p])
+    assert "mydrive" in cat.datasets and "urbannav_hk_tst" in cat.datasets
+    assert cat.sources["mydrive"] == str(p) and cat.sources["urbannav_hk_tst"] == "built-in"
+    assert "mydrive" not in load_catalog().datasets
+    # the same through the environment variable (a path list)
+    monkeypatch.setenv("GNSS_OUTLIERS_CATALOG", str(p))
+    assert "mydrive" in load_catalog().datasets
+    # a user entry with a built-in name replaces it
+    q = tmp_path / "override.yaml"
+    q.write_text(USER_CATALOG.replace("mydrive", "urbannav_hk_tst"))
+    cat = load_catalog([q])
+    assert cat.datasets["urbannav_hk_tst"].description == "my own drive"
+    assert cat.sources["urbannav_hk_tst"] == str(q)
+
+
+def test_user_catalog_errors_name_the_file(tmp_path):
+    with pytest.raises(ConfigError, match="catalog file not found"):
+        load_catalog([tmp_path / "absent.yaml"])
+    p = tmp_path / "bad.yaml"
+    p.write_text(USER_CATALOG.replace("reader: rinex", "reader: rinx"))
+    with pytest.raises(ConfigError, match=rf"{p}: field 'datasets.mydrive.reader'"):
+        load_catalog([p])
 
 
 def test_missing_files_are_listed(tmp_path):

@@ -6,10 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
-from feature_frames import synthetic_features
+from feature_frames import context, synthetic_features
 
 from gnss_outliers.pipelines import crosseval
-from gnss_outliers.pipelines.config import ConfigError, ExperimentConfig
+from gnss_outliers.pipelines.config import ExperimentConfig
+from gnss_outliers.pipelines.errors import ConfigError
 
 SMALL = {"xgboost": {"n_estimators": 15, "max_depth": 3},
          "svm": {"n_components": 20, "max_iter": 5}}
@@ -18,7 +19,7 @@ SETS = ("synthetic_dense", "smartloc_berlin")
 
 def _cfg(tmp_path, **parallel) -> ExperimentConfig:
     return ExperimentConfig.model_validate({
-        "experiment": "ce", "datasets": list(SETS), "artifacts_dir": str(tmp_path / "a"),
+        "experiment": "ce", "datasets": list(SETS), "workspace": str(tmp_path / "a"),
         "tracking": {"uri": f"sqlite:///{tmp_path / 'a' / 'mlflow.db'}"},
         "parallel": {"backend": "sequential", "n_jobs": 2, **parallel},
         "stages": {"train": {"models": ["svm", "xgboost"], "params": SMALL},
@@ -40,7 +41,7 @@ def tables():
 def first_run(tmp_path_factory, tables):
     tmp = tmp_path_factory.mktemp("ce1")
     cfg = _cfg(tmp)
-    return cfg, crosseval.evaluate(cfg, tables=tables, out_dir=tmp / "out")
+    return cfg, crosseval.evaluate(context(cfg), tables=tables, out_dir=tmp / "out")
 
 
 def test_matrix_covers_models_sets_labels_and_classes(first_run, tables):
@@ -103,13 +104,13 @@ def test_importance_report_figures_and_mlflow(first_run):
 
 def test_same_seed_same_numbers_and_backends_agree(first_run, tables, tmp_path):
     cfg, s = first_run
-    again = crosseval.evaluate(_cfg(tmp_path, backend="threads"), tables=tables,
+    again = crosseval.evaluate(context(_cfg(tmp_path, backend="threads")), tables=tables,
                                out_dir=tmp_path / "again")
     for f in ("matrix.csv", "importance.csv"):
         with open(f"{s['out_dir']}/{f}", "rb") as a, open(f"{again['out_dir']}/{f}", "rb") as b:
             assert a.read() == b.read(), f
     # the process pool (spawned workers) gives the same job results
-    specs = [sp for sp in crosseval.job_specs(cfg) if sp.kind in ("xgboost", "cn0_threshold")]
+    specs = [sp for sp in crosseval.job_specs(context(cfg)) if sp.kind in ("xgboost", "cn0_threshold")]
     seq = crosseval.run_jobs(specs, tables, "sequential")
     proc = crosseval.run_jobs(specs, tables, "processes", n_jobs=2)
     for a, b in zip(seq, proc):
@@ -165,6 +166,6 @@ def test_subsample_keeps_whole_epochs(tables):
 def test_config_errors(tmp_path, tables):
     cfg = ExperimentConfig.model_validate({"experiment": "x", "datasets": ["synthetic_dense"]})
     with pytest.raises(ConfigError, match="train_sets is empty"):
-        crosseval.job_specs(cfg)
+        crosseval.job_specs(context(cfg))
     with pytest.raises(ConfigError, match="not installed|unknown"):
-        crosseval.run_jobs(crosseval.job_specs(_cfg(tmp_path))[:1], tables, "ray")
+        crosseval.run_jobs(crosseval.job_specs(context(_cfg(tmp_path)))[:1], tables, "ray")

@@ -25,7 +25,7 @@ def cfg_path(tmp_path_factory):
     p.write_text(textwrap.dedent(f"""\
         experiment: localize_test
         datasets: [synthetic_dense]
-        artifacts_dir: {root / 'artifacts'}
+        workspace: {root / 'artifacts'}
         stages:
           localize: {{online: true, odometry: true}}
         parallel: {{backend: sequential, n_jobs: 1}}

@@ -11,9 +11,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from gnss_outliers.pipelines import cli, training
-from gnss_outliers.pipelines.config import Promotion, load_experiment
-from gnss_outliers.pipelines.retrain import decide, lock_path, promote_if_better
+from gnss_outliers.pipelines import cli
+from gnss_outliers.pipelines import model_registry as registry
+from gnss_outliers.pipelines.config import Promotion
+from gnss_outliers.pipelines.context import make_context
+from gnss_outliers.pipelines.retrain import (decide, drop_seen, evaluation_data, lock_path,
+                                             promote_if_better)
 
 
 def _config(tmp_path, **extra) -> str:
@@ -21,9 +24,9 @@ def _config(tmp_path, **extra) -> str:
     body = textwrap.dedent(f"""\
         experiment: retrain_test
         datasets: [synthetic_dense, synthetic_suburban]
-        artifacts_dir: {tmp_path / 'artifacts'}
+        workspace: {tmp_path / 'artifacts'}
         tracking: {{uri: "sqlite:///{tmp_path / 'mlflow.db'}"}}
-        promotion: {{metric: nlos_f1_ood, higher_is_better: true, min_improvement: 0.0}}
+        promotion: {{metric: nlos_f1, higher_is_better: true, min_improvement: 0.0}}
         """)
     for k, v in extra.items():
         body += f"{k}: {v}\n"
@@ -33,7 +36,7 @@ def _config(tmp_path, **extra) -> str:
 
 def test_second_run_exits_3_while_the_lock_is_held(tmp_path, capsys):
     cfg_path = _config(tmp_path)
-    lock = lock_path(load_experiment(cfg_path))
+    lock = lock_path(make_context(cfg_path))
     lock.parent.mkdir(parents=True)
     holder = subprocess.Popen(
         [sys.executable, "-c", textwrap.dedent(f"""\
@@ -57,10 +60,10 @@ def test_second_run_exits_3_while_the_lock_is_held(tmp_path, capsys):
 
 def test_lock_is_free_again_after_the_holder_exits(tmp_path):
     from gnss_outliers.pipelines.retrain import acquire_lock
-    cfg = load_experiment(_config(tmp_path))
-    lock = acquire_lock(cfg)
+    ctx = make_context(_config(tmp_path))
+    lock = acquire_lock(ctx)
     lock.release()
-    again = acquire_lock(cfg)  # no LockedError
+    again = acquire_lock(ctx)  # no LockedError
     again.release()
 
 
@@ -70,12 +73,12 @@ def test_lock_is_free_again_after_the_holder_exits(tmp_path):
     (False, 1.5, 2.0, "promoted"), (True, 0.5, None, "first_champion"),
     (True, float("nan"), 0.8, "refused")])
 def test_decision_rule(higher, new, old, action):
-    rule = Promotion(metric="m_ood", higher_is_better=higher, min_improvement=0.0)
+    rule = Promotion(metric="m", higher_is_better=higher, min_improvement=0.0)
     assert decide(new, old, rule).action == action
 
 
 def test_min_improvement_is_required():
-    rule = Promotion(metric="m_ood", min_improvement=0.05)
+    rule = Promotion(metric="m", min_improvement=0.05)
     assert decide(0.84, 0.80, rule).action == "refused"
     assert decide(0.86, 0.80, rule).action == "promoted"
 
@@ -96,40 +99,63 @@ def _table(name: str, n: int, seed: int) -> pd.DataFrame:
         "label_rule": "synthetic_truth", "dataset": name, "sequence": "all"})
 
 
-def _artifact(tmp_path, tag: str, train: pd.DataFrame, flip: bool):
+def _artifact(tmp_path, tag: str, train: pd.DataFrame, flip: bool, seen=None):
     from gnss_outliers.models.base import build_model
     t = train.copy()
     if flip:  # a worse model: trained on inverted labels, its rule points the wrong way
         t["is_nlos"] = ~t["is_nlos"]
     m = build_model("cn0_threshold", {"tune_threshold": False}).fit(t)
-    return m.save(tmp_path / tag)
+    return m.save(tmp_path / tag, training={"seen_spans_gps_s": seen or {}})
+
+
+def test_evaluation_data_is_heldout_plus_ood_less_what_either_model_saw():
+    tables = {"a": _table("a", 1000, 1), "b": _table("b", 500, 2)}
+    t_a = tables["a"]["time_gps_s"]
+    full = evaluation_data(tables, "a", (0.7, 0.15, 0.15), "heldout_and_ood", [])
+    # a's last 15 % of epochs and all of b
+    assert set(full["dataset"]) == {"a", "b"}
+    assert (full["dataset"] == "b").sum() == 500
+    held_a = full[full["dataset"] == "a"]
+    assert held_a["time_gps_s"].min() > t_a.quantile(0.8)
+    # a span either model saw is left out for both
+    t0 = float(held_a["time_gps_s"].min())
+    seen = [{"training": {"seen_spans_gps_s": {"a": [[t0, t0 + 5]]}}},
+            {"training": {"seen_spans_gps_s": {"b": [[1e9, 1e9 + 10]]}}}]
+    less = evaluation_data(tables, "a", (0.7, 0.15, 0.15), "heldout_and_ood", seen)
+    assert less["time_gps_s"][less["dataset"] == "a"].min() > t0 + 5
+    assert (less["time_gps_s"][less["dataset"] == "b"] > 1e9 + 10).all()
+    assert len(drop_seen(tables["b"], [[1e9, 1e9 + 10]])) == 500 - 11 * 5
+    only_ood = evaluation_data(tables, "a", (0.7, 0.15, 0.15), "ood", [])
+    assert set(only_ood["dataset"]) == {"b"}
 
 
 @pytest.mark.slow  # MLflow's SQLite schema set-up alone takes ~15-30 s
 def test_promotion_refused_for_worse_and_granted_for_better_challenger(tmp_path):
-    cfg = load_experiment(_config(tmp_path))
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    ctx = make_context(_config(tmp_path))
+    uri = ctx.tracking_uri()
     tables = {"synthetic_dense": _table("synthetic_dense", 1000, 1),
               "synthetic_suburban": _table("synthetic_suburban", 1000, 2)}
     train = tables["synthetic_dense"]
-    name = "gnss-outliers-cn0_threshold"
+    name = "retrain_test-cn0_threshold-synthetic_dense"
 
     def register(tag, flip):
         art = _artifact(tmp_path, tag, train, flip)
-        return art, training.register_artifact(name, str(art), run_id=None, uri=uri)
+        return art, registry.register_artifact(name, str(art), run_id=None, uri=uri)
 
     good, v1 = register("good", False)
-    d1 = promote_if_better(cfg, name, v1, good, "synthetic_dense", tables, uri)
+    d1 = promote_if_better(ctx, name, v1, good, "synthetic_dense", tables)
     assert d1.action == "first_champion"
-    assert training.get_alias_version(name, "champion", uri) == v1
+    assert registry.get_alias_version(name, "champion", uri) == v1
 
     bad, v2 = register("bad", True)
-    d2 = promote_if_better(cfg, name, v2, bad, "synthetic_dense", tables, uri)
+    d2 = promote_if_better(ctx, name, v2, bad, "synthetic_dense", tables)
     assert d2.action == "refused" and d2.challenger_score < d2.champion_score
-    assert training.get_alias_version(name, "champion", uri) == v1
-    assert training.get_alias_version(name, "challenger", uri) == v2
+    assert registry.get_alias_version(name, "champion", uri) == v1
+    assert registry.get_alias_version(name, "challenger", uri) == v2
+    # both were scored on the same rows: the held-out block of dense and all of suburban
+    assert d2.evaluation_rows == d1.evaluation_rows > 1000
 
     better, v3 = register("better", False)
-    d3 = promote_if_better(cfg, name, v3, better, "synthetic_dense", tables, uri)
+    d3 = promote_if_better(ctx, name, v3, better, "synthetic_dense", tables)
     assert d3.action == "promoted" and d3.challenger_score >= d3.champion_score
-    assert training.get_alias_version(name, "champion", uri) == v3
+    assert registry.get_alias_version(name, "champion", uri) == v3

@@ -8,14 +8,15 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
-from feature_frames import synthetic_features
+from feature_frames import context, synthetic_features
 
 from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.schemas import PREDICTIONS
 from gnss_outliers.models.base import load_model
 from gnss_outliers.models.export import read_verified
-from gnss_outliers.pipelines import training
-from gnss_outliers.pipelines.config import ConfigError, ExperimentConfig
+from gnss_outliers.pipelines import model_registry, training
+from gnss_outliers.pipelines.config import ExperimentConfig
+from gnss_outliers.pipelines.errors import ConfigError
 from gnss_outliers.pipelines.runner import load_output
 
 SMALL = {"xgboost": {"n_estimators": 20, "max_depth": 3},
@@ -25,7 +26,7 @@ SMALL = {"xgboost": {"n_estimators": 20, "max_depth": 3},
 
 def _cfg(tmp_path, **train) -> ExperimentConfig:
     return ExperimentConfig.model_validate({
-        "experiment": "t", "datasets": ["synthetic_dense"], "artifacts_dir": str(tmp_path / "a"),
+        "experiment": "t", "datasets": ["synthetic_dense"], "workspace": str(tmp_path / "a"),
         "tracking": {"uri": f"sqlite:///{tmp_path / 'a' / 'mlflow.db'}"},
         "stages": {"train": {"params": SMALL, **train}}})
 
@@ -40,7 +41,7 @@ def test_train_writes_summary_artifact_predictions_and_mlflow(tmp_path, tables):
     from mlflow.tracking import MlflowClient
 
     cfg = _cfg(tmp_path)
-    s = training.train_model(cfg, ["synthetic_dense"], "xgboost", tables=tables)
+    s = training.train_model(context(cfg), ["synthetic_dense"], "xgboost", tables=tables)
     out = tmp_path / "a" / "t" / "synthetic_dense" / "train" / "xgboost"
     assert s["out_dir"] == str(out) and not s["cached"]
 
@@ -95,29 +96,38 @@ def test_train_writes_summary_artifact_predictions_and_mlflow(tmp_path, tables):
     assert run.data.params["model_kind"] == "xgboost"
     assert run.data.tags["git_revision"] and run.data.tags["data_sha256.synthetic_dense"]
     arts = {a.path for a in client.list_artifacts(run_id, "model")}
-    assert "model/manifest.json" in arts and "model/model.onnx" in arts
+    assert {"model/MLmodel", "model/pyfunc_model.py", "model/artifacts"} <= arts
     assert {a.path for a in client.list_artifacts(run_id, "config")} == {
         "config/resolved_config.json"}
-    versions = client.search_model_versions("name='gnss-outliers-xgboost'")
+    # registered per experiment, model and training set, with the champion alias at once
+    name = "t-xgboost-synthetic_dense"
+    assert disk["mlflow"]["registered_model"] == name
+    versions = client.search_model_versions(f"name='{name}'")
     assert [v.run_id for v in versions] == [run_id]
     assert disk["mlflow"]["version"] == str(versions[0].version)
+    uri = cfg.tracking.uri
+    assert model_registry.get_alias_version(name, "champion", uri) == str(versions[0].version)
+    assert model_registry.get_alias_version(name, "challenger", uri) is None
 
-    # aliases: champion -> version 1 -> a local verified folder with the same manifest
-    training.set_alias("gnss-outliers-xgboost", versions[0].version, "champion",
-                       cfg.tracking.uri)
-    assert training.get_alias_version("gnss-outliers-xgboost", "champion",
-                                      cfg.tracking.uri) == str(versions[0].version)
-    assert training.get_alias_version("gnss-outliers-xgboost", "challenger",
-                                      cfg.tracking.uri) is None
-    local = training.resolve_model_uri("models:/gnss-outliers-xgboost@champion",
-                                       cfg.tracking.uri, cache_dir=tmp_path / "cache")
+    # the registered version is an MLflow pyfunc model that predicts on a features table
+    import mlflow
+    mlflow.set_tracking_uri(uri)
+    pyfunc = mlflow.pyfunc.load_model(f"models:/{name}@champion")
+    out_pf = pyfunc.predict(df.iloc[:50])
+    np.testing.assert_allclose(out_pf["p_nlos"], model.predict_proba(df.iloc[:50]), rtol=1e-5)
+    assert out_pf["is_nlos_pred"].dtype == bool
+    # and resolves to a local verified artifact folder with the same files
+    local = model_registry.resolve_model_uri(f"models:/{name}@champion", uri,
+                                             cache_dir=tmp_path / "cache")
     assert read_verified(local)[0]["files"] == manifest["files"]
+    assert manifest["training"]["datasets"] == ["synthetic_dense"]
+    assert set(manifest["training"]["seen_spans_gps_s"]) == {"synthetic_dense"}
     with pytest.raises(MissingDataError, match="not in the model registry"):
-        training.resolve_model_uri("models:/gnss-outliers-xgboost@nope", cfg.tracking.uri,
-                                   cache_dir=tmp_path / "cache")
+        model_registry.resolve_model_uri(f"models:/{name}@nope", uri,
+                                         cache_dir=tmp_path / "cache")
 
     # unchanged inputs: the stage is reused and no second run is logged
-    s2 = training.train_model(cfg, ["synthetic_dense"], "xgboost", tables=tables)
+    s2 = training.train_model(context(cfg), ["synthetic_dense"], "xgboost", tables=tables)
     assert s2["cached"]
     exp = client.get_experiment_by_name("t")
     assert len(client.search_runs([exp.experiment_id])) == 1
@@ -125,11 +135,11 @@ def test_train_writes_summary_artifact_predictions_and_mlflow(tmp_path, tables):
 
 def test_deep_model_and_baseline_train(tmp_path, tables):
     cfg = _cfg(tmp_path, register_models=False)
-    s = training.train_model(cfg, ["synthetic_dense"], "lstm", tables=tables)
+    s = training.train_model(context(cfg), ["synthetic_dense"], "lstm", tables=tables)
     assert s["model_kind"] == "lstm" and "version" not in s["mlflow"]
     manifest, _ = read_verified(s["artifact"])
     assert manifest["input"]["layout"] == "track_window"
-    b = training.train_model(cfg, ["synthetic_dense"], "cn0_threshold", tables=tables)
+    b = training.train_model(context(cfg), ["synthetic_dense"], "cn0_threshold", tables=tables)
     # the baseline does not repeat itself among its baselines
     assert set(b["baselines"]) == {"elevation_threshold"}
 
@@ -137,14 +147,14 @@ def test_deep_model_and_baseline_train(tmp_path, tables):
 def test_bad_inputs_are_named(tmp_path, tables):
     cfg = _cfg(tmp_path)
     with pytest.raises(MissingDataError, match="no feature table"):
-        training.train_model(cfg, ["smartloc_berlin"], "svm", tables=tables)
+        training.train_model(context(cfg), ["smartloc_berlin"], "svm", tables=tables)
     one_class = {"synthetic_dense": tables["synthetic_dense"].assign(is_nlos=False)}
     with pytest.raises(MissingDataError, match="one class"):
-        training.train_model(cfg, ["synthetic_dense"], "svm", tables=one_class)
+        training.train_model(context(cfg), ["synthetic_dense"], "svm", tables=one_class)
     bad = ExperimentConfig.model_validate({**cfg.model_dump(), "stages": {
         "train": {"params": {"svm": {"n_componentz": 3}}}}})
     with pytest.raises(ConfigError, match="n_componentz"):
-        training.train_model(bad, ["synthetic_dense"], "svm", tables=tables)
+        training.train_model(context(bad), ["synthetic_dense"], "svm", tables=tables)
     assert training.parse_train_set("a+b") == ("a", "b")
 
 
@@ -155,7 +165,7 @@ def test_cli_train_prints_summary(tmp_path, tables, monkeypatch, capsys):
     cfg_path.write_text(yaml.safe_dump(_cfg(tmp_path, register_models=False)
                                        .model_dump(mode="json")))
     monkeypatch.setattr(training, "load_feature_tables",
-                        lambda cfg, names, data_dir=None, force=(): (
+                        lambda ctx, names, force=(): (
                             {n: tables[n] for n in names}, {n: "x" for n in names}))
     rc = cli.main(["train", "--dataset", "synthetic_dense", "--model", "svm", "--config",
                    str(cfg_path), "--out", str(tmp_path / "out")])

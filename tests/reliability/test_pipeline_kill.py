@@ -51,7 +51,7 @@ def _config(root: Path) -> Path:
     root.mkdir(parents=True, exist_ok=True)
     cfg = root / "config.yaml"
     cfg.write_text(json.dumps({   # JSON is YAML
-        "experiment": EXPERIMENT, "datasets": [DATASET], "artifacts_dir": str(root / "art"),
+        "experiment": EXPERIMENT, "datasets": [DATASET], "workspace": str(root / "art"),
         "seed": 0, "stages": {"train": {"params": {"xgboost": XGB_PARAMS}}}}))
     return cfg
 
@@ -222,7 +222,8 @@ def clean_train(clean_run, tmp_path_factory) -> Path:
 
 
 def test_sigkill_during_training_and_export(clean_run, clean_train, tmp_path):
-    from gnss_outliers.estimation.predictor import ArtifactIntegrityError, ArtifactPredictor
+    from gnss_outliers.estimation.predictor import ArtifactPredictor
+    from gnss_outliers.features.errors import ArtifactError
 
     rng = np.random.default_rng(SEED + 1)
     clean = clean_train
@@ -246,7 +247,7 @@ def test_sigkill_during_training_and_export(clean_run, clean_train, tmp_path):
         # kill came after its last file (the manifest, written last) and before the rename
         try:
             ArtifactPredictor(half)
-        except ArtifactIntegrityError:
+        except ArtifactError:
             continue
         listed = json.loads((half / "manifest.json").read_text())["files"]
         assert all((half / f).is_file() for f in listed), f"{half} loaded while incomplete"

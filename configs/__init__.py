@@ -1,0 +1,1 @@
+"""The built-in experiment configs and dataset catalog (YAML), shipped as package data."""

@@ -1,0 +1,298 @@
+"""The Python API: datasets, features, training, export, prediction and localization.
+
+Every function returns its result (DataFrames, fitted models, result objects); outputs are
+also cached on disk in the workspace (``$GNSS_OUTLIERS_WORKSPACE``, default ``./artifacts``),
+so a second call with the same inputs reuses them. The command line is a thin layer over
+these functions.
+
+>>> import gnss_outliers as go
+>>> ds = go.load_dataset("synthetic_dense")
+>>> feats = go.build_features(ds)
+>>> model = go.train(feats, model="xgboost")
+>>> art = go.export(model, "my_model")
+>>> res = go.localize(ds, variant="cauchy_95", model=art, strategy="exclude")
+>>> res.summary["err2d_mean_m"]
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import pandas as pd
+
+from gnss_outliers.features import schemas as S
+from gnss_outliers.models import base
+from gnss_outliers.pipelines import crosseval, experiment, stages, training
+from gnss_outliers.pipelines import localize as localize_stage
+from gnss_outliers.pipelines.errors import ConfigError
+from gnss_outliers.pipelines.config import (Catalog, DatasetEntry, ExperimentConfig,
+                                            load_experiment, missing_files)
+from gnss_outliers.pipelines.context import PipelineContext, make_context
+
+OutlierModel = base.OutlierModel
+CatalogArg = Catalog | str | Path | Sequence[str | Path] | None
+ConfigArg = ExperimentConfig | str | Path | None
+
+
+def _context(config: ConfigArg = None, catalog: CatalogArg = None,
+             data_dir: str | Path | None = None,
+             workspace: str | Path | None = None) -> PipelineContext:
+    if isinstance(catalog, Catalog):
+        return make_context(config, catalog=catalog, data_dir=data_dir, workspace=workspace)
+    files = [] if catalog is None else [catalog] if isinstance(catalog, (str, Path)) else list(
+        catalog)
+    return make_context(config, catalogs=files, data_dir=data_dir, workspace=workspace)
+
+
+# --------------------------------------------------------------------------- datasets
+
+@dataclass(frozen=True)
+class Dataset:
+    """A dataset of the catalog, bound to a config, a data directory and a workspace.
+
+    The tables are computed on first use (and cached in the workspace): ``observations``,
+    ``ground_truth`` (None without truth), ``odometry`` (None without), ``wls`` (per-epoch
+    least squares), ``labels`` (reference-solution errors and NLOS labels)."""
+
+    name: str
+    context: PipelineContext
+
+    @property
+    def entry(self) -> DatasetEntry:
+        return self.context.catalog.entry(self.name)
+
+    @property
+    def missing_files(self) -> list[Path]:
+        """Files the catalog entry names that are not under the data directory."""
+        return missing_files(self.entry, self.context.data_dir)
+
+    def stage(self, name: str, force: bool = False, out: str | Path | None = None):
+        """Run (or reuse) stage ``ingest``, ``reference`` or ``features``; its StageResult."""
+        return stages.run_dataset_stage(self.context, name, self.name, out, force)
+
+    def _table(self, stage: str, table: str, schema):
+        res = self.stage(stage)
+        if f"{table}.parquet" not in res.manifest["outputs"]:
+            return None
+        return res.table(table, schema)
+
+    @property
+    def observations(self) -> pd.DataFrame:
+        return self._table("ingest", "observations", S.OBSERVATIONS)
+
+    @property
+    def ground_truth(self) -> pd.DataFrame | None:
+        return self._table("ingest", "ground_truth", S.GROUND_TRUTH)
+
+    @property
+    def odometry(self) -> pd.DataFrame | None:
+        return self._table("ingest", "odometry", S.ODOMETRY)
+
+    @property
+    def wls(self) -> pd.DataFrame:
+        return self._table("ingest", "wls", S.WLS)
+
+    @property
+    def labels(self) -> pd.DataFrame:
+        return self._table("reference", "labels", S.LABELS)
+
+    def __repr__(self) -> str:
+        e = self.entry
+        return f"Dataset({self.name!r}, reader={e.reader!r}, {e.description!r})"
+
+
+def load_dataset(name: str, catalog: CatalogArg = None, data_dir: str | Path | None = None,
+                 *, config: ConfigArg = None, workspace: str | Path | None = None) -> Dataset:
+    """Dataset ``name`` from the built-in catalog merged with ``catalog`` (a user catalog
+    file, a list of them, or a :class:`Catalog`). ``data_dir``: the data root (else
+    ``$GNSS_OUTLIERS_DATA``); ``config``: the experiment config whose stage settings apply
+    (an object, a path or a built-in name; default ``default``); ``workspace``: where outputs
+    are cached."""
+    ctx = _context(config, catalog, data_dir, workspace)
+    ctx.catalog.entry(name)  # unknown name -> ConfigError listing the catalog
+    return Dataset(name, ctx)
+
+
+def list_datasets(catalog: CatalogArg = None, data_dir: str | Path | None = None) -> pd.DataFrame:
+    """One row per catalog dataset: name, reader, description, where the entry comes from,
+    and how many of its files are present under the data directory."""
+    ctx = _context(None, catalog, data_dir)
+    rows = []
+    for name, e in sorted(ctx.catalog.datasets.items()):
+        roles = [r for role, rel in e.files.items() if role not in e.optional_files
+                 for r in ([rel] if isinstance(rel, str) else rel)]
+        missing = missing_files(e, ctx.data_dir)
+        rows.append({"name": name, "reader": e.reader, "description": e.description,
+                     "catalog": ctx.catalog.sources.get(name, ""),
+                     "files": len(roles), "files_present": len(roles) - len(missing),
+                     "ready": not missing,
+                     "missing": [str(p) for p in missing]})
+    return pd.DataFrame(rows)
+
+
+def _as_dataset(dataset: Dataset | str) -> Dataset:
+    return dataset if isinstance(dataset, Dataset) else load_dataset(dataset)
+
+
+def _with_stage_settings(ctx: PipelineContext, settings: dict[str, Any]) -> PipelineContext:
+    """The context with ``settings`` applied to the ingest / reference / labels / windows
+    stage settings, each name routed to the one stage that has it."""
+    if not settings:
+        return ctx
+    cfg = ctx.config
+    sections = {"ingest": cfg.stages.ingest, "reference": cfg.stages.reference,
+                "labels": cfg.stages.labels, "windows": cfg.stages.windows}
+    stages_dump = cfg.model_dump(mode="json")["stages"]
+    for key, value in settings.items():
+        owners = [s for s, m in sections.items() if key in type(m).model_fields]
+        if not owners:
+            known = sorted(f for m in sections.values() for f in type(m).model_fields)
+            raise ConfigError(f"build_features: unknown setting '{key}'; known: {known}")
+        stages_dump[owners[0]][key] = value
+    new = ExperimentConfig.model_validate({**cfg.model_dump(mode="json"), "stages": stages_dump})
+    return ctx.with_config(new)
+
+
+def build_features(dataset: Dataset | str, **settings) -> pd.DataFrame:
+    """The labelled FEATURES table of ``dataset`` (running ingest and the reference solution
+    as needed). ``settings`` override stage settings by name, e.g. ``elevation_mask_deg=15``,
+    ``rss_window=10``, ``threshold_m=20`` (the NLOS threshold where a row has no dataset
+    label), ``kernel='cauchy'`` (the reference's kernel)."""
+    ds = _as_dataset(dataset)
+    ds = Dataset(ds.name, _with_stage_settings(ds.context, settings))
+    return ds._table("features", "features", S.FEATURES)
+
+
+# --------------------------------------------------------------------------- models
+
+def train(features: pd.DataFrame, model: str = "xgboost", params: dict | None = None, *,
+          split: Sequence[float] = (0.7, 0.15, 0.15), seed: int = 0) -> OutlierModel:
+    """A model of kind ``model`` fitted on a FEATURES table (one dataset or several, e.g.
+    ``pd.concat`` of :func:`build_features` results).
+
+    Every (dataset, sequence) is split into consecutive time blocks (train / validation /
+    test by ``split``); the model tunes its decision threshold on the validation block. The
+    test-block scores are in ``model.metrics_["test"]`` (NLOS precision / recall / F1,
+    PR-AUC, calibration, error regression)."""
+    fit = training.fit_on_blocks(features, model, {"seed": seed, **(params or {})}, split)
+    fitted = fit.model
+    fitted.metrics_ = {"test": fit.test_metrics, "val": fit.val_metrics,
+                       "split": list(split), "train_s": fit.train_s}
+    return fitted
+
+
+def export(model: OutlierModel, path: str | Path) -> Path:
+    """Write a fitted model as an artifact folder (manifest with checksums, ONNX graph,
+    native parameters; no pickle) that the estimator loads; returns the folder."""
+    return Path(model.save(Path(path), metrics=getattr(model, "metrics_", None)))
+
+
+def load_model(path: str | Path) -> OutlierModel:
+    """A model back from an artifact folder (checksums verified)."""
+    return base.load_model(Path(path))
+
+
+def _artifact_for(ctx: PipelineContext, model) -> str:
+    """An artifact folder or ``models:/`` URI for ``model`` (a fitted model is exported into
+    the workspace once per training set)."""
+    if isinstance(model, (str, Path)):
+        return str(model)
+    sha = str(getattr(model, "training_data_sha256_", ""))[:12]
+    path = ctx.workspace / "models" / f"{model.kind}-{sha}"
+    if not (path / "manifest.json").is_file():
+        export(model, path)
+    return str(path)
+
+
+def predict(dataset: Dataset | str, model) -> pd.DataFrame:
+    """PREDICTIONS of ``model`` (a fitted model, an artifact folder or ``models:/NAME@ALIAS``)
+    on every row of the dataset's features table, with ``is_nlos_pred`` at the model's own
+    tuned threshold; ``.attrs['summary']`` holds the scores where the dataset has labels."""
+    ds = _as_dataset(dataset)
+    preds, summary = training.predict_dataset(ds.context, ds.name,
+                                              _artifact_for(ds.context, model))
+    preds.attrs["summary"] = summary
+    return preds
+
+
+# --------------------------------------------------------------------------- localization
+
+@dataclass
+class LocalizationResult:
+    """``trajectory``: one row per epoch (TRAJECTORY columns plus lat/lon/height);
+    ``events``: what happened (bridged outages, divergences, excluded faults);
+    ``summary``: 2-D error statistics (``err2d_mean_m``, ``err2d_p95_m``, ... of the online
+    estimate, or of the batch one with ``online=False``) where the dataset has truth, ms per
+    epoch, and per-sequence blocks; ``out_dir``: the stage folder; ``cached``: True when an
+    unchanged earlier run was reused."""
+
+    trajectory: pd.DataFrame
+    events: list[str] = field(default_factory=list)
+    summary: dict = field(default_factory=dict)
+    out_dir: Path | None = None
+    cached: bool = False
+
+
+def localize(dataset: Dataset | str, variant: str = "gaussian", model=None,
+             strategy: str | None = None, *, predictions: str | Path | None = None,
+             online: bool = True, settings: dict | None = None,
+             out: str | Path | None = None, force: bool = False) -> LocalizationResult:
+    """Run localizer ``variant`` (``gaussian``, ``cauchy_95``, ``lcauchy_50``, a mixture, ...)
+    on ``dataset``; with ``model`` (a fitted model, an artifact folder or
+    ``models:/NAME@ALIAS``) or ``predictions`` (a PREDICTIONS Parquet file) the closed loop
+    applies ``strategy`` (``exclude`` when not given; ``inflate``, ``correct``, ``prior``).
+    ``settings`` override LocalizerSettings by name; ``online=False`` solves in batch."""
+    ds = _as_dataset(dataset)
+    ctx = ds.context
+    loc_cfg = ctx.config.stages.localize.model_copy(
+        update={"online": online, "localizer": {**ctx.config.stages.localize.localizer,
+                                                **(settings or {})}})
+    cfg = ctx.config.model_copy(update={"stages": ctx.config.stages.model_copy(
+        update={"localize": loc_cfg})})
+    cfg = ExperimentConfig.model_validate(cfg.model_dump(mode="json"))
+    ctx = ctx.with_config(cfg)
+    artifact = _artifact_for(ctx, model) if model is not None else None
+    if (artifact or predictions) and strategy is None:
+        strategy = "exclude"
+    job = localize_stage.LocalizeJob(ds.name, variant, strategy, artifact,
+                           localize_stage.model_label(artifact) if artifact else None,
+                           str(predictions) if predictions else None,
+                           out_dir=str(out) if out else None)
+    res = localize_stage.localize(stages.dataset_context(ctx, ds.name,
+                                               force=("localize",) if force else ()), job)
+    traj = res.table("trajectory", S.TRAJECTORY)
+    return LocalizationResult(traj, list(res.summary.get("events", [])), dict(res.summary),
+                              res.out_dir, res.skipped)
+
+
+# --------------------------------------------------------------------------- experiments
+
+def load_config(ref: str | Path = "default", catalog: CatalogArg = None) -> ExperimentConfig:
+    """An experiment config (a path or a built-in name: ``demo``, ``robust``, ``paper``, ...),
+    validated; change it in memory with ``cfg.model_copy(update=...)`` and pass it on."""
+    return load_experiment(ref, _context(None, catalog).catalog)
+
+
+def evaluate(config: ConfigArg, *, catalog: CatalogArg = None, data_dir=None, workspace=None,
+             out: str | Path | None = None, force: bool = False) -> dict:
+    """The cross-evaluation of ``config`` (``stages.evaluate``): its summary (the report and
+    the matrix are in ``summary['out_dir']``)."""
+    return crosseval.evaluate(_context(config, catalog, data_dir, workspace), out_dir=out,
+                              force=force)
+
+
+def compare(config: ConfigArg, *, catalog: CatalogArg = None, data_dir=None, workspace=None,
+            out: str | Path | None = None, force: bool = False) -> dict:
+    """The robust-localizer comparison of ``config`` (``stages.localize``): kernel and
+    noise-model tables per dataset."""
+    return localize_stage.compare(_context(config, catalog, data_dir, workspace), out_dir=out,
+                        force=("localize",) if force else ())
+
+
+def run(config: ConfigArg, *, catalog: CatalogArg = None, data_dir=None, workspace=None,
+        force: Sequence[str] = ()) -> dict:
+    """Every stage of an experiment (datasets, training, cross-evaluation, closed loop)."""
+    return experiment.run_experiment(_context(config, catalog, data_dir, workspace),
+                                     tuple(force))

@@ -1,0 +1,183 @@
+"""The MLflow model registry: versions, aliases, and artifact folders for model references.
+
+A model reference is an artifact folder, ``models:/NAME@ALIAS``, ``models:/NAME/VERSION`` or
+``runs:/ID/PATH``; :func:`resolve_model` turns any of them into a local, checksum-verified
+artifact folder (registry versions are downloaded once into the workspace's model cache).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+from gnss_outliers.features.errors import MissingDataError
+
+from .context import PipelineContext
+
+
+def mlflow_client(uri: str | None):
+    """An MLflow client of the store ``uri`` (None: MLflow's current URI)."""
+    import mlflow
+    from mlflow.tracking import MlflowClient
+    uri = uri or mlflow.get_tracking_uri()
+    return MlflowClient(tracking_uri=uri)
+
+
+#: the file MLflow runs to load a registered model ("models from code": no pickle)
+PYFUNC_CODE = Path(__file__).with_name("pyfunc_model.py")
+#: the key of the artifact folder among a logged MLflow model's artifacts (MLflow stores the
+#: folder under ``artifacts/<its own name>/``)
+ARTIFACT_KEY = "artifact"
+
+
+def log_pyfunc_model(artifact: Path, feature_names, example) -> str:
+    """Log the artifact folder as an MLflow model of the active run (a ``pyfunc`` flavour
+    around it, with a signature; ``example``: a few feature rows MLflow stores and checks the
+    model predicts on); returns the logged model's URI."""
+    import mlflow
+    from mlflow.models.signature import ModelSignature
+    from mlflow.types import ColSpec, Schema
+
+    from gnss_outliers import __version__
+    inputs = Schema([ColSpec("double", "time_gps_s"), ColSpec("string", "sv_id"),
+                     *(ColSpec("double", f) for f in feature_names)])
+    outputs = Schema([ColSpec("double", "p_nlos"), ColSpec("double", "pr_error_pred_m"),
+                      ColSpec("boolean", "is_nlos_pred")])
+    info = mlflow.pyfunc.log_model(name="model", python_model=str(PYFUNC_CODE),
+                                   artifacts={ARTIFACT_KEY: str(artifact)},
+                                   signature=ModelSignature(inputs, outputs),
+                                   input_example=example[["time_gps_s", "sv_id",
+                                                          *feature_names]],
+                                   pip_requirements=[f"gnss-outliers=={__version__}"])
+    return info.model_uri
+
+
+def register_model(name: str, model_uri: str, tags: dict | None = None) -> str:
+    """Register a logged MLflow model as a new version of ``name``; returns the version."""
+    import mlflow
+    mv = mlflow.register_model(model_uri, name,
+                               tags={k: str(v) for k, v in (tags or {}).items()})
+    return str(mv.version)
+
+
+def register_artifact(name: str, artifact_uri: str, run_id: str, uri: str,
+                      tags: dict | None = None) -> str:
+    """Register a logged plain artifact folder ``artifact_uri`` (not an MLflow model) as a
+    new version of ``name``; returns the version."""
+    from mlflow.exceptions import MlflowException
+    client = mlflow_client(uri)
+    try:
+        client.get_registered_model(name)
+    except MlflowException:
+        client.create_registered_model(name)
+    mv = client.create_model_version(name, source=artifact_uri, run_id=run_id,
+                                     tags={k: str(v) for k, v in (tags or {}).items()})
+    return str(mv.version)
+
+
+def set_alias(name: str, version: str | int, alias: str, uri: str | None = None) -> None:
+    """Point ``models:/<name>@<alias>`` at ``version`` (e.g. alias ``champion``)."""
+    mlflow_client(uri).set_registered_model_alias(name, alias, str(version))
+
+
+def get_alias_version(name: str, alias: str, uri: str | None = None) -> str | None:
+    """The version ``alias`` points at, or None when the alias is not set."""
+    from mlflow.exceptions import MlflowException
+    try:
+        return str(mlflow_client(uri).get_model_version_by_alias(name, alias).version)
+    except MlflowException:
+        return None
+
+
+def resolve_model_uri(model_uri: str | Path, uri: str | None = None,
+                      cache_dir: str | Path | None = None) -> Path:
+    """A local artifact folder for ``models:/NAME@ALIAS``, ``models:/NAME/VERSION``,
+    ``runs:/ID/PATH`` or a local folder (returned as is). Registry artifacts are downloaded
+    once per version into ``cache_dir`` (default: a folder under the system temp dir) and
+    their checksums verified."""
+    from gnss_outliers.models.export import read_verified
+
+    s = str(model_uri)
+    if not s.startswith(("models:/", "runs:/")):
+        p = Path(s)
+        if not p.is_dir():
+            raise MissingDataError(f"model artifact folder {p} does not exist")
+        read_verified(p)
+        return p
+    import mlflow
+    from mlflow.exceptions import MlflowException
+    if uri:
+        mlflow.set_tracking_uri(uri)
+    key = s
+    if s.startswith("models:/"):
+        rest = s[len("models:/"):]
+        client = mlflow_client(uri)
+        try:
+            if "@" in rest:
+                name, alias = rest.split("@", 1)
+                mv = client.get_model_version_by_alias(name, alias)
+            else:
+                name, version = rest.rsplit("/", 1)
+                mv = client.get_model_version(name, version)
+        except (MlflowException, ValueError) as exc:
+            raise MissingDataError(f"{s}: not in the model registry at "
+                                   f"{mlflow.get_tracking_uri()} ({exc})") from None
+        source = mv.source
+        # the source in the key: a recreated store reuses version numbers
+        key = f"{mv.name}/{mv.version}-{hashlib.sha256(source.encode()).hexdigest()[:8]}"
+    else:
+        source = s
+    base = Path(cache_dir) if cache_dir else Path(tempfile.gettempdir()) / "gnss_outliers_models"
+    dst = base / key.replace(":/", "_").replace("/", "_").replace("@", "_")
+    if (dst / "manifest.json").is_file():
+        try:
+            read_verified(dst)
+            return dst
+        except ValueError:
+            shutil.rmtree(dst, ignore_errors=True)
+    tmp = dst.with_name(f".{dst.name}.tmp-{time.time_ns()}")
+    tmp.mkdir(parents=True)
+    try:
+        got = artifact_folder(Path(mlflow.artifacts.download_artifacts(artifact_uri=source,
+                                                                      dst_path=str(tmp))))
+        read_verified(got)
+        if dst.exists():
+            shutil.rmtree(dst, ignore_errors=True)
+        got.replace(dst)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return dst
+
+
+
+
+def artifact_folder(path: Path) -> Path:
+    """The artifact folder in a downloaded registry version: the folder itself, or the one
+    inside a logged MLflow model (``artifacts/<folder>/manifest.json``)."""
+    if (path / "manifest.json").is_file():
+        return path
+    inner = sorted((path / "artifacts").glob("*/manifest.json"))
+    return inner[0].parent if len(inner) == 1 else path
+
+
+def resolve_model(ctx: PipelineContext, ref: str | Path) -> Path:
+    """The local artifact folder of a model reference in experiment ``ctx``."""
+    return resolve_model_uri(ref, ctx.tracking_uri(), cache_dir=ctx.workspace / "model_cache")
+
+
+def artifact_digest(artifact: Path) -> str:
+    """A digest of an artifact's files (from its manifest; the creation time is left out, so
+    the same model exported twice keys the same cached runs)."""
+    man = json.loads((Path(artifact) / "manifest.json").read_text())
+    return hashlib.sha256(json.dumps(man.get("files", {}), sort_keys=True).encode()).hexdigest()
+
+
+def artifact_threshold(artifact: Path) -> float | None:
+    """The decision threshold recorded in an artifact's manifest (label.decision_threshold)."""
+    man = json.loads((Path(artifact) / "manifest.json").read_text())
+    v = (man.get("label") or {}).get("decision_threshold")
+    return float(v) if isinstance(v, (int, float)) else None
