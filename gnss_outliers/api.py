@@ -23,6 +23,8 @@ from typing import Any, Sequence
 import pandas as pd
 
 from gnss_outliers.features import schemas as S
+from gnss_outliers.features.errors import (ArtifactError, InputFileError,  # noqa: F401 (API)
+                                           MissingDataError, SchemaError)
 from gnss_outliers.models import base
 from gnss_outliers.pipelines import crosseval, experiment, stages, training
 from gnss_outliers.pipelines import localize as localize_stage

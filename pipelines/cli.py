@@ -13,7 +13,8 @@ import logging
 import sys
 
 from gnss_outliers import __version__
-from gnss_outliers.features.errors import InputFileError, MissingDataError, SchemaError
+from gnss_outliers.features.errors import (ArtifactError, InputFileError, MissingDataError,
+                                           SchemaError)
 from gnss_outliers.models.registry import MODELS
 
 from .errors import ConfigError, LockedError
@@ -225,6 +226,15 @@ def _cmd_retrain(args):
         lock.release()
 
 
+def _check_folders(args) -> None:
+    """--out and --workspace are folders this process can write, before any work."""
+    from .runner import writable_dir
+    for opt in ("out", "workspace"):
+        value = getattr(args, opt, None)
+        if value:
+            writable_dir(value, f"--{opt}")
+
+
 COMMANDS = {"datasets": _cmd_datasets, "ingest": _cmd_stage, "reference": _cmd_stage,
             "features": _cmd_stage, "train": _cmd_train, "predict": _cmd_predict,
             "localize": _cmd_localize, "evaluate": _cmd_evaluate, "compare": _cmd_compare,
@@ -236,12 +246,17 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(message)s", stream=sys.stderr)
     try:
+        _check_folders(args)
         out = COMMANDS[args.command](args)
     except LockedError as exc:
         print(f"gnss-outliers: {exc}", file=sys.stderr)
         return EXIT_LOCKED
-    except (ConfigError, InputFileError, MissingDataError, SchemaError) as exc:
+    except (ConfigError, InputFileError, MissingDataError, SchemaError, ArtifactError) as exc:
         print(f"gnss-outliers: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as exc:  # a file system fault: name the file, no traceback
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"gnss-outliers: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     if out is not None:
         print(out if isinstance(out, str) else dumps_strict(out))

@@ -11,8 +11,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
-from .config import (DEFAULT_CONFIG, Catalog, ExperimentConfig, check_datasets, load_catalog,
-                     load_experiment, resolve_data_dir, resolve_workspace)
+from .config import (DEFAULT_CONFIG, Catalog, ExperimentConfig, check_datasets, config_source,
+                     load_catalog, load_experiment, resolve_data_dir, resolve_workspace)
 from .tracking import tracking_uri
 
 
@@ -22,6 +22,8 @@ class PipelineContext:
     catalog: Catalog
     data_dir: Path
     workspace: Path
+    #: where the config came from, for messages ("demo.yaml (built-in)", a path, "in memory")
+    config_label: str = "config (in memory)"
 
     @property
     def experiment_dir(self) -> Path:
@@ -55,8 +57,9 @@ def make_context(config: ExperimentConfig | str | Path | None = None, *,
     catalog = catalog or load_catalog(catalogs)
     if isinstance(config, ExperimentConfig):
         check_datasets(config, catalog)
-        cfg = config
+        cfg, label = config, "config (in memory)"
     else:
-        cfg = load_experiment(config if config is not None else DEFAULT_CONFIG, catalog)
+        ref = config if config is not None else DEFAULT_CONFIG
+        cfg, label = load_experiment(ref, catalog), config_source(ref)[1]
     return PipelineContext(cfg, catalog, resolve_data_dir(data_dir),
-                           resolve_workspace(workspace, cfg))
+                           resolve_workspace(workspace, cfg), label)

@@ -39,7 +39,7 @@ from .errors import ConfigError
 from .context import PipelineContext
 from .runner import StageOutput, run_stage
 from .tracking import tracked_run
-from .training import (BASELINES, fit_timed, given_or_loaded_tables, label_threshold_m,
+from .training import (BASELINES, check_model_params, fit_timed, given_or_loaded_tables, label_threshold_m,
                        model_params, parse_train_set, split_blocks)
 
 log = logging.getLogger("gnss_outliers")
@@ -269,6 +269,7 @@ def evaluate(ctx: PipelineContext, out_dir=None, *,
     ``backend``/``n_jobs`` override ``config.parallel``.
     """
     cfg = ctx.config
+    check_model_params(ctx)
     specs = job_specs(ctx)
     names = sorted({n for s in specs for n in (*s.train_set, *s.test_sets)})
     tables, digests = given_or_loaded_tables(ctx, names, tables, "evaluate")

@@ -20,6 +20,7 @@ from gnss_outliers.features.tables import atomic_write_json
 from .config import ExperimentConfig, config_hash
 from .errors import ConfigError
 from .context import PipelineContext
+from . import training
 from .stages import dataset_context, features
 
 log = logging.getLogger("gnss_outliers")
@@ -38,7 +39,6 @@ def train_all(ctx: PipelineContext, force=()) -> list[dict]:
     block's NLOS F1."""
     from tqdm import tqdm
 
-    from . import training
     cfg = ctx.config
     todo = [(t, k) for t in train_sets(cfg) for k in cfg.stages.train.models]
     out = []
@@ -78,6 +78,7 @@ def run_experiment(ctx: PipelineContext, force=()) -> dict:
         raise ConfigError(f"--force: unknown stage(s) {bad}; known: {list(STAGE_NAMES)}")
     cfg = ctx.config
     force = tuple(force)
+    training.check_model_params(ctx)  # before any work: a typo fails now, naming the field
     t_start = time.perf_counter()
     timings = {}
 

@@ -29,7 +29,8 @@ import pandas as pd
 
 from gnss_outliers.features import schemas as S
 from gnss_outliers.features.strict_json import to_strict
-from gnss_outliers.features.tables import sha256_file
+from gnss_outliers.features.errors import MissingDataError
+from gnss_outliers.features.tables import read_table, sha256_file
 
 from .config import (ONE_SIDED_KERNEL, ONE_SIDED_VARIANTS, VARIANT_EFFICIENCIES, VARIANT_KERNELS,
                      ExperimentConfig)
@@ -187,7 +188,7 @@ def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResul
     pred_info: dict = {}
     if job.strategy:
         if job.predictions:
-            preds = S.PREDICTIONS.validate(pd.read_parquet(job.predictions), job.predictions)
+            preds = read_table(job.predictions, S.PREDICTIONS)
         else:
             t0 = time.perf_counter()
             preds = model_predictions(artifact, obs, online)
@@ -274,6 +275,8 @@ def localize(ctx: DatasetContext, job: LocalizeJob) -> StageResult:
     cfg = ctx.cfg
     if job.strategy and not (job.model or job.predictions):
         raise ConfigError(f"strategy '{job.strategy}' needs --model or --predictions")
+    if job.predictions and not Path(job.predictions).is_file():
+        raise MissingDataError(f"--predictions {job.predictions}: no such file")
     if (job.model or job.predictions) and not job.strategy:
         raise ConfigError("--model/--predictions need --strategy (exclude, inflate, correct, "
                           "prior)")

@@ -221,6 +221,7 @@ def retrain(ctx: PipelineContext) -> dict:
     from . import experiment, training
     cfg, uri = ctx.config, ctx.tracking_uri()
     t0 = time.perf_counter()
+    training.check_model_params(ctx)
     experiment.prepare_datasets(ctx)
     trained = experiment.train_all(ctx)
     tables, _ = training.load_feature_tables(ctx, list(cfg.datasets))

@@ -13,6 +13,7 @@ import functools
 import hashlib
 import json
 import logging
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +28,7 @@ from gnss_outliers.features.tables import (atomic_write_bytes, atomic_write_json
                                            sha256_file, write_table)
 
 from .config import config_hash
+from .errors import ConfigError
 
 log = logging.getLogger("gnss_outliers")
 MANIFEST = "manifest.json"
@@ -157,6 +159,21 @@ def commit_outputs(stage: str, out_dir: str | Path, result: StageOutput, key_mat
                 "wall_s": wall_s, "finished_unix": time.time()}
     atomic_write_json(out_dir / MANIFEST, manifest)
     return StageResult(stage, out_dir, summary, False, manifest)
+
+
+def writable_dir(path: str | Path, what: str = "--out") -> Path:
+    """``path`` as a folder this process can write into (created if missing); else a
+    ConfigError naming it and why."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"{what} {path}: exists and is not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"{what} {path}: cannot create the folder ({exc.strerror})") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise ConfigError(f"{what} {path}: the folder is not writable")
+    return path
 
 
 def load_output(out_dir: str | Path, name: str, schema: TableSchema,

@@ -21,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import re
 import tempfile
 import time
 from dataclasses import dataclass
@@ -115,6 +116,19 @@ def class_balance(df: pd.DataFrame) -> dict:
     y = df["is_nlos"].to_numpy(bool)
     return {"rows": int(len(y)), "n_los": int((~y).sum()), "n_nlos": int(y.sum()),
             "nlos_fraction": float(y.mean()) if len(y) else float("nan")}
+
+
+def check_model_params(ctx: PipelineContext) -> None:
+    """Every model section of ``stages.train.params`` builds (known names, right types), also
+    for models this run does not train; else a ConfigError naming the file and the field."""
+    from gnss_outliers.models.base import build_model
+    for kind, params in ctx.config.stages.train.params.items():
+        try:
+            build_model(kind, params)
+        except ValueError as exc:
+            m = re.search(r"parameter(?:\(s\))? \[?'([^']+)'", str(exc))
+            field = f"stages.train.params.{kind}" + (f".{m.group(1)}" if m else "")
+            raise ConfigError(f"{ctx.config_label}: field '{field}': {exc}") from None
 
 
 def model_params(cfg: ExperimentConfig, kind: str) -> dict:
@@ -259,6 +273,7 @@ def train_model(ctx: PipelineContext, dataset_names, kind: str, out_dir=None, *,
     names = parse_train_set(dataset_names)
     if kind not in MODEL_KINDS:
         raise ConfigError(f"unknown model '{kind}'; known: {list(MODEL_KINDS)}")
+    check_model_params(ctx)
     tables, digests = given_or_loaded_tables(ctx, names, tables, "train")
     out_dir = Path(out_dir) if out_dir else default_train_dir(ctx, names, kind)
     params = model_params(cfg, kind)
