@@ -31,7 +31,7 @@ from gnss_outliers.features.tables import read_table
 
 from .config import ExperimentConfig
 from .context import PipelineContext
-from .plots import png_bytes, pyplot
+from .plots import GROUND_TRUTH_STYLE, legend_outside, png_bytes, pyplot, variant_style
 from .localize import (KERNEL_ROWS, LocalizeJob, table_row, best_per_kernel, heldout_times,
                        kernel_table, markdown_table, noise_table, run_jobs, text_table)
 from .runner import StageOutput, commit_outputs
@@ -207,7 +207,7 @@ def figures(trajs: dict[str, pd.DataFrame], gt: pd.DataFrame, seqs: dict[str, tu
 
     fig, ax = plt.subplots(figsize=(6.0, 5.5))
     g_enu = ecef_to_enu(gts[["x_m", "y_m", "z_m"]].to_numpy(np.float64), ref)
-    ax.plot(g_enu[:, 0], g_enu[:, 1], "k-", lw=2.0, label="ground truth")
+    ax.plot(g_enu[:, 0], g_enu[:, 1], label="ground truth", **GROUND_TRUTH_STYLE)
     for lbl in focus:
         tr = trajs[lbl]
         gt_at = ground_truth_at(gt, tr["time_gps_s"].to_numpy())
@@ -215,11 +215,11 @@ def figures(trajs: dict[str, pd.DataFrame], gt: pd.DataFrame, seqs: dict[str, tu
         if not ok.any():
             continue
         e = ecef_to_enu(tr[["x_m", "y_m", "z_m"]].to_numpy(np.float64)[ok], ref)
-        ax.plot(e[:, 0], e[:, 1], lw=0.9, label=lbl)
-    ax.set_xlabel("east (m)")
-    ax.set_ylabel("north (m)")
+        ax.plot(e[:, 0], e[:, 1], lw=0.9, label=lbl, **variant_style(lbl))
+    ax.set_xlabel("east [m]")
+    ax.set_ylabel("north [m]")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.legend(fontsize=7)
+    legend_outside(ax)
     ax.set_title(f"{title}: trajectories", fontsize=9)
     out["trajectories"] = png_bytes(fig)
 
@@ -229,12 +229,12 @@ def figures(trajs: dict[str, pd.DataFrame], gt: pd.DataFrame, seqs: dict[str, tu
         e = e[np.isfinite(e)]
         if len(e):
             ax.plot(e, np.arange(1, len(e) + 1) / len(e), lw=1.2 if lbl in focus else 0.6,
-                    label=lbl)
+                    label=lbl, **variant_style(lbl))
     ax.set_xscale("symlog", linthresh=1.0)
-    ax.set_xlabel("2-D error (m)")
-    ax.set_ylabel("fraction of epochs")
+    ax.set_xlabel("2-D error [m]")
+    ax.set_ylabel("fraction of epochs [-]")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=6, ncol=2)
+    legend_outside(ax, fontsize=6)
     ax.set_title(f"{title}: 2-D error CDF", fontsize=9)
     out["error_cdf"] = png_bytes(fig)
 
@@ -247,11 +247,12 @@ def figures(trajs: dict[str, pd.DataFrame], gt: pd.DataFrame, seqs: dict[str, tu
                 va="bottom", fontsize=7)
     for lbl in focus:
         tr = trajs[lbl]
-        ax.plot(tr["time_gps_s"].to_numpy() - t0, tr["err2d_m"].to_numpy(), lw=0.8, label=lbl)
+        ax.plot(tr["time_gps_s"].to_numpy() - t0, tr["err2d_m"].to_numpy(), lw=0.8, label=lbl,
+                **variant_style(lbl))
     ax.set_yscale("symlog", linthresh=1.0)
-    ax.set_xlabel("time since first ground-truth epoch (s)")
-    ax.set_ylabel("2-D error (m)")
-    ax.legend(fontsize=7)
+    ax.set_xlabel("time since first ground-truth epoch [s]")
+    ax.set_ylabel("2-D error [m]")
+    legend_outside(ax)
     ax.set_title(f"{title}: error over time", fontsize=9, pad=14)
     out["error_time"] = png_bytes(fig)
     return out

@@ -1,13 +1,72 @@
 """PNG figures of the training and evaluation stages (matplotlib, non-interactive Agg backend).
 
 Every function returns the PNG bytes, so callers write them atomically and log them.
+Conventions for every figure: axis labels carry units in brackets, legends sit outside the
+data (:func:`legend_outside`), and a localizer variant has one colour and line style in every
+figure (:func:`variant_style`).
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
+import re
 
 import numpy as np
+
+#: one colour per noise-model family (tab10 / tab20 entries), the same in every figure
+FAMILY_COLOURS = {
+    "gaussian": "#7f7f7f", "fair": "#1f77b4", "cauchy": "#ff7f0e", "gm": "#2ca02c",
+    "welsch": "#d62728", "huber": "#9467bd", "tukey": "#8c564b", "lcauchy": "#e377c2",
+    "gmm": "#17becf", "mhgmm": "#bcbd22", "mhgmm_mpma": "#aec7e8", "msm_vbi": "#98df8a",
+    "mm_vbi": "#ffbb78",
+}
+#: learned models: one colour per model kind; the strategy sets the line style
+MODEL_COLOURS = {
+    "cn0_threshold": "#393b79", "elevation_threshold": "#637939", "svm": "#8c6d31",
+    "svm_balanced": "#843c39", "xgboost": "#7b4173", "lstm": "#3182bd", "te_lstm": "#e6550d",
+}
+STRATEGY_STYLES = {"exclude": "-", "inflate": "--", "correct": ":", "prior": "-."}
+GROUND_TRUTH_STYLE = {"color": "black", "linewidth": 2.0, "linestyle": "-"}
+
+
+def _shade(hex_colour: str, factor: float) -> str:
+    """``hex_colour`` mixed towards white by ``1 - factor`` (1: unchanged)."""
+    rgb = np.array([int(hex_colour[i:i + 2], 16) for i in (1, 3, 5)], float)
+    rgb = 255 - (255 - rgb) * factor
+    return "#" + "".join(f"{int(round(c)):02x}" for c in rgb)
+
+
+def variant_style(label: str) -> dict:
+    """Matplotlib line style of a localizer variant label (``gaussian``, ``cauchy_95``,
+    ``xgboost:exclude/lcauchy_50``): the same in every figure. Kernels share their family's
+    colour, lighter for lower efficiency; learned rows take their model's colour and their
+    strategy's dash pattern."""
+    if ":" in label:
+        model, rest = label.split(":", 1)
+        strategy = rest.split("/", 1)[0]
+        colour = MODEL_COLOURS.get(model.split("@")[0].split("-")[0], _hashed(model))
+        return {"color": colour, "linestyle": STRATEGY_STYLES.get(strategy, "-")}
+    if label in FAMILY_COLOURS:
+        return {"color": FAMILY_COLOURS[label], "linestyle": "-"}
+    m = re.fullmatch(r"([a-z]+)_(\d+)", label)
+    if m and m.group(1) in FAMILY_COLOURS:
+        eff = int(m.group(2))
+        return {"color": _shade(FAMILY_COLOURS[m.group(1)], 1.0 - (95 - eff) / 100.0),
+                "linestyle": "-"}
+    return {"color": _hashed(label), "linestyle": "-"}
+
+
+def _hashed(label: str) -> str:
+    """A stable colour for a label no table names (same label, same colour)."""
+    palette = list(FAMILY_COLOURS.values()) + list(MODEL_COLOURS.values())
+    return palette[int(hashlib.sha256(label.encode()).hexdigest(), 16) % len(palette)]
+
+
+def legend_outside(ax, fontsize: int = 7, **kw) -> None:
+    """A legend to the right of the axes, clear of the data."""
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0,
+              fontsize=fontsize, frameon=False, **kw)
 
 
 def pyplot():
@@ -57,8 +116,8 @@ def confusion_png(y_true, y_pred, title: str) -> bytes:
                     color="white" if frac[i, j] > 0.6 else "black", fontsize=9)
     ax.set_xticks([0, 1], ["LOS", "NLOS"])
     ax.set_yticks([0, 1], ["LOS", "NLOS"])
-    ax.set_xlabel("predicted")
-    ax.set_ylabel("label")
+    ax.set_xlabel("predicted class")
+    ax.set_ylabel("labelled class")
     ax.set_title(title, fontsize=9)
     return png_bytes(fig)
 
@@ -88,7 +147,7 @@ def importance_png(names, means, stds, title: str) -> bytes:
     ax.set_yticks(y, list(names))
     ax.invert_yaxis()
     ax.axvline(0, color="k", lw=0.6)
-    ax.set_xlabel("drop in NLOS F1 when permuted")
+    ax.set_xlabel("drop in NLOS F1 when permuted [-]")
     ax.set_title(title, fontsize=9)
     return png_bytes(fig)
 
@@ -118,12 +177,16 @@ def heatmap_png(values: np.ndarray, row_labels, col_labels, title: str,
 
 
 def curves_png(history: dict[str, list[float]], title: str) -> bytes:
+    """Per-epoch training curves (losses unitless, error metrics in metres), integer epochs."""
+    from matplotlib.ticker import MaxNLocator
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(4.0, 3.0))
+    fig, ax = plt.subplots(figsize=(4.6, 3.0))
     for k, vals in history.items():
-        ax.plot(np.arange(1, len(vals) + 1), vals, label=k)
-    ax.set_xlabel("epoch")
-    ax.legend(fontsize=7)
+        ax.plot(np.arange(1, len(vals) + 1), vals, marker="o", ms=2.5, label=k)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("training epoch [-]")
+    ax.set_ylabel("value [-] (loss), [m] (error)")
+    legend_outside(ax)
     ax.set_title(title, fontsize=9)
     return png_bytes(fig)
 
@@ -167,7 +230,7 @@ def scatter_grid_png(panels, title: str) -> bytes:
         e, ep = np.asarray(e, np.float64), np.asarray(ep, np.float64)
         _error_scatter(ax, e, ep)
         ax.set_title(t, fontsize=8)
-        ax.set_xlabel("true error [m]", fontsize=8)
+        ax.set_xlabel("true pseudorange error [m]", fontsize=8)
     axes[0][0].set_ylabel("predicted error [m]", fontsize=8)
     fig.suptitle(title, fontsize=9)
     return png_bytes(fig)
@@ -186,7 +249,7 @@ def importance_grid_png(table, features, groups, title: str) -> bytes:
     ax.set_yticks(y + 0.4 - h / 2, list(features), fontsize=8)
     ax.invert_yaxis()
     ax.axvline(0, color="k", lw=0.6)
-    ax.set_xlabel("drop in NLOS F1 when permuted")
-    ax.legend(fontsize=6, loc="lower right")
+    ax.set_xlabel("drop in NLOS F1 when permuted [-]")
+    legend_outside(ax, fontsize=6)
     ax.set_title(title, fontsize=9)
     return png_bytes(fig)
