@@ -19,7 +19,6 @@ the artifact's manifest.
 from __future__ import annotations
 
 import hashlib
-import json
 import logging
 import re
 import tempfile
@@ -31,6 +30,7 @@ import numpy as np
 import pandas as pd
 
 from gnss_outliers.features.errors import MissingDataError
+from gnss_outliers.features.strict_json import dumps_strict
 from gnss_outliers.features.schemas import FEATURES, PREDICTIONS
 
 from gnss_outliers.models.registry import MODEL_KINDS
@@ -402,7 +402,7 @@ def _train_compute(ctx: PipelineContext, names, kind, params, tables, digests,
         with tempfile.TemporaryDirectory() as td:
             for rel, data in files.items():
                 (Path(td) / rel).write_bytes(data)
-            (Path(td) / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+            (Path(td) / "summary.json").write_text(dumps_strict(summary))
             mlflow.log_artifacts(td, artifact_path="outputs")
 
     preds = pd.DataFrame({"time_gps_s": df["time_gps_s"].to_numpy(np.float64),

@@ -1,0 +1,115 @@
+"""A whole experiment through ``gnss-outliers run`` on two short generated drives: every stage,
+every folder with its manifest, every JSON strict, a champion for every model, and the
+README's closed-loop command against that champion."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import mlflow
+import pytest
+
+from gnss_outliers.features import schemas as S
+from gnss_outliers.features.tables import read_table
+from gnss_outliers.pipelines import cli
+
+CATALOG = """datasets:
+  mini_dense:
+    reader: synthetic
+    description: short generated dense drive
+    constellations: [G, E, C]
+    synthetic: {preset: synthetic_dense, duration_s: 180, rate_hz: 1, seed: 21}
+    sequences: {all: [0.0, 180.0]}
+  mini_suburban:
+    reader: synthetic
+    description: short generated suburban drive
+    constellations: [G, E, C]
+    synthetic: {preset: synthetic_suburban, duration_s: 180, rate_hz: 1, seed: 22}
+    sequences: {all: [0.0, 180.0]}
+"""
+CONFIG = """experiment: mini
+datasets: [mini_dense, mini_suburban]
+stages:
+  train:
+    models: [cn0_threshold, xgboost]
+    params: {xgboost: {n_estimators: 20, max_depth: 3}}
+  evaluate:
+    train_sets: [mini_dense, mini_suburban]
+    models: [xgboost]
+    importance_repeats: 1
+    importance_rows: 500
+    scatter_points: 200
+  localize:
+    datasets: [mini_dense, mini_suburban]
+    variants: [gaussian, cauchy_95]
+    strategies: [exclude]
+    strategy_base: cauchy_95
+parallel: {backend: sequential, n_jobs: 1}
+"""
+
+
+def _strict(path: Path):
+    def refuse(c):
+        raise ValueError(f"{path}: non-standard JSON constant {c}")
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+@pytest.fixture(scope="module")
+def experiment(tmp_path_factory):
+    root = tmp_path_factory.mktemp("exp")
+    (root / "cat.yaml").write_text(CATALOG)
+    (root / "exp.yaml").write_text(CONFIG)
+    ws = root / "ws"
+    rc = cli.main(["run", str(root / "exp.yaml"), "--catalog", str(root / "cat.yaml"),
+                   "--workspace", str(ws)])
+    assert rc == 0
+    return root, ws
+
+
+@pytest.mark.slow  # a whole experiment: 2 drives, 4 models, cross-evaluation, 8 closed-loop runs
+def test_every_folder_has_a_manifest_and_every_json_is_strict(experiment):
+    root, ws = experiment
+    jsons = list(ws.rglob("*.json"))
+    assert len(jsons) > 20
+    for f in jsons:
+        _strict(f)
+    for summary in ws.rglob("summary.json"):
+        if "mlartifacts" in summary.parts:  # MLflow's own copies of logged outputs
+            continue
+        assert (summary.parent / "manifest.json").is_file(), summary.parent
+    assert (ws / "mini" / "closed_loop" / "manifest.json").is_file()
+    assert (ws / "mini" / "evaluate" / "manifest.json").is_file()
+    assert (ws / "mlflow.db").is_file() and not (root / "artifacts").exists()
+
+
+@pytest.mark.slow
+def test_the_champion_serves_the_closed_loop_and_mlflow(experiment, capsys, monkeypatch):
+    root, ws = experiment
+    uri = f"sqlite:///{ws / 'mlflow.db'}"
+    name = "mini-xgboost-mini_dense"
+    out = root / "loc"
+    rc = cli.main(["localize", "--dataset", "mini_dense", "--variant", "cauchy_95", "--model",
+                   f"models:/{name}@champion", "--strategy", "exclude", "--catalog",
+                   str(root / "cat.yaml"), "--workspace", str(ws), "--out", str(out)])
+    summary = json.loads(capsys.readouterr().out)
+    assert rc == 0 and summary["strategy"] == "exclude" and summary["excluded_rows"] > 0
+    traj = read_table(out / "trajectory.parquet", S.TRAJECTORY)
+    assert len(traj) == 180 and traj["lat_deg"].notna().all()
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    mlflow.set_tracking_uri(uri)
+    model = mlflow.pyfunc.load_model(f"models:/{name}@champion")
+    feats = read_table(ws / "mini" / "mini_dense" / "features" / "features.parquet", S.FEATURES)
+    pred = model.predict(feats)
+    assert len(pred) == len(feats) and pred["p_nlos"].between(0, 1).all()
+
+
+@pytest.mark.slow
+def test_a_second_run_reuses_everything_and_retrain_keeps_the_champion(experiment, capsys):
+    root, ws = experiment
+    args = ["--catalog", str(root / "cat.yaml"), "--workspace", str(ws)]
+    assert cli.main(["retrain", str(root / "exp.yaml"), *args]) == 0
+    text = capsys.readouterr().out
+    assert text.count(": unchanged") == 4, text  # 2 models x 2 train sets, champions already set
+    summary = _strict(ws / "mini" / "retrain_summary.json")
+    assert {d["champion_before"] for d in summary["decisions"]} == {"1"}
