@@ -16,6 +16,7 @@ these functions.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -25,8 +26,9 @@ import pandas as pd
 from gnss_outliers.features import schemas as S
 from gnss_outliers.features.errors import (ArtifactError, InputFileError,  # noqa: F401 (API)
                                            MissingDataError, SchemaError)
+from gnss_outliers.features.strict_json import dumps_strict
 from gnss_outliers.models import base
-from gnss_outliers.pipelines import crosseval, experiment, stages, training
+from gnss_outliers.pipelines import crosseval, experiment, prediction, stages, training
 from gnss_outliers.pipelines import localize as localize_stage
 from gnss_outliers.pipelines.errors import ConfigError
 from gnss_outliers.pipelines.config import (Catalog, DatasetEntry, ExperimentConfig,
@@ -197,12 +199,14 @@ def load_model(path: str | Path) -> OutlierModel:
 
 
 def _artifact_for(ctx: PipelineContext, model) -> str:
-    """An artifact folder or ``models:/`` URI for ``model`` (a fitted model is exported into
-    the workspace once per training set)."""
+    """An artifact folder or ``models:/`` URI for ``model``; a fitted model is exported into
+    the workspace once (keyed by its kind, parameters, training data and threshold)."""
     if isinstance(model, (str, Path)):
         return str(model)
-    sha = str(getattr(model, "training_data_sha256_", ""))[:12]
-    path = ctx.workspace / "models" / f"{model.kind}-{sha}"
+    ident = dumps_strict({"kind": model.kind, "params": model.params,
+                          "data": getattr(model, "training_data_sha256_", ""),
+                          "threshold": getattr(model, "threshold_", None)})
+    path = ctx.workspace / "models" / f"{model.kind}-{hashlib.sha256(ident.encode()).hexdigest()[:12]}"
     if not (path / "manifest.json").is_file():
         export(model, path)
     return str(path)
@@ -213,9 +217,9 @@ def predict(dataset: Dataset | str, model) -> pd.DataFrame:
     on every row of the dataset's features table, with ``is_nlos_pred`` at the model's own
     tuned threshold; ``.attrs['summary']`` holds the scores where the dataset has labels."""
     ds = _as_dataset(dataset)
-    preds, summary = training.predict_dataset(ds.context, ds.name,
-                                              _artifact_for(ds.context, model))
-    preds.attrs["summary"] = summary
+    res = prediction.predict(ds.context, ds.name, _artifact_for(ds.context, model))
+    preds = res.table("predictions", S.PREDICTIONS)
+    preds.attrs["summary"] = dict(res.summary)
     return preds
 
 

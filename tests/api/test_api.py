@@ -72,6 +72,10 @@ def test_synthetic_drive_to_closed_loop_through_the_api(catalog, tmp_path):
     # a fitted model object works as well, and the same run is reused from the workspace
     res2 = go.localize(ds, variant="cauchy_95", model=model, strategy="exclude")
     assert res2.summary["err2d_mean_m"] == pytest.approx(res.summary["err2d_mean_m"])
+    # predictions of the model on the dataset, scored against its labels
+    preds = go.predict(ds, art)
+    assert len(preds) == len(feats) and "is_nlos_pred" in preds
+    assert 0 < preds.attrs["summary"]["nlos_f1"] <= 1
     # a plain robust run without a model
     base = go.localize(ds, variant="gaussian")
     assert base.summary["strategy"] is None and np.isfinite(base.summary["err2d_mean_m"])
