@@ -27,7 +27,7 @@ def main() -> None:
     from gnss_outliers.estimation.localizer import LocalizerSettings
     from gnss_outliers.estimation.strategies import (PRIOR_COLUMN, StrategyLocalizer,
                                                      apply_strategy, make_strategy_noise)
-    from gnss_outliers.features.synthetic_drive import generate_drive, settings_for
+    from gnss_outliers.features.synthetic.drive import generate_drive, settings_for
     from gnss_outliers.features.wls import solve_wls
     from gnss_outliers.models.base import build_model
     from gnss_outliers.pipelines.localize import model_predictions

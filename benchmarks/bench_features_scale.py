@@ -34,7 +34,7 @@ def _one(n_chunks: int, base_min: float, rate_hz: float, source: str, out: Path)
     torch.set_num_threads(1)
     from gnss_outliers.features.schemas import FEATURES
     from gnss_outliers.features.streaming import StreamSettings, stream_features
-    from gnss_outliers.features.synthetic_drive import generate_drive, settings_for
+    from gnss_outliers.features.synthetic.drive import generate_drive, settings_for
     from gnss_outliers.features.tables import read_manifest
 
     base_s = base_min * 60.0

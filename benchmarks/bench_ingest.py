@@ -14,8 +14,8 @@ import tracemalloc
 from pathlib import Path
 
 from gnss_outliers.features.preprocess import preprocess_rinex
-from gnss_outliers.features.rinex_nav import read_rinex_nav
-from gnss_outliers.features.rinex_obs import read_rinex_obs
+from gnss_outliers.features.readers.rinex_nav import read_rinex_nav
+from gnss_outliers.features.readers.rinex_obs import read_rinex_obs
 from gnss_outliers.features.wls import solve_wls
 
 

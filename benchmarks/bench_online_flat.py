@@ -24,7 +24,7 @@ def main() -> None:
     from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
     from gnss_outliers.estimation.evaluation import add_errors
     from gnss_outliers.estimation.variants import make_noise
-    from gnss_outliers.features.synthetic_drive import generate_drive, settings_for
+    from gnss_outliers.features.synthetic.drive import generate_drive, settings_for
     from gnss_outliers.features.wls import solve_wls
 
     t0 = time.perf_counter()

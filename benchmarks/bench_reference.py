@@ -18,11 +18,11 @@ import yaml
 
 from gnss_outliers.estimation.reference import (ReferenceSettings, pseudorange_error,
                                                 solve_reference)
-from gnss_outliers.features.librsf import read_librsf_gt, read_librsf_input
+from gnss_outliers.features.readers.librsf import read_librsf_gt, read_librsf_input
 from gnss_outliers.features.preprocess import PreprocessSettings, preprocess_rinex
-from gnss_outliers.features.rinex_nav import read_rinex_nav
-from gnss_outliers.features.rinex_obs import read_rinex_obs
-from gnss_outliers.features.urbannav_gt import read_urbannav_gt
+from gnss_outliers.features.readers.rinex_nav import read_rinex_nav
+from gnss_outliers.features.readers.rinex_obs import read_rinex_obs
+from gnss_outliers.features.readers.urbannav_gt import read_urbannav_gt
 from gnss_outliers.features.wls import solve_wls
 
 _CATALOG = Path(__file__).resolve().parents[1] / "configs" / "datasets.yaml"
@@ -32,7 +32,7 @@ def berlin_t0_gps_s() -> float:
     """libRSF t = 0 of smartLoc Berlin in GPS seconds (GPS week 1900, TOW 126641.7), from the
     dataset catalog."""
     with open(_CATALOG, encoding="utf-8") as f:
-        return float(yaml.safe_load(f)["datasets"]["smartloc_berlin"]["t0_gps_s"])
+        return float(yaml.safe_load(f)["datasets"]["smartloc_berlin"]["options"]["t0_gps_s"])
 
 
 def load_tst(data_dir: Path, constellations=("G", "C")):

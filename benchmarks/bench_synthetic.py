@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pandas as pd
 
-from gnss_outliers.features.synthetic_drive import (PRESETS, drive_statistics, generate_drive,
+from gnss_outliers.features.synthetic.drive import (PRESETS, drive_statistics, generate_drive,
                                                     settings_for)
 
 # measured on the real UrbanNav TST drive (ground truth + per-epoch median clock; the C/N0

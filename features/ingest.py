@@ -1,17 +1,15 @@
-"""Ingest stage: raw dataset files -> observations, ground truth, odometry, WLS and a report."""
+"""What every catalog reader returns (:class:`IngestResult`), its settings, and the shared last
+steps: RINEX preprocessing and the per-epoch WLS with its summary against the truth."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import pandas as pd
 
-from .librsf import read_librsf_gt, read_librsf_input
 from .preprocess import PreprocessSettings, preprocess_rinex
-from .rinex_nav import read_rinex_nav
-from .rinex_obs import read_rinex_obs
-from .smartloc_raw import join_smartloc_labels, read_smartloc_raw
-from .urbannav_gt import read_urbannav_gt
+from .readers.rinex_nav import NavData
+from .readers.rinex_obs import RinexObs
 from .wls import WlsSettings, solve_wls, wls_summary
 
 
@@ -21,6 +19,10 @@ class IngestSettings:
 
     preprocess: PreprocessSettings = field(default_factory=PreprocessSettings)
     wls: WlsSettings = field(default_factory=WlsSettings)
+
+    @property
+    def constellations(self) -> tuple | None:
+        return self.preprocess.constellations
 
 
 @dataclass
@@ -34,46 +36,33 @@ class IngestResult:
     report: dict
 
 
-def ingest_rinex(obs_path, nav_paths, gt_path=None, constellations=None,
-                 settings: IngestSettings | None = None) -> IngestResult:
-    """RINEX observation + navigation files (+ UrbanNav ground truth) -> IngestResult."""
-    settings = settings or IngestSettings()
-    raw = read_rinex_obs(obs_path, constellations)
-    nav = read_rinex_nav(nav_paths)
-    pre = settings.preprocess
-    if constellations is not None:
-        pre = PreprocessSettings(**{**pre.__dict__, "constellations": tuple(constellations)})
-    obs, prep_report = preprocess_rinex(raw, nav, pre, settings.wls)
-    wls, obs = solve_wls(obs, settings.wls, raw.header.get("approx_xyz"))
-    gt = read_urbannav_gt(gt_path) if gt_path is not None else None
-    report = {"reader": raw.report, "nav": nav.report, "preprocess": prep_report,
-              "raw_observations": len(raw.table), "observations": len(obs),
-              "epochs": int(wls.shape[0]), "wls_ok_epochs": int(wls["ok"].sum())}
-    if gt is not None:
-        report["wls_summary"] = wls_summary(wls, gt)
-    return IngestResult(obs, gt, None, wls, report)
+def finish_ingest(observations: pd.DataFrame, ground_truth: pd.DataFrame | None,
+                  odometry: pd.DataFrame | None, settings: IngestSettings, report: dict,
+                  x0=None) -> IngestResult:
+    """Per-epoch WLS over ready observations; the report gains the epoch counts and, with
+    ground truth, ``wls_summary`` (availability and 2-D error over the truth's epochs)."""
+    wls, obs = solve_wls(observations, settings.wls, x0)
+    report = {**report, "observations": len(obs), "epochs": int(wls.shape[0]),
+              "wls_ok_epochs": int(wls["ok"].sum())}
+    if ground_truth is not None:
+        report["wls_summary"] = wls_summary(wls, ground_truth)
+    return IngestResult(obs, ground_truth, odometry, wls, report)
 
 
-def ingest_librsf(input_path, gt_path, t0_gps_s: float, raw_path=None,
-                  settings: IngestSettings | None = None,
-                  label_offset_s: float | None = None) -> IngestResult:
-    """libRSF input + GT (+ smartLoc raw CSV for NLOS labels) -> IngestResult.
+def ingest_rinex(raw: RinexObs, nav: NavData, ground_truth: pd.DataFrame | None,
+                 odometry: pd.DataFrame | None, settings: IngestSettings,
+                 report: dict | None = None) -> IngestResult:
+    """Parsed RINEX observations + navigation -> satellite states, corrections, masks
+    (``preprocess_rinex``), then :func:`finish_ingest`."""
+    obs, prep_report = preprocess_rinex(raw, nav, settings.preprocess, settings.wls)
+    report = {**(report or {}), "reader": raw.report, "nav": nav.report,
+              "preprocess": prep_report, "raw_observations": len(raw.table)}
+    return finish_ingest(obs, ground_truth, odometry, settings, report,
+                         raw.header.get("approx_xyz"))
 
-    With ``raw_path`` the raw file's labels are joined (``nlos``: 1/0, -1 unknown); the time
-    offset found by pseudorange matching goes to ``report['label_time_offset_s']``.
-    """
-    settings = settings or IngestSettings()
-    obs, odo = read_librsf_input(input_path, t0_gps_s, wls_settings=settings.wls)
-    report = {"reader": dict(obs.attrs.get("report", {}))}
-    if raw_path is not None:
-        raw, _ = read_smartloc_raw(raw_path)
-        obs = join_smartloc_labels(obs, raw, t0_gps_s, label_offset_s)
-        report["label_time_offset_s"] = obs.attrs["label_time_offset_s"]
-        report["labelled"] = int((obs["nlos"] >= 0).sum())
-    wls, obs = solve_wls(obs, settings.wls)
-    gt = read_librsf_gt(gt_path, t0_gps_s) if gt_path is not None else None
-    report.update({"observations": len(obs), "epochs": int(wls.shape[0]),
-                   "wls_ok_epochs": int(wls["ok"].sum())})
-    if gt is not None:
-        report["wls_summary"] = wls_summary(wls, gt)
-    return IngestResult(obs, gt, odo, wls, report)
+
+def with_constellations(settings: IngestSettings, constellations) -> IngestSettings:
+    """``settings`` whose preprocessing keeps only ``constellations`` (None: all)."""
+    pre = replace(settings.preprocess,
+                  constellations=tuple(constellations) if constellations else None)
+    return replace(settings, preprocess=pre)

@@ -12,8 +12,8 @@ from .constants import C_MPS, F_B1I_HZ, F_L1_HZ, GPS_BDS_OFFSET_S
 from .corrections import klobuchar_iono_m, saastamoinen_tropo_m
 from .ephemeris import satellite_states
 from .geometry import ecef_to_geodetic, elevation_azimuth
-from .rinex_nav import SUPPORTED, NavData
-from .rinex_obs import RinexObs
+from .readers.rinex_nav import SUPPORTED, NavData
+from .readers.rinex_obs import RinexObs
 from .schemas import OBSERVATIONS
 from .wls import WlsSettings, solve_epochs
 

@@ -10,10 +10,12 @@ import hashlib
 import json
 import os
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from gnss_outliers.features.readers import READERS, reader_spec
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 CONFIG_DIR = REPO_ROOT / "configs"
@@ -57,21 +59,30 @@ class _Strict(BaseModel):
 # --------------------------------------------------------------------------- catalog
 
 class DatasetEntry(_Strict):
-    """One dataset of the catalog: how to read it and what it holds."""
+    """One dataset of the catalog: how to read it (a reader of ``features.readers.READERS``,
+    its files and options) and what it holds (receiver, place, city: the properties
+    cross-evaluation groups by; they also become columns of the features table)."""
 
-    reader: Literal["rinex", "librsf", "smartloc_raw", "synthetic"]
+    reader: str = Field(description="catalog reader name (features.readers.READERS)")
     description: str = ""
     source: str = Field("", description="where the files come from, shown when missing")
+    receiver: str = Field("unknown", pattern=r"^[a-z0-9_]+$", description="e.g. ublox_m8t")
+    place: str = Field("unknown", pattern=r"^[a-z0-9_]+$", description="e.g. hk_tst")
+    city: str = Field("unknown", pattern=r"^[a-z0-9_]+$", description="e.g. hong_kong")
     files: dict[str, str | list[str]] = Field(default_factory=dict,
                                               description="role -> path(s) under the data dir")
-    optional_files: tuple[str, ...] = ()
+    options: dict[str, Any] = Field(default_factory=dict,
+                                    description="the reader's dataset options")
     constellations: tuple[str, ...] = ("G",)
-    t0_gps_s: float | None = Field(None, description="GPS time of relative t = 0 (libRSF)")
     time_span_gps_s: tuple[float, float] | None = None
     sequences: dict[str, tuple[float, float]] = Field(
         default_factory=dict, description="named windows, seconds from the first epoch")
     label_threshold_m: float | None = None
-    synthetic: dict = Field(default_factory=dict, description="SyntheticSettings overrides")
+
+    @field_validator("reader")
+    @classmethod
+    def _known_reader(cls, v):
+        return _only_known(v, tuple(READERS), "reader")
 
     @field_validator("constellations")
     @classmethod
@@ -87,15 +98,15 @@ class DatasetEntry(_Strict):
         return v
 
     @model_validator(mode="after")
-    def _files_for_reader(self):
-        need = {"rinex": ("obs", "nav"), "librsf": ("input",), "smartloc_raw": ("raw",),
-                "synthetic": ()}[self.reader]
-        missing = [r for r in need if r not in self.files]
-        if missing:
-            raise ValueError(f"reader '{self.reader}' needs file role(s) {missing}")
-        if self.reader == "librsf" and self.t0_gps_s is None:
-            raise ValueError("reader 'librsf' needs t0_gps_s (GPS time of t = 0)")
+    def _fits_reader(self):
+        problems = reader_spec(self.reader).problems(self.files, self.options)
+        if problems:
+            raise ValueError("; ".join(problems))
         return self
+
+    def reader_options(self) -> dict:
+        """The options handed to the reader: the entry's, with the reader's defaults."""
+        return reader_spec(self.reader).resolve_options(self.options)
 
 
 class Catalog(_Strict):
@@ -318,9 +329,7 @@ def resolve_data_dir(cli_value: str | None = None) -> Path:
 
 def missing_files(entry: DatasetEntry, data_dir: Path) -> list[Path]:
     out = []
-    for role, rel in entry.files.items():
-        if role in entry.optional_files:
-            continue
+    for rel in entry.files.values():
         for r in ([rel] if isinstance(rel, str) else rel):
             p = data_dir / r
             if not p.is_file():

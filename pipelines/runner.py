@@ -56,12 +56,13 @@ class StageResult:
 
 @functools.lru_cache(maxsize=1)
 def code_identity() -> str:
-    """Hash of the package's own source files, so cached results go stale when code changes."""
+    """Hash of the package's own source files (every room, sub-packages included), so cached
+    results go stale when code changes."""
     root = Path(__file__).resolve().parents[1]
     h = hashlib.sha256(__version__.encode())
     for room in ("features", "estimation", "models", "pipelines"):
-        for f in sorted((root / room).glob("*.py")):
-            h.update(f.name.encode())
+        for f in sorted((root / room).rglob("*.py")):
+            h.update(f.relative_to(root).as_posix().encode())
             h.update(f.read_bytes())
     return h.hexdigest()[:16]
 

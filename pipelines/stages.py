@@ -15,6 +15,7 @@ import pandas as pd
 
 from gnss_outliers.features import schemas as S
 from gnss_outliers.features.errors import MissingDataError
+from gnss_outliers.features.readers import reader_spec
 from gnss_outliers.features.tables import sha256_file
 
 from .config import (Catalog, DatasetEntry, ExperimentConfig, load_catalog, load_experiment,
@@ -63,15 +64,8 @@ def _require_files(ctx: DatasetContext) -> dict[str, Path | list[Path]]:
             f"dataset '{ctx.name}': missing file(s)\n  {listing}\n"
             f"data directory: {ctx.data_dir} (set --data-dir or GNSS_OUTLIERS_DATA)\n"
             f"the files come from: {ctx.entry.source}")
-    out: dict[str, Path | list[Path]] = {}
-    for role, rel in ctx.entry.files.items():
-        paths = [ctx.data_dir / r for r in ([rel] if isinstance(rel, str) else rel)]
-        if role in ctx.entry.optional_files:
-            paths = [p for p in paths if p.is_file()]
-            if not paths:
-                continue
-        out[role] = paths[0] if isinstance(rel, str) else paths
-    return out
+    return {role: ctx.data_dir / rel if isinstance(rel, str) else [ctx.data_dir / r for r in rel]
+            for role, rel in ctx.entry.files.items()}
 
 
 def _input_hashes(files: dict) -> dict[str, str]:
@@ -97,42 +91,14 @@ def _ingest_settings(ctx: DatasetContext):
     st = ctx.cfg.stages.ingest
     return IngestSettings(
         preprocess=PreprocessSettings(elevation_mask_deg=st.elevation_mask_deg,
-                                      cn0_mask_dbhz=st.cn0_mask_dbhz or None),
+                                      cn0_mask_dbhz=st.cn0_mask_dbhz or None,
+                                      constellations=ctx.entry.constellations),
         wls=WlsSettings(rss_window=st.rss_window))
 
 
 def _ingest_compute(ctx: DatasetContext, files: dict) -> StageOutput:
-    from gnss_outliers.features import ingest as ing
-    from gnss_outliers.features.wls import solve_wls, wls_summary
-
-    settings = _ingest_settings(ctx)
-    e = ctx.entry
-    if e.reader == "synthetic":
-        from gnss_outliers.features.synthetic_drive import (drive_statistics, generate_drive,
-                                                            settings_for)
-        params = dict(e.synthetic)
-        drive = generate_drive(settings_for(params.pop("preset", ctx.name), **params))
-        wls, obs = solve_wls(drive.observations, settings.wls)
-        result = ing.IngestResult(obs, drive.ground_truth, drive.odometry, wls,
-                                  {"synthetic": drive.report,
-                                   "drive_statistics": drive_statistics(drive.observations),
-                                   "wls_summary": wls_summary(wls, drive.ground_truth)})
-    elif e.reader == "rinex":
-        result = ing.ingest_rinex(files["obs"], files["nav"], files.get("ground_truth"),
-                                  e.constellations, settings)
-    elif e.reader == "librsf":
-        result = ing.ingest_librsf(files["input"], files.get("ground_truth"), e.t0_gps_s,
-                                   raw_path=files.get("raw"), settings=settings)
-    else:
-        from gnss_outliers.features.smartloc_raw import read_smartloc_raw
-        obs, gt = read_smartloc_raw(files["raw"])
-        wls = pd.DataFrame({"time_gps_s": np.sort(obs["time_gps_s"].unique())})
-        wls = wls.assign(x_m=np.nan, y_m=np.nan, z_m=np.nan, n_sats=0, ok=False)
-        result = ing.IngestResult(obs, gt, None, wls, {
-            "note": "raw excerpt: no navigation data, so no satellite positions; its NLOS "
-                    "labels are joined onto smartloc_berlin's observations (nlos column)",
-            "labelled": int((obs["nlos"] >= 0).sum()),
-            "nlos_labelled": int((obs["nlos"] == 1).sum())})
+    read = reader_spec(ctx.entry.reader).load()
+    result = read(files, ctx.entry.reader_options(), _ingest_settings(ctx))
     tables = {"observations": (result.observations, S.OBSERVATIONS),
               "wls": (result.wls, S.WLS)}
     if result.ground_truth is not None:
@@ -147,7 +113,7 @@ def _ingest_compute(ctx: DatasetContext, files: dict) -> StageOutput:
 
 
 def ingest(ctx: DatasetContext) -> StageResult:
-    files = {} if ctx.entry.reader == "synthetic" else _require_files(ctx)
+    files = _require_files(ctx)
     key = {"dataset": ctx.name, "entry": ctx.entry.model_dump(mode="json"),
            "inputs": _input_hashes(files), "settings": ctx.cfg.stages.ingest.model_dump()}
     return run_stage("ingest", ctx.stage_dir("ingest"), key,
@@ -169,10 +135,6 @@ def _reference_compute(ctx: DatasetContext, ing_res: StageResult) -> StageOutput
     from gnss_outliers.features.labels import (LabelSettings, error_statistics, label_agreement,
                                                make_labels)
 
-    if ctx.entry.reader == "smartloc_raw":
-        raise MissingDataError(
-            f"dataset '{ctx.name}' has no satellite positions (no navigation data), so no "
-            "reference solution; its NLOS labels are used through smartloc_berlin")
     obs = ing_res.table("observations", S.OBSERVATIONS)
     gt = _optional(ing_res, "ground_truth", S.GROUND_TRUTH)
     odom = _optional(ing_res, "odometry", S.ODOMETRY)
@@ -203,7 +165,8 @@ def _reference_compute(ctx: DatasetContext, ing_res: StageResult) -> StageOutput
         summary["threshold_vs_true_nlos"] = label_agreement(threshold_labels,
                                                             obs["true_nlos"].to_numpy())
     if "nlos" in obs.columns and (obs["nlos"] >= 0).any():
-        known = obs["nlos"].to_numpy() >= 0
+        # rows the reference does not cover have no threshold label: leave them out
+        known = (obs["nlos"].to_numpy() >= 0) & np.isfinite(pr_error)
         summary["threshold_vs_dataset_nlos"] = label_agreement(
             threshold_labels[known], obs["nlos"].to_numpy()[known] == 1)
     return StageOutput({"reference": (reference, S.REFERENCE), "labels": (labels, S.LABELS)},

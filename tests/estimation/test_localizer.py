@@ -173,9 +173,9 @@ def test_adjust_hook_excludes_a_satellite():
 def tst_real(tst_dir):
     """UrbanNav TST (GPS + BeiDou) cut to the ground truth's span: (obs, gt, wls)."""
     from gnss_outliers.features.preprocess import PreprocessSettings, preprocess_rinex
-    from gnss_outliers.features.rinex_nav import read_rinex_nav
-    from gnss_outliers.features.rinex_obs import read_rinex_obs
-    from gnss_outliers.features.urbannav_gt import read_urbannav_gt
+    from gnss_outliers.features.readers.rinex_nav import read_rinex_nav
+    from gnss_outliers.features.readers.rinex_obs import read_rinex_obs
+    from gnss_outliers.features.readers.urbannav_gt import read_urbannav_gt
     from gnss_outliers.features.wls import solve_wls
 
     gnss = ("G", "C")
@@ -288,7 +288,7 @@ def test_restart_after_a_stop_keeps_the_direction_of_travel():
     factor held it, backwards half the time (36 m mean for Geman-McClure). The prediction
     along the last direction of travel, turned by the odometry's yaw since, keeps it."""
     from gnss_outliers.estimation.variants import make_noise
-    from gnss_outliers.features.synthetic_drive import generate_drive, settings_for
+    from gnss_outliers.features.synthetic.drive import generate_drive, settings_for
     from gnss_outliers.features.wls import solve_wls
 
     drive = generate_drive(settings_for("synthetic_suburban", duration_s=600, rate_hz=1, seed=2))

@@ -18,7 +18,7 @@ from gnss_outliers.estimation.strategies import (PRIOR_COLUMN, EpochSv, PriorNoi
                                                  _epoch_rank, apply_strategy,
                                                  make_strategy_noise)
 from gnss_outliers.estimation.variants import make_noise
-from gnss_outliers.features.synthetic_drive import generate_drive, settings_for
+from gnss_outliers.features.synthetic.drive import generate_drive, settings_for
 from gnss_outliers.features.wls import solve_wls
 
 

@@ -98,7 +98,7 @@ def test_berlin_window_keeps_an_aggressive_kernel_locked(berlin_dir):
     the satellites to the kernel under NLOS (about 31 m), the re-solved window does not
     (about 10 m)."""
     from gnss_outliers.estimation.variants import make_noise
-    from gnss_outliers.features.librsf import read_librsf_gt, read_librsf_input
+    from gnss_outliers.features.readers.librsf import read_librsf_gt, read_librsf_input
     from gnss_outliers.features.wls import solve_wls
 
     t0 = 1900 * 604800 + 126641.7  # libRSF t = 0 (configs/datasets.yaml)

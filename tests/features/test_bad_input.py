@@ -6,9 +6,9 @@ import pytest
 
 from gnss_outliers.features.errors import InputFileError
 from gnss_outliers.features.preprocess import preprocess_rinex
-from gnss_outliers.features.rinex_nav import read_rinex_nav
-from gnss_outliers.features.rinex_obs import read_rinex_obs
-from gnss_outliers.features.urbannav_gt import read_urbannav_gt
+from gnss_outliers.features.readers.rinex_nav import read_rinex_nav
+from gnss_outliers.features.readers.rinex_obs import read_rinex_obs
+from gnss_outliers.features.readers.urbannav_gt import read_urbannav_gt
 
 
 def _hdr(codes_g="C1C L1C D1C S1C"):
@@ -205,7 +205,7 @@ def _smartloc(rows):
 
 
 def test_smartloc_raw_field_count_names_line(tmp_path):
-    from gnss_outliers.features.smartloc_raw import read_smartloc_raw
+    from gnss_outliers.features.readers.smartloc_raw import read_smartloc_raw
 
     rows = [_smartloc_row(sv=s) for s in (12, 15, 17)]
     obs, gt = read_smartloc_raw(_write(tmp_path, _smartloc(rows), "raw.csv"))
@@ -227,7 +227,7 @@ def test_smartloc_raw_field_count_names_line(tmp_path):
 
 
 def test_smartloc_raw_duplicates_are_counted(tmp_path):
-    from gnss_outliers.features.smartloc_raw import read_smartloc_raw
+    from gnss_outliers.features.readers.smartloc_raw import read_smartloc_raw
 
     rows = [_smartloc_row(sv=12), _smartloc_row(sv=15), _smartloc_row(sv=12, pr="1.0"),
             _smartloc_row(tow=126641.7, sv=12)]
@@ -239,7 +239,7 @@ def test_smartloc_raw_duplicates_are_counted(tmp_path):
 
 
 def test_smartloc_raw_bad_values_name_line(tmp_path):
-    from gnss_outliers.features.smartloc_raw import read_smartloc_raw
+    from gnss_outliers.features.readers.smartloc_raw import read_smartloc_raw
 
     for kw, what in ((dict(h="6.6e290"), "height out of range"), (dict(sv="12.5"), "integer"), (dict(sv="1e30"), "out of range"),
                      (dict(nlos="2"), "NLOS label"), (dict(pr="inf"), "finite")):
@@ -280,7 +280,7 @@ def test_obs_lines_ending_before_a_field_read_as_blank(tmp_path):
 
 
 def test_librsf_satellite_id_must_be_a_small_integer(tmp_path):
-    from gnss_outliers.features.librsf import read_librsf_input
+    from gnss_outliers.features.readers.librsf import read_librsf_input
 
     line = "pseudorange3 0.2 21000000.0 25.0 15000000.0 10000000.0 20000000.0 {} 1 45.0 40.0\n"
     ok = _write(tmp_path, line.format("12") + line.format("15"), "in.txt")

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from gnss_outliers.features.ephemeris import is_bds_geo, satellite_states, select_ephemeris
-from gnss_outliers.features.rinex_nav import read_rinex_nav
+from gnss_outliers.features.readers.rinex_nav import read_rinex_nav
 
 T = 2051 * 604800 + 46701.0        # inside the TST drive
 

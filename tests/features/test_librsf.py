@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from gnss_outliers.features.librsf import librsf_sv_id, read_librsf_gt, read_librsf_input
-from gnss_outliers.features.smartloc_raw import (estimate_time_offset, join_smartloc_labels,
+from gnss_outliers.features.readers.librsf import librsf_sv_id, read_librsf_gt, read_librsf_input
+from gnss_outliers.features.readers.smartloc_raw import (estimate_time_offset, join_smartloc_labels,
                                                  read_smartloc_raw)
 from gnss_outliers.features.wls import solve_wls, wls_summary
 

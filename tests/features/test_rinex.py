@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from gnss_outliers.features.rinex_nav import read_rinex_nav
-from gnss_outliers.features.rinex_obs import calendar_to_gps_s, read_rinex_obs
+from gnss_outliers.features.readers.rinex_nav import read_rinex_nav
+from gnss_outliers.features.readers.rinex_obs import calendar_to_gps_s, read_rinex_obs
 
 OBS = "COM3_190428_124409.obs"
 

@@ -12,7 +12,7 @@ from gnss_outliers.features.labels import make_labels
 from gnss_outliers.features.schemas import FEATURES
 from gnss_outliers.features.streaming import (StreamSettings, chunk_observations,
                                               generated_chunks, stream_features)
-from gnss_outliers.features.synthetic_orbits import build_constellations, sv_position_ecef
+from gnss_outliers.features.synthetic.orbits import build_constellations, sv_position_ecef
 from gnss_outliers.features.tables import read_partitioned
 from gnss_outliers.features.wls import WlsSettings, solve_wls
 

@@ -12,12 +12,12 @@ from gnss_outliers.features.corrections import klobuchar_iono_m, saastamoinen_tr
 from gnss_outliers.features.geometry import (ecef_to_enu, ecef_to_geodetic, elevation_azimuth,
                                              enu_rotation, sagnac_m)
 from gnss_outliers.features.schemas import GROUND_TRUTH, OBSERVATIONS, ODOMETRY
-from gnss_outliers.features.synthetic_city import build_city, city_from_boxes
-from gnss_outliers.features.synthetic_drive import (PRESETS, SyntheticSettings, drive_statistics,
+from gnss_outliers.features.synthetic.city import build_city, city_from_boxes
+from gnss_outliers.features.synthetic.drive import (PRESETS, SyntheticSettings, drive_statistics,
                                                     export_rinex, generate_drive, settings_for)
-from gnss_outliers.features.synthetic_orbits import (T_REF_GPS_S, build_constellations,
+from gnss_outliers.features.synthetic.orbits import (T_REF_GPS_S, build_constellations,
                                                      sv_position_ecef)
-from gnss_outliers.features.synthetic_raytrace import knife_edge_loss_db, reflect, trace
+from gnss_outliers.features.synthetic.raytrace import knife_edge_loss_db, reflect, trace
 
 
 @pytest.fixture(scope="module")
@@ -328,8 +328,8 @@ def test_export_rinex_round_trip(tmp_path, dense):
 
 def test_rinex_files_read_back_through_the_package_readers(tmp_path):
     from gnss_outliers.features.ephemeris import satellite_states
-    from gnss_outliers.features.rinex_nav import read_rinex_nav
-    from gnss_outliers.features.rinex_obs import read_rinex_obs
+    from gnss_outliers.features.readers.rinex_nav import read_rinex_nav
+    from gnss_outliers.features.readers.rinex_obs import read_rinex_obs
 
     s = settings_for("synthetic_suburban", duration_s=30, seed=1)
     d = generate_drive(s)

@@ -97,10 +97,14 @@ def test_robust_reweighting_downweights_an_outlier(rng):
 
 @pytest.mark.real_data
 def test_tst_wls_meets_target(tst_dir):
-    from gnss_outliers.features.ingest import ingest_rinex
-    r = ingest_rinex(tst_dir / "COM3_190428_124409.obs",
-                     [tst_dir / "hksc1180.19n", tst_dir / "hksc1180.19b"],
-                     tst_dir / "groundTruth_TST.csv", ["G", "C"])
+    from gnss_outliers.features.ingest import IngestSettings
+    from gnss_outliers.features.preprocess import PreprocessSettings
+    from gnss_outliers.features.readers import reader_spec
+    files = {"obs": tst_dir / "COM3_190428_124409.obs",
+             "nav": [tst_dir / "hksc1180.19n", tst_dir / "hksc1180.19b"],
+             "ground_truth": tst_dir / "groundTruth_TST.csv"}
+    r = reader_spec("rinex").load()(files, {}, IngestSettings(
+        preprocess=PreprocessSettings(constellations=("G", "C"))))
     s = r.report["wls_summary"]
     assert s["epochs"] == 485
     assert s["wls_availability"] >= 0.95 and s["wls_2d_mean_m"] <= 15.0

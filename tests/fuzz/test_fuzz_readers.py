@@ -28,7 +28,7 @@ def _module(name):
         return importlib.import_module(f"gnss_outliers.features.{name}")
     except ModuleNotFoundError as exc:
         if exc.name and exc.name.endswith(name):
-            pytest.skip(f"reader module features/{name}.py not there yet")
+            pytest.skip(f"reader module features/{name.replace('.', '/')}.py not there yet")
         raise
 
 
@@ -65,7 +65,7 @@ def _obs_unknown(lines, n_hdr, draw):
 
 
 def _read_obs(path):
-    r = _module("rinex_obs").read_rinex_obs(path)
+    r = _module("readers.rinex_obs").read_rinex_obs(path)
     return r.table, r.report
 
 
@@ -103,7 +103,7 @@ def _nav_unknown(lines, n_hdr, draw):
 
 
 def _read_nav(path):
-    n = _module("rinex_nav").read_rinex_nav([path])
+    n = _module("readers.rinex_nav").read_rinex_nav([path])
     return n.table.drop(columns=[c for c in n.table.columns if c.startswith("_")]), n.report
 
 
@@ -126,7 +126,7 @@ def _line_units(lines, n_hdr):
 
 
 def _read_gt(path):
-    return _module("urbannav_gt").read_urbannav_gt(path), {}
+    return _module("readers.urbannav_gt").read_urbannav_gt(path), {}
 
 
 def _gt_invariants(t):
@@ -159,7 +159,7 @@ _BERLIN_RX_XYZ = (3783000.0, 899000.0, 5036000.0)   # near Potsdamer Platz, for 
 
 
 def _read_librsf(path):
-    obs, _odo = _module("librsf").read_librsf_input(path, _BERLIN_T0_GPS_S,
+    obs, _odo = _module("readers.librsf").read_librsf_input(path, _BERLIN_T0_GPS_S,
                                                     rx_xyz=_BERLIN_RX_XYZ)
     return obs, dict(obs.attrs.get("report", {}))
 
@@ -181,7 +181,7 @@ def _smartloc_unknown(lines, n_hdr, draw):
 
 
 def _read_smartloc(path):
-    obs, _gt = _module("smartloc_raw").read_smartloc_raw(path)
+    obs, _gt = _module("readers.smartloc_raw").read_smartloc_raw(path)
     return obs, dict(obs.attrs.get("report", {}))
 
 
@@ -235,7 +235,7 @@ def test_reader_survives_damage(name, data_dir, tmp_path_factory, fuzz_cases, fu
 def test_nav_for_another_day_gives_no_positions(data_dir, tmp_path, fuzz_cases, fuzz_tally):
     """Observations of another day than the navigation file's must get no satellite positions:
     the ephemeris lookup answers NaN beyond the maximum age (ingest then skips and counts)."""
-    nav = _module("rinex_nav")
+    nav = _module("readers.rinex_nav")
     eph = _module("ephemeris")
     p = tmp_path / "nav.19n"
     p.write_text(_nav_base(data_dir))

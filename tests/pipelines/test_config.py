@@ -13,7 +13,7 @@ EXPERIMENTS = sorted(p for p in CONFIG_DIR.glob("*.yaml") if p.name != "datasets
 def test_catalog_loads_with_every_named_dataset():
     cat = load_catalog()
     for name in ("urbannav_hk_tst", "smartloc_berlin", "smartloc_berlin_rtklib",
-                 "smartloc_berlin_raw", "synthetic_dense", "synthetic_suburban", "synthetic_open"):
+                 "synthetic_dense", "synthetic_suburban", "synthetic_open"):
         assert name in cat.datasets
     assert cat.datasets["urbannav_hk_tst"].constellations == ("G", "C")
 
@@ -76,9 +76,10 @@ def test_broken_yaml_names_line(tmp_path):
 def test_catalog_entry_errors_name_the_field(tmp_path):
     p = tmp_path / "cat.yaml"
     p.write_text("datasets:\n  x:\n    reader: librsf\n    files: {input: a.txt}\n")
-    with pytest.raises(ConfigError, match=r"field 'datasets.x': .*t0_gps_s"):
+    with pytest.raises(ConfigError, match=r"field 'datasets.x': .*needs option 't0_gps_s'"):
         load_catalog(p)
-    p.write_text("datasets:\n  x:\n    reader: synthetic\n    constellations: [G, Q]\n")
+    p.write_text("datasets:\n  x:\n    reader: synthetic\n    options: {preset: synthetic_open}\n"
+                 "    constellations: [G, Q]\n")
     with pytest.raises(ConfigError, match=r"field 'datasets.x.constellations'"):
         load_catalog(p)
 

@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from gnss_outliers.features.synthetic_drive import generate_drive, settings_for
+from gnss_outliers.features.synthetic.drive import generate_drive, settings_for
 from gnss_outliers.features.wls import WlsSettings, solve_wls
 from gnss_outliers.models.base import build_model
 from gnss_outliers.pipelines.localize import model_predictions

@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .constants import SECONDS_PER_WEEK
-from .errors import InputFileError
-from .geometry import geodetic_to_ecef
-from .schemas import GROUND_TRUTH
+from ..constants import SECONDS_PER_WEEK
+from ..errors import InputFileError
+from ..geometry import geodetic_to_ecef
+from ..schemas import GROUND_TRUTH
 
 
 # Plausible receiver heights above the ellipsoid (m): below the Dead Sea shore to well above

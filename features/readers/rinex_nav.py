@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .constants import GPS_BDS_OFFSET_S, SECONDS_PER_WEEK
-from .errors import InputFileError
+from ..constants import GPS_BDS_OFFSET_S, SECONDS_PER_WEEK
+from ..errors import InputFileError
 from .rinex_obs import calendar_to_gps_s
 
 # names of the broadcast orbit values after the three clock terms (RINEX 3 order)

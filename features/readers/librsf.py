@@ -24,11 +24,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .errors import InputFileError
-from .geometry import elevation_azimuth
-from .preprocess import fill_positions
-from .schemas import GROUND_TRUTH, OBSERVATIONS, ODOMETRY
-from .wls import WlsSettings, solve_wls
+from ..errors import InputFileError
+from ..geometry import elevation_azimuth
+from ..ingest import IngestResult, IngestSettings, finish_ingest
+from ..preprocess import fill_positions
+from ..schemas import GROUND_TRUTH, OBSERVATIONS, ODOMETRY
+from ..wls import WlsSettings, solve_wls
+from .smartloc_raw import join_smartloc_labels, read_smartloc_raw
 
 SYSTEM_LETTER = {1: "G", 2: "S", 4: "R", 8: "E", 16: "J", 32: "C"}
 # libRSF numbers satellites across systems: GLONASS as 300 + slot (checked against the raw
@@ -164,3 +166,22 @@ def read_librsf_gt(path, t0_gps_s: float) -> pd.DataFrame:
                        "x_m": m[:, 1], "y_m": m[:, 2], "z_m": m[:, 3]})
     gt = gt[~gt.duplicated("time_gps_s", keep="first")]
     return GROUND_TRUTH.validate(gt.sort_values("time_gps_s").reset_index(drop=True), str(path))
+
+
+def read(files: dict, options: dict, settings: IngestSettings) -> IngestResult:
+    """Catalog reader ``librsf``: the input file (+ truth, + smartLoc NLOS labels joined by
+    time and satellite, ``nlos``: 1/0, -1 unknown; the time offset that aligns the label
+    file's epochs goes to ``report['label_time_offset_s']``)."""
+    t0 = float(options["t0_gps_s"])
+    obs, odo = read_librsf_input(files["input"], t0, wls_settings=settings.wls)
+    keep = settings.constellations
+    if keep:
+        obs = obs[obs["gnss"].isin(keep)].reset_index(drop=True)
+    report = {"reader": dict(obs.attrs.get("report", {}))}
+    if "labels" in files:
+        raw, _ = read_smartloc_raw(files["labels"])
+        obs = join_smartloc_labels(obs, raw, t0, options.get("label_time_offset_s"))
+        report["label_time_offset_s"] = obs.attrs["label_time_offset_s"]
+        report["labelled"] = int((obs["nlos"] >= 0).sum())
+    gt = read_librsf_gt(files["ground_truth"], t0) if "ground_truth" in files else None
+    return finish_ingest(obs, gt, odo, settings, report)

@@ -22,18 +22,19 @@ from __future__ import annotations
 
 import time as _time
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from scipy.signal import lfilter
 
-from .constants import C_MPS, F_B1I_HZ, F_L1_HZ, SECONDS_PER_WEEK
-from .corrections import klobuchar_iono_m, saastamoinen_tropo_m
-from .geometry import ecef_to_geodetic, elevation_azimuth, enu_rotation, geodetic_to_ecef, sagnac_m
-from .schemas import GROUND_TRUTH, OBSERVATIONS, ODOMETRY
-from .synthetic_city import City, build_city
-from .synthetic_orbits import build_constellations, sv_clock_m, sv_position_ecef
-from .synthetic_raytrace import knife_edge_loss_db, reflect, trace
+from ..constants import C_MPS, F_B1I_HZ, F_L1_HZ, SECONDS_PER_WEEK
+from ..corrections import klobuchar_iono_m, saastamoinen_tropo_m
+from ..geometry import ecef_to_geodetic, elevation_azimuth, enu_rotation, geodetic_to_ecef, sagnac_m
+from ..schemas import GROUND_TRUTH, OBSERVATIONS, ODOMETRY
+from .city import City, build_city
+from .orbits import broadcast_elements, build_constellations, sv_clock_m, sv_position_ecef
+from .raytrace import knife_edge_loss_db, reflect, trace
 
 _MS_M = 1e-3 * C_MPS                       # one millisecond of clock, m
 _FREQ_HZ = {"G": F_L1_HZ, "E": F_L1_HZ, "C": F_B1I_HZ}
@@ -713,10 +714,6 @@ def _d19(v: float) -> str:
 def _write_nav(drive: SyntheticDrive, nav_path) -> None:
     """RINEX 3.03 mixed navigation file: one record per satellite every 2 h over the drive
     (toe on even GPS hours); the Klobuchar terms of the drive go in the header (GPSA/GPSB)."""
-    from pathlib import Path
-
-    from .synthetic_orbits import broadcast_elements
-
     rep = drive.report
     const = build_constellations(tuple(rep["constellations"]), seed=rep["seed"],
                                  clock_ref_gps_s=rep["start_gps_s"])
@@ -765,8 +762,6 @@ def export_rinex(drive: SyntheticDrive, obs_path, nav_path=None, marker: str = "
     Keplerian). Epochs are the true GPS reception times; with ``receiver_time_tags`` they
     are the receiver's clock readings (true time + bias/c), as a real receiver writes them,
     so that t_rx - pseudorange/c + dt_sv is the exact transmit time."""
-    from pathlib import Path
-
     if nav_path is not None:
         _write_nav(drive, nav_path)
 

@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .constants import GPS_BDS_OFFSET_S
-from .errors import InputFileError
+from ..constants import GPS_BDS_OFFSET_S
+from ..errors import InputFileError
 
 # Code preference per system (first present wins); S/D/L use the same band+attribute.
 CODE_PREFERENCE = {

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .constants import C_MPS, GM_BDS, GM_GAL, GM_GPS, OMEGA_E_RADPS, SECONDS_PER_WEEK
+from ..constants import (C_MPS, GM_BDS, GM_GAL, GM_GPS, GPS_BDS_OFFSET_S, OMEGA_E_BDS_RADPS,
+                         OMEGA_E_RADPS, SECONDS_PER_WEEK)
 
 T_REF_GPS_S = 2051 * SECONDS_PER_WEEK   # epoch of the elements: GPS week 2051, TOW 0
 _J2 = 1.08263e-3
@@ -238,8 +239,6 @@ def broadcast_elements(const: Constellation, toe_gps_s: float) -> dict:
     (BDS-SIS-ICD): the orbit is given in a frame turned by +5 deg about x and by the Earth
     rotation, so the elements are those of the orbit plane carried into that frame.
     """
-    from .constants import OMEGA_E_BDS_RADPS, GPS_BDS_OFFSET_S
-
     is_c = const.gnss == "C"
     we_sys = np.where(is_c, OMEGA_E_BDS_RADPS, OMEGA_E_RADPS)
     toe_sys = toe_gps_s - np.where(is_c, GPS_BDS_OFFSET_S, 0.0)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .synthetic_city import City
+from .city import City
 
 L1_WAVELENGTH_M = 0.1903
 

@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .constants import SECONDS_PER_WEEK
-from .errors import InputFileError
-from .geometry import geodetic_to_ecef
-from .schemas import GROUND_TRUTH
+from ..constants import SECONDS_PER_WEEK
+from ..errors import InputFileError
+from ..geometry import geodetic_to_ecef
+from ..schemas import GROUND_TRUTH
 from .urbannav_gt import check_geodetic
 
 GNSS_NAME_LETTER = {"GPS": "G", "GLONASS": "R", "SBAS": "S", "GALILEO": "E", "BEIDOU": "C",
