@@ -32,14 +32,39 @@ datasets:
     description: smartLoc Berlin Potsdamer Platz, libRSF preprocessing, ~5 Hz, GPS+GLONASS, dense urban
     source: >-
       smartLoc (TU Chemnitz, CC BY-SA 4.0) via github.com/TUC-ProAut/libRSF datasets/smartLoc;
-      raw excerpt via github.com/Stanford-NavLab/gnss_lib_py data/unit_test/smartloc
+      raw table via github.com/serrHendrik/nlos_classifier data/berlin1_potsdamer_platz
     files:
       input: smartloc_berlin_potsdamer_platz/librsf/Berlin_Potsdamer_Platz_Input.txt
       ground_truth: smartloc_berlin_potsdamer_platz/librsf/Berlin_Potsdamer_Platz_GT.txt
-      labels: smartloc_berlin_potsdamer_platz/raw_excerpt/tu_chemnitz_berlin_1_raw.csv
+      labels: smartloc_berlin_potsdamer_platz/raw_full/RXM-RAWX_CLEANED.csv
     constellations: [G, R]
     options:
       t0_gps_s: 1149246641.7   # GPS week 1900, TOW 126641.7: libRSF t = 0, found by matching pseudoranges with the raw file
+    sequences:
+      berlin_first_half: [0.0, 142.0]
+      berlin_second_half: [142.0, 290.0]
+  smartloc_berlin_full:
+    reader: smartloc_raw
+    receiver: ublox_m8t
+    place: berlin_potsdamer_platz
+    city: berlin
+    description: >-
+      smartLoc Berlin Potsdamer Platz from the raw files, 5 Hz, GPS+GLONASS, dense urban: RINEX
+      2.11 + broadcast orbits, NovAtel truth, odometry, the city-model NLOS label of every
+      measurement
+    source: >-
+      smartLoc (TU Chemnitz, CC BY-SA 4.0): RINEX via github.com/TUC-ProAut/GraphGNSSLib
+      gnss_preprocessor/dataset/smartLoc/Berlin_Potsdamer_Platz (navigation from the IGS), raw
+      tables via github.com/serrHendrik/nlos_classifier data/berlin1_potsdamer_platz
+    files:
+      obs: smartloc_berlin_potsdamer_platz/rinex/Berlin_Potsdamer_Platz.obs
+      nav: [smartloc_berlin_potsdamer_platz/rinex/brdc1580.16n,
+            smartloc_berlin_potsdamer_platz/rinex/brdc1580.16g]
+      ground_truth: smartloc_berlin_potsdamer_platz/raw_full/NAV-POSLLH.csv
+      velocity: smartloc_berlin_potsdamer_platz/raw_full/VELOCITY.csv
+      yaw_rate: smartloc_berlin_potsdamer_platz/raw_full/YAWRATE.csv
+      labels: smartloc_berlin_potsdamer_platz/raw_full/RXM-RAWX_CLEANED.csv
+    constellations: [G, R]
     sequences:
       berlin_first_half: [0.0, 142.0]
       berlin_second_half: [142.0, 290.0]

@@ -18,6 +18,16 @@ F_E1_HZ = 1575.42e6                  # Galileo E1
 F_E5B_HZ = 1207.14e6                 # Galileo E5b
 F_L2_HZ = 1227.60e6                  # GPS L2
 F_G1_BASE_HZ = 1602.0e6              # GLONASS G1 centre (FDMA: + k * 562.5 kHz)
+F_L5_HZ = 1176.45e6                  # GPS L5 / Galileo E5a / BeiDou B2a / QZSS L5
+# carrier of each RINEX 3 band per system (GLONASS G1 and G2 depend on the FDMA channel:
+# features.glonass.glonass_g1_hz)
+BAND_FREQUENCY_HZ = {
+    "G": {"1": F_L1_HZ, "2": F_L2_HZ, "5": F_L5_HZ},
+    "J": {"1": F_L1_HZ, "2": F_L2_HZ, "5": F_L5_HZ},
+    "S": {"1": F_L1_HZ, "5": F_L5_HZ},
+    "E": {"1": F_E1_HZ, "5": F_L5_HZ, "7": F_E5B_HZ},
+    "C": {"1": F_L1_HZ, "2": F_B1I_HZ, "5": F_L5_HZ, "7": F_E5B_HZ},
+}
 
 WGS84_A_M = 6378137.0                # semi-major axis, m
 WGS84_F = 1.0 / 298.257223563        # flattening
@@ -35,3 +45,10 @@ BDS_WEEK_OFFSET = 1356               # BDT week = GPS week - 1356
 GPS_GST_OFFSET_S = 0.0               # GST is aligned to GPST (weeks numbered alike in RINEX)
 
 GNSS_LETTERS = ("G", "R", "E", "C", "J", "S", "I")
+
+# GLONASS (ICD GLONASS 5.1, PZ-90.11): broadcast orbits are integrated with these constants
+GM_GLO = 3.9860044e14                # m^3/s^2
+J2_GLO = 1.0826257e-3                # second zonal harmonic
+RE_GLO_M = 6378136.0                 # equatorial radius, m
+OMEGA_E_GLO_RADPS = 7.292115e-5      # Earth rotation rate, rad/s
+F_G1_STEP_HZ = 562.5e3               # G1 FDMA channel spacing

@@ -1,8 +1,11 @@
-"""Broadcast-ephemeris satellite states (IS-GPS-200 / BDS-SIS-ICD / Galileo OS-SIS-ICD).
+"""Broadcast-ephemeris satellite states (IS-GPS-200 / BDS-SIS-ICD / Galileo OS-SIS-ICD /
+ICD GLONASS).
 
 Positions are ECEF in the frame of the transmit instant (no Earth rotation during flight:
-the pseudorange model adds the Sagnac term). Clock offsets include the relativistic term and
-subtract the single-frequency group delay (``NavData.tgd_s``).
+the pseudorange model adds the Sagnac term). Keplerian clock offsets include the
+relativistic term and subtract the single-frequency group delay (``NavData.tgd_s``); GLONASS
+states come from integrating the broadcast state vector (``features.glonass``), whose clock
+already holds the relativistic term.
 """
 
 from __future__ import annotations
@@ -11,10 +14,14 @@ import numpy as np
 
 from .constants import (F_REL_BDS, F_REL_GAL, F_REL_GPS, GM_BDS, GM_GAL, GM_GPS,
                         OMEGA_E_BDS_RADPS, OMEGA_E_RADPS)
+from .glonass import glonass_clock_s, integrate_glonass
 from .readers.rinex_nav import NavData
 
 BDS_GEO_PRNS = frozenset([1, 2, 3, 4, 5, 59, 60, 61, 62, 63])
-MAX_AGE_S = {"G": 4 * 3600.0, "J": 4 * 3600.0, "C": 4 * 3600.0, "E": 4 * 3600.0}
+# GLONASS sends a state every 30 min for +-15 min around t_b; an hour away the integration
+# is off by tens of metres, so a missing record may be bridged for 30 min at most
+MAX_AGE_S = {"G": 4 * 3600.0, "J": 4 * 3600.0, "C": 4 * 3600.0, "E": 4 * 3600.0,
+             "R": 1800.0}
 
 
 def is_bds_geo(sv_ids) -> np.ndarray:
@@ -25,13 +32,22 @@ def is_bds_geo(sv_ids) -> np.ndarray:
 
 
 def select_ephemeris(eph: NavData, sv_ids, t_gps_s, max_age_s: dict | None = None) -> np.ndarray:
-    """Row index into ``eph.table`` of the healthy record with toe nearest ``t_gps_s`` per query;
-    -1 where the satellite has none within ``max_age_s[gnss]`` (default 4 h)."""
-    ages = MAX_AGE_S if max_age_s is None else {**MAX_AGE_S, **max_age_s}
+    """Row index into ``eph.table`` (``eph.glonass`` for GLONASS satellites) of the healthy
+    record with toe nearest ``t_gps_s`` per query; -1 where the satellite has none within
+    ``max_age_s[gnss]`` (defaults in ``MAX_AGE_S``)."""
     sv_ids = np.asarray(sv_ids, dtype=object)
     t = np.asarray(t_gps_s, dtype=np.float64)
     out = np.full(len(sv_ids), -1, dtype=np.int64)
-    tab = eph.table
+    is_r = np.array([str(s).startswith("R") for s in sv_ids], dtype=bool)
+    for tab, sel in ((eph.table, ~is_r), (eph.glonass, is_r)):
+        if sel.any():
+            out[sel] = _select_rows(tab, sv_ids[sel], t[sel], max_age_s)
+    return out
+
+
+def _select_rows(tab, sv_ids: np.ndarray, t: np.ndarray, max_age_s: dict | None) -> np.ndarray:
+    ages = MAX_AGE_S if max_age_s is None else {**MAX_AGE_S, **max_age_s}
+    out = np.full(len(sv_ids), -1, dtype=np.int64)
     if len(tab) == 0 or len(sv_ids) == 0:
         return out
     healthy = tab["healthy"].to_numpy()
@@ -100,8 +116,9 @@ def satellite_states(eph: NavData, sv_ids, t_tx_gps_s, max_age_s: dict | None = 
     """Satellite ECEF position (N,3) m, velocity (N,3) m/s and clock offset (N,) s at the
     transmit times ``t_tx_gps_s`` (continuous GPS s).
 
-    clock_s = af0 + af1*dt + af2*dt^2 + F*e*sqrt(A)*sin(E) - tgd (dt from toc). Rows whose
-    satellite has no healthy ephemeris within the maximum age are NaN.
+    Keplerian: clock_s = af0 + af1*dt + af2*dt^2 + F*e*sqrt(A)*sin(E) - tgd (dt from toc);
+    GLONASS: -tau_n + gamma_n (t - t_b). Rows whose satellite has no healthy ephemeris within
+    the maximum age are NaN.
     """
     sv_ids = np.asarray(sv_ids, dtype=object)
     t = np.asarray(t_tx_gps_s, dtype=np.float64)
@@ -110,14 +127,20 @@ def satellite_states(eph: NavData, sv_ids, t_tx_gps_s, max_age_s: dict | None = 
     vel = np.full((n, 3), np.nan)
     clk = np.full(n, np.nan)
     idx = select_ephemeris(eph, sv_ids, t, max_age_s)
-    ok = idx >= 0
-    if not ok.any():
-        return pos, vel, clk
-    rows = idx[ok]
+    is_r = np.array([str(s).startswith("R") for s in sv_ids], dtype=bool)
+    ok = (idx >= 0) & ~is_r
+    if ok.any():
+        pos[ok], vel[ok], clk[ok] = _kepler_satellite_states(eph, idx[ok], t[ok])
+    ok_r = (idx >= 0) & is_r
+    if ok_r.any():
+        pos[ok_r], vel[ok_r], clk[ok_r] = _glonass_satellite_states(eph, idx[ok_r], t[ok_r])
+    return pos, vel, clk
+
+
+def _kepler_satellite_states(eph: NavData, rows: np.ndarray, tt: np.ndarray):
     p = {k: eph.table[k].to_numpy(dtype=np.float64)[rows] for k in _PARAMS}
     gnss = eph.table["gnss"].to_numpy()[rows]
     geo = is_bds_geo(eph.table["sv_id"].to_numpy()[rows])
-    tt = t[ok]
     tk = tt - p["toe_gps_s"]
     r0, ek = _kepler_states(p, tk, gnss, geo)
     h = 0.5  # central difference; orbit curvature error ~ a*h^2/6, sub-mm/s
@@ -125,8 +148,21 @@ def satellite_states(eph: NavData, sv_ids, t_tx_gps_s, max_age_s: dict | None = 
     rm, _ = _kepler_states(p, tk - h, gnss, geo)
     frel = np.where(gnss == "C", F_REL_BDS, np.where(gnss == "E", F_REL_GAL, F_REL_GPS))
     dt = tt - p["toc_gps_s"]
-    clk[ok] = (p["af0"] + p["af1"] * dt + p["af2"] * dt * dt
-               + frel * p["e"] * p["sqrt_a"] * np.sin(ek) - p["tgd_s"])
-    pos[ok] = r0
-    vel[ok] = (rp - rm) / (2 * h)
-    return pos, vel, clk
+    clk = (p["af0"] + p["af1"] * dt + p["af2"] * dt * dt
+           + frel * p["e"] * p["sqrt_a"] * np.sin(ek) - p["tgd_s"])
+    return r0, (rp - rm) / (2 * h), clk
+
+
+_GLONASS_STATE = ("x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps")
+_GLONASS_ACC = ("ax_mps2", "ay_mps2", "az_mps2")
+
+
+def _glonass_satellite_states(eph: NavData, rows: np.ndarray, tt: np.ndarray):
+    g = eph.glonass
+    state0 = g[list(_GLONASS_STATE)].to_numpy(dtype=np.float64)[rows]
+    acc = g[list(_GLONASS_ACC)].to_numpy(dtype=np.float64)[rows]
+    dt = tt - g["toe_gps_s"].to_numpy(dtype=np.float64)[rows]
+    state = integrate_glonass(state0, acc, dt)
+    clk = glonass_clock_s(g["clock_bias_s"].to_numpy(dtype=np.float64)[rows],
+                          g["rel_freq_bias"].to_numpy(dtype=np.float64)[rows], dt)
+    return state[:, :3], state[:, 3:], clk

@@ -8,16 +8,16 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from .constants import C_MPS, F_B1I_HZ, F_L1_HZ, GPS_BDS_OFFSET_S
+from .constants import BAND_FREQUENCY_HZ, C_MPS, F_L1_HZ, GPS_BDS_OFFSET_S
 from .corrections import klobuchar_iono_m, saastamoinen_tropo_m
 from .ephemeris import satellite_states
 from .geometry import ecef_to_geodetic, elevation_azimuth
+from .glonass import glonass_g1_hz
 from .readers.rinex_nav import SUPPORTED, NavData
 from .readers.rinex_obs import RinexObs
 from .schemas import OBSERVATIONS
 from .wls import WlsSettings, solve_epochs
 
-_FREQ = {"G": F_L1_HZ, "J": F_L1_HZ, "E": F_L1_HZ, "C": F_B1I_HZ}
 
 
 @dataclass(frozen=True)
@@ -59,6 +59,22 @@ def fill_positions(times: np.ndarray, xyz: np.ndarray, ok: np.ndarray, fallback=
     return out
 
 
+def carrier_frequency_hz(sv_ids: np.ndarray, codes: dict, nav: NavData) -> np.ndarray:
+    """Carrier frequency (Hz) of the code read for each satellite (``codes``: system -> RINEX
+    3 code, e.g. ``{"G": "C1C"}``; GLONASS G1 from the satellite's FDMA channel in ``nav``);
+    NaN where unknown."""
+    sv = np.asarray(sv_ids, dtype=object).astype(str)
+    out = np.full(len(sv), np.nan)
+    chan = nav.glonass.groupby("sv_id")["channel"].last().to_dict() if len(nav.glonass) else {}
+    for s, code in codes.items():
+        m = np.char.startswith(sv, s)
+        if s == "R" and code[1] == "1":
+            out[m] = glonass_g1_hz([chan.get(x, np.nan) for x in sv[m]])
+        else:
+            out[m] = BAND_FREQUENCY_HZ.get(s, {}).get(code[1], np.nan)
+    return out
+
+
 def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings = PreprocessSettings(),
                      wls_settings: WlsSettings = WlsSettings()):
     """Turn raw RINEX observations into an OBSERVATIONS table; returns (observations, report).
@@ -90,6 +106,9 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
     pos, vel, clk = pos[has], vel[has], clk[has]
     gnss = df["gnss"].to_numpy().astype(str)
     clock_sv_m = C_MPS * clk
+    freq = carrier_frequency_hz(df["sv_id"].to_numpy(), raw.header.get("codes", {}), nav)
+    _count(report, "unknown_frequency_iono_at_l1", int((~np.isfinite(freq)).sum()))
+    freq_iono = np.where(np.isfinite(freq), freq, F_L1_HZ)
 
     # first WLS (no atmosphere, no mask) for the receiver position of each epoch
     times, epoch = np.unique(df["time_gps_s"].to_numpy(dtype=np.float64), return_inverse=True)
@@ -132,7 +151,7 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
             continue
         tow = df["time_gps_s"].to_numpy()[m] - (GPS_BDS_OFFSET_S if s == "C" else 0.0)
         iono[m] = klobuchar_iono_m(ab[0], ab[1], lat[m], lon[m], np.radians(el[m]),
-                                   np.radians(az[m]), tow, _FREQ.get(s, F_L1_HZ))
+                                   np.radians(az[m]), tow, freq_iono[m])
     tropo = np.zeros(len(df))
     tropo[has_rx] = saastamoinen_tropo_m(lat[has_rx], h[has_rx], np.radians(el[has_rx]))
 
@@ -146,7 +165,7 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
         "x_sv_m": pos[:, 0], "y_sv_m": pos[:, 1], "z_sv_m": pos[:, 2],
         "vx_sv_mps": vel[:, 0], "vy_sv_mps": vel[:, 1], "vz_sv_mps": vel[:, 2],
         "clock_sv_m": clock_sv_m, "iono_m": iono, "tropo_m": tropo,
-        "el_deg": el, "az_deg": az,
+        "el_deg": el, "az_deg": az, "freq_hz": freq,
     })
     keep = has_rx & (el >= settings.elevation_mask_deg)
     _count(report, "below_elevation_mask", int((has_rx & ~keep).sum()))

@@ -143,6 +143,7 @@ OBSERVATIONS = TableSchema(
         _c("tropo_m", "float64", "m"),
         _c("el_deg", "float64", "deg"),
         _c("az_deg", "float64", "deg", doc="from north, clockwise"),
+        _c("freq_hz", "float64", "Hz", required=False, doc="carrier of the tracked signal"),
         _c("nlos", "int8", required=False, doc="given label: 1 NLOS, 0 LOS, -1 unknown"),
         _c("true_nlos", "bool", required=False, doc="synthetic truth"),
         _c("true_pr_error_m", "float64", "m", required=False, doc="synthetic truth"),

@@ -128,13 +128,29 @@ READERS: dict[str, ReaderSpec] = {spec.name: spec for spec in (
         "NLOS labels)", "librsf",
         files=(FileRole("input", "libRSF *_Input.txt"),
                FileRole("ground_truth", "libRSF *_GT.txt", required=False),
-               FileRole("labels", "smartLoc RXM-RAWX_CLEANED.csv with the NLOS column",
-                        required=False)),
+               FileRole("labels", "smartLoc RXM-RAWX_CLEANED.csv of the same drive (NLOS "
+                        "column)", required=False)),
         options=(ReaderOption("t0_gps_s", "number", "GPS time of the files' t = 0",
                               required=True),
                  ReaderOption("label_time_offset_s", "number",
                               "seconds added to libRSF times to meet the label file's epochs "
                               "(default: found by matching pseudoranges)"))),
+    ReaderSpec(
+        "smartloc_raw", "smartLoc raw export: RINEX 2.11/3 observations + GPS/GLONASS "
+        "navigation, NovAtel truth, odometry and the city-model NLOS label of every "
+        "measurement", "smartloc_raw",
+        files=(FileRole("obs", "RINEX observation file of the drive"),
+               FileRole("nav", "RINEX navigation file(s): GPS and GLONASS", many=True),
+               FileRole("ground_truth", "NAV-POSLLH.csv (NovAtel GT latitude, longitude, "
+                        "height)"),
+               FileRole("velocity", "VELOCITY.csv (vehicle speed)"),
+               FileRole("yaw_rate", "YAWRATE.csv (vehicle yaw rate)"),
+               FileRole("labels", "RXM-RAWX_CLEANED.csv (NLOS column)", required=False)),
+        # default odometry stds: those libRSF's preprocessing gives this drive (odom3 lines)
+        options=(ReaderOption("speed_sigma_mps", "number", "odometry speed std (m/s)",
+                              default=0.05),
+                 ReaderOption("yaw_rate_sigma_radps", "number", "odometry yaw-rate std "
+                              "(rad/s)", default=0.002))),
     ReaderSpec(
         "synthetic", "generated urban drive with its exact truth (no files)", "synthetic",
         options=(ReaderOption("preset", "string", "synthetic_dense, synthetic_suburban or "

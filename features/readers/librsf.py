@@ -24,13 +24,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..constants import SECONDS_PER_WEEK
 from ..errors import InputFileError
 from ..geometry import elevation_azimuth
 from ..ingest import IngestResult, IngestSettings, finish_ingest
 from ..preprocess import fill_positions
 from ..schemas import GROUND_TRUTH, OBSERVATIONS, ODOMETRY
 from ..wls import WlsSettings, solve_wls
-from .smartloc_raw import join_smartloc_labels, read_smartloc_raw
+from .smartloc_raw import join_smartloc_labels, read_rawx
 
 SYSTEM_LETTER = {1: "G", 2: "S", 4: "R", 8: "E", 16: "J", 32: "C"}
 # libRSF numbers satellites across systems: GLONASS as 300 + slot (checked against the raw
@@ -179,8 +180,8 @@ def read(files: dict, options: dict, settings: IngestSettings) -> IngestResult:
         obs = obs[obs["gnss"].isin(keep)].reset_index(drop=True)
     report = {"reader": dict(obs.attrs.get("report", {}))}
     if "labels" in files:
-        raw, _ = read_smartloc_raw(files["labels"])
-        obs = join_smartloc_labels(obs, raw, t0, options.get("label_time_offset_s"))
+        raw = read_rawx(files["labels"], int(t0 // SECONDS_PER_WEEK))
+        obs = join_smartloc_labels(obs, raw, files["labels"], options["label_time_offset_s"])
         report["label_time_offset_s"] = obs.attrs["label_time_offset_s"]
         report["labelled"] = int((obs["nlos"] >= 0).sum())
     gt = read_librsf_gt(files["ground_truth"], t0) if "ground_truth" in files else None

@@ -1,17 +1,24 @@
-"""RINEX navigation reader: GPS/QZSS LNAV, BeiDou D1/D2, Galileo (RINEX 3.0x; RINEX 2 GPS).
+"""RINEX navigation reader: GPS/QZSS LNAV, BeiDou D1/D2, Galileo and GLONASS (RINEX 3.0x mixed
+or single-system; RINEX 2 GPS and GLONASS files).
 
 Several files merge into one ``NavData``. Header ionosphere coefficients are read from
 ``IONOSPHERIC CORR`` (GPSA/GPSB/BDSA/BDSB/GAL) and RINEX 2 ``ION ALPHA``/``ION BETA``; Fortran
 ``D`` exponents are accepted everywhere.
 
 Times: every epoch is converted to continuous GPS seconds. BeiDou records are in BDT
-(BDT = GPST - 14 s; BDT week = GPS week - 1356); Galileo GST is aligned to GPST.
+(BDT = GPST - 14 s; BDT week = GPS week - 1356); Galileo GST is aligned to GPST. GLONASS
+records are state vectors (PZ-90 position, velocity and lunisolar acceleration at t_b,
+km-based in the file, SI here) whose epoch t_b is UTC: GPS = UTC + leap seconds, from the
+file's ``LEAP SECONDS`` line where it has one, else from the leap-second table.
 
 Error policy: a damaged record (unreadable epoch or number, record cut short) raises
-``InputFileError`` naming the file and line; GLONASS/SBAS/IRNSS records are skipped and
-counted (``report['unsupported_<S>']``), as are exact duplicate records (``duplicate_records``).
+``InputFileError`` naming the file and line; SBAS/IRNSS records are skipped and counted
+(``report['unsupported_<S>']``), as are exact duplicate records (``duplicate_records``) and
+GLONASS records that do not fit their satellite's orbit (``inconsistent_glonass_records``:
+merged broadcast files carry state vectors under a wrong epoch, see
+``features.glonass.consistent_records``).
 A satellite number must be two digits (a blank counts as a leading zero). A file whose header
-is followed by no record is valid: it gives an empty table with the dtypes of a full one
+is followed by no record is valid: it gives empty tables with the dtypes of full ones
 (string ids, float64 values, bool ``healthy``), so that lookups answer "no ephemeris".
 """
 
@@ -25,31 +32,51 @@ import pandas as pd
 
 from ..constants import GPS_BDS_OFFSET_S, SECONDS_PER_WEEK
 from ..errors import InputFileError
-from .rinex_obs import calendar_to_gps_s
+from ..glonass import consistent_records
+from ..timescales import calendar_to_gps_s, gps_minus_utc_s
 
 # names of the broadcast orbit values after the three clock terms (RINEX 3 order)
 _ORBIT_NAMES = ("iode", "crs", "delta_n", "m0", "cuc", "e", "cus", "sqrt_a", "toe_sow", "cic",
                 "omega0", "cis", "i0", "crc", "omega", "omega_dot", "idot", "codes", "week",
                 "flag", "accuracy", "health", "tgd1", "tgd2", "t_trans", "extra")
+# GLONASS: the three clock terms, then X, Xdot, Xacc, health, Y, Ydot, Yacc, channel, Z, ...
+_GLONASS_NAMES = ("x_km", "vx_kmps", "ax_kmps2", "health", "y_km", "vy_kmps", "ay_kmps2",
+                  "channel", "z_km", "vz_kmps", "az_kmps2", "age_days")
 _LINES = {"G": 8, "J": 8, "C": 8, "E": 8, "R": 4, "S": 4, "I": 8}
-SUPPORTED = ("G", "J", "C", "E")
+SUPPORTED = ("G", "J", "C", "E", "R")
+KEPLER = ("G", "J", "C", "E")
+
+KEPLER_COLUMNS = ["sv_id", "gnss", "toc_gps_s", "toe_gps_s", "af0", "af1", "af2", *_ORBIT_NAMES,
+                  "tgd_s", "healthy"]
+GLONASS_COLUMNS = ["sv_id", "gnss", "toe_gps_s", "clock_bias_s", "rel_freq_bias",
+                   "frame_time_s", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "ax_mps2",
+                   "ay_mps2", "az_mps2", "channel", "age_days", "healthy"]
 
 
 @dataclass
 class NavData:
-    """Broadcast ephemerides (``table``: one row per record) and header ionosphere terms.
+    """Broadcast ephemerides and header ionosphere terms.
 
-    ``table`` columns: sv_id, gnss, toc_gps_s, toe_gps_s (both continuous GPS s), af0 (s),
-    af1 (s/s), af2 (s/s^2), the Keplerian set (``_ORBIT_NAMES``, SI/radians), tgd_s (the
-    group delay that applies to the single-frequency code this package uses: GPS/QZSS TGD,
-    BeiDou TGD1, Galileo BGD E5b/E1), healthy (bool). ``iono``: dict with keys among
-    'GPSA', 'GPSB', 'BDSA', 'BDSB' (4 floats each) and 'GAL' (3 floats).
+    ``table`` (GPS, QZSS, BeiDou, Galileo; one row per record): sv_id, gnss, toc_gps_s,
+    toe_gps_s (both continuous GPS s), af0 (s), af1 (s/s), af2 (s/s^2), the Keplerian set
+    (``_ORBIT_NAMES``, SI/radians), tgd_s (the group delay that applies to the
+    single-frequency code this package uses: GPS/QZSS TGD, BeiDou TGD1, Galileo BGD E5b/E1),
+    healthy (bool).
+
+    ``glonass`` (one row per record): sv_id, gnss, toe_gps_s (t_b in GPS s), clock_bias_s
+    (-tau_n), rel_freq_bias (+gamma_n), frame_time_s, PZ-90 position / velocity / lunisolar
+    acceleration at t_b (x_m ... az_mps2), channel (FDMA frequency number k: G1 = 1602 MHz +
+    k * 562.5 kHz), age_days, healthy.
+
+    ``iono``: dict with keys among 'GPSA', 'GPSB', 'BDSA', 'BDSB' (4 floats each) and 'GAL'
+    (3 floats).
     """
 
     table: pd.DataFrame
     iono: dict = field(default_factory=dict)
     report: dict = field(default_factory=dict)
     paths: tuple = ()
+    glonass: pd.DataFrame = field(default_factory=lambda: _empty_table(GLONASS_COLUMNS))
 
 
 def _num(s: str, path, line_no: int, what: str) -> float:
@@ -62,12 +89,8 @@ def _num(s: str, path, line_no: int, what: str) -> float:
         raise InputFileError(path, f"unreadable number '{t}'", line=line_no, field=what) from None
 
 
-def _read_one(path, iono: dict, report: dict) -> list[dict]:
-    path = Path(path)
-    text = path.read_text(encoding="ascii", errors="replace")
-    lines = text.splitlines()
-    if not lines or not text.strip():
-        raise InputFileError(path, "empty file")
+def _read_header(lines: list[str], path, iono: dict) -> tuple[float, str, int, int | None]:
+    """(version, file system letter, number of header lines, leap seconds or None)."""
     try:
         version = float(lines[0][:9])
     except ValueError:
@@ -75,12 +98,11 @@ def _read_one(path, iono: dict, report: dict) -> list[dict]:
     if lines[0][60:].strip() != "RINEX VERSION / TYPE" or lines[0][20:21] not in ("N", "G", "L"):
         raise InputFileError(path, "not a RINEX navigation file", line=1)
     file_sys = lines[0][40:41] if version >= 3 else {"N": "G", "G": "R", "L": "E"}[lines[0][20]]
-    n_hdr = None
+    leap = None
     for i, line in enumerate(lines):
         label = line[60:].strip()
         if label == "END OF HEADER":
-            n_hdr = i + 1
-            break
+            return version, file_sys, i + 1, leap
         if label == "IONOSPHERIC CORR":
             key = line[:4].strip()
             iono[key] = [_num(line[5 + 12 * k:17 + 12 * k], path, i + 1, key) for k in range(4)]
@@ -89,10 +111,25 @@ def _read_one(path, iono: dict, report: dict) -> list[dict]:
         elif label in ("ION ALPHA", "ION BETA"):
             key = "GPSA" if label == "ION ALPHA" else "GPSB"
             iono[key] = [_num(line[2 + 12 * k:14 + 12 * k], path, i + 1, key) for k in range(4)]
-    if n_hdr is None:
-        raise InputFileError(path, "no END OF HEADER")
+        elif label == "LEAP SECONDS":
+            try:
+                leap = int(line[:6])
+            except ValueError:
+                raise InputFileError(path, "unreadable LEAP SECONDS", line=i + 1) from None
+    raise InputFileError(path, "no END OF HEADER")
 
-    recs = []
+
+def _read_one(path, iono: dict, report: dict) -> tuple[list[dict], list[dict]]:
+    """Records of one file: (Keplerian records, GLONASS records)."""
+    path = Path(path)
+    text = path.read_text(encoding="ascii", errors="replace")
+    lines = text.splitlines()
+    if not lines or not text.strip():
+        raise InputFileError(path, "empty file")
+    version, file_sys, n_hdr, leap = _read_header(lines, path, iono)
+    n_lines = dict(_LINES, R=5 if version >= 3.05 else 4)
+
+    kepler, glonass = [], []
     i = n_hdr
     n = len(lines)
     while i < n:
@@ -102,16 +139,15 @@ def _read_one(path, iono: dict, report: dict) -> list[dict]:
             continue
         if version >= 3:
             sysl = line[0]
-            if sysl not in _LINES:
+            if sysl not in n_lines:
                 raise InputFileError(path, f"garbled record start '{line[:3]}'", line=i + 1)
-            nl = _LINES[sysl]
             first_col, cont_col = 23, 4
             sv = f"{sysl}{line[1:3].replace(' ', '0')}"
         else:
             sysl = file_sys
-            nl = {"G": 8, "R": 4, "E": 8}[sysl]
             first_col, cont_col = 22, 3
             sv = f"{sysl}{line[0:2].replace(' ', '0')}"
+        nl = n_lines[sysl]
         if not (len(sv) == 3 and sv[1:].isdigit() and sv[1:].isascii()):
             raise InputFileError(path, f"garbled satellite number '{sv[1:]}'", line=i + 1)
         if i + nl > n:
@@ -131,6 +167,9 @@ def _read_one(path, iono: dict, report: dict) -> list[dict]:
                                    int(line[15:17]), float(line[17:22]))
         except ValueError:
             raise InputFileError(path, "unreadable record epoch", line=i + 1) from None
+        if not (1 <= mo <= 12 and 1 <= d <= 31 and 0 <= h <= 23 and 0 <= mi <= 59
+                and 0 <= s < 61):
+            raise InputFileError(path, "record epoch out of range", line=i + 1)
         vals = [_num(line[first_col + 19 * k:first_col + 19 * (k + 1)], path, i + 1, sv)
                 for k in range(3)]
         for j in range(1, nl):
@@ -139,38 +178,51 @@ def _read_one(path, iono: dict, report: dict) -> list[dict]:
                 raise InputFileError(path, f"record of {sv} cut short", line=i + j + 1)
             vals.extend(_num(cl[cont_col + 19 * k:cont_col + 19 * (k + 1)], path, i + j + 1, sv)
                         for k in range(4))
+        t_epoch = float(calendar_to_gps_s(y, mo, d, h, mi, s))
         rec = {"sv_id": sv, "gnss": sysl, "_line": i + 1,
-               "toc_sys_s": float(calendar_to_gps_s(y, mo, d, h, mi, s)),
                "af0": vals[0], "af1": vals[1], "af2": vals[2]}
-        for name, v in zip(_ORBIT_NAMES, vals[3:]):
-            rec[name] = v
-        if not np.isfinite(rec["sqrt_a"]) or not np.isfinite(rec["toe_sow"]):
-            raise InputFileError(path, f"record of {sv} lacks sqrt(A) or toe", line=i + 1)
-        recs.append(rec)
+        if sysl == "R":
+            rec.update(zip(_GLONASS_NAMES, vals[3:]))
+            if not all(np.isfinite(rec[k]) for k in _GLONASS_NAMES[:3] + _GLONASS_NAMES[4:7]
+                       + _GLONASS_NAMES[8:11]):
+                raise InputFileError(path, f"record of {sv} lacks its state vector", line=i + 1)
+            ch = rec["channel"]
+            if not (np.isfinite(ch) and ch == round(ch) and -7 <= ch <= 13):
+                raise InputFileError(path, f"GLONASS frequency number {ch!r} of {sv} is not "
+                                           "an integer in -7..13", line=i + 3, field=sv)
+            # t_b is UTC(SU): the file's leap seconds, else the table's
+            rec["toe_gps_s"] = t_epoch + (leap if leap is not None
+                                          else float(gps_minus_utc_s(t_epoch)))
+            glonass.append(rec)
+        else:
+            rec["toc_sys_s"] = t_epoch
+            rec.update(zip(_ORBIT_NAMES, vals[3:]))
+            if not np.isfinite(rec["sqrt_a"]) or not np.isfinite(rec["toe_sow"]):
+                raise InputFileError(path, f"record of {sv} lacks sqrt(A) or toe", line=i + 1)
+            kepler.append(rec)
         i += nl
-    return recs
+    return kepler, glonass
 
 
 def _empty_table(cols: list[str]) -> pd.DataFrame:
     """The table of a file without records, with the dtypes a non-empty one has."""
-    dtypes = {"sv_id": "str", "gnss": "str", "healthy": bool, "_line": np.int64}
+    dtypes = {"sv_id": "str", "gnss": "str", "healthy": bool, "_line": np.int64,
+              "channel": np.int64}
     return pd.DataFrame({c: pd.Series(dtype=dtypes.get(c, np.float64))
                          for c in cols + ["_line"]})
 
 
-def read_rinex_nav(paths) -> NavData:
-    """Read and merge one or more RINEX navigation files (path or list of paths)."""
-    if isinstance(paths, (str, Path)):
-        paths = [paths]
-    iono: dict = {}
-    report: dict = {}
-    recs: list[dict] = []
-    for p in paths:
-        recs.extend(_read_one(p, iono, report))
-    cols = ["sv_id", "gnss", "toc_gps_s", "toe_gps_s", "af0", "af1", "af2", *_ORBIT_NAMES,
-            "tgd_s", "healthy"]
+def _drop_duplicates(df: pd.DataFrame, keys: list[str], report: dict) -> pd.DataFrame:
+    dup = df.duplicated(keys, keep="first")
+    if dup.any():
+        report["duplicate_records"] = report.get("duplicate_records", 0) + int(dup.sum())
+        df = df[~dup]
+    return df.sort_values(["sv_id", "toe_gps_s"], kind="stable").reset_index(drop=True)
+
+
+def _kepler_table(recs: list[dict], report: dict) -> pd.DataFrame:
     if not recs:
-        return NavData(_empty_table(cols), iono, report, tuple(map(str, paths)))
+        return _empty_table(KEPLER_COLUMNS)
     df = pd.DataFrame.from_records(recs)
     g = df["gnss"].to_numpy()
     is_c = g == "C"
@@ -190,9 +242,48 @@ def read_rinex_nav(paths) -> NavData:
     df["tgd_s"] = df["tgd_s"].fillna(0.0)
     health = df["health"].fillna(0).to_numpy()
     df["healthy"] = health == 0
-    dup = df.duplicated(["sv_id", "toe_gps_s", "toc_gps_s", "iode"], keep="first")
-    if dup.any():
-        report["duplicate_records"] = report.get("duplicate_records", 0) + int(dup.sum())
-        df = df[~dup]
-    df = df.sort_values(["sv_id", "toe_gps_s"], kind="stable").reset_index(drop=True)
-    return NavData(df[cols + ["_line"]], iono, report, tuple(map(str, paths)))
+    df = _drop_duplicates(df, ["sv_id", "toe_gps_s", "toc_gps_s", "iode"], report)
+    return df[KEPLER_COLUMNS + ["_line"]]
+
+
+def _glonass_table(recs: list[dict], report: dict) -> pd.DataFrame:
+    if not recs:
+        return _empty_table(GLONASS_COLUMNS)
+    df = pd.DataFrame.from_records(recs)
+    out = pd.DataFrame({"sv_id": df["sv_id"], "gnss": df["gnss"],
+                        "toe_gps_s": df["toe_gps_s"].astype(np.float64),
+                        "clock_bias_s": df["af0"], "rel_freq_bias": df["af1"],
+                        "frame_time_s": df["af2"]})
+    for axis in "xyz":
+        out[f"{axis}_m"] = df[f"{axis}_km"] * 1e3
+        out[f"v{axis}_mps"] = df[f"v{axis}_kmps"] * 1e3
+        out[f"a{axis}_mps2"] = (df[f"a{axis}_kmps2"] * 1e3).fillna(0.0)
+    out["channel"] = df["channel"].to_numpy(dtype=np.float64).astype(np.int64)
+    out["age_days"] = df["age_days"].fillna(0.0)
+    out["healthy"] = df["health"].fillna(0).to_numpy() == 0
+    out["_line"] = df["_line"].astype(np.int64)
+    out = _drop_duplicates(out, ["sv_id", "toe_gps_s"], report)
+    fits = consistent_records(out["sv_id"].to_numpy(), out["toe_gps_s"].to_numpy(),
+                              out[["x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]].to_numpy(),
+                              out[["ax_mps2", "ay_mps2", "az_mps2"]].to_numpy())
+    if not fits.all():
+        report["inconsistent_glonass_records"] = int((~fits).sum())
+        out = out[fits].reset_index(drop=True)
+    return out[GLONASS_COLUMNS + ["_line"]]
+
+
+def read_rinex_nav(paths) -> NavData:
+    """Read and merge one or more RINEX navigation files (path or list of paths)."""
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    iono: dict = {}
+    report: dict = {}
+    kepler: list[dict] = []
+    glonass: list[dict] = []
+    for p in paths:
+        k, g = _read_one(p, iono, report)
+        kepler.extend(k)
+        glonass.extend(g)
+    names = tuple(map(str, paths))
+    return NavData(_kepler_table(kepler, report), iono, report, names,
+                   _glonass_table(glonass, report))

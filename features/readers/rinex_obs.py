@@ -1,20 +1,31 @@
-"""Fast RINEX 3.0x observation reader (fixed-width slicing over a byte matrix, numpy).
+"""Fast RINEX 2.11 and 3.0x observation reader (fixed-width slicing over a byte matrix, numpy).
+
+RINEX 3 records start with the satellite (``G05  20604864.859 ...``) under ``>`` epoch lines.
+RINEX 2 epoch lines list the satellites (12 per line, continuation lines indented 32
+columns) and each satellite's record follows in that order, five observations per line
+(more types continue on the next lines); its two-letter types (``C1 L1 S1 D1 P2``) are
+mapped to RINEX 3 codes (``C1C L1C S1C D1C C2P``: C/A for C1 and the band-1 L/D/S, P for
+P1/P2). A blank system letter is GPS. Both give one table of the preferred code per system.
 
 What raises and what is a counted skip (``RinexObs.report``):
 
 - Structural damage raises ``InputFileError(path, reason, line=N)``: no ``END OF HEADER``, a
-  malformed ``SYS / # / OBS TYPES`` code, an unreadable epoch line, a body line that is
-  neither an epoch line nor a satellite record (garbled), a numeric field that is not F14.3
-  (garbled, a blank inside the number, or truncated inside a value), an unsupported time system, an empty body.
+  malformed ``SYS / # / OBS TYPES`` or ``# / TYPES OF OBSERV`` code, an unreadable epoch line,
+  a body line that is neither an epoch line nor a satellite record (garbled), a numeric field
+  that is not F14.3 (garbled, a blank inside the number, or truncated inside a value), an
+  unsupported time system, an empty body; RINEX 2 also: a satellite list that is not
+  letter + two digits, and a file that ends inside an epoch's records (RINEX 2 has no record
+  marker to resynchronise on).
 - Missing or duplicated content is skipped and counted: blank/zero pseudorange
   (``missing_pseudorange``), blank or NaN C/N0 (``missing_cn0``), a satellite listed twice in
   one epoch (``duplicate_satellite``), an epoch repeating the previous time
   (``duplicate_epoch``) or earlier than it (``epoch_out_of_order``; the earlier epoch is dropped
-  so time stays increasing), event records (``event_records``), satellites of a system with no
-  usable code observation or not declared in the header (``no_code_<S>``, ``undeclared_system``),
-  epoch lines whose satellite count differs from the records that follow
-  (``epoch_count_mismatch``; records are read up to the next epoch line), systems not
-  requested (``not_requested``).
+  so time stays increasing), event records (``event_records``: flags 2-5 carry header-like
+  lines, whose epoch may be blank, and flag 6 cycle-slip records), satellites of a system
+  with no usable code observation or not declared in the header (``no_code_<S>``,
+  ``undeclared_system``), RINEX 3 epoch lines whose satellite count differs from the records
+  that follow (``epoch_count_mismatch``; records are read up to the next epoch line), systems
+  not requested (``not_requested``).
 """
 
 from __future__ import annotations
@@ -28,6 +39,7 @@ import pandas as pd
 
 from ..constants import GPS_BDS_OFFSET_S
 from ..errors import InputFileError
+from ..timescales import calendar_to_gps_s
 
 # Code preference per system (first present wins); S/D/L use the same band+attribute.
 CODE_PREFERENCE = {
@@ -35,14 +47,21 @@ CODE_PREFERENCE = {
     "C": ("C2I", "C1I"), "S": ("C1C",), "I": ("C5A",),
 }
 _OBS_CODE_RE = re.compile(r"^[CLDSIX][1-9][A-Z]$")
-_GPS_EPOCH = np.datetime64("1980-01-06T00:00:00", "s")
+_V2_TYPE_RE = re.compile(r"^[CPLDS][125678]$")
 _FIELD_W = 16   # F14.3 + LLI + SSI
+_V2_LINE_W = 80
+_V2_PER_LINE = 5
+_V2_SATS_PER_LINE = 12
+# RINEX 2 file system letter -> the systems its records may carry (M: mixed)
+_V2_SYSTEMS = {"G": "G", " ": "G", "R": "R", "S": "S", "E": "E", "M": "GRSEJC"}
+_SYSTEM_TIME = {"G": "GPS", "R": "GLO", "E": "GAL", "C": "BDT", "J": "QZS"}
 
 
 @dataclass
 class RinexObs:
     """Parsed observations: ``table`` (time_gps_s, sv_id, gnss, pseudorange_m, cn0_dbhz,
-    doppler_hz, carrier_cyc), ``header`` dict, ``report`` dict of counted skips, ``path``."""
+    doppler_hz, carrier_cyc), ``header`` dict (``codes``: the code read per system),
+    ``report`` dict of counted skips, ``path``."""
 
     table: pd.DataFrame
     header: dict
@@ -50,55 +69,108 @@ class RinexObs:
     path: str = ""
 
 
-def calendar_to_gps_s(year, month, day, hour, minute, sec) -> np.ndarray:
-    """Calendar date/time (arrays) in a GPS-like scale -> continuous seconds since 1980-01-06."""
-    y = np.asarray(year, dtype=np.int64)
-    m = np.asarray(month, dtype=np.int64)
-    d = np.asarray(day, dtype=np.int64)
-    # days from civil (Howard Hinnant's algorithm), vectorised
-    y2 = y - (m <= 2)
-    era = np.floor_divide(y2, 400)
-    yoe = y2 - era * 400
-    doy = (153 * (m + np.where(m > 2, -3, 9)) + 2) // 5 + d - 1
-    doe = yoe * 365 + yoe // 4 - yoe // 100 + doy
-    days = era * 146097 + doe - 719468 - 3657          # 3657 = days 1970-01-01 .. 1980-01-06
-    return (days * 86400 + np.asarray(hour, dtype=np.int64) * 3600
-            + np.asarray(minute, dtype=np.int64) * 60).astype(np.float64) + np.asarray(
-                sec, dtype=np.float64)
+def rinex2_code(obs_type: str) -> str:
+    """A RINEX 2 observation type ('C1', 'P2', 'L1', 'S5') as a RINEX 3 code ('C1C', 'C2P',
+    'L1C', 'S5X'): C/A for C1 and band-1 phase/Doppler/SNR, P for P1/P2 and band 2, X
+    (combined tracking) for the other bands."""
+    kind, band = obs_type[0], obs_type[1]
+    if kind == "P":
+        return f"C{band}P"
+    if band == "1":
+        return f"{kind}1C"
+    if band == "2":
+        return f"{kind}2{'C' if kind == 'C' else 'P'}"
+    return f"{kind}{band}X"
+
+
+def _label_lines(lines: list[bytes], path):
+    """(index, text, label) of each header line up to END OF HEADER; raises if absent."""
+    for i, raw in enumerate(lines):
+        line = raw.decode("ascii", errors="replace").rstrip("\r\n")
+        label = line[60:].strip()
+        yield i, line, label
+        if label == "END OF HEADER":
+            return
+    raise InputFileError(path, "no END OF HEADER")
+
+
+def _parse_version_line(line: str, path) -> float:
+    if line[60:].strip() != "RINEX VERSION / TYPE":
+        raise InputFileError(path, "first line is not RINEX VERSION / TYPE", line=1)
+    try:
+        version = float(line[:9])
+    except ValueError:
+        raise InputFileError(path, "unreadable RINEX version", line=1) from None
+    if not (2.0 <= version < 4.0):
+        raise InputFileError(path, f"RINEX version {version} not supported (2.1x and 3.0x)",
+                             line=1)
+    if line[20:21] != "O":
+        raise InputFileError(path, "not an observation file", line=1)
+    return version
+
+
+def _common_header_line(hdr: dict, i: int, line: str, label: str, path) -> None:
+    if label == "APPROX POSITION XYZ":
+        try:
+            hdr["approx_xyz"] = np.array([float(line[k:k + 14]) for k in (0, 14, 28)])
+        except ValueError:
+            raise InputFileError(path, "unreadable APPROX POSITION XYZ", line=i + 1) from None
+    elif label == "TIME OF FIRST OBS":
+        hdr["time_system"] = line[48:51].strip() or None
+    elif label == "LEAP SECONDS":
+        try:
+            hdr["leap_seconds"] = int(line[:6])
+        except ValueError:
+            pass
 
 
 def _parse_header(lines: list[bytes], path) -> tuple[dict, int]:
     hdr: dict = {"obs_types": {}, "time_system": None, "approx_xyz": None, "version": None,
                  "leap_seconds": None}
+    first = lines[0].decode("ascii", errors="replace").rstrip("\r\n")
+    hdr["version"] = _parse_version_line(first, path)
+    v2 = hdr["version"] < 3.0
+    v2_types: list[str] = []
+    v2_n = 0
     pending_sys = None
     pending_n = 0
-    for i, raw in enumerate(lines):
-        line = raw.decode("ascii", errors="replace").rstrip("\r\n")
-        label = line[60:].strip()
+    for i, line, label in _label_lines(lines, path):
         if label == "END OF HEADER":
-            if hdr["version"] is None:
-                raise InputFileError(path, "missing RINEX VERSION / TYPE", line=1)
-            if not hdr["obs_types"]:
+            if v2:
+                if not v2_types:
+                    raise InputFileError(path, "no # / TYPES OF OBSERV in header", line=i + 1)
+                if len(v2_types) != v2_n:
+                    raise InputFileError(path, f"{len(v2_types)} observation types listed, "
+                                               f"{v2_n} declared", field="# / TYPES OF OBSERV")
+                systems = _V2_SYSTEMS.get(first[40:41] or " ")
+                if systems is None:
+                    raise InputFileError(path, f"unknown satellite system '{first[40:41]}'",
+                                         line=1)
+                codes = [rinex2_code(t) for t in v2_types]
+                hdr["obs_types"] = {s: codes for s in systems}
+                hdr["rinex2_types"] = v2_types
+                if hdr["time_system"] is None:
+                    hdr["time_system"] = _SYSTEM_TIME.get(systems, "GPS")
+            elif not hdr["obs_types"]:
                 raise InputFileError(path, "no SYS / # / OBS TYPES in header", line=i + 1)
             return hdr, i + 1
-        if i == 0:
-            if label != "RINEX VERSION / TYPE":
-                raise InputFileError(path, "first line is not RINEX VERSION / TYPE", line=1)
-            try:
-                hdr["version"] = float(line[:9])
-            except ValueError:
-                raise InputFileError(path, "unreadable RINEX version", line=1) from None
-            if not 3.0 <= hdr["version"] < 4.0:
-                raise InputFileError(path, f"RINEX version {hdr['version']} not supported "
-                                           "(3.0x only)", line=1)
-            if line[20:21] != "O":
-                raise InputFileError(path, "not an observation file", line=1)
-        elif label == "APPROX POSITION XYZ":
-            try:
-                hdr["approx_xyz"] = np.array([float(line[k:k + 14]) for k in (0, 14, 28)])
-            except ValueError:
-                raise InputFileError(path, "unreadable APPROX POSITION XYZ", line=i + 1) from None
-        elif label == "SYS / # / OBS TYPES":
+        _common_header_line(hdr, i, line, label, path)
+        if v2 and label == "# / TYPES OF OBSERV":
+            if line[:6].strip():
+                try:
+                    v2_n = int(line[:6])
+                except ValueError:
+                    raise InputFileError(path, "unreadable number of observation types",
+                                         line=i + 1) from None
+            for t in line[6:60].split():
+                if not _V2_TYPE_RE.match(t):
+                    raise InputFileError(path, f"unknown observation type '{t}'", line=i + 1,
+                                         field="# / TYPES OF OBSERV")
+                v2_types.append(t)
+            if len(v2_types) > v2_n:
+                raise InputFileError(path, f"more observation types than declared ({v2_n})",
+                                     line=i + 1)
+        elif not v2 and label == "SYS / # / OBS TYPES":
             if line[0] != " ":
                 pending_sys = line[0]
                 try:
@@ -118,14 +190,7 @@ def _parse_header(lines: list[bytes], path) -> tuple[dict, int]:
             if len(hdr["obs_types"][pending_sys]) > pending_n:
                 raise InputFileError(path, f"more observation codes than declared ({pending_n})",
                                      line=i + 1)
-        elif label == "TIME OF FIRST OBS":
-            hdr["time_system"] = line[48:51].strip() or None
-        elif label == "LEAP SECONDS":
-            try:
-                hdr["leap_seconds"] = int(line[:6])
-            except ValueError:
-                pass
-    raise InputFileError(path, "no END OF HEADER")
+    raise AssertionError("unreachable")  # _label_lines raises without END OF HEADER
 
 
 def _time_system_offset(hdr: dict, path) -> float:
@@ -134,8 +199,7 @@ def _time_system_offset(hdr: dict, path) -> float:
     if ts is None:
         # RINEX 3: defaults to the system of a single-system file, GPS for mixed
         systems = list(hdr["obs_types"])
-        ts = {"C": "BDT", "R": "GLO", "E": "GAL", "J": "QZS"}.get(systems[0], "GPS") \
-            if len(systems) == 1 else "GPS"
+        ts = _SYSTEM_TIME.get(systems[0], "GPS") if len(systems) == 1 else "GPS"
         hdr["time_system"] = ts
     if ts in ("GPS", "GAL", "QZS", "IRN"):
         return 0.0
@@ -145,6 +209,11 @@ def _time_system_offset(hdr: dict, path) -> float:
         return float(hdr["leap_seconds"]) - (3 * 3600.0 if ts == "GLO" else 0.0)
     raise InputFileError(path, f"time system '{ts}' needs LEAP SECONDS in the header",
                          field="TIME OF FIRST OBS")
+
+
+_ALLOWED = np.zeros(256, dtype=bool)
+for _ch in b"0123456789 -.":
+    _ALLOWED[_ch] = True
 
 
 def _fields_to_float(mat: np.ndarray, start: int, line_no: np.ndarray, path, code: str):
@@ -190,90 +259,91 @@ def _fields_to_float(mat: np.ndarray, start: int, line_no: np.ndarray, path, cod
         raise InputFileError(path, f"unreadable {code} values", field=code) from None
 
 
-_ALLOWED = np.zeros(256, dtype=bool)
-for _ch in b"0123456789 -.":
-    _ALLOWED[_ch] = True
-
-
-def read_rinex_obs(path, constellations=None) -> RinexObs:
-    """Read a RINEX 3.0x observation file into a RinexObs (see module doc for error policy).
-
-    ``constellations``: iterable of system letters to keep (default all with a usable code).
-    Times are converted to continuous GPS seconds from the header's time system.
-    """
-    path = Path(path)
-    raw = path.read_bytes()
-    if not raw.strip():
-        raise InputFileError(path, "empty file")
-    lines = raw.split(b"\n")
-    hdr, n_hdr = _parse_header(lines, path)
-    offset_s = _time_system_offset(hdr, path)
-    want = set(constellations) if constellations else None
-    report: dict[str, int] = {}
-
-    def skip(key, n=1):
-        if n:
-            report[key] = report.get(key, 0) + int(n)
-
-    body = [ln.rstrip(b"\r") for ln in lines[n_hdr:]]
-    # drop trailing blank lines only; an interior blank line is garbled structure
-    while body and not body[-1].strip():
-        body.pop()
-    if not body:
-        raise InputFileError(path, "no observation epochs after the header", line=n_hdr)
+def _byte_matrix(body: list[bytes], min_width: int) -> np.ndarray:
+    """Lines as a blank-padded (n, W) uint8 matrix."""
     arr = np.array(body, dtype=bytes)
-    width = max(arr.dtype.itemsize, 3)
-    mat = np.frombuffer(arr.astype(f"S{width}").tobytes(), dtype=np.uint8).reshape(len(body),
-                                                                                 width).copy()
+    width = max(arr.dtype.itemsize, min_width)
+    mat = np.frombuffer(arr.astype(f"S{width}").tobytes(), dtype=np.uint8).reshape(
+        len(body), width).copy()
     mat[mat == 0] = 32
-    line_no = np.arange(len(body)) + n_hdr + 1
+    return mat
 
+
+def _check_dates(fields: np.ndarray, line_no: np.ndarray, path) -> None:
+    """Calendar fields (year, month, day, hour, minute, second) in range, else raise."""
+    bad = ((fields[:, 1] < 1) | (fields[:, 1] > 12) | (fields[:, 2] < 1) | (fields[:, 2] > 31)
+           | (fields[:, 3] > 23) | (fields[:, 4] > 59) | (fields[:, 5] >= 61)
+           | (fields[:, 3] < 0) | (fields[:, 4] < 0) | (fields[:, 5] < 0))
+    if bad.any():
+        raise InputFileError(path, "epoch date out of range",
+                             line=int(line_no[np.flatnonzero(bad)[0]]))
+
+
+@dataclass
+class _Records:
+    """One logical row per satellite record: ``mat`` (R, W) bytes whose field k starts at
+    ``field_start[k]`` and lies on line ``line[r] + field_line[k]``; system letter and PRN
+    bytes per record; the epoch index of each record; epoch times and which are kept."""
+
+    mat: np.ndarray
+    line: np.ndarray
+    field_start: np.ndarray
+    field_line: np.ndarray
+    system: np.ndarray
+    prn: np.ndarray
+    epoch: np.ndarray
+    times: np.ndarray
+
+
+def _keep_increasing(times: np.ndarray, keep: np.ndarray, skip) -> None:
+    """Drop (in ``keep``) epochs repeating the previous kept time or earlier than it."""
+    last = -np.inf
+    for j in range(len(times)):
+        if not keep[j]:
+            continue
+        if times[j] == last:
+            keep[j] = False
+            skip("duplicate_epoch")
+        elif times[j] < last:
+            keep[j] = False
+            skip("epoch_out_of_order")
+        else:
+            last = times[j]
+
+
+def _body_v3(body: list[bytes], line_no: np.ndarray, n_types_max: int, offset_s: float,
+             path, skip) -> _Records:
+    mat = _byte_matrix(body, 3)
     is_epoch = mat[:, 0] == ord(">")
     if not is_epoch[0]:
         raise InputFileError(path, "first body line is not an epoch line ('>')",
                              line=int(line_no[0]))
     epoch_rows = np.flatnonzero(is_epoch)
-    ep_time = np.empty(len(epoch_rows))
     ep_keep = np.ones(len(epoch_rows), dtype=bool)
     special = np.zeros(len(body), dtype=bool)
-    fields = np.empty((len(epoch_rows), 8), dtype=np.float64)
+    fields = np.zeros((len(epoch_rows), 6), dtype=np.float64)
+    flags = np.zeros(len(epoch_rows), dtype=np.int64)
+    counts = np.zeros(len(epoch_rows), dtype=np.int64)
     for j, r in enumerate(epoch_rows):
         s = body[r]
         try:
-            fields[j] = (int(s[2:6]), int(s[7:9]), int(s[10:12]), int(s[13:15]), int(s[16:18]),
-                         float(s[18:29]), int(s[29:32]), int(s[32:35]))
+            flags[j], counts[j] = int(s[29:32]), int(s[32:35])
+            if flags[j] <= 1 or flags[j] == 6 or s[2:29].strip():
+                fields[j] = (int(s[2:6]), int(s[7:9]), int(s[10:12]), int(s[13:15]),
+                             int(s[16:18]), float(s[18:29]))
+            else:                   # event epochs 2-5 may leave the time blank
+                fields[j] = (1980, 1, 6, 0, 0, 0.0)
         except ValueError:
             raise InputFileError(path, "unreadable epoch line", line=int(line_no[r])) from None
-    flags = fields[:, 6].astype(int)
-    counts = fields[:, 7].astype(int)
-    if ((fields[:, 1] < 1) | (fields[:, 1] > 12) | (fields[:, 2] < 1) | (fields[:, 2] > 31)
-            | (fields[:, 3] > 23) | (fields[:, 4] > 59) | (fields[:, 5] >= 61)).any():
-        k = int(np.flatnonzero((fields[:, 1] < 1) | (fields[:, 1] > 12) | (fields[:, 2] < 1)
-                               | (fields[:, 2] > 31) | (fields[:, 3] > 23) | (fields[:, 4] > 59)
-                               | (fields[:, 5] >= 61))[0])
-        raise InputFileError(path, "epoch date out of range", line=int(line_no[epoch_rows[k]]))
-    ep_time = calendar_to_gps_s(fields[:, 0], fields[:, 1], fields[:, 2], fields[:, 3],
-                                fields[:, 4], fields[:, 5]) + offset_s
+    _check_dates(fields, line_no[epoch_rows], path)
+    ep_time = calendar_to_gps_s(*fields.T) + offset_s
     # event records (flags 2..5 carry header-like lines, 6 cycle-slip records): skip them
     for j in np.flatnonzero(flags > 1):
         r = epoch_rows[j]
         special[r + 1:r + 1 + counts[j]] = True
         ep_keep[j] = False
         skip("event_records")
-    # duplicate and out-of-order epochs
-    last = -np.inf
-    for j in range(len(epoch_rows)):
-        if not ep_keep[j]:
-            continue
-        if ep_time[j] == last:
-            ep_keep[j] = False
-            skip("duplicate_epoch")
-        elif ep_time[j] < last:
-            ep_keep[j] = False
-            skip("epoch_out_of_order")
-        else:
-            last = ep_time[j]
-
+    _keep_increasing(ep_time, ep_keep, skip)
     ep_idx = np.cumsum(is_epoch) - 1
     sat = ~is_epoch & ~special
     n_per_epoch = np.bincount(ep_idx[sat], minlength=len(epoch_rows))
@@ -291,11 +361,153 @@ def read_rinex_obs(path, constellations=None) -> RinexObs:
         k = int(np.flatnonzero(bad)[0])
         raise InputFileError(path, "garbled line: neither an epoch nor a satellite record",
                              line=int(ln[k]))
+    k = np.arange(n_types_max)
+    return _Records(m, ln, 3 + _FIELD_W * k, np.zeros(n_types_max, dtype=np.int64), sysc,
+                    m[:, 1:3].copy(), ep_idx[rows], ep_time)
+
+
+_DIGIT = np.zeros(256, dtype=bool)
+_DIGIT[48:58] = True
+
+
+def _v2_epoch_line(s: bytes) -> tuple[int, int] | None:
+    """(flag, satellite count) if ``s`` has the shape of a RINEX 2 epoch line, else None."""
+    if len(s) < 32 or s[28:29] not in b"0123456" or not s[29:32].strip().isdigit():
+        return None
+    if s[0:1] != b" " or s[3:4] != b" " or s[6:7] != b" " or s[9:10] != b" ":
+        return None
+    return int(s[28:29]), int(s[29:32])
+
+
+def _body_v2(body: list[bytes], line_no: np.ndarray, n_types: int, offset_s: float, path,
+             skip) -> _Records:
+    n_cont = -(-n_types // _V2_PER_LINE)                 # lines per satellite record
+    n = len(body)
+    ep_fields, ep_lines, ep_flags = [], [], []
+    rec_first, rec_sat, rec_epoch = [], [], []
+    i = 0
+    while i < n:
+        s = body[i]
+        if not s.strip():               # blank lines between epochs (or trailing) carry nothing
+            i += 1
+            continue
+        head = _v2_epoch_line(s)
+        if head is None:
+            raise InputFileError(path, "unreadable epoch line (or a satellite record where an "
+                                       "epoch line belongs)", line=int(line_no[i]))
+        flag, count = head
+        if 2 <= flag <= 5:              # header-like records follow: skip them
+            if i + 1 + count > n:
+                raise InputFileError(path, f"file ends inside the event records of the epoch "
+                                           f"at line {int(line_no[i])}", line=int(line_no[-1]))
+            skip("event_records")
+            i += 1 + count
+            continue
+        try:
+            yy = int(s[1:3])
+            fields = (yy + (2000 if yy < 80 else 1900), int(s[4:6]), int(s[7:9]),
+                      int(s[10:12]), int(s[13:15]), float(s[15:26]))
+        except ValueError:
+            raise InputFileError(path, "unreadable epoch line", line=int(line_no[i])) from None
+        n_sat_lines = max(-(-count // _V2_SATS_PER_LINE), 1)
+        if i + n_sat_lines + count * n_cont > n:
+            raise InputFileError(path, f"file ends inside the epoch at line {int(line_no[i])} "
+                                       f"({count} satellites of {n_cont} line(s) each)",
+                                 line=int(line_no[-1]))
+        sats = b""
+        for k in range(n_sat_lines):
+            t = body[i + k]
+            if k and t[:32].strip():
+                raise InputFileError(path, "satellite list continuation line must start with "
+                                           "32 blanks", line=int(line_no[i + k]))
+            sats += t[32:68].ljust(36)
+        sats = sats[:3 * count]
+        first = i + n_sat_lines
+        if flag == 6:                   # cycle-slip records: same layout, not observations
+            skip("event_records")
+        else:
+            ep_fields.append(fields)
+            ep_lines.append(i)
+            ep_flags.append(flag)
+            rec_first.append(first + n_cont * np.arange(count))
+            rec_sat.append(sats)
+            rec_epoch.append(np.full(count, len(ep_fields) - 1))
+        i = first + count * n_cont
+    if not ep_fields:
+        raise InputFileError(path, "no observation epochs after the header",
+                             line=int(line_no[0]) - 1)
+    fields = np.array(ep_fields, dtype=np.float64)
+    _check_dates(fields, line_no[np.array(ep_lines)], path)
+    ep_time = calendar_to_gps_s(*fields.T) + offset_s
+    ep_keep = np.ones(len(ep_time), dtype=bool)
+    _keep_increasing(ep_time, ep_keep, skip)
+    first = np.concatenate(rec_first).astype(np.int64)
+    epoch = np.concatenate(rec_epoch).astype(np.int64)
+    sat = np.frombuffer(b"".join(rec_sat), dtype=np.uint8).reshape(-1, 3).copy()
+    sysc = np.where(sat[:, 0] == 32, ord("G"), sat[:, 0]).astype(np.uint8)
+    prn_ok = ((sat[:, 1] == 32) | _DIGIT[sat[:, 1]]) & _DIGIT[sat[:, 2]]
+    bad = ~(((sysc >= 65) & (sysc <= 90)) & prn_ok)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise InputFileError(path, f"garbled satellite '{sat[k].tobytes().decode('ascii', 'replace')}'"
+                                   " in the epoch's satellite list",
+                             line=int(line_no[ep_lines[epoch[k]]]))
+    keep = ep_keep[epoch]
+    first, epoch, sysc, sat = first[keep], epoch[keep], sysc[keep], sat[keep]
+    # one logical row per record: its n_cont lines side by side, each padded to 80 columns
+    lines = _byte_matrix(body, _V2_LINE_W)[:, :_V2_LINE_W]
+    mat = np.concatenate([lines[first + k] for k in range(n_cont)], axis=1) if len(first) \
+        else np.zeros((0, _V2_LINE_W * n_cont), dtype=np.uint8)
+    k = np.arange(n_types)
+    return _Records(mat, line_no[first], _V2_LINE_W * (k // _V2_PER_LINE)
+                    + _FIELD_W * (k % _V2_PER_LINE), k // _V2_PER_LINE, sysc, sat[:, 1:3],
+                    epoch, ep_time)
+
+
+def read_rinex_obs(path, constellations=None, code_preference: dict | None = None) -> RinexObs:
+    """Read a RINEX 2.11 or 3.0x observation file into a RinexObs (see module doc for the
+    error policy).
+
+    ``constellations``: iterable of system letters to keep (default all with a usable code).
+    ``code_preference``: per-system overrides of :data:`CODE_PREFERENCE` (e.g.
+    ``{"G": ("C5X",)}`` for GPS L5). Times are converted to continuous GPS seconds from the
+    header's time system.
+    """
+    path = Path(path)
+    raw = path.read_bytes()
+    if not raw.strip():
+        raise InputFileError(path, "empty file")
+    lines = raw.split(b"\n")
+    hdr, n_hdr = _parse_header(lines, path)
+    offset_s = _time_system_offset(hdr, path)
+    want = set(constellations) if constellations else None
+    prefs = {**CODE_PREFERENCE, **(code_preference or {})}
+    report: dict[str, int] = {}
+
+    def skip(key, n=1):
+        if n:
+            report[key] = report.get(key, 0) + int(n)
+
+    body = [ln.rstrip(b"\r") for ln in lines[n_hdr:]]
+    # RINEX 3: drop trailing blank lines only (an interior blank line is garbled structure);
+    # RINEX 2 records may end in blank lines (all fields of a line missing): the reader
+    # counts lines, and skips blank lines where an epoch line may begin
+    while hdr["version"] >= 3.0 and body and not body[-1].strip():
+        body.pop()
+    if not any(ln.strip() for ln in body):
+        raise InputFileError(path, "no observation epochs after the header", line=n_hdr)
+    line_no = np.arange(len(body)) + n_hdr + 1
+    n_types = max(len(t) for t in hdr["obs_types"].values())
+    if hdr["version"] < 3.0:
+        rec = _body_v2(body, line_no, n_types, offset_s, path, skip)
+    else:
+        rec = _body_v3(body, line_no, n_types, offset_s, path, skip)
 
     tables = []
-    for sys_b in np.unique(sysc):
+    hdr["codes"] = {}
+    for sys_b in np.unique(rec.system):
         s = chr(int(sys_b))
-        sel = sysc == sys_b
+        sel = rec.system == sys_b
         if s not in hdr["obs_types"]:
             skip("undeclared_system", int(sel.sum()))
             continue
@@ -303,23 +515,26 @@ def read_rinex_obs(path, constellations=None) -> RinexObs:
             skip("not_requested", int(sel.sum()))
             continue
         types = hdr["obs_types"][s]
-        code = next((c for c in CODE_PREFERENCE.get(s, ("C1C",)) if c in types), None)
+        code = next((c for c in prefs.get(s, ("C1C",)) if c in types), None)
         if code is None:
             skip(f"no_code_{s}", int(sel.sum()))
             continue
-        ms, lns = m[sel], ln[sel]
+        hdr["codes"][s] = code
+        ms, lns = rec.mat[sel], rec.line[sel]
 
         def col(kind, _types=types, _code=code, _ms=ms, _lns=lns):
             c2 = kind + _code[1:]
             if c2 not in _types:
                 return np.full(len(_ms), np.nan)
-            return _fields_to_float(_ms, 3 + _FIELD_W * _types.index(c2), _lns, path, c2)
+            k = _types.index(c2)
+            return _fields_to_float(_ms, int(rec.field_start[k]), _lns + rec.field_line[k],
+                                    path, c2)
 
-        prn = ms[:, 1:3].copy()
+        prn = rec.prn[sel].copy()
         prn[prn == 32] = 48
         sv = np.char.add(s, prn.view("S2").ravel().astype(str))
         tables.append(pd.DataFrame({
-            "time_gps_s": ep_time[ep_idx[rows[sel]]],
+            "time_gps_s": rec.times[rec.epoch[sel]],
             "sv_id": sv.astype(object),
             "gnss": s,
             "pseudorange_m": col("C"),
@@ -344,5 +559,5 @@ def read_rinex_obs(path, constellations=None) -> RinexObs:
         miss_cn0 = ~miss_pr & ~np.isfinite(df["cn0_dbhz"].to_numpy())
         skip("missing_cn0", int(miss_cn0.sum()))
         df = df[~miss_pr & ~miss_cn0].drop(columns="_line").reset_index(drop=True)
-    hdr["n_epochs"] = int(ep_keep.sum())
+    hdr["n_epochs"] = int(len(np.unique(rec.epoch))) if len(rec.epoch) else 0
     return RinexObs(table=df, header=hdr, report=report, path=str(path))

@@ -1,11 +1,28 @@
-"""smartLoc raw CSV (``;``-separated, header names every column) and NLOS-label joining.
+"""The smartLoc raw export (``raw_full/``) and the catalog reader ``smartloc_raw``.
 
-The raw file holds u-blox measurements (``prMes``, ``cno``, ``prStdev``, ``gnssId``,
-``svId``), the NovAtel ground truth per epoch and an NLOS label per measurement (0/1, ``#``
-unknown). It carries no navigation data, so satellite positions, ``clock_sv_m``, ``iono_m``,
-``tropo_m``, ``el_deg`` and ``az_deg`` are NaN: the table is used for its NLOS labels, joined
-onto the libRSF observations of the same drive (``join_smartloc_labels``), and for its
-pseudoranges in time alignment.
+Files (one drive, GPS week in the ``;``-separated ones only):
+
+- ``RXM-RAWX_CLEANED.csv``: comma-separated, quoted header ``"","time","GNSS_ID","SV_ID",
+  "C","C_std","L","L_std","D","D_std","S","NLOS"``: every u-blox raw measurement with its
+  city-model label (``NLOS`` 1/0); ``time`` is seconds of the GPS week;
+- ``NAV-POSLLH.csv``: ``;``-separated, the NovAtel ground truth per epoch (``GPSWeek``,
+  ``GPSSecondsOfWeek``, ``Longitude (GT Lon)``, ``Latitude (GT Lat)``, ``Height above
+  ellipsoid (GT Height)``, ...);
+- ``VELOCITY.csv`` / ``YAWRATE.csv``: ``;``-separated vehicle odometry at 50 Hz.
+
+The catalog reader takes the drive's RINEX observation and navigation files for the
+satellite states (the raw table has no navigation data) and copies each measurement's label
+onto the RINEX observation of the same time (within 5 ms) and satellite; the pseudoranges of
+the two must agree (they are the same measurement: to the millimetre on Potsdamer Platz).
+libRSF files of the drive take the labels through :func:`join_smartloc_labels` (time offset
+found by matching pseudoranges).
+
+Error policy: a line with more or fewer fields than the header, an unreadable or non-finite
+number, a non-integer week or satellite number, an unknown ``GNSS_ID``, a ground-truth
+latitude/longitude/height out of range or an NLOS label other than 0/1 raises
+``InputFileError`` naming the line; so do labels that match no observation of the drive
+("labels of another drive"). A repeated (time, satellite) keeps the first and is counted in
+``attrs['report']['duplicate_observations']``.
 """
 
 from __future__ import annotations
@@ -18,38 +35,23 @@ import pandas as pd
 from ..constants import SECONDS_PER_WEEK
 from ..errors import InputFileError
 from ..geometry import geodetic_to_ecef
-from ..schemas import GROUND_TRUTH
+from ..ingest import IngestResult, IngestSettings, ingest_rinex
+from ..schemas import GROUND_TRUTH, ODOMETRY
+from .rinex_nav import read_rinex_nav
+from .rinex_obs import read_rinex_obs
 from .urbannav_gt import check_geodetic
 
 GNSS_NAME_LETTER = {"GPS": "G", "GLONASS": "R", "SBAS": "S", "GALILEO": "E", "BEIDOU": "C",
                     "QZSS": "J"}
-_COLS = {"week": "GPSWeek", "tow": "GPSSecondsOfWeek", "lon": "Longitude (GT Lon)",
-         "lat": "Latitude (GT Lat)", "h": "Height above ellipsoid (GT Height)",
-         "pr": "prMes", "cno": "cno", "prstd": "prStdev", "gnss": "gnssId", "sv": "svId",
-         "nlos": "NLOS"}
+MATCH_TOLERANCE_S = 0.005
+PSEUDORANGE_TOLERANCE_M = 1.0
 
 
-def _find(columns, key: str, path) -> str:
-    for c in columns:
-        if c.startswith(key + " ") or c == key or f"({key})" in c:
-            return c
-    raise InputFileError(path, f"no column for '{key}' in the header", line=1, field=key)
-
-
-def read_smartloc_raw(path):
-    """Read the smartLoc raw CSV -> (observations, ground_truth).
-
-    observations: time_gps_s (week*604800 + TOW), sv_id, gnss, pseudorange_m, cn0_dbhz,
-    pr_var_m2 (prStdev^2), nlos int8 (1 NLOS, 0 LOS, -1 for '#'), and NaN for the columns that
-    need navigation data (x/y/z_sv_m, clock_sv_m, iono_m, tropo_m, el_deg, az_deg).
-    ground_truth: one ECEF row per epoch from the GT latitude/longitude/height.
-
-    Error policy: a line with more or fewer fields than the header, an unreadable or
-    non-finite number, a non-integer week or satellite number, an unknown ``gnssId``, a
-    ground-truth latitude/longitude/height out of range or an NLOS label other than 0/1/#
-    raises ``InputFileError`` naming the line. A repeated (time, satellite) keeps the first
-    and is counted in ``observations.attrs['report']['duplicate_observations']``.
-    """
+def delimited_rows(path, sep: str) -> tuple[list[str], np.ndarray, pd.DataFrame]:
+    """(header names, line numbers, body as a string DataFrame) of a delimited text file with
+    a header line. Split by hand, not with a CSV parser: no quoting across fields (a stray
+    '"' must not join lines) and a line with more or fewer fields than the header is named.
+    Surrounding double quotes of a field are removed."""
     path = Path(path)
     try:
         text = path.read_bytes().decode("utf-8")
@@ -57,98 +59,214 @@ def read_smartloc_raw(path):
         raise InputFileError(path, f"not UTF-8 text ({exc.reason})") from None
     if not text.strip():
         raise InputFileError(path, "empty file")
-    # split by hand, not with a CSV parser: no quoting (a stray '"' must not join lines), and
-    # a line with more or fewer fields than the header is named, not padded or refused vaguely
     lines = [ln[:-1] if ln.endswith("\r") else ln for ln in text.split("\n")]
-    header = lines[0].split(";")
+    header = [_unquote(h) for h in lines[0].split(sep)]
     if len(header) < 2:
-        raise InputFileError(path, "first line is not a ';'-separated header", line=1)
-    body = [(i + 1, ln.split(";")) for i, ln in enumerate(lines[1:], 1) if ln.strip()]
+        raise InputFileError(path, f"first line is not a '{sep}'-separated header", line=1)
+    body = [(i + 1, ln.split(sep)) for i, ln in enumerate(lines[1:], 1) if ln.strip()]
     for ln_no, parts in body:
         if len(parts) != len(header):
             raise InputFileError(path, f"line has {len(parts)} fields, the header "
                                        f"{len(header)}", line=ln_no)
-    line_no = np.array([r[0] for r in body], dtype=np.int64)
-    df = pd.DataFrame([r[1] for r in body], columns=header, dtype=object)
-    if df.empty:
+    if not body:
         raise InputFileError(path, "no data rows")
-    cols = {k: _find(df.columns, v, path) for k, v in _COLS.items()}
+    line_no = np.array([r[0] for r in body], dtype=np.int64)
+    df = pd.DataFrame([[_unquote(p) for p in r[1]] for r in body], columns=range(len(header)),
+                      dtype=object)
+    return header, line_no, df
 
-    def num(key, integer=False):
-        raw = df[cols[key]]
-        s = pd.to_numeric(raw.str.strip(), errors="coerce").to_numpy(dtype=np.float64)
-        bad = ~np.isfinite(s)
-        if integer:
-            bad |= np.isfinite(s) & (s != np.round(s))
-        if bad.any():
-            k = int(np.flatnonzero(bad)[0])
-            what = "an integer" if integer and np.isfinite(s[k]) else "a finite number"
-            raise InputFileError(path, f"'{raw.iloc[k]}' is not {what}", line=int(line_no[k]),
-                                 field=cols[key])
-        return s
 
-    t = num("week", integer=True) * SECONDS_PER_WEEK + num("tow")
-    t = np.round(t, 3)
-    names = df[cols["gnss"]].str.strip().str.upper()
-    letters = names.map(GNSS_NAME_LETTER)
-    if letters.isna().any():
-        k = int(np.flatnonzero(letters.isna().to_numpy())[0])
-        raise InputFileError(path, f"unknown gnssId '{names.iloc[k]}'", line=int(line_no[k]),
-                             field=cols["gnss"])
-    svn = num("sv", integer=True)
-    svn = np.where(letters.to_numpy() == "S", svn - 100, svn)
-    if ((svn < 0) | (svn > 99)).any():          # before the cast: 1e30 is an integer too
-        k = int(np.flatnonzero((svn < 0) | (svn > 99))[0])
-        raise InputFileError(path, "satellite number out of range", line=int(line_no[k]),
-                             field=cols["sv"])
-    sv = [f"{a}{b:02d}" for a, b in zip(letters.to_numpy(), svn.astype(np.int64))]
-    lab = df[cols["nlos"]].str.strip()
-    if not lab.isin(["0", "1", "#"]).all():
-        k = int(np.flatnonzero(~lab.isin(["0", "1", "#"]).to_numpy())[0])
-        raise InputFileError(path, f"NLOS label '{lab.iloc[k]}' is not 0, 1 or #",
-                             line=int(line_no[k]), field=cols["nlos"])
-    nlos = np.where(lab == "1", 1, np.where(lab == "0", 0, -1)).astype(np.int8)
-    nan = np.full(len(df), np.nan)
-    obs = pd.DataFrame({"time_gps_s": t, "sv_id": np.array(sv, dtype=object),
-                        "gnss": letters.to_numpy().astype(object),
-                        "pseudorange_m": num("pr"), "cn0_dbhz": num("cno"),
-                        "pr_var_m2": num("prstd") ** 2,
-                        "x_sv_m": nan, "y_sv_m": nan, "z_sv_m": nan, "clock_sv_m": nan,
-                        "iono_m": nan, "tropo_m": nan, "el_deg": nan, "az_deg": nan,
-                        "nlos": nlos})
+def _unquote(s: str) -> str:
+    s = s.strip()
+    return s[1:-1] if len(s) >= 2 and s[0] == s[-1] == '"' else s
+
+
+def _column(header: list[str], key: str, path) -> int:
+    """Index of the header column named ``key`` or whose name starts with ``key + ' '`` or
+    holds ``(key)``."""
+    for k, c in enumerate(header):
+        if c == key or c.startswith(key + " ") or f"({key})" in c:
+            return k
+    raise InputFileError(path, f"no column for '{key}' in the header", line=1, field=key)
+
+
+def _numbers(df: pd.DataFrame, k: int, name: str, line_no, path, integer=False) -> np.ndarray:
+    raw = df[k]
+    s = pd.to_numeric(raw.str.strip(), errors="coerce").to_numpy(dtype=np.float64)
+    bad = ~np.isfinite(s)
+    if integer:
+        bad |= np.isfinite(s) & (s != np.round(s))
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        what = "an integer" if integer and np.isfinite(s[i]) else "a finite number"
+        raise InputFileError(path, f"'{raw.iloc[i]}' is not {what}", line=int(line_no[i]),
+                             field=name)
+    return s
+
+
+def _drop_repeats(obs: pd.DataFrame) -> pd.DataFrame:
     report: dict = {}
     dup = obs.duplicated(["time_gps_s", "sv_id"], keep="first").to_numpy()
     if dup.any():
         report["duplicate_observations"] = int(dup.sum())
     obs = obs[~dup].sort_values(["time_gps_s", "sv_id"], kind="stable").reset_index(drop=True)
-    lat, lon, h = num("lat"), num("lon"), num("h")
-    check_geodetic(path, lat, lon, h, line_no)
-    ep = pd.DataFrame({"time_gps_s": t, "lat": lat, "lon": lon, "h": h})
-    ep = ep.drop_duplicates("time_gps_s").sort_values("time_gps_s")
-    xyz = geodetic_to_ecef(np.radians(ep["lat"].to_numpy()), np.radians(ep["lon"].to_numpy()),
-                           ep["h"].to_numpy())
-    gt = pd.DataFrame({"time_gps_s": ep["time_gps_s"].to_numpy(), "x_m": xyz[:, 0],
-                       "y_m": xyz[:, 1], "z_m": xyz[:, 2]})
     obs.attrs["report"] = report
-    return obs, GROUND_TRUTH.validate(gt, str(path))
+    return obs
 
 
-def estimate_time_offset(librsf_obs: pd.DataFrame, raw_obs: pd.DataFrame, t0_gps_s: float,
+def read_rawx(path, gps_week: int) -> pd.DataFrame:
+    """Read ``RXM-RAWX_CLEANED.csv``: time_gps_s (``gps_week`` + TOW, rounded to the ms),
+    sv_id, gnss, pseudorange_m, pr_var_m2 (C_std^2), cn0_dbhz, doppler_hz, nlos (int8, 1/0).
+    GLONASS satellites are numbered by slot (u-blox svId 1-24; 255, slot unknown, is dropped
+    and counted in ``attrs['report']['unknown_glonass_slot']``), SBAS by PRN - 100."""
+    path = Path(path)
+    header, line_no, df = delimited_rows(path, ",")
+    col = {k: _column(header, k, path) for k in ("time", "GNSS_ID", "SV_ID", "C", "C_std",
+                                                 "D", "S", "NLOS")}
+    tow = _numbers(df, col["time"], "time", line_no, path)
+    if ((tow < 0) | (tow >= SECONDS_PER_WEEK)).any():
+        k = int(np.flatnonzero((tow < 0) | (tow >= SECONDS_PER_WEEK))[0])
+        raise InputFileError(path, "time of week out of range", line=int(line_no[k]),
+                             field="time")
+    names = df[col["GNSS_ID"]].str.strip().str.upper()
+    letters = names.map(GNSS_NAME_LETTER)
+    if letters.isna().any():
+        k = int(np.flatnonzero(letters.isna().to_numpy())[0])
+        raise InputFileError(path, f"unknown GNSS_ID '{names.iloc[k]}'", line=int(line_no[k]),
+                             field="GNSS_ID")
+    letters = letters.to_numpy().astype(object)
+    svn = _numbers(df, col["SV_ID"], "SV_ID", line_no, path, integer=True)
+    svn = np.where(letters == "S", svn - 100, svn)
+    unknown_slot = (letters == "R") & (svn == 255)
+    if ((svn < 0) | (svn > 99))[~unknown_slot].any():   # before the cast: 1e30 is an integer
+        k = int(np.flatnonzero(((svn < 0) | (svn > 99)) & ~unknown_slot)[0])
+        raise InputFileError(path, "satellite number out of range", line=int(line_no[k]),
+                             field="SV_ID")
+    lab = df[col["NLOS"]].str.strip()
+    if not lab.isin(["0", "1"]).all():
+        k = int(np.flatnonzero(~lab.isin(["0", "1"]).to_numpy())[0])
+        raise InputFileError(path, f"NLOS label '{lab.iloc[k]}' is not 0 or 1",
+                             line=int(line_no[k]), field="NLOS")
+    keep = ~unknown_slot
+    sv = [f"{a}{int(b):02d}" for a, b in zip(letters[keep], svn[keep])]
+    obs = pd.DataFrame({
+        "time_gps_s": np.round(gps_week * SECONDS_PER_WEEK + tow[keep], 3),
+        "sv_id": np.array(sv, dtype=object), "gnss": letters[keep],
+        "pseudorange_m": _numbers(df, col["C"], "C", line_no, path)[keep],
+        "pr_var_m2": _numbers(df, col["C_std"], "C_std", line_no, path)[keep] ** 2,
+        "cn0_dbhz": _numbers(df, col["S"], "S", line_no, path)[keep],
+        "doppler_hz": _numbers(df, col["D"], "D", line_no, path)[keep],
+        "nlos": (lab.to_numpy()[keep] == "1").astype(np.int8)})
+    obs = _drop_repeats(obs)
+    if unknown_slot.any():
+        obs.attrs["report"]["unknown_glonass_slot"] = int(unknown_slot.sum())
+    return obs
+
+
+def _gps_time(df, header, line_no, path) -> np.ndarray:
+    week = _numbers(df, _column(header, "GPSWeek", path), "GPSWeek", line_no, path,
+                    integer=True)
+    tow = _numbers(df, _column(header, "GPSSecondsOfWeek", path), "GPSSecondsOfWeek",
+                   line_no, path)
+    bad = (week < 0) | (week > 1e5) | (tow < 0) | (tow >= SECONDS_PER_WEEK)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise InputFileError(path, "GPS week/time of week out of range", line=int(line_no[k]))
+    return np.round(week * SECONDS_PER_WEEK + tow, 3)
+
+
+def read_posllh(path) -> pd.DataFrame:
+    """Read ``NAV-POSLLH.csv`` into a GROUND_TRUTH table (ECEF of the NovAtel GT latitude,
+    longitude and ellipsoidal height; a repeated time keeps its first row)."""
+    path = Path(path)
+    header, line_no, df = delimited_rows(path, ";")
+    t = _gps_time(df, header, line_no, path)
+    lat, lon, h = (_numbers(df, _column(header, key, path), key, line_no, path)
+                   for key in ("GT Lat", "GT Lon", "GT Height"))
+    check_geodetic(path, lat, lon, h, line_no)
+    keep = ~pd.Series(t).duplicated().to_numpy()
+    xyz = geodetic_to_ecef(np.radians(lat[keep]), np.radians(lon[keep]), h[keep])
+    gt = pd.DataFrame({"time_gps_s": t[keep], "x_m": xyz[:, 0], "y_m": xyz[:, 1],
+                       "z_m": xyz[:, 2]}).sort_values("time_gps_s").reset_index(drop=True)
+    return GROUND_TRUTH.validate(gt, str(path))
+
+
+def read_odometry(velocity_path, yaw_rate_path, speed_sigma_mps: float,
+                  yaw_rate_sigma_radps: float) -> pd.DataFrame:
+    """``VELOCITY.csv`` and ``YAWRATE.csv`` -> an ODOMETRY table on the velocity file's times
+    (the yaw rate taken at the nearest time within 10 ms; rows without one are dropped)."""
+    out = []
+    for path, key in ((velocity_path, "Velocity"), (yaw_rate_path, "Yaw-Rate")):
+        path = Path(path)
+        header, line_no, df = delimited_rows(path, ";")
+        t = _gps_time(df, header, line_no, path)
+        v = _numbers(df, _column(header, key, path), key, line_no, path)
+        out.append(pd.DataFrame({"time_gps_s": t, key: v}).drop_duplicates("time_gps_s")
+                   .sort_values("time_gps_s"))
+    od = pd.merge_asof(out[0], out[1], on="time_gps_s", direction="nearest", tolerance=0.01)
+    od = od.dropna()
+    return ODOMETRY.validate(pd.DataFrame({
+        "time_gps_s": od["time_gps_s"].to_numpy(), "v_fwd_mps": od["Velocity"].to_numpy(),
+        "yaw_rate_radps": od["Yaw-Rate"].to_numpy(),
+        "var_v_fwd_m2ps2": speed_sigma_mps ** 2,
+        "var_yaw_rate_rad2ps2": yaw_rate_sigma_radps ** 2}).reset_index(drop=True),
+        str(velocity_path))
+
+
+def match_labels(observations: pd.DataFrame, labels: pd.DataFrame, labels_path,
+                 tolerance_s: float = MATCH_TOLERANCE_S,
+                 pr_tolerance_m: float = PSEUDORANGE_TOLERANCE_M) -> tuple[pd.DataFrame, dict]:
+    """Copy ``labels['nlos']`` onto the observations of the same satellite whose time lies
+    within ``tolerance_s`` and whose pseudorange agrees within ``pr_tolerance_m`` (the same
+    raw measurement); ``nlos`` -1 elsewhere. Returns (observations, report). Raises
+    InputFileError naming ``labels_path`` when under half of the observations find their
+    label row: the labels belong to another drive."""
+    obs = observations.drop(columns=["nlos"], errors="ignore").reset_index(drop=True)
+    lab = labels[["time_gps_s", "sv_id", "pseudorange_m", "nlos"]].rename(
+        columns={"time_gps_s": "t_label", "pseudorange_m": "pr_label"}).sort_values("t_label")
+    left = obs[["time_gps_s", "sv_id", "pseudorange_m"]].assign(_row=np.arange(len(obs)))
+    lab["sv_id"] = lab["sv_id"].astype(object)
+    left["sv_id"] = left["sv_id"].astype(object)
+    m = pd.merge_asof(left.sort_values("time_gps_s"), lab, left_on="time_gps_s",
+                      right_on="t_label", by="sv_id", direction="nearest",
+                      tolerance=tolerance_s)
+    same = (m["pr_label"] - m["pseudorange_m"]).abs().to_numpy() <= pr_tolerance_m
+    nlos = np.full(len(obs), -1, dtype=np.int8)
+    rows = m["_row"].to_numpy()
+    nlos[rows[same]] = m["nlos"].to_numpy()[same].astype(np.int8)
+    matched = int(same.sum())
+    report = {"label_rows": int(len(labels)), "labelled": matched,
+              "label_pseudorange_mismatch": int((m["pr_label"].notna().to_numpy() & ~same).sum()),
+              "observations_without_label": int(len(obs) - matched)}
+    if len(obs) and matched < 0.5 * len(obs):
+        raise InputFileError(labels_path, f"labels of another drive? only {matched} of "
+                                          f"{len(obs)} observations find a label row of the "
+                                          "same time, satellite and pseudorange")
+    obs["nlos"] = nlos
+    return obs, report
+
+
+def estimate_time_offset(librsf_obs: pd.DataFrame, raw_obs: pd.DataFrame,
                          search_s: float = 2.0) -> tuple[float, dict]:
-    """Offset (s) to add to ``t0_gps_s + t`` so that libRSF epochs land on the raw epochs that
-    hold the same measurements.
+    """Offset (s) to add to libRSF epoch times so that they land on the raw epochs that hold
+    the same measurements.
 
     For a candidate pairing of epochs, the difference libRSF minus raw pseudorange of each
     satellite is its satellite clock and atmosphere (libRSF removed them): nearly constant in
     time. A wrong pairing adds range rate x time error. The candidate shifts are the lags
     between libRSF and raw epoch times within +-``search_s``; the one with the smallest median
-    over satellites of the std of that difference wins. Returns (offset_s, details).
+    over satellites of the std of that difference wins. Returns (offset_s, details); the
+    offset is NaN when no lag pairs enough measurements.
     """
     lt = np.unique(librsf_obs["time_gps_s"].to_numpy())
     rt = np.unique(raw_obs["time_gps_s"].to_numpy())
-    lags = np.unique(np.round((rt[:, None] - lt[None, :]).ravel(), 3))
+    # lags between nearby epochs only (both files run at ~5 Hz over the same drive)
+    j = np.searchsorted(rt, lt)
+    cand = np.concatenate([rt[np.clip(j + d, 0, len(rt) - 1)] - lt
+                           for d in range(-12, 13)]) if len(rt) else np.empty(0)
+    lags = np.unique(np.round(cand, 3))
     lags = lags[np.abs(lags) <= search_s]
-    best = (np.inf, 0.0)
+    best = (np.inf, np.nan)
     scores = {}
     lib = librsf_obs[["time_gps_s", "sv_id", "pseudorange_m"]]
     raw = raw_obs[["time_gps_s", "sv_id", "pseudorange_m"]]
@@ -168,14 +286,18 @@ def estimate_time_offset(librsf_obs: pd.DataFrame, raw_obs: pd.DataFrame, t0_gps
     return best[1], {"median_std_m": best[0], "scores": scores}
 
 
-def join_smartloc_labels(librsf_obs: pd.DataFrame, raw_obs: pd.DataFrame, t0_gps_s: float,
+def join_smartloc_labels(librsf_obs: pd.DataFrame, raw_obs: pd.DataFrame, labels_path,
                          offset_s: float | None = None) -> pd.DataFrame:
     """Copy the raw file's NLOS labels onto libRSF observations (``nlos`` int8, -1 where the
-    raw file has no label or no matching measurement). Epochs are aligned by
-    ``estimate_time_offset`` unless ``offset_s`` is given; the offset is stored in
-    ``attrs['label_time_offset_s']``."""
+    raw file has no matching measurement). Epochs are aligned by ``estimate_time_offset``
+    unless ``offset_s`` is given; the offset is stored in ``attrs['label_time_offset_s']``.
+    Raises InputFileError naming ``labels_path`` when no time lag pairs the two files'
+    pseudoranges (labels of another drive)."""
     if offset_s is None:
-        offset_s, _ = estimate_time_offset(librsf_obs, raw_obs, t0_gps_s)
+        offset_s, det = estimate_time_offset(librsf_obs, raw_obs)
+        if not np.isfinite(offset_s) or det["median_std_m"] > PSEUDORANGE_TOLERANCE_M:
+            raise InputFileError(labels_path, "labels of another drive? no time lag within "
+                                              "2 s pairs their pseudoranges with the input's")
     key = np.round(librsf_obs["time_gps_s"].to_numpy() + offset_s, 3)
     lab = raw_obs[["time_gps_s", "sv_id", "nlos"]].rename(columns={"time_gps_s": "_k"})
     out = librsf_obs.assign(_k=key).drop(columns=["nlos"], errors="ignore")
@@ -184,3 +306,21 @@ def join_smartloc_labels(librsf_obs: pd.DataFrame, raw_obs: pd.DataFrame, t0_gps
     out.attrs = dict(librsf_obs.attrs)
     out.attrs["label_time_offset_s"] = float(offset_s)
     return out
+
+
+def read(files: dict, options: dict, settings: IngestSettings) -> IngestResult:
+    """Catalog reader ``smartloc_raw``: RINEX observations + navigation for the satellite
+    states, NAV-POSLLH truth, VELOCITY/YAWRATE odometry and RXM-RAWX labels."""
+    raw = read_rinex_obs(files["obs"], settings.constellations)
+    nav = read_rinex_nav(files["nav"])
+    gt = read_posllh(files["ground_truth"])
+    odo = read_odometry(files["velocity"], files["yaw_rate"], options["speed_sigma_mps"],
+                        options["yaw_rate_sigma_radps"])
+    result = ingest_rinex(raw, nav, gt, odo, settings)
+    if "labels" in files:
+        week = int(result.observations["time_gps_s"].min() // SECONDS_PER_WEEK)
+        labels = read_rawx(files["labels"], week)
+        obs, label_report = match_labels(result.observations, labels, files["labels"])
+        result.observations = obs
+        result.report["labels"] = {**labels.attrs.get("report", {}), **label_report}
+    return result

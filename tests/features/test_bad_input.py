@@ -191,64 +191,6 @@ def test_nav_header_only_gives_typed_empty_table(tmp_path):
     assert np.isnan(pos).all() and np.isnan(clk).all()
 
 
-_SMARTLOC_HDR = ("GPSWeek [weeks];GPSSecondsOfWeek [s];Longitude (GT Lon) [deg];"
-                 "Latitude (GT Lat) [deg];Height above ellipsoid (GT Height) [m];"
-                 "prMes;cno;prStdev;gnssId;svId;NLOS\n")
-
-
-def _smartloc_row(tow=126641.5, sv=12, gnss="GPS", h="76.0", nlos="0", pr="19834597.871"):
-    return f"1900;{tow};13.3736577;52.5045602;{h};{pr};50;0.32;{gnss};{sv};{nlos}\n"
-
-
-def _smartloc(rows):
-    return _SMARTLOC_HDR + "".join(rows)
-
-
-def test_smartloc_raw_field_count_names_line(tmp_path):
-    from gnss_outliers.features.readers.smartloc_raw import read_smartloc_raw
-
-    rows = [_smartloc_row(sv=s) for s in (12, 15, 17)]
-    obs, gt = read_smartloc_raw(_write(tmp_path, _smartloc(rows), "raw.csv"))
-    assert list(obs["sv_id"]) == ["G12", "G15", "G17"] and obs.attrs["report"] == {}
-    assert len(gt) == 1
-    extra = rows[:1] + [rows[1].rstrip("\n") + ";x\n"] + rows[2:]
-    with pytest.raises(InputFileError, match="line has 12 fields, the header 11") as e:
-        read_smartloc_raw(_write(tmp_path, _smartloc(extra), "raw.csv"))
-    assert e.value.line == 3
-    short = rows[:2] + [rows[2].rsplit(";", 1)[0] + "\n"]
-    with pytest.raises(InputFileError, match="line has 10 fields") as e:
-        read_smartloc_raw(_write(tmp_path, _smartloc(short), "raw.csv"))
-    assert e.value.line == 4
-    # a stray quote must not join the following lines into one field
-    quoted = rows[:1] + [rows[1].replace("GPS", 'G"PS')] + rows[2:]
-    with pytest.raises(InputFileError, match="unknown gnssId") as e:
-        read_smartloc_raw(_write(tmp_path, _smartloc(quoted), "raw.csv"))
-    assert e.value.line == 3
-
-
-def test_smartloc_raw_duplicates_are_counted(tmp_path):
-    from gnss_outliers.features.readers.smartloc_raw import read_smartloc_raw
-
-    rows = [_smartloc_row(sv=12), _smartloc_row(sv=15), _smartloc_row(sv=12, pr="1.0"),
-            _smartloc_row(tow=126641.7, sv=12)]
-    obs, _ = read_smartloc_raw(_write(tmp_path, _smartloc(rows), "raw.csv"))
-    assert obs.attrs["report"] == {"duplicate_observations": 1}
-    assert len(obs) == 3
-    first = obs[(obs["sv_id"] == "G12") & (obs["time_gps_s"] == 1900 * 604800 + 126641.5)]
-    assert first["pseudorange_m"].tolist() == [19834597.871]     # the first one is kept
-
-
-def test_smartloc_raw_bad_values_name_line(tmp_path):
-    from gnss_outliers.features.readers.smartloc_raw import read_smartloc_raw
-
-    for kw, what in ((dict(h="6.6e290"), "height out of range"), (dict(sv="12.5"), "integer"), (dict(sv="1e30"), "out of range"),
-                     (dict(nlos="2"), "NLOS label"), (dict(pr="inf"), "finite")):
-        rows = [_smartloc_row(sv=15), _smartloc_row(**{"sv": 12, **kw})]
-        with pytest.raises(InputFileError, match=what) as e:
-            read_smartloc_raw(_write(tmp_path, _smartloc(rows), "raw.csv"))
-        assert e.value.line == 3, what
-
-
 def test_ground_truth_range_checks_name_line(tmp_path):
     good = "2051,46701,22.3,114.1,6.5\n"
     for bad, what in (("2051,46702,22.3,114.1,6.6e290", "height out of range"),

@@ -1,11 +1,13 @@
-"""libRSF and smartLoc raw readers on the Berlin drive; NLOS label join and its time offset."""
+"""libRSF reader on the Berlin drive; the smartLoc raw labels joined onto it and their time
+offset."""
 
 import numpy as np
 import pytest
 
 from gnss_outliers.features.readers.librsf import librsf_sv_id, read_librsf_gt, read_librsf_input
-from gnss_outliers.features.readers.smartloc_raw import (estimate_time_offset, join_smartloc_labels,
-                                                 read_smartloc_raw)
+from gnss_outliers.features.errors import InputFileError
+from gnss_outliers.features.readers.smartloc_raw import (estimate_time_offset,
+                                                         join_smartloc_labels, read_rawx)
 from gnss_outliers.features.wls import solve_wls, wls_summary
 
 T0 = 1900 * 604800 + 126641.5
@@ -48,15 +50,19 @@ def test_berlin_wls(berlin):
 
 @pytest.mark.real_data
 def test_label_join_finds_offset(berlin, berlin_dir):
+    """libRSF t = 0 is TOW 126641.7 (the catalog's t0): with T0 = 126641.5 the raw labels of
+    the whole drive pair with every libRSF pseudorange at +0.2 s, and at no other lag."""
     obs, _, _ = berlin
-    raw, raw_gt = read_smartloc_raw(berlin_dir / "raw_excerpt" / "tu_chemnitz_berlin_1_raw.csv")
-    assert len(raw) == 545 and (raw["nlos"] == -1).sum() == 3
-    assert raw["x_sv_m"].isna().all()
-    assert len(raw_gt) == raw["time_gps_s"].nunique()
-    off, det = estimate_time_offset(obs, raw, T0)
-    assert off == pytest.approx(0.2) and det["median_std_m"] < 0.05
+    raw = read_rawx(berlin_dir / "raw_full" / "RXM-RAWX_CLEANED.csv", 1900)
+    off, det = estimate_time_offset(obs, raw)
+    assert off == pytest.approx(0.2) and det["median_std_m"] < 0.5
     # the other candidate lags are far worse: the match is unambiguous
-    assert sorted(det["scores"].values())[1] > 100 * det["median_std_m"]
-    j = join_smartloc_labels(obs, raw, T0)
+    assert sorted(det["scores"].values())[1] > 5 * det["median_std_m"]
+    j = join_smartloc_labels(obs, raw, "labels.csv")
     assert len(j) == len(obs) and j.attrs["label_time_offset_s"] == pytest.approx(0.2)
-    assert (j["nlos"] == 1).sum() > 150 and (j["nlos"] == 0).sum() > 150
+    assert (j["nlos"] >= 0).all() and 0.45 < (j["nlos"] == 1).mean() < 0.56
+    # the labels of another drive pair with nothing
+    other = raw.assign(time_gps_s=raw["time_gps_s"] + 3600.0)
+    with pytest.raises(InputFileError, match="labels of another drive") as e:
+        join_smartloc_labels(obs, other, "other.csv")
+    assert e.value.path == "other.csv"

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from gnss_outliers.features.readers.rinex_nav import read_rinex_nav
-from gnss_outliers.features.readers.rinex_obs import calendar_to_gps_s, read_rinex_obs
+from gnss_outliers.features.readers.rinex_obs import read_rinex_obs
+from gnss_outliers.features.timescales import calendar_to_gps_s
 
 OBS = "COM3_190428_124409.obs"
 

@@ -164,24 +164,24 @@ def _read_librsf(path):
     return obs, dict(obs.attrs.get("report", {}))
 
 
-# ---------------------------------------------------------------------------- smartLoc raw
-def _smartloc_base(data_dir: Path) -> str:
-    lines = split_lines((data_dir / "smartloc_berlin_potsdamer_platz" / "raw_excerpt"
-                         / "tu_chemnitz_berlin_1_raw.csv").read_text(encoding="utf-8"))
+# ---------------------------------------------------------------------------- smartLoc RXM-RAWX
+def _rawx_base(data_dir: Path) -> str:
+    lines = split_lines((data_dir / "smartloc_berlin_potsdamer_platz" / "raw_full"
+                         / "RXM-RAWX_CLEANED.csv").read_text(encoding="utf-8"))
     return "".join(lines[:61])
 
 
-def _smartloc_unknown(lines, n_hdr, draw):
+def _rawx_unknown(lines, n_hdr, draw):
     li = draw(st.integers(n_hdr, len(lines) - 1), label="line")
-    parts = lines[li].rstrip("\n").split(";")
-    parts[24] = draw(st.sampled_from(("Foo", "IRNSS", "7", "")), label="gnss")
+    parts = lines[li].rstrip("\n").split(",")
+    parts[2] = draw(st.sampled_from(('"Foo"', '"IRNSS"', "7", "")), label="gnss")
     lines = list(lines)
-    lines[li] = ";".join(parts) + "\n"
+    lines[li] = ",".join(parts) + "\n"
     return lines, li
 
 
-def _read_smartloc(path):
-    obs, _gt = _module("readers.smartloc_raw").read_smartloc_raw(path)
+def _read_rawx(path):
+    obs = _module("readers.smartloc_raw").read_rawx(path, 1900)
     return obs, dict(obs.attrs.get("report", {}))
 
 
@@ -196,9 +196,9 @@ READERS = {
                           _line_units, None, suffix=".csv", sep=",", invariants=_gt_invariants),
     "librsf": Reader("librsf", _read_librsf, _librsf_base, ("time_gps_s", "sv_id"),
                      lambda lines: 0, _line_units, _librsf_unknown, empty_table_ok=True),
-    "smartloc_raw": Reader("smartloc_raw", _read_smartloc, _smartloc_base,
-                           ("time_gps_s", "sv_id"), lambda lines: 1, _line_units,
-                           _smartloc_unknown, suffix=".csv", sep=";", empty_table_ok=True),
+    "smartloc_rawx": Reader("smartloc_rawx", _read_rawx, _rawx_base, ("time_gps_s", "sv_id"),
+                            lambda lines: 1, _line_units, _rawx_unknown, suffix=".csv",
+                            sep=",", empty_table_ok=True),
 }
 
 

@@ -1,0 +1,92 @@
+"""GLONASS broadcast orbits: the state vector at t_b integrated to any time (ICD GLONASS 5.1,
+A.3.1.2), the GLONASS satellite clock and the FDMA carrier frequencies.
+
+Equations of motion in the rotating PZ-90 frame, with the J2 term, the centrifugal and
+Coriolis accelerations and the lunisolar acceleration of the broadcast message held
+constant over the interval::
+
+    r'' = -mu r / |r|^3 - 3/2 J2 mu a^2 / |r|^5 (x (1 - 5 z^2/r^2), y (1 - 5 z^2/r^2),
+          z (3 - 5 z^2/r^2)) + w^2 (x, y, 0) + 2 w (v_y, -v_x, 0) + a_ls
+
+integrated by 4th-order Runge-Kutta from t_b, with equal steps of at most 60 s.
+PZ-90.11 and WGS-84 / ITRF agree to centimetres: positions are used as ECEF as they are.
+Clock: dt_sv = -tau_n + gamma_n (t - t_b) (RINEX stores -tau_n and +gamma_n).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .constants import F_G1_BASE_HZ, F_G1_STEP_HZ, GM_GLO, J2_GLO, OMEGA_E_GLO_RADPS, RE_GLO_M
+
+MAX_STEP_S = 60.0
+
+
+def glonass_acceleration(state: np.ndarray, lunisolar: np.ndarray) -> np.ndarray:
+    """Time derivative (N, 6) of states (N, 6) = (x, y, z, vx, vy, vz) in m, m/s."""
+    x, y, z = state[:, 0], state[:, 1], state[:, 2]
+    vx, vy = state[:, 3], state[:, 4]
+    r2 = x * x + y * y + z * z
+    r = np.sqrt(r2)
+    mu_r3 = GM_GLO / (r2 * r)
+    j2 = 1.5 * J2_GLO * GM_GLO * RE_GLO_M ** 2 / (r2 * r2 * r)      # 3/2 J2 mu a^2 / r^5
+    z5 = 5.0 * z * z / r2
+    w2 = OMEGA_E_GLO_RADPS ** 2
+    out = np.empty_like(state)
+    out[:, :3] = state[:, 3:]
+    out[:, 3] = (-mu_r3 - j2 * (1.0 - z5) + w2) * x + 2.0 * OMEGA_E_GLO_RADPS * vy + lunisolar[:, 0]
+    out[:, 4] = (-mu_r3 - j2 * (1.0 - z5) + w2) * y - 2.0 * OMEGA_E_GLO_RADPS * vx + lunisolar[:, 1]
+    out[:, 5] = (-mu_r3 - j2 * (3.0 - z5)) * z + lunisolar[:, 2]
+    return out
+
+
+def integrate_glonass(state0, lunisolar, dt_s, max_step_s: float = MAX_STEP_S) -> np.ndarray:
+    """States (N, 6) at t_b + ``dt_s`` from states ``state0`` (N, 6) at t_b: RK4 with
+    ceil(|dt| / max_step) equal steps per satellite (forwards or backwards)."""
+    s = np.array(state0, dtype=np.float64, copy=True).reshape(-1, 6)
+    acc = np.broadcast_to(np.asarray(lunisolar, dtype=np.float64), (len(s), 3))
+    dt = np.broadcast_to(np.asarray(dt_s, dtype=np.float64), (len(s),))
+    steps = np.ceil(np.abs(dt) / max_step_s).astype(np.int64)
+    h = np.where(steps > 0, dt / np.maximum(steps, 1), 0.0)
+    for k in range(int(steps.max()) if len(steps) else 0):
+        a = k < steps
+        x, ha, la = s[a], h[a][:, None], acc[a]
+        k1 = glonass_acceleration(x, la)
+        k2 = glonass_acceleration(x + 0.5 * ha * k1, la)
+        k3 = glonass_acceleration(x + 0.5 * ha * k2, la)
+        k4 = glonass_acceleration(x + ha * k3, la)
+        s[a] = x + ha / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return s
+
+
+def glonass_clock_s(clock_bias_s, rel_freq_bias, dt_s) -> np.ndarray:
+    """Satellite clock offset (s) at t_b + dt: -tau_n + gamma_n dt."""
+    return np.asarray(clock_bias_s) + np.asarray(rel_freq_bias) * np.asarray(dt_s)
+
+
+def glonass_g1_hz(channel) -> np.ndarray:
+    """G1 carrier frequency (Hz) of FDMA frequency number(s) ``channel`` (-7..6)."""
+    return F_G1_BASE_HZ + F_G1_STEP_HZ * np.asarray(channel, dtype=np.float64)
+
+
+def consistent_records(sv_ids, toe_gps_s, state, lunisolar, window_s: float = 3600.0,
+                       tolerance_m: float = 1000.0) -> np.ndarray:
+    """Which broadcast records fit their satellite's orbit: record k is kept when its state,
+    integrated to the t_b of another record of the same satellite within ``window_s``,
+    lands within ``tolerance_m`` of that record's position (or when it has no such
+    neighbour to be checked against). Merged broadcast files carry copies of a state vector
+    under a wrong epoch (17 s or 15 min off: tens to thousands of km); consecutive good
+    records agree to tens of metres."""
+    sv = np.asarray(sv_ids, dtype=object)
+    t = np.asarray(toe_gps_s, dtype=np.float64)
+    x = np.asarray(state, dtype=np.float64).reshape(-1, 6)
+    a = np.asarray(lunisolar, dtype=np.float64).reshape(-1, 3)
+    i, j = np.nonzero((sv[:, None] == sv[None, :]) & (np.abs(t[:, None] - t[None, :]) <= window_s)
+                      & ~np.eye(len(t), dtype=bool))
+    if not len(i):
+        return np.ones(len(t), dtype=bool)
+    moved = integrate_glonass(x[i], a[i], t[j] - t[i])
+    agree = np.linalg.norm(moved[:, :3] - x[j, :3], axis=1) <= tolerance_m
+    checked = np.bincount(i, minlength=len(t)) > 0
+    agreed = np.bincount(i, weights=agree, minlength=len(t)) > 0
+    return ~checked | agreed
