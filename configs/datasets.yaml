@@ -84,6 +84,184 @@ datasets:
     sequences:
       berlin_first_half: [0.0, 142.0]
       berlin_second_half: [142.0, 290.0]
+  # UrbanNav Hong Kong 2021, one dataset per place and receiver. Truth: the SPAN-CPT file where
+  # the place has one (TST, Whampoa): the tables' gt_* columns differ from it by more than 1 m
+  # at 35-47 % of the u-blox / Xiaomi epochs and 97-100 % of the NovAtel ones (up to 9 m in
+  # height), and the pseudorange residuals of LOS rows are smaller against SPAN in all six
+  # files (docs/datasets.md); Mongkok has no SPAN file, so its gt_* columns are the truth.
+  # Sequences split every receiver of a place at the same GPS time of week.
+  urbannav_hk2021_tst_ublox:
+    reader: urbannav2021
+    receiver: ublox_f9p
+    place: hk_tst
+    city: hong_kong
+    description: UrbanNav Hong Kong 2021 Tsim Sha Tsui, medium urban (2021-05-17), u-blox F9P, 1 Hz, per-row 3-D-map LOS/NLOS labels
+    source: >-
+      UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
+      Extraction & CNN/LocalCopy), SPAN truth from github.com/IPNL-POLYU/UrbanNavDataset
+    files:
+      table: urbannav_hk_2021_labelled/csv/TST_ublox.csv
+      span_truth: urbannav_hk_2021_labelled/ground_truth/UrbanNav_TST_GT_raw.txt
+    options:
+      gps_week: 2158
+      truth: span
+    constellations: [G, C]
+    sequences:
+      hk2021_tst_first_half: [0.0, 393.0]
+      hk2021_tst_second_half: [393.0, 800.0]
+  urbannav_hk2021_tst_xiaomi:
+    reader: urbannav2021
+    receiver: xiaomi_mi8
+    place: hk_tst
+    city: hong_kong
+    description: UrbanNav Hong Kong 2021 Tsim Sha Tsui, medium urban (2021-05-17), Xiaomi Mi 8 phone, GPS only, 1 Hz, per-row 3-D-map LOS/NLOS labels
+    source: >-
+      UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
+      Extraction & CNN/LocalCopy), SPAN truth from github.com/IPNL-POLYU/UrbanNavDataset
+    files:
+      table: urbannav_hk_2021_labelled/csv/TST_xiaomi.csv
+      span_truth: urbannav_hk_2021_labelled/ground_truth/UrbanNav_TST_GT_raw.txt
+    options:
+      gps_week: 2158
+      truth: span
+    constellations: [G]
+    sequences:
+      hk2021_tst_first_half: [0.0, 380.0]
+      hk2021_tst_second_half: [380.0, 800.0]
+  urbannav_hk2021_tst_novatel:
+    reader: urbannav2021
+    receiver: novatel
+    place: hk_tst
+    city: hong_kong
+    description: UrbanNav Hong Kong 2021 Tsim Sha Tsui, medium urban (2021-05-17), NovAtel, 1 Hz, per-row 3-D-map LOS/NLOS labels
+    source: >-
+      UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
+      Extraction & CNN/LocalCopy), SPAN truth from github.com/IPNL-POLYU/UrbanNavDataset
+    files:
+      table: urbannav_hk_2021_labelled/csv/TST_novatel.csv
+      span_truth: urbannav_hk_2021_labelled/ground_truth/UrbanNav_TST_GT_raw.txt
+    options:
+      gps_week: 2158
+      truth: span
+    constellations: [G, C]
+    sequences:
+      hk2021_tst_first_half: [0.0, 235.0]
+      hk2021_tst_second_half: [235.0, 800.0]
+  urbannav_hk2021_wp_ublox:
+    reader: urbannav2021
+    receiver: ublox_f9p
+    place: hk_wp
+    city: hong_kong
+    description: UrbanNav Hong Kong 2021 Whampoa, deep urban (2021-05-21), u-blox F9P, 1 Hz, per-row 3-D-map LOS/NLOS labels
+    source: >-
+      UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
+      Extraction & CNN/LocalCopy), SPAN truth from github.com/IPNL-POLYU/UrbanNavDataset
+    files:
+      table: urbannav_hk_2021_labelled/csv/WP_ublox.csv
+      span_truth: urbannav_hk_2021_labelled/ground_truth/UrbanNav_whampoa.txt
+    options:
+      gps_week: 2158
+      truth: span
+    constellations: [G, C]
+    sequences:
+      hk2021_wp_first_half: [0.0, 769.0]
+      hk2021_wp_second_half: [769.0, 1540.0]
+  urbannav_hk2021_wp_xiaomi:
+    reader: urbannav2021
+    receiver: xiaomi_mi8
+    place: hk_wp
+    city: hong_kong
+    description: UrbanNav Hong Kong 2021 Whampoa, deep urban (2021-05-21), Xiaomi Mi 8 phone, GPS only, 1 Hz, per-row 3-D-map LOS/NLOS labels
+    source: >-
+      UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
+      Extraction & CNN/LocalCopy), SPAN truth from github.com/IPNL-POLYU/UrbanNavDataset
+    files:
+      table: urbannav_hk_2021_labelled/csv/WP_xiaomi.csv
+      span_truth: urbannav_hk_2021_labelled/ground_truth/UrbanNav_whampoa.txt
+    options:
+      gps_week: 2158
+      truth: span
+    constellations: [G]
+    sequences:
+      hk2021_wp_first_half: [0.0, 765.0]
+      hk2021_wp_second_half: [765.0, 1540.0]
+  urbannav_hk2021_wp_novatel:
+    reader: urbannav2021
+    receiver: novatel
+    place: hk_wp
+    city: hong_kong
+    description: UrbanNav Hong Kong 2021 Whampoa, deep urban (2021-05-21), NovAtel, 1 Hz, per-row 3-D-map LOS/NLOS labels
+    source: >-
+      UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
+      Extraction & CNN/LocalCopy), SPAN truth from github.com/IPNL-POLYU/UrbanNavDataset
+    files:
+      table: urbannav_hk_2021_labelled/csv/WP_novatel.csv
+      span_truth: urbannav_hk_2021_labelled/ground_truth/UrbanNav_whampoa.txt
+    options:
+      gps_week: 2158
+      truth: span
+    constellations: [G, C]
+    sequences:
+      hk2021_wp_first_half: [0.0, 765.0]
+      hk2021_wp_second_half: [765.0, 1540.0]
+  urbannav_hk2021_mk_xiaomi:
+    reader: urbannav2021
+    receiver: xiaomi_mi8
+    place: hk_mk
+    city: hong_kong
+    description: UrbanNav Hong Kong 2021 Mongkok, harsh urban (2021-05-18), Xiaomi Mi 8 phone, GPS only, 1 Hz, per-row 3-D-map LOS/NLOS labels
+    source: >-
+      UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
+      Extraction & CNN/LocalCopy), SPAN truth from github.com/IPNL-POLYU/UrbanNavDataset
+    files:
+      table: urbannav_hk_2021_labelled/csv/MK_xiaomi.csv
+    options:
+      gps_week: 2158
+    constellations: [G]
+    sequences:
+      hk2021_mk_first_half: [0.0, 1170.0]
+      hk2021_mk_second_half: [1170.0, 2340.0]
+  urbannav_hk2021_mk_novatel:
+    reader: urbannav2021
+    receiver: novatel
+    place: hk_mk
+    city: hong_kong
+    description: UrbanNav Hong Kong 2021 Mongkok, harsh urban (2021-05-18), NovAtel, 1 Hz, per-row 3-D-map LOS/NLOS labels
+    source: >-
+      UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
+      Extraction & CNN/LocalCopy), SPAN truth from github.com/IPNL-POLYU/UrbanNavDataset
+    files:
+      table: urbannav_hk_2021_labelled/csv/MK_novatel.csv
+    options:
+      gps_week: 2158
+    constellations: [G, C]
+    sequences:
+      hk2021_mk_first_half: [0.0, 1170.0]
+      hk2021_mk_second_half: [1170.0, 2340.0]
+  gsdc2021_mtv_pixel5:
+    reader: gsdc
+    receiver: pixel5
+    place: mountain_view
+    city: mountain_view
+    description: >-
+      Google Smartphone Decimeter Challenge 2021, 2021-04-28-US-MTV-1, Pixel 5 phone, suburban
+      Mountain View, 1 Hz, GPS L1 C/A (only GPS navigation is there), threshold labels
+    source: >-
+      GSDC 2021 (Google; GSDC terms) as republished in github.com/AILocAR/androidGnss
+      data/GSDC/SJC/2021-04-28-US-MTV-1/Pixel5
+    files:
+      obs: gsdc2021_mtv_pixel5/Pixel5_GnssLog.21o
+      nav: [gsdc2021_mtv_pixel5/hour1180.21n]
+      ground_truth: gsdc2021_mtv_pixel5/ground_truth.csv
+      span: gsdc2021_mtv_pixel5/SPAN_Pixel5_10Hz.csv
+    # the truth file's heights are SPAN's ellipsoidal heights + 63.18 m; the phone's WLS sits
+    # 2.2 m from SPAN's (docs/datasets.md). L5 is on 3 satellites at most: L1 C/A positions.
+    options:
+      truth_height: span
+    constellations: [G]
+    sequences:
+      mtv_first_half: [0.0, 993.0]
+      mtv_second_half: [993.0, 2000.0]
   synthetic_dense:
     reader: synthetic
     receiver: synthetic

@@ -102,3 +102,13 @@ def sagnac_m(rx_xyz, sv_xyz) -> np.ndarray:
     rx = _as_n3(rx_xyz)
     sv = _as_n3(sv_xyz)
     return OMEGA_E_RADPS * (sv[:, 0] * rx[:, 1] - sv[:, 1] * rx[:, 0]) / C_MPS
+
+
+def earth_rotation(xyz, angle_rad) -> np.ndarray:
+    """ECEF points (N,3) turned about the z axis by ``angle_rad`` (N,) or scalar: the ECEF
+    frame of an instant ``angle / OMEGA_E`` *earlier*. A satellite position given in the
+    frame of reception, rotated by OMEGA_E * flight time, is in the frame of transmission."""
+    p = _as_n3(xyz)
+    a = np.broadcast_to(np.asarray(angle_rad, dtype=np.float64), (len(p),))
+    c, s = np.cos(a), np.sin(a)
+    return np.column_stack([c * p[:, 0] - s * p[:, 1], s * p[:, 0] + c * p[:, 1], p[:, 2]])

@@ -139,7 +139,11 @@ def solve_epochs(times: np.ndarray, epoch: np.ndarray, clock_idx: np.ndarray, n_
             g = (HWt @ r[..., None])[..., 0]
             A[~enough] = np.eye(P)
             g[~enough] = 0.0
-            dx = np.linalg.solve(A, g[..., None])[..., 0]
+            try:
+                dx = np.linalg.solve(A, g[..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                # an epoch left without redundancy by the robust weights: least norm step
+                dx = (np.linalg.pinv(A) @ g[..., None])[..., 0]
             dx[~np.isfinite(dx).all(axis=1)] = 0.0
             xyz_ = xyz_ + dx[:, :3]
             clocks_ = clocks_ + dx[:, 3:]

@@ -48,13 +48,15 @@ class FileRole:
 
 @dataclass(frozen=True)
 class ReaderOption:
-    """A dataset-level option under ``options:`` (kind: one of :data:`OPTION_KINDS`)."""
+    """A dataset-level option under ``options:`` (kind: one of :data:`OPTION_KINDS`;
+    ``choices``: the values allowed, if only some are)."""
 
     name: str
     kind: str
     doc: str
     required: bool = False
     default: object = None
+    choices: tuple = ()
 
     def __post_init__(self):
         if self.kind not in OPTION_KINDS:
@@ -103,6 +105,9 @@ class ReaderSpec:
             elif not OPTION_KINDS[o.kind](value):
                 out.append(f"option '{name}' of reader '{self.name}' must be a {o.kind} "
                            f"({o.doc}), got {value!r}")
+            elif o.choices and value not in o.choices:
+                out.append(f"option '{name}' of reader '{self.name}' must be one of "
+                           f"{list(o.choices)}, got {value!r}")
         return out
 
     def resolve_options(self, options: Mapping) -> dict:
@@ -151,6 +156,33 @@ READERS: dict[str, ReaderSpec] = {spec.name: spec for spec in (
                               default=0.05),
                  ReaderOption("yaw_rate_sigma_radps", "number", "odometry yaw-rate std "
                               "(rad/s)", default=0.002))),
+    ReaderSpec(
+        "urbannav2021", "UrbanNav Hong Kong 2021 labelled table: corrected pseudoranges, "
+        "satellite positions, el/az, C/N0, truth and the LOS/NLOS label per row",
+        "urbannav2021",
+        files=(FileRole("table", "csv/<PLACE>_<receiver>.csv"),
+               FileRole("span_truth", "ground_truth/ SPAN-CPT file of the same drive (checked "
+                        "against the table's truth)", required=False)),
+        options=(ReaderOption("gps_week", "integer", "GPS week of the table's gps_tow_s",
+                              required=True),
+                 ReaderOption("truth", "string", "csv: the table's gt_* columns; span: the "
+                              "span_truth file", default="csv", choices=("csv", "span")),
+                 ReaderOption("tropo", "string", "tropospheric delay removed from the "
+                              "pseudoranges", default="none",
+                              choices=("none", "saastamoinen")))),
+    ReaderSpec(
+        "gsdc", "Google Smartphone Decimeter Challenge drive: the phone's RINEX 3 "
+        "observations, GPS broadcast navigation, the GSDC truth (+ its SPAN source)", "gsdc",
+        files=(FileRole("obs", "RINEX 3 observation file converted from the phone's log"),
+               FileRole("nav", "RINEX navigation file(s)", many=True),
+               FileRole("ground_truth", "GSDC ground_truth.csv"),
+               FileRole("span", "SPAN_*_10Hz.csv the truth comes from (checks the height)",
+                        required=False)),
+        options=(ReaderOption("signal", "string", "GPS signal used for positioning",
+                              default="L1", choices=("L1", "L5")),
+                 ReaderOption("truth_height", "string", "gsdc: the truth file's heights; "
+                              "span: SPAN's ellipsoidal heights", default="gsdc",
+                              choices=("gsdc", "span")))),
     ReaderSpec(
         "synthetic", "generated urban drive with its exact truth (no files)", "synthetic",
         options=(ReaderOption("preset", "string", "synthetic_dense, synthetic_suburban or "

@@ -39,69 +39,13 @@ from ..ingest import IngestResult, IngestSettings, ingest_rinex
 from ..schemas import GROUND_TRUTH, ODOMETRY
 from .rinex_nav import read_rinex_nav
 from .rinex_obs import read_rinex_obs
+from .text_table import column_index, delimited_rows, numeric_column
 from .urbannav_gt import check_geodetic
 
 GNSS_NAME_LETTER = {"GPS": "G", "GLONASS": "R", "SBAS": "S", "GALILEO": "E", "BEIDOU": "C",
                     "QZSS": "J"}
 MATCH_TOLERANCE_S = 0.005
 PSEUDORANGE_TOLERANCE_M = 1.0
-
-
-def delimited_rows(path, sep: str) -> tuple[list[str], np.ndarray, pd.DataFrame]:
-    """(header names, line numbers, body as a string DataFrame) of a delimited text file with
-    a header line. Split by hand, not with a CSV parser: no quoting across fields (a stray
-    '"' must not join lines) and a line with more or fewer fields than the header is named.
-    Surrounding double quotes of a field are removed."""
-    path = Path(path)
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise InputFileError(path, f"not UTF-8 text ({exc.reason})") from None
-    if not text.strip():
-        raise InputFileError(path, "empty file")
-    lines = [ln[:-1] if ln.endswith("\r") else ln for ln in text.split("\n")]
-    header = [_unquote(h) for h in lines[0].split(sep)]
-    if len(header) < 2:
-        raise InputFileError(path, f"first line is not a '{sep}'-separated header", line=1)
-    body = [(i + 1, ln.split(sep)) for i, ln in enumerate(lines[1:], 1) if ln.strip()]
-    for ln_no, parts in body:
-        if len(parts) != len(header):
-            raise InputFileError(path, f"line has {len(parts)} fields, the header "
-                                       f"{len(header)}", line=ln_no)
-    if not body:
-        raise InputFileError(path, "no data rows")
-    line_no = np.array([r[0] for r in body], dtype=np.int64)
-    df = pd.DataFrame([[_unquote(p) for p in r[1]] for r in body], columns=range(len(header)),
-                      dtype=object)
-    return header, line_no, df
-
-
-def _unquote(s: str) -> str:
-    s = s.strip()
-    return s[1:-1] if len(s) >= 2 and s[0] == s[-1] == '"' else s
-
-
-def _column(header: list[str], key: str, path) -> int:
-    """Index of the header column named ``key`` or whose name starts with ``key + ' '`` or
-    holds ``(key)``."""
-    for k, c in enumerate(header):
-        if c == key or c.startswith(key + " ") or f"({key})" in c:
-            return k
-    raise InputFileError(path, f"no column for '{key}' in the header", line=1, field=key)
-
-
-def _numbers(df: pd.DataFrame, k: int, name: str, line_no, path, integer=False) -> np.ndarray:
-    raw = df[k]
-    s = pd.to_numeric(raw.str.strip(), errors="coerce").to_numpy(dtype=np.float64)
-    bad = ~np.isfinite(s)
-    if integer:
-        bad |= np.isfinite(s) & (s != np.round(s))
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        what = "an integer" if integer and np.isfinite(s[i]) else "a finite number"
-        raise InputFileError(path, f"'{raw.iloc[i]}' is not {what}", line=int(line_no[i]),
-                             field=name)
-    return s
 
 
 def _drop_repeats(obs: pd.DataFrame) -> pd.DataFrame:
@@ -121,9 +65,9 @@ def read_rawx(path, gps_week: int) -> pd.DataFrame:
     and counted in ``attrs['report']['unknown_glonass_slot']``), SBAS by PRN - 100."""
     path = Path(path)
     header, line_no, df = delimited_rows(path, ",")
-    col = {k: _column(header, k, path) for k in ("time", "GNSS_ID", "SV_ID", "C", "C_std",
+    col = {k: column_index(header, k, path) for k in ("time", "GNSS_ID", "SV_ID", "C", "C_std",
                                                  "D", "S", "NLOS")}
-    tow = _numbers(df, col["time"], "time", line_no, path)
+    tow = numeric_column(df, col["time"], "time", line_no, path)
     if ((tow < 0) | (tow >= SECONDS_PER_WEEK)).any():
         k = int(np.flatnonzero((tow < 0) | (tow >= SECONDS_PER_WEEK))[0])
         raise InputFileError(path, "time of week out of range", line=int(line_no[k]),
@@ -135,7 +79,7 @@ def read_rawx(path, gps_week: int) -> pd.DataFrame:
         raise InputFileError(path, f"unknown GNSS_ID '{names.iloc[k]}'", line=int(line_no[k]),
                              field="GNSS_ID")
     letters = letters.to_numpy().astype(object)
-    svn = _numbers(df, col["SV_ID"], "SV_ID", line_no, path, integer=True)
+    svn = numeric_column(df, col["SV_ID"], "SV_ID", line_no, path, integer=True)
     svn = np.where(letters == "S", svn - 100, svn)
     unknown_slot = (letters == "R") & (svn == 255)
     if ((svn < 0) | (svn > 99))[~unknown_slot].any():   # before the cast: 1e30 is an integer
@@ -152,10 +96,10 @@ def read_rawx(path, gps_week: int) -> pd.DataFrame:
     obs = pd.DataFrame({
         "time_gps_s": np.round(gps_week * SECONDS_PER_WEEK + tow[keep], 3),
         "sv_id": np.array(sv, dtype=object), "gnss": letters[keep],
-        "pseudorange_m": _numbers(df, col["C"], "C", line_no, path)[keep],
-        "pr_var_m2": _numbers(df, col["C_std"], "C_std", line_no, path)[keep] ** 2,
-        "cn0_dbhz": _numbers(df, col["S"], "S", line_no, path)[keep],
-        "doppler_hz": _numbers(df, col["D"], "D", line_no, path)[keep],
+        "pseudorange_m": numeric_column(df, col["C"], "C", line_no, path)[keep],
+        "pr_var_m2": numeric_column(df, col["C_std"], "C_std", line_no, path)[keep] ** 2,
+        "cn0_dbhz": numeric_column(df, col["S"], "S", line_no, path)[keep],
+        "doppler_hz": numeric_column(df, col["D"], "D", line_no, path)[keep],
         "nlos": (lab.to_numpy()[keep] == "1").astype(np.int8)})
     obs = _drop_repeats(obs)
     if unknown_slot.any():
@@ -164,9 +108,9 @@ def read_rawx(path, gps_week: int) -> pd.DataFrame:
 
 
 def _gps_time(df, header, line_no, path) -> np.ndarray:
-    week = _numbers(df, _column(header, "GPSWeek", path), "GPSWeek", line_no, path,
+    week = numeric_column(df, column_index(header, "GPSWeek", path), "GPSWeek", line_no, path,
                     integer=True)
-    tow = _numbers(df, _column(header, "GPSSecondsOfWeek", path), "GPSSecondsOfWeek",
+    tow = numeric_column(df, column_index(header, "GPSSecondsOfWeek", path), "GPSSecondsOfWeek",
                    line_no, path)
     bad = (week < 0) | (week > 1e5) | (tow < 0) | (tow >= SECONDS_PER_WEEK)
     if bad.any():
@@ -181,7 +125,7 @@ def read_posllh(path) -> pd.DataFrame:
     path = Path(path)
     header, line_no, df = delimited_rows(path, ";")
     t = _gps_time(df, header, line_no, path)
-    lat, lon, h = (_numbers(df, _column(header, key, path), key, line_no, path)
+    lat, lon, h = (numeric_column(df, column_index(header, key, path), key, line_no, path)
                    for key in ("GT Lat", "GT Lon", "GT Height"))
     check_geodetic(path, lat, lon, h, line_no)
     keep = ~pd.Series(t).duplicated().to_numpy()
@@ -200,7 +144,7 @@ def read_odometry(velocity_path, yaw_rate_path, speed_sigma_mps: float,
         path = Path(path)
         header, line_no, df = delimited_rows(path, ";")
         t = _gps_time(df, header, line_no, path)
-        v = _numbers(df, _column(header, key, path), key, line_no, path)
+        v = numeric_column(df, column_index(header, key, path), key, line_no, path)
         out.append(pd.DataFrame({"time_gps_s": t, key: v}).drop_duplicates("time_gps_s")
                    .sort_values("time_gps_s"))
     od = pd.merge_asof(out[0], out[1], on="time_gps_s", direction="nearest", tolerance=0.01)

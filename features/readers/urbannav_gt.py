@@ -1,4 +1,6 @@
-"""UrbanNav ground-truth CSV reader (no header: GPS week, TOW s, lat deg, lon deg, h m)."""
+"""UrbanNav ground truth: the 2019 CSV (no header: GPS week, TOW s, lat deg, lon deg, h m) and
+the 2021 NovAtel SPAN-CPT text files (``UTCTime Week GPSTime Latitude Longitude H-Ell ...``,
+latitude and longitude as signed degrees, minutes, seconds)."""
 
 from __future__ import annotations
 
@@ -63,6 +65,64 @@ def read_urbannav_gt(path) -> pd.DataFrame:
         line_no.append(i + 1)
     if not data:
         raise InputFileError(path, "empty ground-truth file")
+    a = np.asarray(data)
+    line_no = np.asarray(line_no)
+    check_geodetic(path, a[:, 2], a[:, 3], a[:, 4], line_no)
+    xyz = geodetic_to_ecef(np.radians(a[:, 2]), np.radians(a[:, 3]), a[:, 4])
+    df = pd.DataFrame({"time_gps_s": a[:, 0] * SECONDS_PER_WEEK + a[:, 1],
+                       "x_m": xyz[:, 0], "y_m": xyz[:, 1], "z_m": xyz[:, 2]})
+    rep = df["time_gps_s"].duplicated().to_numpy()
+    if rep.any():
+        raise InputFileError(path, "repeated ground-truth time",
+                             line=int(line_no[np.flatnonzero(rep)[0]]))
+    return GROUND_TRUTH.validate(df.sort_values("time_gps_s").reset_index(drop=True), str(path))
+
+
+def _dms(d: str, m: str, s: str) -> float:
+    """Signed degrees, minutes, seconds -> degrees (the sign is that of the degrees, which
+    may be '-0')."""
+    v = abs(float(d)) + float(m) / 60.0 + float(s) / 3600.0
+    return -v if d.strip().startswith("-") else v
+
+
+def read_urbannav_span(path) -> pd.DataFrame:
+    """Read an UrbanNav 2021 SPAN truth file into a GROUND_TRUTH table (ECEF, continuous GPS s).
+
+    Lines before the first data row that do not start with a number are header lines; after
+    it, every non-blank line must hold at least ten values (UTC s, week, TOW, latitude D M S,
+    longitude D M S, ellipsoidal height, ...), else InputFileError names it; so do values out
+    of range (``check_geodetic``) and a repeated time.
+    """
+    path = Path(path)
+    text = path.read_text(encoding="ascii", errors="replace")
+    data, line_no = [], []
+    for i, ln in enumerate(text.splitlines()):
+        parts = ln.split()
+        if not parts:
+            continue
+        try:
+            float(parts[0])
+        except ValueError:
+            if not data:
+                continue                    # header line
+            raise InputFileError(path, "unreadable line after the data began", line=i + 1) \
+                from None
+        if len(parts) < 10:
+            raise InputFileError(path, f"expected at least 10 values, got {len(parts)}",
+                                 line=i + 1)
+        try:
+            week, tow = float(parts[1]), float(parts[2])
+            vals = (week, tow, _dms(*parts[3:6]), _dms(*parts[6:9]), float(parts[9]))
+        except ValueError:
+            raise InputFileError(path, "unreadable number", line=i + 1) from None
+        if not np.isfinite(vals).all():
+            raise InputFileError(path, "non-finite number", line=i + 1)
+        if week != round(week) or not 0 <= week < 1e5 or not 0 <= tow < SECONDS_PER_WEEK:
+            raise InputFileError(path, "GPS week/time of week out of range", line=i + 1)
+        data.append(vals)
+        line_no.append(i + 1)
+    if not data:
+        raise InputFileError(path, "no ground-truth rows")
     a = np.asarray(data)
     line_no = np.asarray(line_no)
     check_geodetic(path, a[:, 2], a[:, 3], a[:, 4], line_no)
