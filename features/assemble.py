@@ -14,12 +14,18 @@ _KEYS = ["time_gps_s", "sv_id"]
 _CARRIED = ("true_nlos", "true_pr_error_m")
 
 
+#: dataset properties a features table may carry (one value per dataset)
+PROPERTIES = ("receiver", "place", "city")
+
+
 def build_features(observations: pd.DataFrame, labels: pd.DataFrame, dataset: str,
-                   sequences=None, relative_to: float | None = None) -> pd.DataFrame:
+                   sequences=None, relative_to: float | None = None,
+                   properties: dict | None = None) -> pd.DataFrame:
     """FEATURES table from ``observations`` (needs ``residual_ls_m``, ``rss_ls_m``) and
     ``labels`` (LABELS schema), joined on (time_gps_s, sv_id).
 
     ``sequences``: named windows for :func:`assign_sequences` (None: every row in ``'all'``).
+    ``properties``: the dataset's ``receiver`` / ``place`` / ``city`` (columns of every row).
     Carries ``true_nlos``, ``true_pr_error_m`` and the given ``nlos`` (as ``nlos_given``) when
     present. Rows without a label or with a non-finite feature are dropped; the counts are in
     ``attrs["report"]``. Sorted by time, then satellite.
@@ -57,6 +63,10 @@ def build_features(observations: pd.DataFrame, labels: pd.DataFrame, dataset: st
     out["dataset"] = str(dataset)
     out["sequence"] = assign_sequences(out["time_gps_s"].to_numpy(), sequences,
                                        relative_to=relative_to)
+    for key, value in (properties or {}).items():
+        if key not in PROPERTIES:
+            raise ValueError(f"unknown dataset property '{key}' (known: {list(PROPERTIES)})")
+        out[key] = str(value)
     order = [c for c in FEATURES.names if c in out.columns]
     out = out[order].sort_values(_KEYS, kind="stable").reset_index(drop=True)
     out = FEATURES.validate(out, where=f"build_features({dataset})")
@@ -79,6 +89,9 @@ def feature_summary(features: pd.DataFrame) -> dict:
         "error": error_statistics(f["pr_error_m"].to_numpy(), f["gnss"].to_numpy(),
                                   is_nlos=f["is_nlos"].to_numpy()),
     }
+    for key in PROPERTIES:
+        if key in f.columns:
+            summary[key] = sorted(map(str, f[key].unique()))
     if "true_nlos" in f.columns and len(f):
         summary["true_nlos_fraction"] = float(f["true_nlos"].mean())
     return summary

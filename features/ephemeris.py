@@ -14,8 +14,12 @@ import numpy as np
 
 from .constants import (F_REL_BDS, F_REL_GAL, F_REL_GPS, GM_BDS, GM_GAL, GM_GPS,
                         OMEGA_E_BDS_RADPS, OMEGA_E_RADPS)
+from typing import TYPE_CHECKING
+
 from .glonass import glonass_clock_s, integrate_glonass
-from .readers.rinex_nav import NavData
+
+if TYPE_CHECKING:      # the navigation reader screens its records with this module
+    from .readers.rinex_nav import NavData
 
 BDS_GEO_PRNS = frozenset([1, 2, 3, 4, 5, 59, 60, 61, 62, 63])
 # GLONASS sends a state every 30 min for +-15 min around t_b; an hour away the integration
@@ -110,6 +114,34 @@ def _kepler_states(p: dict, tk: np.ndarray, gnss: np.ndarray, geo: np.ndarray):
 _PARAMS = ("sqrt_a", "delta_n", "m0", "e", "omega", "cus", "cuc", "crs", "crc", "i0", "idot",
            "cis", "cic", "omega0", "omega_dot", "toe_sow", "toe_gps_s", "toc_gps_s", "af0", "af1",
            "af2", "tgd_s")
+
+
+def consistent_kepler_records(table, window_s: float = 4 * 3600.0,
+                              tolerance_m: float = 1000.0) -> np.ndarray:
+    """Which Keplerian records (rows of ``NavData.table``) fit their satellite's orbit: the
+    position from record k at the toe of another record of the same satellite within
+    ``window_s`` must lie within ``tolerance_m`` of that record's own (records with no such
+    neighbour are kept). Merged broadcast files carry strays: on 2016-06-06 a record
+    labelled G14 with sqrt(A) = 6493 m^1/2 (a QZSS orbit), healthy; good neighbours agree to
+    metres."""
+    sv = table["sv_id"].to_numpy()
+    toe = table["toe_gps_s"].to_numpy(dtype=np.float64)
+    i, j = np.nonzero((sv[:, None] == sv[None, :]) & (np.abs(toe[:, None] - toe[None, :])
+                                                      <= window_s) & ~np.eye(len(sv), dtype=bool))
+    if not len(i):
+        return np.ones(len(sv), dtype=bool)
+    p = {k: table[k].to_numpy(dtype=np.float64) for k in _PARAMS}
+    gnss = table["gnss"].to_numpy()
+    geo = is_bds_geo(sv)
+
+    def at(rows, t):
+        return _kepler_states({k: v[rows] for k, v in p.items()}, t - p["toe_gps_s"][rows],
+                              gnss[rows], geo[rows])[0]
+
+    agree = np.linalg.norm(at(i, toe[j]) - at(j, toe[j]), axis=1) <= tolerance_m
+    checked = np.bincount(i, minlength=len(sv)) > 0
+    agreed = np.bincount(i, weights=agree, minlength=len(sv)) > 0
+    return ~checked | agreed
 
 
 def satellite_states(eph: NavData, sv_ids, t_tx_gps_s, max_age_s: dict | None = None):

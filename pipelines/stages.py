@@ -192,16 +192,21 @@ def _features_compute(ctx: DatasetContext, ing_res: StageResult,
     obs = ing_res.table("observations", S.OBSERVATIONS)
     labels = ref_res.table("labels", S.LABELS)
     t_first = float(obs["time_gps_s"].min())
-    feats = build_features(obs, labels, ctx.name, absolute_sequences(ctx.entry, t_first))
+    feats = build_features(obs, labels, ctx.name, absolute_sequences(ctx.entry, t_first),
+                           properties=_properties(ctx.entry))
     summary = {"dataset": ctx.name, **feature_summary(feats), "build": feats.attrs["report"]}
     return StageOutput({"features": (feats, S.FEATURES)}, summary)
+
+
+def _properties(entry: DatasetEntry) -> dict[str, str]:
+    return {"receiver": entry.receiver, "place": entry.place, "city": entry.city}
 
 
 def features(ctx: DatasetContext) -> StageResult:
     ing_res = ingest(ctx)
     ref_res = reference(ctx)
     key = {"ingest": stage_digest(ing_res), "reference": stage_digest(ref_res),
-           "sequences": ctx.entry.sequences}
+           "sequences": ctx.entry.sequences, "properties": _properties(ctx.entry)}
     return run_stage("features", ctx.stage_dir("features"), key,
                      lambda: _features_compute(ctx, ing_res, ref_res),
                      force=ctx.forced("features"), provenance={"dataset": ctx.name})

@@ -14,9 +14,10 @@ file's ``LEAP SECONDS`` line where it has one, else from the leap-second table.
 Error policy: a damaged record (unreadable epoch or number, record cut short) raises
 ``InputFileError`` naming the file and line; SBAS/IRNSS records are skipped and counted
 (``report['unsupported_<S>']``), as are exact duplicate records (``duplicate_records``) and
-GLONASS records that do not fit their satellite's orbit (``inconsistent_glonass_records``:
-merged broadcast files carry state vectors under a wrong epoch, see
-``features.glonass.consistent_records``).
+records that do not fit their satellite's orbit as its neighbouring records give it
+(``inconsistent_records``: merged broadcast files carry GLONASS state vectors under a wrong
+epoch and stray Keplerian sets, see ``features.glonass.consistent_records`` and
+``features.ephemeris.consistent_kepler_records``).
 A satellite number must be two digits (a blank counts as a leading zero). A file whose header
 is followed by no record is valid: it gives empty tables with the dtypes of full ones
 (string ids, float64 values, bool ``healthy``), so that lookups answer "no ephemeris".
@@ -31,6 +32,7 @@ import numpy as np
 import pandas as pd
 
 from ..constants import GPS_BDS_OFFSET_S, SECONDS_PER_WEEK
+from ..ephemeris import consistent_kepler_records
 from ..errors import InputFileError
 from ..glonass import consistent_records
 from ..timescales import calendar_to_gps_s, gps_minus_utc_s
@@ -243,6 +245,10 @@ def _kepler_table(recs: list[dict], report: dict) -> pd.DataFrame:
     health = df["health"].fillna(0).to_numpy()
     df["healthy"] = health == 0
     df = _drop_duplicates(df, ["sv_id", "toe_gps_s", "toc_gps_s", "iode"], report)
+    fits = consistent_kepler_records(df)
+    if not fits.all():
+        report["inconsistent_records"] = int((~fits).sum())
+        df = df[fits].reset_index(drop=True)
     return df[KEPLER_COLUMNS + ["_line"]]
 
 
@@ -267,7 +273,7 @@ def _glonass_table(recs: list[dict], report: dict) -> pd.DataFrame:
                               out[["x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]].to_numpy(),
                               out[["ax_mps2", "ay_mps2", "az_mps2"]].to_numpy())
     if not fits.all():
-        report["inconsistent_glonass_records"] = int((~fits).sum())
+        report["inconsistent_records"] = report.get("inconsistent_records", 0) + int((~fits).sum())
         out = out[fits].reset_index(drop=True)
     return out[GLONASS_COLUMNS + ["_line"]]
 

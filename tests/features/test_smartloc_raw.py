@@ -6,6 +6,9 @@ import pandas as pd
 import pytest
 
 from gnss_outliers.features.errors import InputFileError
+from gnss_outliers.features.ingest import IngestSettings
+from gnss_outliers.features.preprocess import PreprocessSettings
+from gnss_outliers.features.readers import reader_spec
 from gnss_outliers.features.readers.smartloc_raw import (match_labels, read_odometry, read_posllh,
                                                          read_rawx)
 
@@ -135,3 +138,26 @@ def test_real_rawx_table(berlin_dir):
     assert len(obs) == 21305 and int((obs["nlos"] == 1).sum()) == 10291
     assert set(obs["gnss"]) == {"G", "R", "S"}
     assert obs["time_gps_s"].min() == WEEK * 604800 + 126641.5
+
+
+@pytest.mark.real_data
+def test_berlin_from_raw_rinex(berlin_dir):
+    """The catalog reader on the raw files: every GPS/GLONASS measurement above the mask
+    carries its city-model label, and the raw-RINEX WLS beats the libRSF-file WLS (28 m)."""
+    d = berlin_dir
+    files = {"obs": d / "rinex" / "Berlin_Potsdamer_Platz.obs",
+             "nav": [d / "rinex" / "brdc1580.16n", d / "rinex" / "brdc1580.16g"],
+             "ground_truth": d / "raw_full" / "NAV-POSLLH.csv",
+             "velocity": d / "raw_full" / "VELOCITY.csv",
+             "yaw_rate": d / "raw_full" / "YAWRATE.csv",
+             "labels": d / "raw_full" / "RXM-RAWX_CLEANED.csv"}
+    spec = reader_spec("smartloc_raw")
+    r = spec.load()(files, spec.resolve_options({}), IngestSettings(
+        preprocess=PreprocessSettings(constellations=("G", "R"))))
+    o = r.observations
+    assert len(o) >= 19000 and (o["nlos"] >= 0).mean() >= 0.95
+    assert 0.40 <= (o["nlos"] == 1).mean() <= 0.56
+    assert set(o["gnss"]) == {"G", "R"} and r.report["labels"]["label_pseudorange_mismatch"] == 0
+    w = r.report["wls_summary"]
+    assert w["wls_availability"] >= 0.99 and w["wls_2d_mean_m"] < 25.0
+    assert len(r.odometry) > 14000 and r.odometry["v_fwd_mps"].max() < 20.0

@@ -4,6 +4,7 @@ from pathlib import Path
 
 import pytest
 
+from gnss_outliers.features.readers import READERS
 from gnss_outliers.pipelines.config import (CONFIG_DIR, ConfigError, load_catalog,
                                             load_experiment, missing_files, resolve_data_dir)
 
@@ -113,3 +114,27 @@ def test_config_online_solvers_match_the_localizer():
     from gnss_outliers.pipelines.config import ONLINE_SOLVERS
 
     assert ONLINE_SOLVERS == LOCALIZER_SOLVERS
+
+
+def test_builtin_catalog_entries_say_where_they_are_from():
+    cat = load_catalog()
+    for name, entry in cat.datasets.items():
+        assert entry.reader in READERS
+        assert "unknown" not in (entry.receiver, entry.place, entry.city), name
+        assert entry.sequences, f"{name}: no sequences (train/test blocks)"
+
+
+def test_catalog_entry_naming_a_wrong_role_is_refused(tmp_path):
+    p = tmp_path / "cat.yaml"
+    p.write_text("datasets:\n  x:\n    reader: urbannav2021\n    files: {csv: a.csv}\n"
+                 "    options: {gps_week: 2158}\n")
+    with pytest.raises(ConfigError) as e:
+        load_catalog(p)
+    assert "field 'datasets.x'" in str(e.value) and "needs file role 'table'" in str(e.value)
+    p.write_text("datasets:\n  x:\n    reader: gsdc\n    files: {obs: o, nav: [n], "
+                 "ground_truth: g}\n    options: {signal: L2}\n")
+    with pytest.raises(ConfigError, match=r"option 'signal' .* must be one of \['L1', 'L5'\]"):
+        load_catalog(p)
+    p.write_text("datasets:\n  x:\n    reader: tle\n")
+    with pytest.raises(ConfigError, match=r"datasets.x.reader.*unknown reader"):
+        load_catalog(p)
