@@ -121,16 +121,19 @@ def _gps_time(df, header, line_no, path) -> np.ndarray:
 
 def read_posllh(path) -> pd.DataFrame:
     """Read ``NAV-POSLLH.csv`` into a GROUND_TRUTH table (ECEF of the NovAtel GT latitude,
-    longitude and ellipsoidal height; a repeated time keeps its first row)."""
+    longitude and ellipsoidal height); a repeated time raises InputFileError naming it."""
     path = Path(path)
     header, line_no, df = delimited_rows(path, ";")
     t = _gps_time(df, header, line_no, path)
     lat, lon, h = (numeric_column(df, column_index(header, key, path), key, line_no, path)
                    for key in ("GT Lat", "GT Lon", "GT Height"))
     check_geodetic(path, lat, lon, h, line_no)
-    keep = ~pd.Series(t).duplicated().to_numpy()
-    xyz = geodetic_to_ecef(np.radians(lat[keep]), np.radians(lon[keep]), h[keep])
-    gt = pd.DataFrame({"time_gps_s": t[keep], "x_m": xyz[:, 0], "y_m": xyz[:, 1],
+    repeated = pd.Series(t).duplicated().to_numpy()
+    if repeated.any():
+        raise InputFileError(path, "repeated ground-truth time",
+                             line=int(line_no[np.flatnonzero(repeated)[0]]))
+    xyz = geodetic_to_ecef(np.radians(lat), np.radians(lon), h)
+    gt = pd.DataFrame({"time_gps_s": t, "x_m": xyz[:, 0], "y_m": xyz[:, 1],
                        "z_m": xyz[:, 2]}).sort_values("time_gps_s").reset_index(drop=True)
     return GROUND_TRUTH.validate(gt, str(path))
 
@@ -145,8 +148,11 @@ def read_odometry(velocity_path, yaw_rate_path, speed_sigma_mps: float,
         header, line_no, df = delimited_rows(path, ";")
         t = _gps_time(df, header, line_no, path)
         v = numeric_column(df, column_index(header, key, path), key, line_no, path)
-        out.append(pd.DataFrame({"time_gps_s": t, key: v}).drop_duplicates("time_gps_s")
-                   .sort_values("time_gps_s"))
+        repeated = pd.Series(t).duplicated().to_numpy()
+        if repeated.any():
+            raise InputFileError(path, "repeated time",
+                                 line=int(line_no[np.flatnonzero(repeated)[0]]))
+        out.append(pd.DataFrame({"time_gps_s": t, key: v}).sort_values("time_gps_s"))
     od = pd.merge_asof(out[0], out[1], on="time_gps_s", direction="nearest", tolerance=0.01)
     od = od.dropna()
     return ODOMETRY.validate(pd.DataFrame({

@@ -8,7 +8,7 @@ lines are skipped. A zero position and the clock 999999.999999 are "no value".
 Error policy: an unreadable epoch or ``P`` line raises ``InputFileError`` naming the line;
 missing positions are skipped and counted (``report['missing_position']``), missing clocks
 are NaN (``missing_clock``), a satellite repeated within an epoch keeps its first line
-(``duplicate_position``), epochs out of time order are refused.
+(``duplicate_position``); epochs out of time order and lines after ``EOF`` are refused.
 """
 
 from __future__ import annotations
@@ -120,6 +120,9 @@ def read_sp3(path) -> Sp3Orbits:
             clk.append(c * 1e-6 if abs(c) < _BAD_CLOCK_US else np.nan)
             line_no.append(i)
         elif line.startswith("EOF"):
+            rest = next((k for k, ln in enumerate(lines[i:], start=i + 1) if ln.strip()), None)
+            if rest is not None:
+                raise InputFileError(path, "lines after EOF", line=rest)
             break
     if not times:
         raise InputFileError(path, "no satellite positions")

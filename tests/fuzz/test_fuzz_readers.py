@@ -1,4 +1,7 @@
-"""Property-based fuzzing of every raw-data reader with damaged excerpts of the real files.
+"""Property-based fuzzing of every raw-data reader with damaged excerpts of the real files
+(RINEX 3 and 2.11 observations, RINEX 3 GPS/BeiDou and RINEX 2 GLONASS navigation, SP3,
+UrbanNav truth 2019 and 2021, UrbanNav 2021 labelled tables, libRSF, the smartLoc raw
+labels and truth, the GSDC truth).
 
 Per reader, ``--fuzz-cases / len(READERS)`` cases: truncation, garbled characters and numbers,
 missing and extra columns, unknown constellations, time going backwards, duplicated epochs,
@@ -185,6 +188,137 @@ def _read_rawx(path):
     return obs, dict(obs.attrs.get("report", {}))
 
 
+def _posllh_base(data_dir: Path) -> str:
+    lines = split_lines((data_dir / "smartloc_berlin_potsdamer_platz" / "raw_full"
+                         / "NAV-POSLLH.csv").read_text(encoding="utf-8"))
+    return "".join(lines[:31])
+
+
+def _read_posllh(path):
+    return _module("readers.smartloc_raw").read_posllh(path), {}
+
+
+# ---------------------------------------------------------------------------- RINEX 2.11 obs
+def _obs2_base(data_dir: Path) -> str:
+    lines = split_lines((data_dir / "smartloc_berlin_potsdamer_platz" / "rinex"
+                         / "Berlin_Potsdamer_Platz.obs").read_text(encoding="ascii"))
+    n_hdr = _rinex_header(lines)
+    starts = [i for i in range(n_hdr, len(lines)) if lines[i][:3] == " 16"]
+    # six epochs of 17-19 satellites: each has a continuation line in its satellite list
+    return "".join(lines[:n_hdr] + lines[starts[300]:starts[306]])
+
+
+def _obs2_units(lines, n_hdr):
+    starts = [i for i in range(n_hdr, len(lines)) if lines[i][:3] == " 16"]
+    return list(zip(starts, starts[1:] + [len(lines)]))
+
+
+def _obs2_unknown(lines, n_hdr, draw):
+    ep = [i for i in range(n_hdr, len(lines)) if lines[i][:3] == " 16"]
+    li = draw(st.sampled_from(ep), label="epoch_line")
+    k = draw(st.integers(0, 11), label="slot")
+    letter = draw(st.sampled_from("XZQKUW"), label="letter")
+    lines = list(lines)
+    col = 32 + 3 * k
+    lines[li] = lines[li][:col] + letter + lines[li][col + 1:]
+    return lines, li
+
+
+# ---------------------------------------------------------------------------- RINEX 2 GLONASS nav
+def _glo_base(data_dir: Path) -> str:
+    lines = split_lines((data_dir / "smartloc_berlin_potsdamer_platz" / "rinex"
+                         / "brdc1580.16g").read_text(encoding="ascii"))
+    n_hdr = _rinex_header(lines)
+    # the first 30 records: 24 satellites at 00:15 and the next state of six of them
+    return "".join(lines[:n_hdr + 4 * 30])
+
+
+def _glo_units(lines, n_hdr):
+    return [(i, min(i + 4, len(lines))) for i in range(n_hdr, len(lines), 4)]
+
+
+def _glo_unknown(lines, n_hdr, draw):
+    li = draw(st.sampled_from(range(n_hdr, len(lines), 4)), label="record")
+    lines = list(lines)
+    lines[li] = draw(st.sampled_from(("99", "-1", " x")), label="prn") + lines[li][2:]
+    return lines, li
+
+
+def _read_glo(path):
+    n = _module("readers.rinex_nav").read_rinex_nav([path])
+    return n.glonass.drop(columns=["_line"]), n.report
+
+
+def _glo_invariants(t):
+    if len(t):
+        r = np.linalg.norm(t[["x_m", "y_m", "z_m"]].to_numpy(), axis=1)
+        assert np.isfinite(r).all() and t["channel"].between(-7, 13).all()
+
+
+# ---------------------------------------------------------------------------- SP3
+def _sp3_base(data_dir: Path) -> str:
+    lines = split_lines((data_dir / "smartloc_berlin_potsdamer_platz" / "rinex"
+                         / "gbm19001.sp3").read_text(encoding="ascii"))
+    starts = [i for i, ln in enumerate(lines) if ln.startswith("*")]
+    return "".join(lines[:starts[3]]) + "EOF\n"
+
+
+def _sp3_header(lines):
+    return next((i for i, ln in enumerate(lines) if ln.startswith("*")), len(lines))
+
+
+def _sp3_units(lines, n_hdr):
+    starts = [i for i in range(n_hdr, len(lines)) if lines[i].startswith("*")]
+    return list(zip(starts, starts[1:] + [len(lines)]))
+
+
+def _read_sp3(path):
+    o = _module("readers.sp3").read_sp3(path)
+    return o.table.drop(columns=["_line"]), o.report
+
+
+# ---------------------------------------------------------------------------- UrbanNav 2021
+def _hk21_base(data_dir: Path) -> str:
+    lines = split_lines((data_dir / "urbannav_hk_2021_labelled" / "csv" / "WP_novatel.csv")
+                        .read_text(encoding="utf-8"))
+    return "".join(lines[:61])
+
+
+def _hk21_unknown(lines, n_hdr, draw):
+    li = draw(st.integers(n_hdr, len(lines) - 1), label="line")
+    parts = lines[li].rstrip("\n").split(",")
+    parts[10] = draw(st.sampled_from(("45", "0", "200", "-3")), label="sat_idx")
+    lines = list(lines)
+    lines[li] = ",".join(parts) + "\n"
+    return lines, li
+
+
+def _read_hk21(path):
+    obs, _gt = _module("readers.urbannav2021").read_urbannav2021(path, 2158)
+    return obs, dict(obs.attrs.get("report", {}))
+
+
+def _span21_base(data_dir: Path) -> str:
+    lines = split_lines((data_dir / "urbannav_hk_2021_labelled" / "ground_truth"
+                         / "UrbanNav_TST_GT_raw.txt").read_text(encoding="ascii"))
+    return "".join(lines[:32])
+
+
+def _read_span21(path):
+    return _module("readers.urbannav_gt").read_urbannav_span(path), {}
+
+
+# ---------------------------------------------------------------------------- GSDC truth
+def _gsdc_base(data_dir: Path) -> str:
+    lines = split_lines((data_dir / "gsdc2021_mtv_pixel5" / "ground_truth.csv")
+                        .read_text(encoding="utf-8"))
+    return "".join(lines[:31])
+
+
+def _read_gsdc(path):
+    return _module("readers.gsdc").read_gsdc_truth(path), {}
+
+
 READERS = {
     "rinex_obs": Reader("rinex_obs", _read_obs, _obs_base, ("time_gps_s", "sv_id"),
                         _rinex_header, _obs_units, _obs_unknown, suffix=".obs",
@@ -199,6 +333,26 @@ READERS = {
     "smartloc_rawx": Reader("smartloc_rawx", _read_rawx, _rawx_base, ("time_gps_s", "sv_id"),
                             lambda lines: 1, _line_units, _rawx_unknown, suffix=".csv",
                             sep=",", empty_table_ok=True),
+    "smartloc_posllh": Reader("smartloc_posllh", _read_posllh, _posllh_base, ("time_gps_s",),
+                              lambda lines: 1, _line_units, None, suffix=".csv", sep=";",
+                              invariants=_gt_invariants),
+    "rinex2_obs": Reader("rinex2_obs", _read_obs, _obs2_base, ("time_gps_s", "sv_id"),
+                         _rinex_header, _obs2_units, _obs2_unknown, suffix=".16o",
+                         invariants=_obs_invariants, empty_table_ok=True),
+    "rinex2_glonass_nav": Reader("rinex2_glonass_nav", _read_glo, _glo_base,
+                                 ("sv_id", "toe_gps_s"), _rinex_header, _glo_units,
+                                 _glo_unknown, suffix=".16g", time_col=None,
+                                 invariants=_glo_invariants, empty_table_ok=True),
+    "sp3": Reader("sp3", _read_sp3, _sp3_base, ("time_gps_s", "sv_id"), _sp3_header,
+                  _sp3_units, None, suffix=".sp3", invariants=_gt_invariants),
+    "urbannav2021": Reader("urbannav2021", _read_hk21, _hk21_base, ("time_gps_s", "sv_id"),
+                           lambda lines: 1, _line_units, _hk21_unknown, suffix=".csv",
+                           sep=","),
+    "urbannav_span": Reader("urbannav_span", _read_span21, _span21_base, ("time_gps_s",),
+                            lambda lines: 2, _line_units, None, invariants=_gt_invariants),
+    "gsdc_truth": Reader("gsdc_truth", _read_gsdc, _gsdc_base, ("time_gps_s",),
+                         lambda lines: 1, _line_units, None, suffix=".csv", sep=",",
+                         invariants=_gt_invariants),
 }
 
 
