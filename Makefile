@@ -30,6 +30,8 @@ fuzz: $(STAMP)
 bench: $(STAMP)
 	@test -n "$$GNSS_OUTLIERS_DATA" || { echo "set GNSS_OUTLIERS_DATA to the real data directory"; exit 2; }
 	$(BIN)/python benchmarks/bench_ingest.py
+	$(BIN)/python benchmarks/bench_readers.py
+	$(BIN)/python benchmarks/bench_features_all.py
 	$(BIN)/python benchmarks/bench_synthetic.py
 	$(BIN)/python benchmarks/bench_reference.py
 	$(BIN)/python benchmarks/bench_localizer.py
