@@ -53,18 +53,23 @@ def isolation(variants, n_epochs=600, n_sats=12, rounds=4, seed=0):
 
 
 def _load(dataset: str, data: Path):
-    from gnss_outliers.features import ingest as ing
+    from gnss_outliers.features.ingest import IngestSettings
+    from gnss_outliers.features.preprocess import PreprocessSettings
+    from gnss_outliers.features.readers import reader_spec
 
-    settings = ing.IngestSettings()
     if dataset == "tst":
         d = data / "urbannav_hk_tst_20190428"
-        return ing.ingest_rinex(d / "COM3_190428_124409.obs",
-                                [d / "hksc1180.19n", d / "hksc1180.19b"],
-                                d / "groundTruth_TST.csv", ("G", "C"), settings)
-    d = data / "smartloc_berlin_potsdamer_platz"
-    return ing.ingest_librsf(d / "librsf" / "Berlin_Potsdamer_Platz_Input.txt",
-                             d / "librsf" / "Berlin_Potsdamer_Platz_GT.txt",
-                             1149246641.7, settings=settings)
+        files = {"obs": d / "COM3_190428_124409.obs",
+                 "nav": [d / "hksc1180.19n", d / "hksc1180.19b"],
+                 "ground_truth": d / "groundTruth_TST.csv"}
+        return reader_spec("rinex").load()(files, {}, IngestSettings(
+            preprocess=PreprocessSettings(constellations=("G", "C"))))
+    d = data / "smartloc_berlin_potsdamer_platz" / "librsf"
+    spec = reader_spec("librsf")
+    files = {"input": d / "Berlin_Potsdamer_Platz_Input.txt",
+             "ground_truth": d / "Berlin_Potsdamer_Platz_GT.txt"}
+    return spec.load()(files, spec.resolve_options({"t0_gps_s": 1149246641.7}),
+                       IngestSettings())
 
 
 def _err2d(traj, gt) -> np.ndarray:

@@ -3,7 +3,7 @@ steps: RINEX preprocessing and the per-epoch WLS with its summary against the tr
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import pandas as pd
 
@@ -59,10 +59,3 @@ def ingest_rinex(raw: RinexObs, nav: NavData, ground_truth: pd.DataFrame | None,
               "preprocess": prep_report, "raw_observations": len(raw.table)}
     return finish_ingest(obs, ground_truth, odometry, settings, report,
                          raw.header.get("approx_xyz"))
-
-
-def with_constellations(settings: IngestSettings, constellations) -> IngestSettings:
-    """``settings`` whose preprocessing keeps only ``constellations`` (None: all)."""
-    pre = replace(settings.preprocess,
-                  constellations=tuple(constellations) if constellations else None)
-    return replace(settings, preprocess=pre)
