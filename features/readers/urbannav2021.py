@@ -19,11 +19,17 @@ Checked on the shared files (``docs/datasets.md``):
   pseudorange error against the truth lower, for label 1;
 - truth: the ``gt_*`` columns are the truth by default; the optional ``span_truth`` file
   (the official SPAN-CPT trajectory of TST / Whampoa) is compared with them and the
-  differences go to ``report['truth_check']``; ``truth: span`` takes that file instead.
+  differences go to ``report['truth_check']``; ``truth: span`` takes that file instead (at
+  the table's epochs). The columns differ from SPAN by more than 1 m at 35-47 % of the
+  u-blox / Xiaomi epochs and 97-100 % of the NovAtel ones (NovAtel: about 9 m in height),
+  and LOS residuals are smaller against SPAN in every file: the catalog uses SPAN where a
+  place has it.
 
-Observations get ``clock_sv_m`` = 0 (removed in the file), ``iono_m`` = 0 (no broadcast
-ionosphere coefficients exist for these drives) and ``tropo_m`` from Saastamoinen at the
-truth-free WLS position when ``tropo: saastamoinen``.
+Observations get ``clock_sv_m`` = 0 (removed in the file) and ``iono_m`` = ``tropo_m`` = 0:
+once the satellite frame is right, the LOS residuals against the truth show no atmosphere
+left (median |residual| 0.6-3 m, no rise at low elevation), and Saastamoinen on top makes
+them larger in all eight files; ``tropo: saastamoinen`` applies it anyway (at the WLS
+position, no truth used). No broadcast ionosphere coefficients exist for these drives.
 
 Error policy: a line with more or fewer fields than the header, a missing column, a value
 that is not a finite number (the truth may be 'nan': that epoch has no truth, counted in
