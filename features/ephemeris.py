@@ -35,6 +35,10 @@ def is_bds_geo(sv_ids) -> np.ndarray:
     return geo[inv] if len(codes) else np.zeros(0, dtype=bool)
 
 
+def _is_glonass(sv_ids: np.ndarray) -> np.ndarray:
+    return np.array([str(s).startswith("R") for s in sv_ids], dtype=bool)
+
+
 def select_ephemeris(eph: NavData, sv_ids, t_gps_s, max_age_s: dict | None = None) -> np.ndarray:
     """Row index into ``eph.table`` (``eph.glonass`` for GLONASS satellites) of the healthy
     record with toe nearest ``t_gps_s`` per query; -1 where the satellite has none within
@@ -42,7 +46,7 @@ def select_ephemeris(eph: NavData, sv_ids, t_gps_s, max_age_s: dict | None = Non
     sv_ids = np.asarray(sv_ids, dtype=object)
     t = np.asarray(t_gps_s, dtype=np.float64)
     out = np.full(len(sv_ids), -1, dtype=np.int64)
-    is_r = np.array([str(s).startswith("R") for s in sv_ids], dtype=bool)
+    is_r = _is_glonass(sv_ids)
     for tab, sel in ((eph.table, ~is_r), (eph.glonass, is_r)):
         if sel.any():
             out[sel] = _select_rows(tab, sv_ids[sel], t[sel], max_age_s)
@@ -111,37 +115,62 @@ def _kepler_states(p: dict, tk: np.ndarray, gnss: np.ndarray, geo: np.ndarray):
     return np.stack([x, y, z], axis=1), ek
 
 
+_GLONASS_STATE = ("x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps")
+_GLONASS_ACC = ("ax_mps2", "ay_mps2", "az_mps2")
 _PARAMS = ("sqrt_a", "delta_n", "m0", "e", "omega", "cus", "cuc", "crs", "crc", "i0", "idot",
            "cis", "cic", "omega0", "omega_dot", "toe_sow", "toe_gps_s", "toc_gps_s", "af0", "af1",
            "af2", "tgd_s")
 
 
-def consistent_kepler_records(table, window_s: float = 4 * 3600.0,
-                              tolerance_m: float = 1000.0) -> np.ndarray:
-    """Which Keplerian records (rows of ``NavData.table``) fit their satellite's orbit: the
-    position from record k at the toe of another record of the same satellite within
-    ``window_s`` must lie within ``tolerance_m`` of that record's own (records with no such
-    neighbour are kept). Merged broadcast files carry strays: on 2016-06-06 a record
-    labelled G14 with sqrt(A) = 6493 m^1/2 (a QZSS orbit), healthy; good neighbours agree to
-    metres."""
-    sv = table["sv_id"].to_numpy()
-    toe = table["toe_gps_s"].to_numpy(dtype=np.float64)
+def _agree_with_a_neighbour(sv: np.ndarray, toe: np.ndarray, window_s: float,
+                            tolerance_m: float, position_at) -> np.ndarray:
+    """Records kept by the neighbour check: ``position_at(i, t)`` gives record i's position
+    at times t; record k passes when, at the reference time of some other record of its
+    satellite within ``window_s``, it lies within ``tolerance_m`` of that record's own
+    position, or when it has no such neighbour."""
     i, j = np.nonzero((sv[:, None] == sv[None, :]) & (np.abs(toe[:, None] - toe[None, :])
                                                       <= window_s) & ~np.eye(len(sv), dtype=bool))
     if not len(i):
         return np.ones(len(sv), dtype=bool)
+    agree = np.linalg.norm(position_at(i, toe[j]) - position_at(j, toe[j]), axis=1) <= tolerance_m
+    checked = np.bincount(i, minlength=len(sv)) > 0
+    agreed = np.bincount(i, weights=agree, minlength=len(sv)) > 0
+    return ~checked | agreed
+
+
+def consistent_kepler_records(table, window_s: float = 4 * 3600.0,
+                              tolerance_m: float = 1000.0) -> np.ndarray:
+    """Which Keplerian records (rows of ``NavData.table``) fit their satellite's orbit as its
+    neighbouring records give it (see :func:`_agree_with_a_neighbour`). Merged broadcast
+    files carry strays: on 2016-06-06 a record labelled G14 with sqrt(A) = 6493 m^1/2 (a
+    QZSS orbit), healthy; good neighbours agree to metres."""
+    sv = table["sv_id"].to_numpy()
     p = {k: table[k].to_numpy(dtype=np.float64) for k in _PARAMS}
     gnss = table["gnss"].to_numpy()
     geo = is_bds_geo(sv)
 
-    def at(rows, t):
+    def position_at(rows, t):
         return _kepler_states({k: v[rows] for k, v in p.items()}, t - p["toe_gps_s"][rows],
                               gnss[rows], geo[rows])[0]
 
-    agree = np.linalg.norm(at(i, toe[j]) - at(j, toe[j]), axis=1) <= tolerance_m
-    checked = np.bincount(i, minlength=len(sv)) > 0
-    agreed = np.bincount(i, weights=agree, minlength=len(sv)) > 0
-    return ~checked | agreed
+    return _agree_with_a_neighbour(sv, p["toe_gps_s"], window_s, tolerance_m, position_at)
+
+
+def consistent_glonass_records(table, window_s: float = 3600.0,
+                               tolerance_m: float = 1000.0) -> np.ndarray:
+    """Which GLONASS records (rows of ``NavData.glonass``) fit their satellite's orbit: each
+    state integrated to its neighbours' t_b (see :func:`_agree_with_a_neighbour`). Merged
+    broadcast files carry copies of a state vector under a wrong epoch (17 s or 15 min off:
+    tens to thousands of km); consecutive good records agree to tens of metres."""
+    state = table[list(_GLONASS_STATE)].to_numpy(dtype=np.float64)
+    acc = table[list(_GLONASS_ACC)].to_numpy(dtype=np.float64)
+    toe = table["toe_gps_s"].to_numpy(dtype=np.float64)
+
+    def position_at(rows, t):
+        return integrate_glonass(state[rows], acc[rows], t - toe[rows])[:, :3]
+
+    return _agree_with_a_neighbour(table["sv_id"].to_numpy(), toe, window_s, tolerance_m,
+                                   position_at)
 
 
 def satellite_states(eph: NavData, sv_ids, t_tx_gps_s, max_age_s: dict | None = None):
@@ -159,7 +188,7 @@ def satellite_states(eph: NavData, sv_ids, t_tx_gps_s, max_age_s: dict | None = 
     vel = np.full((n, 3), np.nan)
     clk = np.full(n, np.nan)
     idx = select_ephemeris(eph, sv_ids, t, max_age_s)
-    is_r = np.array([str(s).startswith("R") for s in sv_ids], dtype=bool)
+    is_r = _is_glonass(sv_ids)
     ok = (idx >= 0) & ~is_r
     if ok.any():
         pos[ok], vel[ok], clk[ok] = _kepler_satellite_states(eph, idx[ok], t[ok])
@@ -183,10 +212,6 @@ def _kepler_satellite_states(eph: NavData, rows: np.ndarray, tt: np.ndarray):
     clk = (p["af0"] + p["af1"] * dt + p["af2"] * dt * dt
            + frel * p["e"] * p["sqrt_a"] * np.sin(ek) - p["tgd_s"])
     return r0, (rp - rm) / (2 * h), clk
-
-
-_GLONASS_STATE = ("x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps")
-_GLONASS_ACC = ("ax_mps2", "ay_mps2", "az_mps2")
 
 
 def _glonass_satellite_states(eph: NavData, rows: np.ndarray, tt: np.ndarray):

@@ -67,26 +67,3 @@ def glonass_clock_s(clock_bias_s, rel_freq_bias, dt_s) -> np.ndarray:
 def glonass_g1_hz(channel) -> np.ndarray:
     """G1 carrier frequency (Hz) of FDMA frequency number(s) ``channel`` (-7..6)."""
     return F_G1_BASE_HZ + F_G1_STEP_HZ * np.asarray(channel, dtype=np.float64)
-
-
-def consistent_records(sv_ids, toe_gps_s, state, lunisolar, window_s: float = 3600.0,
-                       tolerance_m: float = 1000.0) -> np.ndarray:
-    """Which broadcast records fit their satellite's orbit: record k is kept when its state,
-    integrated to the t_b of another record of the same satellite within ``window_s``,
-    lands within ``tolerance_m`` of that record's position (or when it has no such
-    neighbour to be checked against). Merged broadcast files carry copies of a state vector
-    under a wrong epoch (17 s or 15 min off: tens to thousands of km); consecutive good
-    records agree to tens of metres."""
-    sv = np.asarray(sv_ids, dtype=object)
-    t = np.asarray(toe_gps_s, dtype=np.float64)
-    x = np.asarray(state, dtype=np.float64).reshape(-1, 6)
-    a = np.asarray(lunisolar, dtype=np.float64).reshape(-1, 3)
-    i, j = np.nonzero((sv[:, None] == sv[None, :]) & (np.abs(t[:, None] - t[None, :]) <= window_s)
-                      & ~np.eye(len(t), dtype=bool))
-    if not len(i):
-        return np.ones(len(t), dtype=bool)
-    moved = integrate_glonass(x[i], a[i], t[j] - t[i])
-    agree = np.linalg.norm(moved[:, :3] - x[j, :3], axis=1) <= tolerance_m
-    checked = np.bincount(i, minlength=len(t)) > 0
-    agreed = np.bincount(i, weights=agree, minlength=len(t)) > 0
-    return ~checked | agreed

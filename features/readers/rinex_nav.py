@@ -16,8 +16,8 @@ Error policy: a damaged record (unreadable epoch or number, record cut short) ra
 (``report['unsupported_<S>']``), as are exact duplicate records (``duplicate_records``) and
 records that do not fit their satellite's orbit as its neighbouring records give it
 (``inconsistent_records``: merged broadcast files carry GLONASS state vectors under a wrong
-epoch and stray Keplerian sets, see ``features.glonass.consistent_records`` and
-``features.ephemeris.consistent_kepler_records``).
+epoch and stray Keplerian sets, see ``features.ephemeris.consistent_glonass_records`` and
+``consistent_kepler_records``).
 A satellite number must be two digits (a blank counts as a leading zero). A file whose header
 is followed by no record is valid: it gives empty tables with the dtypes of full ones
 (string ids, float64 values, bool ``healthy``), so that lookups answer "no ephemeris".
@@ -32,9 +32,8 @@ import numpy as np
 import pandas as pd
 
 from ..constants import GPS_BDS_OFFSET_S, SECONDS_PER_WEEK
-from ..ephemeris import consistent_kepler_records
+from ..ephemeris import consistent_glonass_records, consistent_kepler_records
 from ..errors import InputFileError
-from ..glonass import consistent_records
 from ..timescales import calendar_to_gps_s, gps_minus_utc_s
 
 # names of the broadcast orbit values after the three clock terms (RINEX 3 order)
@@ -269,9 +268,7 @@ def _glonass_table(recs: list[dict], report: dict) -> pd.DataFrame:
     out["healthy"] = df["health"].fillna(0).to_numpy() == 0
     out["_line"] = df["_line"].astype(np.int64)
     out = _drop_duplicates(out, ["sv_id", "toe_gps_s"], report)
-    fits = consistent_records(out["sv_id"].to_numpy(), out["toe_gps_s"].to_numpy(),
-                              out[["x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]].to_numpy(),
-                              out[["ax_mps2", "ay_mps2", "az_mps2"]].to_numpy())
+    fits = consistent_glonass_records(out)
     if not fits.all():
         report["inconsistent_records"] = report.get("inconsistent_records", 0) + int((~fits).sum())
         out = out[fits].reset_index(drop=True)

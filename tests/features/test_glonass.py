@@ -3,14 +3,15 @@ the FDMA channels, and the real Berlin navigation files against the SP3 precise 
 the libRSF file's elevations."""
 
 import numpy as np
+import pandas as pd
 import pytest
 from scipy.integrate import solve_ivp
 
 from gnss_outliers.features.constants import C_MPS
-from gnss_outliers.features.ephemeris import satellite_states
+from gnss_outliers.features.ephemeris import consistent_glonass_records, satellite_states
 from gnss_outliers.features.errors import InputFileError
-from gnss_outliers.features.glonass import (consistent_records, glonass_acceleration,
-                                            glonass_clock_s, glonass_g1_hz, integrate_glonass)
+from gnss_outliers.features.glonass import (glonass_acceleration, glonass_clock_s,
+                                            glonass_g1_hz, integrate_glonass)
 from gnss_outliers.features.ingest import IngestSettings
 from gnss_outliers.features.preprocess import PreprocessSettings
 from gnss_outliers.features.readers import reader_spec
@@ -60,13 +61,14 @@ def test_clock_and_channels():
 
 
 def test_records_under_a_wrong_epoch_are_found():
-    sv = np.array(["R06"] * 3, dtype=object)
     a = integrate_glonass(ICD_STATE[None], ICD_ACC[None], 1800.0)[0]
     states = np.stack([ICD_STATE, a, a])
+    table = pd.DataFrame(states, columns=["x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"])
+    table[["ax_mps2", "ay_mps2", "az_mps2"]] = np.tile(ICD_ACC, (3, 1))
+    table["sv_id"] = "R06"
     # the third record repeats the second's state 17 s later (as merged broadcast files do)
-    ok = consistent_records(sv, np.array([0.0, 1800.0, 1817.0]), states,
-                            np.tile(ICD_ACC, (3, 1)))
-    assert list(ok) == [True, True, False]
+    table["toe_gps_s"] = [0.0, 1800.0, 1817.0]
+    assert list(consistent_glonass_records(table)) == [True, True, False]
 
 
 def _glonass_nav_text(channel=" 0.100000000000D+01", x="-0.655342626953D+04"):
