@@ -14,7 +14,7 @@ registered reader is a function of one signature::
   ``constellations`` are in ``settings.preprocess.constellations``).
 
 Adding a reader is one module here with its ``read`` and one entry in :data:`READERS`.
-Config validation, the ingest stage and the reports read this registry; importing it
+Config validation and the ingest stage read this registry; importing it
 imports nothing heavy (no numpy, no pandas): a reader's module is imported only by
 :meth:`ReaderSpec.load`.
 """
@@ -25,7 +25,7 @@ import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
-#: option kinds and the Python values each accepts (YAML gives int/float/str/bool/dict/list)
+#: option kinds and the Python values each accepts (as YAML gives them)
 OPTION_KINDS = {
     "number": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
     "integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
