@@ -51,9 +51,12 @@ def test_damage_names_the_line(tmp_path):
         with pytest.raises(InputFileError, match=what) as e:
             read_gsdc_truth(p)
         assert e.value.line == 3 and e.value.path.endswith("ground_truth.csv")
-    p = _write(tmp_path, TRUTH_HDR.replace("latDeg", "lat"), "ground_truth.csv")
-    with pytest.raises(InputFileError, match="no data rows|no column"):
+    p = _write(tmp_path, TRUTH_HDR.replace("latDeg", "lat") + _truth_row(), "ground_truth.csv")
+    with pytest.raises(InputFileError, match="no column for 'latDeg'") as e:
         read_gsdc_truth(p)
+    assert e.value.line == 1 and e.value.field == "latDeg"
+    with pytest.raises(InputFileError, match="no data rows"):
+        read_gsdc_truth(_write(tmp_path, TRUTH_HDR, "ground_truth.csv"))
     truth = read_gsdc_truth(_write(tmp_path, TRUTH_HDR + _truth_row(), "ground_truth.csv"))
     with pytest.raises(InputFileError, match="expected 10") as e:
         read_span_gga(_write(tmp_path, "221904.00,3723.75,12206.17,1,05,1.0,26.74\n", "S.csv"),
