@@ -138,6 +138,9 @@ def height_check(truth: pd.DataFrame, span: pd.DataFrame) -> tuple[np.ndarray, d
 
 
 def read(files: dict, options: dict, settings: IngestSettings) -> IngestResult:
+    """Catalog reader ``gsdc``: the phone's observations on ``signal``, the truth with its
+    heights from the file or from SPAN (``truth_height``), and the check of one against the
+    other."""
     raw = read_rinex_obs(files["obs"], settings.constellations,
                          SIGNAL_CODES[options["signal"]])
     nav = read_rinex_nav(files["nav"])

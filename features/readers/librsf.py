@@ -175,10 +175,10 @@ def read(files: dict, options: dict, settings: IngestSettings) -> IngestResult:
     file's epochs goes to ``report['label_time_offset_s']``)."""
     t0 = float(options["t0_gps_s"])
     obs, odo = read_librsf_input(files["input"], t0, wls_settings=settings.wls)
+    report = {"reader": dict(obs.attrs.get("report", {}))}
     keep = settings.constellations
     if keep:
         obs = obs[obs["gnss"].isin(keep)].reset_index(drop=True)
-    report = {"reader": dict(obs.attrs.get("report", {}))}
     if "labels" in files:
         raw = read_rawx(files["labels"], int(t0 // SECONDS_PER_WEEK))
         obs = join_smartloc_labels(obs, raw, files["labels"], options["label_time_offset_s"])

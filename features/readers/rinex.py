@@ -10,6 +10,7 @@ from .urbannav_gt import read_urbannav_gt
 
 
 def read(files: dict, options: dict, settings: IngestSettings) -> IngestResult:
+    """Catalog reader ``rinex``."""
     raw = read_rinex_obs(files["obs"], settings.constellations)
     nav = read_rinex_nav(files["nav"])
     gt = read_urbannav_gt(files["ground_truth"]) if "ground_truth" in files else None

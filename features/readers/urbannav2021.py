@@ -179,6 +179,8 @@ def to_transmit_frame(obs: pd.DataFrame, settings: IngestSettings) -> pd.DataFra
 
 
 def read(files: dict, options: dict, settings: IngestSettings) -> IngestResult:
+    """Catalog reader ``urbannav2021``: the labelled table (satellites turned to the frame of
+    transmission), its truth or SPAN's (``truth``), the check of one against the other."""
     obs, truth = read_urbannav2021(files["table"], int(options["gps_week"]))
     report = {"reader": dict(obs.attrs.get("report", {}))}
     keep = settings.constellations
