@@ -43,6 +43,8 @@ _ORBIT_NAMES = ("iode", "crs", "delta_n", "m0", "cuc", "e", "cus", "sqrt_a", "to
 # GLONASS: the three clock terms, then X, Xdot, Xacc, health, Y, Ydot, Yacc, channel, Z, ...
 _GLONASS_NAMES = ("x_km", "vx_kmps", "ax_kmps2", "health", "y_km", "vy_kmps", "ay_kmps2",
                   "channel", "z_km", "vz_kmps", "az_kmps2", "age_days")
+# GLONASS orbits have a radius of 25,500 km (eccentricity < 0.01): a state elsewhere is damage
+GLONASS_RADIUS_KM = (20000.0, 30000.0)
 _LINES = {"G": 8, "J": 8, "C": 8, "E": 8, "R": 4, "S": 4, "I": 8}
 SUPPORTED = ("G", "J", "C", "E", "R")
 KEPLER = ("G", "J", "C", "E")
@@ -187,6 +189,11 @@ def _read_one(path, iono: dict, report: dict) -> tuple[list[dict], list[dict]]:
             if not all(np.isfinite(rec[k]) for k in _GLONASS_NAMES[:3] + _GLONASS_NAMES[4:7]
                        + _GLONASS_NAMES[8:11]):
                 raise InputFileError(path, f"record of {sv} lacks its state vector", line=i + 1)
+            r_km = np.sqrt(rec["x_km"] ** 2 + rec["y_km"] ** 2 + rec["z_km"] ** 2)
+            v_kmps = np.sqrt(rec["vx_kmps"] ** 2 + rec["vy_kmps"] ** 2 + rec["vz_kmps"] ** 2)
+            if not (GLONASS_RADIUS_KM[0] <= r_km <= GLONASS_RADIUS_KM[1] and v_kmps < 10.0):
+                raise InputFileError(path, f"state vector of {sv} is no GLONASS orbit (radius "
+                                           f"{r_km:.0f} km, speed {v_kmps:.2f} km/s)", line=i + 2)
             ch = rec["channel"]
             if not (np.isfinite(ch) and ch == round(ch) and -7 <= ch <= 13):
                 raise InputFileError(path, f"GLONASS frequency number {ch!r} of {sv} is not "

@@ -92,7 +92,8 @@ def test_rinex2_glonass_record(tmp_path):
     assert g["x_m"] == pytest.approx(-6553426.26953) and g["clock_bias_s"] == -1.42809003591e-4
     assert g["ay_mps2"] == pytest.approx(-2.79396772385e-6)
     for bad, what in ((dict(channel=" 0.150000000000D+01"), "frequency number"),
-                      (dict(x="-0.65534262X953D+04"), "unreadable number")):
+                      (dict(x="-0.65534262X953D+04"), "unreadable number"),
+                      (dict(x="-0.655342626953D+06"), "no GLONASS orbit")):
         p.write_text(_glonass_nav_text(**bad))
         with pytest.raises(InputFileError, match=what) as e:
             read_rinex_nav(p)
