@@ -125,10 +125,10 @@ def list_datasets(catalog: CatalogArg = None, data_dir: str | Path | None = None
     ctx = _context(None, catalog, data_dir)
     rows = []
     for name, e in sorted(ctx.catalog.datasets.items()):
-        roles = [r for role, rel in e.files.items() if role not in e.optional_files
-                 for r in ([rel] if isinstance(rel, str) else rel)]
+        roles = [r for rel in e.files.values() for r in ([rel] if isinstance(rel, str) else rel)]
         missing = missing_files(e, ctx.data_dir)
-        rows.append({"name": name, "reader": e.reader, "description": e.description,
+        rows.append({"name": name, "reader": e.reader, "receiver": e.receiver, "place": e.place,
+                     "city": e.city, "description": e.description,
                      "catalog": ctx.catalog.sources.get(name, ""),
                      "files": len(roles), "files_present": len(roles) - len(missing),
                      "ready": not missing,

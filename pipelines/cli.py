@@ -155,10 +155,12 @@ def _cmd_datasets(args):
     df = api.list_datasets(args.catalog, args.data_dir)
     if args.json:
         return df.to_dict(orient="records")
-    lines = [f"{'name':<34} {'reader':<13} {'files':>5}  {'catalog':<24} description"]
+    lines = [f"{'name':<30} {'reader':<13} {'receiver':<11} {'files':>5}  {'catalog':<12} "
+             "description"]
     for r in df.itertuples():
         state = "ready" if r.ready else f"{r.files_present}/{r.files}"
-        lines.append(f"{r.name:<34} {r.reader:<13} {state:>5}  {r.catalog:<24} {r.description}")
+        lines.append(f"{r.name:<30} {r.reader:<13} {r.receiver:<11} {state:>5}  "
+                     f"{r.catalog:<12} {r.description}")
     return "\n".join(lines)
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 from gnss_outliers.features.errors import MissingDataError
 
 from .context import PipelineContext
+from .tracking import use_store
 
 
 def mlflow_client(uri: str | None):
@@ -111,7 +112,7 @@ def resolve_model_uri(model_uri: str | Path, uri: str | None = None,
     import mlflow
     from mlflow.exceptions import MlflowException
     if uri:
-        mlflow.set_tracking_uri(uri)
+        use_store(uri)
     key = s
     if s.startswith("models:/"):
         rest = s[len("models:/"):]

@@ -60,7 +60,8 @@ class StageResult:
 
 @functools.lru_cache(maxsize=1)
 def code_identity() -> str:
-    """Hash of the package's own source files, so cached results go stale when code changes."""
+    """Hash of the package's own source files (every room, sub-packages included), so cached
+    results go stale when code changes."""
     root = Path(__file__).resolve().parents[1]
     h = hashlib.sha256(__version__.encode())
     for room in ("features", "estimation", "models", "pipelines"):

@@ -18,12 +18,26 @@ log = logging.getLogger("gnss_outliers")
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 
 
+#: the stores this process pointed MLflow at: ``mlflow.set_tracking_uri`` also writes
+#: ``$MLFLOW_TRACKING_URI``, which must not then pass for the user's choice (a second
+#: workspace in the same process would log into the first one's store)
+_STORES_SET_HERE: set[str] = set()
+
+
+def use_store(uri: str) -> None:
+    """Point MLflow at ``uri`` (and remember that it was this package that did)."""
+    import mlflow
+    mlflow.set_tracking_uri(uri)
+    _STORES_SET_HERE.add(uri)
+
+
 def tracking_uri(configured: str | None, workspace: str | Path) -> str:
-    """The config's URI, else ``$MLFLOW_TRACKING_URI``, else ``sqlite:///<workspace>/mlflow.db``."""
+    """The config's URI, else ``$MLFLOW_TRACKING_URI`` as the user set it, else
+    ``sqlite:///<workspace>/mlflow.db``."""
     if configured:
         return configured
     env = os.environ.get("MLFLOW_TRACKING_URI")
-    if env:
+    if env and env not in _STORES_SET_HERE:
         return env
     db = Path(workspace).resolve() / "mlflow.db"
     db.parent.mkdir(parents=True, exist_ok=True)
@@ -46,7 +60,7 @@ def git_revision(repo: Path | None = None) -> str:
 def ensure_experiment(name: str, uri: str, workspace: str | Path) -> str:
     """The experiment's id, creating it with artifacts under ``workspace/mlartifacts``."""
     import mlflow
-    mlflow.set_tracking_uri(uri)
+    use_store(uri)
     exp = mlflow.get_experiment_by_name(name)
     if exp is not None:
         return exp.experiment_id

@@ -17,7 +17,7 @@ SHORT_DRIVE = """datasets:
     reader: synthetic
     description: a short generated dense drive
     constellations: [G, E, C]
-    synthetic: {preset: synthetic_dense, duration_s: 240, rate_hz: 1, seed: 4}
+    options: {preset: synthetic_dense, settings: {duration_s: 240, rate_hz: 1, seed: 4}}
     sequences:
       first: [0.0, 120.0]
       second: [120.0, 240.0]

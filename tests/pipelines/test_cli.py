@@ -21,13 +21,13 @@ SHORT = """datasets:
     reader: synthetic
     description: short generated dense drive
     constellations: [G, E, C]
-    synthetic: {preset: synthetic_dense, duration_s: 200, rate_hz: 1, seed: 11}
+    options: {preset: synthetic_dense, settings: {duration_s: 200, rate_hz: 1, seed: 11}}
     sequences: {all: [0.0, 200.0]}
   short_b:
     reader: synthetic
     description: short generated suburban drive
     constellations: [G, E, C]
-    synthetic: {preset: synthetic_suburban, duration_s: 200, rate_hz: 1, seed: 12}
+    options: {preset: synthetic_suburban, settings: {duration_s: 200, rate_hz: 1, seed: 12}}
     sequences: {all: [0.0, 200.0]}
 """
 CONFIG = """experiment: clitest

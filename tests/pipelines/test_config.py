@@ -4,6 +4,7 @@ from pathlib import Path
 
 import pytest
 
+from gnss_outliers.features.readers import READERS
 from gnss_outliers.pipelines.config import (builtin_config_names, load_catalog, load_experiment,
                                             missing_files, resolve_data_dir, resolve_workspace)
 from gnss_outliers.pipelines.errors import ConfigError
@@ -14,7 +15,7 @@ EXPERIMENTS = builtin_config_names()
 def test_catalog_loads_with_every_named_dataset():
     cat = load_catalog()
     for name in ("urbannav_hk_tst", "smartloc_berlin", "smartloc_berlin_rtklib",
-                 "smartloc_berlin_raw", "synthetic_dense", "synthetic_suburban", "synthetic_open"):
+                 "synthetic_dense", "synthetic_suburban", "synthetic_open"):
         assert name in cat.datasets
     assert cat.datasets["urbannav_hk_tst"].constellations == ("G", "C")
 
@@ -96,9 +97,10 @@ def test_broken_yaml_names_line(tmp_path):
 def test_catalog_entry_errors_name_the_field(tmp_path):
     p = tmp_path / "cat.yaml"
     p.write_text("datasets:\n  x:\n    reader: librsf\n    files: {input: a.txt}\n")
-    with pytest.raises(ConfigError, match=r"field 'datasets.x': .*t0_gps_s"):
+    with pytest.raises(ConfigError, match=r"field 'datasets.x': .*needs option 't0_gps_s'"):
         load_catalog([p])
-    p.write_text("datasets:\n  x:\n    reader: synthetic\n    constellations: [G, Q]\n")
+    p.write_text("datasets:\n  x:\n    reader: synthetic\n    options: {preset: synthetic_open}\n"
+                 "    constellations: [G, Q]\n")
     with pytest.raises(ConfigError, match=r"field 'datasets.x.constellations'"):
         load_catalog([p])
 
@@ -181,3 +183,39 @@ def test_config_online_solvers_match_the_localizer():
     from gnss_outliers.pipelines.config import ONLINE_SOLVERS
 
     assert ONLINE_SOLVERS == LOCALIZER_SOLVERS
+
+
+def test_builtin_catalog_entries_say_where_they_are_from():
+    cat = load_catalog()
+    for name, entry in cat.datasets.items():
+        assert entry.reader in READERS
+        assert "unknown" not in (entry.receiver, entry.place, entry.city), name
+        assert entry.sequences, f"{name}: no sequences (train/test blocks)"
+
+
+def test_catalog_entry_naming_a_wrong_role_is_refused(tmp_path):
+    p = tmp_path / "cat.yaml"
+    p.write_text("datasets:\n  x:\n    reader: urbannav2021\n    files: {csv: a.csv}\n"
+                 "    options: {gps_week: 2158}\n")
+    with pytest.raises(ConfigError) as e:
+        load_catalog([p])
+    assert "field 'datasets.x'" in str(e.value) and "needs file role 'table'" in str(e.value)
+    p.write_text("datasets:\n  x:\n    reader: gsdc\n    files: {obs: o, nav: [n], "
+                 "ground_truth: g}\n    options: {signal: L2}\n")
+    with pytest.raises(ConfigError, match=r"option 'signal' .* must be one of \['L1', 'L5'\]"):
+        load_catalog([p])
+    p.write_text("datasets:\n  x:\n    reader: tle\n")
+    with pytest.raises(ConfigError, match=r"datasets.x.reader.*unknown reader"):
+        load_catalog([p])
+
+
+def test_a_store_this_process_set_is_not_taken_for_the_users_choice(tmp_path, monkeypatch):
+    """mlflow.set_tracking_uri writes $MLFLOW_TRACKING_URI: a second workspace in the same
+    process must still get its own store."""
+    from gnss_outliers.pipelines.tracking import tracking_uri, use_store
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    first = tracking_uri(None, tmp_path / "a")
+    use_store(first)
+    assert tracking_uri(None, tmp_path / "b") == f"sqlite:///{(tmp_path / 'b').resolve()}/mlflow.db"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", "sqlite:///elsewhere.db")  # the user's own
+    assert tracking_uri(None, tmp_path / "b") == "sqlite:///elsewhere.db"

@@ -19,13 +19,13 @@ CATALOG = """datasets:
     reader: synthetic
     description: short generated dense drive
     constellations: [G, E, C]
-    synthetic: {preset: synthetic_dense, duration_s: 180, rate_hz: 1, seed: 21}
+    options: {preset: synthetic_dense, settings: {duration_s: 180, rate_hz: 1, seed: 21}}
     sequences: {all: [0.0, 180.0]}
   mini_suburban:
     reader: synthetic
     description: short generated suburban drive
     constellations: [G, E, C]
-    synthetic: {preset: synthetic_suburban, duration_s: 180, rate_hz: 1, seed: 22}
+    options: {preset: synthetic_suburban, settings: {duration_s: 180, rate_hz: 1, seed: 22}}
     sequences: {all: [0.0, 180.0]}
 """
 CONFIG = """experiment: mini
