@@ -122,12 +122,13 @@ class ReaderSpec:
 
 READERS: dict[str, ReaderSpec] = {spec.name: spec for spec in (
     ReaderSpec(
-        "rinex", "RINEX 2.11/3.x observations + broadcast navigation (+ UrbanNav truth CSV)",
+        "rinex", "RINEX 2.11/3.x observations + broadcast navigation (+ a truth CSV)",
         "rinex",
         files=(FileRole("obs", "RINEX observation file"),
                FileRole("nav", "RINEX navigation file(s)", many=True),
-               FileRole("ground_truth", "UrbanNav truth CSV: week, TOW, lat, lon, h",
-                        required=False))),
+               FileRole("ground_truth", "truth CSV: no header (week, TOW, lat, lon, h), or a "
+                        "header naming time (time_gps_s | week + tow) and position (lat, lon, "
+                        "height | ECEF x, y, z) columns", required=False))),
     ReaderSpec(
         "librsf", "libRSF text files: corrected pseudoranges, odometry (+ truth, + smartLoc "
         "NLOS labels)", "librsf",

@@ -132,6 +132,15 @@ def _read_gt(path):
     return _module("readers.urbannav_gt").read_urbannav_gt(path), {}
 
 
+def _truth_csv_base(data_dir: Path) -> str:
+    """The TST truth with a header naming its columns, as a user's CSV would have."""
+    return "gps_week,tow,latitude,longitude,height_m\n" + _gt_base(data_dir)
+
+
+def _read_truth_csv(path):
+    return _module("readers.truth_csv").read_ground_truth_csv(path), {}
+
+
 def _gt_invariants(t):
     r = np.linalg.norm(t[["x_m", "y_m", "z_m"]].to_numpy(), axis=1)
     assert np.isfinite(r).all()
@@ -328,6 +337,9 @@ READERS = {
                         invariants=_nav_invariants, empty_table_ok=True),
     "urbannav_gt": Reader("urbannav_gt", _read_gt, _gt_base, ("time_gps_s",), lambda lines: 0,
                           _line_units, None, suffix=".csv", sep=",", invariants=_gt_invariants),
+    "truth_csv": Reader("truth_csv", _read_truth_csv, _truth_csv_base, ("time_gps_s",),
+                        lambda lines: 1, _line_units, None, suffix=".csv", sep=",",
+                        invariants=_gt_invariants),
     "librsf": Reader("librsf", _read_librsf, _librsf_base, ("time_gps_s", "sv_id"),
                      lambda lines: 0, _line_units, _librsf_unknown, empty_table_ok=True),
     "smartloc_rawx": Reader("smartloc_rawx", _read_rawx, _rawx_base, ("time_gps_s", "sv_id"),
