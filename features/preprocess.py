@@ -11,11 +11,13 @@ import pandas as pd
 from .constants import BAND_FREQUENCY_HZ, C_MPS, F_L1_HZ, GPS_BDS_OFFSET_S
 from .corrections import klobuchar_iono_m, saastamoinen_tropo_m
 from .ephemeris import satellite_states
+from .errors import InputFileError
 from .geometry import ecef_to_geodetic, elevation_azimuth
 from .glonass import glonass_g1_hz
 from .readers.rinex_nav import SUPPORTED, NavData
 from .readers.rinex_obs import RinexObs
 from .schemas import OBSERVATIONS
+from .timescales import gps_span_text
 from .wls import WlsSettings, solve_epochs
 
 
@@ -75,6 +77,19 @@ def carrier_frequency_hz(sv_ids: np.ndarray, codes: dict, nav: NavData) -> np.nd
     return out
 
 
+def raise_uncovered(nav: NavData, t_rx: np.ndarray) -> None:
+    """No observation has an ephemeris: an InputFileError naming the navigation files and
+    both time spans (a navigation file of another day, typically)."""
+    toe = np.concatenate([nav.table["toe_gps_s"].to_numpy(np.float64),
+                          nav.glonass["toe_gps_s"].to_numpy(np.float64)])
+    nav_span = (gps_span_text(toe.min(), toe.max()) if len(toe) else "no usable records")
+    files = ", ".join(str(p) for p in nav.paths) or "the navigation data"
+    raise InputFileError(files, f"the navigation does not cover the observations: "
+                         f"ephemerides {nav_span}; observations "
+                         f"{gps_span_text(t_rx.min(), t_rx.max())}: no satellite has an "
+                         f"ephemeris valid at its transmission time")
+
+
 def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings = PreprocessSettings(),
                      wls_settings: WlsSettings = WlsSettings()):
     """Turn raw RINEX observations into an OBSERVATIONS table; returns (observations, report).
@@ -99,6 +114,8 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
         t_tx = t_rx - pr / C_MPS - np.nan_to_num(clk)
         pos, vel, clk = satellite_states(nav, sv, t_tx, settings.max_eph_age_s)
     has = np.isfinite(pos).all(axis=1) & np.isfinite(clk)
+    if len(df) and not has.any():
+        raise_uncovered(nav, t_rx)
     _count(report, "no_ephemeris", int((~has).sum()))
     if (~has).any():
         report["no_ephemeris_sv"] = sorted(set(sv[~has].tolist()))

@@ -6,6 +6,8 @@ GPS - UTC in whole seconds from the IERS bulletins.
 
 from __future__ import annotations
 
+import datetime as dt
+
 import numpy as np
 
 
@@ -43,3 +45,16 @@ def gps_minus_utc_s(t_utc_s) -> np.ndarray:
     t = np.asarray(t_utc_s, dtype=np.float64)
     i = np.searchsorted(_LEAP_T, t, side="right")
     return np.where(i > 0, _LEAP_N[np.maximum(i - 1, 0)], 0.0)
+
+
+def gps_span_text(t0_gps_s: float, t1_gps_s: float) -> str:
+    """A time span in GPS seconds as readable text: ``2019-04-28 12:44:34 to 13:13:53 GPST
+    (week 2051, TOW 45874-47633)``."""
+    epoch = dt.datetime(1980, 1, 6)
+    a = epoch + dt.timedelta(seconds=float(t0_gps_s))
+    b = epoch + dt.timedelta(seconds=float(t1_gps_s))
+    end = b.strftime("%H:%M:%S") if a.date() == b.date() else b.strftime("%Y-%m-%d %H:%M:%S")
+    week = int(t0_gps_s // 604800)
+    return (f"{a:%Y-%m-%d %H:%M:%S} to {end} GPST (week {week}, TOW "
+            f"{t0_gps_s - week * 604800:.0f}-{t1_gps_s - week * 604800:.0f})")
+

@@ -222,3 +222,22 @@ def test_a_users_own_rinex_drive_through_a_catalog(data_dir, tmp_path, capsys):
     assert own["sat_epochs"] == ref["sat_epochs"] == len(a) == len(b) == 7386
     cols = ["time_gps_s", "sv_id", "el_deg", "cn0_dbhz", "residual_ls_m", "pr_error_m"]
     pd.testing.assert_frame_equal(a[cols].reset_index(drop=True), b[cols].reset_index(drop=True))
+
+
+@pytest.mark.real_data
+def test_navigation_of_another_day_names_both_spans_and_caches_nothing(data_dir, tmp_path,
+                                                                         capsys):
+    tst = data_dir / "urbannav_hk_tst_20190428"
+    berlin = data_dir / "smartloc_berlin_potsdamer_platz" / "rinex"
+    mine = tmp_path / "D"
+    mine.mkdir()
+    (mine / "drive.obs").write_bytes((tst / "COM3_190428_124409.obs").read_bytes())
+    (mine / "other_day.nav").write_bytes((berlin / "brdc1580.16n").read_bytes())
+    (tmp_path / "my.yaml").write_text(
+        "datasets:\n  wrongnav:\n    reader: rinex\n    files: {obs: drive.obs, "
+        "nav: [other_day.nav]}\n    constellations: [G]\n")
+    argv = ["ingest", "--catalog", str(tmp_path / "my.yaml"), "--dataset", "wrongnav",
+            "--data-dir", str(mine), "--workspace", str(tmp_path / "ws")]
+    line = _bad(argv, capsys, "other_day.nav", "does not cover", "2016-06-06", "2019-04-28")
+    assert "ephemerides" in line and "observations" in line
+    assert not list((tmp_path / "ws").rglob("manifest.json"))  # nothing cached as a success
