@@ -54,7 +54,9 @@ def gps_span_text(t0_gps_s: float, t1_gps_s: float) -> str:
     a = epoch + dt.timedelta(seconds=float(t0_gps_s))
     b = epoch + dt.timedelta(seconds=float(t1_gps_s))
     end = b.strftime("%H:%M:%S") if a.date() == b.date() else b.strftime("%Y-%m-%d %H:%M:%S")
-    week = int(t0_gps_s // 604800)
-    return (f"{a:%Y-%m-%d %H:%M:%S} to {end} GPST (week {week}, TOW "
-            f"{t0_gps_s - week * 604800:.0f}-{t1_gps_s - week * 604800:.0f})")
+    w0, w1 = int(t0_gps_s // 604800), int(t1_gps_s // 604800)
+    tow0, tow1 = t0_gps_s - w0 * 604800, t1_gps_s - w1 * 604800
+    weeks = (f"week {w0}, TOW {tow0:.0f}-{tow1:.0f}" if w0 == w1 else
+             f"week {w0} TOW {tow0:.0f} to week {w1} TOW {tow1:.0f}")
+    return f"{a:%Y-%m-%d %H:%M:%S} to {end} GPST ({weeks})"
 

@@ -116,8 +116,9 @@ def test_satellite_without_ephemeris_and_wrong_day_nav(tmp_path, tst_dir):
     wrong_day = _hdr().replace("2019     4    28", "2019     5    12") + \
         _epoch(33.997, sats).replace("2019  4 28", "2019  5 12")
     raw = read_rinex_obs(_write(tmp_path, wrong_day, "late.obs"))
-    obs, rep = preprocess_rinex(raw, nav)
-    assert rep["no_ephemeris"] == len(sats) and len(obs) == 0
+    with pytest.raises(InputFileError, match=r"hksc1180.19n.*does not cover the observations: "
+                       r"ephemerides 2019-04-.*observations 2019-05-12 12:44:33"):
+        preprocess_rinex(raw, nav)
 
 
 def test_ground_truth_bad_line(tmp_path):
