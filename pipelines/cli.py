@@ -3,7 +3,7 @@
 Per-dataset stages take ``--dataset NAME`` (a catalog name); experiment commands take a
 config file. Every stage writes Parquet tables, ``summary.json`` and ``manifest.json``
 into its output folder and prints the summary. Exit codes: 0 ok, 2 bad input or config,
-3 another run holds the lock.
+3 another run holds the lock, 130 / 143 stopped by SIGINT / SIGTERM.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import sys
 from gnss_outliers import __version__
 from gnss_outliers.features.errors import InputFileError, MissingDataError, SchemaError
 
+from . import interrupts
 from .config import CONFIG_DIR, MODEL_KINDS, STRATEGIES, VARIANTS, ConfigError
 
 EXIT_BAD_INPUT = 2
@@ -111,7 +112,11 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(message)s", stream=sys.stderr)
     try:
-        out = _dispatch(args)
+        with interrupts.stop_on_signals():
+            out = _dispatch(args)
+    except interrupts.Interrupted as exc:
+        print(f"gnss-outliers: {exc}", file=sys.stderr)
+        return exc.exit_code
     except LockedError as exc:
         print(f"gnss-outliers: {exc}", file=sys.stderr)
         return EXIT_LOCKED

@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 from pathlib import Path
 from typing import Literal
 
@@ -235,8 +236,25 @@ class Promotion(_Strict):
 
 
 class Parallel(_Strict):
-    backend: Literal["sequential", "processes", "threads", "dask", "ray"] = "processes"
-    n_jobs: int = Field(2, ge=1, le=256)
+    """How fan-outs run (``pipelines/executor.py``; ``docs/parallel.md``)."""
+
+    backend: Literal["sequential", "processes", "threads", "dask"] = "processes"
+    n_jobs: int = Field(2, ge=1, le=256, description="workers (dask without an address: "
+                        "LocalCluster worker processes)")
+    address: str | None = Field(None, description="dask: scheduler address, e.g. "
+                                "tcp://host:8786; none: a LocalCluster of n_jobs processes")
+    progress_s: float = Field(5.0, gt=0, description="seconds between progress lines")
+
+    @model_validator(mode="after")
+    def _address_for_dask(self):
+        if self.address is not None:
+            if self.backend != "dask":
+                raise ValueError(f"parallel.address is for backend 'dask', not "
+                                 f"'{self.backend}'")
+            if not re.fullmatch(r"[a-z][a-z0-9+]*://\S+|[^\s:/]+:\d+", self.address):
+                raise ValueError(f"parallel.address {self.address!r} is not a scheduler "
+                                 f"address like tcp://host:8786")
+        return self
 
 
 class ExperimentConfig(_Strict):
