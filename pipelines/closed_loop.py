@@ -81,8 +81,7 @@ def _pick_rows(results: list[dict], dataset: str, also=()) -> list[dict]:
     return sorted(rows, key=lambda r: order.index(r["variant"]))
 
 
-def closed_loop(config_path, cfg: ExperimentConfig, data_dir: Path, trained: list[dict],
-                force=()) -> dict:
+def closed_loop(cfg: ExperimentConfig, data_dir: Path, trained: list[dict], force=()) -> dict:
     """Run every job (cached), score the groups, write tables, figures and summary.json."""
     st = cfg.stages.localize
     datasets = st.datasets or cfg.datasets
@@ -93,8 +92,8 @@ def closed_loop(config_path, cfg: ExperimentConfig, data_dir: Path, trained: lis
         if any(_contains(t["train_set"], d) for t in trained):
             features(ctx)
     jobs = closed_loop_jobs(cfg, datasets, trained)
-    results = run_jobs(config_path, cfg, data_dir, jobs,
-                       force=tuple(f for f in force if f == "localize"), desc="closed loop")
+    results = run_jobs(cfg, data_dir, jobs, force=tuple(f for f in force if f == "localize"),
+                       desc="closed loop")
     out_dir = Path(cfg.artifacts_dir) / cfg.experiment / "closed_loop"
     out_dir.mkdir(parents=True, exist_ok=True)
     mode = "online" if st.online else "batch"

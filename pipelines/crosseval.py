@@ -35,7 +35,9 @@ import pandas as pd
 
 from gnss_outliers.features.schemas import FEATURE_NAMES
 
-from .config import ConfigError, ExperimentConfig, config_hash, load_experiment, resolve_data_dir
+from .config import (ConfigError, ExperimentConfig, Parallel, config_hash, load_experiment,
+                     resolve_data_dir)
+from .executor import run_units
 from .runner import StageOutput, run_stage
 from .tracking import tracked_run, tracking_uri
 from .training import (BASELINES, fit_timed, given_or_loaded_tables, label_threshold_m,
@@ -125,11 +127,10 @@ def _cell_rows(spec: JobSpec, test_set: str, test_kind: str, df: pd.DataFrame, p
     return rows, confusion
 
 
-def run_job(spec: JobSpec, tables: dict[str, pd.DataFrame] | None = None) -> dict:
+def run_job(spec: JobSpec, tables: dict[str, pd.DataFrame]) -> dict:
     """Train one model on one train set and score it on every test set (see module doc)."""
     from gnss_outliers.models.importance import permutation_importance
 
-    tables = tables if tables is not None else _WORKER_TABLES
     train_df = pd.concat([tables[n] for n in spec.train_set], ignore_index=True)
     blocks = split_blocks(train_df, spec.split)
     if spec.kind in DEEP_KINDS:
@@ -170,69 +171,17 @@ def run_job(spec: JobSpec, tables: dict[str, pd.DataFrame] | None = None) -> dic
                            else pd.DataFrame())}
 
 
-_WORKER_TABLES: dict[str, pd.DataFrame] = {}
 _DEEP_FIT_LOCK = threading.Lock()
 
 
-def _init_worker(tables):
-    global _WORKER_TABLES
-    _WORKER_TABLES = tables
-    try:
-        import torch
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover
-        pass
-
-
-def run_jobs(specs: list[JobSpec], tables: dict[str, pd.DataFrame], backend: str = "sequential",
-             n_jobs: int = 1) -> list[dict]:
-    """Results of ``run_job`` for every spec, in the order of ``specs`` whatever the backend.
-
-    Backends: ``sequential``; ``threads`` (a thread pool; models release the GIL in numpy,
-    XGBoost and torch); ``processes`` (a spawn-started process pool, the tables sent once per
-    worker); ``dask`` and ``ray`` when those are installed.
-    """
-    n_jobs = max(1, min(n_jobs, len(specs)))
-    # longest first: deep models, then the rest, for a better packing of the pool
+def run_jobs(specs: list[JobSpec], tables: dict[str, pd.DataFrame],
+             parallel: Parallel) -> list[dict]:
+    """Results of ``run_job`` for every spec, in the order of ``specs``, through the executor
+    on any backend (the tables go to each worker once). Deep models start first, for a
+    better packing of the workers."""
     order = sorted(range(len(specs)), key=lambda i: (specs[i].kind not in DEEP_KINDS, i))
-    results: dict[int, dict] = {}
-    if backend == "sequential" or n_jobs == 1 and backend in ("threads", "processes"):
-        for i in order:
-            results[i] = run_job(specs[i], tables)
-    elif backend == "threads":
-        from concurrent.futures import ThreadPoolExecutor
-        with ThreadPoolExecutor(max_workers=n_jobs) as ex:
-            futs = {i: ex.submit(run_job, specs[i], tables) for i in order}
-            results = {i: f.result() for i, f in futs.items()}
-    elif backend == "processes":
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-        # spawn, not fork: a forked child inherits torch's and OpenMP's thread state
-        with ProcessPoolExecutor(max_workers=n_jobs, mp_context=mp.get_context("spawn"),
-                                 initializer=_init_worker, initargs=(tables,)) as ex:
-            futs = {i: ex.submit(run_job, specs[i]) for i in order}
-            results = {i: f.result() for i, f in futs.items()}
-    elif backend == "dask":
-        try:
-            import dask
-        except ImportError:
-            raise ConfigError("parallel.backend 'dask': dask is not installed") from None
-        tasks = [dask.delayed(run_job)(specs[i], tables) for i in order]
-        out = dask.compute(*tasks, scheduler="processes", num_workers=n_jobs)
-        results = dict(zip(order, out))
-    elif backend == "ray":
-        try:
-            import ray
-        except ImportError:
-            raise ConfigError("parallel.backend 'ray': ray is not installed") from None
-        ray.init(num_cpus=n_jobs, ignore_reinit_error=True, include_dashboard=False)
-        ref = ray.put(tables)
-        remote = ray.remote(num_cpus=1)(run_job)
-        out = ray.get([remote.remote(specs[i], ref) for i in order])
-        results = dict(zip(order, out))
-    else:
-        raise ConfigError(f"unknown parallel backend '{backend}'")
-    return [results[i] for i in range(len(specs))]
+    return run_units(run_job, [(s,) for s in specs], parallel, shared=tables,
+                     desc="cross-evaluation", noun="jobs", order=order, kept=False)
 
 
 # --------------------------------------------------------------------------- the stage
@@ -265,26 +214,28 @@ def evaluate(cfg: ExperimentConfig, data_dir=None, out_dir=None, *,
     ``tables``: feature tables by dataset name instead of running the upstream stages;
     ``backend``/``n_jobs`` override ``cfg.parallel``.
     """
+    parallel = Parallel.model_validate({**cfg.parallel.model_dump(),
+                                        **({"backend": backend} if backend else {}),
+                                        **({"n_jobs": n_jobs} if n_jobs else {})})
     specs = job_specs(cfg)
     names = sorted({n for s in specs for n in (*s.train_set, *s.test_sets)})
     tables, digests = given_or_loaded_tables(cfg, names, data_dir, tables, "evaluate")
     out_dir = Path(out_dir) if out_dir else Path(cfg.artifacts_dir) / cfg.experiment / "evaluate"
-    backend = backend or cfg.parallel.backend
-    n_jobs = n_jobs or cfg.parallel.n_jobs
     uri = tracking_uri(cfg.tracking.uri, cfg.artifacts_dir)
     experiment = cfg.tracking.experiment or cfg.experiment
     key = {"features": digests, "specs": [s.__dict__ for s in specs],
            "tracking": [uri, experiment]}
     res = run_stage("evaluate", out_dir, key,
-                    lambda: _evaluate_compute(cfg, specs, tables, digests, backend, n_jobs,
-                                              uri, experiment),
+                    lambda: _evaluate_compute(cfg, specs, tables, digests, parallel, uri,
+                                              experiment),
                     force=force, provenance={"experiment": cfg.experiment})
     return {**res.summary, "out_dir": str(out_dir), "cached": res.skipped}
 
 
-def _evaluate_compute(cfg, specs, tables, digests, backend, n_jobs, uri, experiment):
+def _evaluate_compute(cfg, specs, tables, digests, parallel: Parallel, uri, experiment):
+    backend, n_jobs = parallel.backend, parallel.n_jobs
     t0 = time.perf_counter()
-    results = run_jobs(specs, tables, backend, n_jobs)
+    results = run_jobs(specs, tables, parallel)
     jobs_s = time.perf_counter() - t0
     matrix = pd.DataFrame.from_records([r for res in results for r in res["rows"]])
     imps = [res["importance"] for res in results if len(res["importance"])]

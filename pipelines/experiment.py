@@ -105,7 +105,7 @@ def run_experiment(config_path: str | Path, data_dir: Path | None = None, force=
     t0 = time.perf_counter()
     log.info("stage 4/4: closed loop on %s",
              list(cfg.stages.localize.datasets or cfg.datasets))
-    loop = closed_loop.closed_loop(config_path, cfg, data_dir, trained, force)
+    loop = closed_loop.closed_loop(cfg, data_dir, trained, force)
     timings["closed_loop_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - t_start
     _log_closed_loop(cfg, loop)

@@ -15,11 +15,9 @@ computation ms per epoch mean/std. CSV + markdown under ``<artifacts>/<experimen
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import json
 import logging
 import math
-import multiprocessing
 import re
 import time
 from dataclasses import dataclass
@@ -34,6 +32,7 @@ from gnss_outliers.features.tables import atomic_write_bytes, atomic_write_json,
 
 from .config import (ONE_SIDED_KERNEL, ONE_SIDED_VARIANTS, VARIANT_EFFICIENCIES, VARIANT_KERNELS,
                      ConfigError, ExperimentConfig, load_experiment, resolve_data_dir)
+from .executor import run_units
 from .runner import StageOutput, StageResult, run_stage, stage_digest
 from .stages import DatasetContext, absolute_sequences, dataset_context, features, ingest
 
@@ -340,45 +339,22 @@ def _model_label(model: str) -> str:
 
 # --------------------------------------------------------------------------- fan-out
 
-def _run_job(config_path: str, data_dir: str, job: LocalizeJob, force: tuple = ()) -> dict:
-    """Worker entry point (top level, so process pools can pickle it)."""
-    logging.basicConfig(level=logging.WARNING)
-    cfg = load_experiment(config_path)
-    ctx = dataset_context(cfg, job.dataset, Path(data_dir), force=force)
-    res = localize(cfg, ctx, job)
+def _run_job(ctx: DatasetContext, job: LocalizeJob) -> dict:
+    """One localizer run, in whichever worker the executor chose (top level: picklable)."""
+    res = localize(ctx.cfg, ctx, job)
     return {**res.summary, "out_dir": str(res.out_dir), "cached": res.skipped}
 
 
-def run_jobs(config_path: str | Path, cfg: ExperimentConfig, data_dir: Path,
-             jobs: list[LocalizeJob], force: tuple = (), desc: str = "localize") -> list[dict]:
-    """Run jobs with the configured backend (sequential, threads or processes), in order of
-    ``jobs``; progress is logged. dask/ray fall back to processes."""
-    from tqdm import tqdm
-    backend, n = cfg.parallel.backend, cfg.parallel.n_jobs
-    args = [(str(config_path), str(data_dir), j, tuple(force)) for j in jobs]
-    results: list[dict | None] = [None] * len(jobs)
-    bar = tqdm(total=len(jobs), desc=desc, unit="run", disable=None)
-    if backend == "sequential" or n == 1 or len(jobs) <= 1:
-        for i, a in enumerate(args):
-            results[i] = _run_job(*a)
-            bar.update(1)
-    else:
-        if backend == "threads":
-            pool = cf.ThreadPoolExecutor(max_workers=n)
-        else:
-            # spawn: torch/gtsam threads in the parent must not be forked
-            pool = cf.ProcessPoolExecutor(max_workers=n,
-                                          mp_context=multiprocessing.get_context("spawn"))
-        with pool:
-            futs = {pool.submit(_run_job, *a): i for i, a in enumerate(args)}
-            for fut in cf.as_completed(futs):
-                i = futs[fut]
-                results[i] = fut.result()
-                bar.update(1)
-                log.info("%s %s/%s: %s", desc, jobs[i].dataset, jobs[i].label,
-                         "cached" if results[i]["cached"] else "done")
-    bar.close()
-    return results  # type: ignore[return-value]
+def run_jobs(cfg: ExperimentConfig, data_dir: Path, jobs: list[LocalizeJob], force: tuple = (),
+             desc: str = "localize") -> list[dict]:
+    """Every job through the executor (``cfg.parallel``), results in the order of ``jobs``.
+    Workers get the config object itself (one dataset context per dataset), never a path to
+    read again; each run is its own cached stage, so an interrupted fan-out keeps the runs
+    that finished."""
+    ctxs = {d: dataset_context(cfg, d, data_dir, force=force)
+            for d in dict.fromkeys(j.dataset for j in jobs)}
+    return run_units(_run_job, [(ctxs[j.dataset], j) for j in jobs], cfg.parallel, desc=desc,
+                     noun="runs", is_cached=lambda r: r["cached"])
 
 
 # --------------------------------------------------------------------------- compare
@@ -498,18 +474,18 @@ def noise_table(results: list[dict], dataset: str) -> pd.DataFrame:
 def run_compare_command(args) -> dict:
     cfg = load_experiment(args.config)
     data_dir = resolve_data_dir(args.data_dir)
-    return compare(args.config, cfg, data_dir)
+    return compare(cfg, data_dir)
 
 
-def compare(config_path, cfg: ExperimentConfig, data_dir: Path, force=()) -> dict:
+def compare(cfg: ExperimentConfig, data_dir: Path, force=()) -> dict:
     st = cfg.stages.localize
     datasets = st.datasets or cfg.datasets
     variants = st.variants
     for name in datasets:  # ingest once, in this process, before the fan-out
         ingest(dataset_context(cfg, name, data_dir, force=force))
     jobs = [LocalizeJob(d, v) for d in datasets for v in variants]
-    results = run_jobs(config_path, cfg, data_dir, jobs,
-                       force=tuple(f for f in force if f == "localize"), desc="compare")
+    results = run_jobs(cfg, data_dir, jobs, force=tuple(f for f in force if f == "localize"),
+                       desc="compare")
     out_dir = Path(cfg.artifacts_dir) / cfg.experiment / "compare"
     out_dir.mkdir(parents=True, exist_ok=True)
     text, summary = [], {"datasets": {}}

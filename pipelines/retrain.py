@@ -38,6 +38,7 @@ from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.tables import atomic_write_json
 
 from .config import ConfigError, ExperimentConfig, Promotion, load_experiment, resolve_data_dir
+from .executor import run_units
 
 log = logging.getLogger("gnss_outliers")
 
@@ -133,25 +134,71 @@ def score_artifact(artifact: Path, metric: str, train_set: str,
     return float(m[stem])
 
 
-def promote_if_better(cfg: ExperimentConfig, name: str, version: str, artifact: Path,
-                      train_set: str, tables: dict[str, pd.DataFrame], uri: str) -> Decision:
-    """Alias the new ``version`` of ``name`` as challenger, score it and the champion on the
-    same data, and move the champion alias when the rule says so."""
+@dataclass(frozen=True)
+class Candidate:
+    """A freshly registered version waiting for its promotion decision."""
+
+    name: str
+    version: str
+    artifact: str
+    train_set: str
+
+
+def _score_unit(artifact: str, metric: str, train_set: str, split: tuple,
+                tables: dict[str, pd.DataFrame]) -> float:
+    """One score, in whichever worker the executor chose (the tables are shipped once)."""
+    return score_artifact(Path(artifact), metric, train_set, tables, split)
+
+
+def promote_all(cfg: ExperimentConfig, candidates: list[Candidate],
+                tables: dict[str, pd.DataFrame], uri: str) -> list[Decision]:
+    """Alias each candidate as challenger, score it and the champion it faces on the same
+    data, and move the champion alias when the rule says so; in order, so a candidate faces
+    the champion that the ones before it (under the same name) left.
+
+    Every score that any decision may need (each challenger, and each possible champion:
+    the one before this round or an earlier challenger of the same name, on the candidate's
+    evaluation data) is computed first, in one fan-out through the executor."""
     from . import training
     rule = cfg.promotion
-    training.set_alias(name, version, CHALLENGER_ALIAS, uri)
-    s_new = score_artifact(artifact, rule.metric, train_set, tables, cfg.stages.train.split)
-    champ_version = training.get_alias_version(name, rule.alias, uri)
-    s_old = None
-    if champ_version is not None and champ_version != str(version):
-        champ_dir = training.resolve_model_uri(f"models:/{name}@{rule.alias}", uri,
-                                               cache_dir=Path(cfg.artifacts_dir) / "model_cache")
-        s_old = score_artifact(champ_dir, rule.metric, train_set, tables,
-                               cfg.stages.train.split)
-    d = decide(s_new, s_old, rule)
-    if d.action in ("promoted", "first_champion"):
-        training.set_alias(name, version, rule.alias, uri)
-    return d
+    champions: dict[str, tuple[str | None, str | None]] = {}
+    for c in candidates:
+        if c.name not in champions:
+            v = training.get_alias_version(c.name, rule.alias, uri)
+            d = (str(training.resolve_model_uri(f"models:/{c.name}@{rule.alias}", uri,
+                                                cache_dir=Path(cfg.artifacts_dir)
+                                                / "model_cache")) if v else None)
+            champions[c.name] = (v, d)
+    needed: list[tuple[str, str]] = []
+    for k, c in enumerate(candidates):
+        needed.append((c.artifact, c.train_set))
+        if champions[c.name][1] is not None:
+            needed.append((champions[c.name][1], c.train_set))
+        needed += [(e.artifact, c.train_set) for e in candidates[:k] if e.name == c.name]
+    needed = list(dict.fromkeys(needed))
+    split = tuple(cfg.stages.train.split)
+    scores = dict(zip(needed, run_units(
+        _score_unit, [(a, rule.metric, t, split) for a, t in needed], cfg.parallel,
+        shared=tables, desc="retrain scoring", noun="scores", kept=False)))
+    decisions = []
+    for c in candidates:
+        training.set_alias(c.name, c.version, CHALLENGER_ALIAS, uri)
+        champ_version, champ_dir = champions[c.name]
+        s_old = (scores[(champ_dir, c.train_set)]
+                 if champ_version is not None and champ_version != str(c.version) else None)
+        d = decide(scores[(c.artifact, c.train_set)], s_old, rule)
+        if d.action in ("promoted", "first_champion"):
+            training.set_alias(c.name, c.version, rule.alias, uri)
+            champions[c.name] = (str(c.version), c.artifact)
+        decisions.append(d)
+    return decisions
+
+
+def promote_if_better(cfg: ExperimentConfig, name: str, version: str, artifact: Path,
+                      train_set: str, tables: dict[str, pd.DataFrame], uri: str) -> Decision:
+    """:func:`promote_all` for one new ``version`` of ``name``."""
+    return promote_all(cfg, [Candidate(name, str(version), str(artifact), train_set)],
+                       tables, uri)[0]
 
 
 def _log_decision(cfg: ExperimentConfig, uri: str, name: str, version: str | None,
@@ -192,7 +239,7 @@ def retrain(config_path: str | Path, data_dir: Path | None = None) -> dict:
     experiment.prepare_datasets(cfg, data_dir)
     trained = experiment.train_all(cfg, data_dir)
     tables, _ = training.load_feature_tables(cfg, list(cfg.datasets), data_dir)
-    decisions = []
+    entries = []
     for t in trained:
         name = (t.get("mlflow") or {}).get("registered_model")
         version = (t.get("mlflow") or {}).get("version")
@@ -201,13 +248,18 @@ def retrain(config_path: str | Path, data_dir: Path | None = None) -> dict:
                 raise ConfigError("retrain needs stages.train.register_models: true")
             raise MissingDataError(f"{t['kind']} on {t['train_set']}: the train stage "
                                    f"recorded no registry version")
-        before = training.get_alias_version(name, cfg.promotion.alias, uri)
+        entries.append((t, name, str(version),
+                        training.get_alias_version(name, cfg.promotion.alias, uri)))
+    fresh = iter(promote_all(cfg, [Candidate(name, version, str(t["artifact"]), t["train_set"])
+                                   for t, name, version, _ in entries if not t["cached"]],
+                             tables, uri))
+    decisions = []
+    for t, name, version, before in entries:
         if t["cached"]:
             d = Decision("unchanged", float("nan"), None,
                          f"inputs unchanged; version {version} stays as it is")
         else:
-            d = promote_if_better(cfg, name, version, Path(t["artifact"]), t["train_set"],
-                                  tables, uri)
+            d = next(fresh)
         after = training.get_alias_version(name, cfg.promotion.alias, uri)
         run_id = _log_decision(cfg, uri, name, version, before, after, t["train_set"],
                                t["kind"], d)
@@ -220,7 +272,7 @@ def retrain(config_path: str | Path, data_dir: Path | None = None) -> dict:
     loop = None
     if cfg.stages.localize.datasets:
         from . import closed_loop
-        loop = closed_loop.closed_loop(config_path, cfg, data_dir, trained)
+        loop = closed_loop.closed_loop(cfg, data_dir, trained)
     summary = {"experiment": cfg.experiment, "decisions": decisions,
                "closed_loop": loop["out_dir"] if loop else None,
                "wall_s": round(time.perf_counter() - t0, 2)}

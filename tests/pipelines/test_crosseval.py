@@ -9,7 +9,7 @@ import pytest
 from feature_frames import synthetic_features
 
 from gnss_outliers.pipelines import crosseval
-from gnss_outliers.pipelines.config import ConfigError, ExperimentConfig
+from gnss_outliers.pipelines.config import ConfigError, ExperimentConfig, Parallel
 
 SMALL = {"xgboost": {"n_estimators": 15, "max_depth": 3},
          "svm": {"n_components": 20, "max_iter": 5}}
@@ -110,8 +110,8 @@ def test_same_seed_same_numbers_and_backends_agree(first_run, tables, tmp_path):
             assert a.read() == b.read(), f
     # the process pool (spawned workers) gives the same job results
     specs = [sp for sp in crosseval.job_specs(cfg) if sp.kind in ("xgboost", "cn0_threshold")]
-    seq = crosseval.run_jobs(specs, tables, "sequential")
-    proc = crosseval.run_jobs(specs, tables, "processes", n_jobs=2)
+    seq = crosseval.run_jobs(specs, tables, Parallel(backend="sequential"))
+    proc = crosseval.run_jobs(specs, tables, Parallel(backend="processes", n_jobs=2))
     for a, b in zip(seq, proc):
         assert (a["kind"], a["train_set"]) == (b["kind"], b["train_set"])
         pd.testing.assert_frame_equal(pd.DataFrame(a["rows"]), pd.DataFrame(b["rows"]))
@@ -166,5 +166,3 @@ def test_config_errors(tmp_path, tables):
     cfg = ExperimentConfig.model_validate({"experiment": "x", "datasets": ["synthetic_dense"]})
     with pytest.raises(ConfigError, match="train_sets is empty"):
         crosseval.job_specs(cfg)
-    with pytest.raises(ConfigError, match="not installed|unknown"):
-        crosseval.run_jobs(crosseval.job_specs(_cfg(tmp_path))[:1], tables, "ray")
