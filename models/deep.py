@@ -5,8 +5,10 @@ Training: one shared step for train/val/test computing ``BCEWithLogits(pos_weigh
 reg_weight * MSE`` on the standardised error, AdamW, gradient clipping, early stopping on the
 validation loss (``patience`` epochs) with the best weights restored. The validation frame is
 the one given to ``fit``; without one, the last ``val_fraction`` of each sequence's epochs
-(a time block) is held out. Seeded and deterministic; CPU by default, with ``accelerator``,
-``devices`` and ``strategy`` passed to the Trainer (so DDP works). ``checkpoint_dir`` (when
+(a time block) is held out. Seeded and deterministic; one CPU process by default; ``strategy: ddp``
+with ``devices: N`` trains on N data-parallel ranks (spawned processes; gloo on CPU, the
+accelerator's backend on GPUs), each rank taking 1/N of the global batch; the artifact is the
+same network either way. ``checkpoint_dir`` (when
 set) receives Lightning checkpoints of the best epoch; the artifact never depends on them.
 
 Class imbalance: ``pos_weight`` = "auto" uses n_LOS / n_NLOS of the training targets.
@@ -17,10 +19,13 @@ minute per model on one thread.
 
 from __future__ import annotations
 
-import copy
+import contextlib
 import io
+import json
 import logging
+import tempfile
 import warnings
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -31,6 +36,9 @@ from gnss_outliers.features.windows import DEFAULT_MAX_GAP_S, epoch_sets, track_
 from .base import LABEL_COLUMN, TARGET_COLUMN, OutlierModel, time_block_split
 from .export import ONNX_OPSET, OUTPUT_NAMES
 from .nets import LSTMNet, OutputHead, TELSTMNet
+
+#: values of the ``strategy`` parameter: one process, or data-parallel ranks (DDP)
+STRATEGIES = ("auto", "ddp")
 
 
 def _lightning():
@@ -63,12 +71,13 @@ class OutlierLitModule(_lightning().LightningModule):
         reg = nn.functional.mse_loss(err, e)
         loss = cls + self.reg_weight * reg
         n = int(valid.sum())
-        self.log(f"{stage}_loss", loss, batch_size=n, prog_bar=False, sync_dist=stage != "train",
+        # epoch-level values, averaged over DDP ranks (one all-reduce per epoch)
+        self.log(f"{stage}_loss", loss, batch_size=n, prog_bar=False, sync_dist=True,
                  on_epoch=True, on_step=False)
         self.log(f"{stage}_cls_loss", cls, batch_size=n, on_epoch=True, on_step=False,
-                 sync_dist=stage != "train")
+                 sync_dist=True)
         self.log(f"{stage}_reg_loss", reg, batch_size=n, on_epoch=True, on_step=False,
-                 sync_dist=stage != "train")
+                 sync_dist=True)
         return loss
 
     def training_step(self, batch, batch_idx):
@@ -85,20 +94,26 @@ class OutlierLitModule(_lightning().LightningModule):
 
 
 class _BestWeights(_lightning().Callback):
-    """Keeps a copy of the network weights at the lowest validation loss, and the per-epoch
-    curves (``history``: one dict per epoch of the epoch-level logged losses)."""
+    """Writes the network weights at the lowest validation loss (``best.pt``, a state dict,
+    with ``best.json``) and the per-epoch curves (``history.json``: one dict per epoch of the
+    epoch-level logged losses) into ``folder``, from rank 0 only. Files, not attributes: with
+    spawned DDP ranks this callback runs in other processes than the one that called fit."""
 
-    def __init__(self):
-        self.best, self.state, self.epoch = float("inf"), None, -1
+    def __init__(self, folder: str):
+        self.folder = Path(folder)
+        self.best = float("inf")
         self.history: list[dict] = []
 
     def on_validation_epoch_end(self, trainer, pl_module):
         if trainer.sanity_checking:
             return
-        v = trainer.callback_metrics.get("val_loss")
+        v = trainer.callback_metrics.get("val_loss")  # synced over the ranks
         if v is not None and float(v) < self.best:
-            self.best, self.epoch = float(v), trainer.current_epoch
-            self.state = copy.deepcopy(pl_module.net.state_dict())
+            self.best = float(v)
+            if trainer.is_global_zero:
+                torch.save(pl_module.net.state_dict(), self.folder / "best.pt")
+                (self.folder / "best.json").write_text(json.dumps(
+                    {"epoch": trainer.current_epoch, "val_loss": self.best}))
 
     def on_train_epoch_end(self, trainer, pl_module):
         # Lightning runs the epoch's validation before this hook: both losses are current.
@@ -106,6 +121,69 @@ class _BestWeights(_lightning().Callback):
         row.update({k: float(v) for k, v in trainer.callback_metrics.items()
                     if k.endswith("loss")})
         self.history.append(row)
+        if trainer.is_global_zero:
+            (self.folder / "history.json").write_text(json.dumps(self.history))
+
+    @staticmethod
+    def read(folder: str, net: nn.Module) -> tuple[int, float, list[dict]]:
+        """Load the best weights into ``net``; ``(best epoch, its val loss, history)``."""
+        folder = Path(folder)
+        best = {"epoch": -1, "val_loss": float("inf")}
+        if (folder / "best.pt").is_file():
+            net.load_state_dict(torch.load(folder / "best.pt", weights_only=True))
+            best = json.loads((folder / "best.json").read_text())
+        history = (json.loads((folder / "history.json").read_text())
+                   if (folder / "history.json").is_file() else [])
+        return int(best["epoch"]), float(best["val_loss"]), history
+
+
+@contextlib.contextmanager
+def _tensor_sharing(strategy: str):
+    """While spawned DDP ranks are started: tensors travel to them through named shared
+    memory files (torch's ``file_system`` strategy) instead of passed file descriptors, whose
+    rebuild fails on this kind of machine ('unable to resize file ... Invalid argument')."""
+    if strategy != "ddp":
+        yield
+        return
+    import torch.multiprocessing as tmp
+    old = tmp.get_sharing_strategy()
+    tmp.set_sharing_strategy("file_system")
+    try:
+        yield
+    finally:
+        tmp.set_sharing_strategy(old)
+
+
+def quiet_lightning() -> None:
+    """Lightning's info lines and the warnings that do not apply here (small data sets on
+    purpose; a deprecation inside Lightning), in this process; for spawned DDP ranks
+    :class:`SpawnedDDP` calls it in each rank."""
+    logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)
+    logging.getLogger("lightning.fabric").setLevel(logging.WARNING)
+    warnings.filterwarnings("ignore", message=".*does not have many workers.*")
+    warnings.filterwarnings("ignore", message=".*number of training batches.*")
+    warnings.filterwarnings("ignore", message=".*treespec.*")
+
+
+class SpawnedDDP(_lightning().pytorch.strategies.DDPStrategy):
+    """Lightning's DDP with ranks started by spawning, quiet in every rank."""
+
+    def setup_environment(self) -> None:
+        quiet_lightning()
+        super().setup_environment()
+
+
+def trainer_strategy(strategy: str, accelerator: str):
+    """The Trainer's ``strategy`` for the ``strategy`` parameter.
+
+    ``ddp``: data-parallel ranks started by spawning (``devices`` processes; gloo on CPU),
+    never by re-running the command line as Lightning's plain ``ddp`` launcher does: a
+    pipeline command must not run twice. Each rank trains on its shard of every epoch and
+    the gradients are averaged, so the same config scales from CPU processes to GPUs."""
+    if strategy == "auto":
+        return "auto"
+    return SpawnedDDP(start_method="spawn",
+                      process_group_backend="gloo" if accelerator == "cpu" else None)
 
 
 class DeepModel(OutlierModel):
@@ -142,6 +220,11 @@ class DeepModel(OutlierModel):
                              f"None or a positive number, got {pw!r}")
         if not 0 < params["val_fraction"] < 1:
             raise ValueError(f"model '{self.kind}': parameter 'val_fraction' must be in (0, 1)")
+        if params["strategy"] not in STRATEGIES:
+            raise ValueError(f"model '{self.kind}': parameter 'strategy' must be one of "
+                             f"{list(STRATEGIES)}, got {params['strategy']!r}")
+        if params["devices"] < 1:
+            raise ValueError(f"model '{self.kind}': parameter 'devices' must be >= 1")
 
     def window_length(self) -> int:
         return int(self.params["window_length"])
@@ -176,8 +259,6 @@ class DeepModel(OutlierModel):
     def _fit(self, train, val):
         L = _lightning()
         p = self.params
-        logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)
-        logging.getLogger("lightning.fabric").setLevel(logging.WARNING)
         if p["num_threads"] > 0:
             torch.set_num_threads(p["num_threads"])
         if val is None or not len(val):
@@ -206,33 +287,35 @@ class DeepModel(OutlierModel):
         tr = torch.utils.data.TensorDataset(*self._tensors(train))
         va = torch.utils.data.TensorDataset(*self._tensors(val))
         bs = self._batch_size()
+        if p["strategy"] == "ddp":
+            # each rank takes its share of the global batch, so one optimiser step sees
+            # about the same number of samples as with one process
+            bs = max(1, -(-bs // p["devices"]))
         tl = torch.utils.data.DataLoader(tr, batch_size=bs, shuffle=True, generator=gen)
         vl = torch.utils.data.DataLoader(va, batch_size=max(bs, 1024))
-        best = _BestWeights()
-        callbacks = [best, L.pytorch.callbacks.EarlyStopping("val_loss", patience=p["patience"],
-                                                             mode="min")]
-        if p["checkpoint_dir"]:
-            callbacks.append(L.pytorch.callbacks.ModelCheckpoint(
-                dirpath=str(p["checkpoint_dir"]), monitor="val_loss", save_top_k=1,
-                filename=f"{self.kind}-{{epoch}}-{{val_loss:.4f}}"))
-        trainer = L.Trainer(max_epochs=p["max_epochs"], accelerator=p["accelerator"],
-                            devices=p["devices"], strategy=p["strategy"], deterministic=True,
-                            logger=False, enable_progress_bar=False, enable_model_summary=False,
-                            enable_checkpointing=bool(p["checkpoint_dir"]), callbacks=callbacks,
-                            gradient_clip_val=p["gradient_clip_val"],
-                            default_root_dir=str(p["checkpoint_dir"]) if p["checkpoint_dir"]
-                            else None, num_sanity_val_steps=0)
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message=".*does not have many workers.*")
-            warnings.filterwarnings("ignore", message=".*number of training batches.*")
-            warnings.filterwarnings("ignore", message=".*treespec.*")
-            trainer.fit(module, tl, vl)
-        if best.state is not None:
-            net.load_state_dict(best.state)
-        self.best_epoch_ = int(best.epoch)
-        self.best_val_loss_ = float(best.best)
-        self.epochs_run_ = int(trainer.current_epoch)
-        self.history_ = best.history
+        with tempfile.TemporaryDirectory(prefix="gnss-outliers-fit-") as folder:
+            callbacks = [_BestWeights(folder),
+                         L.pytorch.callbacks.EarlyStopping("val_loss", patience=p["patience"],
+                                                           mode="min")]
+            if p["checkpoint_dir"]:
+                callbacks.append(L.pytorch.callbacks.ModelCheckpoint(
+                    dirpath=str(p["checkpoint_dir"]), monitor="val_loss", save_top_k=1,
+                    filename=f"{self.kind}-{{epoch}}-{{val_loss:.4f}}"))
+            with warnings.catch_warnings(), _tensor_sharing(p["strategy"]):
+                quiet_lightning()
+                trainer = L.Trainer(
+                    max_epochs=p["max_epochs"], accelerator=p["accelerator"],
+                    devices=p["devices"],
+                    strategy=trainer_strategy(p["strategy"], p["accelerator"]),
+                    deterministic=True, logger=False, enable_progress_bar=False,
+                    enable_model_summary=False, enable_checkpointing=bool(p["checkpoint_dir"]),
+                    callbacks=callbacks, gradient_clip_val=p["gradient_clip_val"],
+                    default_root_dir=str(p["checkpoint_dir"]) if p["checkpoint_dir"] else None,
+                    num_sanity_val_steps=0)
+                trainer.fit(module, tl, vl)
+            self.best_epoch_, self.best_val_loss_, self.history_ = _BestWeights.read(folder,
+                                                                                     net)
+        self.epochs_run_ = len(self.history_)
         self.head_ = OutputHead(net.cpu(), self.err_mean_, self.err_std_).eval()
 
     def _batch_size(self) -> int:
