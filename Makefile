@@ -41,6 +41,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_features_scale.py --multiples 1,4,16
 	$(BIN)/python benchmarks/bench_models.py --epochs-per-seq 3600
 	$(BIN)/python benchmarks/bench_crosseval.py
+	$(BIN)/python benchmarks/bench_parallel.py
 
 clean:
 	rm -rf $(VENV) artifacts/*/ mlruns

@@ -5,11 +5,11 @@ Training: one shared step for train/val/test computing ``BCEWithLogits(pos_weigh
 reg_weight * MSE`` on the standardised error, AdamW, gradient clipping, early stopping on the
 validation loss (``patience`` epochs) with the best weights restored. The validation frame is
 the one given to ``fit``; without one, the last ``val_fraction`` of each sequence's epochs
-(a time block) is held out. Seeded and deterministic; one CPU process by default; ``strategy: ddp``
-with ``devices: N`` trains on N data-parallel ranks (spawned processes; gloo on CPU, the
-accelerator's backend on GPUs), each rank taking 1/N of the global batch; the artifact is the
-same network either way. ``checkpoint_dir`` (when
-set) receives Lightning checkpoints of the best epoch; the artifact never depends on them.
+(a time block) is held out. Seeded and deterministic; one CPU process by default.
+``strategy: ddp`` with ``devices: N`` trains on N data-parallel ranks (spawned processes; gloo
+on CPU, the accelerator's backend on GPUs), each rank taking 1/N of the global batch; the
+artifact is the same network either way. ``checkpoint_dir`` (when set) receives Lightning
+checkpoints of the best epoch; the artifact never depends on them.
 
 Class imbalance: ``pos_weight`` = "auto" uses n_LOS / n_NLOS of the training targets.
 
@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.multiprocessing
 from torch import nn
 
 from gnss_outliers.features.windows import DEFAULT_MAX_GAP_S, epoch_sets, track_windows
@@ -145,13 +146,12 @@ def _tensor_sharing(strategy: str):
     if strategy != "ddp":
         yield
         return
-    import torch.multiprocessing as tmp
-    old = tmp.get_sharing_strategy()
-    tmp.set_sharing_strategy("file_system")
+    old = torch.multiprocessing.get_sharing_strategy()
+    torch.multiprocessing.set_sharing_strategy("file_system")
     try:
         yield
     finally:
-        tmp.set_sharing_strategy(old)
+        torch.multiprocessing.set_sharing_strategy(old)
 
 
 def quiet_lightning() -> None:

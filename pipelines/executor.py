@@ -36,13 +36,14 @@ import collections
 import concurrent.futures as cf
 import logging
 import multiprocessing
+import os
 import queue
 import sys
 import threading
 import time
 from typing import Any, Callable, Sequence
 
-from .config import Parallel
+from .config import ConfigError, Parallel
 from .interrupts import (GRACE_S, Interrupted, end_processes, process_tree, signals_blocked,
                          worker_setup)
 
@@ -59,7 +60,7 @@ _worker_ready = False
 
 
 def _setup_worker_process(shared=None) -> None:
-    """Once per worker process: quiet signals, one torch thread, warnings-only logging."""
+    """Once per worker process: quiet signals, one compute thread, warnings-only logging."""
     global _worker_shared, _worker_ready
     worker_setup()
     _worker_shared = shared
@@ -67,11 +68,11 @@ def _setup_worker_process(shared=None) -> None:
         return
     _worker_ready = True
     logging.basicConfig(level=logging.WARNING)
-    try:
-        import torch
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover
-        pass
+    # one thread per worker: torch (and OpenMP) read this when first imported, which in a
+    # worker that runs no model is never (importing torch here would cost seconds)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
 
 
 def _call_in_pool(fn: Callable, args: tuple):
@@ -260,7 +261,6 @@ class _Dask:
         try:
             import distributed
         except ImportError:
-            from .config import ConfigError
             raise ConfigError("parallel.backend 'dask' needs Dask distributed: "
                               "pip install 'gnss-outliers[distributed]'") from None
         self.distributed = distributed

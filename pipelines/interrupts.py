@@ -53,7 +53,8 @@ class Interrupted(BaseException):
         return 128 + self.signum
 
     def __str__(self) -> str:
-        done = self.progress or "no fan-out had finished a unit; finished stages stay cached"
+        done = self.progress or ("the stages that finished stay cached; the one that was "
+                                 "running is redone by a rerun")
         return f"interrupted by {self.signal_name}: {done}"
 
 
@@ -67,8 +68,9 @@ def _raise_once(signum, frame):
 @contextlib.contextmanager
 def stop_on_signals():
     """Raise :class:`Interrupted` on the first SIGINT/SIGTERM while inside (main thread
-    only); on the way out restore the previous handlers and, after a signal, end every child
-    process started inside that is still alive."""
+    only). On the way out the previous handlers come back; after a signal, instead, every
+    child process started inside that is still alive is ended and both signals stay ignored
+    (:func:`restore_handlers` puts the previous handlers back)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return

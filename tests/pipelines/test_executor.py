@@ -13,7 +13,7 @@ import pytest
 from live_processes import live_descendants, wait_gone
 
 from gnss_outliers.pipelines import interrupts
-from gnss_outliers.pipelines.config import ConfigError, ExperimentConfig, Parallel
+from gnss_outliers.pipelines.config import ExperimentConfig, Parallel
 from gnss_outliers.pipelines.executor import run_units
 
 BACKENDS = ("sequential", "threads", "processes")
@@ -125,7 +125,6 @@ def test_config_refuses_an_address_for_another_backend_and_ray_is_gone():
     with pytest.raises(ValueError):
         ExperimentConfig.model_validate({"experiment": "x", "datasets": ["synthetic_dense"],
                                          "parallel": {"backend": "ray"}})
-    assert ConfigError  # the config error type the CLI maps to exit code 2
 
 
 def test_interrupt_stops_the_pool_and_says_what_finished(tmp_path):
