@@ -42,10 +42,11 @@ def plus_shared(x: int, shared: Shared) -> tuple[int, int, int]:
     return x + shared.offset, os.getpid(), Shared.received
 
 
-def fail_on(x: int, bad: int) -> int:
+def fail_on(x: int, bad: int, marks: str) -> int:
     if x == bad:
         raise ValueError(f"unit {x} is bad")
     time.sleep(0.5)
+    open(os.path.join(marks, str(x)), "w").close()
     return x
 
 
@@ -91,14 +92,16 @@ def test_shared_object_goes_to_each_worker_once():
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_first_failure_is_raised_unchanged_and_stops_the_rest(backend):
+def test_first_failure_is_raised_unchanged_and_stops_the_rest(backend, tmp_path):
     before = live_descendants()
-    t0 = time.monotonic()
     with pytest.raises(ValueError, match="unit 1 is bad"):
-        run_units(fail_on, [(i, 1) for i in range(12)], Parallel(backend=backend, n_jobs=2))
-    # 12 units of 0.5 s on 2 workers would take 3 s; the rest were dropped
-    assert time.monotonic() - t0 < 2.5 + (3.0 if backend == "processes" else 0.0)
-    assert live_descendants() <= before
+        run_units(fail_on, [(i, 1, str(tmp_path)) for i in range(12)],
+                  Parallel(backend=backend, n_jobs=2))
+    time.sleep(1.0)  # a unit that was left running would finish within this
+    done = sorted(int(p.name) for p in tmp_path.iterdir())
+    # at most the units already handed to the workers ran (2 per worker in flight), not 11
+    assert len(done) <= 4 and 1 not in done, done
+    assert not wait_gone(live_descendants() - before)
 
 
 def test_progress_lines_without_a_terminal(caplog):
@@ -129,16 +132,15 @@ def test_config_refuses_an_address_for_another_backend_and_ray_is_gone():
 
 def test_interrupt_stops_the_pool_and_says_what_finished(tmp_path):
     """SIGINT to this process in the middle of a process pool, once two units finished:
-    Interrupted comes out of the executor at once, carrying the count; no worker survives."""
+    Interrupted comes out of the executor carrying the count; the running units are ended,
+    not waited for; no worker survives."""
     before = live_descendants()
     units = [(i, 0.2 if i < 2 else 60.0, str(tmp_path)) for i in range(8)]
-    sent = []
 
     def interrupt_after_two():
         while len(list(tmp_path.iterdir())) < 2:
             time.sleep(0.05)
         time.sleep(1.0)  # the executor looks at its futures every 0.5 s
-        sent.append(time.monotonic())
         os.kill(os.getpid(), signal.SIGINT)
 
     watcher = threading.Thread(target=interrupt_after_two, daemon=True)
@@ -148,13 +150,13 @@ def test_interrupt_stops_the_pool_and_says_what_finished(tmp_path):
             with pytest.raises(interrupts.Interrupted) as info:
                 run_units(sleep_and_report, units, Parallel(n_jobs=2), desc="demo",
                           noun="runs", is_cached=lambda r: r["cached"])
-            stopped = time.monotonic()
     finally:
         interrupts.restore_handlers()
     exc = info.value
     assert exc.exit_code == 130 and exc.signal_name == "SIGINT"
     assert str(exc) == ("interrupted by SIGINT: demo: 2 of 8 runs finished and cached "
                         "(1 reused from an earlier run), 6 not started or cancelled")
-    assert stopped - sent[0] < 5.0
     assert not wait_gone(live_descendants() - before, 5.0), "a worker outlived the interrupt"
+    # the 60-s units were ended, not waited for: none of them finished
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["0", "1"]
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
