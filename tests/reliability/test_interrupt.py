@@ -158,16 +158,14 @@ def _check_stopped(root: Path, stopped: tuple, sig: int) -> dict[str, bytes]:
     done, reused, rest = map(int, m.groups())
     assert done + rest == len(VARIANTS) and reused == 0 and rest > 0
     assert pids, "the command had no worker processes"
-    # the workers, and anything else of the command's process group (the resource tracker
-    # ends by itself once its parent is gone)
+    # the workers are in the command's process group, with anything else it started (the
+    # resource tracker ends by itself once its parent is gone)
     deadline = time.monotonic() + 5.0
     left = _group(pgid)
     while left and time.monotonic() < deadline:
         time.sleep(0.05)
         left = _group(pgid)
     assert not left, f"processes left behind: {left}"
-    assert not [q for q in pids if psutil.pid_exists(q)
-                and psutil.Process(q).status() != psutil.STATUS_ZOMBIE]
     finished = _finished(root)
     # a worker may have written a run's manifest just before it was ended, unreported
     assert done <= len(finished) <= done + 2, (done, sorted(finished))
