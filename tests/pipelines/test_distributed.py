@@ -60,8 +60,9 @@ def _same_job_results(a: list[dict], b: list[dict]) -> None:
     assert len(a) == len(b)
     for x, y in zip(a, b):
         assert (x["kind"], x["train_set"]) == (y["kind"], y["train_set"])
-        pd.testing.assert_frame_equal(pd.DataFrame(x["rows"]), pd.DataFrame(y["rows"]))
-        pd.testing.assert_frame_equal(x["importance"], y["importance"])
+        pd.testing.assert_frame_equal(pd.DataFrame(x["rows"]), pd.DataFrame(y["rows"]),
+                                      check_exact=True)
+        pd.testing.assert_frame_equal(x["importance"], y["importance"], check_exact=True)
         assert x["threshold"] == y["threshold"]
         for name in x["scatter"]:
             np.testing.assert_array_equal(x["scatter"][name][1], y["scatter"][name][1])
@@ -106,7 +107,7 @@ def test_compare_on_dask_matches_processes(tmp_path, address):
                               tmp_path)
     a = pd.DataFrame(local["datasets"]["synthetic_open"]["kernels"])
     b = pd.DataFrame(remote["datasets"]["synthetic_open"]["kernels"])
-    pd.testing.assert_frame_equal(a, b)
+    pd.testing.assert_frame_equal(a, b, check_exact=True)
     assert local["best_mestimator_overall"] == remote["best_mestimator_overall"]
     for variant in ("gaussian", "cauchy_95", "huber_90"):
         folder = ("synthetic_open", "localize", variant)
@@ -116,7 +117,7 @@ def test_compare_on_dask_matches_processes(tmp_path, address):
                         S.TRAJECTORY)
         assert set(ta["mode"]) == {"batch"}  # the in-memory setting reached the workers
         cols = ["time_gps_s", "x_m", "y_m", "z_m", "err2d_m", "status"]
-        pd.testing.assert_frame_equal(ta[cols], tb[cols])
+        pd.testing.assert_frame_equal(ta[cols], tb[cols], check_exact=True)
 
 
 def _labelled(name: str, n: int, seed: int) -> pd.DataFrame:
