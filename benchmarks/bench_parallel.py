@@ -10,7 +10,7 @@ Parts (``--part``, default all):
   forced to recompute on each backend; checks that matrix.csv is byte-identical;
 - ``compare``: ``compare`` of six batch localizer variants on the generated open-sky drive
   (ingested once beforehand) on each backend; checks that the kernel tables agree;
-- ``interrupt``: the same compare as a command in its own session, SIGINT to its process
+- ``interrupt``: the same compare as a command in a process group of its own, SIGINT to its process
   group (and SIGTERM to it alone) once the first run finished: seconds from the signal to
   the exit, the exit code, whether any process of the group is left;
 - ``ddp``: the LSTM on a seeded synthetic table, one process against DDP on two spawned

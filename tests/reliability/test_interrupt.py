@@ -1,6 +1,6 @@
 """Interrupts: ``gnss-outliers compare`` stops promptly and cleanly on SIGINT and SIGTERM.
 
-The command runs in its own session on a generated drive (six batch localizer runs on two
+The command runs in a process group of its own on a generated drive (six batch localizer runs on two
 spawned workers). Once the first run has finished, it gets SIGINT sent to its whole process
 group, twice (a terminal's Ctrl-C, pressed again while it shuts down), or SIGTERM sent to the
 main process only (``kill``, systemd). Each time: gone within 10 s with exit code 130 / 143,
