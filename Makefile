@@ -12,7 +12,7 @@ $(BIN)/python:
 
 $(STAMP): $(BIN)/python pyproject.toml constraints.txt
 	$(BIN)/pip install -q -c constraints.txt torch==2.13.0
-	$(BIN)/pip install -q -c constraints.txt -e ".[test]"
+	$(BIN)/pip install -q -c constraints.txt -e ".[test,distributed]"
 	touch $(STAMP)
 
 venv: $(BIN)/python
@@ -46,6 +46,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_features_scale.py --multiples 1,4,16
 	$(BIN)/python benchmarks/bench_models.py --epochs-per-seq 3600
 	$(BIN)/python benchmarks/bench_crosseval.py
+	$(BIN)/python benchmarks/bench_parallel.py
 
 clean:
 	rm -rf $(VENV) artifacts/*/ mlruns

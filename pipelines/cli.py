@@ -3,7 +3,8 @@
 Per-dataset commands take ``--dataset NAME`` (a catalog name); experiment commands take a
 config (a YAML path, or a built-in name such as ``demo``). Every stage writes Parquet tables,
 ``summary.json`` and ``manifest.json`` into its folder under the workspace and prints its
-summary. Exit codes: 0 ok, 2 bad input, config or option, 3 another run holds the lock.
+summary. Exit codes: 0 ok, 2 bad input, config or option, 3 another run holds the lock,
+130 / 143 stopped by SIGINT / SIGTERM.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from gnss_outliers.features.errors import (ArtifactError, InputFileError, Missin
                                            SchemaError)
 from gnss_outliers.models.registry import MODELS
 
+from . import interrupts
 from .errors import ConfigError, LockedError
 from gnss_outliers.features.strict_json import dumps_strict
 
@@ -248,8 +250,12 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(message)s", stream=sys.stderr)
     try:
-        _check_folders(args)
-        out = COMMANDS[args.command](args)
+        with interrupts.stop_on_signals():
+            _check_folders(args)
+            out = COMMANDS[args.command](args)
+    except interrupts.Interrupted as exc:
+        print(f"gnss-outliers: {exc}", file=sys.stderr)
+        return exc.exit_code
     except LockedError as exc:
         print(f"gnss-outliers: {exc}", file=sys.stderr)
         return EXIT_LOCKED

@@ -15,10 +15,8 @@ computation ms per epoch mean/std. CSV + markdown under ``<artifacts>/<experimen
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import logging
 import math
-import multiprocessing
 import re
 import time
 from dataclasses import dataclass
@@ -36,6 +34,7 @@ from .config import (ONE_SIDED_KERNEL, ONE_SIDED_VARIANTS, VARIANT_EFFICIENCIES,
                      ExperimentConfig)
 from .context import PipelineContext
 from .errors import ConfigError
+from .executor import run_units
 from .model_registry import artifact_digest, artifact_threshold, resolve_model
 from .runner import StageOutput, StageResult, commit_outputs, run_stage, stage_digest
 from .stages import DatasetContext, absolute_sequences, dataset_context, features, ingest
@@ -308,44 +307,23 @@ def model_label(model: str) -> str:
 
 # --------------------------------------------------------------------------- fan-out
 
-def _run_job(ctx: PipelineContext, job: LocalizeJob, force: tuple = ()) -> dict:
-    """Worker entry point (top level, so process pools can pickle it)."""
-    logging.basicConfig(level=logging.WARNING)
-    res = localize(dataset_context(ctx, job.dataset, force=force), job)
+def _run_job(ctx: DatasetContext, job: LocalizeJob) -> dict:
+    """One localizer run, in whichever worker the executor chose (top level: picklable)."""
+    res = localize(ctx, job)
     return {**res.summary, "out_dir": str(res.out_dir), "cached": res.skipped,
             "stage_digest": stage_digest(res)}
 
 
 def run_jobs(ctx: PipelineContext, jobs: list[LocalizeJob], force: tuple = (),
              desc: str = "localize") -> list[dict]:
-    """Run jobs with the configured backend (sequential, threads or processes), in order of
-    ``jobs``; progress is logged. dask/ray fall back to processes."""
-    from tqdm import tqdm
-    backend, n = ctx.config.parallel.backend, ctx.config.parallel.n_jobs
-    args = [(ctx, j, tuple(force)) for j in jobs]
-    results: list[dict | None] = [None] * len(jobs)
-    bar = tqdm(total=len(jobs), desc=desc, unit="run", disable=None)
-    if backend == "sequential" or n == 1 or len(jobs) <= 1:
-        for i, a in enumerate(args):
-            results[i] = _run_job(*a)
-            bar.update(1)
-    else:
-        if backend == "threads":
-            pool = cf.ThreadPoolExecutor(max_workers=n)
-        else:
-            # spawn: torch/gtsam threads in the parent must not be forked
-            pool = cf.ProcessPoolExecutor(max_workers=n,
-                                          mp_context=multiprocessing.get_context("spawn"))
-        with pool:
-            futs = {pool.submit(_run_job, *a): i for i, a in enumerate(args)}
-            for fut in cf.as_completed(futs):
-                i = futs[fut]
-                results[i] = fut.result()
-                bar.update(1)
-                log.info("%s %s/%s: %s", desc, jobs[i].dataset, jobs[i].label,
-                         "cached" if results[i]["cached"] else "done")
-    bar.close()
-    return results  # type: ignore[return-value]
+    """Every job through the executor (``config.parallel``), results in the order of
+    ``jobs``. Workers get the context object itself (one dataset context per dataset), never
+    a path to read again; each run is its own cached stage, so an interrupted fan-out keeps
+    the runs that finished."""
+    ctxs = {d: dataset_context(ctx, d, force=force)
+            for d in dict.fromkeys(j.dataset for j in jobs)}
+    return run_units(_run_job, [(ctxs[j.dataset], j) for j in jobs], ctx.config.parallel,
+                     desc=desc, noun="runs", is_cached=lambda r: r["cached"])
 
 
 # --------------------------------------------------------------------------- compare

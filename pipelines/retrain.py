@@ -37,8 +37,9 @@ from gnss_outliers.features.tables import atomic_write_json
 
 from . import model_registry as registry
 from .config import Promotion
-from .errors import ConfigError, LockedError
 from .context import PipelineContext
+from .errors import ConfigError, LockedError
+from .executor import run_units
 
 log = logging.getLogger("gnss_outliers")
 
@@ -161,29 +162,81 @@ def frame_key(df: pd.DataFrame) -> str:
         else "empty"
 
 
-def promote_if_better(ctx: PipelineContext, name: str, version: str, artifact: Path,
-                      train_set: str, tables: dict[str, pd.DataFrame]) -> Decision:
-    """Alias the new ``version`` of ``name`` as challenger, score it and the champion on the
-    same evaluation data (module docstring) and move the champion alias when the rule says."""
+@dataclass(frozen=True)
+class Candidate:
+    """A freshly registered version waiting for its promotion decision."""
+
+    name: str
+    version: str
+    artifact: str
+    train_set: str
+
+
+def _score_unit(artifact: str, metric: str, train_set: str, split: tuple, where: str,
+                pair: tuple[str, ...], tables: dict[str, pd.DataFrame]) -> tuple[float, int, str]:
+    """One score, in whichever worker the executor chose (the tables are shipped once): the
+    model ``artifact`` on the evaluation data of the models in ``pair`` (neither saw it);
+    also the row count and digest of that data."""
     from gnss_outliers.models.export import read_manifest
+    data = evaluation_data(tables, train_set, split, where, [read_manifest(a) for a in pair])
+    return score_artifact(Path(artifact), metric, data), len(data), frame_key(data)
+
+
+def promote_all(ctx: PipelineContext, candidates: list[Candidate],
+                tables: dict[str, pd.DataFrame]) -> list[Decision]:
+    """Alias each candidate as challenger, score it and the champion it faces on the same
+    evaluation data (module docstring), and move the champion alias when the rule says so;
+    in order, so a candidate faces the champion that the ones before it (under the same name)
+    left.
+
+    Every score a decision may need is computed first, in one fan-out through the executor:
+    each challenger against each champion it may face (the one before this round, or an
+    earlier challenger of the same name), both scored on the data neither of the two saw."""
     cfg, uri = ctx.config, ctx.tracking_uri()
     rule = cfg.promotion
-    registry.set_alias(name, version, CHALLENGER_ALIAS, uri)
-    champ_version = registry.get_alias_version(name, rule.alias, uri)
-    champ_dir = None
-    if champ_version is not None and champ_version != str(version):
-        champ_dir = registry.resolve_model(ctx, f"models:/{name}@{rule.alias}")
-    manifests = [read_manifest(a) for a in (artifact, champ_dir) if a is not None]
-    data = evaluation_data(tables, train_set, cfg.stages.train.split, rule.evaluation,
-                           manifests)
-    s_new = score_artifact(artifact, rule.metric, data)
-    s_old = score_artifact(champ_dir, rule.metric, data) if champ_dir is not None else None
-    d = decide(s_new, s_old, rule)
-    d = Decision(d.action, d.challenger_score, d.champion_score, d.reason, len(data),
-                 frame_key(data))
-    if d.action in ("promoted", "first_champion"):
-        registry.set_alias(name, version, rule.alias, uri)
-    return d
+    champions: dict[str, tuple[str | None, str | None]] = {}
+    for c in candidates:
+        if c.name not in champions:
+            v = registry.get_alias_version(c.name, rule.alias, uri)
+            d = str(registry.resolve_model(ctx, f"models:/{c.name}@{rule.alias}")) if v else None
+            champions[c.name] = (v, d)
+    needed: list[tuple[str, str, tuple[str, ...]]] = []
+    for k, c in enumerate(candidates):
+        opponents = [champions[c.name][1]] if champions[c.name][1] else []
+        opponents += [e.artifact for e in candidates[:k] if e.name == c.name]
+        needed.append((c.artifact, c.train_set, (c.artifact,)))
+        for o in opponents:
+            needed += [(c.artifact, c.train_set, (c.artifact, o)),
+                       (o, c.train_set, (c.artifact, o))]
+    needed = list(dict.fromkeys(needed))
+    split = tuple(cfg.stages.train.split)
+    scores = dict(zip(needed, run_units(
+        _score_unit, [(a, rule.metric, t, split, rule.evaluation, pair) for a, t, pair in needed],
+        cfg.parallel, shared=tables, desc="retrain scoring", noun="scores", kept=False)))
+    decisions = []
+    for c in candidates:
+        registry.set_alias(c.name, c.version, CHALLENGER_ALIAS, uri)
+        champ_version, champ_dir = champions[c.name]
+        if champ_version is not None and champ_version != str(c.version):
+            pair = (c.artifact, champ_dir)
+            (s_new, rows, digest), s_old = scores[(c.artifact, c.train_set, pair)], \
+                scores[(champ_dir, c.train_set, pair)][0]
+        else:
+            (s_new, rows, digest), s_old = scores[(c.artifact, c.train_set, (c.artifact,))], None
+        d = decide(s_new, s_old, rule)
+        d = Decision(d.action, d.challenger_score, d.champion_score, d.reason, rows, digest)
+        if d.action in ("promoted", "first_champion"):
+            registry.set_alias(c.name, c.version, rule.alias, uri)
+            champions[c.name] = (str(c.version), c.artifact)
+        decisions.append(d)
+    return decisions
+
+
+def promote_if_better(ctx: PipelineContext, name: str, version: str, artifact: Path,
+                      train_set: str, tables: dict[str, pd.DataFrame]) -> Decision:
+    """:func:`promote_all` for one new ``version`` of ``name``."""
+    return promote_all(ctx, [Candidate(name, str(version), str(artifact), train_set)],
+                       tables)[0]
 
 
 def _log_decision(ctx: PipelineContext, name: str, version: str | None,
@@ -225,7 +278,7 @@ def retrain(ctx: PipelineContext) -> dict:
     experiment.prepare_datasets(ctx)
     trained = experiment.train_all(ctx)
     tables, _ = training.load_feature_tables(ctx, list(cfg.datasets))
-    decisions = []
+    entries = []
     for t in trained:
         name = (t.get("mlflow") or {}).get("registered_model")
         version = (t.get("mlflow") or {}).get("version")
@@ -234,14 +287,21 @@ def retrain(ctx: PipelineContext) -> dict:
                 raise ConfigError("retrain needs stages.train.register_models: true")
             raise MissingDataError(f"{t['kind']} on {t['train_set']}: the train stage "
                                    f"recorded no registry version")
-        before = registry.get_alias_version(name, cfg.promotion.alias, uri)
+        entries.append((t, name, str(version),
+                        registry.get_alias_version(name, cfg.promotion.alias, uri)))
+    # a version whose inputs did not change stays as it is once a champion exists; without
+    # one (a first run that registered no alias) it is scored and becomes the first
+    fresh = iter(promote_all(ctx, [Candidate(name, version, str(t["artifact"]), t["train_set"])
+                                   for t, name, version, before in entries
+                                   if not (t["cached"] and before is not None)], tables))
+    decisions = []
+    for t, name, version, before in entries:
         if t["cached"] and before is not None:
             d = Decision("unchanged", float("nan"), None,
                          f"inputs unchanged; version {version} stays as it is "
                          f"(champion: version {before})")
         else:
-            d = promote_if_better(ctx, name, version, Path(t["artifact"]), t["train_set"],
-                                  tables)
+            d = next(fresh)
         after = registry.get_alias_version(name, cfg.promotion.alias, uri)
         run_id = _log_decision(ctx, name, version, before, after, t["train_set"], t["kind"], d)
         log.info("retrain %s on %s: %s (%s)", t["kind"], t["train_set"], d.action, d.reason)
