@@ -17,9 +17,10 @@ import time
 from gnss_outliers.features.strict_json import dumps_strict
 from gnss_outliers.features.tables import atomic_write_json
 
-from .config import ExperimentConfig, config_hash
+from .config import ExperimentConfig, Parallel, config_hash
 from .errors import ConfigError
 from .context import PipelineContext
+from .executor import run_units
 from . import training
 from .stages import dataset_context, features
 
@@ -33,40 +34,53 @@ def train_sets(cfg: ExperimentConfig) -> tuple[str, ...]:
     return tuple(cfg.stages.train.train_sets) or tuple(cfg.datasets)
 
 
+def _train_unit(ctx: PipelineContext, train_set: str, kind: str, force: bool) -> dict:
+    """One model on one train set (a unit of the executor)."""
+    t0 = time.perf_counter()
+    s = training.train_model(ctx, train_set, kind, force=force)
+    log.info("train %s on %s: %s in %.1f s (NLOS F1 %.3f on the test block)", kind, train_set,
+             "reused" if s["cached"] else "trained", time.perf_counter() - t0,
+             s.get("test", {}).get("nlos_f1", float("nan")))
+    return {"train_set": train_set, "kind": kind, "artifact": s["artifact"],
+            "cached": s["cached"], "model_id": s.get("model_id"), "mlflow": s.get("mlflow", {}),
+            "nlos_f1_test": s.get("test", {}).get("nlos_f1")}
+
+
+def in_this_process(ctx: PipelineContext) -> Parallel:
+    """The executor settings for work that stays in this process, one unit after another
+    (training writes to one MLflow store; the datasets' stages feed each other): the same
+    progress lines and interrupt message as every fan-out."""
+    return Parallel(backend="sequential", progress_s=ctx.config.parallel.progress_s)
+
+
 def train_all(ctx: PipelineContext, force=()) -> list[dict]:
     """Train (or reuse) every model on every train set; one dict per model with
     ``train_set``, ``kind``, ``artifact``, ``cached``, ``model_id``, ``mlflow`` and the test
     block's NLOS F1."""
-    from tqdm import tqdm
-
     cfg = ctx.config
-    todo = [(t, k) for t in train_sets(cfg) for k in cfg.stages.train.models]
-    out = []
-    for t, k in tqdm(todo, desc="train", unit="model", disable=None):
-        t0 = time.perf_counter()
-        s = training.train_model(ctx, t, k, force=("train" in force or "all" in force))
-        log.info("train %s on %s: %s in %.1f s (NLOS F1 %.3f on the test block)", k, t,
-                 "reused" if s["cached"] else "trained", time.perf_counter() - t0,
-                 s.get("test", {}).get("nlos_f1", float("nan")))
-        out.append({"train_set": t, "kind": k, "artifact": s["artifact"], "cached": s["cached"],
-                    "model_id": s.get("model_id"), "mlflow": s.get("mlflow", {}),
-                    "nlos_f1_test": s.get("test", {}).get("nlos_f1")})
-    return out
+    forced = "train" in force or "all" in force
+    units = [(ctx, t, k, forced) for t in train_sets(cfg) for k in cfg.stages.train.models]
+    return run_units(_train_unit, units, in_this_process(ctx), desc="train", noun="models",
+                     is_cached=lambda r: r["cached"])
+
+
+def _dataset_unit(ctx: PipelineContext, name: str, force: tuple) -> dict:
+    t0 = time.perf_counter()
+    res = features(dataset_context(ctx, name, force=force))
+    log.info("%s: features %s (%d rows) in %.1f s", name,
+             "reused" if res.skipped else "built", res.summary.get("sat_epochs", -1),
+             time.perf_counter() - t0)
+    return {"features_dir": str(res.out_dir), "cached": res.skipped}
 
 
 def prepare_datasets(ctx: PipelineContext, force=()) -> dict[str, dict]:
     """ingest -> reference -> features for every dataset of the experiment."""
     cfg = ctx.config
     names = list(dict.fromkeys([*cfg.datasets, *cfg.stages.localize.datasets]))
-    out = {}
-    for i, name in enumerate(names, 1):
-        t0 = time.perf_counter()
-        res = features(dataset_context(ctx, name, force=force))
-        log.info("[%d/%d] %s: features %s (%d rows) in %.1f s", i, len(names), name,
-                 "reused" if res.skipped else "built", res.summary.get("sat_epochs", -1),
-                 time.perf_counter() - t0)
-        out[name] = {"features_dir": str(res.out_dir), "cached": res.skipped}
-    return out
+    done = run_units(_dataset_unit, [(ctx, n, tuple(force)) for n in names],
+                     in_this_process(ctx), desc="datasets", noun="datasets",
+                     is_cached=lambda r: r["cached"])
+    return dict(zip(names, done))
 
 
 def run_experiment(ctx: PipelineContext, force=()) -> dict:
