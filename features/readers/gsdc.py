@@ -35,7 +35,7 @@ from ..timescales import gps_minus_utc_s
 from .rinex_nav import read_rinex_nav
 from .rinex_obs import read_rinex_obs
 from .text_table import column_index, delimited_rows, numeric_column
-from .urbannav_gt import check_geodetic
+from .truth_table import geodetic_truth
 
 SIGNAL_CODES = {"L1": {"G": ("C1C",)}, "L5": {"G": ("C5X", "C5Q", "C5I")}}
 _SPAN_FIELDS = 10
@@ -53,15 +53,8 @@ def read_gsdc_truth(path) -> pd.DataFrame:
         k = int(np.flatnonzero(t < 0)[0])
         raise InputFileError(path, "negative time", line=int(line_no[k]),
                              field="millisSinceGpsEpoch")
-    lat, lon, h = vals["latDeg"], vals["lngDeg"], vals["heightAboveWgs84EllipsoidM"]
-    check_geodetic(path, lat, lon, h, line_no)
-    rep = pd.Series(t).duplicated().to_numpy()
-    if rep.any():
-        raise InputFileError(path, "repeated ground-truth time",
-                             line=int(line_no[np.flatnonzero(rep)[0]]))
-    xyz = geodetic_to_ecef(np.radians(lat), np.radians(lon), h)
-    gt = pd.DataFrame({"time_gps_s": t, "x_m": xyz[:, 0], "y_m": xyz[:, 1], "z_m": xyz[:, 2]})
-    return GROUND_TRUTH.validate(gt.sort_values("time_gps_s").reset_index(drop=True), str(path))
+    return geodetic_truth(path, t, vals["latDeg"], vals["lngDeg"],
+                          vals["heightAboveWgs84EllipsoidM"], line_no)
 
 
 def _degrees_minutes(v: np.ndarray) -> np.ndarray:
@@ -106,14 +99,7 @@ def read_span_gga(path, like: pd.DataFrame) -> pd.DataFrame:
     lat = np.sign(lat0) * _degrees_minutes(a[:, 1])
     lon = np.sign(lon0) * _degrees_minutes(a[:, 2])
     h = a[:, 3] + a[:, 4]
-    check_geodetic(path, lat, lon, h, line_no)
-    t = np.round(day + tod + leap, 3)
-    rep = pd.Series(t).duplicated().to_numpy()
-    if rep.any():
-        raise InputFileError(path, "repeated time", line=int(line_no[np.flatnonzero(rep)[0]]))
-    xyz = geodetic_to_ecef(np.radians(lat), np.radians(lon), h)
-    gt = pd.DataFrame({"time_gps_s": t, "x_m": xyz[:, 0], "y_m": xyz[:, 1], "z_m": xyz[:, 2]})
-    return GROUND_TRUTH.validate(gt.sort_values("time_gps_s").reset_index(drop=True), str(path))
+    return geodetic_truth(path, np.round(day + tod + leap, 3), lat, lon, h, line_no)
 
 
 def height_check(truth: pd.DataFrame, span: pd.DataFrame) -> tuple[np.ndarray, dict]:

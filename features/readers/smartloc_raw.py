@@ -34,13 +34,12 @@ import pandas as pd
 
 from ..constants import SECONDS_PER_WEEK
 from ..errors import InputFileError
-from ..geometry import geodetic_to_ecef
 from ..ingest import IngestResult, IngestSettings, ingest_rinex
-from ..schemas import GROUND_TRUTH, ODOMETRY
+from ..schemas import ODOMETRY
 from .rinex_nav import read_rinex_nav
 from .rinex_obs import read_rinex_obs
 from .text_table import column_index, delimited_rows, numeric_column
-from .urbannav_gt import check_geodetic
+from .truth_table import geodetic_truth
 
 GNSS_NAME_LETTER = {"GPS": "G", "GLONASS": "R", "SBAS": "S", "GALILEO": "E", "BEIDOU": "C",
                     "QZSS": "J"}
@@ -127,15 +126,7 @@ def read_posllh(path) -> pd.DataFrame:
     t = _gps_time(df, header, line_no, path)
     lat, lon, h = (numeric_column(df, column_index(header, key, path), key, line_no, path)
                    for key in ("GT Lat", "GT Lon", "GT Height"))
-    check_geodetic(path, lat, lon, h, line_no)
-    repeated = pd.Series(t).duplicated().to_numpy()
-    if repeated.any():
-        raise InputFileError(path, "repeated ground-truth time",
-                             line=int(line_no[np.flatnonzero(repeated)[0]]))
-    xyz = geodetic_to_ecef(np.radians(lat), np.radians(lon), h)
-    gt = pd.DataFrame({"time_gps_s": t, "x_m": xyz[:, 0], "y_m": xyz[:, 1],
-                       "z_m": xyz[:, 2]}).sort_values("time_gps_s").reset_index(drop=True)
-    return GROUND_TRUTH.validate(gt, str(path))
+    return geodetic_truth(path, t, lat, lon, h, line_no)
 
 
 def read_odometry(velocity_path, yaw_rate_path, speed_sigma_mps: float,

@@ -27,9 +27,8 @@ import pandas as pd
 
 from ..constants import SECONDS_PER_WEEK
 from ..errors import InputFileError
-from ..geometry import geodetic_to_ecef
-from ..schemas import GROUND_TRUTH
-from .urbannav_gt import check_geodetic, read_urbannav_gt
+from .truth_table import ecef_truth, geodetic_truth
+from .urbannav_gt import read_urbannav_gt
 
 ALIASES = {
     "time_gps_s": ("timegpss", "timegps", "gpstime"),
@@ -128,19 +127,11 @@ def read_ground_truth_csv(path) -> pd.DataFrame:
         t = a[:, 0]
     p = a[:, len(time_cols):]
     if pos_cols[0] == "lat":
-        check_geodetic(path, p[:, 0], p[:, 1], p[:, 2], line_no)
-        xyz = geodetic_to_ecef(np.radians(p[:, 0]), np.radians(p[:, 1]), p[:, 2])
-    else:
-        r = np.linalg.norm(p, axis=1)
-        bad = ~((r > 6.2e6) & (r < 6.5e6))
-        if bad.any():
-            k = int(np.flatnonzero(bad)[0])
-            raise InputFileError(path, f"ECEF position {r[k]:.0f} m from the Earth's centre is "
-                                 "not on the ground", line=int(line_no[k]))
-        xyz = p
-    df = pd.DataFrame({"time_gps_s": t, "x_m": xyz[:, 0], "y_m": xyz[:, 1], "z_m": xyz[:, 2]})
-    rep = df["time_gps_s"].duplicated().to_numpy()
-    if rep.any():
-        raise InputFileError(path, "repeated ground-truth time",
-                             line=int(line_no[np.flatnonzero(rep)[0]]))
-    return GROUND_TRUTH.validate(df.sort_values("time_gps_s").reset_index(drop=True), str(path))
+        return geodetic_truth(path, t, p[:, 0], p[:, 1], p[:, 2], line_no)
+    r = np.linalg.norm(p, axis=1)
+    bad = ~((r > 6.2e6) & (r < 6.5e6))
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise InputFileError(path, f"ECEF position {r[k]:.0f} m from the Earth's centre is "
+                             "not on the ground", line=int(line_no[k]))
+    return ecef_truth(path, t, p, line_no)

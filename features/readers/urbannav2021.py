@@ -54,7 +54,8 @@ from ..preprocess import fill_positions
 from ..schemas import GROUND_TRUTH, OBSERVATIONS
 from ..wls import solve_wls
 from .text_table import column_index, delimited_rows, numeric_column
-from .urbannav_gt import check_geodetic, read_urbannav_span
+from .truth_table import check_geodetic
+from .urbannav_gt import read_urbannav_span
 
 BEIDOU_OFFSET = 86                  # RTKLIB satellite number of C01 minus 1 in these files
 GPS_MAX = 32

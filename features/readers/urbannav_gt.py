@@ -11,28 +11,7 @@ import pandas as pd
 
 from ..constants import SECONDS_PER_WEEK
 from ..errors import InputFileError
-from ..geometry import geodetic_to_ecef
-from ..schemas import GROUND_TRUTH
-
-
-# Plausible receiver heights above the ellipsoid (m): below the Dead Sea shore to well above
-# any road or airfield. A value outside is a damaged file, not a place.
-HEIGHT_RANGE_M = (-1000.0, 20000.0)
-
-
-def check_geodetic(path, lat_deg, lon_deg, h_m, line_no) -> None:
-    """Raise InputFileError naming the first line whose latitude (deg, [-90, 90]), longitude
-    (deg, [-180, 360]) or height (m, ``HEIGHT_RANGE_M``) is non-finite or out of range."""
-    lat, lon, h = (np.asarray(v, dtype=np.float64) for v in (lat_deg, lon_deg, h_m))
-    with np.errstate(invalid="ignore"):
-        bad_ll = ~((np.abs(lat) <= 90.0) & (lon >= -180.0) & (lon <= 360.0))
-        bad_h = ~((h >= HEIGHT_RANGE_M[0]) & (h <= HEIGHT_RANGE_M[1]))
-    bad = bad_ll | bad_h
-    if bad.any():
-        k = int(np.flatnonzero(bad)[0])
-        what = ("latitude/longitude" if bad_ll[k] else "height") + " out of range"
-        raise InputFileError(path, f"{what} ({lat[k]!r}, {lon[k]!r}, {h[k]!r})",
-                             line=int(np.asarray(line_no)[k]))
+from .truth_table import geodetic_truth
 
 
 def read_urbannav_gt(path) -> pd.DataFrame:
@@ -40,7 +19,7 @@ def read_urbannav_gt(path) -> pd.DataFrame:
 
     Raises InputFileError naming the line for a row that does not hold exactly five finite
     numbers (an integer GPS week first), whose latitude/longitude/height is out of range
-    (``check_geodetic``), for a repeated time (the table is keyed by time) and for an empty
+    (``truth_table.check_geodetic``), for a repeated time (the table is keyed by time) and for an empty
     file.
     """
     path = Path(path)
@@ -66,16 +45,8 @@ def read_urbannav_gt(path) -> pd.DataFrame:
     if not data:
         raise InputFileError(path, "empty ground-truth file")
     a = np.asarray(data)
-    line_no = np.asarray(line_no)
-    check_geodetic(path, a[:, 2], a[:, 3], a[:, 4], line_no)
-    xyz = geodetic_to_ecef(np.radians(a[:, 2]), np.radians(a[:, 3]), a[:, 4])
-    df = pd.DataFrame({"time_gps_s": a[:, 0] * SECONDS_PER_WEEK + a[:, 1],
-                       "x_m": xyz[:, 0], "y_m": xyz[:, 1], "z_m": xyz[:, 2]})
-    rep = df["time_gps_s"].duplicated().to_numpy()
-    if rep.any():
-        raise InputFileError(path, "repeated ground-truth time",
-                             line=int(line_no[np.flatnonzero(rep)[0]]))
-    return GROUND_TRUTH.validate(df.sort_values("time_gps_s").reset_index(drop=True), str(path))
+    return geodetic_truth(path, a[:, 0] * SECONDS_PER_WEEK + a[:, 1], a[:, 2], a[:, 3], a[:, 4],
+                          np.asarray(line_no))
 
 
 def _dms(d: str, m: str, s: str) -> float:
@@ -91,7 +62,7 @@ def read_urbannav_span(path) -> pd.DataFrame:
     Lines before the first data row that do not start with a number are header lines; after
     it, every non-blank line must hold at least ten values (UTC s, week, TOW, latitude D M S,
     longitude D M S, ellipsoidal height, ...), else InputFileError names it; so do values out
-    of range (``check_geodetic``) and a repeated time.
+    of range (``truth_table.check_geodetic``) and a repeated time.
     """
     path = Path(path)
     text = path.read_text(encoding="ascii", errors="replace")
@@ -124,13 +95,5 @@ def read_urbannav_span(path) -> pd.DataFrame:
     if not data:
         raise InputFileError(path, "no ground-truth rows")
     a = np.asarray(data)
-    line_no = np.asarray(line_no)
-    check_geodetic(path, a[:, 2], a[:, 3], a[:, 4], line_no)
-    xyz = geodetic_to_ecef(np.radians(a[:, 2]), np.radians(a[:, 3]), a[:, 4])
-    df = pd.DataFrame({"time_gps_s": a[:, 0] * SECONDS_PER_WEEK + a[:, 1],
-                       "x_m": xyz[:, 0], "y_m": xyz[:, 1], "z_m": xyz[:, 2]})
-    rep = df["time_gps_s"].duplicated().to_numpy()
-    if rep.any():
-        raise InputFileError(path, "repeated ground-truth time",
-                             line=int(line_no[np.flatnonzero(rep)[0]]))
-    return GROUND_TRUTH.validate(df.sort_values("time_gps_s").reset_index(drop=True), str(path))
+    return geodetic_truth(path, a[:, 0] * SECONDS_PER_WEEK + a[:, 1], a[:, 2], a[:, 3], a[:, 4],
+                          np.asarray(line_no))

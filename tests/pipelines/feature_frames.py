@@ -62,3 +62,18 @@ def synthetic_features(dataset: str, n_epochs: int = 300, n_sats: int = 10, seed
         given[df["time_gps_s"].to_numpy() >= t0_gps_s + 0.1 * n_epochs] = -1
         df["nlos_given"] = given
     return FEATURES.validate(df, where="synthetic_features")
+
+
+def cn0_rule_table(name: str, n: int, seed: int) -> pd.DataFrame:
+    """FEATURES rows whose NLOS label is exactly C/N0 < 30 dB-Hz (5 satellites an epoch)."""
+    rng = np.random.default_rng(seed)
+    cn0 = rng.uniform(15, 50, n)
+    nlos = cn0 < 30
+    return pd.DataFrame({
+        "time_gps_s": np.repeat(np.arange(n // 5, dtype=float), 5)[:n] + 1e9,
+        "sv_id": np.tile([f"G{i:02d}" for i in range(1, 6)], n // 5 + 1)[:n], "gnss": "G",
+        "el_deg": rng.uniform(10, 80, n), "az_deg": rng.uniform(0, 360, n), "cn0_dbhz": cn0,
+        "residual_ls_m": rng.normal(0, 5, n), "rss_ls_m": rng.uniform(0, 20, n),
+        "pr_error_m": np.where(nlos, 30.0, 1.0), "is_nlos": nlos,
+        "label_rule": "synthetic_truth", "dataset": name, "sequence": "all"})
+

@@ -13,7 +13,7 @@ import distributed  # the 'distributed' extra, which make test installs
 import numpy as np
 import pandas as pd
 import pytest
-from feature_frames import context, synthetic_features
+from feature_frames import cn0_rule_table, context, synthetic_features
 from live_processes import live_descendants, wait_gone
 
 from gnss_outliers.features import schemas as S
@@ -123,27 +123,13 @@ def test_compare_on_dask_matches_processes(tmp_path, address):
         pd.testing.assert_frame_equal(ta[cols], tb[cols], check_exact=True)
 
 
-def _labelled(name: str, n: int, seed: int) -> pd.DataFrame:
-    """FEATURES rows whose NLOS label is exactly C/N0 < 30 dB-Hz."""
-    rng = np.random.default_rng(seed)
-    cn0 = rng.uniform(15, 50, n)
-    nlos = cn0 < 30
-    return pd.DataFrame({
-        "time_gps_s": np.repeat(np.arange(n // 5, dtype=float), 5)[:n] + 1e9,
-        "sv_id": np.tile([f"G{i:02d}" for i in range(1, 6)], n // 5 + 1)[:n], "gnss": "G",
-        "el_deg": rng.uniform(10, 80, n), "az_deg": rng.uniform(0, 360, n), "cn0_dbhz": cn0,
-        "residual_ls_m": rng.normal(0, 5, n), "rss_ls_m": rng.uniform(0, 20, n),
-        "pr_error_m": np.where(nlos, 30.0, 1.0), "is_nlos": nlos,
-        "label_rule": "synthetic_truth", "dataset": name, "sequence": "all"})
-
-
 def test_retrain_scores_and_decisions_on_dask_match_sequential(tmp_path, address):
     from gnss_outliers.models.base import build_model
     from mlflow.tracking import MlflowClient
 
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
-    tables = {"synthetic_dense": _labelled("synthetic_dense", 1000, 1),
-              "synthetic_suburban": _labelled("synthetic_suburban", 1000, 2)}
+    tables = {"synthetic_dense": cn0_rule_table("synthetic_dense", 1000, 1),
+              "synthetic_suburban": cn0_rule_table("synthetic_suburban", 1000, 2)}
     name = "retrain-dask-cn0_threshold"
     candidates = []
     for tag, flip in (("good", False), ("bad", True), ("better", False)):

@@ -7,9 +7,9 @@ import subprocess
 import sys
 import textwrap
 
-import numpy as np
 import pandas as pd
 import pytest
+from feature_frames import cn0_rule_table
 
 from gnss_outliers.pipelines import cli
 from gnss_outliers.pipelines import model_registry as registry
@@ -85,20 +85,6 @@ def test_min_improvement_is_required():
 
 # --------------------------------------------------------------------------- registry
 
-def _table(name: str, n: int, seed: int) -> pd.DataFrame:
-    """FEATURES rows whose NLOS label is exactly C/N0 < 30 dB-Hz."""
-    rng = np.random.default_rng(seed)
-    cn0 = rng.uniform(15, 50, n)
-    nlos = cn0 < 30
-    return pd.DataFrame({
-        "time_gps_s": np.repeat(np.arange(n // 5, dtype=float), 5)[:n] + 1e9,
-        "sv_id": np.tile([f"G{i:02d}" for i in range(1, 6)], n // 5 + 1)[:n], "gnss": "G",
-        "el_deg": rng.uniform(10, 80, n), "az_deg": rng.uniform(0, 360, n), "cn0_dbhz": cn0,
-        "residual_ls_m": rng.normal(0, 5, n), "rss_ls_m": rng.uniform(0, 20, n),
-        "pr_error_m": np.where(nlos, 30.0, 1.0), "is_nlos": nlos,
-        "label_rule": "synthetic_truth", "dataset": name, "sequence": "all"})
-
-
 def _artifact(tmp_path, tag: str, train: pd.DataFrame, flip: bool, seen=None):
     from gnss_outliers.models.base import build_model
     t = train.copy()
@@ -109,7 +95,7 @@ def _artifact(tmp_path, tag: str, train: pd.DataFrame, flip: bool, seen=None):
 
 
 def test_evaluation_data_is_heldout_plus_ood_less_what_either_model_saw():
-    tables = {"a": _table("a", 1000, 1), "b": _table("b", 500, 2)}
+    tables = {"a": cn0_rule_table("a", 1000, 1), "b": cn0_rule_table("b", 500, 2)}
     t_a = tables["a"]["time_gps_s"]
     full = evaluation_data(tables, "a", (0.7, 0.15, 0.15), "heldout_and_ood", [])
     # a's last 15 % of epochs and all of b
@@ -133,8 +119,8 @@ def test_evaluation_data_is_heldout_plus_ood_less_what_either_model_saw():
 def test_promotion_refused_for_worse_and_granted_for_better_challenger(tmp_path):
     ctx = make_context(_config(tmp_path))
     uri = ctx.tracking_uri()
-    tables = {"synthetic_dense": _table("synthetic_dense", 1000, 1),
-              "synthetic_suburban": _table("synthetic_suburban", 1000, 2)}
+    tables = {"synthetic_dense": cn0_rule_table("synthetic_dense", 1000, 1),
+              "synthetic_suburban": cn0_rule_table("synthetic_suburban", 1000, 2)}
     train = tables["synthetic_dense"]
     name = "retrain_test-cn0_threshold-synthetic_dense"
 
