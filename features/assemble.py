@@ -6,6 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from .feature_sets import INVARIANT_COLUMNS
+from .invariant import InvariantFeatureState, invariant_features
 from .labels import error_statistics
 from .schemas import FEATURE_NAMES, FEATURES, LABELS, OBSERVATIONS
 from .sequences import assign_sequences
@@ -20,10 +22,15 @@ PROPERTIES = ("receiver", "place", "city")
 
 def build_features(observations: pd.DataFrame, labels: pd.DataFrame, dataset: str,
                    sequences=None, relative_to: float | None = None,
-                   properties: dict | None = None) -> pd.DataFrame:
+                   properties: dict | None = None, positions: pd.DataFrame | None = None,
+                   invariant_state: InvariantFeatureState | None = None) -> pd.DataFrame:
     """FEATURES table from ``observations`` (needs ``residual_ls_m``, ``rss_ls_m``) and
     ``labels`` (LABELS schema), joined on (time_gps_s, sv_id).
 
+    The receiver-invariant columns (``features.invariant``) are computed from every
+    observation of the receiver, labelled or not, epoch by epoch; ``positions`` (the WLS
+    table) gives the direction of travel; ``invariant_state`` continues the state of the
+    previous time chunk of the same drive.
     ``sequences``: named windows for :func:`assign_sequences` (None: every row in ``'all'``).
     ``properties``: the dataset's ``receiver`` / ``place`` / ``city`` (columns of every row).
     Carries ``true_nlos``, ``true_pr_error_m`` and the given ``nlos`` (as ``nlos_given``) when
@@ -39,13 +46,17 @@ def build_features(observations: pd.DataFrame, labels: pd.DataFrame, dataset: st
     cols = _KEYS + ["gnss", *[c for c in FEATURE_NAMES if c not in _KEYS]]
     cols += [c for c in _CARRIED if c in obs.columns]
     left = obs[cols].copy()
+    inv = invariant_features(obs, positions, state=invariant_state)
+    for c in INVARIANT_COLUMNS:
+        left[c] = inv[c].to_numpy()
     if "nlos" in obs.columns:
         left["nlos_given"] = obs["nlos"].astype(np.int8)
     right = lab[_KEYS + ["pr_error_m", "is_nlos", "label_rule"]]
     merged = left.merge(right, on=_KEYS, how="left", validate="one_to_one", indicator=True)
     has_label = (merged.pop("_merge") == "both").to_numpy()
 
-    feat = merged[list(FEATURE_NAMES)].to_numpy(dtype=np.float64)
+    checked = (*FEATURE_NAMES, *INVARIANT_COLUMNS)
+    feat = merged[list(checked)].to_numpy(dtype=np.float64)
     finite = np.isfinite(feat)
     bad_feature = ~finite.all(axis=1) & has_label
     keep = has_label & ~bad_feature
@@ -55,7 +66,7 @@ def build_features(observations: pd.DataFrame, labels: pd.DataFrame, dataset: st
         "dropped_unlabelled": int((~has_label).sum()),
         "dropped_nonfinite_feature": int(bad_feature.sum()),
         "nonfinite_by_feature": {name: int((~finite[has_label, j]).sum())
-                                 for j, name in enumerate(FEATURE_NAMES)},
+                                 for j, name in enumerate(checked)},
         "labels_without_observation": int(len(lab) - has_label.sum()),
     }
     out = merged[keep].copy()

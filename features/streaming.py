@@ -4,7 +4,9 @@ Each chunk of observations goes through WLS, labels and feature assembly and is 
 partitioned Parquet dataset (:class:`~.tables.PartitionedWriter`), so memory holds one chunk,
 whatever the drive's length. The windowed residual ``rss_ls_m`` looks back
 ``rss_window - 1`` epochs; the last epochs of the previous chunk are carried into the next
-chunk's WLS (and their rows dropped after it), so the chunked result equals the one-shot run.
+chunk's WLS (and their rows dropped after it), and one invariant-feature state
+(``features.invariant``) runs through all chunks, so the chunked result equals the one-shot
+run.
 
 Labels: ``pr_error_m`` comes from an observations column ``pr_error_m`` when present, else
 from ``true_pr_error_m`` (synthetic drives, where the truth is the ideal reference); rules as
@@ -22,6 +24,7 @@ import numpy as np
 import pandas as pd
 
 from .assemble import build_features
+from .invariant import InvariantFeatureState
 from .labels import LabelSettings, make_labels
 from .schemas import FEATURES
 from .tables import PartitionedWriter
@@ -81,16 +84,18 @@ def _pr_error(obs: pd.DataFrame) -> np.ndarray:
 
 def features_for_chunk(chunk: pd.DataFrame, tail: pd.DataFrame | None, dataset: str,
                        settings: StreamSettings, sequences=None,
-                       relative_to: float | None = None) -> pd.DataFrame:
+                       relative_to: float | None = None,
+                       invariant_state: InvariantFeatureState | None = None) -> pd.DataFrame:
     """FEATURES rows of ``chunk``; ``tail`` (the previous chunk's last epochs) only feeds the
-    residual window."""
+    residual window; ``invariant_state`` carries the invariant features across chunks."""
     t_first = float(chunk["time_gps_s"].min())
     work = chunk if tail is None or not len(tail) else pd.concat([tail, chunk],
                                                                 ignore_index=True)
-    _, obs = solve_wls(work, settings.wls)
+    wls, obs = solve_wls(work, settings.wls)
     obs = obs[obs["time_gps_s"].to_numpy() >= t_first].reset_index(drop=True)
     labels = make_labels(obs, _pr_error(obs), settings.labels)
-    feats = build_features(obs, labels, dataset, sequences, relative_to=relative_to)
+    feats = build_features(obs, labels, dataset, sequences, relative_to=relative_to,
+                           positions=wls, invariant_state=invariant_state)
     feats.attrs["label_report"] = labels.attrs["report"]
     return feats
 
@@ -118,6 +123,7 @@ def stream_features(chunks: Iterable[pd.DataFrame], root: str | Path, dataset: s
            "dropped_nonfinite_feature": 0, "rows_undecided": 0, "by_rule": {},
            "seconds": {"source": 0.0, "process": 0.0, "write": 0.0}}
     tail = None
+    invariant_state = InvariantFeatureState()
     last_t = -np.inf
     t_src = time.perf_counter()
     with PartitionedWriter(root, FEATURES, settings.partition_cols,
@@ -133,7 +139,8 @@ def stream_features(chunks: Iterable[pd.DataFrame], root: str | Path, dataset: s
                 raise ValueError(f"chunk {rep['chunks']} starts at {t.min()} s, not after the "
                                  f"previous chunk's end {last_t} s")
             last_t = float(t.max())
-            feats = features_for_chunk(chunk, tail, dataset, settings, sequences, relative_to)
+            feats = features_for_chunk(chunk, tail, dataset, settings, sequences, relative_to,
+                                       invariant_state)
             tail = _tail(chunk, carry)
             t_write = time.perf_counter()
             rep["seconds"]["process"] += t_write - t_proc

@@ -15,6 +15,7 @@ import pandas as pd
 
 from gnss_outliers.features import schemas as S
 from gnss_outliers.features.errors import MissingDataError
+from gnss_outliers.features.invariant import InvariantSettings
 from gnss_outliers.features.readers import reader_spec
 from gnss_outliers.features.tables import sha256_file
 
@@ -196,7 +197,8 @@ def _features_compute(ctx: DatasetContext, ing_res: StageResult,
     labels = ref_res.table("labels", S.LABELS)
     t_first = float(obs["time_gps_s"].min())
     feats = build_features(obs, labels, ctx.name, absolute_sequences(ctx.entry, t_first),
-                           properties=_properties(ctx.entry))
+                           properties=_properties(ctx.entry),
+                           positions=ing_res.table("wls", S.WLS))
     summary = {"dataset": ctx.name, **feature_summary(feats), "build": feats.attrs["report"]}
     return StageOutput({"features": (feats, S.FEATURES)}, summary)
 
@@ -209,7 +211,8 @@ def features(ctx: DatasetContext) -> StageResult:
     ing_res = ingest(ctx)
     ref_res = reference(ctx)
     key = {"ingest": stage_digest(ing_res), "reference": stage_digest(ref_res),
-           "sequences": ctx.entry.sequences, "properties": _properties(ctx.entry)}
+           "sequences": ctx.entry.sequences, "properties": _properties(ctx.entry),
+           "invariant": InvariantSettings().__dict__}
     return run_stage("features", ctx.stage_dir("features"), key,
                      lambda: _features_compute(ctx, ing_res, ref_res),
                      force=ctx.forced("features"), provenance={"dataset": ctx.name})

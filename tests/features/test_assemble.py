@@ -9,6 +9,7 @@ import pytest
 from gnss_outliers.features.assemble import build_features, feature_summary
 from gnss_outliers.features.errors import SchemaError
 from gnss_outliers.features.labels import make_labels
+from gnss_outliers.features.feature_sets import INVARIANT_COLUMNS
 from gnss_outliers.features.schemas import FEATURE_NAMES, FEATURES
 
 
@@ -57,9 +58,15 @@ def test_nan_features_and_missing_labels_dropped_and_counted():
     assert rep["rows_in"] == 12 and rep["rows_out"] == 8
     assert rep["dropped_unlabelled"] == 1
     assert rep["dropped_nonfinite_feature"] == 3
-    assert rep["nonfinite_by_feature"] == {"el_deg": 0, "az_deg": 0, "cn0_dbhz": 1,
-                                           "residual_ls_m": 1, "rss_ls_m": 1}
-    assert np.isfinite(f[list(FEATURE_NAMES)].to_numpy()).all()
+    counts = rep["nonfinite_by_feature"]
+    assert {k: counts[k] for k in FEATURE_NAMES} == {"el_deg": 0, "az_deg": 0, "cn0_dbhz": 1,
+                                                     "residual_ls_m": 1, "rss_ls_m": 1}
+    # the invariant columns inherit the bad values they are computed from, nothing more
+    assert {k: counts[k] for k in INVARIANT_COLUMNS} == {
+        "cn0_rel_dbhz": 1, "residual_z": 1, "rss_z": 1, "cn0_change_dbhz": 0,
+        "residual_change_z": 1, "track_age_s": 0, "sats_in_view_frac": 0, "across_track": 0,
+        "code_doppler_mps": 0}
+    assert np.isfinite(f[[*FEATURE_NAMES, *INVARIANT_COLUMNS]].to_numpy()).all()
 
 
 def test_truth_and_given_labels_carried():

@@ -48,9 +48,9 @@ def _drive(t_start, t_end, rate_hz=2.0, seed=7):
 
 
 def _one_shot(obs, wls_settings, sequences=None):
-    _, o = solve_wls(obs, wls_settings)
+    wls, o = solve_wls(obs, wls_settings)
     lab = make_labels(o, o["true_pr_error_m"])
-    return build_features(o, lab, "toy", sequences)
+    return build_features(o, lab, "toy", sequences, positions=wls)
 
 
 KEY = ["time_gps_s", "sv_id"]
