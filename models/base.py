@@ -5,16 +5,23 @@ Contract
 - ``Model(params: dict | None = None)``: the constructor only stores hyper-parameters,
   merged over the class's ``DEFAULTS`` and validated (unknown name or wrong type ->
   ValueError naming it). Nothing is learned or computed there.
+- Inputs: ``params["feature_set"]`` names a registered feature set
+  (``features/feature_sets.py``: ``paper`` = el_deg, az_deg, cn0_dbhz, residual_ls_m,
+  rss_ls_m; ``invariant``, the default, = the receiver-invariant causal columns), or
+  ``params["feature_names"]`` lists the columns (the set is then the registered one with
+  exactly those columns, else ``custom``); both given must agree.
 - ``fit(train, val=None) -> self``: ``train`` and ``val`` are frames in the FEATURES schema
-  (``features/schemas.py``): the inputs ``params["feature_names"]`` (default FEATURE_NAMES:
-  el_deg, az_deg, cn0_dbhz, residual_ls_m, rss_ls_m, raw units), the labels ``is_nlos`` and
-  ``pr_error_m``, the keys ``time_gps_s``, ``sv_id`` and ``dataset``/``sequence``.
-  ``val`` serves early stopping and the decision threshold (``tune_threshold``); the caller
-  splits by time blocks (:func:`time_block_split`), never by shuffled rows.
-  Learned state ends in ``_``: ``feature_names_``, ``threshold_``, ``training_data_sha256_``,
-  ``label_rule_``, ``n_train_rows_`` and the model's own.
-- ``predict_proba(df) -> p_nlos (N,)`` and ``predict_error(df) -> pr_error_pred_m (N,)``
-  (metres, measured minus modelled), one value per row of ``df`` in its order;
+  (``features/schemas.py``): the input columns, the labels ``is_nlos`` and ``pr_error_m``,
+  the keys ``time_gps_s``, ``sv_id`` and ``dataset``/``sequence``. ``val`` serves early
+  stopping, the calibration of ``p_nlos`` (``params["calibration"]``: ``none``, ``platt``,
+  ``isotonic``; ``models/calibration.py``) and then the decision threshold on the calibrated
+  probability (``tune_threshold``); the caller splits by time blocks
+  (:func:`time_block_split`), never by shuffled rows.
+  Learned state ends in ``_``: ``feature_names_``, ``threshold_``, ``calibrator_``,
+  ``training_data_sha256_``, ``label_rule_``, ``n_train_rows_`` and the model's own.
+- ``predict_proba(df) -> p_nlos (N,)`` (calibrated) and ``predict_error(df) ->
+  pr_error_pred_m (N,)`` (metres, measured minus modelled), one value per row of ``df`` in
+  its order;
   ``predict(df)`` gives both. ``df`` must hold every column in ``feature_names_``, numeric
   and finite; otherwise a ValueError names the column.
 - ``save(dir)`` writes a data-only artifact folder (manifest, ONNX graph, native parameters;
@@ -22,8 +29,10 @@ Contract
   checksums and restores a model that predicts the same values.
 - Normalisation: models that need it (SVM, deep nets) standardise each feature with the mean
   and standard deviation of the *training* rows; the statistics travel in the manifest and
-  inside the ONNX graph, so consumers feed raw units. C/N0 scales differ across receivers:
-  features are never rescaled per dataset. Trees and thresholds use raw units.
+  inside the ONNX graph, so consumers feed raw units; so does the calibration. Nothing is
+  fitted on the data a model is applied to: what is receiver-specific (the C/N0 envelope,
+  the residual spread) is computed causally from the receiver's own past by the features,
+  without labels. Trees and thresholds use raw units.
 - Inputs are encoded by ``encode(df)`` into the arrays the ONNX graph takes (layout
   ``table``: ``features`` (N, F); ``track_window``: ``x`` (N, T, F) + ``mask`` (N, T);
   ``epoch_set``: ``x`` (E, S, T, F) + ``mask`` (E, S, T)) and ``predict_encoded`` maps them
@@ -38,15 +47,20 @@ from typing import ClassVar
 import numpy as np
 import pandas as pd
 
-from gnss_outliers.features.schemas import FEATURE_NAMES
+from gnss_outliers.features.feature_sets import (CUSTOM, DEFAULT_FEATURE_SET, feature_set,
+                                                 feature_set_name)
 
+from .calibration import CALIBRATIONS, Calibrator, fit_calibrator
+from .metrics import tune_threshold
 from .registry import model_class
 
 LABEL_COLUMN = "is_nlos"
 TARGET_COLUMN = "pr_error_m"
 
 COMMON_DEFAULTS = {
-    "feature_names": tuple(FEATURE_NAMES),
+    "feature_set": DEFAULT_FEATURE_SET,
+    "feature_names": (),        # empty: the columns of ``feature_set``
+    "calibration": "platt",
     "seed": 0,
     "tune_threshold": True,
 }
@@ -99,6 +113,19 @@ def time_block_split(df: pd.DataFrame, fractions=(0.7, 0.15, 0.15)):
     return tuple(df[block == i] for i in range(len(fr)))
 
 
+def subsample_epochs(df: pd.DataFrame, max_rows: int, n_chunks: int = 10) -> pd.DataFrame:
+    """At most about ``max_rows`` rows as ``n_chunks`` runs of consecutive epochs spread over
+    the span (runs keep the track history a sequence model reads)."""
+    if len(df) <= max_rows:
+        return df
+    t = df["time_gps_s"].to_numpy(np.float64)
+    epochs = np.unique(t)
+    keep_frac = max_rows / len(df)
+    chunks = np.array_split(epochs, n_chunks)
+    chosen = np.concatenate([c[:max(1, int(len(c) * keep_frac))] for c in chunks if len(c)])
+    return df[np.isin(t, chosen)]
+
+
 def _check_type(kind: str, name: str, value, default):
     if default is None or isinstance(default, str) and name in ("pos_weight",):
         return
@@ -137,11 +164,28 @@ class OutlierModel:
         for k, v in params.items():
             _check_type(self.kind, k, v, defaults[k])
         merged = {**defaults, **params}
-        merged["feature_names"] = tuple(merged["feature_names"])
-        if not merged["feature_names"]:
-            raise ValueError(f"model '{self.kind}': parameter 'feature_names' is empty")
+        self._resolve_features(merged, "feature_set" in params)
+        if merged["calibration"] not in CALIBRATIONS:
+            raise ValueError(f"model '{self.kind}': parameter 'calibration' must be one of "
+                             f"{list(CALIBRATIONS)}, got {merged['calibration']!r}")
         self._validate(merged)
         self.params = merged
+
+    def _resolve_features(self, merged: dict, set_given: bool) -> None:
+        """``feature_names`` from ``feature_set`` or ``feature_set`` from ``feature_names``."""
+        names = tuple(merged["feature_names"])
+        name = merged["feature_set"]
+        if not names:
+            try:
+                names = feature_set(name).columns
+            except ValueError as exc:
+                raise ValueError(f"model '{self.kind}': parameter 'feature_set': {exc}") from None
+        elif set_given and name != CUSTOM and feature_set(name).columns != names:
+            raise ValueError(f"model '{self.kind}': parameter 'feature_names' {list(names)} "
+                             f"differ from feature set '{name}' {list(feature_set(name).columns)}")
+        else:
+            name = feature_set_name(names)
+        merged["feature_names"], merged["feature_set"] = names, name
 
     def _validate(self, params: dict) -> None:
         """Per-model checks of parameter values (raise ValueError naming the parameter)."""
@@ -162,11 +206,14 @@ class OutlierModel:
         rules = sorted(map(str, pd.unique(train["label_rule"]))) if "label_rule" in train else []
         self.label_rule_ = ",".join(rules)
         self.threshold_ = 0.5
+        self.calibrator_ = Calibrator()
         self._fit(train, val)
-        if self.params["tune_threshold"] and val is not None and len(val):
-            from .metrics import tune_threshold
-            self.threshold_ = float(tune_threshold(
-                val[LABEL_COLUMN].to_numpy(bool), self.predict_proba(val))[0])
+        if val is not None and len(val):
+            y_val = val[LABEL_COLUMN].to_numpy(bool)
+            self.calibrator_ = fit_calibrator(self.params["calibration"], y_val,
+                                              self.predict_proba(val))
+            if self.params["tune_threshold"]:
+                self.threshold_ = float(tune_threshold(y_val, self.predict_proba(val))[0])
         return self
 
     def _fit(self, train: pd.DataFrame, val: pd.DataFrame | None) -> None:
@@ -205,9 +252,11 @@ class OutlierModel:
         return {"features": x}, None
 
     def predict_encoded(self, arrays: dict, rows=None, n_rows: int | None = None):
-        """``(p_nlos, pr_error_pred_m)`` per row (float64) from encoded arrays."""
+        """``(p_nlos, pr_error_pred_m)`` per row (float64, ``p_nlos`` calibrated) from encoded
+        arrays."""
         p, e = self._predict_arrays(arrays)
-        p, e = np.asarray(p, np.float64), np.asarray(e, np.float64)
+        p = self.calibrator_.apply(np.asarray(p, np.float64))
+        e = np.asarray(e, np.float64)
         if rows is None:
             return p.reshape(-1), e.reshape(-1)
         valid = rows >= 0
@@ -251,7 +300,8 @@ class OutlierModel:
         raise NotImplementedError
 
     def onnx_model(self):
-        """The ``onnx.ModelProto`` computing ``(p_nlos, pr_error_pred_m)`` from raw inputs."""
+        """The ``onnx.ModelProto`` computing ``(p_nlos, pr_error_pred_m)`` from raw inputs,
+        ``p_nlos`` before calibration (the exporter appends the calibration)."""
         raise NotImplementedError
 
     def save(self, path, metrics: dict | None = None, mlflow_run_id: str | None = None,

@@ -9,10 +9,13 @@ Layout of an artifact folder::
                     ``weights_only=True``) or ``.npy`` arrays; never pickles
 
 Manifest fields: ``format``, ``format_version``, ``model_kind``, ``model_version``,
-``package_version``, ``created_utc``, ``feature_names`` (input order), ``input`` (``layout``
+``package_version``, ``created_utc``, ``feature_set`` (the registered set's name or
+``custom``), ``feature_names`` (input order), ``input`` (``layout``
 ``table``/``track_window``/``epoch_set``, ``window_length``, ``max_gap_s``, ONNX input names,
 shapes and dtypes), ``normalisation`` (per-feature mean/std fitted on training rows, applied
-inside the graph, or null), ``label`` (column, rule, regression target, decision threshold),
+inside the graph, or null), ``calibration`` (method and parameters of the map from the
+model's raw ``p_nlos`` to the calibrated one, fitted on the validation block, applied inside
+the graph: ``models/calibration.py``), ``label`` (column, rule, regression target, decision threshold),
 ``training_data_sha256``, ``n_train_rows``, ``metrics``, ``mlflow_run_id`` (optional, set by
 the caller), ``training`` (datasets, train set, the time spans the model saw; set by the
 caller), ``onnx`` (file, opsets, outputs) and ``files`` (name -> sha256).
@@ -38,6 +41,8 @@ from onnx import TensorProto, helper, numpy_helper
 from gnss_outliers.features.errors import ArtifactError
 from gnss_outliers.features.strict_json import dumps_strict, to_strict
 from gnss_outliers.features.tables import pid_alive
+
+from .calibration import Calibrator, calibrated_graph
 
 ARTIFACT_FORMAT = "gnss_outliers.model_artifact"
 ARTIFACT_FORMAT_VERSION = 1
@@ -88,10 +93,12 @@ def export_artifact(model, path, metrics: dict | None = None, mlflow_run_id: str
     common = {k: to_strict(getattr(model, k)) for k in
               ("feature_names_", "threshold_", "training_data_sha256_", "label_rule_",
                "n_train_rows_")}
+    common["calibrator_"] = model.calibrator_.to_state()
     files: dict[str, bytes] = {
         "state.json": dumps_strict({"params": model.params, "common": common,
                                     "state": state}).encode(),
-        "model.onnx": model.onnx_model().SerializeToString(),
+        "model.onnx": calibrated_graph(model.onnx_model(),
+                                       model.calibrator_).SerializeToString(),
     }
     for name, data in native.items():
         if name in files or name == "manifest.json" or "/" in name:
@@ -106,6 +113,7 @@ def export_artifact(model, path, metrics: dict | None = None, mlflow_run_id: str
         "model_version": model.version,
         "package_version": _package_version(),
         "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "feature_set": model.params["feature_set"],
         "feature_names": list(model.feature_names_),
         "input": {
             "layout": model.layout,
@@ -115,6 +123,8 @@ def export_artifact(model, path, metrics: dict | None = None, mlflow_run_id: str
                             for n, d, s in LAYOUT_INPUTS[model.layout]],
         },
         "normalisation": model.normalisation(),
+        "calibration": {**model.calibrator_.to_state(), "fitted_on": "validation block",
+                        "applied_in": "onnx_graph"},
         "label": {"column": "is_nlos", "rule": model.label_rule_,
                   "regression_target": "pr_error_m", "decision_threshold": model.threshold_},
         "training_data_sha256": model.training_data_sha256_,
@@ -207,6 +217,7 @@ def load_artifact(cls, path):
     model.training_data_sha256_ = c["training_data_sha256_"]
     model.label_rule_ = c["label_rule_"]
     model.n_train_rows_ = int(c["n_train_rows_"])
+    model.calibrator_ = Calibrator.from_state(c.get("calibrator_"))
     files.pop("model.onnx")
     model.restore_native(state["state"], files)
     return model

@@ -2,8 +2,11 @@
 
 Classification: per class (LOS = negative, NLOS = positive) precision, recall and F1, plus
 accuracy. A class never predicted has precision 0 (as in the paper's SVM row: NLOS recall
-0.01). Regression: RMSE and MAE of the pseudorange error in metres, and the RMSE within bins
-of the *true* error, so that a model that misses large negative errors shows it.
+0.01). Ranking: the area under the NLOS precision-recall curve (average precision).
+Calibration: the expected calibration error over equal-width probability bins and the
+reliability curve behind it. Regression: RMSE and MAE of the pseudorange error in metres, and
+the RMSE within bins of the *true* error, so that a model that misses large negative errors
+shows it.
 """
 
 from __future__ import annotations
@@ -55,6 +58,35 @@ def average_precision(y_true, p) -> float:
         return float("nan")
     precision = np.cumsum(ys) / np.arange(1, len(ys) + 1)
     return float(np.sum(precision[ys]) / n_pos)
+
+
+def reliability_curve(y_true, p, n_bins: int = 10) -> dict:
+    """Per equal-width bin of ``p`` over [0, 1]: ``count``, ``mean_p`` (the mean predicted
+    probability) and ``frac_nlos`` (the observed NLOS fraction); NaN in empty bins."""
+    y = np.asarray(y_true, bool).reshape(-1)
+    p = np.asarray(p, np.float64).reshape(-1)
+    if y.shape != p.shape:
+        raise ValueError(f"y_true {y.shape} and p {p.shape} differ in length")
+    if n_bins < 1:
+        raise ValueError(f"n_bins must be >= 1, got {n_bins}")
+    idx = np.clip((p * n_bins).astype(np.int64), 0, n_bins - 1)
+    count = np.bincount(idx, minlength=n_bins).astype(np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_p = np.bincount(idx, p, minlength=n_bins) / count
+        frac = np.bincount(idx, y.astype(np.float64), minlength=n_bins) / count
+    return {"edges": np.linspace(0.0, 1.0, n_bins + 1), "count": count.astype(np.int64),
+            "mean_p": mean_p, "frac_nlos": frac}
+
+
+def expected_calibration_error(y_true, p, n_bins: int = 10) -> float:
+    """Sum over equal-width bins of (rows in bin / rows) x |observed NLOS fraction - mean
+    predicted probability|; 0 for perfectly calibrated probabilities, NaN without rows."""
+    r = reliability_curve(y_true, p, n_bins)
+    n = r["count"].sum()
+    if not n:
+        return float("nan")
+    ok = r["count"] > 0
+    return float(np.sum(r["count"][ok] * np.abs(r["frac_nlos"][ok] - r["mean_p"][ok])) / n)
 
 
 def regression_metrics(err_true, err_pred, bins=DEFAULT_ERROR_BINS_M) -> dict:
@@ -117,9 +149,44 @@ def tune_threshold(y_true, p, metric: str = "nlos_f1", n_grid: int = 201):
     return thr, float(best)
 
 
+def expected_f1_threshold(p) -> tuple[float, float]:
+    """``(threshold, expected F1)``: the decision threshold that maximises the F1 expected
+    when ``p`` are calibrated probabilities of NLOS, without labels: predicting the k most
+    probable rows NLOS gives E[TP] = the sum of their p and E[positives] = the sum of all p,
+    so E[F1] ~ 2 E[TP] / (k + E[positives]). (NaN, NaN) without rows."""
+    p = np.sort(np.asarray(p, np.float64).reshape(-1))[::-1]
+    if not len(p):
+        return float("nan"), float("nan")
+    tp = np.cumsum(p)
+    f1 = 2.0 * tp / (np.arange(1, len(p) + 1) + tp[-1])
+    i = int(np.argmax(f1))
+    return float(p[i]), float(f1[i])
+
+
+def causal_thresholds(time_gps_s, p, initial: float, window_rows: int = 5000,
+                      min_rows: int = 500) -> np.ndarray:
+    """Per row, the :func:`expected_f1_threshold` of the predictions of the same receiver
+    up to and including its epoch (at most the last ``window_rows``), or ``initial`` (the
+    model's own threshold) until ``min_rows`` predictions have been seen: a decision
+    threshold that follows the target's NLOS rate without its labels, causally."""
+    t = np.asarray(time_gps_s, np.float64).reshape(-1)
+    p = np.asarray(p, np.float64).reshape(-1)
+    order = np.argsort(t, kind="stable")
+    ts, ps = t[order], p[order]
+    out = np.full(len(p), float(initial))
+    bounds = np.flatnonzero(np.r_[True, ts[1:] != ts[:-1], True]) if len(ts) else [0]
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        if b >= min_rows:
+            out[order[a:b]] = expected_f1_threshold(ps[max(0, b - window_rows):b])[0]
+    return out
+
+
 def evaluate(y_true, p, err_true, err_pred, threshold: float = 0.5) -> dict:
-    """All metrics at ``threshold`` in one flat dict (plus ``threshold``)."""
+    """All metrics at ``threshold`` in one flat dict (plus ``threshold``), with the NLOS
+    PR-AUC (``nlos_pr_auc``) and the expected calibration error (``ece``) of ``p``."""
     out = classification_metrics(y_true, np.asarray(p) >= threshold)
+    out["nlos_pr_auc"] = average_precision(y_true, p)
+    out["ece"] = expected_calibration_error(y_true, p)
     out.update(regression_metrics(err_true, err_pred))
     out["threshold"] = float(threshold)
     return out

@@ -22,6 +22,9 @@ MODELS: dict[str, ModelSpec] = {
                                "NLOS when C/N0 is below a threshold tuned on the training block"),
     "elevation_threshold": ModelSpec("baselines", "ElevationThresholdModel",
                                      "NLOS when the elevation is below a tuned threshold"),
+    "cn0_elevation_threshold": ModelSpec("baselines", "CN0ElevationThresholdModel",
+                                         "NLOS when C/N0 is below a threshold linear in "
+                                         "elevation, both tuned on the training block"),
     "svm": ModelSpec("svm", "SVMModel", "RBF support-vector machine (Nystroem + linear SVM)"),
     "svm_balanced": ModelSpec("svm", "BalancedSVMModel",
                               "SVM with class weights balancing LOS and NLOS (the paper's SVM*)"),

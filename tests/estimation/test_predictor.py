@@ -19,7 +19,6 @@ from gnss_outliers.estimation.predictor import (ArtifactPredictor,  # noqa: E402
                                                 OnlinePredictor, gnssfgo_csv,
                                                 predictions_frame)
 from gnss_outliers.features.errors import ArtifactError  # noqa: E402
-from gnss_outliers.features.schemas import FEATURE_NAMES  # noqa: E402
 from gnss_outliers.models.base import build_model  # noqa: E402
 from gnss_outliers.models.registry import MODEL_KINDS  # noqa: E402
 
@@ -47,7 +46,7 @@ def test_onnx_matches_native(kind, artifacts):
     # float32 graph outputs: 1e-5 relative to the error's size in metres
     assert np.all(np.abs(e - e_ref) <= 1e-5 * np.maximum(1.0, np.abs(e_ref)))
     assert pred.threshold == pytest.approx(m.threshold_)
-    assert pred.feature_names == tuple(FEATURE_NAMES)
+    assert pred.feature_names == m.feature_names_
 
 
 @pytest.mark.parametrize("kind", ["xgboost", "lstm", "te_lstm"])
@@ -61,7 +60,7 @@ def test_online_equals_offline(kind, artifacts):
     p_on, e_on = np.empty(len(seq)), np.empty(len(seq))
     pos = 0
     for t, ep in seq.groupby("time_gps_s", sort=True):
-        p, e = online.update(t, ep.sv_id.tolist(), ep[list(FEATURE_NAMES)].to_numpy())
+        p, e = online.update(t, ep.sv_id.tolist(), ep[list(pred.feature_names)].to_numpy())
         p_on[pos:pos + len(ep)], e_on[pos:pos + len(ep)] = p, e
         pos += len(ep)
     np.testing.assert_allclose(p_on, p_off, atol=1e-5)
@@ -124,8 +123,9 @@ print("BANNED", banned)
 def test_feature_mismatch_refused(artifacts):
     models, test = artifacts
     pred = ArtifactPredictor(models["svm"][1])
-    with pytest.raises(ValueError, match="residual_ls_m"):
-        pred.predict(test.drop(columns=["residual_ls_m"]))
+    col = pred.feature_names[-1]
+    with pytest.raises(ValueError, match=col):
+        pred.predict(test.drop(columns=[col]))
 
 
 def test_predictions_frame_and_gnssfgo_csv():

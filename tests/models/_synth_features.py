@@ -6,6 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from gnss_outliers.features.feature_sets import INVARIANT_COLUMNS
+from gnss_outliers.features.invariant import invariant_features
+
 GPS_T0 = 1240000000.0  # an arbitrary GPS second
 
 
@@ -59,6 +62,11 @@ def make_features(n_epochs: int = 300, n_sats: int = 14, seed: int = 0, n_sequen
             "dataset": "synthetic", "sequence": f"seq{q}",
         }))
     df = pd.concat(frames, ignore_index=True)
+    # the receiver-invariant columns, from this table's own rows (the features stage computes
+    # them from every observation)
+    inv = invariant_features(df)
+    for c in INVARIANT_COLUMNS:
+        df[c] = inv[c].to_numpy()
     df["sv_id"] = df["sv_id"].astype(object)
     df["dataset"] = df["dataset"].astype(object)
     df["sequence"] = df["sequence"].astype(object)
@@ -70,6 +78,7 @@ def make_features(n_epochs: int = 300, n_sats: int = 14, seed: int = 0, n_sequen
 FAST_PARAMS = {
     "cn0_threshold": {},
     "elevation_threshold": {},
+    "cn0_elevation_threshold": {},
     "svm": {"n_components": 60},
     "svm_balanced": {"n_components": 60},
     "xgboost": {"n_estimators": 40, "max_depth": 4},

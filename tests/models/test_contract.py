@@ -7,8 +7,8 @@ import pandas as pd
 import pytest
 from _synth_features import FAST_PARAMS, make_features
 
-from gnss_outliers.features.schemas import FEATURE_NAMES
-from gnss_outliers.models.base import build_model, load_model
+from gnss_outliers.features.feature_sets import DEFAULT_FEATURE_SET, feature_set
+from gnss_outliers.models.base import COMMON_DEFAULTS, build_model, load_model
 from gnss_outliers.models.registry import MODEL_KINDS, model_class
 from gnss_outliers.features.errors import ArtifactError
 from gnss_outliers.models.export import read_manifest
@@ -23,9 +23,13 @@ def test_conformance(kind, synth_frames, fitted_models, tmp_path):
     train, val, test = synth_frames
     fresh = build_model(kind, FAST_PARAMS[kind])
     assert not [a for a in vars(fresh) if a.endswith("_")], "constructor must not learn"
-    assert fresh.params["feature_names"] == tuple(FEATURE_NAMES)
+    # learned models read the default set, the rules the paper's raw columns
+    set_name = model_class(kind).DEFAULTS.get("feature_set", DEFAULT_FEATURE_SET)
+    assert set_name == ("paper" if kind.endswith("_threshold") else DEFAULT_FEATURE_SET)
+    names = feature_set(set_name).columns
+    assert fresh.params["feature_names"] == names and fresh.params["feature_set"] == set_name
     m = fitted_models[kind]
-    assert m.feature_names_ == tuple(FEATURE_NAMES)
+    assert m.feature_names_ == names
     p, e = m.predict(test)
     assert p.shape == e.shape == (len(test),)
     assert np.all((p >= 0) & (p <= 1)) and np.all(np.isfinite(e))
@@ -43,7 +47,10 @@ def test_conformance(kind, synth_frames, fitted_models, tmp_path):
     np.testing.assert_allclose(e_s, e[perm], atol=1e-4)
     out = m.save(tmp_path / kind)
     man = read_manifest(out)
-    assert man["model_kind"] == kind and man["feature_names"] == list(FEATURE_NAMES)
+    assert man["model_kind"] == kind and man["feature_names"] == list(names)
+    assert man["feature_set"] == set_name
+    assert man["calibration"]["method"] == m.params["calibration"]
+    assert man["calibration"]["fitted_on"] == "validation block"
     assert man["training_data_sha256"] == m.training_data_sha256_
     assert "model.onnx" in man["files"] and "state.json" in man["files"]
     assert not any(f.endswith((".pkl", ".pickle", ".joblib")) for f in man["files"])
@@ -58,11 +65,12 @@ def test_conformance(kind, synth_frames, fitted_models, tmp_path):
 def test_feature_schema_mismatch_refused(kind, synth_frames, fitted_models):
     test = synth_frames[2]
     m = fitted_models[kind]
-    with pytest.raises(ValueError, match="cn0_dbhz"):
-        m.predict(test.drop(columns=["cn0_dbhz"]))
+    first, last = m.feature_names_[1], m.feature_names_[-1]
+    with pytest.raises(ValueError, match=first):
+        m.predict(test.drop(columns=[first]))
     bad = test.copy()
-    bad.loc[bad.index[3], "rss_ls_m"] = np.nan
-    with pytest.raises(ValueError, match="rss_ls_m"):
+    bad.loc[bad.index[3], last] = np.nan
+    with pytest.raises(ValueError, match=last):
         m.predict_proba(bad)
     bad = test.copy()
     bad["el_deg"] = bad["el_deg"].astype(str)
@@ -70,12 +78,30 @@ def test_feature_schema_mismatch_refused(kind, synth_frames, fitted_models):
         m.predict_error(bad)
 
 
+def test_feature_set_and_names_resolve_and_must_agree():
+    m = build_model("xgboost", {"feature_set": "paper"})
+    assert m.params["feature_names"] == feature_set("paper").columns
+    named = build_model("xgboost", {"feature_names": list(feature_set("paper").columns)})
+    assert named.params["feature_set"] == "paper"
+    custom = build_model("xgboost", {"feature_names": ["el_deg", "cn0_rel_dbhz"]})
+    assert custom.params["feature_set"] == "custom"
+    assert build_model("xgboost").params["feature_set"] == COMMON_DEFAULTS["feature_set"]
+    with pytest.raises(ValueError, match="differ from feature set 'paper'"):
+        build_model("xgboost", {"feature_set": "paper", "feature_names": ["el_deg"]})
+    with pytest.raises(ValueError, match="feature_set.*unknown feature set 'raw'"):
+        build_model("lstm", {"feature_set": "raw"})
+    with pytest.raises(ValueError, match="calibration"):
+        build_model("xgboost", {"calibration": "beta"})
+    with pytest.raises(ValueError, match="cn0_dbhz"):
+        build_model("cn0_threshold", {"feature_set": "invariant"})
+
+
 def test_model_trained_on_fewer_features_needs_only_those(synth_frames):
     train, val, test = synth_frames
     names = ("el_deg", "az_deg", "cn0_dbhz")
     m = build_model("xgboost", {"n_estimators": 10, "feature_names": names}).fit(train, val)
     assert m.feature_names_ == names
-    p = m.predict_proba(test.drop(columns=["residual_ls_m", "rss_ls_m"]))
+    p = m.predict_proba(test.drop(columns=["residual_ls_m", "rss_ls_m", "residual_z"]))
     assert p.shape == (len(test),)
 
 
@@ -126,8 +152,28 @@ def test_balanced_svm_recovers_nlos_recall_on_imbalanced_data():
     train, _, test = split_frames(df)
     rec = {}
     for kind in ("svm", "svm_balanced"):
-        m = build_model(kind, {"n_components": 60, "tune_threshold": False}).fit(train)
+        m = build_model(kind, {"n_components": 60, "tune_threshold": False,
+                               "feature_set": "paper"}).fit(train)
         yp = m.predict_proba(test) >= 0.5
         y = test["is_nlos"].to_numpy()
         rec[kind] = (yp & y).sum() / y.sum()
     assert rec["svm_balanced"] > rec["svm"] + 0.2, rec
+
+
+def test_cn0_elevation_threshold_hand_worked():
+    # NLOS exactly when C/N0 <= 20 + 0.3 el: no single C/N0 threshold separates the sets,
+    # the rule with a slope does
+    rng = np.random.default_rng(2)
+    el = rng.uniform(10, 85, 400)
+    cn0 = 20 + 0.3 * el + rng.choice([-1.0, 1.0], 400) * rng.uniform(0.5, 1.5, 400)
+    nlos = cn0 <= 20 + 0.3 * el
+    df = pd.DataFrame({"time_gps_s": np.arange(400.0), "sv_id": "G01", "el_deg": el,
+                       "az_deg": 0.0, "cn0_dbhz": cn0, "residual_ls_m": 0.0, "rss_ls_m": 0.0,
+                       "is_nlos": nlos, "pr_error_m": np.where(nlos, 25.0, 1.0),
+                       "dataset": "d", "sequence": "s"})
+    m = build_model("cn0_elevation_threshold").fit(df)
+    assert m.elevation_slope_ == pytest.approx(0.3, abs=0.03)
+    # (the threshold is tuned on a grid of quantiles: it may miss the gap by a row)
+    assert np.mean((m.predict_proba(df) >= 0.5) == nlos) >= 0.99
+    flat = build_model("cn0_threshold").fit(df)
+    assert np.mean((flat.predict_proba(df) >= 0.5) == nlos) < 0.95
