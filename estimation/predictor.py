@@ -10,6 +10,9 @@ inside it) in one of three layouts: ``table`` (N, F), ``track_window`` (N, T, F)
 - :class:`ArtifactPredictor` predicts a whole FEATURES table.
 - :class:`OnlinePredictor` takes one epoch at a time and keeps each satellite's recent
   history, so the prediction at t uses data up to t only; it matches the offline windows.
+  :meth:`OnlinePredictor.update_observations` takes the epoch's *observations* instead and
+  computes the receiver-invariant columns the artifact reads (``features.invariant``, the
+  same state the features stage runs), so an online consumer needs no features table.
 - :func:`predictions_frame` builds a PREDICTIONS table; :func:`gnssfgo_csv` renders the
   ``tow,prn,isLOS`` CSV the gnssFGO C++ estimator reads.
 """
@@ -25,6 +28,8 @@ import onnxruntime as ort
 import pandas as pd
 
 from gnss_outliers.features.errors import ArtifactError
+from gnss_outliers.features.feature_sets import INVARIANT_COLUMNS
+from gnss_outliers.features.invariant import InvariantFeatureState
 from gnss_outliers.features.schemas import PREDICTIONS
 from gnss_outliers.features.windows import epoch_sets, track_windows
 
@@ -142,11 +147,47 @@ class OnlinePredictor:
         self._buf: dict[str, np.ndarray] = {}    # sv -> (T, F) ring, newest last
         self._len: dict[str, int] = {}           # valid entries in the ring
         self._last: dict[str, float] = {}        # last time seen
+        self.needs_invariant = any(c in INVARIANT_COLUMNS for c in p.feature_names)
+        self._invariant = InvariantFeatureState()
 
     def reset(self) -> None:
         self._buf.clear()
         self._len.clear()
         self._last.clear()
+        self._invariant = InvariantFeatureState()
+
+    def update_observations(self, time_gps_s: float, epoch: dict,
+                            receiver_xyz=None) -> tuple[np.ndarray, np.ndarray]:
+        """``(p_nlos, pr_error_pred_m)`` (S,) for one epoch given as observation columns
+        (``epoch``: a mapping of OBSERVATIONS column -> array over its S satellites, with
+        ``sv_id``, ``gnss``, ``cn0_dbhz``, ``el_deg``, ``az_deg``, ``residual_ls_m``,
+        ``rss_ls_m`` and, when present, ``freq_hz``, ``pseudorange_m``, ``doppler_hz``).
+
+        The invariant columns are computed from every satellite of the epoch; satellites
+        with a non-finite feature get NaN and do not enter the history (as the features
+        table drops such rows). ``receiver_xyz``: the epoch's position (the WLS), for the
+        direction of travel."""
+        sv = [str(x) for x in epoch["sv_id"]]
+        cols = dict(epoch)
+        if self.needs_invariant:
+            f = self._invariant.update(
+                time_gps_s, sv, epoch["gnss"], epoch["cn0_dbhz"], epoch["el_deg"],
+                epoch["az_deg"], epoch["residual_ls_m"], epoch["rss_ls_m"],
+                epoch.get("freq_hz"), epoch.get("pseudorange_m"), epoch.get("doppler_hz"),
+                receiver_xyz)
+            cols.update(f)
+        missing = [c for c in self.predictor.feature_names if c not in cols]
+        if missing:
+            raise ValueError(f"epoch {time_gps_s}: observations lack {missing} required by "
+                             f"the artifact {self.predictor.path}")
+        x = np.column_stack([np.asarray(cols[c], np.float64)
+                             for c in self.predictor.feature_names]).reshape(len(sv), self.f)
+        ok = np.isfinite(x).all(axis=1)
+        p_out, e_out = np.full(len(sv), np.nan), np.full(len(sv), np.nan)
+        if ok.any():
+            p_out[ok], e_out[ok] = self.update(time_gps_s, [s for s, k in zip(sv, ok) if k],
+                                               x[ok])
+        return p_out, e_out
 
     def update(self, time_gps_s: float, sv_ids, features) -> tuple[np.ndarray, np.ndarray]:
         feats = np.asarray(features, dtype=np.float32).reshape(len(sv_ids), self.f)

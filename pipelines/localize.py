@@ -30,6 +30,8 @@ import pandas as pd
 from gnss_outliers.features import schemas as S
 from gnss_outliers.features.strict_json import to_strict
 from gnss_outliers.features.errors import MissingDataError
+from gnss_outliers.features.feature_sets import INVARIANT_COLUMNS
+from gnss_outliers.features.invariant import invariant_features
 from gnss_outliers.features.tables import read_table, sha256_file
 
 from .config import (ONE_SIDED_KERNEL, ONE_SIDED_VARIANTS, VARIANT_EFFICIENCIES, VARIANT_KERNELS,
@@ -84,32 +86,44 @@ class LocalizeJob:
 
 # --------------------------------------------------------------------------- predictions
 
-def model_predictions(artifact: Path, observations: pd.DataFrame, online: bool) -> pd.DataFrame:
+def model_predictions(artifact: Path, observations: pd.DataFrame, online: bool,
+                      positions: pd.DataFrame | None = None) -> pd.DataFrame:
     """PREDICTIONS for the rows of ``observations`` whose features are finite (the rows a
     features table keeps), from an exported artifact.
 
-    online: epoch by epoch through ``OnlinePredictor`` (epoch t sees data up to t only);
-    otherwise the whole table at once with ``ArtifactPredictor`` (the same values for
-    causal models, which every exported layout is)."""
+    The receiver-invariant columns an artifact may read are computed from the observations
+    (``features.invariant``; ``positions``, the WLS table, gives the direction of travel).
+    online: epoch by epoch through ``OnlinePredictor.update_observations`` (epoch t sees data
+    up to t only); otherwise the whole table at once with ``ArtifactPredictor`` (the same
+    values: every feature and every exported layout is causal)."""
     from gnss_outliers.estimation import predictor as P
     ap = P.ArtifactPredictor(artifact)
     names = list(ap.feature_names)
-    obs = observations.sort_values(["time_gps_s", "sv_id"], kind="stable")
-    ok = np.isfinite(obs[names].to_numpy(np.float64)).all(axis=1)
-    obs = obs[ok].reset_index(drop=True)
+    obs = observations.sort_values(["time_gps_s", "sv_id"], kind="stable").reset_index(drop=True)
     if not online:
+        if any(c in INVARIANT_COLUMNS for c in names):
+            inv = invariant_features(obs, positions)
+            obs = obs.assign(**{c: inv[c].to_numpy() for c in INVARIANT_COLUMNS})
+        obs = obs[np.isfinite(obs[names].to_numpy(np.float64)).all(axis=1)]
+        obs = obs.reset_index(drop=True)
         p, e = ap.predict(obs)
         return P.predictions_frame(obs, p, e, ap.model_id)
     op = P.OnlinePredictor(ap)
     t = obs["time_gps_s"].to_numpy(np.float64)
-    sv = obs["sv_id"].astype(str).to_numpy()
-    x = obs[names].to_numpy(np.float64)
+    cols = {c: obs[c].to_numpy() for c in obs.columns}
+    at = {}
+    if positions is not None:
+        okp = positions[positions["ok"].to_numpy(bool)] if "ok" in positions else positions
+        at = dict(zip(okp["time_gps_s"].to_numpy(np.float64).tolist(),
+                      okp[["x_m", "y_m", "z_m"]].to_numpy(np.float64)))
     bounds = np.flatnonzero(np.r_[True, t[1:] != t[:-1], True])
     p = np.empty(len(obs))
     e = np.empty(len(obs))
     for a, b in zip(bounds[:-1], bounds[1:]):
-        p[a:b], e[a:b] = op.update(float(t[a]), sv[a:b], x[a:b])
-    return P.predictions_frame(obs, p, e, ap.model_id)
+        p[a:b], e[a:b] = op.update_observations(float(t[a]), {c: v[a:b] for c, v in cols.items()},
+                                                at.get(float(t[a])))
+    keep = np.isfinite(p)
+    return P.predictions_frame(obs[keep].reset_index(drop=True), p[keep], e[keep], ap.model_id)
 
 
 # --------------------------------------------------------------------------- the stage
@@ -191,7 +205,7 @@ def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResul
             preds = read_table(job.predictions, S.PREDICTIONS)
         else:
             t0 = time.perf_counter()
-            preds = model_predictions(artifact, obs, online)
+            preds = model_predictions(artifact, obs, online, wls)
             threshold = artifact_threshold(artifact)
             pred_info["predict_ms_per_epoch"] = 1e3 * (time.perf_counter() - t0) / max(
                 obs["time_gps_s"].nunique(), 1)

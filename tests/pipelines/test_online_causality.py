@@ -1,8 +1,9 @@
 """Online use is causal: data after epoch t cannot change the features or predictions of t.
 
 The observations are cut after t; the WLS residual, the windowed RSS and the model's
-predictions (table and track-window layouts, offline and epoch-by-epoch) of every epoch up
-to t must equal those computed from the whole drive.
+predictions (table and track-window layouts, offline and epoch-by-epoch, on the paper's
+columns and on the receiver-invariant ones computed from the observations) of every epoch
+up to t must equal those computed from the whole drive.
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from gnss_outliers.features.feature_sets import INVARIANT_COLUMNS
+from gnss_outliers.features.invariant import invariant_features
 from gnss_outliers.features.synthetic.drive import generate_drive, settings_for
 from gnss_outliers.features.wls import WlsSettings, solve_wls
 from gnss_outliers.models.base import build_model
@@ -27,9 +30,11 @@ def drive():
     return d.observations
 
 
-def _features(obs: pd.DataFrame) -> pd.DataFrame:
+def _features(obs: pd.DataFrame, wls: pd.DataFrame) -> pd.DataFrame:
     """A FEATURES-like frame with synthetic-truth labels (for training only)."""
-    f = obs.dropna(subset=["residual_ls_m", "rss_ls_m"]).copy()
+    inv = invariant_features(obs, wls)
+    f = obs.assign(**{c: inv[c].to_numpy() for c in INVARIANT_COLUMNS})
+    f = f.dropna(subset=["residual_ls_m", "rss_ls_m"]).copy()
     f["pr_error_m"] = f["true_pr_error_m"]
     f["is_nlos"] = f["true_nlos"].astype(bool)
     f["label_rule"] = "synthetic_truth"
@@ -64,34 +69,44 @@ def test_wls_features_ignore_the_future(drive, frac):
     assert (full["rss_ls_m"] > np.abs(full["residual_ls_m"]) + 1e-6).mean() > 0.5
 
 
+KINDS = {"xgboost": {"n_estimators": 20, "max_depth": 3},
+         "lstm": {"hidden": 8, "max_epochs": 1, "window_length": 5},
+         "te_lstm": {"hidden": 8, "d_model": 8, "heads": 2, "max_epochs": 1,
+                     "window_length": 5}}
+
+
 @pytest.fixture(scope="module")
 def artifacts(drive, tmp_path_factory):
-    _, obs = solve_wls(drive)
-    feats = _features(obs)
+    wls, obs = solve_wls(drive)
+    feats = _features(obs, wls)
     out = {}
     root = tmp_path_factory.mktemp("art")
-    for kind, params in (("xgboost", {"n_estimators": 20, "max_depth": 3}),
-                         ("lstm", {"hidden": 8, "max_epochs": 1, "window_length": 5})):
-        m = build_model(kind, params).fit(feats.iloc[:800], feats.iloc[800:1000])
-        out[kind] = m.save(root / kind)
-    return out, obs
+    for kind, params in KINDS.items():
+        for fs in ("paper", "invariant"):
+            m = build_model(kind, {**params, "feature_set": fs}).fit(feats.iloc[:800],
+                                                                      feats.iloc[800:1000])
+            out[kind, fs] = m.save(root / f"{kind}-{fs}")
+    return out, obs, wls
 
 
+@pytest.mark.parametrize("fs", ["paper", "invariant"])
 @pytest.mark.parametrize("kind", ["xgboost", "lstm"])
 @pytest.mark.parametrize("online", [True, False])
-def test_predictions_ignore_the_future(drive, artifacts, kind, online):
-    arts, obs = artifacts
+def test_predictions_ignore_the_future(drive, artifacts, kind, fs, online):
+    arts, obs, wls = artifacts
     times = np.unique(obs["time_gps_s"])
     t_cut = times[len(times) // 2]
-    full = model_predictions(arts[kind], obs, online=online)
-    _, part_obs = solve_wls(_cut(drive, t_cut))
-    part = model_predictions(arts[kind], part_obs, online=online)
+    full = model_predictions(arts[kind, fs], obs, online=online, positions=wls)
+    part_wls, part_obs = solve_wls(_cut(drive, t_cut))
+    part = model_predictions(arts[kind, fs], part_obs, online=online, positions=part_wls)
     _compare(full, part, ["p_nlos", "pr_error_pred_m"], t_cut, 1e-4)
 
 
-@pytest.mark.parametrize("kind", ["xgboost", "lstm"])
-def test_online_predictor_matches_offline_windows(artifacts, kind):
-    arts, obs = artifacts
-    on = model_predictions(arts[kind], obs, online=True)
-    off = model_predictions(arts[kind], obs, online=False)
+@pytest.mark.parametrize("fs", ["paper", "invariant"])
+@pytest.mark.parametrize("kind", list(KINDS))
+def test_online_predictor_matches_offline_windows(artifacts, kind, fs):
+    arts, obs, wls = artifacts
+    on = model_predictions(arts[kind, fs], obs, online=True, positions=wls)
+    off = model_predictions(arts[kind, fs], obs, online=False, positions=wls)
     _compare(off, on, ["p_nlos", "pr_error_pred_m"], np.inf, 1e-4)
+    assert len(on) > 0.9 * obs["residual_ls_m"].notna().sum()
