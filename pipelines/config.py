@@ -24,6 +24,7 @@ from typing import Any, Literal, Sequence
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from gnss_outliers.features.feature_sets import FEATURE_SETS
 from gnss_outliers.features.readers import READERS, reader_spec
 from gnss_outliers.models.registry import MODEL_KINDS
 
@@ -207,11 +208,28 @@ class EvaluateStage(_Strict):
     importance_repeats: int = Field(5, ge=1, le=100)
     importance_rows: int = Field(20000, ge=100)
     scatter_points: int = Field(3000, ge=100, description="points per predicted-vs-true panel")
+    # leave-one-out folds over the datasets of the experiment (pipelines/folds.py)
+    leave_one_out: tuple[Literal["receiver", "place", "city"], ...] = Field(
+        (), description="axes of leave-one-out folds: train on the other groups, test on one")
+    feature_sets: tuple[str, ...] = Field(
+        (), description="feature sets every learned model is evaluated with (matrix and "
+                        "folds); empty: the model's own parameters")
+    ablation_models: tuple[str, ...] = Field(
+        (), description="models refitted without each feature in turn (fold axes below)")
+    ablation_axes: tuple[Literal["receiver", "place", "city"], ...] = ("receiver",)
+    max_train_rows: int = Field(0, ge=0, description="folds: at most about this many "
+                                "training rows (runs of consecutive epochs); 0 keeps all")
+    reliability_bins: int = Field(10, ge=2, le=50)
 
-    @field_validator("models")
+    @field_validator("models", "ablation_models")
     @classmethod
     def _known_models(cls, v):
         return _only_known(v, MODEL_KINDS, "model(s)")
+
+    @field_validator("feature_sets")
+    @classmethod
+    def _known_feature_sets(cls, v):
+        return _only_known(v, tuple(FEATURE_SETS), "feature set(s)")
 
 
 class LocalizeStage(_Strict):

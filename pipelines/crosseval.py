@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import logging
 import tempfile
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,19 +31,21 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gnss_outliers.features.schemas import FEATURE_NAMES
+from gnss_outliers.models.base import subsample_epochs
 
 from .config import ExperimentConfig, config_hash
 from .errors import ConfigError
 from .context import PipelineContext
 from .runner import StageOutput, run_stage
 from .tracking import tracked_run
-from .training import (BASELINES, check_model_params, fit_timed, given_or_loaded_tables, label_threshold_m,
-                       model_params, parse_train_set, split_blocks)
+from . import folds
+from .folds import model_label
+from .training import (BASELINES, DEEP_KINDS, check_model_params, fit_timed,
+                       given_or_loaded_tables, label_threshold_m, model_params,
+                       parse_train_set, split_blocks)
 
 log = logging.getLogger("gnss_outliers")
 
-DEEP_KINDS = ("lstm", "te_lstm")
 
 
 # --------------------------------------------------------------------------- jobs
@@ -63,10 +64,19 @@ class JobSpec:
     importance_rows: int = 20000
     scatter_points: int = 3000
     seed: int = 0
+    feature_set: str = ""     # the set this job was asked for ("": the model's own params)
 
     @property
     def train_name(self) -> str:
         return "+".join(self.train_set)
+
+    @property
+    def label(self) -> str:
+        """The model's name in tables: ``kind`` or ``kind [feature set]``."""
+        return model_label(self.kind, self.feature_set)
+
+    def run(self, tables: dict[str, pd.DataFrame]) -> dict:
+        return run_job(self, tables)
 
 
 def label_sets(df: pd.DataFrame, threshold_m: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -89,19 +99,6 @@ def label_sets(df: pd.DataFrame, threshold_m: float) -> dict[str, tuple[np.ndarr
     return out
 
 
-def subsample_epochs(df: pd.DataFrame, max_rows: int, n_chunks: int = 10) -> pd.DataFrame:
-    """At most about ``max_rows`` rows as ``n_chunks`` runs of consecutive epochs spread over
-    the span (runs keep the track history a sequence model reads)."""
-    if len(df) <= max_rows:
-        return df
-    t = df["time_gps_s"].to_numpy(np.float64)
-    epochs = np.unique(t)
-    keep_frac = max_rows / len(df)
-    chunks = np.array_split(epochs, n_chunks)
-    chosen = np.concatenate([c[:max(1, int(len(c) * keep_frac))] for c in chunks if len(c)])
-    return df[np.isin(t, chosen)]
-
-
 def _cell_rows(spec: JobSpec, test_set: str, test_kind: str, df: pd.DataFrame, p: np.ndarray,
                e: np.ndarray, threshold: float) -> tuple[list[dict], dict]:
     """Matrix rows (per label source and class) and confusion counts of one test."""
@@ -117,7 +114,8 @@ def _cell_rows(spec: JobSpec, test_set: str, test_kind: str, df: pd.DataFrame, p
                              [int(np.sum(y & ~yp)), int(np.sum(y & yp))]]
         for cls in ("LOS", "NLOS"):
             c = cls.lower()
-            rows.append({"model": spec.kind, "train_set": spec.train_name, "test_set": test_set,
+            rows.append({"model": spec.label, "feature_set": spec.feature_set,
+                         "train_set": spec.train_name, "test_set": test_set,
                          "test_kind": test_kind, "label_source": source, "class": cls,
                          "precision": m[f"{c}_precision"], "recall": m[f"{c}_recall"],
                          "f1": m[f"{c}_f1"], "accuracy": m["accuracy"],
@@ -130,16 +128,9 @@ def run_job(spec: JobSpec, tables: dict[str, pd.DataFrame] | None = None) -> dic
     """Train one model on one train set and score it on every test set (see module doc)."""
     from gnss_outliers.models.importance import permutation_importance
 
-    tables = tables if tables is not None else _WORKER_TABLES
     train_df = pd.concat([tables[n] for n in spec.train_set], ignore_index=True)
     blocks = split_blocks(train_df, spec.split)
-    if spec.kind in DEEP_KINDS:
-        # Lightning seeds torch's global generator: two deep fits in one process (the thread
-        # backend) must not interleave, or their initial weights depend on the timing
-        with _DEEP_FIT_LOCK:
-            model, train_s = fit_timed(spec.kind, spec.params, blocks["train"], blocks["val"])
-    else:
-        model, train_s = fit_timed(spec.kind, spec.params, blocks["train"], blocks["val"])
+    model, train_s = fit_timed(spec.kind, spec.params, blocks["train"], blocks["val"])
     tests = [(n, "ID", blocks["test"][blocks["test"]["dataset"] == n]) for n in spec.train_set]
     tests += [(n, "OOD", tables[n]) for n in spec.test_sets if n not in spec.train_set]
     rows, confusion, scatter, importance = [], {}, {}, []
@@ -161,10 +152,10 @@ def run_job(spec: JobSpec, tables: dict[str, pd.DataFrame] | None = None) -> dic
             imp.insert(0, "test_kind", kind)
             imp.insert(0, "test_set", name)
             imp.insert(0, "train_set", spec.train_name)
-            imp.insert(0, "model", spec.kind)
+            imp.insert(0, "model", spec.label)
             imp["n_rows"] = int(len(sub))
             importance.append(imp)
-    return {"kind": spec.kind, "train_set": spec.train_name, "rows": rows,
+    return {"kind": spec.label, "train_set": spec.train_name, "rows": rows,
             "confusion": confusion, "scatter": scatter, "train_s": train_s,
             "threshold": float(model.threshold_),
             "importance": (pd.concat(importance, ignore_index=True) if importance
@@ -172,12 +163,17 @@ def run_job(spec: JobSpec, tables: dict[str, pd.DataFrame] | None = None) -> dic
 
 
 _WORKER_TABLES: dict[str, pd.DataFrame] = {}
-_DEEP_FIT_LOCK = threading.Lock()
 
 
 def _init_worker(tables):
     global _WORKER_TABLES
     _WORKER_TABLES = tables
+
+
+def execute(spec, tables: dict[str, pd.DataFrame] | None = None) -> dict:
+    """Run one job (a :class:`JobSpec` or a ``folds.FoldJob``) on ``tables`` (in a worker
+    process: the tables it was started with)."""
+    return spec.run(tables if tables is not None else _WORKER_TABLES)
     try:
         import torch
         torch.set_num_threads(1)
@@ -187,7 +183,8 @@ def _init_worker(tables):
 
 def run_jobs(specs: list[JobSpec], tables: dict[str, pd.DataFrame], backend: str = "sequential",
              n_jobs: int = 1) -> list[dict]:
-    """Results of ``run_job`` for every spec, in the order of ``specs`` whatever the backend.
+    """Results of every job (:class:`JobSpec` or ``folds.FoldJob``), in the order of
+    ``specs`` whatever the backend.
 
     Backends: ``sequential``; ``threads`` (a thread pool; models release the GIL in numpy,
     XGBoost and torch); ``processes`` (a spawn-started process pool, the tables sent once per
@@ -199,11 +196,11 @@ def run_jobs(specs: list[JobSpec], tables: dict[str, pd.DataFrame], backend: str
     results: dict[int, dict] = {}
     if backend == "sequential" or n_jobs == 1 and backend in ("threads", "processes"):
         for i in order:
-            results[i] = run_job(specs[i], tables)
+            results[i] = execute(specs[i], tables)
     elif backend == "threads":
         from concurrent.futures import ThreadPoolExecutor
         with ThreadPoolExecutor(max_workers=n_jobs) as ex:
-            futs = {i: ex.submit(run_job, specs[i], tables) for i in order}
+            futs = {i: ex.submit(execute, specs[i], tables) for i in order}
             results = {i: f.result() for i, f in futs.items()}
     elif backend == "processes":
         import multiprocessing as mp
@@ -211,14 +208,14 @@ def run_jobs(specs: list[JobSpec], tables: dict[str, pd.DataFrame], backend: str
         # spawn, not fork: a forked child inherits torch's and OpenMP's thread state
         with ProcessPoolExecutor(max_workers=n_jobs, mp_context=mp.get_context("spawn"),
                                  initializer=_init_worker, initargs=(tables,)) as ex:
-            futs = {i: ex.submit(run_job, specs[i]) for i in order}
+            futs = {i: ex.submit(execute, specs[i]) for i in order}
             results = {i: f.result() for i, f in futs.items()}
     elif backend == "dask":
         try:
             import dask
         except ImportError:
             raise ConfigError("parallel.backend 'dask': dask is not installed") from None
-        tasks = [dask.delayed(run_job)(specs[i], tables) for i in order]
+        tasks = [dask.delayed(execute)(specs[i], tables) for i in order]
         out = dask.compute(*tasks, scheduler="processes", num_workers=n_jobs)
         results = dict(zip(order, out))
     elif backend == "ray":
@@ -228,7 +225,7 @@ def run_jobs(specs: list[JobSpec], tables: dict[str, pd.DataFrame], backend: str
             raise ConfigError("parallel.backend 'ray': ray is not installed") from None
         ray.init(num_cpus=n_jobs, ignore_reinit_error=True, include_dashboard=False)
         ref = ray.put(tables)
-        remote = ray.remote(num_cpus=1)(run_job)
+        remote = ray.remote(num_cpus=1)(execute)
         out = ray.get([remote.remote(specs[i], ref) for i in order])
         results = dict(zip(order, out))
     else:
@@ -243,20 +240,33 @@ def evaluation_models(cfg: ExperimentConfig) -> tuple[str, ...]:
     return tuple(dict.fromkeys([*models, *BASELINES]))
 
 
+def _with_feature_sets(cfg: ExperimentConfig, kind: str) -> list[tuple[str, dict]]:
+    """``(feature set, params)`` for each configured feature set of a learned model (one
+    entry with the model's own parameters when none is configured, and for the rules)."""
+    params = model_params(cfg, kind)
+    if kind in BASELINES or not cfg.stages.evaluate.feature_sets:
+        return [("", params)]
+    own = {k: v for k, v in params.items() if k != "feature_names"}
+    return [(fs, {**own, "feature_set": fs}) for fs in cfg.stages.evaluate.feature_sets]
+
+
 def job_specs(ctx: PipelineContext) -> list[JobSpec]:
+    """The matrix jobs: every model (and feature set) on every train set."""
     cfg = ctx.config
     ev = cfg.stages.evaluate
-    if not ev.train_sets:
-        raise ConfigError("stages.evaluate.train_sets is empty: nothing to evaluate")
+    if not ev.train_sets and not ev.leave_one_out:
+        raise ConfigError("stages.evaluate: neither train_sets nor leave_one_out is set: "
+                          "nothing to evaluate")
     train_sets = [parse_train_set(t) for t in ev.train_sets]
     test_sets = tuple(ev.test_sets) or tuple(dict.fromkeys(n for t in train_sets for n in t))
     names = sorted({n for t in train_sets for n in t} | set(test_sets))
     thresholds = {n: label_threshold_m(ctx, n) for n in names}
-    return [JobSpec(kind=k, params=model_params(cfg, k), train_set=t, test_sets=test_sets,
+    return [JobSpec(kind=k, params=params, train_set=t, test_sets=test_sets,
                     split=tuple(cfg.stages.train.split), thresholds_m=thresholds,
                     importance_repeats=ev.importance_repeats, importance_rows=ev.importance_rows,
-                    scatter_points=ev.scatter_points, seed=cfg.seed)
-            for t in train_sets for k in evaluation_models(cfg)]
+                    scatter_points=ev.scatter_points, seed=cfg.seed, feature_set=fs)
+            for t in train_sets for k in evaluation_models(cfg)
+            for fs, params in _with_feature_sets(cfg, k)]
 
 
 def evaluate(ctx: PipelineContext, out_dir=None, *,
@@ -271,12 +281,18 @@ def evaluate(ctx: PipelineContext, out_dir=None, *,
     cfg = ctx.config
     check_model_params(ctx)
     specs = job_specs(ctx)
-    names = sorted({n for s in specs for n in (*s.train_set, *s.test_sets)})
-    tables, digests = given_or_loaded_tables(ctx, names, tables, "evaluate")
+    names = {n for s in specs for n in (*s.train_set, *s.test_sets)}
+    if cfg.stages.evaluate.leave_one_out:
+        names |= set(cfg.datasets)
+    tables, digests = given_or_loaded_tables(ctx, sorted(names), tables, "evaluate")
+    if cfg.stages.evaluate.leave_one_out:
+        specs = specs + folds.fold_jobs(cfg, {n: tables[n] for n in cfg.datasets},
+                                        evaluation_models(cfg))
     out_dir = Path(out_dir) if out_dir else ctx.experiment_dir / "evaluate"
     backend = backend or cfg.parallel.backend
     n_jobs = n_jobs or cfg.parallel.n_jobs
-    key = {"features": digests, "specs": [s.__dict__ for s in specs],
+    key = {"features": digests, "specs": [{"type": type(s).__name__, **s.__dict__}
+                                          for s in specs],
            "tracking": [ctx.tracking_uri(), ctx.mlflow_experiment]}
     res = run_stage("evaluate", out_dir, key,
                     lambda: _evaluate_compute(ctx, specs, tables, digests, backend, n_jobs),
@@ -290,40 +306,78 @@ def _evaluate_compute(ctx: PipelineContext, specs, tables, digests, backend, n_j
     t0 = time.perf_counter()
     results = run_jobs(specs, tables, backend, n_jobs)
     jobs_s = time.perf_counter() - t0
-    matrix = pd.DataFrame.from_records([r for res in results for r in res["rows"]])
-    imps = [res["importance"] for res in results if len(res["importance"])]
-    importance = pd.concat(imps, ignore_index=True) if imps else pd.DataFrame(
-        columns=["model", "train_set", "test_set", "test_kind", "score", "feature"])
-    names = sorted(tables)
-    agreement = label_disagreement(tables, {n: label_threshold_m(ctx, n) for n in names})
-    receivers = receiver_statistics(tables)
-    figures = make_figures(results, matrix, importance, specs)
-    headline = headline_numbers(matrix)
-    report = render_report(cfg, matrix, importance, agreement, receivers, headline, figures,
-                           backend, n_jobs, jobs_s, results)
-    files = {"matrix.csv": matrix.to_csv(index=False, float_format="%.6g",
-                                         lineterminator="\n").encode(),
-             "importance.csv": importance.to_csv(index=False, float_format="%.6g",
-                                                 lineterminator="\n").encode(),
-             "report.md": report.encode(),
-             **{f"figures/{k}": v for k, v in figures.items()}}
-    summary = {"experiment": cfg.experiment, "jobs": len(specs), "backend": backend,
-               "n_jobs": n_jobs, "jobs_wall_s": round(jobs_s, 2),
-               "models": sorted({s.kind for s in specs}),
-               "train_sets": sorted({s.train_name for s in specs}),
-               "test_sets": sorted({n for s in specs for n in (*s.test_sets, *s.train_set)}),
-               "matrix_rows": int(len(matrix)), "headline": headline,
-               "label_agreement": agreement, "receivers": receivers,
-               "train_s": {f"{r['kind']}@{r['train_set']}": round(r["train_s"], 3)
-                           for r in results},
+    is_fold = [isinstance(sp, folds.FoldJob) for sp in specs]
+    fold_results = [r for r, f in zip(results, is_fold) if f]
+    results = [r for r, f in zip(results, is_fold) if not f]
+    specs = [sp for sp, f in zip(specs, is_fold) if not f]
+    files: dict[str, bytes] = {}
+    figures: dict[str, bytes] = {}
+    csv = dict(index=False, float_format="%.6g", lineterminator="\n")
+    summary = {"experiment": cfg.experiment, "jobs": len(specs) + len(fold_results),
+               "backend": backend, "n_jobs": n_jobs, "jobs_wall_s": round(jobs_s, 2),
                "data_sha256": digests}
+    lines = [f"# Cross-evaluation: {cfg.experiment}", "",
+             f"{summary['jobs']} jobs on backend `{backend}` with {n_jobs} workers took "
+             f"{jobs_s:.1f} s. Split by time blocks {list(cfg.stages.train.split)} "
+             f"(train/validation/test) within every sequence. Seed {cfg.seed}.", ""]
+    headline: dict = {}
+    if fold_results:
+        ft = folds.fold_tables(fold_results)
+        fig = folds.fold_figures(ft)
+        figures.update(fig)
+        lines += folds.fold_report(ft, fig)
+        for name, df in ft.items():
+            files[folds.FILES[name]] = df.to_csv(**csv).encode()
+        pooled = folds.pooled_ood(ft["folds"])
+        summary["folds"] = {"aims": {c: folds.aims(pooled, c) for c in folds.DECISIONS},
+                            "statement": folds.generalisation_statement(pooled),
+                            "pooled": pooled.to_dict(orient="records")}
+        for r in pooled.itertuples():
+            headline[f"{folds.model_label(r.model, r.feature_set)}@{r.axis}={r.held_out}"] = {
+                "nlos_f1_ood": float(r.f1), "nlos_f1_id": float(r.f1_id),
+                "nlos_f1_adaptive_ood": float(r.f1_adaptive),
+                "pr_auc_ood": float(r.pr_auc), "ece_ood": float(r.ece)}
+    if results:
+        matrix = pd.DataFrame.from_records([r for res in results for r in res["rows"]])
+        imps = [res["importance"] for res in results if len(res["importance"])]
+        importance = pd.concat(imps, ignore_index=True) if imps else pd.DataFrame(
+            columns=["model", "train_set", "test_set", "test_kind", "score", "feature"])
+        names = sorted({n for sp in specs for n in (*sp.train_set, *sp.test_sets)})
+        agreement = label_disagreement({n: tables[n] for n in names},
+                                       {n: label_threshold_m(ctx, n) for n in names})
+        receivers = receiver_statistics({n: tables[n] for n in names})
+        mfig = make_figures(results, matrix, importance, specs)
+        figures.update(mfig)
+        matrix_headline = headline_numbers(matrix)
+        headline.update(matrix_headline)
+        lines += render_report(cfg, matrix, importance, agreement, receivers, matrix_headline,
+                               mfig, results)
+        files["matrix.csv"] = matrix.to_csv(**csv).encode()
+        files["importance.csv"] = importance.to_csv(**csv).encode()
+        summary.update({"models": sorted({sp.label for sp in specs}),
+                        "train_sets": sorted({sp.train_name for sp in specs}),
+                        "test_sets": sorted({n for sp in specs
+                                             for n in (*sp.test_sets, *sp.train_set)}),
+                        "matrix_rows": int(len(matrix)), "label_agreement": agreement,
+                        "receivers": receivers})
+    summary["headline"] = headline
+    summary["train_s"] = {f"{r['kind']}@{r['train_set']}": round(r["train_s"], 3)
+                          for r in results}
+    summary["train_s"].update({
+        f"{folds.model_label(r['kind'], r['feature_set'])}@{r['axis']}={r['held_out']}"
+        + (f"-{r['drop']}" if r["drop"] else ""): round(r["train_s"], 3) for r in fold_results})
+    files["report.md"] = ("\n".join(lines) + "\n").encode()
+    files.update({f"figures/{k}": v for k, v in figures.items()})
     with tracked_run(experiment, uri, ctx.workspace, "crosseval",
                      tags={"stage": "evaluate", **{f"data_sha256.{n}": d
                                                    for n, d in digests.items()}}) as mlflow:
         run_id = mlflow.active_run().info.run_id
-        mlflow.log_params({"models": ",".join(summary["models"]),
-                           "train_sets": ",".join(summary["train_sets"]),
-                           "test_sets": ",".join(summary["test_sets"]),
+        ev = cfg.stages.evaluate
+        mlflow.log_params({"models": ",".join(summary.get("models", evaluation_models(cfg))),
+                           "train_sets": ",".join(summary.get("train_sets", [])),
+                           "test_sets": ",".join(summary.get("test_sets", [])),
+                           "leave_one_out": ",".join(ev.leave_one_out),
+                           "feature_sets": ",".join(ev.feature_sets),
                            "backend": backend, "n_jobs": n_jobs, "seed": cfg.seed,
                            "config_hash": config_hash(cfg)})
         mlflow.log_dict(cfg.model_dump(mode="json"), "config/resolved_config.json")
@@ -331,7 +385,7 @@ def _evaluate_compute(ctx: PipelineContext, specs, tables, digests, backend, n_j
         for key, d in headline.items():
             for m, v in d.items():
                 if v == v:
-                    metrics[f"{key}.{m}".replace("+", "_plus_").replace("@", "_at_")] = v
+                    metrics[_metric_name(f"{key}.{m}")] = v
         mlflow.log_metrics(metrics)
         with tempfile.TemporaryDirectory() as td:
             for rel, data in files.items():
@@ -341,6 +395,12 @@ def _evaluate_compute(ctx: PipelineContext, specs, tables, digests, backend, n_j
             mlflow.log_artifacts(td, artifact_path="evaluate")
         summary["mlflow"] = {"run_id": run_id, "tracking_uri": uri, "experiment": experiment}
     return StageOutput({}, summary, files)
+
+
+def _metric_name(key: str) -> str:
+    """An MLflow metric name (letters, digits, ``_ - . /`` and spaces only)."""
+    key = key.replace("+", "_plus_").replace("@", "_at_").replace("=", "_")
+    return "".join(ch if ch.isalnum() or ch in "_-./ " else "_" for ch in key)
 
 
 # --------------------------------------------------------------------------- analysis
@@ -421,7 +481,7 @@ def _safe(s: str) -> str:
 def make_figures(results, matrix, importance, specs) -> dict[str, bytes]:
     from . import plots
     figs = {}
-    kinds = list(dict.fromkeys(s.kind for s in specs))
+    kinds = list(dict.fromkeys(s.label for s in specs))
     trains = list(dict.fromkeys(s.train_name for s in specs))
     tests = list(dict.fromkeys(n for s in specs for n in (*s.train_set, *s.test_sets)))
     by_job = {(r["kind"], r["train_set"]): r for r in results}
@@ -449,7 +509,7 @@ def make_figures(results, matrix, importance, specs) -> dict[str, bytes]:
             for (t, tk, f), row in agg.iterrows():
                 table[(f"{t} {tk}", f)] = (row["mean"], row["std"])
             groups = list(dict.fromkeys(grp for grp, _ in table))
-            feats = [f for f in FEATURE_NAMES if f in set(g["feature"])]
+            feats = list(dict.fromkeys(g["feature"]))
             figs[f"importance_{_safe(k)}.png"] = plots.importance_grid_png(
                 table, feats, groups, f"{k}: permutation importance (ID and OOD tests)")
     f1, is_id = nlos_f1_table(matrix)
@@ -548,8 +608,9 @@ def findings(matrix: pd.DataFrame, headline: dict) -> list[str]:
     return out
 
 
-def render_report(cfg, matrix, importance, agreement, receivers, headline, figures, backend,
-                  n_jobs, jobs_s, results) -> str:
+def render_report(cfg, matrix, importance, agreement, receivers, headline, figures,
+                  results) -> list[str]:
+    """The markdown lines of the matrix part of the report."""
     f1, is_id = nlos_f1_table(matrix)
     f1_show = f1.copy()
     f1_show.columns = [str(c) for c in f1_show.columns]
@@ -557,15 +618,12 @@ def render_report(cfg, matrix, importance, agreement, receivers, headline, figur
     for c in f1.columns:
         f1_show[str(c)] = [f"**{v:.2f}**" if flag else _fmt(v) for v, flag in
                            zip(f1[c].to_numpy(), is_id[c].to_numpy())]
-    lines = [f"# Cross-evaluation: {cfg.experiment}", "",
-             f"{len(results)} jobs (train set × model) on backend `{backend}` with {n_jobs} "
-             f"workers took {jobs_s:.1f} s. Split by time blocks "
-             f"{list(cfg.stages.train.split)} (train/validation/test) within every sequence; "
-             f"ID = the test block of the training dataset, OOD = a whole other dataset. "
-             f"Seed {cfg.seed}.", "",
-             "## What held out of distribution", ""]
+    lines = ["## The in/out-of-distribution matrix", "",
+             f"{len(results)} jobs (train set × model): ID = the test block of the training "
+             f"dataset, OOD = a whole other dataset.", "",
+             "### What held out of distribution", ""]
     lines += [f"- {s}" for s in findings(matrix, headline)]
-    lines += ["", "## NLOS F1 (training labels; bold = in distribution)", "",
+    lines += ["", "### NLOS F1 (training labels; bold = in distribution)", "",
               _md_table(f1_show), "", "![NLOS F1 heat map](figures/nlos_f1_heatmap.png)", ""]
     m = matrix[matrix["label_source"] == "label"]
     per_class = m.pivot_table(index=["model", "train_set", "test_set"], columns="class",
@@ -576,9 +634,9 @@ def render_report(cfg, matrix, importance, agreement, receivers, headline, figur
     acc = m[m["class"] == "NLOS"].set_index(["model", "train_set", "test_set"])
     per_class["accuracy"] = acc["accuracy"]
     per_class["rmse_m"] = acc["rmse_m"]
-    lines += ["## Per-class metrics and error RMSE", "", _md_table(per_class.reset_index()), ""]
+    lines += ["### Per-class metrics and error RMSE", "", _md_table(per_class.reset_index()), ""]
     other = matrix[(matrix["label_source"] != "label") & (matrix["class"] == "NLOS")]
-    lines += ["## Other labels", "",
+    lines += ["### Other labels", "",
               "The same predictions scored against threshold labels (|error| above the label "
               "threshold), synthetic truth and the dataset's own NLOS labels where present:", ""]
     if len(other):
@@ -595,7 +653,7 @@ def render_report(cfg, matrix, importance, agreement, receivers, headline, figur
             lines.append(f"- {name}, {k.replace('_', ' ')}: {parts}")
     if not agreement:
         lines.append("- no test set carries labels other than threshold labels")
-    lines += ["", "## Receivers and normalisation", "",
+    lines += ["", "### Receivers and normalisation", "",
               "| dataset | rows | NLOS rate | C/N0 median | LOS median | high-LOS median |",
               "|---|---|---|---|---|---|"]
     for name, r in receivers.items():
@@ -618,16 +676,16 @@ def render_report(cfg, matrix, importance, agreement, receivers, headline, figur
         imp = importance[importance["score"] == "nlos_f1"]
         t = imp.groupby(["model", "test_kind", "feature"], sort=True)["importance_mean"].mean()
         t = t.unstack("feature")
-        lines += ["## Permutation importance (drop in NLOS F1, mean over train and test sets)",
+        lines += ["### Permutation importance (drop in NLOS F1, mean over train and test sets)",
                   "", _md_table(t.reset_index(), 3), ""]
         lines += [f"![{k}](figures/{k})" for k in figures if k.startswith("importance_")]
         lines.append("")
-    lines += ["## Figures", ""]
+    lines += ["### Figures", ""]
     lines += [f"![{k}](figures/{k})" for k in figures
               if k.startswith(("confusion_", "error_scatter_"))]
-    lines += ["", "## Training time (s)", "",
+    lines += ["", "### Training time (s)", "",
               "| model | train set | train s | threshold |", "|---|---|---|---|"]
     for r in results:
         lines.append(f"| {r['kind']} | {r['train_set']} | {r['train_s']:.2f} | "
                      f"{r['threshold']:.3f} |")
-    return "\n".join(lines) + "\n"
+    return lines + [""]

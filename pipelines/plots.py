@@ -253,3 +253,26 @@ def importance_grid_png(table, features, groups, title: str) -> bytes:
     legend_outside(ax, fontsize=6)
     ax.set_title(title, fontsize=9)
     return png_bytes(fig)
+
+
+def reliability_png(curves: dict, title: str) -> bytes:
+    """Reliability diagram: per curve ``(mean_p, frac_nlos, count)`` over probability bins,
+    the observed NLOS fraction against the mean predicted probability (marker area by the
+    bin's rows); the diagonal is perfect calibration."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    ax.plot([0, 1], [0, 1], color="black", lw=0.8, ls=":", label="calibrated")
+    for i, (label, (mp, fr, n)) in enumerate(curves.items()):
+        n = np.asarray(n, np.float64)
+        size = 8 + 120 * n / max(n.max(), 1)
+        line = ax.plot(mp, fr, lw=1.2, ls="--" if label.endswith("OOD") else "-",
+                       label=label)[0]
+        ax.scatter(mp, fr, s=size, color=line.get_color(), alpha=0.6)
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("mean predicted p_nlos [-]")
+    ax.set_ylabel("observed NLOS fraction [-]")
+    ax.grid(alpha=0.3)
+    legend_outside(ax)
+    ax.set_title(title, fontsize=9)
+    return png_bytes(fig)

@@ -18,10 +18,12 @@ the artifact's manifest.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import re
 import tempfile
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -150,8 +152,16 @@ def score(model, df: pd.DataFrame) -> tuple[dict, np.ndarray, np.ndarray]:
     return m, p, e
 
 
+#: models trained by Lightning, which seeds torch's global generator
+DEEP_KINDS = ("lstm", "te_lstm")
+# two deep fits in one process (a thread pool) must not interleave, or their initial weights
+# depend on the timing
+_DEEP_FIT_LOCK = threading.Lock()
+
+
 def fit_timed(kind: str, params: dict, train: pd.DataFrame, val: pd.DataFrame):
-    """``(model, seconds)``: a model of ``kind`` fitted on ``train`` (threshold on ``val``)."""
+    """``(model, seconds)``: a model of ``kind`` fitted on ``train`` (threshold on ``val``);
+    deep models one at a time per process."""
     from gnss_outliers.models.base import build_model
     try:
         import torch
@@ -162,9 +172,10 @@ def fit_timed(kind: str, params: dict, train: pd.DataFrame, val: pd.DataFrame):
         model = build_model(kind, params)
     except ValueError as exc:
         raise ConfigError(f"stages.train.params.{kind}: {exc}") from None
-    t0 = time.perf_counter()
-    model.fit(train, val)
-    return model, time.perf_counter() - t0
+    with _DEEP_FIT_LOCK if kind in DEEP_KINDS else contextlib.nullcontext():
+        t0 = time.perf_counter()
+        model.fit(train, val)
+        return model, time.perf_counter() - t0
 
 
 def training_history(model) -> dict[str, list[float]]:

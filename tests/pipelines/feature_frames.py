@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from gnss_outliers.features.feature_sets import INVARIANT_COLUMNS
+from gnss_outliers.features.invariant import invariant_features
 from gnss_outliers.features.schemas import FEATURES
 from gnss_outliers.pipelines.context import PipelineContext, make_context
 
@@ -56,6 +58,10 @@ def synthetic_features(dataset: str, n_epochs: int = 300, n_sats: int = 10, seed
         "true_nlos": nlos.ravel(),
         "true_pr_error_m": err.ravel(),
     })
+    # the receiver-invariant columns, from this table's own rows
+    inv = invariant_features(df)
+    for c in INVARIANT_COLUMNS:
+        df[c] = inv[c].to_numpy()
     if with_given:
         # the dataset's own label on the first 10 % of epochs only, with a few disagreements
         given = np.where(rng.random(len(df)) < 0.1, ~df["is_nlos"], df["is_nlos"]).astype(np.int8)

@@ -8,6 +8,7 @@ import pandas as pd
 import pytest
 from feature_frames import context, synthetic_features
 
+from gnss_outliers.features.feature_sets import DEFAULT_FEATURE_SET, feature_set
 from gnss_outliers.pipelines import crosseval
 from gnss_outliers.pipelines.config import ExperimentConfig
 from gnss_outliers.pipelines.errors import ConfigError
@@ -84,7 +85,8 @@ def test_importance_report_figures_and_mlflow(first_run):
     imp = pd.read_csv(f"{out}/importance.csv")
     assert set(imp["model"]) == {"svm", "xgboost"}  # baselines read one feature only
     assert set(imp["test_kind"]) == {"ID", "OOD"}
-    assert imp.groupby(["model", "train_set", "test_set"]).size().eq(5).all()
+    n_features = len(feature_set(DEFAULT_FEATURE_SET).columns)
+    assert imp.groupby(["model", "train_set", "test_set"]).size().eq(n_features).all()
     report = open(f"{out}/report.md").read()
     for fig in ("nlos_f1_heatmap.png", "confusion_synthetic_dense.png",
                 "error_scatter_svm.png", "importance_xgboost.png"):
@@ -165,7 +167,7 @@ def test_subsample_keeps_whole_epochs(tables):
 
 def test_config_errors(tmp_path, tables):
     cfg = ExperimentConfig.model_validate({"experiment": "x", "datasets": ["synthetic_dense"]})
-    with pytest.raises(ConfigError, match="train_sets is empty"):
+    with pytest.raises(ConfigError, match="neither train_sets nor leave_one_out"):
         crosseval.job_specs(context(cfg))
     with pytest.raises(ConfigError, match="not installed|unknown"):
         crosseval.run_jobs(crosseval.job_specs(context(_cfg(tmp_path)))[:1], tables, "ray")
