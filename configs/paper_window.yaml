@@ -10,10 +10,11 @@ stages:
   train:
     models: [cn0_threshold, xgboost, lstm, te_lstm]
     split: [0.7, 0.15, 0.15]
+    # the paper's features and uncalibrated probabilities, so that its tables reproduce
     params:
-      xgboost: {n_estimators: 300, max_depth: 4}
-      lstm: {hidden: 64, max_epochs: 10}
-      te_lstm: {max_epochs: 5}
+      xgboost: {n_estimators: 300, max_depth: 4, feature_set: paper, calibration: none}
+      lstm: {hidden: 64, max_epochs: 10, feature_set: paper, calibration: none}
+      te_lstm: {max_epochs: 5, feature_set: paper, calibration: none}
   evaluate:
     train_sets: [urbannav_hk_tst, smartloc_berlin]
   localize:

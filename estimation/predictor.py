@@ -28,7 +28,7 @@ import onnxruntime as ort
 import pandas as pd
 
 from gnss_outliers.features.errors import ArtifactError
-from gnss_outliers.features.feature_sets import INVARIANT_COLUMNS
+from gnss_outliers.features.feature_sets import INVARIANT_COLUMNS, feature_set_name
 from gnss_outliers.features.invariant import InvariantFeatureState
 from gnss_outliers.features.schemas import PREDICTIONS
 from gnss_outliers.features.windows import epoch_sets, track_windows
@@ -83,6 +83,8 @@ class ArtifactPredictor:
                                             providers=["CPUExecutionProvider"])
         inp = self.manifest["input"]
         self.feature_names = tuple(self.manifest["feature_names"])
+        # artifacts written before feature sets were named read the paper's columns
+        self.feature_set = self.manifest.get("feature_set", feature_set_name(self.feature_names))
         self.layout = inp["layout"]
         self.window_length = int(inp["window_length"])
         self.max_gap_s = float(inp["max_gap_s"])

@@ -176,7 +176,7 @@ def _cmd_train(args):
     ctx = _context(args)
     s = training.train_model(ctx, training.parse_train_set(args.dataset), args.model,
                              args.out, force=args.force)
-    keep = ("dataset", "datasets", "model_kind", "test", "baselines", "train_s",
+    keep = ("dataset", "datasets", "model_kind", "feature_set", "test", "baselines", "train_s",
             "class_balance", "decision_threshold", "mlflow", "out_dir", "artifact", "cached",
             "model_id")
     return {k: s[k] for k in keep if k in s}

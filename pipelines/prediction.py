@@ -72,7 +72,7 @@ def predict(ctx: PipelineContext, dataset: str, model_ref: str | Path,
         preds["is_nlos_pred"] = p >= ap.threshold
         summary = {"dataset": dataset, "model": str(model_ref), "model_id": ap.model_id,
                    "model_kind": ap.model_kind, "decision_threshold": ap.threshold,
-                   "feature_names": list(ap.feature_names),
+                   "feature_set": ap.feature_set, "feature_names": list(ap.feature_names),
                    **score_predictions(feats, p, e, ap.threshold)}
         return StageOutput({"predictions": (preds, S.PREDICTIONS)}, summary)
 

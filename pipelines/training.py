@@ -288,8 +288,10 @@ def train_model(ctx: PipelineContext, dataset_names, kind: str, out_dir=None, *,
     tables, digests = given_or_loaded_tables(ctx, names, tables, "train")
     out_dir = Path(out_dir) if out_dir else default_train_dir(ctx, names, kind)
     params = model_params(cfg, kind)
-    key = {"features": digests, "kind": kind, "params": params, "seed": cfg.seed,
-           "split": list(cfg.stages.train.split),
+    from gnss_outliers.models.base import build_model
+    # the resolved parameters: a changed default (the feature set, say) retrains
+    key = {"features": digests, "kind": kind, "params": build_model(kind, params).params,
+           "seed": cfg.seed, "split": list(cfg.stages.train.split),
            "tracking": [ctx.tracking_uri(), ctx.mlflow_experiment],
            "register": cfg.stages.train.register_models,
            "registered_name": registered_model_name(cfg, kind, names)}
@@ -335,6 +337,9 @@ def _train_compute(ctx: PipelineContext, names, kind, params, tables, digests,
 
     summary = {
         "dataset": "+".join(names), "datasets": list(names), "model_kind": kind,
+        "feature_set": model.params["feature_set"],
+        "feature_names": list(model.feature_names_),
+        "calibration": model.calibrator_.to_state(),
         "label_rule": model.label_rule_, "split": list(cfg.stages.train.split),
         "class_balance": {b: class_balance(blocks[b]) for b in BLOCKS},
         "decision_threshold": float(model.threshold_),
@@ -370,6 +375,7 @@ def _train_compute(ctx: PipelineContext, names, kind, params, tables, digests,
     with tracked_run(ctx.mlflow_experiment, uri, ctx.workspace,
                      f"train-{kind}-{train_set_name(names)}",
                      tags={"stage": "train", "model_kind": kind, "dataset": "+".join(names),
+                           "feature_set": model.params["feature_set"],
                            **{f"data_sha256.{n}": d for n, d in digests.items()},
                            "training_data_sha256": model.training_data_sha256_}) as mlflow:
         run = mlflow.active_run()
@@ -377,6 +383,7 @@ def _train_compute(ctx: PipelineContext, names, kind, params, tables, digests,
         summary["mlflow"] = {"run_id": run_id, "tracking_uri": uri,
                              "experiment": ctx.mlflow_experiment}
         mlflow.log_params({"model_kind": kind, "datasets": "+".join(names),
+                           "feature_set": model.params["feature_set"],
                            "split": ",".join(map(str, cfg.stages.train.split)),
                            "seed": cfg.seed, "config_hash": config_hash(cfg),
                            **{f"model.{k}": str(v)[:500] for k, v in model.params.items()}})
