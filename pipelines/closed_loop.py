@@ -57,6 +57,8 @@ def closed_loop_jobs(cfg: ExperimentConfig, datasets, trained: list[dict]) -> li
             jobs.append(LocalizeJob(d, v))
         for t in trained:
             group = "ID" if _contains(t["train_set"], d) else "OOD"
+            if group not in st.groups:
+                continue
             for s in st.strategies:
                 base = st.prior_base if s == "prior" else st.strategy_base
                 jobs.append(LocalizeJob(d, base, s, model=str(t["artifact"]),
@@ -84,6 +86,33 @@ def _pick_rows(results: list[dict], dataset: str, also=()) -> list[dict]:
     return sorted(rows, key=lambda r: order.index(r["variant"]))
 
 
+LEARNED_STRATEGIES = ("exclude", "inflate")
+
+
+def learned_against_static(rows: list[dict], strategy_base: str) -> dict:
+    """For one dataset and group: the best static M-estimator (gaussian or a kernel, the
+    lowest online mean 2-D error among those run: a choice made with ground truth), the
+    strategies' bare base, and the best learned ``exclude`` / ``inflate`` row."""
+    def err(r):
+        e = r["err2d_mean_m"]
+        return e if e is not None and math.isfinite(e) else math.inf
+
+    static = [r for r in rows if r["variant"] in ("gaussian", *KERNEL_ROWS)]
+    learned = [r for r in rows if ":" in r["variant"]
+               and r["variant"].split(":", 1)[1].split("/", 1)[0] in LEARNED_STRATEGIES]
+    base = [r for r in rows if r["variant"] == strategy_base]
+    if not static or not learned:
+        return {}
+    s, lr = min(static, key=err), min(learned, key=err)
+    out = {"best_static": s["variant"], "best_static_m": err(s),
+           "best_learned": lr["variant"], "best_learned_m": err(lr),
+           "train_set": lr["train_set"], "beats_best_static": err(lr) < err(s)}
+    if base:
+        out.update({"strategy_base": strategy_base, "strategy_base_m": err(base[0]),
+                    "beats_base": err(lr) < err(base[0])})
+    return out
+
+
 def closed_loop(ctx: PipelineContext, trained: list[dict], force=(),
                 out_dir: str | Path | None = None) -> dict:
     """Run every job (cached), score the groups, write tables, figures and summary.json
@@ -102,7 +131,7 @@ def closed_loop(ctx: PipelineContext, trained: list[dict], force=(),
                        desc="closed loop")
     out_dir = Path(out_dir) if out_dir else ctx.experiment_dir / "closed_loop"
     mode = "online" if st.online else "batch"
-    rows, text, files = [], [], {}
+    rows, text, files, versus = [], [], {}, []
     summary: dict = {"mode": mode, "datasets": {}}
     for d in datasets:
         dctx = dataset_context(ctx, d)
@@ -144,6 +173,10 @@ def closed_loop(ctx: PipelineContext, trained: list[dict], force=(),
             rows += g_rows
             trajs[g] = g_traj
             d_sum["groups"][g] = to_strict([{k: v for k, v in x.items()} for x in g_rows])
+            aim = learned_against_static(g_rows, st.strategy_base)
+            if aim:
+                d_sum.setdefault("learned_vs_static", {})[g] = to_strict(aim)
+                versus.append({"dataset": d, "place": dctx.entry.place, "group": g, **aim})
             df = pd.DataFrame([{k: x[k] for k in TABLE_COLUMNS} for x in g_rows])
             title = (f"== {d} [{g}] closed loop, {mode}, "
                      f"{'held-out block' if g == 'ID' else 'all epochs'}")
@@ -163,6 +196,16 @@ def closed_loop(ctx: PipelineContext, trained: list[dict], force=(),
         if not nt.empty:
             files[f"{d}_noise_models.md"] = markdown_table(nt).encode()
         summary["datasets"][d] = d_sum
+    if versus:
+        vs = pd.DataFrame(versus)
+        for c in ("beats_best_static", "beats_base"):
+            if c in vs:
+                vs[c] = vs[c].map({True: "yes", False: "no"})
+        files["learned_vs_static.csv"] = vs.to_csv(index=False).encode()
+        files["learned_vs_static.md"] = markdown_table(vs).encode()
+        summary["learned_vs_static"] = to_strict(versus)
+        text += ["== learned exclusion / inflation against the best static kernel",
+                 text_table(vs.drop(columns=[c for c in ("train_set",) if c in vs])), ""]
     full = pd.DataFrame([{k: x[k] for k in TABLE_COLUMNS} for x in rows])
     files["closed_loop.csv"] = full.to_csv(index=False).encode()
     files["closed_loop.md"] = markdown_table(full).encode()

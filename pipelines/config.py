@@ -238,6 +238,9 @@ class LocalizeStage(_Strict):
     strategies: tuple[str, ...] = ()
     strategy_base: str = "cauchy_95"
     prior_base: str = Field("mhgmm_mpma", description="base variant of the 'prior' strategy")
+    groups: tuple[Literal["OOD", "ID"], ...] = Field(
+        ("OOD", "ID"), description="closed loop: run learned models out of distribution "
+        "(trained without the dataset) and/or in distribution (its held-out block)")
     online: bool = True
     batch: bool = Field(False, description="with online: also run batch (summary gets both)")
     odometry: bool = True

@@ -1,0 +1,46 @@
+# Closed loop with models trained on real labels, out of distribution:
+# `gnss-outliers run configs/real_labels_closed_loop.yaml` (needs the data directory).
+# Every model trains on all the real-label drives of the other places (leave one place out:
+# Tsim Sha Tsui, Whampoa, Mongkok, Berlin) and runs, online, on every drive of the place it
+# never saw, excluding or inflating the satellites it flags, on top of the strategy base;
+# beside it the Gaussian and every M-estimator at every efficiency (the best static kernel
+# of each drive is picked after the fact, with its ground truth). The learned rows and
+# learned_vs_static.md say whether learning beats the best static kernel there.
+experiment: real_labels_closed_loop
+description: real-label models in the localizer, leave one place out
+datasets: [urbannav_hk2021_tst_ublox, urbannav_hk2021_tst_xiaomi, urbannav_hk2021_tst_novatel,
+           urbannav_hk2021_wp_ublox, urbannav_hk2021_wp_xiaomi, urbannav_hk2021_wp_novatel,
+           urbannav_hk2021_mk_xiaomi, urbannav_hk2021_mk_novatel, smartloc_berlin_full]
+seed: 0
+stages:
+  train:
+    models: [xgboost, lstm, te_lstm]
+    train_sets:
+      # all but Tsim Sha Tsui
+      - urbannav_hk2021_wp_ublox+urbannav_hk2021_wp_xiaomi+urbannav_hk2021_wp_novatel+urbannav_hk2021_mk_xiaomi+urbannav_hk2021_mk_novatel+smartloc_berlin_full
+      # all but Whampoa
+      - urbannav_hk2021_tst_ublox+urbannav_hk2021_tst_xiaomi+urbannav_hk2021_tst_novatel+urbannav_hk2021_mk_xiaomi+urbannav_hk2021_mk_novatel+smartloc_berlin_full
+      # all but Mongkok
+      - urbannav_hk2021_tst_ublox+urbannav_hk2021_tst_xiaomi+urbannav_hk2021_tst_novatel+urbannav_hk2021_wp_ublox+urbannav_hk2021_wp_xiaomi+urbannav_hk2021_wp_novatel+smartloc_berlin_full
+      # all but Berlin
+      - urbannav_hk2021_tst_ublox+urbannav_hk2021_tst_xiaomi+urbannav_hk2021_tst_novatel+urbannav_hk2021_wp_ublox+urbannav_hk2021_wp_xiaomi+urbannav_hk2021_wp_novatel+urbannav_hk2021_mk_xiaomi+urbannav_hk2021_mk_novatel
+    split: [0.7, 0.15, 0.15]
+    params:
+      xgboost: {n_estimators: 300, max_depth: 4, learning_rate: 0.05}
+      lstm: {window_length: 10, hidden: 32, max_epochs: 8, patience: 2}
+      te_lstm: {window_length: 10, hidden: 32, d_model: 32, max_epochs: 8, patience: 2}
+    register_models: false
+  localize:
+    variants: [gaussian,
+               fair_95, fair_90, fair_85, fair_80, cauchy_95, cauchy_90, cauchy_85, cauchy_80,
+               gm_95, gm_90, gm_85, gm_80, welsch_95, welsch_90, welsch_85, welsch_80,
+               huber_95, huber_90, huber_85, huber_80, tukey_95, tukey_90, tukey_85, tukey_80,
+               lcauchy_80, lcauchy_70, lcauchy_60, lcauchy_50]
+    strategies: [exclude, inflate]
+    # the static kernel with the lowest mean online error over these nine drives
+    # (`gnss-outliers compare configs/real_labels_closed_loop.yaml`, docs/learning.md)
+    strategy_base: lcauchy_80
+    groups: [OOD]
+    online: true
+    odometry: true
+parallel: {backend: processes, n_jobs: 2}
