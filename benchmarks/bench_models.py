@@ -3,9 +3,12 @@ inference latency per epoch (all visible satellites) through the online predicto
 
 Prints one line per model: fit seconds, test NLOS F1 / RMSE, artifact size, and the median
 and p99 latency (ms) of one epoch through ``OnlinePredictor.update`` (history bookkeeping
-included) and of the bare ``session.run``, single-threaded.
+included, features given) and of the bare ``session.run``, single-threaded. The models read
+``--feature-set`` (default: the package default); ``benchmarks/bench_online_invariant.py``
+times the invariant features computed online from real observations.
 
     python benchmarks/bench_models.py [--epochs-per-seq 3600] [--sats 15] [--kinds a,b]
+        [--feature-set paper]
 """
 
 from __future__ import annotations
@@ -31,12 +34,13 @@ def main():
     ap.add_argument("--kinds", default="")
     ap.add_argument("--max-epochs", type=int, default=0, help="override deep max_epochs")
     ap.add_argument("--latency-epochs", type=int, default=500)
+    ap.add_argument("--feature-set", default="", help="default: each model's own")
     args = ap.parse_args()
 
     import torch
     torch.set_num_threads(1)
     from gnss_outliers.estimation.predictor import ArtifactPredictor, OnlinePredictor
-    from gnss_outliers.features.schemas import FEATURE_NAMES, FEATURES
+    from gnss_outliers.features.schemas import FEATURES
     from gnss_outliers.models.base import build_model, time_block_split
     from gnss_outliers.models.registry import MODEL_KINDS
     from gnss_outliers.models.metrics import evaluate
@@ -48,14 +52,13 @@ def main():
     print(f"table: {len(df)} rows ({len(train)} train, {len(val)} val, {len(test)} test), "
           f"{df.is_nlos.mean():.1%} NLOS, {args.sats} satellites; torch threads 1")
     seq = test[test.sequence == test.sequence.iloc[0]].sort_values(["time_gps_s", "sv_id"])
-    epochs = [(t, g.sv_id.tolist(), g[list(FEATURE_NAMES)].to_numpy())
-              for t, g in seq.groupby("time_gps_s", sort=True)][: args.latency_epochs]
-    sats = np.mean([len(e[1]) for e in epochs])
+    groups = [(t, g) for t, g in seq.groupby("time_gps_s", sort=True)][: args.latency_epochs]
+    sats = np.mean([len(g) for _, g in groups])
     tmp = Path(tempfile.mkdtemp(prefix="bench_models_"))
     print(f"{'model':20s} {'fit_s':>7s} {'F1':>5s} {'rmse_m':>7s} {'art_kB':>7s} "
           f"{'online_med_ms':>13s} {'online_p99_ms':>13s} {'run_med_ms':>10s} {'run_p99_ms':>10s}")
     for kind in kinds:
-        params = {}
+        params = {"feature_set": args.feature_set} if args.feature_set else {}
         if args.max_epochs and kind in ("lstm", "te_lstm"):
             params["max_epochs"] = args.max_epochs
         t0 = time.perf_counter()
@@ -67,7 +70,9 @@ def main():
         size = sum(f.stat().st_size for f in path.iterdir()) / 1024
         pred = ArtifactPredictor(path, intra_op_threads=1)
         online = OnlinePredictor(pred)
-        lat, feeds = [], []
+        epochs = [(t, g.sv_id.tolist(), g[list(pred.feature_names)].to_numpy())
+                  for t, g in groups]
+        lat = []
         for t, sv, x in epochs:
             s = time.perf_counter()
             online.update(t, sv, x)
@@ -79,7 +84,8 @@ def main():
             n = len(epochs[-1][1])
             shp = (n, pred.window_length) if pred.layout == "track_window" else \
                 (1, n, pred.window_length)
-            feed = {"x": np.random.default_rng(0).normal(size=(*shp, 5)).astype(np.float32),
+            nf = len(pred.feature_names)
+            feed = {"x": np.random.default_rng(0).normal(size=(*shp, nf)).astype(np.float32),
                     "mask": np.ones(shp, bool)}
         run = []
         for _ in range(len(epochs)):
