@@ -240,16 +240,6 @@ def evaluation_models(cfg: ExperimentConfig) -> tuple[str, ...]:
     return tuple(dict.fromkeys([*models, *BASELINES]))
 
 
-def _with_feature_sets(cfg: ExperimentConfig, kind: str) -> list[tuple[str, dict]]:
-    """``(feature set, params)`` for each configured feature set of a learned model (one
-    entry with the model's own parameters when none is configured, and for the rules)."""
-    params = model_params(cfg, kind)
-    if kind in BASELINES or not cfg.stages.evaluate.feature_sets:
-        return [("", params)]
-    own = {k: v for k, v in params.items() if k != "feature_names"}
-    return [(fs, {**own, "feature_set": fs}) for fs in cfg.stages.evaluate.feature_sets]
-
-
 def job_specs(ctx: PipelineContext) -> list[JobSpec]:
     """The matrix jobs: every model (and feature set) on every train set."""
     cfg = ctx.config
@@ -266,7 +256,7 @@ def job_specs(ctx: PipelineContext) -> list[JobSpec]:
                     importance_repeats=ev.importance_repeats, importance_rows=ev.importance_rows,
                     scatter_points=ev.scatter_points, seed=cfg.seed, feature_set=fs)
             for t in train_sets for k in evaluation_models(cfg)
-            for fs, params in _with_feature_sets(cfg, k)]
+            for fs, params in folds.feature_set_variants(cfg, k)]
 
 
 def evaluate(ctx: PipelineContext, out_dir=None, *,

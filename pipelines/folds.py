@@ -63,7 +63,7 @@ class FoldJob:
 
     kind: str
     params: dict
-    feature_set: str          # the registered set ("" for the rules: their own columns)
+    feature_set: str          # the set asked for ("": the model's own parameters, the rules)
     axis: str
     held_out: str
     train_set: tuple[str, ...]
@@ -105,6 +105,16 @@ def fold_groups(tables: dict[str, pd.DataFrame], axis: str) -> dict[str, list[st
     return dict(sorted(groups.items()))
 
 
+def feature_set_variants(cfg: ExperimentConfig, kind: str) -> list[tuple[str, dict]]:
+    """``(feature set, params)`` for each of ``stages.evaluate.feature_sets`` of a learned
+    model; one entry ``("", its own params)`` when none is configured, and for the rules."""
+    params = model_params(cfg, kind)
+    if kind in (*BASELINES, *FOLD_BASELINES) or not cfg.stages.evaluate.feature_sets:
+        return [("", params)]
+    own = {k: v for k, v in params.items() if k != "feature_names"}
+    return [(fs, {**own, "feature_set": fs}) for fs in cfg.stages.evaluate.feature_sets]
+
+
 def fold_jobs(cfg: ExperimentConfig, tables: dict[str, pd.DataFrame],
               models: tuple[str, ...]) -> list[FoldJob]:
     """Every job of the configured leave-one-out axes: per fold, each learned model of
@@ -126,17 +136,15 @@ def fold_jobs(cfg: ExperimentConfig, tables: dict[str, pd.DataFrame],
                           importance_rows=ev.importance_rows, max_train_rows=ev.max_train_rows,
                           reliability_bins=ev.reliability_bins)
             for kind in learned:
-                params = model_params(cfg, kind)
-                sets = ev.feature_sets or (build_model(kind, params).params["feature_set"],)
-                for fs in sets:
-                    p = {k: v for k, v in params.items() if k != "feature_names"}
-                    jobs.append(FoldJob(kind, {**p, "feature_set": fs}, fs, **common))
+                for fs, params in feature_set_variants(cfg, kind):
+                    jobs.append(FoldJob(kind, params, fs, **common))
                     if kind in ev.ablation_models and axis in ev.ablation_axes:
-                        cols = feature_set(fs).columns
+                        cols = build_model(kind, params).params["feature_names"]
+                        rest = {k: v for k, v in params.items()
+                                if k not in ("feature_set", "feature_names")}
                         for f in cols:
                             names = [c for c in cols if c != f]
-                            q = {k: v for k, v in p.items() if k != "feature_set"}
-                            jobs.append(FoldJob(kind, {**q, "feature_names": names}, fs,
+                            jobs.append(FoldJob(kind, {**rest, "feature_names": names}, fs,
                                                 drop=f, **{**common, "importance_repeats": 0}))
             for kind in FOLD_BASELINES:
                 jobs.append(FoldJob(kind, model_params(cfg, kind), "", **common))
@@ -471,8 +479,10 @@ def _fold_tables(pooled: pd.DataFrame, tables: dict, figures: dict) -> list[str]
                   "over the folds)", ""]
         for fs, g in t.groupby(level="feature_set"):
             u = g.droplevel("feature_set").unstack("feature")
-            order = [c for c in feature_set(fs).columns if c in u.columns]
-            lines += [f"`{fs}`:", "", _md(u[order].reset_index()), ""]
+            order = ([c for c in feature_set(fs).columns if c in u.columns] if fs
+                     else list(u.columns))
+            lines += [f"`{fs or 'the models own'}` features:", "", _md(u[order].reset_index()),
+                      ""]
     abl = tables["ablation"]
     if len(abl):
         t = abl.groupby(["model", "feature_set", "feature"], sort=False)[
