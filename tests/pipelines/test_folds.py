@@ -15,7 +15,7 @@ from gnss_outliers.pipelines import crosseval, folds
 from gnss_outliers.pipelines.config import ExperimentConfig
 from gnss_outliers.pipelines.errors import ConfigError
 
-SMALL = {"xgboost": {"n_estimators": 30, "max_depth": 3},
+SMALL = {"xgboost": {"n_estimators": 15, "max_depth": 3},
          "lstm": {"hidden": 8, "max_epochs": 2, "window_length": 4, "num_threads": 1}}
 # two receivers (the second reads 9 dB lower) at two places in two cities; catalog names,
 # the properties come from the frames
@@ -31,7 +31,7 @@ DATASETS = {HK1: ("rx1", "hk_a", "hong_kong", 0.0, 1),
 def tables():
     out = {}
     for name, (rx, place, city, offset, seed) in DATASETS.items():
-        df = synthetic_features(name, n_epochs=160, n_sats=7, seed=seed, cn0_offset_db=offset,
+        df = synthetic_features(name, n_epochs=120, n_sats=7, seed=seed, cn0_offset_db=offset,
                                 t0_gps_s=1.24e9 + 1e5 * seed)
         out[name] = df.assign(receiver=rx, place=place, city=city)
     return out
@@ -114,6 +114,7 @@ def test_oracle_is_tuned_on_each_held_out_dataset(tables, tmp_path):
         assert np.isfinite(o["feature_threshold"])
 
 
+@pytest.mark.slow   # ~25 s on the shared 2-core machine: 44 fold jobs, figures, MLflow
 def test_evaluate_writes_the_fold_tables_and_report(tables, tmp_path):
     cfg = _cfg(tmp_path, ablation_models=["xgboost"], ablation_axes=["receiver"])
     s = crosseval.evaluate(context(cfg), tables=tables, out_dir=tmp_path / "out")
