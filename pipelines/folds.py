@@ -190,7 +190,8 @@ def score(y: np.ndarray, p: np.ndarray, threshold: float, bins: int = 10,
 def _row(job: FoldJob, model: str, test_kind: str, test_set: str, scores: dict) -> dict:
     return {"axis": job.axis, "held_out": job.held_out, "model": model,
             "feature_set": job.feature_set, "drop": job.drop, "oracle": model == ORACLE,
-            "test_kind": test_kind, "test_set": test_set, **scores}
+            "held_out_datasets": "+".join(sorted(job.test_sets)), "test_kind": test_kind,
+            "test_set": test_set, **scores}
 
 
 def _reliability(job: FoldJob, test_kind: str, y, p) -> list[dict]:
@@ -213,7 +214,7 @@ def run_fold_job(job: FoldJob, tables: dict[str, pd.DataFrame]) -> dict:
     bins = job.reliability_bins
     ood = pd.concat([tables[n] for n in job.test_sets], ignore_index=True)
     tests = [("ID", POOLED, blocks["test"]), ("OOD", POOLED, ood)]
-    tests += [("OOD", n, tables[n]) for n in job.test_sets] if len(job.test_sets) > 1 else []
+    tests += [("OOD", n, tables[n]) for n in job.test_sets]
     rows, reliability = [], []
     learned = job.kind not in FOLD_BASELINES and job.kind not in BASELINES
     for kind, name, df in tests:
@@ -232,9 +233,8 @@ def run_fold_job(job: FoldJob, tables: dict[str, pd.DataFrame]) -> dict:
             y, p = df["is_nlos"].to_numpy(bool), o.predict_proba(df)
             ys.append(y)
             ps.append(p)
-            if len(job.test_sets) > 1:
-                rows.append(_row(job, ORACLE, "OOD", n, {**score(y, p, 0.5, bins),
-                                                         "feature_threshold": o.feature_threshold_}))
+            rows.append(_row(job, ORACLE, "OOD", n, {**score(y, p, 0.5, bins),
+                                                     "feature_threshold": o.feature_threshold_}))
         rows.append(_row(job, ORACLE, "OOD", POOLED,
                          score(np.concatenate(ys), np.concatenate(ps), 0.5, bins)))
     importance = pd.DataFrame()
@@ -294,8 +294,8 @@ def pooled_ood(folds: pd.DataFrame) -> pd.DataFrame:
     keys = ["axis", "held_out", "model", "feature_set"]
     ood = f[f["test_kind"] == "OOD"].set_index(keys)
     idf = f[f["test_kind"] == "ID"].set_index(keys)
-    out = ood[["n_rows", "nlos_fraction", "precision", "recall", "f1", "f1_adaptive",
-               "best_f1", "pr_auc", "ece", "oracle"]].copy()
+    out = ood[["held_out_datasets", "n_rows", "nlos_fraction", "precision", "recall", "f1",
+               "f1_adaptive", "best_f1", "pr_auc", "ece", "oracle"]].copy()
     out["f1_id"] = idf["f1"].reindex(out.index)
     out["f1_adaptive_id"] = idf["f1_adaptive"].reindex(out.index)
     out["ece_id"] = idf["ece"].reindex(out.index)
@@ -305,6 +305,16 @@ def pooled_ood(folds: pd.DataFrame) -> pd.DataFrame:
 DECISIONS = {"f1": "the model's own threshold", "f1_adaptive": "the adaptive threshold"}
 
 
+def distinct_folds(pooled: pd.DataFrame) -> pd.DataFrame:
+    """``pooled`` without repeated folds: two axes holding out the same datasets (Berlin is
+    the only M8T receiver, the only place and the only city of its kind) train and test on
+    the same rows; the first axis keeps them (receiver, then place, then city)."""
+    rank = pooled["axis"].map({a: i for i, a in enumerate(AXES)})
+    first = pooled.assign(_r=rank).sort_values("_r", kind="stable").drop_duplicates(
+        ["held_out_datasets", "model", "feature_set"])
+    return first.drop(columns="_r").sort_index()
+
+
 def aims(pooled: pd.DataFrame, column: str = "f1") -> dict:
     """The issue's measured aims, per learned model and feature set, for the decisions of
     ``column`` (``f1``: the model's threshold; ``f1_adaptive``: the adaptive one):
@@ -312,11 +322,14 @@ def aims(pooled: pd.DataFrame, column: str = "f1") -> dict:
     - ``loro``: in every leave-one-receiver-out fold, OOD F1 minus the training-fold C/N0
       rule's (``min_margin`` >= 0.10 wanted) and the mean F1 against the oracle's mean;
     - ``ood_over_id``: mean OOD F1 over the mean ID F1 of the same folds (>= 0.8 wanted);
-    - ``te_lstm_minus_xgboost``: mean OOD F1 difference over all folds per feature set
-      (>= 0.05 wanted)."""
+    - ``te_lstm_minus_xgboost``: mean OOD F1 difference over the folds per feature set
+      (>= 0.05 wanted).
+
+    Means run over the distinct folds (:func:`distinct_folds`)."""
     out: dict = {"loro": {}, "ood_over_id": {}, "te_lstm_minus_xgboost": {}}
     id_col = "f1_id" if column == "f1" else f"{column}_id"
-    learned = pooled[~pooled["model"].isin((*FOLD_BASELINES, ORACLE, *BASELINES))]
+    learned = distinct_folds(pooled)
+    learned = learned[~learned["model"].isin((*FOLD_BASELINES, ORACLE, *BASELINES))]
     rule = pooled[pooled["model"] == "cn0_threshold"].set_index(["axis", "held_out"])["f1"]
     oracle = pooled[pooled["model"] == ORACLE].set_index(["axis", "held_out"])["f1"]
     for (model, fs), g in learned.groupby(["model", "feature_set"], sort=True):
@@ -351,7 +364,9 @@ def aims(pooled: pd.DataFrame, column: str = "f1") -> dict:
 
 
 def generalisation_statement(pooled: pd.DataFrame) -> str:
-    """Which model family generalises best (mean OOD F1 over every fold) and by how much."""
+    """Which model family generalises best (mean OOD F1 over the distinct folds) and by how
+    much."""
+    pooled = distinct_folds(pooled)
     learned = pooled[~pooled["model"].isin((*FOLD_BASELINES, ORACLE, *BASELINES))]
     if learned.empty:
         return "No learned model was evaluated in the folds."
@@ -362,7 +377,7 @@ def generalisation_statement(pooled: pd.DataFrame) -> str:
     oracle = pooled[pooled["model"] == ORACLE]["f1"].mean()
     n = int(((learned["model"] == m1) & (learned["feature_set"] == f1s)).sum())
     text = (f"Out of distribution, `{m1}` on the `{f1s}` features generalises best: mean NLOS "
-            f"F1 {v1:.3f} over {n} folds")
+            f"F1 {v1:.3f} over {n} distinct folds")
     if len(other):
         (m2, f2s), v2 = other.index[0], other.iloc[0]
         text += f", {v1 - v2:+.3f} ahead of the next family, `{m2}` on `{f2s}` ({v2:.3f})"

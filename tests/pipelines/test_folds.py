@@ -175,3 +175,13 @@ def test_training_rows_can_be_capped(tables, tmp_path):
     full = job.run(tables)["n_train_rows"]
     capped = replace(job, max_train_rows=400, importance_repeats=0).run(tables)["n_train_rows"]
     assert capped <= 450 < full
+
+
+def test_folds_holding_out_the_same_datasets_count_once():
+    pooled = pd.DataFrame({
+        "axis": ["city", "receiver", "place", "receiver"],
+        "held_out": ["berlin", "m8t", "berlin", "f9p"],
+        "held_out_datasets": ["b", "b", "b", "h1+h2"],
+        "model": "xgboost", "feature_set": "invariant", "f1": [0.7, 0.7, 0.7, 0.5]})
+    d = folds.distinct_folds(pooled)
+    assert sorted(zip(d["axis"], d["held_out"])) == [("receiver", "f9p"), ("receiver", "m8t")]
