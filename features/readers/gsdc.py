@@ -34,7 +34,7 @@ from ..schemas import GROUND_TRUTH
 from ..timescales import gps_minus_utc_s
 from .rinex_nav import read_rinex_nav
 from .rinex_obs import read_rinex_obs
-from .text_table import column_index, delimited_rows, numeric_column
+from .text_table import column_index, delimited_rows, headerless_numbers, numeric_column
 from .truth_table import geodetic_truth
 
 SIGNAL_CODES = {"L1": {"G": ("C1C",)}, "L5": {"G": ("C5X", "C5Q", "C5I")}}
@@ -67,27 +67,12 @@ def read_span_gga(path, like: pd.DataFrame) -> pd.DataFrame:
     separation). ``like``: a GROUND_TRUTH table of the same drive, for the UTC day and the
     hemispheres the file leaves out."""
     path = Path(path)
-    text = path.read_text(encoding="ascii", errors="replace")
-    rows, line_no = [], []
-    for i, ln in enumerate(text.splitlines()):
-        if not ln.strip():
-            continue
-        parts = ln.split(",")
-        if len(parts) != _SPAN_FIELDS:
-            raise InputFileError(path, f"expected {_SPAN_FIELDS} comma-separated values, got "
-                                       f"{len(parts)}", line=i + 1)
-        try:
-            vals = [float(parts[k]) for k in (0, 1, 2, 6, 7)]
-        except ValueError:
-            raise InputFileError(path, "unreadable number", line=i + 1) from None
-        if not np.isfinite(vals).all() or not 0 <= vals[0] < 240000.0:
-            raise InputFileError(path, "time of day or value out of range", line=i + 1)
-        rows.append(vals)
-        line_no.append(i + 1)
-    if not rows:
-        raise InputFileError(path, "no SPAN rows")
-    a = np.asarray(rows)
-    line_no = np.asarray(line_no)
+    a, line_no = headerless_numbers(path, _SPAN_FIELDS, columns=(0, 1, 2, 6, 7),
+                                    empty="no SPAN rows")
+    bad = (a[:, 0] < 0) | (a[:, 0] >= 240000.0)
+    if bad.any():
+        raise InputFileError(path, "time of day or value out of range",
+                             line=int(line_no[np.argmax(bad)]))
     hh, rest = np.divmod(a[:, 0], 10000.0)
     mm, ss = np.divmod(rest, 100.0)
     tod = hh * 3600.0 + mm * 60.0 + ss

@@ -73,3 +73,33 @@ def numeric_column(df: pd.DataFrame, k: int, name: str, line_no, path, integer: 
         raise InputFileError(path, f"'{raw.iloc[i]}' is not {what}", line=int(line_no[i]),
                              field=name)
     return s
+
+
+def headerless_numbers(path, n_fields: int, columns: tuple[int, ...] | None = None,
+                       empty: str = "no rows") -> tuple[np.ndarray, np.ndarray]:
+    """(values, line numbers) of a comma-separated text file without a header, every
+    non-blank line holding exactly ``n_fields`` fields, the ``columns`` kept (all by default)
+    finite numbers; else ``InputFileError`` naming the line (``empty``: the message for a file
+    without rows)."""
+    path = Path(path)
+    keep = tuple(range(n_fields)) if columns is None else columns
+    text = path.read_text(encoding="ascii", errors="replace")
+    rows, line_no = [], []
+    for i, ln in enumerate(text.splitlines()):
+        if not ln.strip():
+            continue
+        parts = ln.split(",")
+        if len(parts) != n_fields:
+            raise InputFileError(path, f"expected {n_fields} comma-separated values, got "
+                                       f"{len(parts)}", line=i + 1)
+        try:
+            vals = [float(parts[k]) for k in keep]
+        except ValueError:
+            raise InputFileError(path, "unreadable number", line=i + 1) from None
+        if not np.isfinite(vals).all():
+            raise InputFileError(path, "non-finite number", line=i + 1)
+        rows.append(vals)
+        line_no.append(i + 1)
+    if not rows:
+        raise InputFileError(path, empty)
+    return np.asarray(rows), np.asarray(line_no)

@@ -11,6 +11,7 @@ import pandas as pd
 
 from ..constants import SECONDS_PER_WEEK
 from ..errors import InputFileError
+from .text_table import headerless_numbers
 from .truth_table import geodetic_truth
 
 
@@ -23,30 +24,14 @@ def read_urbannav_gt(path) -> pd.DataFrame:
     file.
     """
     path = Path(path)
-    text = path.read_text(encoding="ascii", errors="replace")
-    data, line_no = [], []
-    for i, ln in enumerate(text.splitlines()):
-        if not ln.strip():
-            continue
-        parts = ln.split(",")
-        if len(parts) != 5:
-            raise InputFileError(path, f"expected 5 comma-separated values, got {len(parts)}",
-                                 line=i + 1)
-        try:
-            vals = [float(p) for p in parts]
-        except ValueError:
-            raise InputFileError(path, "unreadable number", line=i + 1) from None
-        if not np.isfinite(vals).all():
-            raise InputFileError(path, "non-finite number", line=i + 1)
-        if vals[0] != round(vals[0]) or not 0 <= vals[0] < 1e5 or not 0 <= vals[1] < 604800:
-            raise InputFileError(path, "GPS week/time of week out of range", line=i + 1)
-        data.append(vals)
-        line_no.append(i + 1)
-    if not data:
-        raise InputFileError(path, "empty ground-truth file")
-    a = np.asarray(data)
+    a, line_no = headerless_numbers(path, 5, empty="empty ground-truth file")
+    bad = (a[:, 0] != np.round(a[:, 0])) | (a[:, 0] < 0) | (a[:, 0] >= 1e5) | (a[:, 1] < 0) \
+        | (a[:, 1] >= 604800)
+    if bad.any():
+        raise InputFileError(path, "GPS week/time of week out of range",
+                             line=int(line_no[np.argmax(bad)]))
     return geodetic_truth(path, a[:, 0] * SECONDS_PER_WEEK + a[:, 1], a[:, 2], a[:, 3], a[:, 4],
-                          np.asarray(line_no))
+                          line_no)
 
 
 def _dms(d: str, m: str, s: str) -> float:
@@ -96,4 +81,4 @@ def read_urbannav_span(path) -> pd.DataFrame:
         raise InputFileError(path, "no ground-truth rows")
     a = np.asarray(data)
     return geodetic_truth(path, a[:, 0] * SECONDS_PER_WEEK + a[:, 1], a[:, 2], a[:, 3], a[:, 4],
-                          np.asarray(line_no))
+                          line_no)

@@ -11,6 +11,31 @@ from gnss_outliers.features.schemas import FEATURES
 from gnss_outliers.pipelines.context import PipelineContext, make_context
 
 
+def two_drive_catalog(prefix: str, duration_s: int, seeds: tuple[int, int]) -> str:
+    """A user catalog (YAML text) of two short generated drives, ``{prefix}_dense`` and
+    ``{prefix}_suburban``, each one sequence."""
+    entries = []
+    for kind, seed in zip(("dense", "suburban"), seeds):
+        entries.append(f"""  {prefix}_{kind}:
+    reader: synthetic
+    description: short generated {kind} drive
+    constellations: [G, E, C]
+    options: {{preset: synthetic_{kind}, settings: {{duration_s: {duration_s}, rate_hz: 1, seed: {seed}}}}}
+    sequences: {{all: [0.0, {float(duration_s)}]}}
+""")
+    return "datasets:\n" + "".join(entries)
+
+
+def two_dataset_tables() -> dict[str, pd.DataFrame]:
+    """FEATURES frames of two datasets on different receiver scales (a dense drive and a
+    Berlin-like one with weaker C/N0 and more NLOS)."""
+    return {"synthetic_dense": synthetic_features("synthetic_dense", n_epochs=120, n_sats=6,
+                                                  seed=5),
+            "smartloc_berlin": synthetic_features("smartloc_berlin", n_epochs=120, n_sats=7,
+                                                  seed=6, cn0_offset_db=-4, nlos_rate=0.5,
+                                                  with_given=True)}
+
+
 def context(cfg, data_dir=None) -> PipelineContext:
     """A pipeline context for an in-memory config (workspace: the config's ``workspace``)."""
     return make_context(cfg, data_dir=data_dir, workspace=cfg.workspace)

@@ -13,24 +13,14 @@ import pytest
 
 from gnss_outliers.features import schemas as S
 from gnss_outliers.features.tables import read_table
+from gnss_outliers.models.base import build_model
 from gnss_outliers.pipelines import cli
 
-SHORT = """datasets:
-  short_a:
-    reader: synthetic
-    description: short generated dense drive
-    constellations: [G, E, C]
-    options: {preset: synthetic_dense, settings: {duration_s: 200, rate_hz: 1, seed: 11}}
-    sequences: {all: [0.0, 200.0]}
-  short_b:
-    reader: synthetic
-    description: short generated suburban drive
-    constellations: [G, E, C]
-    options: {preset: synthetic_suburban, settings: {duration_s: 200, rate_hz: 1, seed: 12}}
-    sequences: {all: [0.0, 200.0]}
-"""
+from feature_frames import synthetic_features, two_drive_catalog
+
+SHORT = two_drive_catalog("short", 200, (11, 12))
 CONFIG = """experiment: clitest
-datasets: [short_a, short_b]
+datasets: [short_dense, short_suburban]
 stages:
   train:
     models: [xgboost]
@@ -88,28 +78,28 @@ def test_datasets_lists_the_merged_catalog(setup, capsys, tmp_path):
                           "--data-dir", str(tmp_path)], capsys)
     assert rc == 0, err
     lines = {ln.split()[0]: ln for ln in out.splitlines()[1:]}
-    assert "ready" in lines["short_a"] and str(setup / "cat.yaml") in lines["short_a"]
+    assert "ready" in lines["short_dense"] and str(setup / "cat.yaml") in lines["short_dense"]
     assert "0/4" in lines["urbannav_hk_tst"]  # its four files are not under tmp_path
     rows = _ok(["datasets", "--json", "--catalog", str(setup / "cat.yaml")], capsys)
-    assert {r["name"] for r in rows} >= {"short_a", "short_b", "smartloc_berlin"}
+    assert {r["name"] for r in rows} >= {"short_dense", "short_suburban", "smartloc_berlin"}
 
 
 @pytest.mark.slow  # two generated drives: reference, features, training, prediction (~30 s)
 def test_pooled_train_then_predict_on_an_unseen_dataset(setup, capsys):
-    s = _ok(["train", "--dataset", "short_a,short_b", "--model", "xgboost", *_common(setup)],
+    s = _ok(["train", "--dataset", "short_dense,short_suburban", "--model", "xgboost", *_common(setup)],
             capsys)
-    assert s["datasets"] == ["short_a", "short_b"] and not s["cached"]
-    assert s["mlflow"]["registered_model"] == "clitest-xgboost-short_a+short_b"
-    man = json.loads((setup / "ws" / "clitest" / "short_a+short_b" / "train" / "xgboost" /
+    assert s["datasets"] == ["short_dense", "short_suburban"] and not s["cached"]
+    assert s["mlflow"]["registered_model"] == "clitest-xgboost-short_dense+short_suburban"
+    man = json.loads((setup / "ws" / "clitest" / "short_dense+short_suburban" / "train" / "xgboost" /
                       "model" / "manifest.json").read_text())
-    assert man["training"]["datasets"] == ["short_a", "short_b"]
+    assert man["training"]["datasets"] == ["short_dense", "short_suburban"]
     # every output lands in the workspace, the MLflow store included
     assert (setup / "ws" / "mlflow.db").is_file()
     assert not (setup / "artifacts").exists()
 
     out = setup / "pred"
-    p = _ok(["predict", "--dataset", "short_b", "--model",
-             "models:/clitest-xgboost-short_a+short_b@champion", "--out", str(out),
+    p = _ok(["predict", "--dataset", "short_suburban", "--model",
+             "models:/clitest-xgboost-short_dense+short_suburban@champion", "--out", str(out),
              *_common(setup)], capsys)
     preds = read_table(out / "predictions.parquet", S.PREDICTIONS)
     assert {"time_gps_s", "sv_id", "p_nlos", "is_nlos_pred", "pr_error_pred_m"} <= set(preds)
@@ -122,13 +112,13 @@ def test_pooled_train_then_predict_on_an_unseen_dataset(setup, capsys):
 def test_a_typo_in_any_model_section_names_file_and_field(setup, capsys, tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text(CONFIG.replace("xgboost: {n_estimators: 20", "xgboost: {n_estimators: lots"))
-    _bad(["train", "--dataset", "short_a", "--model", "xgboost", "--catalog",
+    _bad(["train", "--dataset", "short_dense", "--model", "xgboost", "--catalog",
           str(setup / "cat.yaml"), "--workspace", str(tmp_path / "ws"), "--config", str(bad)],
          capsys, str(bad), "'stages.train.params.xgboost.n_estimators'", "lots")
     # a model this run does not train is checked too
     bad.write_text(CONFIG.replace("      xgboost: {", "      svm: {n_componentz: 3}\n"
                                                  "      xgboost: {"))
-    _bad(["train", "--dataset", "short_a", "--model", "xgboost", "--catalog",
+    _bad(["train", "--dataset", "short_dense", "--model", "xgboost", "--catalog",
           str(setup / "cat.yaml"), "--workspace", str(tmp_path / "ws"), "--config", str(bad)],
          capsys, str(bad), "'stages.train.params.svm.n_componentz'")
 
@@ -136,36 +126,34 @@ def test_a_typo_in_any_model_section_names_file_and_field(setup, capsys, tmp_pat
 def test_unusable_out_is_one_line(setup, capsys, tmp_path):
     afile = tmp_path / "a_file"
     afile.write_text("x")
-    _bad(["features", "--dataset", "short_a", "--out", str(afile), *_common(setup)], capsys,
+    _bad(["features", "--dataset", "short_dense", "--out", str(afile), *_common(setup)], capsys,
          str(afile), "not a folder")
     # a folder that cannot be created, whoever runs the test (root included): sysfs refuses
-    _bad(["features", "--dataset", "short_a", "--out", "/sys/gnss_outliers_out",
+    _bad(["features", "--dataset", "short_dense", "--out", "/sys/gnss_outliers_out",
           *_common(setup)], capsys, "/sys/gnss_outliers_out", "cannot create")
 
 
 def test_predictions_that_are_no_parquet_and_a_tampered_artifact(setup, capsys, tmp_path):
     junk = tmp_path / "preds.parquet"
     junk.write_text("time,sv\n1,G01\n")
-    _bad(["localize", "--dataset", "short_a", "--variant", "gaussian", "--predictions",
+    _bad(["localize", "--dataset", "short_dense", "--variant", "gaussian", "--predictions",
           str(junk), *_common(setup)], capsys, str(junk), "not a readable Parquet table")
-    _bad(["localize", "--dataset", "short_a", "--variant", "gaussian", "--predictions",
+    _bad(["localize", "--dataset", "short_dense", "--variant", "gaussian", "--predictions",
           str(tmp_path / "absent.parquet"), *_common(setup)], capsys, "absent.parquet")
 
-    from feature_frames import synthetic_features
-    from gnss_outliers.models.base import build_model
-    feats = synthetic_features("short_a", n_epochs=60, n_sats=6, seed=2)
+    feats = synthetic_features("short_dense", n_epochs=60, n_sats=6, seed=2)
     art = build_model("cn0_threshold").fit(feats).save(tmp_path / "art")
     onnx = art / "model.onnx"
     onnx.write_bytes(onnx.read_bytes()[:-1] + b"\0")
-    _bad(["localize", "--dataset", "short_a", "--variant", "gaussian", "--model", str(art),
+    _bad(["localize", "--dataset", "short_dense", "--variant", "gaussian", "--model", str(art),
           *_common(setup)], capsys, str(art), "model.onnx", "sha256")
 
 
 def test_a_damaged_cached_table_is_logged_and_rebuilt(setup, capsys, caplog):
     import logging
-    argv = ["ingest", "--dataset", "short_a", *_common(setup)]
+    argv = ["ingest", "--dataset", "short_dense", *_common(setup)]
     first = _ok(argv, capsys)
-    obs = setup / "ws" / "clitest" / "short_a" / "ingest" / "observations.parquet"
+    obs = setup / "ws" / "clitest" / "short_dense" / "ingest" / "observations.parquet"
     assert obs.is_file()
     data = bytearray(obs.read_bytes())
     data[len(data) // 2] ^= 0xFF
@@ -182,7 +170,7 @@ def test_no_traceback_in_a_real_process(setup, tmp_path):
     afile = tmp_path / "f"
     afile.write_text("x")
     r = subprocess.run([sys.executable, "-m", "gnss_outliers.pipelines.cli", "features",
-                        "--dataset", "short_a", "--out", str(afile), *_common(setup)],
+                        "--dataset", "short_dense", "--out", str(afile), *_common(setup)],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert r.stderr.strip().count("\n") == 0 and str(afile) in r.stderr

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
-from feature_frames import context, synthetic_features
+from feature_frames import context, two_dataset_tables
 
 from gnss_outliers.features.feature_sets import DEFAULT_FEATURE_SET, feature_set
 from gnss_outliers.pipelines import crosseval
@@ -31,11 +31,7 @@ def _cfg(tmp_path, **parallel) -> ExperimentConfig:
 
 @pytest.fixture(scope="module")
 def tables():
-    return {"synthetic_dense": synthetic_features("synthetic_dense", n_epochs=120, n_sats=6,
-                                                  seed=5),
-            "smartloc_berlin": synthetic_features("smartloc_berlin", n_epochs=120, n_sats=7,
-                                                  seed=6, cn0_offset_db=-4, nlos_rate=0.5,
-                                                  with_given=True)}
+    return two_dataset_tables()
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ import distributed  # the 'distributed' extra, which make test installs
 import numpy as np
 import pandas as pd
 import pytest
-from feature_frames import cn0_rule_table, context, synthetic_features
+from feature_frames import cn0_rule_table, context, two_dataset_tables
 from live_processes import live_descendants, wait_gone
 
 from gnss_outliers.features import schemas as S
@@ -37,11 +37,7 @@ def address():
 
 @pytest.fixture(scope="module")
 def tables():
-    return {"synthetic_dense": synthetic_features("synthetic_dense", n_epochs=120, n_sats=6,
-                                                  seed=5),
-            "smartloc_berlin": synthetic_features("smartloc_berlin", n_epochs=120, n_sats=7,
-                                                  seed=6, cn0_offset_db=-4, nlos_rate=0.5,
-                                                  with_given=True)}
+    return two_dataset_tables()
 
 
 def _ce_config(tmp_path, **parallel) -> ExperimentConfig:

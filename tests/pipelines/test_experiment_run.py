@@ -14,20 +14,9 @@ from gnss_outliers.features import schemas as S
 from gnss_outliers.features.tables import read_table
 from gnss_outliers.pipelines import cli
 
-CATALOG = """datasets:
-  mini_dense:
-    reader: synthetic
-    description: short generated dense drive
-    constellations: [G, E, C]
-    options: {preset: synthetic_dense, settings: {duration_s: 180, rate_hz: 1, seed: 21}}
-    sequences: {all: [0.0, 180.0]}
-  mini_suburban:
-    reader: synthetic
-    description: short generated suburban drive
-    constellations: [G, E, C]
-    options: {preset: synthetic_suburban, settings: {duration_s: 180, rate_hz: 1, seed: 22}}
-    sequences: {all: [0.0, 180.0]}
-"""
+from feature_frames import two_drive_catalog
+
+CATALOG = two_drive_catalog("mini", 180, (21, 22))
 CONFIG = """experiment: mini
 datasets: [mini_dense, mini_suburban]
 stages:
