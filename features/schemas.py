@@ -262,7 +262,9 @@ FEATURES = TableSchema(
         _c("code_doppler_mps", "float64", "m/s", required=False,
            doc="pseudorange rate minus Doppler range rate, less the epoch median"),
     ),
-    keys=("time_gps_s", "sv_id"),
+    # two receivers on one vehicle see the same satellite at the same time: a pooled table
+    # is keyed by its dataset too
+    keys=("dataset", "time_gps_s", "sv_id"),
 )
 
 PREDICTIONS = TableSchema(

@@ -173,3 +173,15 @@ def test_cli_train_prints_summary(tmp_path, tables, monkeypatch, capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["model_kind"] == "svm" and out["out_dir"] == str(tmp_path / "out")
     assert (tmp_path / "out" / "model" / "manifest.json").is_file()
+
+
+def test_two_receivers_on_one_vehicle_pool_into_one_training_table():
+    # the same satellites at the same times, seen by two receivers (UrbanNav 2021 carries a
+    # u-blox, a phone and a NovAtel on one car): one pooled table, keyed by its dataset too
+    a = synthetic_features("receiver_a", n_epochs=200, n_sats=6, seed=1)
+    b = synthetic_features("receiver_b", n_epochs=200, n_sats=6, seed=2, cn0_offset_db=-6)
+    assert a[["time_gps_s", "sv_id"]].equals(b[["time_gps_s", "sv_id"]])
+    fit = training.fit_on_blocks(pd.concat([a, b], ignore_index=True), "xgboost",
+                                 {"n_estimators": 20}, (0.6, 0.2, 0.2))
+    assert set(fit.blocks["test"]["dataset"]) == {"receiver_a", "receiver_b"}
+    assert len(fit.frame) == len(a) + len(b)
