@@ -236,14 +236,15 @@ class OutlierModel:
             if not np.all(np.isfinite(s.to_numpy(np.float64))):
                 raise ValueError(f"feature column '{c}' holds NaN or infinite values")
 
-    def _require_fitted(self):
+    def require_fitted(self):
+        """RuntimeError unless the model was fitted (or loaded)."""
         if not hasattr(self, "feature_names_"):
             raise RuntimeError(f"model '{self.kind}' is not fitted")
 
     def encode(self, df: pd.DataFrame):
         """``(arrays, rows)``: the ONNX input arrays for ``df`` and, for epoch sets, the
         (E, S) row index of each slot (None otherwise)."""
-        self._require_fitted()
+        self.require_fitted()
         self.check_features(df, self.feature_names_)
         return self._encode(df)
 

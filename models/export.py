@@ -85,7 +85,7 @@ def export_artifact(model, path, metrics: dict | None = None, mlflow_run_id: str
     """Write ``model`` (fitted) as an artifact folder at ``path``; returns ``path``.
     ``training``: what the model was trained on (datasets, train set name, the time spans of
     its training and validation blocks), recorded in the manifest."""
-    model._require_fitted()
+    model.require_fitted()
     path = Path(path)
     if path.exists() and not overwrite:
         raise FileExistsError(f"artifact folder {path} exists")
