@@ -21,8 +21,9 @@ from .config import ExperimentConfig, Parallel, config_hash
 from .errors import ConfigError
 from .context import PipelineContext
 from .executor import run_units
-from . import training
+from . import closed_loop, crosseval, training
 from .stages import dataset_context, features
+from .tracking import flatten_metrics, tracked_run
 
 log = logging.getLogger("gnss_outliers")
 
@@ -86,7 +87,6 @@ def prepare_datasets(ctx: PipelineContext, force=()) -> dict[str, dict]:
 def run_experiment(ctx: PipelineContext, force=()) -> dict:
     """Run every stage of ``ctx.config``; returns the summary with ``_text`` (the closed-loop
     table) for the command line."""
-    from . import closed_loop
     bad = [f for f in force if f not in STAGE_NAMES]
     if bad:
         raise ConfigError(f"--force: unknown stage(s) {bad}; known: {list(STAGE_NAMES)}")
@@ -109,7 +109,6 @@ def run_experiment(ctx: PipelineContext, force=()) -> dict:
     t0 = time.perf_counter()
     evaluation = None
     if cfg.stages.evaluate.train_sets:
-        from . import crosseval
         log.info("stage 3/4: cross-evaluation")
         ev = crosseval.evaluate(ctx, force=("evaluate" in force or "all" in force))
         evaluation = {"out_dir": ev.get("out_dir"), "cached": ev.get("cached"),
@@ -139,16 +138,24 @@ def run_experiment(ctx: PipelineContext, force=()) -> dict:
     return {**summary, "_text": text}
 
 
-def _log_closed_loop(ctx: PipelineContext, loop: dict) -> None:
-    """One MLflow run with the closed-loop table (metrics named dataset.group.variant.x)."""
-    from .tracking import flatten_metrics, tracked_run
+def closed_loop_metrics(rows: list[dict]) -> dict[str, float]:
+    """The closed-loop table as MLflow metrics named ``dataset.group.train_set.variant.x``
+    (a pooled train set by its short stable name, so that every name stays within MLflow's
+    limit)."""
     metrics = {}
-    for r in loop["rows"]:
-        key = f"{r['dataset']}.{r['group']}.{r['train_set'] or 'none'}.{r['variant']}"
+    for r in rows:
+        train = training.train_set_name(r["train_set"]) if r["train_set"] else "none"
+        key = f"{r['dataset']}.{r['group']}.{train}.{r['variant']}"
         key = key.replace(":", "_").replace("/", "_").replace("+", "_")
         metrics.update(flatten_metrics({k: r[k] for k in ("err2d_mean_m", "err2d_p95_m",
                                                           "availability", "ms_per_epoch")
                                         if r.get(k) is not None}, key + "."))
+    return metrics
+
+
+def _log_closed_loop(ctx: PipelineContext, loop: dict) -> None:
+    """One MLflow run with the closed-loop table and the settings it ran with."""
+    metrics = closed_loop_metrics(loop["rows"])
     st = ctx.config.stages.localize
     with tracked_run(ctx.mlflow_experiment, ctx.tracking_uri(), ctx.workspace,
                      "closed-loop", tags={"stage": "closed_loop"}) as mlflow:

@@ -13,6 +13,7 @@ import pytest
 from gnss_outliers.features import schemas as S
 from gnss_outliers.features.tables import read_table
 from gnss_outliers.pipelines import cli
+from gnss_outliers.pipelines.experiment import closed_loop_metrics
 
 from feature_frames import two_drive_catalog
 
@@ -102,3 +103,17 @@ def test_a_second_run_reuses_everything_and_retrain_keeps_the_champion(experimen
     assert text.count(": unchanged") == 4, text  # 2 models x 2 train sets, champions already set
     summary = _strict(ws / "mini" / "retrain_summary.json")
     assert {d["champion_before"] for d in summary["decisions"]} == {"1"}
+
+
+def test_closed_loop_metrics_name_a_pooled_train_set_by_its_short_name():
+    pool = "+".join(f"urbannav_hk2021_{p}_{r}" for p in ("tst", "wp", "mk")
+                    for r in ("ublox", "xiaomi", "novatel"))
+    rows = [{"dataset": "smartloc_berlin_full", "group": "OOD", "train_set": pool,
+             "variant": "te_lstm:inflate/lcauchy_80", "err2d_mean_m": 9.45, "availability": 1.0},
+            {"dataset": "smartloc_berlin_full", "group": "OOD", "train_set": "",
+             "variant": "gaussian", "err2d_mean_m": 11.14}]
+    m = closed_loop_metrics(rows)
+    assert max(map(len, m)) < 250
+    assert m["smartloc_berlin_full.OOD.none.gaussian.err2d_mean_m"] == 11.14
+    short = [k for k in m if ".pool9-" in k]
+    assert len(short) == 2 and all("te_lstm_inflate_lcauchy_80" in k for k in short)
