@@ -24,9 +24,9 @@ def main() -> None:
     import torch
     torch.set_num_threads(1)
     from gnss_outliers.estimation.evaluation import summarize
-    from gnss_outliers.estimation.localizer import LocalizerSettings
-    from gnss_outliers.estimation.strategies import (PRIOR_COLUMN, StrategyLocalizer,
-                                                     apply_strategy, make_strategy_noise)
+    from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
+    from gnss_outliers.estimation.strategies import (PRIOR_COLUMN, apply_strategy,
+                                                     make_strategy_noise)
     from gnss_outliers.features.synthetic_drive import generate_drive, settings_for
     from gnss_outliers.features.wls import solve_wls
     from gnss_outliers.models.base import build_model
@@ -67,15 +67,15 @@ def main() -> None:
                 po = apply_strategy("prior", obs, oracle)
                 noise.set_priors(po["time_gps_s"].to_numpy(), po["sv_id"].to_numpy(),
                                  po[PRIOR_COLUMN].to_numpy())
-        loc = StrategyLocalizer(noise, LocalizerSettings(), adjust=adjust)
+        loc = Localizer(noise, LocalizerSettings(), adjust=adjust)
         tr = loc.run_online(obs, d.odometry, wls)
         s = summarize(tr, d.ground_truth)["overall"]
         label = f"oracle:{strategy}/{base}" if strategy else base
         print(f"{label:<34}{s['online_solve_ms_mean']:10.2f}{s['online_solve_ms_std']:8.2f}"
               f"{s['online_err2d_mean_m']:12.2f}{s['online_err2d_p95_m']:8.2f}")
     if a.prior_base != a.base:
-        tr = StrategyLocalizer(make_strategy_noise(a.prior_base, None),
-                               LocalizerSettings()).run_online(obs, d.odometry, wls)
+        tr = Localizer(make_strategy_noise(a.prior_base, None),
+                       LocalizerSettings()).run_online(obs, d.odometry, wls)
         s = summarize(tr, d.ground_truth)["overall"]
         print(f"{a.prior_base:<34}{s['online_solve_ms_mean']:10.2f}"
               f"{s['online_solve_ms_std']:8.2f}{s['online_err2d_mean_m']:12.2f}"

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gnss_outliers.estimation.noise_models import EpochContext
 from gnss_outliers.estimation.variants import VARIANT_NAMES, make_noise
 
 
@@ -43,11 +44,12 @@ def isolation(variants, n_epochs=600, n_sats=12, rounds=4, seed=0):
         k_rounds = rounds if nm.iterative else 1
         t0 = time.perf_counter()
         for k in range(n_epochs):
+            ctx = EpochContext.of(sv, sigma, k=k, time_gps_s=float(k), motion_delta_m=5.0)
             r = None
             for _ in range(k_rounds):
-                nm.factor_noise(sv, sigma, r)
+                nm.factor_noise(ctx, r)
                 r = res[k]
-            nm.observe(sv, res[k], sigma, 5.0)
+            nm.observe(ctx, res[k])
         dt = (time.perf_counter() - t0) / n_epochs * 1e3
         print(f"{name:<14} {dt:9.3f} {dt * 1e3 / (n_sats * k_rounds):10.2f}")
 

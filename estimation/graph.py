@@ -172,14 +172,18 @@ def motion_factor(k0: int, k1: int, t0: float, t1: float, q: float) -> gtsam.Non
                                         np.full(3, float(q)))
 
 
+def clock_sigmas(dt: float, pn: ProcessNoise) -> tuple[float, float]:
+    """Sigmas of the clock bias (m) and drift (m/s) random walks over dt seconds."""
+    return max(np.sqrt(pn.clock_bias_q * dt), 1e-3), max(np.sqrt(pn.clock_drift_q * dt), 1e-4)
+
+
 def clock_factors(k0: int, k1: int, dt: float, gnss: list[str], ref: str, jump_m: float | None,
                   isb_m: dict[str, float], pn: ProcessNoise) -> list[gtsam.NonlinearFactor]:
     """Bias + drift process between epochs k0 and k1 (dt s); ``jump_m`` not None: a receiver
     reset of about that size (m) happened, so the bias chain is only held loosely and the
     inter-system biases keep the constellations together."""
     out = []
-    sig_b = max(np.sqrt(pn.clock_bias_q * dt), 1e-3) / C_MPS
-    sig_d = max(np.sqrt(pn.clock_drift_q * dt), 1e-4) / C_MPS
+    sig_b, sig_d = (v / C_MPS for v in clock_sigmas(dt, pn))
     for g in gnss:
         if jump_m is None:
             b, s = 0.0, sig_b
@@ -245,13 +249,20 @@ class OdometryNoise:
     3e-4 rad^2/s) and the integrated speed is 0.7 % long: 2 % and 1e-4 rad^2/s hold the shape
     without forcing the drift. A wheel odometer measures no vertical speed in the body frame
     (smartLoc's files give 0 +- 0.03 m/s); holding it ties the height of every epoch to its
-    neighbours, which took the Berlin batch error from 10.3 to 8.6 m (Fair 90 %)."""
+    neighbours, which took the Berlin batch error from 10.3 to 8.6 m (Fair 90 %).
+
+    split_heading: the heading factor's two rows taken along and across the direction of
+    travel (the predicted velocity), each with its own sigma -- the speed ratio along it
+    (odometry speed noise), the turn across it (yaw-rate noise) -- instead of one isotropic
+    sigma that charges the speed noise to the turn as well (at 6 m/s the isotropic sigma let
+    the heading wander 0.02 rad per 0.2-s epoch where the yaw rate allows 0.0005)."""
 
     slip_fraction: float = 0.02
     heading_q: float = 1e-4
     stop_speed_mps: float = 0.2
     zero_velocity_sigma_mps: float = 0.05
     vertical_sigma_mps: float | None = 0.03
+    split_heading: bool = False
 
 
 def rotation_2d(angle_rad: float) -> np.ndarray:
@@ -260,33 +271,77 @@ def rotation_2d(angle_rad: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
-def odometry_factors(k0: int, k1: int, t0: float, t1: float, od: OdometryAtEpochs,
-                     frame: np.ndarray, on: OdometryNoise) -> list[gtsam.NonlinearFactor]:
-    """Distance and heading-change factors between epochs k0, k1, and the up velocity of k1
-    held at 0; frame: (3,3) ECEF -> east, north, up rows."""
-    out = []
+@dataclass
+class OdometryStep:
+    """The odometry between epochs k0 and k1 as factor terms (any of them None when absent):
+
+    vertical: (up (3,) ECEF unit vector, sigma m/s) -- up velocity of k1 held at 0;
+    stop_sigma_mps: V(k1) = 0 with this sigma (stopped);
+    distance: (d m, sigma m) -- |X(k1) - X(k0)| = d;
+    heading: (A1, A0, sigma): linear rows A1 V(k1) + A0 V(k0) = 0, A (m, 3), sigma (m,)."""
+
+    vertical: tuple[np.ndarray, float] | None = None
+    stop_sigma_mps: float | None = None
+    distance: tuple[float, float] | None = None
+    heading: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+
+def odometry_step(k0: int, k1: int, t0: float, t1: float, od: OdometryAtEpochs,
+                  frame: np.ndarray, on: OdometryNoise,
+                  direction: np.ndarray | None = None) -> OdometryStep | None:
+    """The odometry terms between epochs k0 and k1 (None without odometry at both): distance
+    travelled, heading change ``s_k0 H V(k1) - s_k1 R(dpsi) H V(k0) = 0`` (H: ECEF -> local
+    east/north; its rows along and across ``direction`` (ECEF velocity) when
+    ``on.split_heading``), zero velocity when stopped, the up velocity of k1.
+    frame: (3,3) ECEF -> east, north, up rows."""
     if not (od.valid[k0] and od.valid[k1]):
-        return out
-    h_en = frame[:2]
-    if on.vertical_sigma_mps:
-        out.append(vertical_velocity_factor(k1, frame[2], on.vertical_sigma_mps))
+        return None
+    vertical = (frame[2], float(on.vertical_sigma_mps)) if on.vertical_sigma_mps else None
     dt = max(t1 - t0, 1e-3)
     s0, s1 = od.speed[k0], od.speed[k1]
     d = od.dist[k1] - od.dist[k0]
     if s1 < on.stop_speed_mps:
-        out.append(linear_factor([(V(k1), np.eye(3), np.zeros(3))], np.zeros(3),
-                                 on.zero_velocity_sigma_mps + np.sqrt(od.var_speed[k1])))
-        return out
+        return OdometryStep(vertical, on.zero_velocity_sigma_mps + np.sqrt(od.var_speed[k1]))
+    distance = None
     if d > 0.3:
         sig_d = np.sqrt(od.var_speed[k1] * dt * dt + (on.slip_fraction * d) ** 2) + 0.02
-        out.append(gtsam.RangeFactor3(X(k0), X(k1), float(d), _iso(1, sig_d)))
+        distance = (float(d), float(sig_d))
+    heading = None
     if s0 >= on.stop_speed_mps:
-        dpsi = od.heading[k1] - od.heading[k0]
-        rot = rotation_2d(dpsi)
+        h_en = frame[:2]
+        rot = rotation_2d(od.heading[k1] - od.heading[k0])
         sig_psi = np.sqrt(od.var_yaw_rate[k1] * dt * dt + on.heading_q * dt)
-        sig = np.sqrt((s0 * s1 * sig_psi) ** 2 + (s0 + s1) ** 2 * od.var_speed[k1]) + 1e-3
-        out.append(linear_factor([(V(k1), s0 * h_en, np.zeros(3)),
-                                  (V(k0), -s1 * rot @ h_en, np.zeros(3))], np.zeros(2), sig))
+        a1, a0 = s0 * h_en, -s1 * rot @ h_en
+        u = None if direction is None else h_en @ np.asarray(direction, np.float64)
+        if on.split_heading and u is not None and np.linalg.norm(u) > 0.5:
+            u = u / np.linalg.norm(u)
+            rows = np.array([u, [-u[1], u[0]]])
+            sig = np.array([np.sqrt((s0 * s0 + s1 * s1) * od.var_speed[k1]),
+                            s0 * s1 * sig_psi]) + 1e-3
+            heading = (rows @ a1, rows @ a0, sig)
+        else:
+            sig = np.sqrt((s0 * s1 * sig_psi) ** 2 + (s0 + s1) ** 2 * od.var_speed[k1]) + 1e-3
+            heading = (a1, a0, np.full(2, sig))
+    return OdometryStep(vertical, None, distance, heading)
+
+
+def odometry_factors(k0: int, k1: int, step: OdometryStep | None
+                     ) -> list[gtsam.NonlinearFactor]:
+    """The native GTSAM factors of an ``OdometryStep`` between epochs k0 and k1."""
+    out = []
+    if step is None:
+        return out
+    if step.vertical is not None:
+        out.append(vertical_velocity_factor(k1, *step.vertical))
+    if step.stop_sigma_mps is not None:
+        out.append(linear_factor([(V(k1), np.eye(3), np.zeros(3))], np.zeros(3),
+                                 step.stop_sigma_mps))
+    if step.distance is not None:
+        out.append(gtsam.RangeFactor3(X(k0), X(k1), step.distance[0], _iso(1, step.distance[1])))
+    if step.heading is not None:
+        a1, a0, sig = step.heading
+        out.append(linear_factor([(V(k1), a1, np.zeros(3)), (V(k0), a0, np.zeros(3))],
+                                 np.zeros(len(sig)), sig))
     return out
 
 

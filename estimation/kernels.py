@@ -30,8 +30,8 @@ import gtsam
 import numpy as np
 from scipy import integrate, optimize
 
-KERNELS = ("fair", "cauchy", "gm", "welsch", "huber", "tukey")
-EFFICIENCIES = (95, 90, 85, 80)
+from .registry import EFFICIENCIES, KERNELS
+
 
 _GTSAM_CLASS = {
     "fair": "Fair",

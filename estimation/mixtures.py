@@ -11,7 +11,9 @@ started from the previous fit). It is a *max-mixture*: each pseudorange gets the
 component k maximising π_k N(ε; μ_k, σ_k²) of its current residual (shift μ_k, σ_k), so the
 choice is re-made while the localizer iterates; before the first solve the dominant
 component is used. Until a satellite's window holds ``min_samples`` residuals it falls back
-to a Cauchy kernel on the a-priori σ.
+to the receiver's shared mixture (``shared_mixture.SharedMixture``: every pseudorange of the
+receiver, thousands of samples; its components scaled by the a-priori σ), before that one
+exists to a Cauchy kernel on the a-priori σ.
 
 ``MHGMMNoise``: the paper's multi-hypothesis model. Per pseudorange a discrete d:
 d = 0 -> Cauchy-robust whitened residual on the a-priori σ (no shift);
@@ -19,7 +21,11 @@ d = 1 -> Λ_k^{1/2}(ε − μ_k*), a Gaussian on the selected mixture component 
 one by default), μ_k* = μ_k, or μ_k + Δμ with MPMA (``mpma.py``, Σ̃ = Δr²/9). d is chosen by
 comparing the paper's pseudo-probabilities with the same normaliser |Λ|^{1/2}/(2π)^{1/2}:
 p(ε|d=0) ∝ 1 − exp(−m²/2) and p(ε|d=1) ∝ exp(−m²/2), m² = Λ_k (ε − μ_k*)², so d = 1 exactly
-when m² < 2 ln 2.
+when m² < 2 ln 2. While a satellite's window is short, the shared mixture's line-of-sight
+component is its d = 1 hypothesis; once it is fitted, the per-satellite fit takes the shared
+mixture as its prior (the prior variance of its components: the shared line-of-sight
+variance at the window's a-priori σ, instead of the window's own MAD scale), so the
+hypothesis selection and MPMA work on a component no narrower than the receiver's.
 
 Why an alternation and not GTSAM's hybrid module: d is chosen DCSAM-style, alternating with
 the continuous solve through the localizer's ``iterative`` loop (fix d from the current
@@ -37,88 +43,70 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from typing import Sequence
 
 import numpy as np
 
 from . import one_sided
-from .kernels import KERNELS, gaussian_noise, robust_noise, tuning_constant
+from .kernels import KERNELS, tuning_constant
 from .mpma import mpma_mean
-from .noise_models import FactorNoise
+from .noise_models import EpochContext, FactorNoise, Kernel, Switch
+from .shared_mixture import SharedMixture, SharedMixtureSettings
 from .vbgmm import GMM1D, VBGMM
 
 _D1_THRESHOLD = 2.0 * math.log(2.0)  # m² below which p(ε|d=1) > p(ε|d=0)
 
 
-class GaussianNoise:
-    """Plain Gaussian on the a-priori σ."""
+class _Static:
+    """A static model: the same kernel on the a-priori σ of every pseudorange."""
 
-    name = "gaussian"
     iterative = False
+    kernel = Kernel()
 
-    def factor_noise(self, sv_ids: Sequence[str], sigma_m: np.ndarray,
-                     residual_m: np.ndarray | None, motion_delta_m=None) -> list[FactorNoise]:
-        return [FactorNoise(gaussian_noise(s)) for s in np.asarray(sigma_m, dtype=float)]
+    def factor_noise(self, ctx: EpochContext, residual_m: np.ndarray | None
+                     ) -> list[FactorNoise]:
+        k = self.kernel
+        return [FactorNoise(float(s), 0.0, k) for s in np.asarray(ctx.sigma_m, np.float64)]
 
-    def observe(self, sv_ids, residual_m, sigma_m, motion_delta_m) -> None:
+    def observe(self, ctx: EpochContext, residual_m: np.ndarray) -> None:
         return None
 
     def reset(self) -> None:
         return None
 
 
-class RobustKernelNoise:
+class GaussianNoise(_Static):
+    """Plain Gaussian on the a-priori σ."""
+
+    name = "gaussian"
+
+
+class RobustKernelNoise(_Static):
     """A static M-estimator (``kernel`` in kernels.KERNELS) on the a-priori σ, its constant
     from ``efficiency`` (%) or given as ``c``."""
-
-    iterative = False
 
     def __init__(self, kernel: str, efficiency: float | None = 95, c: float | None = None,
                  name: str | None = None):
         if kernel not in KERNELS:
             raise ValueError(f"unknown kernel '{kernel}'; valid: {', '.join(KERNELS)}")
-        self.kernel = kernel
         self.efficiency = efficiency
         self.c = float(c) if c is not None else tuning_constant(kernel, efficiency)
+        self.kernel = Kernel(kernel, self.c)
         self.name = name or (f"{kernel}_{int(round(efficiency))}" if c is None
                              else f"{kernel}_c{self.c:g}")
 
-    def factor_noise(self, sv_ids: Sequence[str], sigma_m: np.ndarray,
-                     residual_m: np.ndarray | None, motion_delta_m=None) -> list[FactorNoise]:
-        return [FactorNoise(robust_noise(self.kernel, self.c, s))
-                for s in np.asarray(sigma_m, dtype=float)]
 
-    def observe(self, sv_ids, residual_m, sigma_m, motion_delta_m) -> None:
-        return None
-
-    def reset(self) -> None:
-        return None
-
-
-class OneSidedCauchyNoise:
+class OneSidedCauchyNoise(_Static):
     """The one-sided Cauchy (``one_sided.py``) on the a-priori σ: ``c_long`` from
     ``efficiency`` (%) or given, ``c_short`` the symmetric Cauchy's 95 % constant."""
-
-    iterative = False
 
     def __init__(self, efficiency: float | None = 60, c_long: float | None = None):
         self.efficiency = efficiency
         self.c_long = (float(c_long) if c_long is not None
                        else one_sided.tuning_constant(efficiency))
         self.c_short = one_sided.short_constant()
+        self.kernel = Kernel(one_sided.NAME, self.c_long, self.c_short)
         self.name = (f"{one_sided.NAME}_{int(round(efficiency))}" if c_long is None
                      else f"{one_sided.NAME}_c{self.c_long:g}")
-
-    def factor_noise(self, sv_ids: Sequence[str], sigma_m: np.ndarray,
-                     residual_m: np.ndarray | None, motion_delta_m=None) -> list[FactorNoise]:
-        return [FactorNoise(one_sided.robust_noise(self.c_long, self.c_short, s))
-                for s in np.asarray(sigma_m, dtype=float)]
-
-    def observe(self, sv_ids, residual_m, sigma_m, motion_delta_m) -> None:
-        return None
-
-    def reset(self) -> None:
-        return None
 
 
 class _WindowedMixtures:
@@ -129,19 +117,23 @@ class _WindowedMixtures:
     one component at 0 m; ``sigma_floor`` bounds a component's σ from below by that multiple
     of the pseudorange's a-priori σ (0: no bound; a window of residuals from the solved
     estimate is narrower than the truth, since the estimate followed it); ``warm_max_iter``
-    caps the EM iterations of a warm refit (None: run to convergence).
+    caps the EM iterations of a warm refit (None: run to convergence); ``shared``: the
+    receiver's shared mixture as fallback and prior (None: the paper's model alone).
 
     The satellites of an epoch that are due for a refit are fitted together
     (``VBGMM.fit_many``), and each posterior is copied into a padded table (weights, means,
     variances per component) so an epoch's components are gathered by one indexing step."""
 
     iterative = True
-    uses_motion = False
+    ungated = True
 
     def __init__(self, window: int = 30, min_samples: int = 15, n_components: int = 3,
                  fixed_zero: bool = False, cauchy_efficiency: float = 85,
                  refit_every: int = 3, sigma_floor: float = 1.0, warm_max_iter: int | None = None,
-                 vb: VBGMM | None = None, one_sided_efficiency: float | None = None):
+                 vb: VBGMM | None = None, one_sided_efficiency: float | None = None,
+                 shared: SharedMixtureSettings | None = SharedMixtureSettings(kind="mm",
+                                                                               refit_every=5),
+                 tied: bool = True, prior_strength: float = 10.0):
         if min_samples > window:
             raise ValueError(f"min_samples ({min_samples}) exceeds the window ({window})")
         if sigma_floor < 0:
@@ -156,16 +148,26 @@ class _WindowedMixtures:
         self.cauchy_c = tuning_constant("cauchy", cauchy_efficiency)
         self._one_sided = (None if one_sided_efficiency is None
                            else OneSidedCauchyNoise(one_sided_efficiency))
+        self.shared = None if shared is None else SharedMixture(shared)
+        if tied and self.shared is None:
+            raise ValueError("tied components need the shared mixture (shared=None given)")
+        self.tied = bool(tied)
+        self.prior_strength = float(prior_strength)
         self.reset()
 
     def reset(self) -> None:
         """Forget every window and fit."""
         self._windows: dict[str, deque] = {}
+        self._sigmas: dict[str, deque] = {}
         self._fits: dict[str, GMM1D | None] = {}
         self._new: dict[str, int] = {}
         self.motion_delta_m = 0.0
         self.n_fits = 0
-        # row 0 of the table: "no usable fit" (Cauchy fallback)
+        self._n_observed = 0
+        self._components_cache = None
+        if self.shared is not None:
+            self.shared.reset()
+        # row 0 of the table: "no usable fit" (fallback)
         self._row: dict[str, int] = {}
         k = max(1, self.vb.n_components)
         self._tab_ok = np.zeros(8, bool)
@@ -175,21 +177,41 @@ class _WindowedMixtures:
         self._tab_m = np.zeros((8, k))
         self._tab_v = np.ones((8, k))
 
-    def observe(self, sv_ids: Sequence[str], residual_m: np.ndarray, sigma_m: np.ndarray,
-                motion_delta_m: float) -> None:
+    def observe(self, ctx: EpochContext, residual_m: np.ndarray) -> None:
         res = np.asarray(residual_m, dtype=float)
-        for sv, r in zip(sv_ids, res):
+        self._n_observed += 1
+        for sv, r, sg in zip(ctx.sv_ids, res, ctx.sigma_m):
             if not np.isfinite(r):
                 continue
             w = self._windows.get(sv)
             if w is None:
                 w = self._windows[sv] = deque(maxlen=self.window)
+                self._sigmas[sv] = deque(maxlen=self.window)
             w.append(float(r))
+            self._sigmas[sv].append(float(sg))
             self._new[sv] = self._new.get(sv, 0) + 1
-        if motion_delta_m is not None and np.isfinite(motion_delta_m):
-            self.motion_delta_m = float(motion_delta_m)
+        if self.shared is not None:
+            self.shared.add_epoch(ctx.time_gps_s, ctx.gnss, res, ctx.sigma_m)
+        if ctx.motion_delta_m is not None and np.isfinite(ctx.motion_delta_m):
+            self.motion_delta_m = float(ctx.motion_delta_m)
 
-    def _refresh(self, sv_ids: Sequence[str]) -> None:
+    def observe_window(self, times, gnss, sigma_m, residual_m) -> None:
+        if self.shared is not None:
+            self.shared.set_window(gnss, residual_m, sigma_m)
+
+    def _prior_variance(self, sv: str) -> float | None:
+        """The shared line-of-sight variance at the median a-priori σ of sv's window (m²)."""
+        if self.shared is None:
+            return None
+        self.shared.refresh()
+        mix = self.shared.mixture(self.shared.key_of(sv[:1]))
+        if mix is None:
+            return None
+        los = int(np.argmin(np.abs(mix.means)))
+        scale = float(np.median(self._sigmas[sv])) if mix.per_sigma else 1.0
+        return float((mix.sds[los] * scale) ** 2)
+
+    def _refresh(self, sv_ids) -> None:
         """Refit, together and warm started, every satellite of ``sv_ids`` that got
         ``refit_every`` new residuals (or any, before its first fit) and holds at least
         ``min_samples``."""
@@ -202,7 +224,10 @@ class _WindowedMixtures:
         if not due:
             return
         xs = [np.fromiter(self._windows[sv], float, len(self._windows[sv])) for sv in due]
-        fits = self.vb.fit_many(xs, [self._fits.get(sv) for sv in due])
+        prior = [self._prior_variance(sv) for sv in due]
+        fits = self.vb.fit_many(xs, [self._fits.get(sv) for sv in due],
+                                prior_variances=prior if any(v is not None for v in prior)
+                                else None)
         for sv, g in zip(due, fits):
             self._new[sv] = 0
             self._fits[sv] = g
@@ -238,7 +263,7 @@ class _WindowedMixtures:
         self._tab_dom[row] = g.dominant
         self._tab_nc[row] = k
 
-    def _gather(self, sv_ids: Sequence[str]):
+    def _gather(self, sv_ids):
         """Refresh the fits of ``sv_ids`` and return their table rows (0: no usable fit)."""
         self._refresh(sv_ids)
         get = self._row.get
@@ -259,12 +284,17 @@ class _WindowedMixtures:
             return self._one_sided
         return RobustKernelNoise("cauchy", c=self.cauchy_c, name="cauchy_seed")
 
-    def _fallback(self, sigma: float, hypothesis: int = 0) -> FactorNoise:
+    @property
+    def warmup_noise(self) -> RobustKernelNoise | OneSidedCauchyNoise:
+        """Online, the same static guard while the solver warms up: the windows then fill
+        with the residuals of a robust (and innovation-gated) solution."""
+        return self.seed_noise
+
+    def guard(self, sigma: float, hypothesis: int = 0) -> FactorNoise:
         """The robust guard on the a-priori σ (no fit yet, d = 0, or no component fits)."""
         if self._one_sided is not None:
-            o = self._one_sided
-            return FactorNoise(one_sided.robust_noise(o.c_long, o.c_short, sigma), 0.0, hypothesis)
-        return FactorNoise(robust_noise("cauchy", self.cauchy_c, sigma), 0.0, hypothesis)
+            return FactorNoise(float(sigma), 0.0, self._one_sided.kernel, hypothesis)
+        return FactorNoise(float(sigma), 0.0, Kernel("cauchy", self.cauchy_c), hypothesis)
 
     def _floored_var(self, var, sigma) -> np.ndarray:
         """Component variance(s) bounded below by (sigma_floor · a-priori σ)²."""
@@ -275,6 +305,81 @@ class _WindowedMixtures:
         """A fit not to be trusted: no component or non-finite parameters."""
         return (g.n_components == 0 or not np.isfinite(g.means).all()
                 or not (np.isfinite(g.variances) & (g.variances > 0)).all())
+
+    def components(self, ctx: EpochContext):
+        """The mixture each pseudorange of ``ctx`` is judged by, in metres: (ok (n,), weights,
+        means, variances (n, K), padded with weight 0). Tied (default): the receiver's shared
+        components scaled by the pseudorange's a-priori σ, weighted by its satellite's
+        posterior weights -- the shared weights as a Dirichlet prior of ``prior_strength``
+        samples, updated by the responsibilities of the satellite's window. Untied (the seed's
+        model): the satellite's own VB fit, the shared mixture while its window is short."""
+        key = (ctx.k, ctx.time_gps_s, ctx.n, self._n_observed,
+               -1 if self.shared is None else self.shared.n_fits)
+        if self._components_cache is not None and self._components_cache[0] == key:
+            return self._components_cache[1]  # a noise round of the same epoch
+        out = self._components(ctx)
+        self._components_cache = (key, out)
+        return out
+
+    def _components(self, ctx: EpochContext):
+        if not self.tied:
+            rows = self._gather(ctx.sv_ids)
+            ok = self._tab_ok[rows].copy()
+            w, m, v = self._tab_w[rows], self._tab_m[rows], self._tab_v[rows]
+            if ok.all() or self.shared is None:
+                return ok, w, m, v
+            sw, sm, sv_, sok = self._tied(ctx, use_window=False)
+            fill = ~ok & sok
+            kk = max(w.shape[1], sw.shape[1])
+            pad = lambda a, c: np.pad(a, ((0, 0), (0, kk - a.shape[1])), constant_values=c)  # noqa: E731
+            w, m, v, sw, sm, sv_ = (pad(w, 0.0), pad(m, 0.0), pad(v, 1.0), pad(sw, 0.0),
+                                    pad(sm, 0.0), pad(sv_, 1.0))
+            w[fill], m[fill], v[fill] = sw[fill], sm[fill], sv_[fill]
+            return ok | fill, w, m, v
+        sw, sm, sv_, sok = self._tied(ctx, use_window=True)
+        return sok, sw, sm, sv_
+
+    def _tied(self, ctx: EpochContext, use_window: bool):
+        """Shared components per row (see ``components``); ok False where the shared
+        mixture of the row's constellation is not fitted yet. The responsibilities of every
+        window of the epoch are computed at once, per constellation."""
+        n = ctx.n
+        self.shared.refresh()
+        sigma = np.asarray(ctx.sigma_m, float)
+        groups = {}
+        for g in np.unique(ctx.gnss):
+            mix = self.shared.mixture(self.shared.key_of(str(g)))
+            if mix is not None:
+                groups[str(g)] = mix
+        kk = max([1] + [mix.n_components for mix in groups.values()])
+        ok = np.zeros(n, bool)
+        w, mu, var = np.zeros((n, kk)), np.zeros((n, kk)), np.ones((n, kk))
+        for g, mix in groups.items():
+            rows = np.flatnonzero(ctx.gnss == g)
+            K = mix.n_components
+            scale = sigma[rows] if mix.per_sigma else np.ones(len(rows))
+            weights = np.broadcast_to(mix.weights, (len(rows), K)).copy()
+            if use_window:
+                lens = np.array([len(self._windows.get(sv, ())) for sv in ctx.sv_ids[rows]])
+                have = np.flatnonzero(lens > 0)
+                if have.size:
+                    sv_have = ctx.sv_ids[rows][have]
+                    r = np.concatenate([np.fromiter(self._windows[sv], float) for sv in sv_have])
+                    s_w = np.concatenate([np.fromiter(self._sigmas[sv], float)
+                                          for sv in sv_have])
+                    ll = mix._parts(r / (s_w if mix.per_sigma else 1.0))[2][:, :K]
+                    resp = np.exp(ll - ll.max(axis=1, keepdims=True))
+                    resp /= resp.sum(axis=1, keepdims=True)
+                    starts = np.r_[0, np.cumsum(lens[have])[:-1]]
+                    counts = np.add.reduceat(resp, starts, axis=0)
+                    a = self.prior_strength
+                    weights[have] = ((a * mix.weights + counts)
+                                     / (a + lens[have])[:, None])
+            ok[rows] = True
+            w[rows, :K] = weights
+            mu[rows, :K] = mix.means[None, :] * scale[:, None]
+            var[rows, :K] = (mix.sds[None, :] * scale[:, None]) ** 2
+        return w, mu, var, ok
 
 
 class GMMNoise(_WindowedMixtures):
@@ -291,15 +396,14 @@ class GMMNoise(_WindowedMixtures):
         self.gate_sigma = None if gate_sigma is None else float(gate_sigma)
         super().__init__(**kw)
 
-    def factor_noise(self, sv_ids: Sequence[str], sigma_m: np.ndarray,
-                     residual_m: np.ndarray | None, motion_delta_m=None) -> list[FactorNoise]:
-        sigma = np.asarray(sigma_m, dtype=float)
-        rows = self._gather(sv_ids)
-        n = rows.size
-        ok = self._tab_ok[rows]
-        means, w = self._tab_m[rows], self._tab_w[rows]
-        var = self._floored_var(self._tab_v[rows], sigma[:, None])
-        k = self._tab_dom[rows].copy()
+    def factor_noise(self, ctx: EpochContext, residual_m: np.ndarray | None
+                     ) -> list[FactorNoise]:
+        sigma = np.asarray(ctx.sigma_m, dtype=float)
+        n = ctx.n
+        ok, w, means, var = self.components(ctx)
+        var = self._floored_var(var, sigma[:, None])
+        nc = (w > 0).sum(axis=1)
+        k = np.argmax(w, axis=1)
         res = None if residual_m is None else np.asarray(residual_m, dtype=float)
         if res is not None and self.mode == "max_mixture":
             # the max-mixture choice on the floored components (padding: weight 0)
@@ -308,22 +412,25 @@ class GMMNoise(_WindowedMixtures):
             fin = np.isfinite(res)
             k[fin] = np.argmax(lp[fin], axis=1)
         i = np.arange(n)
-        mu, vk = means[i, k], var[i, k]
-        sd = np.sqrt(vk)
+        mu, sd = means[i, k], np.sqrt(var[i, k])
         gated = np.zeros(n, bool)
         if self.gate_sigma is not None and res is not None:
             # no component explains the residual: the Cauchy guard, not a wide Gaussian
             with np.errstate(invalid="ignore"):
                 gated = np.abs(res - mu) > self.gate_sigma * sd
-        nc = self._tab_nc[rows]
+        m2 = np.inf if self.gate_sigma is None else self.gate_sigma ** 2
         out = []
         for j in range(n):
             if not ok[j]:
-                out.append(self._fallback(sigma[j]))
-            elif gated[j]:
-                out.append(self._fallback(sigma[j], int(nc[j])))
+                out.append(self.guard(sigma[j]))
+                continue
+            g = self.guard(sigma[j], int(nc[j]))
+            sw = Switch(float(mu[j]), float(sd[j]), m2, g.sigma_m, g.kernel)
+            if gated[j]:
+                out.append(FactorNoise(g.sigma_m, 0.0, g.kernel, int(nc[j]), switch=sw))
             else:
-                out.append(FactorNoise(gaussian_noise(float(sd[j])), float(mu[j]), int(k[j])))
+                out.append(FactorNoise(float(sd[j]), float(mu[j]), Kernel(), int(k[j]),
+                                       switch=sw))
         return out
 
 
@@ -331,9 +438,9 @@ class MHGMMNoise(_WindowedMixtures):
     """The paper's multi-hypothesis GMM noise model, with or without MPMA.
 
     component: 'dominant' (the paper's k*, the largest weight) or 'max_likelihood'
-    (k* maximising π_k N(ε; μ_k, σ_k²) of the current residual). With MPMA the localizer
-    passes the predicted motion of the epoch (``motion_delta_m``); without it the last motion
-    given (to ``factor_noise`` or ``observe``) is used.
+    (k* maximising π_k N(ε; μ_k, σ_k²) of the current residual). With MPMA the motion
+    predicted into the epoch (``EpochContext.motion_delta_m``) sets Σ̃; at the start of a
+    chain, the last motion observed.
     """
 
     def __init__(self, mpma: bool = False, component: str = "dominant", **kw):
@@ -344,10 +451,6 @@ class MHGMMNoise(_WindowedMixtures):
         self.name = "mhgmm_mpma" if self.mpma else "mhgmm"
         super().__init__(**kw)
 
-    @property
-    def uses_motion(self) -> bool:
-        return self.mpma
-
     def hypotheses(self, residual_m: np.ndarray, means: np.ndarray, precisions: np.ndarray,
                    motion_delta_m: float) -> tuple[np.ndarray, np.ndarray]:
         """(d, μ*) for residuals against the selected components (vectorised)."""
@@ -357,37 +460,40 @@ class MHGMMNoise(_WindowedMixtures):
         m2 = precisions * (eps - mu) ** 2
         return (m2 < _D1_THRESHOLD).astype(int), mu
 
-    def factor_noise(self, sv_ids: Sequence[str], sigma_m: np.ndarray,
-                     residual_m: np.ndarray | None, motion_delta_m=None) -> list[FactorNoise]:
-        if motion_delta_m is not None and np.isfinite(motion_delta_m):
-            self.motion_delta_m = float(motion_delta_m)
-        sigma = np.asarray(sigma_m, dtype=float)
-        rows = self._gather(sv_ids)
-        n = rows.size
-        ready = self._tab_ok[rows]
+    def factor_noise(self, ctx: EpochContext, residual_m: np.ndarray | None
+                     ) -> list[FactorNoise]:
+        if ctx.motion_delta_m is not None and np.isfinite(ctx.motion_delta_m):
+            self.motion_delta_m = float(ctx.motion_delta_m)
+        sigma = np.asarray(ctx.sigma_m, dtype=float)
+        n = ctx.n
+        ready, w, m, v = self.components(ctx)
         d = np.zeros(n, dtype=int)
         mu = np.zeros(n)
         precs = np.ones(n)
-        if residual_m is not None and ready.any():
+        with_component = np.zeros(n, bool)
+        if residual_m is not None:
             res = np.asarray(residual_m, dtype=float)
-            k = self._tab_dom[rows]
+            k = np.argmax(w, axis=1)
             if self.component == "max_likelihood":
-                w, m, v = self._tab_w[rows], self._tab_m[rows], self._tab_v[rows]
                 with np.errstate(divide="ignore", invalid="ignore"):
                     lp = np.log(w) - 0.5 * np.log(v) - 0.5 * (res[:, None] - m) ** 2 / v
                 fin = np.isfinite(res)
                 k = np.where(fin, np.argmax(np.where(np.isnan(lp), -np.inf, lp), axis=1), k)
             i = np.arange(n)
-            precs = 1.0 / self._floored_var(self._tab_v[rows][i, k], sigma)
+            precs = 1.0 / self._floored_var(v[i, k], sigma)
             ok = ready & np.isfinite(res)
             if ok.any():
-                d[ok], mu[ok] = self.hypotheses(res[ok], self._tab_m[rows][i, k][ok], precs[ok],
+                d[ok], mu[ok] = self.hypotheses(res[ok], m[i, k][ok], precs[ok],
                                                 self.motion_delta_m)
+            with_component = ok
         sd = 1.0 / np.sqrt(precs)
         out = []
         for j in range(n):
+            g = self.guard(sigma[j])
+            sw = (Switch(float(mu[j]), float(sd[j]), _D1_THRESHOLD, g.sigma_m, g.kernel)
+                  if with_component[j] else None)
             if d[j] == 1:
-                out.append(FactorNoise(gaussian_noise(float(sd[j])), float(mu[j]), 1))
+                out.append(FactorNoise(float(sd[j]), float(mu[j]), Kernel(), 1, switch=sw))
             else:
-                out.append(self._fallback(sigma[j]))
+                out.append(FactorNoise(g.sigma_m, 0.0, g.kernel, 0, switch=sw))
         return out

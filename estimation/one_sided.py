@@ -25,9 +25,8 @@ import numpy as np
 from scipy import integrate, optimize
 
 from .kernels import tuning_constant as symmetric_constant
-
-ONE_SIDED_EFFICIENCIES = (80, 70, 60, 50)
-NAME = "lcauchy"
+from .registry import ONE_SIDED_EFFICIENCIES
+from .registry import ONE_SIDED_KERNEL as NAME
 
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 

@@ -24,13 +24,12 @@ from . import graph as G
 from .clock import init_clocks
 from .evaluation import ground_truth_at
 from .localizer import Localizer, LocalizerSettings
-from .noise_models import FactorNoise
-from .one_sided import mestimator as one_sided_cauchy
+from . import one_sided
+from .noise_models import EpochContext, FactorNoise, Kernel
 
-_KERNELS = {"cauchy": gtsam.noiseModel.mEstimator.Cauchy,
-            "huber": gtsam.noiseModel.mEstimator.Huber,
-            "gaussian": None,
-            "lower_cauchy": "lower_cauchy"}
+#: reference kernel -> the localizer's kernel name ('lower_cauchy': the one-sided Cauchy)
+_KERNELS = {"cauchy": "cauchy", "huber": "huber", "gaussian": "gaussian",
+            "lower_cauchy": one_sided.NAME}
 
 
 @dataclass
@@ -63,24 +62,17 @@ class _KernelNoise:
         if kernel not in _KERNELS:
             raise ValueError(f"unknown reference kernel '{kernel}'; valid: {', '.join(_KERNELS)}")
         self.name = kernel
-        self._m = _KERNELS[kernel]
-        self._k = k
-        self._k_short = k_short
+        name = _KERNELS[kernel]
+        self.kernel = (Kernel() if name == "gaussian" else
+                       Kernel(name, k, k_short if name == one_sided.NAME else 0.0))
 
-    def _kernel(self):
-        if self._m == "lower_cauchy":
-            return one_sided_cauchy(self._k, self._k_short)
-        return self._m.Create(self._k)
+    def factor_noise(self, ctx: EpochContext, residual_m):
+        return [FactorNoise(float(s), 0.0, self.kernel) for s in ctx.sigma_m]
 
-    def factor_noise(self, sv_ids, sigma_m, residual_m):
-        out = []
-        for s in sigma_m:
-            base = gtsam.noiseModel.Isotropic.Sigma(1, float(s))
-            out.append(FactorNoise(base if self._m is None else
-                                   gtsam.noiseModel.Robust.Create(self._kernel(), base)))
-        return out
+    def observe(self, ctx, residual_m):
+        pass
 
-    def observe(self, *a, **k):
+    def reset(self):
         pass
 
 
@@ -148,7 +140,9 @@ def solve_reference(observations: pd.DataFrame, ground_truth: pd.DataFrame | Non
         sl = ep.rows(k)
         m = ep.usable[sl]
         if m.any():
-            fn = noise.factor_noise(list(ep.sv_id[sl][m]), ep.sigma_m[sl][m], None)
+            ctx = EpochContext(k, float(ep.times[k]), ep.sv_id[sl][m], ep.gnss[sl][m],
+                               ep.sigma_m[sl][m])
+            fn = noise.factor_noise(ctx, None)
             for f in G.pseudorange_factors(ep, k, m, fn):
                 g.add(f)
         return g, v

@@ -33,9 +33,9 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
-from .kernels import gaussian_noise
-from .localizer import Localizer
-from .noise_models import FactorNoise
+from .kernels import tuning_constant
+from .mpma import mpma_mean
+from .noise_models import EpochContext, FactorNoise, Kernel
 from .sigma import pseudorange_sigma
 from .variants import make_noise
 
@@ -136,81 +136,73 @@ class PriorNoise:
 
         (1 − p) exp(−m²/2) > p (1 − exp(−m²/2))   ⇔   m² < −2 ln p,
 
-    which is the base MH-GMM's rule m² < 2 ln 2 at p = ½. The prior of each row arrives via
-    :meth:`set_prior` (the localizer's per-epoch hook) or :meth:`set_priors` (a lookup by
-    (epoch time, sv) used together with :meth:`begin_epoch`).
+    which is the base MH-GMM's rule m² < 2 ln 2 at p = ½. The priors arrive via
+    :meth:`set_priors` (a lookup by (epoch time, sv)); each call reads those of its epoch
+    from the ``EpochContext``.
     """
 
     iterative = True
+    ungated = True
 
     def __init__(self, base, floor: float = 0.05):
         self.base = base
         self.name = f"{base.name}+prior"
         self.floor = float(floor)
         self._index: dict[float, dict[str, float]] = {}
-        self._epoch_prior: dict[str, float] = {}
 
-    # -- where the priors come from
     def set_priors(self, time_gps_s: np.ndarray, sv_id: Sequence[str], p_nlos: np.ndarray):
         """All priors up front, keyed by (epoch time, sv)."""
-        self._index: dict[float, dict[str, float]] = {}
+        self._index = {}
         for t, s, p in zip(np.asarray(time_gps_s, float), sv_id, np.asarray(p_nlos, float)):
             self._index.setdefault(float(t), {})[str(s)] = float(p)
 
-    def begin_epoch(self, time_gps_s: float) -> None:
-        """Select the priors of the epoch about to be built."""
-        self._epoch_prior = self._index.get(float(time_gps_s), {})
-
-    def set_prior(self, sv_ids: Sequence[str], p_nlos: np.ndarray) -> None:
-        """The priors of the epoch about to be built, directly."""
-        self._epoch_prior = {str(s): float(p) for s, p in zip(sv_ids, p_nlos)}
-
-    def priors(self, sv_ids: Sequence[str]) -> np.ndarray:
-        p = np.array([self._epoch_prior.get(str(s), 0.5) for s in sv_ids], dtype=np.float64)
+    def priors(self, ctx: EpochContext) -> np.ndarray:
+        """P(d = 0) of each pseudorange of ``ctx`` (0.5 without a prediction), clipped."""
+        at = self._index.get(float(ctx.time_gps_s), {})
+        p = np.array([at.get(str(s), 0.5) for s in ctx.sv_ids], dtype=np.float64)
         return np.clip(p, self.floor, 1.0 - self.floor)
 
+    def reset(self) -> None:
+        fn = getattr(self.base, "reset", None)
+        if callable(fn):
+            fn()
+
     # -- the PseudorangeNoise contract
-    def _inlier_components(self, sv_ids, sigma: np.ndarray, residual_m):
-        n = len(sv_ids)
+    def _inlier_components(self, ctx: EpochContext, residual_m):
+        n = ctx.n
+        sigma = np.asarray(ctx.sigma_m, float)
         mu = np.zeros(n)
         prec = 1.0 / sigma ** 2
-        mixture = getattr(self.base, "mixture", None)
-        if mixture is None:
+        components = getattr(self.base, "components", None)
+        if components is None:
             return mu, prec
-        mpma = getattr(self.base, "mpma", False)
-        for i, sv in enumerate(sv_ids):
-            g = mixture(sv)
-            if g is None:  # window not full yet: the a-priori Gaussian
-                continue
-            k = g.dominant
-            mu[i], prec[i] = g.means[k], g.precisions[k]
-        if mpma and residual_m is not None:
-            from .mpma import mpma_mean
+        # the base's mixture of each pseudorange (none yet: the a-priori Gaussian)
+        ready, w, means, var = components(ctx)
+        k = np.argmax(w, axis=1)
+        i = np.arange(n)
+        mu = np.where(ready, means[i, k], 0.0)
+        prec = np.where(ready, 1.0 / var[i, k], prec)
+        if getattr(self.base, "mpma", False) and residual_m is not None:
             res = np.asarray(residual_m, dtype=float)
-            ready = np.array([mixture(sv) is not None for sv in sv_ids])
             ok = ready & np.isfinite(res)
             if ok.any():
                 mu[ok] = mpma_mean(res[ok], mu[ok], prec[ok], self.base.motion_delta_m)
         return mu, prec
 
-    def _outlier_noise(self, sv_ids, sigma, residual_m) -> list[FactorNoise]:
-        if getattr(self.base, "mixture", None) is not None:
-            return [self.base._fallback(s) for s in sigma]
+    def _outlier_noise(self, ctx: EpochContext, residual_m) -> list[FactorNoise]:
+        sigma = np.asarray(ctx.sigma_m, float)
+        if getattr(self.base, "components", None) is not None:
+            return [self.base.guard(s) for s in sigma]
         if self.base.name == "gaussian":
-            from .kernels import robust_noise, tuning_constant
-            c = tuning_constant("cauchy", 95)
-            return [FactorNoise(robust_noise("cauchy", c, s), 0.0, 0) for s in sigma]
-        return [FactorNoise(f.noise, f.shift_m, 0)
-                for f in self.base.factor_noise(sv_ids, sigma, residual_m)]
+            k = Kernel("cauchy", tuning_constant("cauchy", 95))
+            return [FactorNoise(float(s), 0.0, k, 0) for s in sigma]
+        return [FactorNoise(f.sigma_m, f.shift_m, f.kernel, 0, f.mixture)
+                for f in self.base.factor_noise(ctx, residual_m)]
 
-    def factor_noise(self, sv_ids: Sequence[str], sigma_m: np.ndarray,
-                     residual_m: np.ndarray | None) -> list[FactorNoise]:
-        sigma = np.asarray(sigma_m, dtype=float)
-        t = getattr(sv_ids[0], "time_gps_s", None) if len(sv_ids) else None
-        if t is not None:
-            self.begin_epoch(t)
-        p = self.priors(sv_ids)
-        mu, prec = self._inlier_components(sv_ids, sigma, residual_m)
+    def factor_noise(self, ctx: EpochContext, residual_m: np.ndarray | None
+                     ) -> list[FactorNoise]:
+        p = self.priors(ctx)
+        mu, prec = self._inlier_components(ctx, residual_m)
         ready = np.isfinite(mu) & np.isfinite(prec)
         if residual_m is None:
             # no residual yet: choose by the prior alone
@@ -219,51 +211,17 @@ class PriorNoise:
             res = np.asarray(residual_m, dtype=float)
             m2 = np.where(ready & np.isfinite(res), prec * (res - np.nan_to_num(mu)) ** 2, np.inf)
             d = (m2 < -2.0 * np.log(p)).astype(int)
-        outlier = self._outlier_noise(sv_ids, sigma, residual_m)
+        outlier = self._outlier_noise(ctx, residual_m)
         out = []
-        for i in range(len(sv_ids)):
+        for i in range(ctx.n):
             if d[i] == 1:
-                out.append(FactorNoise(gaussian_noise(1.0 / math.sqrt(prec[i])), float(mu[i]), 1))
+                out.append(FactorNoise(1.0 / math.sqrt(prec[i]), float(mu[i]), Kernel(), 1))
             else:
                 out.append(outlier[i])
         return out
 
-    def observe(self, sv_ids, residual_m, sigma_m, motion_delta_m) -> None:
-        self.base.observe(sv_ids, residual_m, sigma_m, motion_delta_m)
-
-
-class EpochSv(str):
-    """A satellite id that also carries its epoch time (s), so a noise model called with a
-    list of ids knows which epoch it is building (equal to and hashing as the plain id)."""
-
-    time_gps_s: float
-
-
-def tag_epochs(sv_id: np.ndarray, times: np.ndarray, start: np.ndarray) -> np.ndarray:
-    """Object array of :class:`EpochSv` for grouped rows (epoch k = rows start[k]:start[k+1])."""
-    out = np.empty(len(sv_id), dtype=object)
-    for k in range(len(times)):
-        t = float(times[k])
-        for i in range(int(start[k]), int(start[k + 1])):
-            s = EpochSv(sv_id[i])
-            s.time_gps_s = t
-            out[i] = s
-    return out
-
-
-class StrategyLocalizer(Localizer):
-    """The localizer with per-epoch priors for :class:`PriorNoise`.
-
-    ``Localizer`` hands its noise model the satellite ids of one epoch but not the epoch;
-    here the ids carry their epoch time (:class:`EpochSv`), which ``PriorNoise`` reads to pick
-    that epoch's priors. Any other noise model sees ordinary ids."""
-
-    def _setup(self, observations, odometry, wls):
-        out = super()._setup(observations, odometry, wls)
-        if isinstance(self.noise, PriorNoise):
-            ep = out[0]
-            ep.sv_id = tag_epochs(ep.sv_id, ep.times, ep.start)
-        return out
+    def observe(self, ctx: EpochContext, residual_m) -> None:
+        self.base.observe(ctx, residual_m)
 
 
 def make_strategy_noise(base_variant: str, strategy: str | None,

@@ -69,6 +69,29 @@ class GMM1D:
         """Index of the component maximising π_k N(x; μ_k, σ_k²) (the max-mixture choice)."""
         return np.argmax(self.component_logpdf(x), axis=-1)
 
+    def with_component(self, weight: float, mean: float, variance: float) -> GMM1D:
+        """This posterior with one more (free) component of the given weight, mean and
+        variance, the other weights scaled to make room: the warm start of an incremental
+        fit, which lets a new mode of the data grow a component of its own."""
+        w = np.append(self.weights * (1.0 - weight), weight)
+        return GMM1D(weights=w, means=np.append(self.means, mean),
+                     variances=np.append(self.variances, variance),
+                     alpha=np.append(self.alpha, weight * self.n_samples),
+                     beta=np.append(self.beta, 1.0), nu=np.append(self.nu, 1.0),
+                     W=np.append(self.W, 1.0 / variance), fixed=np.append(self.fixed, np.nan),
+                     n_samples=self.n_samples, n_iter=0, converged=False)
+
+    def without_smallest(self) -> GMM1D:
+        """This posterior less its lightest component (weights renormalised)."""
+        keep = np.argsort(self.weights)[1:]
+        keep.sort()
+        w = self.weights[keep]
+        return GMM1D(weights=w / w.sum(), means=self.means[keep],
+                     variances=self.variances[keep], alpha=self.alpha[keep],
+                     beta=self.beta[keep], nu=self.nu[keep], W=self.W[keep],
+                     fixed=self.fixed[keep], n_samples=self.n_samples, n_iter=self.n_iter,
+                     converged=self.converged)
+
 
 @dataclass
 class VBGMM:
@@ -233,15 +256,19 @@ class VBGMM:
         ``warm_start``: a previous posterior whose components initialise q."""
         return self.fit_many([x], [warm_start])[0]
 
-    def fit_many(self, xs: Sequence, warm_starts: Sequence[GMM1D | None] | None = None
-                 ) -> list[GMM1D | None]:
+    def fit_many(self, xs: Sequence, warm_starts: Sequence[GMM1D | None] | None = None,
+                 prior_variances: Sequence[float | None] | None = None) -> list[GMM1D | None]:
         """Fit one mixture per sample set in ``xs`` (e.g. one residual window per satellite)
         at once: the sets are padded into an [S, N] array and the EM runs in lock step, each
         set with its own prior, pruning, merging and convergence test, so every result is
-        the one ``fit`` alone would give. None for sets shorter than ``min_samples``."""
+        the one ``fit`` alone would give. None for sets shorter than ``min_samples``.
+        ``prior_variances``: per set, the variance the Wishart prior expects of a component
+        (W0 = 1/(nu0 v)) instead of the set's own MAD scale (None entries keep it)."""
         warm_starts = list(warm_starts) if warm_starts is not None else [None] * len(xs)
-        if len(warm_starts) != len(xs):
-            raise ValueError(f"{len(xs)} sample sets but {len(warm_starts)} warm starts")
+        priors = list(prior_variances) if prior_variances is not None else [None] * len(xs)
+        if len(warm_starts) != len(xs) or len(priors) != len(xs):
+            raise ValueError(f"{len(xs)} sample sets but {len(warm_starts)} warm starts and "
+                             f"{len(priors)} prior variances")
         clean = []
         for x in xs:
             x = np.asarray(x, dtype=float).ravel()
@@ -250,13 +277,15 @@ class VBGMM:
         idx = [i for i, x in enumerate(clean) if x.size >= max(self.min_samples, 2)]
         if not idx:
             return out
-        fits = self._fit_padded([clean[i] for i in idx], [warm_starts[i] for i in idx])
+        fits = self._fit_padded([clean[i] for i in idx], [warm_starts[i] for i in idx],
+                                [priors[i] for i in idx])
         for i, g in zip(idx, fits):
             out[i] = g
         return out
 
     # ------------------------------------------------------------------ batched EM
-    def _fit_padded(self, xs: list[np.ndarray], warms: list[GMM1D | None]) -> list[GMM1D]:
+    def _fit_padded(self, xs: list[np.ndarray], warms: list[GMM1D | None],
+                    priors: list[float | None]) -> list[GMM1D]:
         S = len(xs)
         n = np.array([x.size for x in xs])
         N = int(n.max())
@@ -266,6 +295,9 @@ class VBGMM:
         valid = np.isfinite(X)
         X0 = np.where(valid, X, 0.0)
         m0, W0 = self._prior_many(X, n)
+        for s, v in enumerate(priors):
+            if v is not None and self.W0 is None and v > 0:
+                W0[s] = 1.0 / (self.nu0 * max(float(v), self.min_variance))
 
         inits = [self._init_resp(x, w) for x, w in zip(xs, warms)]
         K = max(r.shape[1] for r, _ in inits)

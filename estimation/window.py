@@ -1,203 +1,599 @@
-"""Online estimation by sliding-window re-solve (libRSF's "window" solution).
+"""Online solver: the last ``window_s`` seconds re-solved at every epoch (libRSF's "window").
 
-At every epoch the whole window (the last ``window_s`` seconds) is re-linearised and solved by
-``window_iterations`` Gauss-Newton steps from the previous solution. An epoch that leaves the
-window is eliminated into a linearised prior on the next one (its robust weights frozen then,
-``window_s`` after it entered), so nothing it knew is lost (a 30-s outage with two satellites is
-bridged as by the fixed-lag smoother). Unlike the fixed-lag smoother, whose window is a few
-epochs, every robust weight of the last ``window_s`` seconds is re-decided at every epoch: an
-NLOS stretch that pulled the estimate away is out-voted by the satellites that follow it, not
-frozen into the prior. On smartLoc Berlin that took the one-sided Cauchy 50 % from 24 m (fixed
-lag) to 8.5 m online and 5.7 m at the window's end, at about three times the fixed-lag cost
-per epoch (``benchmarks/bench_window.py``).
+At every epoch the whole window is re-linearised and solved by ``window_iterations``
+Gauss-Newton steps from the previous solution; an epoch that leaves the window is eliminated
+into a linearised prior on the next one (its robust weights frozen then), so nothing it knew
+is lost. Unlike the fixed-lag smoother, whose window is a few epochs, every robust weight of
+the last ``window_s`` seconds is re-decided at every epoch: an NLOS stretch that pulled the
+estimate away is out-voted by the satellites that follow it, not frozen into the prior.
 
-Each epoch's factors are built once, when it enters (its noise models chosen at the predicted
-state, as in the fixed-lag smoother), and kept in graphs of their own (its link to the previous
-epoch; its unary and pseudorange factors); the window's graph is their concatenation.
+The graph is the one of ``graph.py`` (pseudoranges with Sagnac, white-noise-on-acceleration
+motion, bias + drift clocks cut at resets, odometry), but the window is solved here in numpy,
+not by GTSAM: the state of an epoch is one vector [position (3), velocity (3), clock drift,
+one clock per constellation] in metres, every factor of the model touches one epoch or two
+neighbours, so the normal equations are block-tridiagonal and one banded Cholesky solves them
+(``scipy.linalg.solveh_banded``). Every linear factor between two epochs (motion, clocks,
+heading, zero and up velocity) is folded once, when its epoch enters, into that link's
+information matrix; the pseudoranges and the odometry distance are re-linearised at every
+step, vectorised over the window. GTSAM's elimination of the same window of 150 epochs
+(3,000 factors) cost 8 ms per solve on this machine; this costs a fraction of a millisecond,
+and it lets a row be anything a residual maps to: an M-estimator's IRLS row, as GTSAM's
+``Robust`` model has it, or the two rows of a max-sum-mixture (``max_sum_mixture.py``).
+``tests/estimation/test_window.py`` checks each factor against its GTSAM counterpart.
 """
 
 from __future__ import annotations
 
 import time
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
+from functools import lru_cache
 
-import gtsam
 import numpy as np
-import pandas as pd
+from scipy.linalg import solveh_banded
+
+from gnss_outliers.features.constants import C_MPS, OMEGA_E_RADPS
 
 from . import graph as G
+from . import kernels as K
+from . import one_sided
+from .mixtures import GaussianNoise
+from .noise_models import FactorNoise, mixtures_of, observe_window, warmup_noise
+from .problem import EpochProblem, EpochState, LocalizationProblem, OnlineRecord, is_solver_failure
 
-if TYPE_CHECKING:
-    from .localizer import Localizer
+_GAUSSIAN = GaussianNoise()
+#: kernel name -> code of the row arrays
+KERNEL_CODES = {"gaussian": 0, **{k: i + 1 for i, k in enumerate(K.KERNELS)},
+                one_sided.NAME: len(K.KERNELS) + 1}
+_KERNEL_NAMES = {v: k for k, v in KERNEL_CODES.items()}
 
 
-def run_window(loc: Localizer, observations: pd.DataFrame, odometry: pd.DataFrame | None,
-               wls: pd.DataFrame) -> pd.DataFrame:
-    """Epoch-by-epoch sliding-window estimate of ``loc``'s problem (mode 'online'): the
-    TRAJECTORY table of ``Localizer.run_online``, with the estimate of each epoch when it
-    left the window in ``x_smoothed_m, y_smoothed_m, z_smoothed_m``."""
-    from .localizer import _GAUSSIAN, OnlineRecord, _is_solver_failure
+class StateLayout:
+    """Where each state of an epoch sits in its vector (clocks and drift in metres)."""
 
-    loc.events = []
-    s = loc.settings
-    ep, x0, wls_ok, ci, gnss, ref, isb, od, frame, v0 = loc._setup(observations, odometry, wls)
-    rec = OnlineRecord(loc, ep)
-    smooth, n_sats, status = rec.smooth, rec.n_sats, rec.status
-    values = gtsam.Values()
-    # per epoch: the factors linking it to the previous epoch, and its own (unary, pseudoranges)
-    links: dict[int, gtsam.NonlinearFactorGraph] = {}
-    own: dict[int, gtsam.NonlinearFactorGraph] = {}
-    first = 0  # oldest epoch in the window
-    prev = None  # (x, v, clocks_m, drift) of the previous epoch; None: (re)start here
+    def __init__(self, gnss: list[str]):
+        self.gnss = list(gnss)
+        self.ns = 7 + len(gnss)
+
+    def pack(self, st: EpochState) -> np.ndarray:
+        return np.r_[st.x, st.v, st.drift_mps, [st.clocks_m[g] for g in self.gnss]]
+
+    def unpack(self, s: np.ndarray) -> EpochState:
+        return EpochState(s[0:3].copy(), s[3:6].copy(),
+                          {g: float(s[7 + i]) for i, g in enumerate(self.gnss)}, float(s[6]))
+
+
+@dataclass
+class Link:
+    """The factors from epoch k-1 into epoch k over z = [s(k-1); s(k)]: the linear ones as
+    information ``L`` = A^T A and ``l`` = A^T b of their whitened rows A z = b, and the
+    odometry distance (d, sigma) or None."""
+
+    L: np.ndarray
+    l: np.ndarray
+    distance: tuple[float, float] | None
+
+
+class LinearRows:
+    """Whitened linear rows a z = b collected over a vector of dimension n."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.a: list[np.ndarray] = []
+        self.b: list[float] = []
+
+    def add(self, terms: list[tuple[int | slice, np.ndarray | float]], target: float,
+            sigma: float) -> None:
+        row = np.zeros(self.n)
+        for idx, coef in terms:
+            row[idx] += coef
+        self.a.append(row / sigma)
+        self.b.append(target / sigma)
+
+    def information(self) -> tuple[np.ndarray, np.ndarray]:
+        if not self.a:
+            return np.zeros((self.n, self.n)), np.zeros(self.n)
+        a = np.array(self.a)
+        return a.T @ a, a.T @ np.array(self.b)
+
+
+def link_factors(p: LocalizationProblem, lay: StateLayout, k: int, jump_m: float | None,
+                 direction: np.ndarray | None) -> Link:
+    """The transition factors of ``LocalizationProblem.transition_factors`` between epochs
+    k-1 and k and epoch k's unary factors, as a ``Link``."""
+    s, ep, ns = p.settings, p.ep, lay.ns
+    dt = float(ep.times[k] - ep.times[k - 1])
+    rows = LinearRows(2 * ns)
+    x0, v0, d0 = slice(0, 3), slice(3, 6), 6
+    x1, v1, d1 = slice(ns, ns + 3), slice(ns + 3, ns + 6), ns + 6
+    # white noise on acceleration: [x1 - x0 - v0 dt, v1 - v0] ~ N(0, q [[dt^3/3, dt^2/2],
+    # [dt^2/2, dt]]) per axis (GTSAM's WnoaMotionFactorPoint3)
+    q = s.motion_q_m2ps3
+    cov = q * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
+    w = np.linalg.cholesky(np.linalg.inv(cov)).T  # w^T w = cov^-1
+    for axis in range(3):
+        e_pos = np.zeros(2 * ns)
+        e_pos[[ns + axis, axis, 3 + axis]] = [1.0, -1.0, -dt]
+        e_vel = np.zeros(2 * ns)
+        e_vel[[ns + 3 + axis, 3 + axis]] = [1.0, -1.0]
+        for r in w @ np.array([e_pos, e_vel]):
+            rows.a.append(r)
+            rows.b.append(0.0)
+    pn = s.process_noise()
+    sig_b, sig_d = G.clock_sigmas(dt, pn)
+    for i, g in enumerate(lay.gnss):
+        b0, b1 = 7 + i, ns + 7 + i
+        if jump_m is None:
+            rows.add([(b1, 1.0), (b0, -1.0), (d0, -dt)], 0.0, sig_b)
+        else:
+            rows.add([(b1, 1.0), (b0, -1.0), (d0, -dt)], jump_m, pn.jump_sigma_m)
+            if g != p.ref:
+                rows.add([(b1, 1.0), (ns + 7 + lay.gnss.index(p.ref), -1.0)],
+                         p.isb.get(g, 0.0), pn.isb_sigma_m)
+    rows.add([(d1, 1.0), (d0, -1.0)], 0.0, sig_d)
+    step = p.odometry_step(k - 1, k, direction)
+    distance = None
+    if step is not None:
+        if step.vertical is not None:
+            rows.add([(v1, step.vertical[0])], 0.0, step.vertical[1])
+        if step.stop_sigma_mps is not None:
+            for axis in range(3):
+                rows.add([(ns + 3 + axis, 1.0)], 0.0, step.stop_sigma_mps)
+        distance = step.distance
+        if step.heading is not None:
+            a1, a0, sig = step.heading
+            for r in range(len(sig)):
+                rows.add([(v1, a1[r]), (v0, a0[r])], 0.0, sig[r])
+    for up, sigma in unary_terms(p):
+        rows.add([(v1, up)], 0.0, sigma)
+    L, l = rows.information()
+    return Link(L, l, distance)
+
+
+def unary_terms(p: LocalizationProblem) -> list[tuple[np.ndarray, float]]:
+    """``LocalizationProblem.unary_factors`` as (up vector on the velocity, sigma) rows."""
+    s = p.settings
+    return [(p.frame[2], s.vertical_velocity_sigma_mps)] if s.vertical_velocity_sigma_mps else []
+
+
+@dataclass
+class Prior:
+    """A Gaussian on the oldest epoch's state s: cost 0.5 d^T H d - b^T d, d = s - s_lin."""
+
+    H: np.ndarray
+    b: np.ndarray
+    s_lin: np.ndarray
+
+
+def start_prior(p: LocalizationProblem, lay: StateLayout, st: EpochState) -> Prior:
+    """``LocalizationProblem.prior_factors`` and the unary factors of a chain's first epoch."""
+    sx, sv, sb, sd = p.prior_sigmas()
+    sig = np.r_[np.full(3, sx), np.full(3, sv), sd, np.full(len(lay.gnss), sb)]
+    H = np.diag(1.0 / sig ** 2)
+    for up, sigma in unary_terms(p):
+        a = np.zeros(lay.ns)
+        a[3:6] = up / sigma
+        H += np.outer(a, a)
+    s_lin = lay.pack(st)
+    # unary rows a s = 0 at s_lin: b = a^T (0 - a s_lin)
+    b = np.zeros(lay.ns)
+    for up, sigma in unary_terms(p):
+        a = np.zeros(lay.ns)
+        a[3:6] = up / sigma
+        b -= a * (a @ s_lin)
+    return Prior(H, b, s_lin)
+
+
+@lru_cache(maxsize=64)
+def _band_index(n_w: int, ns: int):
+    """Scatter indices of the diagonal (lower triangle) and sub-diagonal blocks of a
+    block-tridiagonal matrix into LAPACK's lower banded storage."""
+    tr, tc = np.tril_indices(ns)
+    cols = np.arange(n_w)[:, None] * ns
+    d_rows = np.broadcast_to(tr - tc, (n_w, tr.size)).ravel()
+    d_cols = (cols + tc).ravel()
+    r, c = np.meshgrid(np.arange(ns), np.arange(ns), indexing="ij")
+    r, c = r.ravel(), c.ravel()
+    o_rows = np.broadcast_to(ns + r - c, (max(n_w - 1, 0), r.size)).ravel()
+    o_cols = (cols[:-1] + c).ravel()
+    return (tr, tc, d_rows, d_cols), (r, c, o_rows, o_cols)
+
+
+def solve_block_tridiagonal(Hd: np.ndarray, Ho: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """Solve the symmetric positive definite block-tridiagonal system with diagonal blocks
+    Hd (n, ns, ns), sub-diagonal blocks Ho (n-1, ns, ns) (Ho[i] = H[i+1, i]) and right-hand
+    side rhs (n, ns); LinAlgError when it is not positive definite."""
+    n_w, ns = rhs.shape
+    (tr, tc, dr, dc), (r, c, orr, oc) = _band_index(n_w, ns)
+    ab = np.zeros((2 * ns, n_w * ns))
+    ab[dr, dc] = Hd[:, tr, tc].ravel()
+    if n_w > 1:
+        ab[orr, oc] = Ho[:, r, c].ravel()
+    return solveh_banded(ab, rhs.ravel(), lower=True, check_finite=False).reshape(n_w, ns)
+
+
+class RowSpecs:
+    """The pseudorange rows of the window (concatenated over its epochs): global row index,
+    window epoch, constellation index, and the FactorNoise of each as arrays."""
+
+    FIELDS = ("ridx", "rep", "rg", "shift", "sigma", "kcode", "kc", "kc2", "mix", "sw_shift",
+              "sw_sigma", "sw_m2")
+    _INT = ("ridx", "rep", "rg", "kcode", "mix")
+
+    def __init__(self):
+        for f in self.FIELDS:
+            setattr(self, f, np.zeros(0, np.int64 if f in self._INT else np.float64))
+
+    @staticmethod
+    def of_epoch(p: LocalizationProblem, e: EpochProblem, keys: list[str]) -> dict:
+        """The row arrays of epoch e (``keys``: mixture keys seen so far, extended)."""
+        sl = p.ep.rows(e.k)
+        ridx = np.flatnonzero(e.mask) + sl.start
+        fn = e.factor_noise
+        mix = []
+        for f in fn:
+            if f.mixture is not None and f.mixture not in keys:
+                keys.append(f.mixture)
+            mix.append(-1 if f.mixture is None else keys.index(f.mixture))
+        gi = {g: i for i, g in enumerate(p.gnss)}
+        # a switch row keeps its guard in the kernel fields and its inlier in sw_*
+        kern = [f.kernel if f.switch is None else f.switch.guard for f in fn]
+        nan = float("nan")
+        return {"ridx": ridx, "rg": np.array([gi[g] for g in p.ep.gnss[ridx]], np.int64),
+                "shift": np.array([f.shift_m if f.switch is None else 0.0 for f in fn]),
+                "sigma": np.array([f.sigma_m if f.switch is None else f.switch.guard_sigma_m
+                                   for f in fn]),
+                "kcode": np.array([KERNEL_CODES[k.name] for k in kern], np.int64),
+                "kc": np.array([k.c for k in kern], np.float64),
+                "kc2": np.array([k.c_short for k in kern], np.float64),
+                "mix": np.array(mix, np.int64),
+                "sw_shift": np.array([nan if f.switch is None else f.switch.shift_m for f in fn]),
+                "sw_sigma": np.array([nan if f.switch is None else f.switch.sigma_m for f in fn]),
+                "sw_m2": np.array([nan if f.switch is None else f.switch.m2 for f in fn])}
+
+    def append(self, rows: dict, epoch_index: int) -> None:
+        n = len(rows["ridx"])
+        for f in self.FIELDS:
+            new = np.full(n, epoch_index, np.int64) if f == "rep" else rows[f]
+            setattr(self, f, np.concatenate([getattr(self, f), new]))
+
+    def keep(self, sel: np.ndarray) -> None:
+        for f in self.FIELDS:
+            setattr(self, f, getattr(self, f)[sel])
+
+    def drop_epochs_before(self, j: int) -> None:
+        """Forget the rows of window epochs < j and renumber the rest."""
+        self.keep(self.rep >= j)
+        self.rep = self.rep - j
+
+    def replace_epoch(self, rows: dict, epoch_index: int) -> None:
+        self.keep(self.rep != epoch_index)
+        self.append(rows, epoch_index)
+
+
+def pseudorange_terms(p: LocalizationProblem, lay: StateLayout, S: np.ndarray, R: RowSpecs,
+                      sel: np.ndarray | None, mixtures: dict, keys: list[str]):
+    """Per pseudorange row (or the rows ``sel``): the Jacobian row of the modelled range over
+    its epoch's state (n, ns), and the Gauss-Newton terms h = sum_r c_r^2, g = sum_r c_r e_r
+    of its whitened rows e_r (c_r = d e_r / d modelled)."""
+    idx = slice(None) if sel is None else sel
+    ridx, rep, rg = R.ridx[idx], R.rep[idx], R.rg[idx]
+    ep = p.ep
+    x = S[rep, 0:3]
+    clk = S[rep, 7 + rg]
+    sat = ep.sat[ridx]
+    d = sat - x
+    rng = np.linalg.norm(d, axis=1)
+    w_c = OMEGA_E_RADPS / C_MPS
+    f0 = rng + w_c * (sat[:, 0] * x[:, 1] - sat[:, 1] * x[:, 0]) + clk - ep.rho_m[ridx]
+    n = len(ridx)
+    J = np.zeros((n, lay.ns))
+    J[:, 0:3] = -d / rng[:, None]
+    J[:, 0] -= w_c * sat[:, 1]
+    J[:, 1] += w_c * sat[:, 0]
+    J[np.arange(n), 7 + rg] = 1.0
+    h = np.zeros(n)
+    g = np.zeros(n)
+    mix = R.mix[idx]
+    with_mixture = np.zeros(n, bool)
+    for m_id in np.unique(mix[mix >= 0]):
+        rows_mix = mixtures.get(keys[m_id])
+        if rows_mix is None:
+            continue
+        m = mix == m_id
+        with_mixture |= m
+        scale = ep.sigma_m[ridx[m]] if rows_mix.per_sigma else np.ones(int(m.sum()))
+        e, de = rows_mix.rows(-f0[m] / scale)
+        c = -de / scale[:, None]
+        h[m] = (c * c).sum(axis=1)
+        g[m] = (c * e).sum(axis=1)
+    plain = ~with_mixture
+    if plain.any():
+        sigma = R.sigma[idx][plain].copy()
+        shift = R.shift[idx][plain].copy()
+        kcode = R.kcode[idx][plain].copy()
+        # switch rows: the inlier Gaussian where its squared whitened residual is below m2
+        sw_sigma = R.sw_sigma[idx][plain]
+        sw = np.isfinite(sw_sigma)
+        if sw.any():
+            sw_shift = R.sw_shift[idx][plain]
+            u_in = (-f0[plain][sw] - sw_shift[sw]) / sw_sigma[sw]
+            inl = np.flatnonzero(sw)[u_in * u_in < R.sw_m2[idx][plain][sw]]
+            sigma[inl], shift[inl], kcode[inl] = sw_sigma[inl], sw_shift[inl], 0
+        fk = f0[plain] + shift
+        u = -fk / sigma
+        wgt = np.ones(int(plain.sum()))
+        for code in np.unique(kcode[kcode > 0]):
+            m = kcode == code
+            name = _KERNEL_NAMES[int(code)]
+            c1 = R.kc[idx][plain][m]
+            if name == one_sided.NAME:
+                wgt[m] = one_sided.weight(u[m], c1, R.kc2[idx][plain][m])
+            else:
+                wgt[m] = K.weight(name, u[m], c1)
+        h[plain] = wgt / sigma ** 2
+        g[plain] = wgt * fk / sigma ** 2
+    return J, h, g, f0
+
+
+class Window:
+    """The epochs of the sliding window, their factors and the solver's state."""
+
+    def __init__(self, p: LocalizationProblem):
+        self.p = p
+        self.lay = StateLayout(p.gnss)
+        self.keys: list[str] = []
+        self.start(0, p.wls_state(0))
+
+    def start(self, k: int, st: EpochState) -> None:
+        """A new chain at epoch k with its loose priors (no pseudorange rows)."""
+        n2 = 2 * self.lay.ns
+        self.first = k
+        self.S = self.lay.pack(st)[None, :]
+        # the link into each window epoch (row 0, the oldest epoch's, unused): its linear
+        # information and the odometry distance (NaN: none)
+        self.L = np.zeros((1, n2, n2))
+        self.l = np.zeros((1, n2))
+        self.dist = np.full((1, 2), np.nan)
+        self.prior = start_prior(self.p, self.lay, st)
+        self.R = RowSpecs()
+
+    @property
+    def n(self) -> int:
+        return len(self.S)
+
+    @property
+    def last(self) -> int:
+        return self.first + self.n - 1
+
+    def push(self, e: EpochProblem, link: Link) -> None:
+        """Epoch e (the one after ``last``) with its link and pseudorange rows."""
+        self.S = np.vstack([self.S, self.lay.pack(e.initial)])
+        self.L = np.concatenate([self.L, link.L[None]])
+        self.l = np.vstack([self.l, link.l])
+        self.dist = np.vstack([self.dist, link.distance or (np.nan, np.nan)])
+        self.add_rows(e)
+
+    def add_rows(self, e: EpochProblem) -> None:
+        self.R.replace_epoch(RowSpecs.of_epoch(self.p, e, self.keys), e.k - self.first)
+
+    def clear_rows(self, k: int) -> None:
+        self.R.keep(self.R.rep != k - self.first)
+
+    def state(self, k: int) -> EpochState:
+        return self.lay.unpack(self.S[k - self.first])
+
+    # ------------------------------------------------------------------ Gauss-Newton
+    def _link_terms(self, i0: int, i1: int):
+        """Information (H2, r2) of the links into window epochs i0..i1-1 (from their
+        predecessors) at the current states: (m, 2ns, 2ns), (m, 2ns)."""
+        ns = self.lay.ns
+        L = self.L[i0:i1]
+        z = np.hstack([self.S[i0 - 1:i1 - 1], self.S[i0:i1]])
+        r2 = self.l[i0:i1] - np.einsum("nij,nj->ni", L, z)
+        H2 = L.copy()
+        d, sig = self.dist[i0:i1, 0], self.dist[i0:i1, 1]
+        has = np.flatnonzero(np.isfinite(d))
+        if has.size:
+            dx = z[has, ns:ns + 3] - z[has, 0:3]
+            nrm = np.maximum(np.linalg.norm(dx, axis=1), 1e-9)
+            jac = np.zeros((has.size, 2 * ns))
+            jac[:, ns:ns + 3] = dx / (nrm * sig[has])[:, None]
+            jac[:, 0:3] = -jac[:, ns:ns + 3]
+            H2[has] += jac[:, :, None] * jac[:, None, :]
+            r2[has] -= jac * ((nrm - d[has]) / sig[has])[:, None]
+        return H2, r2
+
+    def _row_blocks(self, sel, mixtures):
+        """Per-epoch sums of the pseudorange rows' Gauss-Newton terms: (epochs, H, r). Each
+        row's Jacobian is [d range/d position (3), 1 at its constellation's clock]: the sums
+        are taken over those four entries, per constellation."""
+        J, h, g, _ = pseudorange_terms(self.p, self.lay, self.S, self.R, sel, mixtures,
+                                       self.keys)
+        rep = self.R.rep if sel is None else self.R.rep[sel]
+        rg = self.R.rg if sel is None else self.R.rg[sel]
+        ns = self.lay.ns
+        eps = np.unique(rep)
+        if eps.size == 0:
+            return eps, None, None
+        where = np.searchsorted(eps, rep)
+        H = np.zeros((eps.size, ns, ns))
+        r = np.zeros((eps.size, ns))
+        a = np.column_stack([J[:, 0:3], np.ones(len(h))])  # (n, 4)
+        for gi in np.unique(rg):
+            m = rg == gi
+            idx = np.r_[0, 1, 2, 7 + gi]
+            wm = where[m]
+            starts = np.flatnonzero(np.r_[True, wm[1:] != wm[:-1]])
+            am = a[m]
+            outer = (h[m][:, None, None] * am[:, :, None]) * am[:, None, :]
+            blk = np.add.reduceat(outer, starts, axis=0)
+            grd = np.add.reduceat(g[m][:, None] * am, starts, axis=0)
+            at = wm[starts]
+            H[np.ix_(at, idx, idx)] += blk
+            r[np.ix_(at, idx)] -= grd
+        return eps, H, r
+
+    def normal_equations(self, mixtures: dict):
+        ns, n_w = self.lay.ns, self.n
+        Hd = np.zeros((n_w, ns, ns))
+        Ho = np.zeros((max(n_w - 1, 0), ns, ns))
+        rhs = np.zeros((n_w, ns))
+        pr = self.prior
+        Hd[0] += pr.H
+        rhs[0] += pr.b - pr.H @ (self.S[0] - pr.s_lin)
+        if n_w > 1:
+            H2, r2 = self._link_terms(1, n_w)
+            Hd[:-1] += H2[:, :ns, :ns]
+            Hd[1:] += H2[:, ns:, ns:]
+            Ho[:] = H2[:, ns:, :ns]
+            rhs[:-1] += r2[:, :ns]
+            rhs[1:] += r2[:, ns:]
+        eps, Hr, rr = self._row_blocks(None, mixtures)
+        if len(eps):
+            Hd[eps] += Hr
+            rhs[eps] += rr
+        return Hd, Ho, rhs
+
+    def solve(self, iterations: int, mixtures: dict) -> None:
+        """``iterations`` Gauss-Newton steps on the whole window."""
+        for _ in range(iterations):
+            Hd, Ho, rhs = self.normal_equations(mixtures)
+            delta = solve_block_tridiagonal(Hd, Ho, rhs)
+            if not np.isfinite(delta).all():
+                raise np.linalg.LinAlgError("non-finite window step")
+            self.S = self.S + delta
+
+    # ------------------------------------------------------------------ marginalisation
+    def marginalise_first(self, mixtures: dict) -> None:
+        """Eliminate the oldest epoch into a prior on the next, linearised at the current
+        states (its pseudorange weights frozen there)."""
+        ns = self.lay.ns
+        pr = self.prior
+        A = pr.H.copy()
+        ra = pr.b - pr.H @ (self.S[0] - pr.s_lin)
+        eps, Hr, rr = self._row_blocks(self.R.rep == 0, mixtures)
+        if len(eps):
+            A += Hr[0]
+            ra += rr[0]
+        H2, r2 = self._link_terms(1, 2)
+        A += H2[0, :ns, :ns]
+        ra += r2[0, :ns]
+        B = H2[0, ns:, :ns]
+        sol = np.linalg.solve(A, np.column_stack([B.T, ra]))
+        H = H2[0, ns:, ns:] - B @ sol[:, :ns]
+        b = r2[0, ns:] - B @ sol[:, ns]
+        self.prior = Prior(0.5 * (H + H.T), b, self.S[1].copy())
+
+    def drop_first(self) -> None:
+        self.S, self.L, self.l, self.dist = self.S[1:], self.L[1:], self.l[1:], self.dist[1:]
+        self.R.drop_epochs_before(1)
+        self.first += 1
+
+    def residuals(self, sel=None) -> np.ndarray:
+        """Measured minus modelled (m) of the window's rows (or ``sel``) at the states."""
+        return -pseudorange_terms(self.p, self.lay, self.S, self.R, sel, {}, self.keys)[3]
+
+
+def run_window(p: LocalizationProblem, rec: OnlineRecord) -> None:
+    """Epoch-by-epoch sliding-window estimate into ``rec`` (``rec.smooth``: each epoch's
+    estimate when it left the window)."""
+    s, ep = p.settings, p.ep
+    w = Window(p)
+    prev: EpochState | None = None
     anchor = None
+    t_chain = float(ep.times[0])
+    fit_window = callable(getattr(p.noise, "observe_window", None))
+    warm_model = warmup_noise(p.noise, _GAUSSIAN)
 
-    prior = gtsam.NonlinearFactorGraph()  # on the first epoch: what the dropped ones knew
-
-    def drop_before(j, marginalise=True):
-        """Drop every epoch of the window older than j (keeping its last estimate), their
-        information passed on to epoch j as a linearised prior (``marginalise``)."""
-        nonlocal prior
-        for i in range(first, j):
-            smooth[i] = values.atPoint3(G.X(i))
-            if marginalise:
+    def drop_before(j: int, marginalise: bool = True) -> None:
+        mixtures = mixtures_of(p.noise)
+        while w.first < j:
+            rec.smooth[w.first] = w.S[0, 0:3]
+            if marginalise and w.n > 1:
                 try:
-                    prior = _marginalise(prior, own[i], links[i + 1], values,
-                                         G.epoch_keys(i, gnss))
-                except Exception as exc:  # noqa: BLE001 - as a failed solve
-                    if not _is_solver_failure(exc):
-                        raise
-                    loc.events.append({"event": "marginalisation_failed",
-                                       "time_gps_s": float(ep.times[i + 1])})
-                    prior = _graph(loc._priors(i + 1, *G.read_epoch(values, i + 1, gnss),
-                                               gnss))
-            for key in G.epoch_keys(i, gnss):
-                values.erase(key)
-            own.pop(i)
-            links.pop(i, None)
-        links.pop(j, None)
+                    w.marginalise_first(mixtures)
+                except np.linalg.LinAlgError:
+                    p.events.append({"event": "marginalisation_failed",
+                                     "time_gps_s": float(ep.times[w.first + 1])})
+                    w.prior = start_prior(p, w.lay, w.state(w.first + 1))
+            if w.n > 1:
+                w.drop_first()
+            else:
+                w.first += 1
 
     for k in range(ep.n):
         t = ep.times[k]
         t0 = time.perf_counter()
         c0 = time.thread_time()
-        start = prev is None
-        if start:
+        chained = prev is not None
+        initial = p.predict(k, prev, anchor) if chained else p.wls_state(k)
+        if not chained:
             t_chain = t
-            xp, vp, clk, drift = loc._wls_state(k, x0, v0, ci, gnss)
-            first = k
-            prior = _graph(loc._priors(k, xp, vp, clk, drift, gnss))
+        # Adaptive models: Gaussian (or their own warm-up model) for online_warmup_s after
+        # a (re)start, so that their windows start clean. Static kernels need no warm-up
+        # here, the re-solved window recovers them.
+        warm = p.noise.iterative and t - t_chain < s.online_warmup_s
+        e = p.epoch(k, initial, chained, warm_model if warm else p.noise,
+                    None if prev is None else prev.x)
+        rec.n_sats[k] = e.n_used
+        if chained:
+            w.push(e, link_factors(p, w.lay, k, e.jump_m, initial.v))
         else:
-            xp, vp, clk, drift, jump = loc._predict(ep, k, prev, anchor, od, frame, ci, gnss)
-            links[k] = _graph(loc._transition(ep, k - 1, k, gnss, ref, isb, od, frame, jump))
-        G.insert_epoch_values(values, k, xp, vp, clk, drift, gnss)
-        mask, res0 = loc._gross_mask(ep, k, xp, clk, t)
-        if not start:
-            mask = loc._apply_gate(ep, k, mask, res0)
-        n_sats[k] = int(mask.sum())
-        sl = ep.rows(k)
-        unary = loc._unary(k, frame)
-        sv, sig = list(ep.sv_id[sl][mask]), ep.sigma_m[sl][mask]
-        # Adaptive models: Gaussian for online_warmup_s after a (re)start, as in the fixed-lag
-        # smoother, so that their residual windows start clean (MH-GMM w/ MPMA on the RTKLIB
-        # files: 32 -> 11 m). Static kernels need no warm-up here, the re-solved window
-        # recovers them (and the Gaussian factors would stay in it: lcauchy_50 7.2 -> 7.6 m).
-        warm = loc.noise.iterative and t - t_chain < s.online_warmup_s
-        noise = _GAUSSIAN if warm else loc.noise
-        fn = []
-        if mask.any():
-            r = None if (start or res0 is None) else res0[mask]
-            kw = ({"motion_delta_m": float(np.linalg.norm(xp - prev[0]))}
-                  if getattr(noise, "uses_motion", False) and not start else {})
-            fn = noise.factor_noise(sv, sig, r, **kw)
-        own[k] = _graph(unary + (G.pseudorange_factors(ep, k, mask, fn) if fn else []))
-        j = first
+            w.start(k, initial)
+            w.add_rows(e)
+        j = w.first
         while ep.times[j] < t - s.window_s:
             j += 1
         drop_before(j)
-        first = j
-        bridged = n_sats[k] < s.min_sats
+        bridged = e.n_used < s.min_sats
         failed = False
         try:
-            values = _solve(loc, values, prior, own, links, first, k, gnss)
-            x, v, c, d = G.read_epoch(values, k, gnss)
+            mixtures = mixtures_of(p.noise)
+            w.solve(s.window_iterations, mixtures)
+            est = w.state(k)
             # adaptive models: re-choose the newest epoch's hypotheses at the solution, as the
-            # fixed-lag smoother's online rounds do
-            for _ in range(s.max_noise_rounds - 1 if noise.iterative and fn else 0):
-                new = noise.factor_noise(sv, sig, G.epoch_residuals(ep, k, x, c)[mask])
-                if [f.hypothesis for f in new] == [f.hypothesis for f in fn]:
+            # fixed-lag smoother's noise rounds do (rows a shared mixture whitens need none)
+            exact = all(f.mixture in mixtures for f in e.factor_noise)
+            rounds = s.max_noise_rounds - 1 if e.noise.iterative and e.factor_noise else 0
+            for _ in range(0 if exact else rounds):
+                fn = e.noise.factor_noise(e.context, p.residuals(k, est)[e.mask])
+                if [f.hypothesis for f in fn] == [f.hypothesis for f in e.factor_noise]:
                     break
-                fn = new
-                own[k] = _graph(unary + G.pseudorange_factors(ep, k, mask, fn))
-                values = _solve(loc, values, prior, own, links, first, k, gnss)
-                x, v, c, d = G.read_epoch(values, k, gnss)
+                e.factor_noise = fn
+                w.add_rows(e)
+                w.solve(s.window_iterations, mixtures)
+                est = w.state(k)
         except Exception as exc:  # noqa: BLE001 - a failed solve must not stop the run
-            if not _is_solver_failure(exc):
+            if not is_solver_failure(exc):
                 raise
-            loc.events.append({"event": "solve_failed", "time_gps_s": float(t),
-                               "error": str(exc)[:120]})
-            # the window's system is singular: restart it at this epoch from the prediction
-            x, v, c, d = xp, vp, clk, drift
+            p.events.append({"event": "solve_failed", "time_gps_s": float(t),
+                             "error": str(exc)[:120]})
+            est = initial
             failed = bridged = True
-        diverged = (not (np.isfinite(x).all() and np.isfinite(v).all())
-                    or (not start and np.linalg.norm(x - xp) > s.divergence_step_m)
-                    or (wls_ok[k] and np.linalg.norm(x - x0[k]) > s.divergence_wls_m))
+        diverged = (not (np.isfinite(est.x).all() and np.isfinite(est.v).all())
+                    or (chained and np.linalg.norm(est.x - initial.x) > s.divergence_step_m)
+                    or (p.wls_ok[k] and np.linalg.norm(est.x - p.x0[k]) > s.divergence_wls_m))
         if diverged:
-            loc.events.append({"event": "diverged", "time_gps_s": float(t), "mode": "online"})
-            x, v, c, d = loc._wls_state(k, x0, v0, ci, gnss)
+            p.events.append({"event": "diverged", "time_gps_s": float(t), "mode": "online"})
+            est = p.wls_state(k)
             t_chain = t  # restarted from WLS: warm up again
-            status[k] = "reinitialised"
+            rec.status[k] = "reinitialised"
         elif bridged:
-            status[k] = "bridged"
+            rec.status[k] = "bridged"
         if diverged or failed:
             drop_before(k, marginalise=False)
-            first = k
-            prior = _graph(loc._priors(k, x, v, c, d, gnss))
-            values = gtsam.Values()
-            G.insert_epoch_values(values, k, x, v, c, d, gnss)
-            own[k] = _graph(loc._unary(k, frame))
-        rec.close_epoch(k, mask, x, c, None if prev is None else prev[0], t0, c0)
-        prev = (x, v, c, d)
-        anchor = G.update_heading_anchor(anchor, od, k, v, frame, s.odometry_noise)
-    for j in range(first, ep.n):
-        smooth[j] = values.atPoint3(G.X(j))
-    return rec.table()
-
-
-def _solve(loc: Localizer, values: gtsam.Values, prior: gtsam.NonlinearFactorGraph, own: dict,
-           links: dict, first: int, k: int, gnss: list[str]) -> gtsam.Values:
-    """``window_iterations`` Gauss-Newton steps on epochs first..k."""
-    g = gtsam.NonlinearFactorGraph(prior)
-    # elimination in time order keeps the window's system banded: a third faster than COLAMD
-    order = gtsam.Ordering()
-    for i in range(first, k + 1):
-        g.push_back(own[i])
-        if i > first:
-            g.push_back(links[i])
-        for key in G.epoch_keys(i, gnss):
-            order.push_back(key)
-    for _ in range(loc.settings.window_iterations):
-        values = values.retract(g.linearize(values).optimize(order))
-    return values
-
-
-def _marginalise(prior: gtsam.NonlinearFactorGraph, own: gtsam.NonlinearFactorGraph,
-                 link: gtsam.NonlinearFactorGraph, values: gtsam.Values, keys: list[int]
-                 ) -> gtsam.NonlinearFactorGraph:
-    """The prior on the next epoch left by eliminating the oldest epoch's ``keys`` from its
-    prior, its own factors and its link to the next epoch, linearised at ``values`` (robust
-    weights frozen there, 30 s after the epoch entered)."""
-    g = gtsam.NonlinearFactorGraph(prior)
-    g.push_back(own)
-    g.push_back(link)
-    order = gtsam.Ordering()
-    for key in keys:
-        order.push_back(key)
-    _, rest = g.linearize(values).eliminatePartialSequential(order)
-    return _graph(gtsam.LinearContainerFactor(rest.at(i), values) for i in range(rest.size()))
-
-
-def _graph(factors) -> gtsam.NonlinearFactorGraph:
-    g = gtsam.NonlinearFactorGraph()
-    for f in factors:
-        g.add(f)
-    return g
+            w.start(k, est)
+        elif fit_window:
+            # the rows of the epochs at least mixture_fit_delay_s old: re-solved with the
+            # satellites that followed them, less pulled than the newest ones
+            times = ep.times[w.first + w.R.rep]
+            used = times <= t - s.mixture_fit_delay_s
+            if used.any():
+                ridx = w.R.ridx[used]
+                observe_window(p.noise, times[used], ep.gnss[ridx], ep.sigma_m[ridx],
+                               w.residuals(used))
+        rec.close_epoch(e, est, None if prev is None else prev.x, t0, c0)
+        prev = est
+        anchor = p.update_anchor(anchor, k, est.v)
+    for j in range(w.first, w.last + 1):
+        rec.smooth[j] = w.S[j - w.first, 0:3]

@@ -15,26 +15,25 @@ from typing import Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from gnss_outliers.estimation import registry
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 CONFIG_DIR = REPO_ROOT / "configs"
 DATA_ENV = "GNSS_OUTLIERS_DATA"
 DEFAULT_DATA_DIR = REPO_ROOT.parent / "shared" / "data"
 
 CONSTELLATIONS = ("G", "R", "E", "C", "J")
-VARIANT_KERNELS = ("fair", "cauchy", "gm", "welsch", "huber", "tukey")
-VARIANT_EFFICIENCIES = (95, 90, 85, 80)
-#: the one-sided Cauchy (robust against long pseudoranges) and its efficiencies
-ONE_SIDED_KERNEL = "lcauchy"
-ONE_SIDED_EFFICIENCIES = (80, 70, 60, 50)
-ONE_SIDED_VARIANTS = tuple(f"{ONE_SIDED_KERNEL}_{e}" for e in ONE_SIDED_EFFICIENCIES)
-VARIANTS = ("gaussian",
-            *(f"{k}_{e}" for k in VARIANT_KERNELS for e in VARIANT_EFFICIENCIES),
-            *ONE_SIDED_VARIANTS, "gmm", "mhgmm", "mhgmm_mpma")
+#: the localizer's names (variants, kernels, online solvers) come from its light registry
+VARIANT_KERNELS = registry.KERNELS
+VARIANT_EFFICIENCIES = registry.EFFICIENCIES
+ONE_SIDED_KERNEL = registry.ONE_SIDED_KERNEL
+ONE_SIDED_EFFICIENCIES = registry.ONE_SIDED_EFFICIENCIES
+ONE_SIDED_VARIANTS = registry.ONE_SIDED_VARIANTS
+VARIANTS = registry.VARIANT_NAMES
 MODEL_KINDS = ("cn0_threshold", "elevation_threshold", "svm", "svm_balanced", "xgboost",
                "lstm", "te_lstm")
 STRATEGIES = ("exclude", "inflate", "correct", "prior")
-#: ``LocalizerSettings.online_solver`` values (estimation.localizer.ONLINE_SOLVERS)
-ONLINE_SOLVERS = ("fixed_lag", "window")
+ONLINE_SOLVERS = registry.SOLVER_NAMES
 
 
 class ConfigError(ValueError):
@@ -195,7 +194,8 @@ class LocalizeStage(_Strict):
             raise ValueError(f"unknown variant(s) {bad}; known: gaussian, "
                              f"<kernel>_<eff> for kernels {list(VARIANT_KERNELS)} and "
                              f"efficiencies {list(VARIANT_EFFICIENCIES)}, "
-                             f"{', '.join(ONE_SIDED_VARIANTS)}, gmm, mhgmm, mhgmm_mpma")
+                             f"{', '.join(ONE_SIDED_VARIANTS)}, "
+                             f"{', '.join(registry.MIXTURE_VARIANTS)}")
         return v
 
     @field_validator("strategies")

@@ -9,8 +9,8 @@ t = 123.0 s") through the runner, so an unchanged run is reused.
 ``compare CONFIG``: the paper's two tables for each dataset of ``stages.localize.datasets``:
 kernel x efficiency x sequence mean 2-D error (the six symmetric kernels and the one-sided
 Cauchy), and the noise models (gaussian, the best symmetric M-estimator by the first table,
-the best one-sided Cauchy, gmm, mhgmm, mhgmm_mpma) x 2-D error mean/std and
-computation ms per epoch mean/std. CSV + markdown under ``<artifacts>/<experiment>/compare``.
+the best one-sided Cauchy, and every mixture of ``registry.MIXTURE_VARIANTS``: gmm, mhgmm,
+mhgmm_mpma, mm_vbi, msm_vbi) x 2-D error mean/std and computation ms per epoch mean/std. CSV + markdown under ``<artifacts>/<experiment>/compare``.
 """
 
 from __future__ import annotations
@@ -28,21 +28,22 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from gnss_outliers.estimation import registry
 from gnss_outliers.features import schemas as S
 from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.tables import atomic_write_bytes, atomic_write_json, sha256_file
 
-from .config import (ONE_SIDED_KERNEL, ONE_SIDED_VARIANTS, VARIANT_EFFICIENCIES, VARIANT_KERNELS,
-                     ConfigError, ExperimentConfig, load_experiment, resolve_data_dir)
+from .config import (ONE_SIDED_KERNEL, ONE_SIDED_VARIANTS, VARIANT_KERNELS, ConfigError,
+                     ExperimentConfig, load_experiment, resolve_data_dir)
 from .runner import StageOutput, StageResult, run_stage, stage_digest
 from .stages import DatasetContext, absolute_sequences, dataset_context, features, ingest
 
 log = logging.getLogger("gnss_outliers")
 
 #: the paper's symmetric M-estimators; the one-sided Cauchy rows are ONE_SIDED_VARIANTS
-MESTIMATORS = tuple(f"{k}_{e}" for k in VARIANT_KERNELS for e in VARIANT_EFFICIENCIES)
+MESTIMATORS = registry.MESTIMATOR_VARIANTS
 KERNEL_ROWS = MESTIMATORS + ONE_SIDED_VARIANTS
-NOISE_MODELS = ("gaussian", "gmm", "mhgmm", "mhgmm_mpma")
+NOISE_MODELS = ("gaussian", *registry.MIXTURE_VARIANTS)
 ROW_FIELDS = ("err2d_mean_m", "err2d_std_m", "err2d_p95_m", "availability", "diverged_epochs",
               "solve_ms_mean", "solve_ms_std")
 MAX_EVENTS = 50
@@ -202,9 +203,9 @@ def _clean(obj):
 def _localize_compute(cfg: ExperimentConfig, ctx: DatasetContext, job: LocalizeJob,
                       ing_res: StageResult, artifact: Path | None) -> StageOutput:
     from gnss_outliers.estimation.evaluation import add_errors, summarize
-    from gnss_outliers.estimation.strategies import (PRIOR_COLUMN, StrategyLocalizer,
-                                                     StrategySettings, apply_strategy,
-                                                     make_strategy_noise)
+    from gnss_outliers.estimation.localizer import Localizer
+    from gnss_outliers.estimation.strategies import (PRIOR_COLUMN, StrategySettings,
+                                                     apply_strategy, make_strategy_noise)
 
     obs = ing_res.table("observations", S.OBSERVATIONS)
     outs = ing_res.manifest["outputs"]
@@ -244,7 +245,7 @@ def _localize_compute(cfg: ExperimentConfig, ctx: DatasetContext, job: LocalizeJ
             n_ex = int(apply_strategy("exclude", obs, preds, st, threshold)["exclude"].sum())
             pred_info["excluded_rows"] = n_ex
             pred_info["excluded_fraction"] = n_ex / max(len(obs), 1)
-    loc = StrategyLocalizer(noise, _localizer_settings(cfg), adjust=adjust)
+    loc = Localizer(noise, _localizer_settings(cfg), adjust=adjust)
     t0 = time.perf_counter()
     traj = loc.run_online(obs, odom, wls) if online else loc.run_batch(obs, odom, wls)
     wall_s = time.perf_counter() - t0
@@ -474,7 +475,7 @@ def noise_table(results: list[dict], dataset: str) -> pd.DataFrame:
     best = best_mestimator(results, dataset)
     best_one_sided = best_mestimator(results, dataset, ONE_SIDED_VARIANTS)
     rows = []
-    for name in ("gaussian", best, best_one_sided, "gmm", "mhgmm", "mhgmm_mpma"):
+    for name in ("gaussian", best, best_one_sided, *registry.MIXTURE_VARIANTS):
         if name is None:
             continue
         hit = [r for r in results if r["dataset"] == dataset and r["variant"] == name

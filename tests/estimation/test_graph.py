@@ -108,7 +108,7 @@ def test_heading_factor_zero_on_consistent_velocities():
     od = G.OdometryAtEpochs(speed=np.array([10.0, 12.0]), dist=np.array([0.0, 11.0]),
                             heading=np.array([0.0, 0.1]), var_speed=np.full(2, 0.01),
                             var_yaw_rate=np.full(2, 1e-5), valid=np.ones(2, bool))
-    fs = G.odometry_factors(0, 1, 0.0, 1.0, od, r, G.OdometryNoise(vertical_sigma_mps=None))
+    fs = G.odometry_factors(0, 1, G.odometry_step(0, 1, 0.0, 1.0, od, r, G.OdometryNoise(vertical_sigma_mps=None)))
     rng_f, head_f = fs
     psi0 = 0.4
     v0 = r.T @ np.array([10 * np.cos(psi0), 10 * np.sin(psi0), 0.0])
@@ -149,11 +149,12 @@ def test_odometry_holds_the_up_velocity_while_it_runs():
     od = G.OdometryAtEpochs(speed=np.array([10.0, 10.0]), dist=np.array([0.0, 10.0]),
                             heading=np.zeros(2), var_speed=np.full(2, 0.01),
                             var_yaw_rate=np.full(2, 1e-5), valid=np.ones(2, bool))
-    up_f = G.odometry_factors(0, 1, 0.0, 1.0, od, r, G.OdometryNoise(vertical_sigma_mps=0.03))[0]
+    up_f = G.odometry_factors(0, 1, G.odometry_step(0, 1, 0.0, 1.0, od, r,
+                                                       G.OdometryNoise(vertical_sigma_mps=0.03)))[0]
     vals = gtsam.Values()
     vals.insert(G.V(1), r.T @ np.array([6.0, 8.0, 0.0]))
     assert up_f.error(vals) == pytest.approx(0.0, abs=1e-12)
     vals.update(G.V(1), r.T @ np.array([6.0, 8.0, 0.03]))  # 1 sigma up: error 1/2
     assert up_f.error(vals) == pytest.approx(0.5, rel=1e-9)
     od.valid[1] = False
-    assert G.odometry_factors(0, 1, 0.0, 1.0, od, r, G.OdometryNoise()) == []
+    assert G.odometry_factors(0, 1, G.odometry_step(0, 1, 0.0, 1.0, od, r, G.OdometryNoise())) == []

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import gtsam
 import numpy as np
 import pandas as pd
 import pytest
@@ -11,7 +10,7 @@ from _synth import make_scenario
 from gnss_outliers.estimation import graph as G
 from gnss_outliers.estimation.evaluation import add_errors, summarize
 from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
-from gnss_outliers.estimation.noise_models import FactorNoise
+from gnss_outliers.estimation.noise_models import FactorNoise, Kernel
 from gnss_outliers.features.schemas import TRAJECTORY
 
 
@@ -19,10 +18,13 @@ class Gaussian:
     name = "gaussian"
     iterative = False
 
-    def factor_noise(self, sv_ids, sigma_m, residual_m):
-        return [FactorNoise(gtsam.noiseModel.Isotropic.Sigma(1, float(s))) for s in sigma_m]
+    def factor_noise(self, ctx, residual_m):
+        return [FactorNoise(float(s)) for s in ctx.sigma_m]
 
-    def observe(self, sv_ids, residual_m, sigma_m, motion_delta_m):
+    def observe(self, ctx, residual_m):
+        pass
+
+    def reset(self):
         pass
 
 
@@ -34,10 +36,8 @@ class Tukey(Gaussian):
     def __init__(self, k=4.6851):
         self.k = k
 
-    def factor_noise(self, sv_ids, sigma_m, residual_m):
-        return [FactorNoise(gtsam.noiseModel.Robust.Create(
-            gtsam.noiseModel.mEstimator.Tukey.Create(self.k),
-            gtsam.noiseModel.Isotropic.Sigma(1, float(s)))) for s in sigma_m]
+    def factor_noise(self, ctx, residual_m):
+        return [FactorNoise(float(s), 0.0, Kernel("tukey", self.k)) for s in ctx.sigma_m]
 
 
 class TwoHypotheses(Gaussian):
@@ -49,17 +49,19 @@ class TwoHypotheses(Gaussian):
     def __init__(self):
         self.observed = 0
 
-    def factor_noise(self, sv_ids, sigma_m, residual_m):
+    def factor_noise(self, ctx, residual_m):
         out = []
-        for i, s in enumerate(sigma_m):
+        for i, s in enumerate(ctx.sigma_m):
             h = int(residual_m is not None and residual_m[i] > 20.0)
-            out.append(FactorNoise(gtsam.noiseModel.Isotropic.Sigma(1, float(s)),
-                                   shift_m=50.0 * h, hypothesis=h))
+            out.append(FactorNoise(float(s), shift_m=50.0 * h, hypothesis=h))
         return out
 
-    def observe(self, sv_ids, residual_m, sigma_m, motion_delta_m):
-        assert np.isfinite(residual_m).all() and motion_delta_m >= 0
+    def observe(self, ctx, residual_m):
+        assert np.isfinite(residual_m).all() and ctx.motion_delta_m >= 0
         self.observed += 1
+
+    def reset(self):  # the localizer resets the model before every run
+        self.observed = 0
 
 
 def _check(tr, mode, n):
@@ -213,7 +215,7 @@ def test_real_tst_cauchy_batch_and_online(tst_real):
 
 
 def test_innovation_gate_is_one_sided_and_keeps_min_sats():
-    from gnss_outliers.estimation.localizer import innovation_gate
+    from gnss_outliers.estimation.problem import innovation_gate
 
     # A clock offset of 100 m common to all; +40 m (NLOS-like) is gated, -40 m is not.
     r = 100.0 + np.array([0.0, 1.0, -1.0, 0.5, 40.0, -40.0, 2.0])

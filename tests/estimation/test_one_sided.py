@@ -11,6 +11,7 @@ from gnss_outliers.estimation import kernels as K
 from gnss_outliers.estimation import one_sided as O
 from gnss_outliers.estimation.evaluation import add_errors
 from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
+from gnss_outliers.estimation.noise_models import EpochContext
 from gnss_outliers.estimation.variants import make_noise
 
 E = np.array([-30.0, -4.0, -1.1, -0.2, 0.0, 0.3, 0.9, 2.5, 7.0, 100.0])
@@ -92,12 +93,12 @@ def test_long_pseudorange_pulls_less_than_short():
 def test_variant_uses_the_derived_constant_and_a_100_m_outlier_gets_no_weight():
     nm = make_noise("lcauchy_60")
     assert nm.c_long == pytest.approx(O.tuning_constant(60))
-    f = nm.factor_noise(["G01"], np.array([4.0]), None)[0]
+    f = nm.factor_noise(EpochContext.of(["G01"], [4.0]), None)[0]
     # (Robust.weight takes the norm of its argument; the kernel itself sees the sign)
     m = O.mestimator(nm.c_long, nm.c_short)
     assert m.weight(100.0 / 4.0) < 1e-3 and m.weight(-100.0 / 4.0) < 0.01
     assert m.weight(-2.0 / 4.0) > 0.95 > 0.7 > m.weight(2.0 / 4.0)
-    assert f.noise is nm.factor_noise(["G09"], np.array([4.001]), None)[0].noise  # cached
+    assert f.noise is nm.factor_noise(EpochContext.of(["G09"], [4.001]), None)[0].noise  # cached
 
 
 def test_localizer_beats_the_symmetric_cauchy_under_nlos_delays():
@@ -121,8 +122,8 @@ def test_localizer_beats_the_symmetric_cauchy_under_nlos_delays():
 def test_mixtures_can_guard_with_the_one_sided_kernel(name):
     nm = make_noise(name, one_sided_efficiency=60)
     c = O.tuning_constant(60)
-    f = nm.factor_noise(["G01"], np.array([3.0]), None)[0]  # no fit yet: the guard
+    f = nm.factor_noise(EpochContext.of(["G01"], [3.0]), None)[0]  # no fit yet: the guard
     assert f.noise is O.robust_noise(c, O.short_constant(), 3.0)
     assert nm.seed_noise.name == "lcauchy_60"
-    paper = make_noise(name).factor_noise(["G01"], np.array([3.0]), None)[0]
+    paper = make_noise(name).factor_noise(EpochContext.of(["G01"], [3.0]), None)[0]
     assert paper.noise is K.robust_noise("cauchy", K.tuning_constant("cauchy", 85), 3.0)

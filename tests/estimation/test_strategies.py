@@ -11,10 +11,10 @@ import pytest
 
 from gnss_outliers.estimation.evaluation import summarize
 from gnss_outliers.estimation.kernels import tuning_constant
-from gnss_outliers.estimation.localizer import LocalizerSettings
+from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
+from gnss_outliers.estimation.noise_models import EpochContext
 from gnss_outliers.estimation.sigma import pseudorange_sigma
-from gnss_outliers.estimation.strategies import (PRIOR_COLUMN, EpochSv, PriorNoise,
-                                                 StrategyLocalizer, StrategySettings,
+from gnss_outliers.estimation.strategies import (PRIOR_COLUMN, PriorNoise, StrategySettings,
                                                  _epoch_rank, apply_strategy,
                                                  make_strategy_noise)
 from gnss_outliers.estimation.variants import make_noise
@@ -76,37 +76,40 @@ def test_prior_rule_reduces_to_mhgmm_threshold_at_one_half():
     sigma = np.array([1.0, 1.0])
     # m^2 = 1.2 < 2 ln 2 = 1.386: inlier at p = 0.5; m^2 = 1.5: outlier
     res = np.array([math.sqrt(1.2), math.sqrt(1.5)])
-    noise.set_prior(["G01", "G02"], [0.5, 0.5])
-    assert [f.hypothesis for f in noise.factor_noise(["G01", "G02"], sigma, res)] == [1, 0]
+    noise.set_priors([0.0, 0.0, 1.0, 1.0], ["G01", "G02"] * 2, [0.5, 0.5, 0.1, 0.1])
+    ctx = EpochContext.of(["G01", "G02"], sigma, time_gps_s=0.0)
+    assert [f.hypothesis for f in noise.factor_noise(ctx, res)] == [1, 0]
     # a low NLOS prior widens the inlier gate: m^2 < -2 ln 0.1 = 4.6
-    noise.set_prior(["G01", "G02"], [0.1, 0.1])
+    ctx = EpochContext.of(["G01", "G02"], sigma, time_gps_s=1.0)
     res = np.array([2.1, 2.2])  # m^2 = 4.41 and 4.84
-    assert [f.hypothesis for f in noise.factor_noise(["G01", "G02"], sigma, res)] == [1, 0]
+    assert [f.hypothesis for f in noise.factor_noise(ctx, res)] == [1, 0]
     # the outlier hypothesis of a gaussian base is Cauchy at 95 % efficiency on the a-priori
     # sigma (GTSAM's Robust.loss takes the squared whitened distance)
-    out = noise.factor_noise(["G01"], np.array([2.0]), np.array([50.0]))[0]
+    out = noise.factor_noise(EpochContext.of(["G01"], [2.0]), np.array([50.0]))[0]
     c = tuning_constant("cauchy", 95)
     assert out.hypothesis == 0
     assert out.noise.loss(100.0) == pytest.approx(c * c / 2 * math.log(1 + 100 / (c * c)))
 
 
-def test_prior_reads_epoch_from_tagged_ids():
+def test_prior_reads_its_epoch_from_the_context():
     noise = PriorNoise(make_noise("cauchy_95"), floor=1e-6)
     noise.set_priors(np.array([10.0, 10.0, 11.0]), ["G01", "G02", "G01"],
                      np.array([0.9, 0.1, 0.1]))
-    a, b = EpochSv("G01"), EpochSv("G02")
-    a.time_gps_s = b.time_gps_s = 10.0
-    assert a == "G01" and hash(a) == hash("G01")
-    assert noise.priors(["G01"]).tolist() == [0.5]      # no epoch selected yet
-    noise.factor_noise([a, b], np.ones(2), np.zeros(2))
-    assert noise.priors([a, b]).tolist() == pytest.approx([0.9, 0.1])
+    at = lambda t: EpochContext.of(["G01", "G02"], np.ones(2), time_gps_s=t)  # noqa: E731
+    assert noise.priors(at(10.0)).tolist() == pytest.approx([0.9, 0.1])
+    assert noise.priors(at(11.0)).tolist() == pytest.approx([0.1, 0.5])
+    assert noise.priors(at(12.0)).tolist() == [0.5, 0.5]   # no prediction for that epoch
+    # the prior moves the choice: a 1-sigma residual is an outlier at p = 0.9 (m^2 = 1 >
+    # -2 ln 0.9), an inlier at p = 0.1, and an inlier for both without predictions
+    assert [f.hypothesis for f in noise.factor_noise(at(10.0), np.ones(2))] == [0, 1]
+    assert [f.hypothesis for f in noise.factor_noise(at(12.0), np.ones(2))] == [1, 1]
 
 
 @pytest.mark.parametrize("base", ["gaussian", "huber_90", "gmm", "mhgmm_mpma"])
 @pytest.mark.parametrize("strategy", [None, "exclude", "inflate", "correct", "prior"])
 def test_every_strategy_builds_on_every_base(base, strategy):
     noise = make_strategy_noise(base, strategy)
-    fns = noise.factor_noise(["G01", "C02"], np.array([2.0, 3.0]), np.array([0.5, 40.0]))
+    fns = noise.factor_noise(EpochContext.of(["G01", "C02"], [2.0, 3.0]), np.array([0.5, 40.0]))
     assert len(fns) == 2 and all(f.noise is not None for f in fns)
 
 
@@ -132,7 +135,7 @@ def _err(drive, base, strategy, predictions, online=False):
             po = apply_strategy("prior", obs, predictions)
             noise.set_priors(po["time_gps_s"].to_numpy(), po["sv_id"].to_numpy(),
                              po[PRIOR_COLUMN].to_numpy())
-    loc = StrategyLocalizer(noise, LocalizerSettings(), adjust=adjust)
+    loc = Localizer(noise, LocalizerSettings(), adjust=adjust)
     tr = loc.run_online(obs, d.odometry, wls) if online else loc.run_batch(obs, d.odometry, wls)
     s = summarize(tr, d.ground_truth)["overall"]
     return s["online_err2d_mean_m" if online else "err2d_mean_m"]

@@ -10,19 +10,23 @@ import pytest
 
 from gnss_outliers.estimation import kernels as K
 from gnss_outliers.estimation.mixtures import GMMNoise, MHGMMNoise
-from gnss_outliers.estimation.noise_models import FactorNoise
+from gnss_outliers.estimation.noise_models import EpochContext, FactorNoise
 from gnss_outliers.estimation.variants import VARIANT_NAMES, make_noise
 
 SV = ["G01", "G02", "C03"]
 SIG = np.array([2.0, 5.0, 10.0])
 
 
+def C(sv, sigma, motion=None, t=0.0):  # noqa: N802 - short for the many calls below
+    return EpochContext.of(sv, sigma, time_gps_s=t, motion_delta_m=motion)
+
+
 def test_registry_order_and_unknown_name():
     assert VARIANT_NAMES[0] == "gaussian"
     assert VARIANT_NAMES[1:5] == ("fair_95", "fair_90", "fair_85", "fair_80")
-    assert VARIANT_NAMES[-3:] == ("gmm", "mhgmm", "mhgmm_mpma")
+    assert VARIANT_NAMES[-5:] == ("gmm", "mhgmm", "mhgmm_mpma", "mm_vbi", "msm_vbi")
     assert VARIANT_NAMES[25:29] == ("lcauchy_80", "lcauchy_70", "lcauchy_60", "lcauchy_50")
-    assert len(VARIANT_NAMES) == 1 + 24 + 4 + 3
+    assert len(VARIANT_NAMES) == 1 + 24 + 4 + 5
     with pytest.raises(ValueError, match="valid: gaussian, fair_95"):
         make_noise("cauchy_70")
 
@@ -33,47 +37,48 @@ def test_every_variant_follows_the_protocol(name):
     assert nm.name == name
     assert isinstance(nm.iterative, bool)
     for res in (None, np.array([0.5, -3.0, 40.0])):
-        out = nm.factor_noise(SV, SIG, res)
+        out = nm.factor_noise(C(SV, SIG, 1.0), res)
         assert len(out) == 3 and all(isinstance(f, FactorNoise) for f in out)
         for f in out:
-            assert f.noise.dim() == 1 and math.isfinite(f.shift_m)
-    nm.observe(SV, np.array([0.1, 0.2, 0.3]), SIG, 1.0)
+            assert f.noise.dim() == 1 and math.isfinite(f.shift_m) and f.sigma_m > 0
+    nm.observe(C(SV, SIG, 1.0), np.array([0.1, 0.2, 0.3]))
+    nm.reset()
 
 
 def test_mestimator_variant_uses_derived_constant():
     nm = make_noise("gm_90")
-    f = nm.factor_noise(["G01"], np.array([4.0]), None)[0]
+    f = nm.factor_noise(C(["G01"], [4.0]), None)[0]
     c = K.tuning_constant("gm", 90)
     assert nm.c == pytest.approx(2.8937, abs=1e-4)
     # whitened 20 -> weight c^4/(c^2+e^2)^2 of the GM kernel
     assert f.noise.weight(np.array([80.0 / 4.0])) == pytest.approx(
         float(K.weight("gm", 20.0, c)), rel=1e-9)
-    assert f.noise is nm.factor_noise(["G09"], np.array([4.0001]), None)[0].noise  # cached
+    assert f.noise is nm.factor_noise(C(["G09"], [4.0001]), None)[0].noise  # cached
 
 
 def _fill(nm, rng, n=40, sv="G01", outlier_frac=0.3, moved_m=2.0):
     for _ in range(n):
         r = rng.normal(25.0, 5.0) if rng.random() < outlier_frac else rng.normal(1.0, 1.0)
-        nm.observe([sv], np.array([r]), np.array([3.0]), moved_m)
+        nm.observe(C([sv], [3.0], moved_m), np.array([r]))
 
 
 def test_gmm_falls_back_until_window_is_full(rng):
-    nm = GMMNoise(window=30, min_samples=15)
+    nm = GMMNoise(tied=False, window=30, min_samples=15)
     _fill(nm, rng, n=14)
-    f = nm.factor_noise(["G01"], np.array([3.0]), np.array([0.5]))[0]
+    f = nm.factor_noise(C(["G01"], [3.0]), np.array([0.5]))[0]
     assert f.noise.robust() is not None and f.shift_m == 0.0
     _fill(nm, rng, n=1)
     g = nm.mixture("G01")
     assert g is not None
     # max-mixture: the residual picks its own component
-    near, far = nm.factor_noise(["G01", "G01"], np.array([3.0, 3.0]), np.array([1.0, 26.0]))
+    near, far = nm.factor_noise(C(["G01", "G01"], [3.0, 3.0]), np.array([1.0, 26.0]))
     assert near.shift_m == pytest.approx(g.means[g.most_likely(1.0)])
     assert near.hypothesis != far.hypothesis
     assert far.noise.sigmas()[0] > near.noise.sigmas()[0]
 
 
 def test_mhgmm_hypothesis_rule(rng):
-    nm = MHGMMNoise(window=60, min_samples=15, sigma_floor=0.0)
+    nm = MHGMMNoise(tied=False, window=60, min_samples=15, sigma_floor=0.0)
     _fill(nm, rng, n=60)
     g = nm.mixture("G01")
     k = g.dominant
@@ -81,24 +86,25 @@ def test_mhgmm_hypothesis_rule(rng):
     # d = 1 exactly when lam (eps - mu)^2 < 2 ln 2
     edge = math.sqrt(2 * math.log(2) / lam)
     inside, outside = mu + 0.99 * edge, mu + 1.01 * edge
-    a, b = nm.factor_noise(["G01", "G01"], np.array([3.0, 3.0]), np.array([inside, outside]))
+    a, b = nm.factor_noise(C(["G01", "G01"], [3.0, 3.0]), np.array([inside, outside]))
     assert (a.hypothesis, b.hypothesis) == (1, 0)
     assert a.shift_m == pytest.approx(mu) and a.noise.sigmas()[0] == pytest.approx(lam ** -0.5, abs=1e-3)
     assert b.shift_m == 0.0 and b.noise.robust() is not None
     # before a solve (no residual) every pseudorange starts under the Cauchy hypothesis
-    assert nm.factor_noise(["G01"], np.array([3.0]), None)[0].hypothesis == 0
+    assert nm.factor_noise(C(["G01"], [3.0]), None)[0].hypothesis == 0
 
 
 def test_mhgmm_mpma_shift_follows_motion(rng):
-    plain, mp = MHGMMNoise(mpma=False, sigma_floor=0.0), MHGMMNoise(mpma=True, sigma_floor=0.0)
+    plain, mp = (MHGMMNoise(tied=False, mpma=False, sigma_floor=0.0),
+                 MHGMMNoise(tied=False, mpma=True, sigma_floor=0.0))
     for nm in (plain, mp):
         _fill(nm, np.random.default_rng(7), n=30, moved_m=6.0)
     g = mp.mixture("G01")
     k = g.dominant
     mu, lam = g.means[k], g.precisions[k]
     eps = mu + 2.0 / math.sqrt(lam)  # outside the plain rule (m^2 = 4 > 1.386)
-    assert plain.factor_noise(["G01"], np.array([3.0]), np.array([eps]))[0].hypothesis == 0
-    f = mp.factor_noise(["G01"], np.array([3.0]), np.array([eps]))[0]
+    assert plain.factor_noise(C(["G01"], [3.0]), np.array([eps]))[0].hypothesis == 0
+    f = mp.factor_noise(C(["G01"], [3.0]), np.array([eps]))[0]
     s = mp.motion_delta_m ** 2 / 9
     want = mu + lam * s * (eps - mu) / (1 + lam * s)
     assert mp.motion_delta_m == 6.0
@@ -106,14 +112,13 @@ def test_mhgmm_mpma_shift_follows_motion(rng):
     assert lam > 0.1
     assert f.hypothesis == 1 and f.shift_m == pytest.approx(want)
     # the predicted motion of the current epoch, when given, replaces the observed one
-    assert mp.uses_motion and not plain.uses_motion
-    f0 = mp.factor_noise(["G01"], np.array([3.0]), np.array([eps]), motion_delta_m=0.0)[0]
+    f0 = mp.factor_noise(C(["G01"], [3.0], 0.0), np.array([eps]))[0]
     assert mp.motion_delta_m == 0.0 and f0.hypothesis == 0  # no motion: no shift
-    f3 = mp.factor_noise(["G01"], np.array([3.0]), np.array([eps]), motion_delta_m=3.0)[0]
+    f3 = mp.factor_noise(C(["G01"], [3.0], 3.0), np.array([eps]))[0]
     s3 = 1.0  # 3^2 / 9
     assert f3.shift_m == pytest.approx(mu + lam * s3 * (eps - mu) / (1 + lam * s3))
-    # later rounds of the same epoch (no keyword) keep that motion
-    again = mp.factor_noise(["G01"], np.array([3.0]), np.array([eps]))[0]
+    # a chain's first epoch (no motion) keeps the last one
+    again = mp.factor_noise(C(["G01"], [3.0]), np.array([eps]))[0]
     assert again.shift_m == pytest.approx(f3.shift_m)
 
 
@@ -124,7 +129,7 @@ def _toy_solve(nm, z, sig, rounds=6):
     x, res = float(np.median(z)), None
     sv = [f"G{i:02d}" for i in range(len(z))]
     for _ in range(rounds):
-        fn = nm.factor_noise(sv, sig, res)
+        fn = nm.factor_noise(C(sv, sig), res)
         g = gtsam.NonlinearFactorGraph()
         for zi, f in zip(z, fn):
             g.add(gtsam.PriorFactorDouble(key, float(zi - f.shift_m), f.noise))
@@ -148,7 +153,7 @@ def test_toy_solve_rejects_outliers(rng):
             z = truth + rng.normal(0, 1.0, 12)
             z[:3] += rng.uniform(30, 60, 3)      # three NLOS-like positive biases
             x, res = _toy_solve(nm, z, np.full(12, 1.0))
-            nm.observe([f"G{i:02d}" for i in range(12)], res, np.full(12, 1.0), 0.5)
+            nm.observe(C([f"G{i:02d}" for i in range(12)], np.full(12, 1.0), 0.5), res)
             if t >= 15:
                 errs.append(abs(x - truth))
         err[name] = float(np.mean(errs))
@@ -159,44 +164,41 @@ def test_toy_solve_rejects_outliers(rng):
 
 def test_component_sigma_is_floored_by_the_a_priori_sigma(rng):
     for cls in (GMMNoise, MHGMMNoise):
-        nm = cls(window=40, min_samples=15, sigma_floor=1.0)
+        nm = cls(tied=False, window=40, min_samples=15, sigma_floor=1.0)
         _fill(nm, rng, n=40, outlier_frac=0.0)  # LOS window: sigma about 1 m
         g = nm.mixture("G01")
         assert math.sqrt(g.variances[g.dominant]) < 2.0
-        f = nm.factor_noise(["G01"], np.array([4.0]), np.array([g.means[g.dominant]]))[0]
+        f = nm.factor_noise(C(["G01"], [4.0]), np.array([g.means[g.dominant]]))[0]
         assert not hasattr(f.noise, "robust") and f.noise.sigmas()[0] == pytest.approx(4.0)
     with pytest.raises(ValueError, match="sigma_floor"):
-        GMMNoise(sigma_floor=-1.0)
+        GMMNoise(tied=False, sigma_floor=-1.0)
 
 
 def test_gmm_gate_sends_unexplained_residuals_to_cauchy(rng):
-    nm = GMMNoise(window=40, min_samples=15, sigma_floor=0.0, gate_sigma=2.0)
+    nm = GMMNoise(tied=False, window=40, min_samples=15, sigma_floor=0.0, gate_sigma=2.0)
     _fill(nm, rng, n=40, outlier_frac=0.0)
     g = nm.mixture("G01")
     k = g.dominant
     sd = math.sqrt(g.variances[k])
-    near, far = nm.factor_noise(["G01", "G01"], np.array([3.0, 3.0]),
+    near, far = nm.factor_noise(C(["G01", "G01"], [3.0, 3.0]),
                                 np.array([g.means[k] + 1.5 * sd, g.means[k] + 2.5 * sd]))
     assert not hasattr(near.noise, "robust") and near.shift_m == pytest.approx(g.means[k])
     assert far.noise.robust() is not None and far.shift_m == 0.0
     assert far.hypothesis == g.n_components
-    ungated = GMMNoise(window=40, min_samples=15, sigma_floor=0.0, gate_sigma=None)
+    ungated = GMMNoise(tied=False, window=40, min_samples=15, sigma_floor=0.0, gate_sigma=None)
     _fill(ungated, np.random.default_rng(3), n=40, outlier_frac=0.0)
-    wide = ungated.factor_noise(["G01"], np.array([3.0]), np.array([80.0]))[0]
+    wide = ungated.factor_noise(C(["G01"], [3.0]), np.array([80.0]))[0]
     assert not hasattr(wide.noise, "robust")
 
 
-@pytest.mark.parametrize("name", VARIANT_NAMES)
+@pytest.mark.parametrize("name", ["gmm", "mhgmm", "mhgmm_mpma"])
 def test_reset_forgets_the_windows(name, rng):
     nm = make_noise(name)
-    nm.reset()  # every variant has one (a no-op for static models)
-    if not nm.iterative:
-        return
     _fill(nm, rng, n=30)
     assert nm.mixture("G01") is not None
     nm.reset()
     assert nm.mixture("G01") is None
-    f = nm.factor_noise(["G01"], np.array([3.0]), np.array([0.5]))[0]
+    f = nm.factor_noise(C(["G01"], [3.0]), np.array([0.5]))[0]
     assert f.noise.robust() is not None and f.shift_m == 0.0  # the Cauchy fallback again
 
 
@@ -207,10 +209,10 @@ class _MotionSpy(MHGMMNoise):
         super().__init__(mpma=True, **kw)
         self.given = []
 
-    def factor_noise(self, sv_ids, sigma_m, residual_m, motion_delta_m=None):
-        if motion_delta_m is not None:
-            self.given.append(motion_delta_m)
-        return super().factor_noise(sv_ids, sigma_m, residual_m, motion_delta_m=motion_delta_m)
+    def factor_noise(self, ctx, residual_m):
+        if ctx.motion_delta_m is not None:
+            self.given.append(ctx.motion_delta_m)
+        return super().factor_noise(ctx, residual_m)
 
 
 def _biased_drive(bias_m=30.0, sv="G03"):
@@ -229,9 +231,9 @@ def test_batch_fills_windows_and_learns_the_bias_as_a_mean_shift():
     from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
 
     sc, obs = _biased_drive()
-    adaptive = MHGMMNoise(window=30, min_samples=10)
-    # min_samples beyond the drive: the windows never fill, i.e. the Cauchy fallback throughout
-    fallback = MHGMMNoise(window=100, min_samples=100)
+    adaptive = MHGMMNoise(tied=False, window=30, min_samples=10)
+    # min_samples beyond the drive and no shared mixture: the Cauchy fallback throughout
+    fallback = MHGMMNoise(tied=False, window=100, min_samples=100, shared=None)
     trajs = {}
     for key, nm in (("adaptive", adaptive), ("fallback", fallback)):
         trajs[key] = Localizer(nm, LocalizerSettings(use_odometry=False)).run_batch(
@@ -241,7 +243,7 @@ def test_batch_fills_windows_and_learns_the_bias_as_a_mean_shift():
     assert g.means[g.dominant] == pytest.approx(30.0, abs=3.0)  # the bias, learned in batch
     # the biased satellite now enters with d = 1 and a shift near the bias
     res = np.array([g.means[g.dominant]])
-    f = adaptive.factor_noise(["G03"], np.array([2.0]), res)[0]
+    f = adaptive.factor_noise(C(["G03"], [2.0]), res)[0]
     assert f.hypothesis == 1 and f.shift_m == pytest.approx(30.0, abs=3.0)
     xyz_a = trajs["adaptive"][["x_m", "y_m", "z_m"]].to_numpy()
     xyz_f = trajs["fallback"][["x_m", "y_m", "z_m"]].to_numpy()

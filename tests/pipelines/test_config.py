@@ -98,17 +98,16 @@ def test_missing_files_are_listed(tmp_path):
                                          "hksc1180.19b", "groundTruth_TST.csv"}
 
 
-def test_config_variant_names_match_the_estimation_registry():
-    """pipelines.config keeps its own list (validating a config must not import GTSAM);
-    it must name exactly the variants estimation.variants can build, in the same order."""
-    from gnss_outliers.estimation.variants import VARIANT_NAMES
-    from gnss_outliers.pipelines.config import VARIANTS
+def test_config_names_come_from_the_light_estimation_registry():
+    """Validating a config imports no GTSAM and no numpy: the variant and solver names are
+    those of estimation/registry.py (tests/estimation/test_registry.py checks them against
+    the factories)."""
+    import subprocess
+    import sys
 
-    assert tuple(VARIANTS) == tuple(VARIANT_NAMES)
-
-
-def test_config_online_solvers_match_the_localizer():
-    from gnss_outliers.estimation.localizer import ONLINE_SOLVERS as LOCALIZER_SOLVERS
-    from gnss_outliers.pipelines.config import ONLINE_SOLVERS
-
-    assert ONLINE_SOLVERS == LOCALIZER_SOLVERS
+    code = ("import sys; import gnss_outliers.pipelines.config as c; "
+            "heavy = [m for m in ('gtsam', 'numpy', 'scipy') if m in sys.modules]; "
+            "assert not heavy, heavy; print(c.VARIANTS[-1], c.ONLINE_SOLVERS[0])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["msm_vbi", "window"]

@@ -1,0 +1,101 @@
+"""Tuning of the localizer: every setting of the problem and of its solvers, in one place."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from . import graph as G
+from .registry import SOLVER_NAMES
+
+
+@dataclass
+class LocalizerSettings:
+    """Tuning of the localizer (units in the names)."""
+
+    motion_q_m2ps3: float = 1.0
+    clock_bias_q_m2ps: float = 1.0
+    clock_drift_q_m2ps3: float = 1.0
+    use_odometry: bool = True
+    vertical_velocity_sigma_mps: float | None = 1.0
+    fixed_lag_s: float = 10.0
+    #: Online window in epochs (None: ``fixed_lag_s`` seconds). Epochs, not seconds, bound
+    #: the per-epoch cost whatever the rate (5 Hz Berlin: 10 s would be 50 epochs).
+    fixed_lag_epochs: int | None = 8
+    # ISAM2 keeps a slot for every factor it ever removed, so its cost creeps up over a long
+    # drive (3.5 -> 7.6 ms per epoch over an hour); a fresh smoother every so many epochs,
+    # started from the prediction with these prior sigmas, keeps the cost flat.
+    restart_every_epochs: int | None = 600
+    restart_sigmas: tuple[float, float, float, float] = (1.0, 0.3, 1.0, 0.1)
+    max_iterations: int = 50
+    #: online estimator: 'fixed_lag' (incremental smoothing, ISAM2) or 'window' (the last
+    #: ``window_s`` seconds re-solved by ``window_iterations`` Gauss-Newton steps at every
+    #: epoch, see ``window.py``: more accurate under long NLOS stretches, several times the cost)
+    online_solver: str = "fixed_lag"
+    window_s: float = 30.0
+    window_iterations: int = 1
+    #: window solver: a shared mixture is fitted to the residuals of the window's epochs at
+    #: least this old (s), re-solved with the satellites that followed them
+    mixture_fit_delay_s: float = 0.0
+    online_extra_updates: int = 1
+    #: ISAM2 relinearisation thresholds (position m, velocity m/s, clock m, drift m/s) and
+    #: the number of updates between relinearisation checks.
+    relinearize_m: tuple[float, float, float, float] = (0.1, 0.1, 0.1, 0.05)
+    relinearize_skip: int = 1
+    max_noise_rounds: int = 4
+    elevation_mask_deg: float = 0.0
+    #: a-priori sigma from the source's ``pr_var_m2`` (True) or the C/N0 model (False: on
+    #: Berlin the libRSF variances, 25-196 m^2 nearly flat in C/N0, cost 4-9 m of accuracy)
+    use_source_variance: bool = False
+    min_sats: int = 4
+    gross_error_m: float = 1000.0
+    divergence_step_m: float = 300.0
+    divergence_wls_m: float = 500.0
+    jump_threshold_m: float = 3000.0
+    prior_position_sigma_m: float = 30.0
+    prior_velocity_sigma_mps: float = 10.0
+    prior_clock_sigma_m: float = 100.0
+    prior_drift_sigma_mps: float = 10.0
+    warm_start_gaussian: bool = True
+    #: online: Gaussian pseudoranges for this long after a (re)start of the smoother, the
+    #: online counterpart of the batch's Gaussian warm start (a robust kernel started far
+    #: off down-weights every satellite alike and follows the motion model for tens of s)
+    online_warmup_s: float = 10.0
+    # Lock-on guard (online): when more than lock_on_fraction of an epoch's pseudoranges sit
+    # beyond lock_on_sigma of the solution, the kernel has rejected the satellites rather than
+    # the outliers (a redescending kernel after a poor prediction); the epoch is re-solved
+    # Gaussian first, then robust from there (a one-epoch graduated non-convexity). Not for
+    # mixtures: they model the outliers, and half an epoch beyond 3 sigma is normal there.
+    # Only when the solution is also lock_on_wls_m away from the epoch's own WLS fix: a bias
+    # common to every satellite (all weights rightly zero) leaves the position near WLS.
+    lock_on_sigma: float = 3.0
+    lock_on_fraction: float | None = 0.5
+    lock_on_wls_m: float = 15.0
+    odometry_noise: G.OdometryNoise = field(default_factory=G.OdometryNoise)
+    #: One-sided innovation gate (None: off; on Berlin it took the online Cauchy 22 -> 15 m). Before a solve, the residuals of an epoch at the
+    #: predicted state (online: previous estimate propagated by the motion model; batch: the
+    #: Gaussian warm start, then each robust round) are taken relative to a low quantile per
+    #: constellation, which a receiver clock pulled by NLOS cannot move much; a satellite
+    #: more than ``innovation_gate_m`` + ``innovation_gate_sigma`` x sigma *above* it is left
+    #: out of that epoch. One-sided because NLOS and multipath only delay the signal. At
+    #: least ``min_sats`` satellites stay in.
+    innovation_gate_m: float | None = 10.0
+    innovation_gate_sigma: float = 3.0
+    innovation_quantile: float = 0.3
+    #: batch: extra robust solves, each after re-gating at the previous solve's residuals
+    gate_rounds: int = 1
+    #: gate the models that learn per-satellite biases (``ungated``: MH-GMM, GMM, the prior
+    #: strategy) too; off: they learn the biases the gate would hide from them
+    gate_adaptive: bool = False
+
+    def __post_init__(self):
+        if self.online_solver not in SOLVER_NAMES:
+            raise ValueError(f"online_solver must be one of {SOLVER_NAMES}, got "
+                             f"'{self.online_solver}'")
+        if self.window_s <= 0 or self.window_iterations < 1:
+            raise ValueError(f"window_s must be > 0 s and window_iterations >= 1, got "
+                             f"{self.window_s} and {self.window_iterations}")
+
+    def process_noise(self) -> G.ProcessNoise:
+        return G.ProcessNoise(motion_q=self.motion_q_m2ps3, clock_bias_q=self.clock_bias_q_m2ps,
+                              clock_drift_q=self.clock_drift_q_m2ps3)
+

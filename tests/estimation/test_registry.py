@@ -1,0 +1,43 @@
+"""The registry names every noise variant and online solver once; the factories agree."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from gnss_outliers.estimation import registry
+from gnss_outliers.estimation.localizer import ONLINE_SOLVER_RUNNERS
+from gnss_outliers.estimation.variants import make_noise
+
+
+def test_every_registered_variant_is_built_by_make_noise_under_its_name():
+    for name, text in registry.NOISE_VARIANTS.items():
+        assert text and "\n" not in text, name
+        assert make_noise(name).name == name
+
+
+def test_make_noise_refuses_a_name_the_registry_lacks():
+    with pytest.raises(ValueError, match="unknown noise model 'msm_em'"):
+        make_noise("msm_em")
+    with pytest.raises(TypeError, match="unknown parameter"):
+        make_noise("msm_vbi", window=30)
+
+
+def test_online_solvers_and_runners_agree():
+    assert tuple(ONLINE_SOLVER_RUNNERS) == registry.SOLVER_NAMES
+    assert all(registry.ONLINE_SOLVERS[n] for n in registry.SOLVER_NAMES)
+
+
+def test_registry_groups_partition_the_variants():
+    groups = (("gaussian",), registry.MESTIMATOR_VARIANTS, registry.ONE_SIDED_VARIANTS,
+              registry.MIXTURE_VARIANTS)
+    assert sum(groups, ()) == registry.VARIANT_NAMES
+
+
+def test_importing_the_registry_is_cheap():
+    code = ("import sys; import gnss_outliers.estimation.registry; "
+            "print([m for m in ('gtsam', 'numpy', 'scipy', 'pandas') if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.strip() == "[]", out.stdout + out.stderr

@@ -1,0 +1,42 @@
+"""The localizer split into problem and solvers gives the figures of the single-class
+localizer it replaced, on the real UrbanNav TST drive (GPS + BeiDou, 495 epochs).
+
+Reference values: mean 2-D error (m) measured with the localizer before the split (batch LM
+and the fixed-lag smoother of 8 epochs, then the online default), same loading and scoring.
+"""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+
+from gnss_outliers.estimation.evaluation import summarize
+from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
+from gnss_outliers.estimation.variants import make_noise
+from gnss_outliers.features.ingest import ingest_rinex
+
+BEFORE = {"gaussian": (7.3031, 6.7128), "cauchy_90": (5.0490, 6.1240)}  # (batch, online)
+TOL_M = 0.05
+
+
+@pytest.fixture(scope="module")
+def tst(tst_dir):
+    r = ingest_rinex(tst_dir / "COM3_190428_124409.obs",
+                     [tst_dir / "hksc1180.19n", tst_dir / "hksc1180.19b"],
+                     tst_dir / "groundTruth_TST.csv", ("G", "C"))
+    gt, obs = r.ground_truth, r.observations
+    obs = obs[obs["time_gps_s"].between(gt["time_gps_s"].min() - 5, gt["time_gps_s"].max() + 5)]
+    return obs, gt, r.wls
+
+
+@pytest.mark.parametrize("variant", sorted(BEFORE))
+def test_split_localizer_reproduces_the_tst_figures(tst, variant):
+    obs, gt, wls = tst
+    settings = LocalizerSettings(use_odometry=False, online_solver="fixed_lag",
+                                 fixed_lag_epochs=8)
+    loc = Localizer(make_noise(variant), settings)
+    s = summarize(pd.concat([loc.run_batch(obs, None, wls), loc.run_online(obs, None, wls)]),
+                  gt)["overall"]
+    batch, online = BEFORE[variant]
+    assert s["err2d_mean_m"] == pytest.approx(batch, abs=TOL_M)
+    assert s["online_err2d_mean_m"] == pytest.approx(online, abs=TOL_M)
