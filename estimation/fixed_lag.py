@@ -111,9 +111,7 @@ def run_fixed_lag(p: LocalizationProblem, rec: OnlineRecord) -> None:
             est = p.read(sm.calculateEstimate(), k)
             if noise.iterative and e.mask.any():
                 est = _noise_rounds(p, sm, e, est)
-            if (noise is not warm_model and noise.name != "gaussian" and not noise.iterative
-                    and p.wls_ok[k] and np.linalg.norm(est.x - p.x0[k]) > s.lock_on_wls_m
-                    and _locked_on(p, e, est)):
+            if noise is not warm_model and noise.name != "gaussian" and p.locked_on(e, est):
                 p.events.append({"event": "lock_on_resolved", "time_gps_s": float(t)})
                 est = _resolve_epoch(p, sm, e, est)
         except Exception as exc:  # noqa: BLE001 - a failed solve must not stop the run
@@ -165,15 +163,6 @@ def _noise_rounds(p: LocalizationProblem, sm, e: EpochProblem, est: EpochState) 
         sm.update(fac, gtsam.Values(), {}, _pseudorange_slots(sm, k))
         est = p.read(sm.calculateEstimate(), k)
     return p.read(sm.calculateEstimate(), k)
-
-
-def _locked_on(p: LocalizationProblem, e: EpochProblem, est: EpochState) -> bool:
-    """Whether most of epoch e's pseudoranges are far off the solution (see settings)."""
-    s = p.settings
-    if s.lock_on_fraction is None or e.n_used < s.min_sats:
-        return False
-    z = np.abs(p.residuals(e.k, est)[e.mask]) / e.context.sigma_m
-    return float(np.mean(z > s.lock_on_sigma)) > s.lock_on_fraction
 
 
 def _resolve_epoch(p: LocalizationProblem, sm, e: EpochProblem, est: EpochState) -> EpochState:

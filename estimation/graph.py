@@ -201,7 +201,8 @@ def clock_factors(k0: int, k1: int, dt: float, gnss: list[str], ref: str, jump_m
 @dataclass
 class OdometryAtEpochs:
     """Odometry resampled to epoch times: speed (m/s), cumulative distance (m), cumulative
-    heading (rad, counter-clockwise), their variances, and whether an epoch is covered."""
+    heading (rad, counter-clockwise), their variances, whether an epoch is covered, and the
+    yaw rate (rad/s) at the epochs."""
 
     speed: np.ndarray
     dist: np.ndarray
@@ -209,6 +210,7 @@ class OdometryAtEpochs:
     var_speed: np.ndarray
     var_yaw_rate: np.ndarray
     valid: np.ndarray
+    yaw_rate: np.ndarray | None = None
 
 
 def odometry_at_epochs(odometry: pd.DataFrame | None, times: np.ndarray,
@@ -236,7 +238,8 @@ def odometry_at_epochs(odometry: pd.DataFrame | None, times: np.ndarray,
     return OdometryAtEpochs(speed=np.interp(times, t, np.abs(s)), dist=np.interp(times, t, dist),
                             heading=np.interp(times, t, head),
                             var_speed=fin(np.interp(times, t, vs), 0.1),
-                            var_yaw_rate=fin(np.interp(times, t, vw), 1e-3), valid=valid)
+                            var_yaw_rate=fin(np.interp(times, t, vw), 1e-3), valid=valid,
+                            yaw_rate=np.interp(times, t, w))
 
 
 @dataclass
@@ -245,24 +248,31 @@ class OdometryNoise:
     heading random walk (rad^2/s), speed below which the vehicle counts as stopped (m/s),
     zero-velocity sigma (m/s), and the sigma of the local up velocity while the odometry
     runs (m/s; None: only the localizer's loose land-vehicle factor). On Berlin the
-    integrated yaw rate drifts 0.3 rad from the ground-truth heading over 290 s (about
-    3e-4 rad^2/s) and the integrated speed is 0.7 % long: 2 % and 1e-4 rad^2/s hold the shape
-    without forcing the drift. A wheel odometer measures no vertical speed in the body frame
-    (smartLoc's files give 0 +- 0.03 m/s); holding it ties the height of every epoch to its
-    neighbours, which took the Berlin batch error from 10.3 to 8.6 m (Fair 90 %).
+    integrated speed is 0.7 % long: 2 % slip holds the shape without forcing the drift. A
+    wheel odometer measures no vertical speed in the body frame (smartLoc's files give
+    0 +- 0.03 m/s); holding it ties the height of every epoch to its neighbours, which took
+    the Berlin batch error from 10.3 to 8.6 m (Fair 90 %).
 
     split_heading: the heading factor's two rows taken along and across the direction of
     travel (the predicted velocity), each with its own sigma -- the speed ratio along it
-    (odometry speed noise), the turn across it (yaw-rate noise) -- instead of one isotropic
-    sigma that charges the speed noise to the turn as well (at 6 m/s the isotropic sigma let
-    the heading wander 0.02 rad per 0.2-s epoch where the yaw rate allows 0.0005)."""
+    (odometry speed noise), the turn across it (yaw-rate noise and ``heading_q``) -- instead
+    of one isotropic sigma that charges the speed noise to the turn as well (at 6 m/s the
+    isotropic sigma let the heading wander 0.02 rad per 0.2-s epoch where the yaw rate
+    allows 0.0005). With the rows split, heading_q = 1e-5 rad^2/s (0.0014 rad per 0.2-s
+    epoch) measured best; 1e-6 held the generated drives' odometry too tight, 1e-4 let the
+    Berlin heading wander again (``docs/localizer.md``)."""
 
     slip_fraction: float = 0.02
-    heading_q: float = 1e-4
+    heading_q: float = 1e-5
+    #: heading-change error as a fraction of the yaw-rate change between two epochs times
+    #: their interval: the trapezoid integration of a sampled yaw rate misses a turn's start
+    #: or end between the samples by up to half of that (a 1-Hz drive entering a 0.5 rad/s
+    #: turn: 0.25 rad, which heading_q alone charged 0.003 rad, ``docs/localizer.md``)
+    yaw_rate_step_fraction: float = 0.5
     stop_speed_mps: float = 0.2
     zero_velocity_sigma_mps: float = 0.05
     vertical_sigma_mps: float | None = 0.03
-    split_heading: bool = False
+    split_heading: bool = True
 
 
 def rotation_2d(angle_rad: float) -> np.ndarray:
@@ -309,8 +319,11 @@ def odometry_step(k0: int, k1: int, t0: float, t1: float, od: OdometryAtEpochs,
     heading = None
     if s0 >= on.stop_speed_mps:
         h_en = frame[:2]
-        rot = rotation_2d(od.heading[k1] - od.heading[k0])
-        sig_psi = np.sqrt(od.var_yaw_rate[k1] * dt * dt + on.heading_q * dt)
+        dpsi = od.heading[k1] - od.heading[k0]
+        rot = rotation_2d(dpsi)
+        step = 0.0 if od.yaw_rate is None else od.yaw_rate[k1] - od.yaw_rate[k0]
+        sig_psi = np.sqrt(od.var_yaw_rate[k1] * dt * dt + on.heading_q * dt
+                          + (on.yaw_rate_step_fraction * step * dt) ** 2)
         a1, a0 = s0 * h_en, -s1 * rot @ h_en
         u = None if direction is None else h_en @ np.asarray(direction, np.float64)
         if on.split_heading and u is not None and np.linalg.norm(u) > 0.5:

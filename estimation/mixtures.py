@@ -269,6 +269,12 @@ class _WindowedMixtures:
         get = self._row.get
         return np.fromiter((get(sv, 0) for sv in sv_ids), np.int64, len(sv_ids))
 
+    def window_of(self, sv: str) -> tuple[np.ndarray, np.ndarray]:
+        """The residuals (m) in satellite ``sv``'s window and their a-priori σ (m)."""
+        w = self._windows.get(sv, ())
+        return (np.fromiter(w, float, len(w)),
+                np.fromiter(self._sigmas.get(sv, ()), float, len(w)))
+
     def mixture(self, sv: str) -> GMM1D | None:
         """The current posterior of satellite ``sv`` (refitted, warm, once ``refit_every`` new
         residuals arrived or at its first full window), or None while its window is shorter

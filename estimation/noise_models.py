@@ -208,6 +208,15 @@ def observe_window(noise, times: np.ndarray, gnss: np.ndarray, sigma_m: np.ndarr
         fn(times, gnss, sigma_m, residual_m)
 
 
+def observe_delayed(noise, ctx: EpochContext, residual_m: np.ndarray) -> None:
+    """Hand a model that learns from delayed estimates (``observe_delayed``) the residuals
+    of an epoch leaving the solver's window (its estimate re-solved with the epochs that
+    followed it); nothing for other models."""
+    fn = getattr(noise, "observe_delayed", None)
+    if callable(fn):
+        fn(ctx, residual_m)
+
+
 def reset_noise(noise) -> None:
     """Call ``noise.reset()`` when the model has one (static models: nothing to forget)."""
     fn = getattr(noise, "reset", None)

@@ -266,6 +266,26 @@ class LocalizationProblem:
         return EpochProblem(k, float(self.ep.times[k]), initial, chained,
                             self.jump_into(k) if chained else None, mask, res0, noise, ctx, fn)
 
+    def locked_on(self, e: EpochProblem, est: EpochState) -> bool:
+        """The lock-on guard's test (``LocalizerSettings.lock_on_*``): the estimate of epoch
+        e strayed ``lock_on_wls_m`` from the epoch's valid WLS fix and more than
+        ``lock_on_fraction`` of its pseudoranges sit beyond ``lock_on_sigma`` of the noise its
+        model gives them at the estimate -- the a-priori sigma for a static kernel; for a
+        mixture the chosen component (shift and sigma), so an NLOS pseudorange that a wide
+        component explains does not count, and the test fires on a mixture that locked onto
+        the wrong satellites, not on every NLOS-heavy epoch."""
+        s = self.settings
+        k = e.k
+        if (s.lock_on_fraction is None or e.n_used < s.min_sats or not self.wls_ok[k]
+                or np.linalg.norm(est.x - self.x0[k]) <= s.lock_on_wls_m):
+            return False
+        res = self.residuals(k, est)[e.mask]
+        fn = e.noise.factor_noise(e.context, res) if e.noise.iterative else e.factor_noise
+        shift = np.array([f.shift_m for f in fn])
+        sigma = np.array([f.sigma_m for f in fn])
+        z = np.abs(res - shift) / sigma
+        return float(np.mean(z > s.lock_on_sigma)) > s.lock_on_fraction
+
     def residuals(self, k: int, state: EpochState) -> np.ndarray:
         """Measured minus modelled (m) for every row of epoch k at ``state``."""
         return G.epoch_residuals(self.ep, k, state.x, state.clocks_m)

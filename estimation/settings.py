@@ -10,11 +10,16 @@ from .registry import SOLVER_NAMES
 
 @dataclass
 class LocalizerSettings:
-    """Tuning of the localizer (units in the names)."""
+    """Tuning of the localizer (units in the names). The defaults are the configuration that
+    measured best over the real and generated drives (``docs/localizer.md``, "Defaults")."""
 
     motion_q_m2ps3: float = 1.0
-    clock_bias_q_m2ps: float = 1.0
-    clock_drift_q_m2ps3: float = 1.0
+    #: receiver clock bias and drift random walks: a TCXO's clock is predictable over seconds
+    #: (libRSF's constant-drift model: 0.1 m and 0.01 m/s per 0.2-s epoch); 1 m^2/s and
+    #: 1 m^2/s^3 left the clock free to take up common NLOS delays (TST online 5.2 -> 4.5 m,
+    #: one-sided Cauchy 50 %, window solver)
+    clock_bias_q_m2ps: float = 0.05
+    clock_drift_q_m2ps3: float = 5e-4
     use_odometry: bool = True
     vertical_velocity_sigma_mps: float | None = 1.0
     fixed_lag_s: float = 10.0
@@ -27,12 +32,12 @@ class LocalizerSettings:
     restart_every_epochs: int | None = 600
     restart_sigmas: tuple[float, float, float, float] = (1.0, 0.3, 1.0, 0.1)
     max_iterations: int = 50
-    #: online estimator: 'fixed_lag' (incremental smoothing, ISAM2) or 'window' (the last
-    #: ``window_s`` seconds re-solved by ``window_iterations`` Gauss-Newton steps at every
-    #: epoch, see ``window.py``: more accurate under long NLOS stretches, several times the cost)
-    online_solver: str = "fixed_lag"
+    #: online estimator (``registry.ONLINE_SOLVERS``): 'window' (the last ``window_s``
+    #: seconds re-solved by ``window_iterations`` Gauss-Newton steps at every epoch,
+    #: ``window.py``) or 'fixed_lag' (ISAM2 over ``fixed_lag_epochs``, ``fixed_lag.py``)
+    online_solver: str = "window"
     window_s: float = 30.0
-    window_iterations: int = 1
+    window_iterations: int = 2
     #: window solver: a shared mixture is fitted to the residuals of the window's epochs at
     #: least this old (s), re-solved with the satellites that followed them
     mixture_fit_delay_s: float = 0.0
@@ -61,12 +66,13 @@ class LocalizerSettings:
     #: off down-weights every satellite alike and follows the motion model for tens of s)
     online_warmup_s: float = 10.0
     # Lock-on guard (online): when more than lock_on_fraction of an epoch's pseudoranges sit
-    # beyond lock_on_sigma of the solution, the kernel has rejected the satellites rather than
-    # the outliers (a redescending kernel after a poor prediction); the epoch is re-solved
-    # Gaussian first, then robust from there (a one-epoch graduated non-convexity). Not for
-    # mixtures: they model the outliers, and half an epoch beyond 3 sigma is normal there.
-    # Only when the solution is also lock_on_wls_m away from the epoch's own WLS fix: a bias
-    # common to every satellite (all weights rightly zero) leaves the position near WLS.
+    # beyond lock_on_sigma of the noise their model gives them at the solution (a mixture:
+    # the component it chose), the model has rejected the satellites rather than the
+    # outliers (a redescending kernel after a poor prediction, a mixture that locked onto
+    # the wrong satellites); the epoch is re-solved Gaussian first, then with its model from
+    # there (a one-epoch graduated non-convexity). Only when the solution is also
+    # lock_on_wls_m away from the epoch's own WLS fix: a bias common to every satellite (all
+    # weights rightly zero) leaves the position near WLS (LocalizationProblem.locked_on).
     lock_on_sigma: float = 3.0
     lock_on_fraction: float | None = 0.5
     lock_on_wls_m: float = 15.0

@@ -29,9 +29,10 @@ static ``fallback`` variant.
 
 Where it departs from libRSF: whitened residuals by default, the pooled VB-EM of
 ``vbgmm.py`` (pruning by mass and merging by a BIC test instead of libRSF's minimum of two
-samples per component), at most ``max_components`` components, and the lock-on guard of
-the localizer (``LocalizerSettings.mixture_guard_sigma``) that libRSF does not need with its
-60-s window iterated to convergence.
+samples per component), at most ``max_components`` components, a 30-s window solved by two
+Gauss-Newton steps per epoch (libRSF: 60 s iterated to convergence), and the localizer's
+lock-on guard (``LocalizationProblem.locked_on``: a pseudorange counts as off when it lies
+beyond ``lock_on_sigma`` of the component its mixture chose).
 """
 
 from __future__ import annotations
@@ -53,19 +54,29 @@ class SharedMixtureSettings:
     """How the receiver's mixture is fitted (see the module docstring)."""
 
     kind: str = "msm"
+    #: the samples of a fit: 'window' (every used pseudorange of the window solver's window
+    #: at its latest solution: libRSF's choice), 'delayed' (those of the epochs that left the
+    #: window in the last ``history_s``, at their final estimates), 'online' (each epoch's
+    #: residuals at its first estimate, the last ``history_s``); solvers without a window
+    #: hand 'online' samples whatever the setting
+    samples: str = "window"
     whitened: bool = True
     per_constellation: bool = False
     n_components: int = 3
     max_components: int = 10
-    #: weight of the broad component added to the warm start of every refit
+    #: weight of the broad component added to the warm start of every
+    #: ``new_component_every``-th refit (a new mode of the data grows from it)
     new_component_weight: float = 0.05
+    new_component_every: int = 5
     min_samples: int = 100
     history_s: float = 60.0
     #: at most this many samples enter a fit (an even subsample of the newest beyond)
-    max_samples: int = 2000
+    max_samples: int = 4000
     #: refit after this many sample updates (epochs); the first fit as soon as possible
-    refit_every: int = 5
-    warm_max_iter: int = 10
+    refit_every: int = 1
+    #: VB-EM steps of a warm refit; a refit that adds a component runs ten (its last one
+    #: tests merges, so near-identical components do not pile up)
+    warm_max_iter: int = 3
     alpha0: float = 1e-2
     min_sd: float = 0.3
     #: merge two components when one Gaussian explains them to within this BIC-like penalty
@@ -96,6 +107,7 @@ class SharedMixture:
         self._history: OrderedDict[float, tuple[np.ndarray, np.ndarray]] = OrderedDict()
         self._window: tuple[np.ndarray, np.ndarray] | None = None
         self._fits: dict[str, GMM1D] = {}
+        self._fitted_on: dict[str, np.ndarray] = {}
         self._rows: dict[str, RowMixture] = {}
         self._dirty = 0  # sample updates since the last fit
         self.n_fits = 0
@@ -155,7 +167,9 @@ class SharedMixture:
             if x.size < self.settings.min_samples:
                 continue
             prior = None if self.settings.prior_scale == "mad" else [float(np.var(x))]
-            fit = self.vb.fit_many([x], [self._warm_start(key, x)], prior_variances=prior)[0]
+            warm, grown = self._warm_start(key, x)
+            self.vb.warm_max_iter = 10 if grown else self.settings.warm_max_iter
+            fit = self.vb.fit_many([x], [warm], prior_variances=prior)[0]
             ok = (None if fit is None else
                   (fit.weights > 0) & np.isfinite(fit.means) & np.isfinite(fit.variances)
                   & (fit.variances > 0))
@@ -163,6 +177,7 @@ class SharedMixture:
                 self.n_failed_fits += 1
                 continue  # keep the last good fit
             self._fits[key] = fit
+            self._fitted_on[key] = x
             self.n_fits += 1
             sd = np.maximum(np.sqrt(fit.variances[ok]), self.settings.min_sd)
             rows = RowMixture(fit.weights[ok], fit.means[ok], sd, self.settings.kind,
@@ -170,17 +185,20 @@ class SharedMixture:
             f = self.settings.los_weight_factor
             self._rows[key] = rows if f is None else rows.without_offset(f)
 
-    def _warm_start(self, key: str, x: np.ndarray) -> GMM1D | None:
-        """The last fit plus one broad component (mean and variance of the samples), the
-        lightest dropped first when the cap is reached; None for the first fit."""
+    def _warm_start(self, key: str, x: np.ndarray) -> tuple[GMM1D | None, bool]:
+        """(warm start, whether it grew): the last fit, at every ``new_component_every``-th
+        refit plus one broad component (mean and variance of the samples; the lightest
+        dropped first when the cap is reached); None for the first fit."""
         warm = self._fits.get(key)
         if warm is None:
-            return None
+            return None, False
         s = self.settings
+        if self.n_fits % max(1, s.new_component_every):
+            return warm, False
         while warm.n_components >= s.max_components:
             warm = warm.without_smallest()
         return warm.with_component(s.new_component_weight, float(np.mean(x)),
-                                   max(float(np.var(x)), 1e-2))
+                                   max(float(np.var(x)), 1e-2)), True
 
     # ------------------------------------------------------------------ queries
     def key_of(self, gnss: str) -> str:
@@ -194,8 +212,12 @@ class SharedMixture:
         return dict(self._rows)
 
     def fit_of(self, key: str = POOLED) -> GMM1D | None:
-        """The VB posterior behind mixture ``key`` (before the offset removal)."""
+        """The VB posterior behind mixture ``key`` (before any offset removal)."""
         return self._fits.get(key)
+
+    def samples_of(self, key: str = POOLED) -> np.ndarray | None:
+        """The samples (whitened residuals or metres) of mixture ``key``'s last fit."""
+        return self._fitted_on.get(key)
 
 
 class SelfTuningMixtureNoise:
@@ -208,8 +230,12 @@ class SelfTuningMixtureNoise:
     def __init__(self, fallback, settings: SharedMixtureSettings | None = None):
         self.shared = SharedMixture(settings)
         self.settings = self.shared.settings
+        if self.settings.samples not in ("window", "delayed", "online"):
+            raise ValueError(f"samples must be 'window', 'delayed' or 'online', got "
+                             f"'{self.settings.samples}'")
         self.name = f"{self.settings.kind}_vbi"
         self.fallback = fallback
+        self._windowed = False
 
     @property
     def seed_noise(self):
@@ -223,16 +249,24 @@ class SelfTuningMixtureNoise:
 
     def reset(self) -> None:
         self.shared.reset()
+        self._windowed = False  # set by a window solver's first observe_window
 
     def mixtures(self) -> dict[str, RowMixture]:
         self.shared.refresh()
         return self.shared.mixtures()
 
     def observe(self, ctx: EpochContext, residual_m: np.ndarray) -> None:
-        self.shared.add_epoch(ctx.time_gps_s, ctx.gnss, residual_m, ctx.sigma_m)
+        if self.settings.samples == "online" or not self._windowed:
+            self.shared.add_epoch(ctx.time_gps_s, ctx.gnss, residual_m, ctx.sigma_m)
 
     def observe_window(self, times, gnss, sigma_m, residual_m) -> None:
-        self.shared.set_window(gnss, residual_m, sigma_m)
+        self._windowed = True
+        if self.settings.samples == "window":
+            self.shared.set_window(gnss, residual_m, sigma_m)
+
+    def observe_delayed(self, ctx: EpochContext, residual_m: np.ndarray) -> None:
+        if self.settings.samples == "delayed":
+            self.shared.add_epoch(ctx.time_gps_s, ctx.gnss, residual_m, ctx.sigma_m)
 
     def factor_noise(self, ctx: EpochContext, residual_m: np.ndarray | None
                      ) -> list[FactorNoise]:

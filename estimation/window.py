@@ -37,7 +37,8 @@ from . import graph as G
 from . import kernels as K
 from . import one_sided
 from .mixtures import GaussianNoise
-from .noise_models import FactorNoise, mixtures_of, observe_window, warmup_noise
+from .noise_models import (EpochContext, FactorNoise, mixtures_of, observe_delayed,
+                           observe_window, warmup_noise)
 from .problem import EpochProblem, EpochState, LocalizationProblem, OnlineRecord, is_solver_failure
 
 _GAUSSIAN = GaussianNoise()
@@ -404,34 +405,36 @@ class Window:
         return H2, r2
 
     def _row_blocks(self, sel, mixtures):
-        """Per-epoch sums of the pseudorange rows' Gauss-Newton terms: (epochs, H, r). Each
-        row's Jacobian is [d range/d position (3), 1 at its constellation's clock]: the sums
-        are taken over those four entries, per constellation."""
+        """Per-epoch sums of the pseudorange rows' Gauss-Newton terms: (epochs, H, r). A row's
+        Jacobian is [d range/d position (3), 1 at its constellation's clock], so the sums are
+        taken over those entries: position x position, position x clock, clock x clock."""
         J, h, g, _ = pseudorange_terms(self.p, self.lay, self.S, self.R, sel, mixtures,
                                        self.keys)
         rep = self.R.rep if sel is None else self.R.rep[sel]
         rg = self.R.rg if sel is None else self.R.rg[sel]
-        ns = self.lay.ns
-        eps = np.unique(rep)
-        if eps.size == 0:
-            return eps, None, None
-        where = np.searchsorted(eps, rep)
-        H = np.zeros((eps.size, ns, ns))
-        r = np.zeros((eps.size, ns))
-        a = np.column_stack([J[:, 0:3], np.ones(len(h))])  # (n, 4)
-        for gi in np.unique(rg):
-            m = rg == gi
-            idx = np.r_[0, 1, 2, 7 + gi]
-            wm = where[m]
-            starts = np.flatnonzero(np.r_[True, wm[1:] != wm[:-1]])
-            am = a[m]
-            outer = (h[m][:, None, None] * am[:, :, None]) * am[:, None, :]
-            blk = np.add.reduceat(outer, starts, axis=0)
-            grd = np.add.reduceat(g[m][:, None] * am, starts, axis=0)
-            at = wm[starts]
-            H[np.ix_(at, idx, idx)] += blk
-            r[np.ix_(at, idx)] -= grd
-        return eps, H, r
+        if len(rep) == 0:
+            return np.zeros(0, np.int64), None, None
+        ns, G_ = self.lay.ns, len(self.lay.gnss)
+        starts = np.flatnonzero(np.r_[True, rep[1:] != rep[:-1]])
+        a = J[:, 0:3]
+        onehot = np.zeros((len(h), G_))
+        onehot[np.arange(len(h)), rg] = 1.0
+        ha = h[:, None] * a
+        xx = np.add.reduceat(ha[:, :, None] * a[:, None, :], starts, axis=0)
+        xb = np.add.reduceat(ha[:, :, None] * onehot[:, None, :], starts, axis=0)
+        bb = np.add.reduceat(h[:, None] * onehot, starts, axis=0)
+        gx = np.add.reduceat(g[:, None] * a, starts, axis=0)
+        gb = np.add.reduceat(g[:, None] * onehot, starts, axis=0)
+        n_e = len(starts)
+        H = np.zeros((n_e, ns, ns))
+        H[:, 0:3, 0:3] = xx
+        H[:, 0:3, 7:] = xb
+        H[:, 7:, 0:3] = np.transpose(xb, (0, 2, 1))
+        H[:, 7 + np.arange(G_), 7 + np.arange(G_)] = bb
+        r = np.zeros((n_e, ns))
+        r[:, 0:3] = -gx
+        r[:, 7:] = -gb
+        return rep[starts], H, r
 
     def normal_equations(self, mixtures: dict):
         ns, n_w = self.lay.ns, self.n
@@ -494,6 +497,20 @@ class Window:
         return -pseudorange_terms(self.p, self.lay, self.S, self.R, sel, {}, self.keys)[3]
 
 
+def resolve_epoch(p: LocalizationProblem, w: Window, e: EpochProblem, mixtures: dict
+                  ) -> EpochState:
+    """The lock-on guard's re-solve of the newest epoch e: Gaussian pseudoranges first,
+    then its model's noise at the residuals of that solution."""
+    k, iters = e.k, p.settings.window_iterations
+    e.factor_noise = _GAUSSIAN.factor_noise(e.context, None)
+    w.add_rows(e)
+    w.solve(iters, mixtures)
+    e.factor_noise = e.noise.factor_noise(e.context, p.residuals(k, w.state(k))[e.mask])
+    w.add_rows(e)
+    w.solve(iters, mixtures)
+    return w.state(k)
+
+
 def run_window(p: LocalizationProblem, rec: OnlineRecord) -> None:
     """Epoch-by-epoch sliding-window estimate into ``rec`` (``rec.smooth``: each epoch's
     estimate when it left the window)."""
@@ -503,12 +520,21 @@ def run_window(p: LocalizationProblem, rec: OnlineRecord) -> None:
     anchor = None
     t_chain = float(ep.times[0])
     fit_window = callable(getattr(p.noise, "observe_window", None))
+    fit_delayed = callable(getattr(p.noise, "observe_delayed", None))
     warm_model = warmup_noise(p.noise, _GAUSSIAN)
 
     def drop_before(j: int, marginalise: bool = True) -> None:
         mixtures = mixtures_of(p.noise)
         while w.first < j:
             rec.smooth[w.first] = w.S[0, 0:3]
+            if fit_delayed and marginalise:
+                oldest = w.R.rep == 0
+                if oldest.any():
+                    ridx = w.R.ridx[oldest]
+                    k0 = w.first
+                    ctx = EpochContext(k0, float(ep.times[k0]), ep.sv_id[ridx], ep.gnss[ridx],
+                                       ep.sigma_m[ridx])
+                    observe_delayed(p.noise, ctx, w.residuals(oldest))
             if marginalise and w.n > 1:
                 try:
                     w.marginalise_first(mixtures)
@@ -563,6 +589,9 @@ def run_window(p: LocalizationProblem, rec: OnlineRecord) -> None:
                 w.add_rows(e)
                 w.solve(s.window_iterations, mixtures)
                 est = w.state(k)
+            if not warm and e.noise.name != "gaussian" and p.locked_on(e, est):
+                p.events.append({"event": "lock_on_resolved", "time_gps_s": float(t)})
+                est = resolve_epoch(p, w, e, mixtures)
         except Exception as exc:  # noqa: BLE001 - a failed solve must not stop the run
             if not is_solver_failure(exc):
                 raise

@@ -158,3 +158,25 @@ def test_odometry_holds_the_up_velocity_while_it_runs():
     assert up_f.error(vals) == pytest.approx(0.5, rel=1e-9)
     od.valid[1] = False
     assert G.odometry_factors(0, 1, G.odometry_step(0, 1, 0.0, 1.0, od, r, G.OdometryNoise())) == []
+
+
+def test_heading_sigma_grows_with_a_yaw_rate_step_between_epochs():
+    """A turn that starts between two 1-s epochs: the trapezoid heading change misses up to
+    half the yaw-rate step times the interval, and the heading rows' sigma takes it in."""
+    r = G.local_frame(np.array([-2.42e6, 5.38e6, 2.40e6]))
+
+    def sigma(yaw_rate, fraction):
+        od = G.OdometryAtEpochs(speed=np.array([8.0, 8.0]), dist=np.array([0.0, 8.0]),
+                                heading=np.array([0.0, 0.25]), var_speed=np.full(2, 0.01),
+                                var_yaw_rate=np.full(2, 1e-5), valid=np.ones(2, bool),
+                                yaw_rate=np.asarray(yaw_rate, float))
+        on = G.OdometryNoise(split_heading=False, heading_q=1e-5,
+                             yaw_rate_step_fraction=fraction)
+        return float(G.odometry_step(0, 1, 0.0, 1.0, od, r, on).heading[2][0])
+
+    base = sigma([0.5, 0.5], 0.5)  # a steady turn: no step
+    assert base == pytest.approx(sigma([0.0, 0.5], 0.0))
+    sig_psi = np.sqrt(1e-5 + 1e-5 + (0.5 * 0.5 * 1.0) ** 2)
+    isotropic = np.sqrt((8.0 * 8.0 * sig_psi) ** 2 + 16.0 ** 2 * 0.01) + 1e-3
+    assert sigma([0.0, 0.5], 0.5) == pytest.approx(isotropic, rel=1e-9)
+    assert sigma([0.0, 0.5], 0.5) > 3 * base

@@ -32,8 +32,10 @@ def tst(tst_dir):
 @pytest.mark.parametrize("variant", sorted(BEFORE))
 def test_split_localizer_reproduces_the_tst_figures(tst, variant):
     obs, gt, wls = tst
+    # the settings of the localizer it replaced (its defaults then)
     settings = LocalizerSettings(use_odometry=False, online_solver="fixed_lag",
-                                 fixed_lag_epochs=8)
+                                 fixed_lag_epochs=8, clock_bias_q_m2ps=1.0,
+                                 clock_drift_q_m2ps3=1.0)
     loc = Localizer(make_noise(variant), settings)
     s = summarize(pd.concat([loc.run_batch(obs, None, wls), loc.run_online(obs, None, wls)]),
                   gt)["overall"]

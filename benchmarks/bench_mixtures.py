@@ -1,0 +1,158 @@
+"""The localizer's noise models against libRSF, in one run, with the localizer's defaults.
+
+Usage: python benchmarks/bench_mixtures.py [--data DIR] [--drives TST,Berlin,...]
+       [--variants gaussian,lcauchy_50,msm_vbi,...] [--librsf default,gauss,mm,mm_vbi_full_inc]
+       [--peer PATH] [--batch] [--set NAME=VALUE ...] [--json OUT]
+
+For every drive (UrbanNav TST; smartLoc Berlin on the libRSF files and on the RTKLIB files;
+the generated dense and suburban drives, 600 s at 1 Hz, seeds 1 and 2 as in the dataset
+catalog) and variant: the online mean / p95 2-D error (the estimate each epoch had in real
+time), the delayed one (each epoch when it left the solver's window), optionally the batch
+mean, and the online cost per epoch (wall and this thread's CPU, ms). Same loaders and
+scoring as ``bench_localizer.py``. ``--set`` overrides a ``LocalizerSettings`` field (e.g.
+``--set online_solver=fixed_lag``).
+
+On the Berlin files libRSF's own GNSS application runs in the same process tree, before
+ours: ``PEER CONFIG INPUT GT OUT`` (default peer: ``<data dir>/../peers/librsf/run``), whose
+printed mean 2-D error and ms per epoch go beside ours, with the ratio ours / libRSF.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from bench_reference import localizer_drives
+
+from gnss_outliers.estimation.evaluation import summarize
+from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
+from gnss_outliers.estimation.variants import make_noise
+from gnss_outliers.features.synthetic_drive import generate_drive, settings_for
+from gnss_outliers.features.wls import solve_wls
+
+DEFAULT_VARIANTS = ("gaussian", "lcauchy_50", "gmm", "mhgmm", "mhgmm_mpma", "mm_vbi",
+                    "msm_vbi")
+LIBRSF_FILES = {"Berlin": ("librsf", "Berlin_Potsdamer_Platz"),
+                "Berlin RTKLIB": ("librsf_rtklib", "Berlin_Potsdamer_Platz_RTK")}
+_PEER_LINE = re.compile(r"2-D mean ([0-9.]+) m.*?p95 ([0-9.]+) m.*?\(([0-9.]+) ms/epoch\)")
+
+
+def drives(data_dir: Path, names: list[str]):
+    """(name, observations, ground truth, odometry, wls) of the requested drives."""
+    for name, obs, gt, odo, wls, use_odo in localizer_drives(data_dir):
+        if name in names:
+            yield name, obs, gt, odo if use_odo else None, wls
+    for name, seed in (("synthetic dense", 1), ("synthetic suburban", 2)):
+        if name in names:
+            d = generate_drive(settings_for(name.replace(" ", "_"), duration_s=600,
+                                            rate_hz=1, seed=seed))
+            wls, obs = solve_wls(d.observations)
+            yield name, obs, d.ground_truth, d.odometry, wls
+
+
+def run_peer(peer: Path, config: str, data_dir: Path, drive: str) -> dict:
+    """libRSF's GNSS application on a drive's libRSF files: mean / p95 2-D error, ms/epoch."""
+    folder, stem = LIBRSF_FILES[drive]
+    d = data_dir / "smartloc_berlin_potsdamer_platz" / folder
+    with tempfile.TemporaryDirectory() as tmp:
+        out = subprocess.run([str(peer), config, str(d / f"{stem}_Input.txt"),
+                              str(d / f"{stem}_GT.txt"), str(Path(tmp) / "out.txt")],
+                             capture_output=True, text=True)
+    m = _PEER_LINE.search(out.stdout)
+    if out.returncode != 0 or m is None:
+        return {"error": (out.stderr or out.stdout).strip()[-200:]}
+    return {"mean": float(m.group(1)), "p95": float(m.group(2)), "ms": float(m.group(3))}
+
+
+def parse_settings(pairs: list[str]) -> dict:
+    out = {}
+    for pair in pairs:
+        key, _, value = pair.partition("=")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default=os.environ.get("GNSS_OUTLIERS_DATA", "."))
+    ap.add_argument("--drives", default="TST,Berlin,Berlin RTKLIB,synthetic dense,"
+                                        "synthetic suburban")
+    ap.add_argument("--variants", default=",".join(DEFAULT_VARIANTS))
+    ap.add_argument("--librsf", default="default,gauss,mm,mm_vbi_full_inc",
+                    help="libRSF configs to run on the Berlin files ('' for none)")
+    ap.add_argument("--peer", default=None, help="libRSF run script")
+    ap.add_argument("--batch", action="store_true", help="also the batch solution")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
+    ap.add_argument("--json", default=None, help="write the rows here")
+    a = ap.parse_args(argv)
+    data_dir = Path(a.data)
+    peer = Path(a.peer) if a.peer else data_dir.parent / "peers" / "librsf" / "run"
+    names = [n for n in a.drives.split(",") if n]
+    overrides = parse_settings(a.set)
+    rows = []
+    for name, obs, gt, odo, wls in drives(data_dir, names):
+        if name in LIBRSF_FILES:
+            for cfg in [c for c in a.librsf.split(",") if c]:
+                t0 = time.perf_counter()
+                r = run_peer(peer, cfg, data_dir, name)
+                rows.append({"drive": name, "variant": f"libRSF {cfg}", **r})
+                print(f"{name} libRSF {cfg}: {r} ({time.perf_counter() - t0:.0f} s)",
+                      flush=True)
+        for v in [x for x in a.variants.split(",") if x]:
+            settings = LocalizerSettings(**{"use_odometry": odo is not None, **overrides})
+            loc = Localizer(make_noise(v), settings)
+            t0 = time.perf_counter()
+            tr = loc.run_online(obs, odo, wls)
+            wall = time.perf_counter() - t0
+            s = summarize(tr, gt)["overall"]
+            row = {"drive": name, "variant": v, "mean": s["online_err2d_mean_m"],
+                   "p95": s["online_err2d_p95_m"],
+                   "delayed": s["online_smoothed_err2d_mean_m"],
+                   "ms": s["online_solve_ms_mean"], "cpu_ms": float(loc.last_cpu_ms.mean()),
+                   "diverged": s["online_diverged_epochs"], "run_s": wall}
+            if a.batch:
+                row["batch"] = summarize(loc.run_batch(obs, odo, wls), gt)["overall"][
+                    "err2d_mean_m"]
+            rows.append(row)
+            print(f"{name} {v}: online {row['mean']:.2f} m (p95 {row['p95']:.2f}), delayed "
+                  f"{row['delayed']:.2f}" + (f", batch {row['batch']:.2f}" if a.batch else "")
+                  + f"; {row['ms']:.2f} ms/epoch wall, {row['cpu_ms']:.2f} CPU; {wall:.1f} s",
+                  flush=True)
+    print(f"\nsettings: LocalizerSettings defaults{' + ' + str(overrides) if overrides else ''}")
+    print("\n| drive | variant | online mean | online p95 | delayed mean |"
+          + (" batch mean |" if a.batch else "") + " ms / epoch (wall) | CPU ms | vs libRSF default |")
+    print("|---|---|---|---|---|" + ("---|" if a.batch else "") + "---|---|---|")
+    peer_mean = {r["drive"]: r.get("mean") for r in rows if r["variant"] == "libRSF default"}
+    for r in rows:
+        ref = peer_mean.get(r["drive"])
+        ratio = f"{r['mean'] / ref:.2f}" if ref and "mean" in r else ""
+        if r["variant"].startswith("libRSF"):
+            if "error" in r:
+                print(f"| {r['drive']} | {r['variant']} | failed: {r['error'][:60]} |")
+                continue
+            print(f"| {r['drive']} | {r['variant']} | {r['mean']:.2f} | {r['p95']:.2f} | |"
+                  + (" |" if a.batch else "") + f" {r['ms']:.1f} | | {ratio} |")
+            continue
+        print(f"| {r['drive']} | {r['variant']} | {r['mean']:.2f} | {r['p95']:.2f} | "
+              f"{r['delayed']:.2f} |" + (f" {r['batch']:.2f} |" if a.batch else "")
+              + f" {r['ms']:.2f} | {r['cpu_ms']:.2f} | {ratio} |")
+    print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
+    if a.json:
+        Path(a.json).write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
