@@ -10,7 +10,8 @@ catalog) and variant: the online mean / p95 2-D error (the estimate each epoch h
 time), the delayed one (each epoch when it left the solver's window), optionally the batch
 mean, and the online cost per epoch (wall and this thread's CPU, ms). Same loaders and
 scoring as ``bench_localizer.py``. ``--set`` overrides a ``LocalizerSettings`` field (e.g.
-``--set online_solver=fixed_lag``).
+``--set online_solver=fixed_lag``; ``--set odometry_noise.heading_q=1e-4`` for a field of
+the odometry noise).
 
 On the Berlin files libRSF's own GNSS application runs in the same process tree, before
 ours: ``PEER CONFIG INPUT GT OUT`` (default peer: ``<data dir>/../peers/librsf/run``), whose
@@ -20,6 +21,7 @@ printed mean 2-D error and ms per epoch go beside ours, with the ratio ours / li
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import re
@@ -34,6 +36,7 @@ import numpy as np
 from bench_reference import localizer_drives
 
 from gnss_outliers.estimation.evaluation import summarize
+from gnss_outliers.estimation.graph import OdometryNoise
 from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
 from gnss_outliers.estimation.variants import make_noise
 from gnss_outliers.features.synthetic_drive import generate_drive, settings_for
@@ -74,13 +77,21 @@ def run_peer(peer: Path, config: str, data_dir: Path, drive: str) -> dict:
 
 
 def parse_settings(pairs: list[str]) -> dict:
-    out = {}
+    """``NAME=VALUE`` overrides of ``LocalizerSettings`` (VALUE as JSON where it parses);
+    ``odometry_noise.FIELD=VALUE`` sets a field of its ``OdometryNoise``."""
+    out, odometry = {}, {}
     for pair in pairs:
         key, _, value = pair.partition("=")
         try:
-            out[key] = json.loads(value)
+            value = json.loads(value)
         except json.JSONDecodeError:
+            pass
+        if key.startswith("odometry_noise."):
+            odometry[key.split(".", 1)[1]] = value
+        else:
             out[key] = value
+    if odometry:
+        out["odometry_noise"] = dataclasses.replace(OdometryNoise(), **odometry)
     return out
 
 
