@@ -4,7 +4,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 CONFIG ?= configs/demo.yaml
 
-.PHONY: venv install demo test fuzz bench clean
+.PHONY: venv install demo test wheel-check fuzz bench clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -12,7 +12,7 @@ $(BIN)/python:
 
 $(STAMP): $(BIN)/python pyproject.toml constraints.txt
 	$(BIN)/pip install -q -c constraints.txt torch==2.13.0
-	$(BIN)/pip install -q -c constraints.txt -e ".[test]"
+	$(BIN)/pip install -q -c constraints.txt -e ".[test,distributed]"
 	touch $(STAMP)
 
 venv: $(BIN)/python
@@ -24,12 +24,17 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
+wheel-check: $(STAMP)
+	PY=$(BIN)/python .ci/wheel-check
+
 fuzz: $(STAMP)
 	$(BIN)/python -m pytest -q tests/fuzz --fuzz-cases=$${FUZZ_CASES:-10000}
 
 bench: $(STAMP)
 	@test -n "$$GNSS_OUTLIERS_DATA" || { echo "set GNSS_OUTLIERS_DATA to the real data directory"; exit 2; }
 	$(BIN)/python benchmarks/bench_ingest.py
+	$(BIN)/python benchmarks/bench_readers.py
+	$(BIN)/python benchmarks/bench_features_all.py
 	$(BIN)/python benchmarks/bench_synthetic.py
 	$(BIN)/python benchmarks/bench_reference.py
 	$(BIN)/python benchmarks/bench_localizer.py
@@ -41,6 +46,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_features_scale.py --multiples 1,4,16
 	$(BIN)/python benchmarks/bench_models.py --epochs-per-seq 3600
 	$(BIN)/python benchmarks/bench_crosseval.py
+	$(BIN)/python benchmarks/bench_parallel.py
 
 clean:
 	rm -rf $(VENV) artifacts/*/ mlruns

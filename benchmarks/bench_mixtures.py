@@ -39,7 +39,7 @@ from gnss_outliers.estimation.evaluation import summarize
 from gnss_outliers.estimation.graph import OdometryNoise
 from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
 from gnss_outliers.estimation.variants import make_noise
-from gnss_outliers.features.synthetic_drive import generate_drive, settings_for
+from gnss_outliers.features.synthetic.drive import generate_drive, settings_for
 from gnss_outliers.features.wls import solve_wls
 
 DEFAULT_VARIANTS = ("gaussian", "lcauchy_50", "gmm", "mhgmm", "mhgmm_mpma", "mm_vbi",

@@ -2,7 +2,7 @@
 
 The artifact folder (written by ``gnss_outliers.models.export``) holds ``manifest.json``,
 ``model.onnx`` and native files. Every file the manifest lists is checked against its sha256
-before use; a missing or altered file is refused with an :class:`ArtifactIntegrityError`
+before use; a missing or altered file is refused with an :class:`ArtifactError`
 naming it. The graph takes raw-unit features in the manifest's order (normalisation is
 inside it) in one of three layouts: ``table`` (N, F), ``track_window`` (N, T, F) + mask,
 ``epoch_set`` (E, S, T, F) + mask; windows are built by ``features.windows``.
@@ -10,6 +10,9 @@ inside it) in one of three layouts: ``table`` (N, F), ``track_window`` (N, T, F)
 - :class:`ArtifactPredictor` predicts a whole FEATURES table.
 - :class:`OnlinePredictor` takes one epoch at a time and keeps each satellite's recent
   history, so the prediction at t uses data up to t only; it matches the offline windows.
+  :meth:`OnlinePredictor.update_observations` takes the epoch's *observations* instead and
+  computes the receiver-invariant columns the artifact reads (``features.invariant``, the
+  same state the features stage runs), so an online consumer needs no features table.
 - :func:`predictions_frame` builds a PREDICTIONS table; :func:`gnssfgo_csv` renders the
   ``tow,prn,isLOS`` CSV the gnssFGO C++ estimator reads.
 """
@@ -24,6 +27,9 @@ import numpy as np
 import onnxruntime as ort
 import pandas as pd
 
+from gnss_outliers.features.errors import ArtifactError
+from gnss_outliers.features.feature_sets import INVARIANT_COLUMNS, feature_set_name
+from gnss_outliers.features.invariant import InvariantFeatureState
 from gnss_outliers.features.schemas import PREDICTIONS
 from gnss_outliers.features.windows import epoch_sets, track_windows
 
@@ -32,35 +38,31 @@ ARTIFACT_FORMAT_VERSION = 1
 SECONDS_PER_WEEK = 604800.0
 
 
-class ArtifactIntegrityError(ValueError):
-    """An artifact file is missing, altered or the manifest is not one this code reads."""
-
-
 def _verified_files(path: Path) -> tuple[dict, dict[str, bytes]]:
     mpath = path / "manifest.json"
     if not mpath.is_file():
-        raise ArtifactIntegrityError(f"{path}: no manifest.json (not a model artifact folder)")
+        raise ArtifactError(f"{path}: no manifest.json (not a model artifact folder)")
     try:
         manifest = json.loads(mpath.read_bytes())
     except json.JSONDecodeError as exc:
-        raise ArtifactIntegrityError(f"{mpath}: not valid JSON ({exc})") from None
+        raise ArtifactError(f"{mpath}: not valid JSON ({exc})") from None
     if manifest.get("format") != ARTIFACT_FORMAT or \
             manifest.get("format_version") != ARTIFACT_FORMAT_VERSION:
-        raise ArtifactIntegrityError(
+        raise ArtifactError(
             f"{mpath}: format {manifest.get('format')!r} v{manifest.get('format_version')}, "
             f"this code reads {ARTIFACT_FORMAT!r} v{ARTIFACT_FORMAT_VERSION}")
     listed = manifest.get("files") or {}
     onnx_name = manifest.get("onnx", {}).get("file", "model.onnx")
     if onnx_name not in listed:
-        raise ArtifactIntegrityError(f"{mpath}: the ONNX file '{onnx_name}' has no checksum")
+        raise ArtifactError(f"{mpath}: the ONNX file '{onnx_name}' has no checksum")
     data = {}
     for name, digest in listed.items():
         f = path / name
         if not f.is_file():
-            raise ArtifactIntegrityError(f"{path}: file '{name}' listed in the manifest is missing")
+            raise ArtifactError(f"{path}: file '{name}' listed in the manifest is missing")
         b = f.read_bytes()
         if hashlib.sha256(b).hexdigest() != digest:
-            raise ArtifactIntegrityError(
+            raise ArtifactError(
                 f"{path}: file '{name}' does not match its sha256 in the manifest "
                 f"(tampered or corrupted); refusing to use the artifact")
         data[name] = b
@@ -81,6 +83,8 @@ class ArtifactPredictor:
                                             providers=["CPUExecutionProvider"])
         inp = self.manifest["input"]
         self.feature_names = tuple(self.manifest["feature_names"])
+        # artifacts written before feature sets were named read the paper's columns
+        self.feature_set = self.manifest.get("feature_set", feature_set_name(self.feature_names))
         self.layout = inp["layout"]
         self.window_length = int(inp["window_length"])
         self.max_gap_s = float(inp["max_gap_s"])
@@ -145,11 +149,47 @@ class OnlinePredictor:
         self._buf: dict[str, np.ndarray] = {}    # sv -> (T, F) ring, newest last
         self._len: dict[str, int] = {}           # valid entries in the ring
         self._last: dict[str, float] = {}        # last time seen
+        self.needs_invariant = any(c in INVARIANT_COLUMNS for c in p.feature_names)
+        self._invariant = InvariantFeatureState()
 
     def reset(self) -> None:
         self._buf.clear()
         self._len.clear()
         self._last.clear()
+        self._invariant = InvariantFeatureState()
+
+    def update_observations(self, time_gps_s: float, epoch: dict,
+                            receiver_xyz=None) -> tuple[np.ndarray, np.ndarray]:
+        """``(p_nlos, pr_error_pred_m)`` (S,) for one epoch given as observation columns
+        (``epoch``: a mapping of OBSERVATIONS column -> array over its S satellites, with
+        ``sv_id``, ``gnss``, ``cn0_dbhz``, ``el_deg``, ``az_deg``, ``residual_ls_m``,
+        ``rss_ls_m`` and, when present, ``freq_hz``, ``pseudorange_m``, ``doppler_hz``).
+
+        The invariant columns are computed from every satellite of the epoch; satellites
+        with a non-finite feature get NaN and do not enter the history (as the features
+        table drops such rows). ``receiver_xyz``: the epoch's position (the WLS), for the
+        direction of travel."""
+        sv = [str(x) for x in epoch["sv_id"]]
+        cols = dict(epoch)
+        if self.needs_invariant:
+            f = self._invariant.update(
+                time_gps_s, sv, epoch["gnss"], epoch["cn0_dbhz"], epoch["el_deg"],
+                epoch["az_deg"], epoch["residual_ls_m"], epoch["rss_ls_m"],
+                epoch.get("freq_hz"), epoch.get("pseudorange_m"), epoch.get("doppler_hz"),
+                receiver_xyz)
+            cols.update(f)
+        missing = [c for c in self.predictor.feature_names if c not in cols]
+        if missing:
+            raise ValueError(f"epoch {time_gps_s}: observations lack {missing} required by "
+                             f"the artifact {self.predictor.path}")
+        x = np.column_stack([np.asarray(cols[c], np.float64)
+                             for c in self.predictor.feature_names]).reshape(len(sv), self.f)
+        ok = np.isfinite(x).all(axis=1)
+        p_out, e_out = np.full(len(sv), np.nan), np.full(len(sv), np.nan)
+        if ok.any():
+            p_out[ok], e_out[ok] = self.update(time_gps_s, [s for s, k in zip(sv, ok) if k],
+                                               x[ok])
+        return p_out, e_out
 
     def update(self, time_gps_s: float, sv_ids, features) -> tuple[np.ndarray, np.ndarray]:
         feats = np.asarray(features, dtype=np.float32).reshape(len(sv_ids), self.f)

@@ -26,12 +26,15 @@ import numpy as np
 import pandas as pd
 
 from gnss_outliers.features import schemas as S
-from gnss_outliers.features.tables import atomic_write_bytes, atomic_write_json, read_table
+from gnss_outliers.features.strict_json import to_strict
+from gnss_outliers.features.tables import read_table
 
 from .config import ExperimentConfig
-from .plots import _plt, _png
-from .localize import (KERNEL_ROWS, LocalizeJob, _clean, _row, best_per_kernel, heldout_times,
+from .context import PipelineContext
+from .plots import GROUND_TRUTH_STYLE, legend_outside, png_bytes, pyplot, variant_style
+from .localize import (KERNEL_ROWS, LocalizeJob, table_row, best_per_kernel, heldout_times,
                        kernel_table, markdown_table, noise_table, run_jobs, text_table)
+from .runner import StageOutput, commit_outputs
 from .stages import absolute_sequences, dataset_context, features, ingest
 
 log = logging.getLogger("gnss_outliers")
@@ -54,6 +57,8 @@ def closed_loop_jobs(cfg: ExperimentConfig, datasets, trained: list[dict]) -> li
             jobs.append(LocalizeJob(d, v))
         for t in trained:
             group = "ID" if _contains(t["train_set"], d) else "OOD"
+            if group not in st.groups:
+                continue
             for s in st.strategies:
                 base = st.prior_base if s == "prior" else st.strategy_base
                 jobs.append(LocalizeJob(d, base, s, model=str(t["artifact"]),
@@ -81,32 +86,60 @@ def _pick_rows(results: list[dict], dataset: str, also=()) -> list[dict]:
     return sorted(rows, key=lambda r: order.index(r["variant"]))
 
 
-def closed_loop(config_path, cfg: ExperimentConfig, data_dir: Path, trained: list[dict],
-                force=()) -> dict:
-    """Run every job (cached), score the groups, write tables, figures and summary.json."""
+LEARNED_STRATEGIES = ("exclude", "inflate")
+
+
+def learned_against_static(rows: list[dict], strategy_base: str) -> dict:
+    """For one dataset and group: the best static M-estimator (gaussian or a kernel, the
+    lowest online mean 2-D error among those run: a choice made with ground truth), the
+    strategies' bare base, and the best learned ``exclude`` / ``inflate`` row."""
+    def err(r):
+        e = r["err2d_mean_m"]
+        return e if e is not None and math.isfinite(e) else math.inf
+
+    static = [r for r in rows if r["variant"] in ("gaussian", *KERNEL_ROWS)]
+    learned = [r for r in rows if ":" in r["variant"]
+               and r["variant"].split(":", 1)[1].split("/", 1)[0] in LEARNED_STRATEGIES]
+    base = [r for r in rows if r["variant"] == strategy_base]
+    if not static or not learned:
+        return {}
+    s, lr = min(static, key=err), min(learned, key=err)
+    out = {"best_static": s["variant"], "best_static_m": err(s),
+           "best_learned": lr["variant"], "best_learned_m": err(lr),
+           "train_set": lr["train_set"], "beats_best_static": err(lr) < err(s)}
+    if base:
+        out.update({"strategy_base": strategy_base, "strategy_base_m": err(base[0]),
+                    "beats_base": err(lr) < err(base[0])})
+    return out
+
+
+def closed_loop(ctx: PipelineContext, trained: list[dict], force=(),
+                out_dir: str | Path | None = None) -> dict:
+    """Run every job (cached), score the groups, write tables, figures and summary.json
+    into ``out_dir`` (default ``<experiment>/closed_loop``)."""
+    cfg = ctx.config
     st = cfg.stages.localize
     datasets = st.datasets or cfg.datasets
     for d in datasets:  # upstream stages once, in this process, before the fan-out
         # (forcing them is the caller's business: experiment.prepare_datasets)
-        ctx = dataset_context(cfg, d, data_dir)
-        ingest(ctx)
+        dctx = dataset_context(ctx, d)
+        ingest(dctx)
         if any(_contains(t["train_set"], d) for t in trained):
-            features(ctx)
+            features(dctx)
     jobs = closed_loop_jobs(cfg, datasets, trained)
-    results = run_jobs(config_path, cfg, data_dir, jobs,
-                       force=tuple(f for f in force if f == "localize"), desc="closed loop")
-    out_dir = Path(cfg.artifacts_dir) / cfg.experiment / "closed_loop"
-    out_dir.mkdir(parents=True, exist_ok=True)
+    results = run_jobs(ctx, jobs, force=tuple(f for f in force if f == "localize"),
+                       desc="closed loop")
+    out_dir = Path(out_dir) if out_dir else ctx.experiment_dir / "closed_loop"
     mode = "online" if st.online else "batch"
-    rows, text = [], []
+    rows, text, files, versus = [], [], {}, []
     summary: dict = {"mode": mode, "datasets": {}}
     for d in datasets:
-        ctx = dataset_context(cfg, d, data_dir)
-        ing = ingest(ctx)
+        dctx = dataset_context(ctx, d)
+        ing = ingest(dctx)
         outs = ing.manifest["outputs"]
         gt = ing.table("ground_truth", S.GROUND_TRUTH) if "ground_truth.parquet" in outs else None
         t_first = float(ing.table("wls", S.WLS)["time_gps_s"].min())
-        seqs = absolute_sequences(ctx.entry, t_first)
+        seqs = absolute_sequences(dctx.entry, t_first)
         res_d = [r for r in results if r["dataset"] == d]
         groups = []
         if any(r.get("group") == "OOD" for r in res_d) or not any(
@@ -114,7 +147,7 @@ def closed_loop(config_path, cfg: ExperimentConfig, data_dir: Path, trained: lis
             groups.append("OOD")
         if any(r.get("group") == "ID" for r in res_d):
             groups.append("ID")
-        held = heldout_times(ctx, cfg) if "ID" in groups else None
+        held = heldout_times(dctx) if "ID" in groups else None
         baselines = _pick_rows(results, d, (st.strategy_base, st.prior_base))
         d_sum = {"best_per_kernel": best_per_kernel(res_d, d), "groups": {}}
         trajs: dict[str, dict[str, pd.DataFrame]] = {}
@@ -126,7 +159,7 @@ def closed_loop(config_path, cfg: ExperimentConfig, data_dir: Path, trained: lis
                 if g == "ID":
                     traj = traj[np.isin(traj["time_gps_s"].to_numpy(), held)]
                 stats = _score(traj, gt, seqs, mode)
-                row = _row(stats["overall"], mode) if stats["overall"] else dict(r["row"])
+                row = table_row(stats["overall"], mode) if stats["overall"] else dict(r["row"])
                 label = r["label"]
                 g_traj[label] = traj
                 g_rows.append({"dataset": d, "group": g, "train_set": r.get("train_set", ""),
@@ -139,35 +172,52 @@ def closed_loop(config_path, cfg: ExperimentConfig, data_dir: Path, trained: lis
                                "events": r.get("events", [])[:10]})
             rows += g_rows
             trajs[g] = g_traj
-            d_sum["groups"][g] = _clean([{k: v for k, v in x.items()} for x in g_rows])
+            d_sum["groups"][g] = to_strict([{k: v for k, v in x.items()} for x in g_rows])
+            aim = learned_against_static(g_rows, st.strategy_base)
+            if aim:
+                d_sum.setdefault("learned_vs_static", {})[g] = to_strict(aim)
+                versus.append({"dataset": d, "place": dctx.entry.place, "group": g, **aim})
             df = pd.DataFrame([{k: x[k] for k in TABLE_COLUMNS} for x in g_rows])
             title = (f"== {d} [{g}] closed loop, {mode}, "
                      f"{'held-out block' if g == 'ID' else 'all epochs'}")
             text += [title, text_table(df.drop(columns=["dataset", "group"])), ""]
             stem = f"{d}_{g}"
-            atomic_write_bytes(out_dir / f"{stem}.csv", df.to_csv(index=False).encode())
-            atomic_write_bytes(out_dir / f"{stem}.md", markdown_table(df).encode())
+            files[f"{stem}.csv"] = df.to_csv(index=False).encode()
+            files[f"{stem}.md"] = markdown_table(df).encode()
             if gt is not None:
                 for name, png in figures(g_traj, gt, seqs, f"{d} [{g}]").items():
-                    atomic_write_bytes(out_dir / f"{stem}_{name}.png", png)
+                    files[f"{stem}_{name}.png"] = png
         # the paper's robust tables from the same baseline runs
         kt = kernel_table(results, d)
         nt = noise_table(results, d)
         if not kt.empty:
-            atomic_write_bytes(out_dir / f"{d}_kernels.md", markdown_table(kt).encode())
-            atomic_write_bytes(out_dir / f"{d}_kernels.csv", kt.to_csv(index=False).encode())
+            files[f"{d}_kernels.md"] = markdown_table(kt).encode()
+            files[f"{d}_kernels.csv"] = kt.to_csv(index=False).encode()
         if not nt.empty:
-            atomic_write_bytes(out_dir / f"{d}_noise_models.md", markdown_table(nt).encode())
+            files[f"{d}_noise_models.md"] = markdown_table(nt).encode()
         summary["datasets"][d] = d_sum
+    if versus:
+        vs = pd.DataFrame(versus)
+        for c in ("beats_best_static", "beats_base"):
+            if c in vs:
+                vs[c] = vs[c].map({True: "yes", False: "no"})
+        files["learned_vs_static.csv"] = vs.to_csv(index=False).encode()
+        files["learned_vs_static.md"] = markdown_table(vs).encode()
+        summary["learned_vs_static"] = to_strict(versus)
+        text += ["== learned exclusion / inflation against the best static kernel",
+                 text_table(vs.drop(columns=[c for c in ("train_set",) if c in vs])), ""]
     full = pd.DataFrame([{k: x[k] for k in TABLE_COLUMNS} for x in rows])
-    atomic_write_bytes(out_dir / "closed_loop.csv", full.to_csv(index=False).encode())
-    atomic_write_bytes(out_dir / "closed_loop.md", markdown_table(full).encode())
-    summary["rows"] = _clean([{k: x[k] for k in TABLE_COLUMNS} for x in rows])
+    files["closed_loop.csv"] = full.to_csv(index=False).encode()
+    files["closed_loop.md"] = markdown_table(full).encode()
+    summary["rows"] = to_strict([{k: x[k] for k in TABLE_COLUMNS} for x in rows])
     summary["out_dir"] = str(out_dir)
-    atomic_write_json(out_dir / "summary.json", _clean(summary))
     table_text = "\n".join(text)
-    atomic_write_bytes(out_dir / "closed_loop.txt", table_text.encode())
-    return {**summary, "_text": table_text, "_frame": full}
+    files["closed_loop.txt"] = table_text.encode()
+    commit_outputs("closed_loop", out_dir, StageOutput(summary=summary, files=files),
+                   {"runs": {r["out_dir"]: r["stage_digest"] for r in results},
+                    "trained": [{k: t.get(k) for k in ("train_set", "kind", "model_id")}
+                                for t in trained]})
+    return {**to_strict(summary), "_text": table_text, "_frame": full}
 
 
 # --------------------------------------------------------------------------- figures
@@ -192,7 +242,7 @@ def figures(trajs: dict[str, pd.DataFrame], gt: pd.DataFrame, seqs: dict[str, tu
     """{'trajectories', 'error_cdf', 'error_time'} PNG bytes."""
     from gnss_outliers.estimation.evaluation import ground_truth_at
     from gnss_outliers.features.geometry import ecef_to_enu
-    plt = _plt()
+    plt = pyplot()
     gts = gt.sort_values("time_gps_s")
     ref = gts[["x_m", "y_m", "z_m"]].to_numpy(np.float64)[0]
     out = {}
@@ -200,7 +250,7 @@ def figures(trajs: dict[str, pd.DataFrame], gt: pd.DataFrame, seqs: dict[str, tu
 
     fig, ax = plt.subplots(figsize=(6.0, 5.5))
     g_enu = ecef_to_enu(gts[["x_m", "y_m", "z_m"]].to_numpy(np.float64), ref)
-    ax.plot(g_enu[:, 0], g_enu[:, 1], "k-", lw=2.0, label="ground truth")
+    ax.plot(g_enu[:, 0], g_enu[:, 1], label="ground truth", **GROUND_TRUTH_STYLE)
     for lbl in focus:
         tr = trajs[lbl]
         gt_at = ground_truth_at(gt, tr["time_gps_s"].to_numpy())
@@ -208,13 +258,13 @@ def figures(trajs: dict[str, pd.DataFrame], gt: pd.DataFrame, seqs: dict[str, tu
         if not ok.any():
             continue
         e = ecef_to_enu(tr[["x_m", "y_m", "z_m"]].to_numpy(np.float64)[ok], ref)
-        ax.plot(e[:, 0], e[:, 1], lw=0.9, label=lbl)
-    ax.set_xlabel("east (m)")
-    ax.set_ylabel("north (m)")
+        ax.plot(e[:, 0], e[:, 1], lw=0.9, label=lbl, **variant_style(lbl))
+    ax.set_xlabel("east [m]")
+    ax.set_ylabel("north [m]")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.legend(fontsize=7)
+    legend_outside(ax)
     ax.set_title(f"{title}: trajectories", fontsize=9)
-    out["trajectories"] = _png(fig)
+    out["trajectories"] = png_bytes(fig)
 
     fig, ax = plt.subplots(figsize=(6.0, 4.0))
     for lbl, tr in trajs.items():
@@ -222,14 +272,14 @@ def figures(trajs: dict[str, pd.DataFrame], gt: pd.DataFrame, seqs: dict[str, tu
         e = e[np.isfinite(e)]
         if len(e):
             ax.plot(e, np.arange(1, len(e) + 1) / len(e), lw=1.2 if lbl in focus else 0.6,
-                    label=lbl)
+                    label=lbl, **variant_style(lbl))
     ax.set_xscale("symlog", linthresh=1.0)
-    ax.set_xlabel("2-D error (m)")
-    ax.set_ylabel("fraction of epochs")
+    ax.set_xlabel("2-D error [m]")
+    ax.set_ylabel("fraction of epochs [-]")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=6, ncol=2)
+    legend_outside(ax, fontsize=6)
     ax.set_title(f"{title}: 2-D error CDF", fontsize=9)
-    out["error_cdf"] = _png(fig)
+    out["error_cdf"] = png_bytes(fig)
 
     fig, ax = plt.subplots(figsize=(8.0, 3.6))
     t0 = float(gts["time_gps_s"].min())
@@ -240,11 +290,12 @@ def figures(trajs: dict[str, pd.DataFrame], gt: pd.DataFrame, seqs: dict[str, tu
                 va="bottom", fontsize=7)
     for lbl in focus:
         tr = trajs[lbl]
-        ax.plot(tr["time_gps_s"].to_numpy() - t0, tr["err2d_m"].to_numpy(), lw=0.8, label=lbl)
+        ax.plot(tr["time_gps_s"].to_numpy() - t0, tr["err2d_m"].to_numpy(), lw=0.8, label=lbl,
+                **variant_style(lbl))
     ax.set_yscale("symlog", linthresh=1.0)
-    ax.set_xlabel("time since first ground-truth epoch (s)")
-    ax.set_ylabel("2-D error (m)")
-    ax.legend(fontsize=7)
+    ax.set_xlabel("time since first ground-truth epoch [s]")
+    ax.set_ylabel("2-D error [m]")
+    legend_outside(ax)
     ax.set_title(f"{title}: error over time", fontsize=9, pad=14)
-    out["error_time"] = _png(fig)
+    out["error_time"] = png_bytes(fig)
     return out

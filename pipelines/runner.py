@@ -13,6 +13,7 @@ import functools
 import hashlib
 import json
 import logging
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +28,7 @@ from gnss_outliers.features.tables import (atomic_write_bytes, atomic_write_json
                                            sha256_file, write_table)
 
 from .config import config_hash
+from .errors import ConfigError
 
 log = logging.getLogger("gnss_outliers")
 MANIFEST = "manifest.json"
@@ -40,6 +42,8 @@ class StageOutput:
     tables: dict[str, tuple[pd.DataFrame, TableSchema]] = field(default_factory=dict)
     summary: dict = field(default_factory=dict)
     files: dict[str, bytes] = field(default_factory=dict)
+    #: tables that may legitimately have no rows (any other empty table fails the stage)
+    may_be_empty: frozenset[str] = frozenset()
 
 
 @dataclass
@@ -56,14 +60,27 @@ class StageResult:
 
 @functools.lru_cache(maxsize=1)
 def code_identity() -> str:
-    """Hash of the package's own source files, so cached results go stale when code changes."""
+    """Hash of the package's own source files (every room, sub-packages included), so cached
+    results go stale when code changes."""
     root = Path(__file__).resolve().parents[1]
     h = hashlib.sha256(__version__.encode())
     for room in ("features", "estimation", "models", "pipelines"):
-        for f in sorted((root / room).glob("*.py")):
-            h.update(f.name.encode())
+        for f in sorted((root / room).rglob("*.py")):
+            h.update(f.relative_to(root).as_posix().encode())
             h.update(f.read_bytes())
     return h.hexdigest()[:16]
+
+
+_REPORTED_REUSE: set[str] = set()
+
+
+def _log_reuse(stage: str, out_dir: Path) -> None:
+    """'inputs unchanged, reusing' once per stage folder and process (a stage is asked for by
+    every stage downstream of it), then at debug level."""
+    where = str(out_dir.resolve())
+    level = logging.DEBUG if where in _REPORTED_REUSE else logging.INFO
+    _REPORTED_REUSE.add(where)
+    log.log(level, "%s: inputs unchanged, reusing %s", stage, out_dir)
 
 
 def _valid_manifest(out_dir: Path, key: str) -> dict | None:
@@ -79,6 +96,11 @@ def _valid_manifest(out_dir: Path, key: str) -> dict | None:
     for rel, digest in manifest.get("outputs", {}).items():
         p = out_dir / rel
         if not p.is_file() or sha256_file(p) != digest:
+            log.warning("%s: %s does not match its checksum in %s; rebuilding the stage",
+                        manifest.get("stage", "stage"), p,
+                        out_dir / MANIFEST) if p.is_file() else log.warning(
+                "%s: %s listed in %s is missing; rebuilding the stage",
+                manifest.get("stage", "stage"), p, out_dir / MANIFEST)
             return None
     return manifest
 
@@ -98,14 +120,31 @@ def run_stage(stage: str, out_dir: str | Path, key_material: dict,
     if not force:
         manifest = _valid_manifest(out_dir, key)
         if manifest is not None:
-            log.info("%s: inputs unchanged, reusing %s", stage, out_dir)
+            _log_reuse(stage, out_dir)
             summary = json.loads((out_dir / SUMMARY).read_text())
             return StageResult(stage, out_dir, summary, True, manifest)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / MANIFEST).unlink(missing_ok=True)
     t0 = time.perf_counter()
     result = compute()
-    wall_s = time.perf_counter() - t0
+    empty = [n for n, (df, _) in result.tables.items() if df.empty and n not in result.may_be_empty]
+    if empty:
+        raise SchemaError(f"{stage} ({out_dir}): the result has no rows in {empty}; nothing "
+                          f"is cached (check the inputs named in the log above)")
+    return commit_outputs(stage, out_dir, result, key_material, key,
+                          time.perf_counter() - t0, provenance)
+
+
+def commit_outputs(stage: str, out_dir: str | Path, result: StageOutput, key_material: dict,
+                   key: str | None = None, wall_s: float = 0.0,
+                   provenance: dict | None = None) -> StageResult:
+    """Write a stage's tables, files and summary into ``out_dir``, then its manifest (the
+    commit point: SHA-256 of every output). Also for folders written outside
+    :func:`run_stage` (``compare``, the closed loop), so every output folder has one."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / MANIFEST).unlink(missing_ok=True)
+    key = key or config_hash(key_material)
     prov = {"stage": stage, "config_hash": key, "code_version": __version__, **(provenance or {})}
     outputs: dict[str, str] = {}
     for name, (df, schema) in result.tables.items():
@@ -121,6 +160,21 @@ def run_stage(stage: str, out_dir: str | Path, key_material: dict,
                 "wall_s": wall_s, "finished_unix": time.time()}
     atomic_write_json(out_dir / MANIFEST, manifest)
     return StageResult(stage, out_dir, summary, False, manifest)
+
+
+def writable_dir(path: str | Path, what: str = "--out") -> Path:
+    """``path`` as a folder this process can write into (created if missing); else a
+    ConfigError naming it and why."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"{what} {path}: exists and is not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"{what} {path}: cannot create the folder ({exc.strerror})") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise ConfigError(f"{what} {path}: the folder is not writable")
+    return path
 
 
 def load_output(out_dir: str | Path, name: str, schema: TableSchema,

@@ -13,7 +13,9 @@ import pytest
 from gnss_outliers.estimation.evaluation import summarize
 from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
 from gnss_outliers.estimation.variants import make_noise
-from gnss_outliers.features.ingest import ingest_rinex
+from gnss_outliers.features.ingest import IngestSettings
+from gnss_outliers.features.preprocess import PreprocessSettings
+from gnss_outliers.features.readers import reader_spec
 
 BEFORE = {"gaussian": (7.3031, 6.7128), "cauchy_90": (5.0490, 6.1240)}  # (batch, online)
 TOL_M = 0.05
@@ -21,9 +23,11 @@ TOL_M = 0.05
 
 @pytest.fixture(scope="module")
 def tst(tst_dir):
-    r = ingest_rinex(tst_dir / "COM3_190428_124409.obs",
-                     [tst_dir / "hksc1180.19n", tst_dir / "hksc1180.19b"],
-                     tst_dir / "groundTruth_TST.csv", ("G", "C"))
+    files = {"obs": tst_dir / "COM3_190428_124409.obs",
+             "nav": [tst_dir / "hksc1180.19n", tst_dir / "hksc1180.19b"],
+             "ground_truth": tst_dir / "groundTruth_TST.csv"}
+    r = reader_spec("rinex").load()(files, {}, IngestSettings(
+        preprocess=PreprocessSettings(constellations=("G", "C"))))
     gt, obs = r.ground_truth, r.observations
     obs = obs[obs["time_gps_s"].between(gt["time_gps_s"].min() - 5, gt["time_gps_s"].max() + 5)]
     return obs, gt, r.wls

@@ -12,7 +12,7 @@ from gnss_outliers.features.labels import make_labels
 from gnss_outliers.features.schemas import FEATURES
 from gnss_outliers.features.streaming import (StreamSettings, chunk_observations,
                                               generated_chunks, stream_features)
-from gnss_outliers.features.synthetic_orbits import build_constellations, sv_position_ecef
+from gnss_outliers.features.synthetic.orbits import build_constellations, sv_position_ecef
 from gnss_outliers.features.tables import read_partitioned
 from gnss_outliers.features.wls import WlsSettings, solve_wls
 
@@ -48,9 +48,9 @@ def _drive(t_start, t_end, rate_hz=2.0, seed=7):
 
 
 def _one_shot(obs, wls_settings, sequences=None):
-    _, o = solve_wls(obs, wls_settings)
+    wls, o = solve_wls(obs, wls_settings)
     lab = make_labels(o, o["true_pr_error_m"])
-    return build_features(o, lab, "toy", sequences)
+    return build_features(o, lab, "toy", sequences, positions=wls)
 
 
 KEY = ["time_gps_s", "sv_id"]

@@ -1,4 +1,7 @@
-"""Property-based fuzzing of every raw-data reader with damaged excerpts of the real files.
+"""Property-based fuzzing of every raw-data reader with damaged excerpts of the real files
+(RINEX 3 and 2.11 observations, RINEX 3 GPS/BeiDou and RINEX 2 GLONASS navigation, SP3,
+UrbanNav truth 2019 and 2021, UrbanNav 2021 labelled tables, libRSF, the smartLoc raw
+labels and truth, the GSDC truth).
 
 Per reader, ``--fuzz-cases / len(READERS)`` cases: truncation, garbled characters and numbers,
 missing and extra columns, unknown constellations, time going backwards, duplicated epochs,
@@ -28,7 +31,7 @@ def _module(name):
         return importlib.import_module(f"gnss_outliers.features.{name}")
     except ModuleNotFoundError as exc:
         if exc.name and exc.name.endswith(name):
-            pytest.skip(f"reader module features/{name}.py not there yet")
+            pytest.skip(f"reader module features/{name.replace('.', '/')}.py not there yet")
         raise
 
 
@@ -65,7 +68,7 @@ def _obs_unknown(lines, n_hdr, draw):
 
 
 def _read_obs(path):
-    r = _module("rinex_obs").read_rinex_obs(path)
+    r = _module("readers.rinex_obs").read_rinex_obs(path)
     return r.table, r.report
 
 
@@ -103,7 +106,7 @@ def _nav_unknown(lines, n_hdr, draw):
 
 
 def _read_nav(path):
-    n = _module("rinex_nav").read_rinex_nav([path])
+    n = _module("readers.rinex_nav").read_rinex_nav([path])
     return n.table.drop(columns=[c for c in n.table.columns if c.startswith("_")]), n.report
 
 
@@ -126,7 +129,16 @@ def _line_units(lines, n_hdr):
 
 
 def _read_gt(path):
-    return _module("urbannav_gt").read_urbannav_gt(path), {}
+    return _module("readers.urbannav_gt").read_urbannav_gt(path), {}
+
+
+def _truth_csv_base(data_dir: Path) -> str:
+    """The TST truth with a header naming its columns, as a user's CSV would have."""
+    return "gps_week,tow,latitude,longitude,height_m\n" + _gt_base(data_dir)
+
+
+def _read_truth_csv(path):
+    return _module("readers.truth_csv").read_ground_truth_csv(path), {}
 
 
 def _gt_invariants(t):
@@ -159,30 +171,161 @@ _BERLIN_RX_XYZ = (3783000.0, 899000.0, 5036000.0)   # near Potsdamer Platz, for 
 
 
 def _read_librsf(path):
-    obs, _odo = _module("librsf").read_librsf_input(path, _BERLIN_T0_GPS_S,
+    obs, _odo = _module("readers.librsf").read_librsf_input(path, _BERLIN_T0_GPS_S,
                                                     rx_xyz=_BERLIN_RX_XYZ)
     return obs, dict(obs.attrs.get("report", {}))
 
 
-# ---------------------------------------------------------------------------- smartLoc raw
-def _smartloc_base(data_dir: Path) -> str:
-    lines = split_lines((data_dir / "smartloc_berlin_potsdamer_platz" / "raw_excerpt"
-                         / "tu_chemnitz_berlin_1_raw.csv").read_text(encoding="utf-8"))
+# ---------------------------------------------------------------------------- smartLoc RXM-RAWX
+def _rawx_base(data_dir: Path) -> str:
+    lines = split_lines((data_dir / "smartloc_berlin_potsdamer_platz" / "raw_full"
+                         / "RXM-RAWX_CLEANED.csv").read_text(encoding="utf-8"))
     return "".join(lines[:61])
 
 
-def _smartloc_unknown(lines, n_hdr, draw):
+def _rawx_unknown(lines, n_hdr, draw):
     li = draw(st.integers(n_hdr, len(lines) - 1), label="line")
-    parts = lines[li].rstrip("\n").split(";")
-    parts[24] = draw(st.sampled_from(("Foo", "IRNSS", "7", "")), label="gnss")
+    parts = lines[li].rstrip("\n").split(",")
+    parts[2] = draw(st.sampled_from(('"Foo"', '"IRNSS"', "7", "")), label="gnss")
     lines = list(lines)
-    lines[li] = ";".join(parts) + "\n"
+    lines[li] = ",".join(parts) + "\n"
     return lines, li
 
 
-def _read_smartloc(path):
-    obs, _gt = _module("smartloc_raw").read_smartloc_raw(path)
+def _read_rawx(path):
+    obs = _module("readers.smartloc_raw").read_rawx(path, 1900)
     return obs, dict(obs.attrs.get("report", {}))
+
+
+def _posllh_base(data_dir: Path) -> str:
+    lines = split_lines((data_dir / "smartloc_berlin_potsdamer_platz" / "raw_full"
+                         / "NAV-POSLLH.csv").read_text(encoding="utf-8"))
+    return "".join(lines[:31])
+
+
+def _read_posllh(path):
+    return _module("readers.smartloc_raw").read_posllh(path), {}
+
+
+# ---------------------------------------------------------------------------- RINEX 2.11 obs
+def _obs2_base(data_dir: Path) -> str:
+    lines = split_lines((data_dir / "smartloc_berlin_potsdamer_platz" / "rinex"
+                         / "Berlin_Potsdamer_Platz.obs").read_text(encoding="ascii"))
+    n_hdr = _rinex_header(lines)
+    starts = [i for i in range(n_hdr, len(lines)) if lines[i][:3] == " 16"]
+    # six epochs of 17-19 satellites: each has a continuation line in its satellite list
+    return "".join(lines[:n_hdr] + lines[starts[300]:starts[306]])
+
+
+def _obs2_units(lines, n_hdr):
+    starts = [i for i in range(n_hdr, len(lines)) if lines[i][:3] == " 16"]
+    return list(zip(starts, starts[1:] + [len(lines)]))
+
+
+def _obs2_unknown(lines, n_hdr, draw):
+    ep = [i for i in range(n_hdr, len(lines)) if lines[i][:3] == " 16"]
+    li = draw(st.sampled_from(ep), label="epoch_line")
+    k = draw(st.integers(0, 11), label="slot")
+    letter = draw(st.sampled_from("XZQKUW"), label="letter")
+    lines = list(lines)
+    col = 32 + 3 * k
+    lines[li] = lines[li][:col] + letter + lines[li][col + 1:]
+    return lines, li
+
+
+# ---------------------------------------------------------------------------- RINEX 2 GLONASS nav
+def _glo_base(data_dir: Path) -> str:
+    lines = split_lines((data_dir / "smartloc_berlin_potsdamer_platz" / "rinex"
+                         / "brdc1580.16g").read_text(encoding="ascii"))
+    n_hdr = _rinex_header(lines)
+    # the first 30 records: 24 satellites at 00:15 and the next state of six of them
+    return "".join(lines[:n_hdr + 4 * 30])
+
+
+def _glo_units(lines, n_hdr):
+    return [(i, min(i + 4, len(lines))) for i in range(n_hdr, len(lines), 4)]
+
+
+def _glo_unknown(lines, n_hdr, draw):
+    li = draw(st.sampled_from(range(n_hdr, len(lines), 4)), label="record")
+    lines = list(lines)
+    lines[li] = draw(st.sampled_from(("99", "-1", " x")), label="prn") + lines[li][2:]
+    return lines, li
+
+
+def _read_glo(path):
+    n = _module("readers.rinex_nav").read_rinex_nav([path])
+    return n.glonass.drop(columns=["_line"]), n.report
+
+
+def _glo_invariants(t):
+    if len(t):
+        r = np.linalg.norm(t[["x_m", "y_m", "z_m"]].to_numpy(), axis=1)
+        assert np.isfinite(r).all() and t["channel"].between(-7, 13).all()
+
+
+# ---------------------------------------------------------------------------- SP3
+def _sp3_base(data_dir: Path) -> str:
+    lines = split_lines((data_dir / "smartloc_berlin_potsdamer_platz" / "rinex"
+                         / "gbm19001.sp3").read_text(encoding="ascii"))
+    starts = [i for i, ln in enumerate(lines) if ln.startswith("*")]
+    return "".join(lines[:starts[3]]) + "EOF\n"
+
+
+def _sp3_header(lines):
+    return next((i for i, ln in enumerate(lines) if ln.startswith("*")), len(lines))
+
+
+def _sp3_units(lines, n_hdr):
+    starts = [i for i in range(n_hdr, len(lines)) if lines[i].startswith("*")]
+    return list(zip(starts, starts[1:] + [len(lines)]))
+
+
+def _read_sp3(path):
+    o = _module("readers.sp3").read_sp3(path)
+    return o.table.drop(columns=["_line"]), o.report
+
+
+# ---------------------------------------------------------------------------- UrbanNav 2021
+def _hk21_base(data_dir: Path) -> str:
+    lines = split_lines((data_dir / "urbannav_hk_2021_labelled" / "csv" / "WP_novatel.csv")
+                        .read_text(encoding="utf-8"))
+    return "".join(lines[:61])
+
+
+def _hk21_unknown(lines, n_hdr, draw):
+    li = draw(st.integers(n_hdr, len(lines) - 1), label="line")
+    parts = lines[li].rstrip("\n").split(",")
+    parts[10] = draw(st.sampled_from(("45", "0", "200", "-3")), label="sat_idx")
+    lines = list(lines)
+    lines[li] = ",".join(parts) + "\n"
+    return lines, li
+
+
+def _read_hk21(path):
+    obs, _gt = _module("readers.urbannav2021").read_urbannav2021(path, 2158)
+    return obs, dict(obs.attrs.get("report", {}))
+
+
+def _span21_base(data_dir: Path) -> str:
+    lines = split_lines((data_dir / "urbannav_hk_2021_labelled" / "ground_truth"
+                         / "UrbanNav_TST_GT_raw.txt").read_text(encoding="ascii"))
+    return "".join(lines[:32])
+
+
+def _read_span21(path):
+    return _module("readers.urbannav_gt").read_urbannav_span(path), {}
+
+
+# ---------------------------------------------------------------------------- GSDC truth
+def _gsdc_base(data_dir: Path) -> str:
+    lines = split_lines((data_dir / "gsdc2021_mtv_pixel5" / "ground_truth.csv")
+                        .read_text(encoding="utf-8"))
+    return "".join(lines[:31])
+
+
+def _read_gsdc(path):
+    return _module("readers.gsdc").read_gsdc_truth(path), {}
 
 
 READERS = {
@@ -194,11 +337,34 @@ READERS = {
                         invariants=_nav_invariants, empty_table_ok=True),
     "urbannav_gt": Reader("urbannav_gt", _read_gt, _gt_base, ("time_gps_s",), lambda lines: 0,
                           _line_units, None, suffix=".csv", sep=",", invariants=_gt_invariants),
+    "truth_csv": Reader("truth_csv", _read_truth_csv, _truth_csv_base, ("time_gps_s",),
+                        lambda lines: 1, _line_units, None, suffix=".csv", sep=",",
+                        invariants=_gt_invariants),
     "librsf": Reader("librsf", _read_librsf, _librsf_base, ("time_gps_s", "sv_id"),
                      lambda lines: 0, _line_units, _librsf_unknown, empty_table_ok=True),
-    "smartloc_raw": Reader("smartloc_raw", _read_smartloc, _smartloc_base,
-                           ("time_gps_s", "sv_id"), lambda lines: 1, _line_units,
-                           _smartloc_unknown, suffix=".csv", sep=";", empty_table_ok=True),
+    "smartloc_rawx": Reader("smartloc_rawx", _read_rawx, _rawx_base, ("time_gps_s", "sv_id"),
+                            lambda lines: 1, _line_units, _rawx_unknown, suffix=".csv",
+                            sep=",", empty_table_ok=True),
+    "smartloc_posllh": Reader("smartloc_posllh", _read_posllh, _posllh_base, ("time_gps_s",),
+                              lambda lines: 1, _line_units, None, suffix=".csv", sep=";",
+                              invariants=_gt_invariants),
+    "rinex2_obs": Reader("rinex2_obs", _read_obs, _obs2_base, ("time_gps_s", "sv_id"),
+                         _rinex_header, _obs2_units, _obs2_unknown, suffix=".16o",
+                         invariants=_obs_invariants, empty_table_ok=True),
+    "rinex2_glonass_nav": Reader("rinex2_glonass_nav", _read_glo, _glo_base,
+                                 ("sv_id", "toe_gps_s"), _rinex_header, _glo_units,
+                                 _glo_unknown, suffix=".16g", time_col=None,
+                                 invariants=_glo_invariants, empty_table_ok=True),
+    "sp3": Reader("sp3", _read_sp3, _sp3_base, ("time_gps_s", "sv_id"), _sp3_header,
+                  _sp3_units, None, suffix=".sp3", invariants=_gt_invariants),
+    "urbannav2021": Reader("urbannav2021", _read_hk21, _hk21_base, ("time_gps_s", "sv_id"),
+                           lambda lines: 1, _line_units, _hk21_unknown, suffix=".csv",
+                           sep=","),
+    "urbannav_span": Reader("urbannav_span", _read_span21, _span21_base, ("time_gps_s",),
+                            lambda lines: 2, _line_units, None, invariants=_gt_invariants),
+    "gsdc_truth": Reader("gsdc_truth", _read_gsdc, _gsdc_base, ("time_gps_s",),
+                         lambda lines: 1, _line_units, None, suffix=".csv", sep=",",
+                         invariants=_gt_invariants),
 }
 
 
@@ -235,7 +401,7 @@ def test_reader_survives_damage(name, data_dir, tmp_path_factory, fuzz_cases, fu
 def test_nav_for_another_day_gives_no_positions(data_dir, tmp_path, fuzz_cases, fuzz_tally):
     """Observations of another day than the navigation file's must get no satellite positions:
     the ephemeris lookup answers NaN beyond the maximum age (ingest then skips and counts)."""
-    nav = _module("rinex_nav")
+    nav = _module("readers.rinex_nav")
     eph = _module("ephemeris")
     p = tmp_path / "nav.19n"
     p.write_text(_nav_base(data_dir))

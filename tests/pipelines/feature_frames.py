@@ -5,7 +5,40 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from gnss_outliers.features.feature_sets import INVARIANT_COLUMNS
+from gnss_outliers.features.invariant import invariant_features
 from gnss_outliers.features.schemas import FEATURES
+from gnss_outliers.pipelines.context import PipelineContext, make_context
+
+
+def two_drive_catalog(prefix: str, duration_s: int, seeds: tuple[int, int]) -> str:
+    """A user catalog (YAML text) of two short generated drives, ``{prefix}_dense`` and
+    ``{prefix}_suburban``, each one sequence."""
+    entries = []
+    for kind, seed in zip(("dense", "suburban"), seeds):
+        entries.append(f"""  {prefix}_{kind}:
+    reader: synthetic
+    description: short generated {kind} drive
+    constellations: [G, E, C]
+    options: {{preset: synthetic_{kind}, settings: {{duration_s: {duration_s}, rate_hz: 1, seed: {seed}}}}}
+    sequences: {{all: [0.0, {float(duration_s)}]}}
+""")
+    return "datasets:\n" + "".join(entries)
+
+
+def two_dataset_tables() -> dict[str, pd.DataFrame]:
+    """FEATURES frames of two datasets on different receiver scales (a dense drive and a
+    Berlin-like one with weaker C/N0 and more NLOS)."""
+    return {"synthetic_dense": synthetic_features("synthetic_dense", n_epochs=120, n_sats=6,
+                                                  seed=5),
+            "smartloc_berlin": synthetic_features("smartloc_berlin", n_epochs=120, n_sats=7,
+                                                  seed=6, cn0_offset_db=-4, nlos_rate=0.5,
+                                                  with_given=True)}
+
+
+def context(cfg, data_dir=None) -> PipelineContext:
+    """A pipeline context for an in-memory config (workspace: the config's ``workspace``)."""
+    return make_context(cfg, data_dir=data_dir, workspace=cfg.workspace)
 
 
 def synthetic_features(dataset: str, n_epochs: int = 300, n_sats: int = 10, seed: int = 0,
@@ -50,9 +83,28 @@ def synthetic_features(dataset: str, n_epochs: int = 300, n_sats: int = 10, seed
         "true_nlos": nlos.ravel(),
         "true_pr_error_m": err.ravel(),
     })
+    # the receiver-invariant columns, from this table's own rows
+    inv = invariant_features(df)
+    for c in INVARIANT_COLUMNS:
+        df[c] = inv[c].to_numpy()
     if with_given:
         # the dataset's own label on the first 10 % of epochs only, with a few disagreements
         given = np.where(rng.random(len(df)) < 0.1, ~df["is_nlos"], df["is_nlos"]).astype(np.int8)
         given[df["time_gps_s"].to_numpy() >= t0_gps_s + 0.1 * n_epochs] = -1
         df["nlos_given"] = given
     return FEATURES.validate(df, where="synthetic_features")
+
+
+def cn0_rule_table(name: str, n: int, seed: int) -> pd.DataFrame:
+    """FEATURES rows whose NLOS label is exactly C/N0 < 30 dB-Hz (5 satellites an epoch)."""
+    rng = np.random.default_rng(seed)
+    cn0 = rng.uniform(15, 50, n)
+    nlos = cn0 < 30
+    return pd.DataFrame({
+        "time_gps_s": np.repeat(np.arange(n // 5, dtype=float), 5)[:n] + 1e9,
+        "sv_id": np.tile([f"G{i:02d}" for i in range(1, 6)], n // 5 + 1)[:n], "gnss": "G",
+        "el_deg": rng.uniform(10, 80, n), "az_deg": rng.uniform(0, 360, n), "cn0_dbhz": cn0,
+        "residual_ls_m": rng.normal(0, 5, n), "rss_ls_m": rng.uniform(0, 20, n),
+        "pr_error_m": np.where(nlos, 30.0, 1.0), "is_nlos": nlos,
+        "label_rule": "synthetic_truth", "dataset": name, "sequence": "all"})
+

@@ -6,10 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
-from feature_frames import synthetic_features
+from feature_frames import context, two_dataset_tables
 
+from gnss_outliers.features.feature_sets import DEFAULT_FEATURE_SET, feature_set
 from gnss_outliers.pipelines import crosseval
-from gnss_outliers.pipelines.config import ConfigError, ExperimentConfig
+from gnss_outliers.pipelines.config import ExperimentConfig, Parallel
+from gnss_outliers.pipelines.errors import ConfigError
 
 SMALL = {"xgboost": {"n_estimators": 15, "max_depth": 3},
          "svm": {"n_components": 20, "max_iter": 5}}
@@ -18,7 +20,7 @@ SETS = ("synthetic_dense", "smartloc_berlin")
 
 def _cfg(tmp_path, **parallel) -> ExperimentConfig:
     return ExperimentConfig.model_validate({
-        "experiment": "ce", "datasets": list(SETS), "artifacts_dir": str(tmp_path / "a"),
+        "experiment": "ce", "datasets": list(SETS), "workspace": str(tmp_path / "a"),
         "tracking": {"uri": f"sqlite:///{tmp_path / 'a' / 'mlflow.db'}"},
         "parallel": {"backend": "sequential", "n_jobs": 2, **parallel},
         "stages": {"train": {"models": ["svm", "xgboost"], "params": SMALL},
@@ -29,18 +31,14 @@ def _cfg(tmp_path, **parallel) -> ExperimentConfig:
 
 @pytest.fixture(scope="module")
 def tables():
-    return {"synthetic_dense": synthetic_features("synthetic_dense", n_epochs=120, n_sats=6,
-                                                  seed=5),
-            "smartloc_berlin": synthetic_features("smartloc_berlin", n_epochs=120, n_sats=7,
-                                                  seed=6, cn0_offset_db=-4, nlos_rate=0.5,
-                                                  with_given=True)}
+    return two_dataset_tables()
 
 
 @pytest.fixture(scope="module")
 def first_run(tmp_path_factory, tables):
     tmp = tmp_path_factory.mktemp("ce1")
     cfg = _cfg(tmp)
-    return cfg, crosseval.evaluate(cfg, tables=tables, out_dir=tmp / "out")
+    return cfg, crosseval.evaluate(context(cfg), tables=tables, out_dir=tmp / "out")
 
 
 def test_matrix_covers_models_sets_labels_and_classes(first_run, tables):
@@ -83,7 +81,8 @@ def test_importance_report_figures_and_mlflow(first_run):
     imp = pd.read_csv(f"{out}/importance.csv")
     assert set(imp["model"]) == {"svm", "xgboost"}  # baselines read one feature only
     assert set(imp["test_kind"]) == {"ID", "OOD"}
-    assert imp.groupby(["model", "train_set", "test_set"]).size().eq(5).all()
+    n_features = len(feature_set(DEFAULT_FEATURE_SET).columns)
+    assert imp.groupby(["model", "train_set", "test_set"]).size().eq(n_features).all()
     report = open(f"{out}/report.md").read()
     for fig in ("nlos_f1_heatmap.png", "confusion_synthetic_dense.png",
                 "error_scatter_svm.png", "importance_xgboost.png"):
@@ -103,15 +102,16 @@ def test_importance_report_figures_and_mlflow(first_run):
 
 def test_same_seed_same_numbers_and_backends_agree(first_run, tables, tmp_path):
     cfg, s = first_run
-    again = crosseval.evaluate(_cfg(tmp_path, backend="threads"), tables=tables,
+    again = crosseval.evaluate(context(_cfg(tmp_path, backend="threads")), tables=tables,
                                out_dir=tmp_path / "again")
     for f in ("matrix.csv", "importance.csv"):
         with open(f"{s['out_dir']}/{f}", "rb") as a, open(f"{again['out_dir']}/{f}", "rb") as b:
             assert a.read() == b.read(), f
     # the process pool (spawned workers) gives the same job results
-    specs = [sp for sp in crosseval.job_specs(cfg) if sp.kind in ("xgboost", "cn0_threshold")]
-    seq = crosseval.run_jobs(specs, tables, "sequential")
-    proc = crosseval.run_jobs(specs, tables, "processes", n_jobs=2)
+    specs = [sp for sp in crosseval.job_specs(context(cfg))
+             if sp.kind in ("xgboost", "cn0_threshold")]
+    seq = crosseval.run_jobs(specs, tables, Parallel(backend="sequential"))
+    proc = crosseval.run_jobs(specs, tables, Parallel(backend="processes", n_jobs=2))
     for a, b in zip(seq, proc):
         assert (a["kind"], a["train_set"]) == (b["kind"], b["train_set"])
         pd.testing.assert_frame_equal(pd.DataFrame(a["rows"]), pd.DataFrame(b["rows"]))
@@ -164,7 +164,5 @@ def test_subsample_keeps_whole_epochs(tables):
 
 def test_config_errors(tmp_path, tables):
     cfg = ExperimentConfig.model_validate({"experiment": "x", "datasets": ["synthetic_dense"]})
-    with pytest.raises(ConfigError, match="train_sets is empty"):
-        crosseval.job_specs(cfg)
-    with pytest.raises(ConfigError, match="not installed|unknown"):
-        crosseval.run_jobs(crosseval.job_specs(_cfg(tmp_path))[:1], tables, "ray")
+    with pytest.raises(ConfigError, match="neither train_sets nor leave_one_out"):
+        crosseval.job_specs(context(cfg))
