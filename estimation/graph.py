@@ -258,9 +258,9 @@ class OdometryNoise:
     (odometry speed noise), the turn across it (yaw-rate noise and ``heading_q``) -- instead
     of one isotropic sigma that charges the speed noise to the turn as well (at 6 m/s the
     isotropic sigma let the heading wander 0.02 rad per 0.2-s epoch where the yaw rate
-    allows 0.0005). With the rows split, heading_q = 1e-5 rad^2/s (0.0014 rad per 0.2-s
-    epoch) measured best; 1e-6 held the generated drives' odometry too tight, 1e-4 let the
-    Berlin heading wander again (``docs/localizer.md``)."""
+    allows 0.0005). The default, rows split with heading_q = 1e-5 rad^2/s (0.0014 rad per
+    0.2-s epoch), was chosen with the other localizer defaults (``docs/localizer.md``,
+    "Defaults")."""
 
     slip_fraction: float = 0.02
     heading_q: float = 1e-5

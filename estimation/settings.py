@@ -16,8 +16,8 @@ class LocalizerSettings:
     motion_q_m2ps3: float = 1.0
     #: receiver clock bias and drift random walks: a TCXO's clock is predictable over seconds
     #: (libRSF's constant-drift model: 0.1 m and 0.01 m/s per 0.2-s epoch); 1 m^2/s and
-    #: 1 m^2/s^3 left the clock free to take up common NLOS delays (TST online 5.2 -> 4.5 m,
-    #: one-sided Cauchy 50 %, window solver)
+    #: 1 m^2/s^3 left the clock free to take up common NLOS delays (with two window steps and
+    #: the split heading: TST online 5.2 -> 4.5 m, one-sided Cauchy 50 %; docs/localizer.md)
     clock_bias_q_m2ps: float = 0.05
     clock_drift_q_m2ps3: float = 5e-4
     use_odometry: bool = True
