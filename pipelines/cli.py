@@ -14,6 +14,7 @@ import logging
 import sys
 
 from gnss_outliers import __version__
+from gnss_outliers.estimation import registry as noise_registry
 from gnss_outliers.features.errors import (ArtifactError, InputFileError, MissingDataError,
                                            SchemaError)
 from gnss_outliers.models.registry import MODELS
@@ -112,8 +113,9 @@ def build_parser() -> argparse.ArgumentParser:
              "--model models:/demo-xgboost-synthetic_dense@champion --strategy exclude")
     p.add_argument("--dataset", required=True, metavar="NAME", help="catalog name")
     p.add_argument("--variant", required=True, metavar="VARIANT",
+                   choices=noise_registry.VARIANT_NAMES,
                    help="noise model: gaussian, <kernel>_<eff> (e.g. cauchy_95, lcauchy_50), "
-                        "a mixture (e.g. mhgmm_mpma)")
+                        f"a mixture ({', '.join(noise_registry.MIXTURE_VARIANTS)})")
     p.add_argument("--model", default=None, metavar="REF",
                    help="artifact folder or models:/NAME@ALIAS (closed loop)")
     p.add_argument("--strategy", default=None, choices=STRATEGY_CHOICES,

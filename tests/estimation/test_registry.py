@@ -41,3 +41,18 @@ def test_importing_the_registry_is_cheap():
             "print([m for m in ('gtsam', 'numpy', 'scipy', 'pandas') if m in sys.modules])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0 and out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+def test_the_cli_variant_choices_are_the_registry_names(capsys):
+    """``localize --variant`` accepts exactly the registered names; another is refused with
+    one usage line and exit code 2 before anything runs."""
+    from gnss_outliers.pipelines.cli import build_parser
+
+    parser = build_parser()
+    for name in registry.VARIANT_NAMES:
+        args = parser.parse_args(["localize", "--dataset", "smartloc_berlin", "--variant", name])
+        assert args.variant == name
+    with pytest.raises(SystemExit) as exc:
+        parser.parse_args(["localize", "--dataset", "smartloc_berlin", "--variant", "msm_em"])
+    assert exc.value.code == 2
+    assert "invalid choice: 'msm_em'" in capsys.readouterr().err
