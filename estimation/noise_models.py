@@ -20,7 +20,7 @@ Gaussian approximation for the GTSAM solvers.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -64,9 +64,6 @@ class EpochContext:
         g = np.array([s[:1] for s in sv], dtype=str) if gnss is None else np.asarray(gnss, str)
         return cls(int(k), float(time_gps_s), sv, g, np.asarray(sigma_m, np.float64),
                    motion_delta_m)
-
-    def with_motion(self, motion_delta_m: float | None) -> EpochContext:
-        return replace(self, motion_delta_m=motion_delta_m)
 
 
 @dataclass(frozen=True)

@@ -88,9 +88,6 @@ class EpochState:
     clocks_m: dict[str, float]
     drift_mps: float
 
-    def astuple(self) -> tuple:
-        return self.x, self.v, self.clocks_m, self.drift_mps
-
 
 @dataclass
 class EpochProblem:

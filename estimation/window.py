@@ -377,9 +377,6 @@ class Window:
     def add_rows(self, e: EpochProblem) -> None:
         self.R.replace_epoch(RowSpecs.of_epoch(self.p, e, self.keys), e.k - self.first)
 
-    def clear_rows(self, k: int) -> None:
-        self.R.keep(self.R.rep != k - self.first)
-
     def state(self, k: int) -> EpochState:
         return self.lay.unpack(self.S[k - self.first])
 
