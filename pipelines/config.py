@@ -25,6 +25,7 @@ from typing import Any, Literal, Sequence
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from gnss_outliers.estimation import registry
 from gnss_outliers.features.feature_sets import FEATURE_SETS
 from gnss_outliers.features.readers import READERS, reader_spec
 from gnss_outliers.models.registry import MODEL_KINDS
@@ -44,18 +45,15 @@ DEFAULT_WORKSPACE = "artifacts"
 CHECKOUT_DATA_DIR = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 CONSTELLATIONS = ("G", "R", "E", "C", "J")
-VARIANT_KERNELS = ("fair", "cauchy", "gm", "welsch", "huber", "tukey")
-VARIANT_EFFICIENCIES = (95, 90, 85, 80)
-#: the one-sided Cauchy (robust against long pseudoranges) and its efficiencies
-ONE_SIDED_KERNEL = "lcauchy"
-ONE_SIDED_EFFICIENCIES = (80, 70, 60, 50)
-ONE_SIDED_VARIANTS = tuple(f"{ONE_SIDED_KERNEL}_{e}" for e in ONE_SIDED_EFFICIENCIES)
-VARIANTS = ("gaussian",
-            *(f"{k}_{e}" for k in VARIANT_KERNELS for e in VARIANT_EFFICIENCIES),
-            *ONE_SIDED_VARIANTS, "gmm", "mhgmm", "mhgmm_mpma")
+#: the localizer's names (variants, kernels, online solvers) come from its light registry
+VARIANT_KERNELS = registry.KERNELS
+VARIANT_EFFICIENCIES = registry.EFFICIENCIES
+ONE_SIDED_KERNEL = registry.ONE_SIDED_KERNEL
+ONE_SIDED_EFFICIENCIES = registry.ONE_SIDED_EFFICIENCIES
+ONE_SIDED_VARIANTS = registry.ONE_SIDED_VARIANTS
+VARIANTS = registry.VARIANT_NAMES
 STRATEGIES = ("exclude", "inflate", "correct", "prior")
-#: ``LocalizerSettings.online_solver`` values (estimation.localizer.ONLINE_SOLVERS)
-ONLINE_SOLVERS = ("fixed_lag", "window")
+ONLINE_SOLVERS = registry.SOLVER_NAMES
 
 
 def _only_known(values, known, what: str):
@@ -257,7 +255,8 @@ class LocalizeStage(_Strict):
             raise ValueError(f"unknown variant(s) {bad}; known: gaussian, "
                              f"<kernel>_<eff> for kernels {list(VARIANT_KERNELS)} and "
                              f"efficiencies {list(VARIANT_EFFICIENCIES)}, "
-                             f"{', '.join(ONE_SIDED_VARIANTS)}, gmm, mhgmm, mhgmm_mpma")
+                             f"{', '.join(ONE_SIDED_VARIANTS)}, "
+                             f"{', '.join(registry.MIXTURE_VARIANTS)}")
         return v
 
     @field_validator("strategies")

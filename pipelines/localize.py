@@ -9,8 +9,9 @@ t = 123.0 s") through the runner, so an unchanged run is reused.
 ``compare CONFIG``: the paper's two tables for each dataset of ``stages.localize.datasets``:
 kernel x efficiency x sequence mean 2-D error (the six symmetric kernels and the one-sided
 Cauchy), and the noise models (gaussian, the best symmetric M-estimator by the first table,
-the best one-sided Cauchy, gmm, mhgmm, mhgmm_mpma) x 2-D error mean/std and
-computation ms per epoch mean/std. CSV + markdown under ``<artifacts>/<experiment>/compare``.
+the best one-sided Cauchy, and every mixture of ``registry.MIXTURE_VARIANTS``: gmm, mhgmm,
+mhgmm_mpma, mm_vbi, msm_vbi) x 2-D error mean/std and computation ms per epoch mean/std.
+CSV + markdown under ``<artifacts>/<experiment>/compare``.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from gnss_outliers.estimation import registry
 from gnss_outliers.features import schemas as S
 from gnss_outliers.features.strict_json import to_strict
 from gnss_outliers.features.errors import MissingDataError
@@ -32,8 +34,7 @@ from gnss_outliers.features.feature_sets import INVARIANT_COLUMNS
 from gnss_outliers.features.invariant import invariant_features
 from gnss_outliers.features.tables import read_table, sha256_file
 
-from .config import (ONE_SIDED_KERNEL, ONE_SIDED_VARIANTS, VARIANT_EFFICIENCIES, VARIANT_KERNELS,
-                     ExperimentConfig)
+from .config import ONE_SIDED_KERNEL, ONE_SIDED_VARIANTS, VARIANT_KERNELS, ExperimentConfig
 from .context import PipelineContext
 from .errors import ConfigError
 from .executor import run_units
@@ -45,9 +46,9 @@ from .trajectory_export import FRAME, csv_bytes, geojson_bytes, with_geodetic
 log = logging.getLogger("gnss_outliers")
 
 #: the paper's symmetric M-estimators; the one-sided Cauchy rows are ONE_SIDED_VARIANTS
-MESTIMATORS = tuple(f"{k}_{e}" for k in VARIANT_KERNELS for e in VARIANT_EFFICIENCIES)
+MESTIMATORS = registry.MESTIMATOR_VARIANTS
 KERNEL_ROWS = MESTIMATORS + ONE_SIDED_VARIANTS
-NOISE_MODELS = ("gaussian", "gmm", "mhgmm", "mhgmm_mpma")
+NOISE_MODELS = ("gaussian", *registry.MIXTURE_VARIANTS)
 ROW_FIELDS = ("err2d_mean_m", "err2d_std_m", "err2d_p95_m", "availability", "diverged_epochs",
               "solve_ms_mean", "solve_ms_std")
 MAX_EVENTS = 50
@@ -183,9 +184,9 @@ def table_row(block: dict, mode: str) -> dict:
 def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResult,
                       artifact: Path | None) -> StageOutput:
     from gnss_outliers.estimation.evaluation import add_errors, summarize
-    from gnss_outliers.estimation.strategies import (PRIOR_COLUMN, StrategyLocalizer,
-                                                     StrategySettings, apply_strategy,
-                                                     make_strategy_noise)
+    from gnss_outliers.estimation.localizer import Localizer
+    from gnss_outliers.estimation.strategies import (PRIOR_COLUMN, StrategySettings,
+                                                     apply_strategy, make_strategy_noise)
 
     cfg = ctx.cfg
     obs = ing_res.table("observations", S.OBSERVATIONS)
@@ -226,7 +227,7 @@ def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResul
             n_ex = int(apply_strategy("exclude", obs, preds, st, threshold)["exclude"].sum())
             pred_info["excluded_rows"] = n_ex
             pred_info["excluded_fraction"] = n_ex / max(len(obs), 1)
-    loc = StrategyLocalizer(noise, _localizer_settings(cfg), adjust=adjust)
+    loc = Localizer(noise, _localizer_settings(cfg), adjust=adjust)
     t0 = time.perf_counter()
     traj = loc.run_online(obs, odom, wls) if online else loc.run_batch(obs, odom, wls)
     wall_s = time.perf_counter() - t0
@@ -433,7 +434,7 @@ def noise_table(results: list[dict], dataset: str) -> pd.DataFrame:
     best = best_mestimator(results, dataset)
     best_one_sided = best_mestimator(results, dataset, ONE_SIDED_VARIANTS)
     rows = []
-    for name in ("gaussian", best, best_one_sided, "gmm", "mhgmm", "mhgmm_mpma"):
+    for name in ("gaussian", best, best_one_sided, *registry.MIXTURE_VARIANTS):
         if name is None:
             continue
         hit = [r for r in results if r["dataset"] == dataset and r["variant"] == name
