@@ -71,3 +71,16 @@ def describe_variant(name: str) -> str:
     except KeyError:
         raise ValueError(f"unknown noise model '{name}'; valid: {', '.join(VARIANT_NAMES)}"
                          ) from None
+
+
+#: how a learned prediction enters the localizer (``strategies.py``), one line each
+STRATEGIES: dict[str, str] = {
+    "exclude": "drop the pseudoranges whose p_nlos is above the model's threshold, keeping "
+               "min_sats per epoch",
+    "inflate": "add the expected NLOS variance (p_nlos times the predicted error squared) to "
+               "each pseudorange's a-priori variance",
+    "correct": "subtract the predicted error, weighted by p_nlos",
+    "prior": "p_nlos as the prior of the two-hypothesis selector (MH-GMM style)",
+}
+
+STRATEGY_NAMES = tuple(STRATEGIES)

@@ -36,10 +36,10 @@ import pandas as pd
 from .kernels import tuning_constant
 from .mpma import mpma_mean
 from .noise_models import EpochContext, FactorNoise, Kernel
+from .registry import STRATEGY_NAMES
 from .sigma import pseudorange_sigma
 from .variants import make_noise
 
-STRATEGY_NAMES = ("exclude", "inflate", "correct", "prior")
 PRIOR_COLUMN = "p_nlos_prior"
 
 

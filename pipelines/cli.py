@@ -26,7 +26,6 @@ from gnss_outliers.features.strict_json import dumps_strict
 EXIT_BAD_INPUT = 2
 EXIT_LOCKED = 3
 
-STRATEGY_CHOICES = ("exclude", "inflate", "correct", "prior")
 
 DATA_DIR_HELP = ("real data root; files of the catalog are looked up under it (default: "
                  "$GNSS_OUTLIERS_DATA, else the shared data folder beside a source checkout, "
@@ -118,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
                         f"a mixture ({', '.join(noise_registry.MIXTURE_VARIANTS)})")
     p.add_argument("--model", default=None, metavar="REF",
                    help="artifact folder or models:/NAME@ALIAS (closed loop)")
-    p.add_argument("--strategy", default=None, choices=STRATEGY_CHOICES,
+    p.add_argument("--strategy", default=None, choices=noise_registry.STRATEGY_NAMES,
                    help="how predictions enter (default with --model: exclude)")
     p.add_argument("--predictions", default=None, metavar="FILE",
                    help="a predictions Parquet file instead of --model")

@@ -5,10 +5,12 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pandas as pd
 import pytest
 
 from gnss_outliers.estimation import registry
 from gnss_outliers.estimation.localizer import ONLINE_SOLVER_RUNNERS
+from gnss_outliers.estimation.strategies import StrategySettings, apply_strategy
 from gnss_outliers.estimation.variants import make_noise
 
 
@@ -28,6 +30,23 @@ def test_make_noise_refuses_a_name_the_registry_lacks():
 def test_online_solvers_and_runners_agree():
     assert tuple(ONLINE_SOLVER_RUNNERS) == registry.SOLVER_NAMES
     assert all(registry.ONLINE_SOLVERS[n] for n in registry.SOLVER_NAMES)
+
+
+def test_every_registered_strategy_is_applied_and_another_is_refused():
+    obs = pd.DataFrame({"time_gps_s": [0.0, 0.0, 0.0, 0.0, 0.0], "sv_id": list("ABCDE"),
+                        "gnss": ["G"] * 5, "pseudorange_m": [2.0e7] * 5,
+                        "cn0_dbhz": [40.0] * 5, "el_deg": [45.0] * 5})
+    pred = pd.DataFrame({"time_gps_s": [0.0] * 5, "sv_id": list("ABCDE"),
+                         "p_nlos": [0.9, 0.1, 0.1, 0.1, 0.1],
+                         "pr_error_pred_m": [30.0, 0.0, 0.0, 0.0, 0.0]})
+    changed = {}
+    for name in registry.STRATEGY_NAMES:
+        assert registry.STRATEGIES[name] and "\n" not in registry.STRATEGIES[name]
+        out = apply_strategy(name, obs, pred, StrategySettings(min_sats=4))
+        changed[name] = [c for c in out.columns if c not in obs.columns]
+    assert all(changed.values()), changed
+    with pytest.raises(ValueError, match="unknown strategy 'drop'"):
+        apply_strategy("drop", obs, pred)
 
 
 def test_registry_groups_partition_the_variants():
