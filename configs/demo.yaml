@@ -1,5 +1,5 @@
 # The one-command demo: every stage on two generated drives, no real data needed.
-# `gnss-outliers run configs/demo.yaml` (or `make demo`); about 5-10 minutes on 2 cores.
+# `gnss-outliers run configs/demo.yaml` (or `make demo`); about a minute on 2 cores.
 experiment: demo
 description: >-
   synthetic dense (Hong Kong-like) and suburban (Berlin-like) drives, 600 s at 1 Hz:
