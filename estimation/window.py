@@ -37,7 +37,7 @@ from . import graph as G
 from . import kernels as K
 from . import one_sided
 from .mixtures import GaussianNoise
-from .noise_models import (EpochContext, FactorNoise, mixtures_of, observe_delayed,
+from .noise_models import (EpochContext, mixtures_of, observe_delayed,
                            observe_window, warmup_noise)
 from .problem import EpochProblem, EpochState, LocalizationProblem, OnlineRecord, is_solver_failure
 

@@ -45,15 +45,6 @@ DEFAULT_WORKSPACE = "artifacts"
 CHECKOUT_DATA_DIR = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 CONSTELLATIONS = ("G", "R", "E", "C", "J")
-#: the localizer's names (variants, kernels, online solvers) come from its light registry
-VARIANT_KERNELS = registry.KERNELS
-VARIANT_EFFICIENCIES = registry.EFFICIENCIES
-ONE_SIDED_KERNEL = registry.ONE_SIDED_KERNEL
-ONE_SIDED_EFFICIENCIES = registry.ONE_SIDED_EFFICIENCIES
-ONE_SIDED_VARIANTS = registry.ONE_SIDED_VARIANTS
-VARIANTS = registry.VARIANT_NAMES
-STRATEGIES = registry.STRATEGY_NAMES
-ONLINE_SOLVERS = registry.SOLVER_NAMES
 
 
 def _only_known(values, known, what: str):
@@ -250,25 +241,25 @@ class LocalizeStage(_Strict):
     @classmethod
     def _known_variants(cls, v):
         vals = (v,) if isinstance(v, str) else v
-        bad = [x for x in vals if x not in VARIANTS]
+        bad = [x for x in vals if x not in registry.VARIANT_NAMES]
         if bad:
             raise ValueError(f"unknown variant(s) {bad}; known: gaussian, "
-                             f"<kernel>_<eff> for kernels {list(VARIANT_KERNELS)} and "
-                             f"efficiencies {list(VARIANT_EFFICIENCIES)}, "
-                             f"{', '.join(ONE_SIDED_VARIANTS)}, "
+                             f"<kernel>_<eff> for kernels {list(registry.KERNELS)} and "
+                             f"efficiencies {list(registry.EFFICIENCIES)}, "
+                             f"{', '.join(registry.ONE_SIDED_VARIANTS)}, "
                              f"{', '.join(registry.MIXTURE_VARIANTS)}")
         return v
 
     @field_validator("strategies")
     @classmethod
     def _known_strategies(cls, v):
-        return _only_known(v, STRATEGIES, "strategy(ies)")
+        return _only_known(v, registry.STRATEGY_NAMES, "strategy(ies)")
 
     @field_validator("localizer")
     @classmethod
     def _known_online_solver(cls, v):
         if "online_solver" in v:
-            _only_known((v["online_solver"],), ONLINE_SOLVERS, "online solver")
+            _only_known((v["online_solver"],), registry.SOLVER_NAMES, "online solver")
         return v
 
 

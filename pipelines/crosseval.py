@@ -42,7 +42,7 @@ from .tracking import tracked_run
 from . import folds
 from .folds import model_label
 from .training import (BASELINES, DEEP_KINDS, check_model_params, fit_timed,
-                       given_or_loaded_tables, label_threshold_m, model_params,
+                       given_or_loaded_tables, label_threshold_m,
                        parse_train_set, split_blocks)
 
 log = logging.getLogger("gnss_outliers")

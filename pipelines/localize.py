@@ -34,7 +34,7 @@ from gnss_outliers.features.feature_sets import INVARIANT_COLUMNS
 from gnss_outliers.features.invariant import invariant_features
 from gnss_outliers.features.tables import read_table, sha256_file
 
-from .config import ONE_SIDED_KERNEL, ONE_SIDED_VARIANTS, VARIANT_KERNELS, ExperimentConfig
+from .config import ExperimentConfig
 from .context import PipelineContext
 from .errors import ConfigError
 from .executor import run_units
@@ -45,9 +45,9 @@ from .trajectory_export import FRAME, csv_bytes, geojson_bytes, with_geodetic
 
 log = logging.getLogger("gnss_outliers")
 
-#: the paper's symmetric M-estimators; the one-sided Cauchy rows are ONE_SIDED_VARIANTS
+#: the paper's symmetric M-estimators, then the one-sided Cauchy rows
 MESTIMATORS = registry.MESTIMATOR_VARIANTS
-KERNEL_ROWS = MESTIMATORS + ONE_SIDED_VARIANTS
+KERNEL_ROWS = MESTIMATORS + registry.ONE_SIDED_VARIANTS
 NOISE_MODELS = ("gaussian", *registry.MIXTURE_VARIANTS)
 ROW_FIELDS = ("err2d_mean_m", "err2d_std_m", "err2d_p95_m", "availability", "diverged_epochs",
               "solve_ms_mean", "solve_ms_std")
@@ -396,7 +396,7 @@ def kernel_table(results: list[dict], dataset: str) -> pd.DataFrame:
     df = pd.DataFrame(rows)
     if df.empty:
         return df
-    order = {k: i for i, k in enumerate(VARIANT_KERNELS + (ONE_SIDED_KERNEL,))}
+    order = {k: i for i, k in enumerate(registry.KERNELS + (registry.ONE_SIDED_KERNEL,))}
     df = df.sort_values(["efficiency_pct", "kernel"], ascending=[False, True],
                         key=lambda s: s.map(order) if s.name == "kernel" else s)
     return df.astype({c: float for c in df.columns if c not in ("kernel", "efficiency_pct")})
@@ -422,7 +422,7 @@ def best_mestimator(results: list[dict], dataset: str | None = None,
 def best_per_kernel(results: list[dict], dataset: str | None = None) -> dict[str, str]:
     """{kernel: its best efficiency's variant name} by overall mean 2-D error."""
     out = {}
-    for k in VARIANT_KERNELS + (ONE_SIDED_KERNEL,):
+    for k in registry.KERNELS + (registry.ONE_SIDED_KERNEL,):
         sub = [r for r in results if r["variant"].startswith(k + "_")]
         b = best_mestimator(sub, dataset, KERNEL_ROWS)
         if b:
@@ -432,7 +432,7 @@ def best_per_kernel(results: list[dict], dataset: str | None = None) -> dict[str
 
 def noise_table(results: list[dict], dataset: str) -> pd.DataFrame:
     best = best_mestimator(results, dataset)
-    best_one_sided = best_mestimator(results, dataset, ONE_SIDED_VARIANTS)
+    best_one_sided = best_mestimator(results, dataset, registry.ONE_SIDED_VARIANTS)
     rows = []
     for name in ("gaussian", best, best_one_sided, *registry.MIXTURE_VARIANTS):
         if name is None:
@@ -478,7 +478,7 @@ def compare(ctx: PipelineContext, out_dir: str | Path | None = None, force=()) -
         best = best_mestimator(results, d)
         summary["datasets"][d] = {"best_mestimator": best,
                                   "best_one_sided": best_mestimator(results, d,
-                                                                    ONE_SIDED_VARIANTS),
+                                                                    registry.ONE_SIDED_VARIANTS),
                                   "kernels": kt.to_dict(orient="records"),
                                   "noise_models": nt.to_dict(orient="records")}
         text += [f"== {d}: mean 2-D error (m), kernel x efficiency x sequence", text_table(kt),

@@ -178,7 +178,7 @@ def test_config_names_come_from_the_light_estimation_registry():
 
     code = ("import sys; import gnss_outliers.pipelines.config as c; "
             "heavy = [m for m in ('gtsam', 'numpy', 'scipy') if m in sys.modules]; "
-            "assert not heavy, heavy; print(c.VARIANTS[-1], c.ONLINE_SOLVERS[0])")
+            "assert not heavy, heavy; print(c.registry.VARIANT_NAMES[-1], c.registry.SOLVER_NAMES[0])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["msm_vbi", "window"]
