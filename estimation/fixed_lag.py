@@ -21,8 +21,7 @@ import numpy as np
 from . import graph as G
 from .mixtures import GaussianNoise
 from .noise_models import warmup_noise
-from .problem import (EpochProblem, EpochState, LocalizationProblem, OnlineRecord,
-                      is_solver_failure)
+from .problem import EpochProblem, EpochState, LocalizationProblem, OnlineRecord
 
 _GAUSSIAN = GaussianNoise()
 
@@ -115,10 +114,7 @@ def run_fixed_lag(p: LocalizationProblem, rec: OnlineRecord) -> None:
                 p.events.append({"event": "lock_on_resolved", "time_gps_s": float(t)})
                 est = _resolve_epoch(p, sm, e, est)
         except Exception as exc:  # noqa: BLE001 - a failed solve must not stop the run
-            if not is_solver_failure(exc):
-                raise
-            p.events.append({"event": "solve_failed", "time_gps_s": float(t),
-                             "error": str(exc)[:120]})
+            p.record_solve_failure(t, exc)
             # The smoother may be inconsistent now: restart it from the prediction.
             sm = box.new()
             pending.clear()

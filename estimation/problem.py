@@ -263,6 +263,14 @@ class LocalizationProblem:
         return EpochProblem(k, float(self.ep.times[k]), initial, chained,
                             self.jump_into(k) if chained else None, mask, res0, noise, ctx, fn)
 
+    def record_solve_failure(self, t: float, exc: Exception) -> None:
+        """Record an online solve that failed at time ``t`` as an event; anything that is
+        not a failed solve (``is_solver_failure``) is a bug and raised again."""
+        if not is_solver_failure(exc):
+            raise exc
+        self.events.append({"event": "solve_failed", "time_gps_s": float(t),
+                            "error": str(exc)[:120]})
+
     def locked_on(self, e: EpochProblem, est: EpochState) -> bool:
         """The lock-on guard's test (``LocalizerSettings.lock_on_*``): the estimate of epoch
         e strayed ``lock_on_wls_m`` from the epoch's valid WLS fix and more than

@@ -39,7 +39,7 @@ from . import one_sided
 from .mixtures import GaussianNoise
 from .noise_models import (EpochContext, mixtures_of, observe_delayed,
                            observe_window, warmup_noise)
-from .problem import EpochProblem, EpochState, LocalizationProblem, OnlineRecord, is_solver_failure
+from .problem import EpochProblem, EpochState, LocalizationProblem, OnlineRecord
 
 _GAUSSIAN = GaussianNoise()
 #: kernel name -> code of the row arrays
@@ -590,10 +590,7 @@ def run_window(p: LocalizationProblem, rec: OnlineRecord) -> None:
                 p.events.append({"event": "lock_on_resolved", "time_gps_s": float(t)})
                 est = resolve_epoch(p, w, e, mixtures)
         except Exception as exc:  # noqa: BLE001 - a failed solve must not stop the run
-            if not is_solver_failure(exc):
-                raise
-            p.events.append({"event": "solve_failed", "time_gps_s": float(t),
-                             "error": str(exc)[:120]})
+            p.record_solve_failure(t, exc)
             est = initial
             failed = bridged = True
         diverged = (not (np.isfinite(est.x).all() and np.isfinite(est.v).all())
