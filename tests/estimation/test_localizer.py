@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import types
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -11,6 +13,7 @@ from gnss_outliers.estimation import graph as G
 from gnss_outliers.estimation.evaluation import add_errors, summarize
 from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
 from gnss_outliers.estimation.noise_models import FactorNoise, Kernel
+from gnss_outliers.estimation.problem import LocalizationProblem
 from gnss_outliers.features.schemas import TRAJECTORY
 
 
@@ -318,3 +321,13 @@ def test_heading_anchor_prediction():
     np.testing.assert_allclose(frame[:2] @ v2, [0.0, 4.0], atol=1e-9)
     # without odometry the previous velocity stands
     assert G.predicted_velocity(v_east, anchor, None, 2, frame, on) is v_east
+
+
+def test_a_failed_solve_is_an_event_and_a_bug_is_raised():
+    p = types.SimpleNamespace(events=[])
+    LocalizationProblem.record_solve_failure(p, 12.5, RuntimeError("Indeterminant linear system"))
+    assert p.events == [{"event": "solve_failed", "time_gps_s": 12.5,
+                         "error": "Indeterminant linear system"}]
+    with pytest.raises(TypeError):
+        LocalizationProblem.record_solve_failure(p, 13.0, TypeError("a bug"))
+    assert len(p.events) == 1
