@@ -38,7 +38,7 @@ from .context import PipelineContext
 from .errors import ConfigError
 from .executor import run_units
 from .runner import StageOutput, run_stage
-from .tracking import tracked_run
+from .tracking import flatten_metrics, tracked_run
 from . import folds
 from .folds import model_label
 from .training import (BASELINES, DEEP_KINDS, check_model_params, fit_timed,
@@ -317,12 +317,7 @@ def _evaluate_compute(ctx: PipelineContext, specs, tables, digests, parallel: Pa
                            "backend": backend, "n_jobs": n_jobs, "seed": cfg.seed,
                            "config_hash": config_hash(cfg)})
         mlflow.log_dict(cfg.model_dump(mode="json"), "config/resolved_config.json")
-        metrics = {"jobs_wall_s": jobs_s}
-        for key, d in headline.items():
-            for m, v in d.items():
-                if v == v:
-                    metrics[_metric_name(f"{key}.{m}")] = v
-        mlflow.log_metrics(metrics)
+        mlflow.log_metrics({"jobs_wall_s": jobs_s, **flatten_metrics(headline)})
         with tempfile.TemporaryDirectory() as td:
             for rel, data in files.items():
                 p = Path(td) / rel
@@ -331,12 +326,6 @@ def _evaluate_compute(ctx: PipelineContext, specs, tables, digests, parallel: Pa
             mlflow.log_artifacts(td, artifact_path="evaluate")
         summary["mlflow"] = {"run_id": run_id, "tracking_uri": uri, "experiment": experiment}
     return StageOutput({}, summary, files)
-
-
-def _metric_name(key: str) -> str:
-    """An MLflow metric name (letters, digits, ``_ - . /`` and spaces only)."""
-    key = key.replace("+", "_plus_").replace("@", "_at_").replace("=", "_")
-    return "".join(ch if ch.isalnum() or ch in "_-./ " else "_" for ch in key)
 
 
 # --------------------------------------------------------------------------- analysis

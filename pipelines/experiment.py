@@ -140,13 +140,11 @@ def run_experiment(ctx: PipelineContext, force=()) -> dict:
 
 def closed_loop_metrics(rows: list[dict]) -> dict[str, float]:
     """The closed-loop table as MLflow metrics named ``dataset.group.train_set.variant.x``
-    (a pooled train set by its short stable name, so that every name stays within MLflow's
-    limit)."""
+    (a pooled train set by its short stable name)."""
     metrics = {}
     for r in rows:
         train = training.train_set_name(r["train_set"]) if r["train_set"] else "none"
         key = f"{r['dataset']}.{r['group']}.{train}.{r['variant']}"
-        key = key.replace(":", "_").replace("/", "_").replace("+", "_")
         metrics.update(flatten_metrics({k: r[k] for k in ("err2d_mean_m", "err2d_p95_m",
                                                           "availability", "ms_per_epoch")
                                         if r.get(k) is not None}, key + "."))

@@ -7,6 +7,7 @@ Never MLflow's silent default (``./mlflow.db`` wherever the command happens to r
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import os
 import subprocess
@@ -81,8 +82,25 @@ def tracked_run(experiment: str, uri: str, workspace: str | Path, run_name: str,
         yield mlflow
 
 
+#: MLflow refuses longer metric names
+MAX_METRIC_NAME = 250
+
+
+def metric_name(key: str) -> str:
+    """``key`` as an MLflow metric name: ``+`` and ``@`` spelled out, every character other
+    than letters, digits, ``_ - .`` and spaces replaced by ``_``; a name over
+    ``MAX_METRIC_NAME`` characters is cut and ends in a hash of the whole (stable, distinct)."""
+    key = key.replace("+", "_plus_").replace("@", "_at_")
+    key = "".join(ch if ch.isalnum() or ch in "_-. " else "_" for ch in key)
+    if len(key) > MAX_METRIC_NAME:
+        digest = hashlib.sha256(key.encode()).hexdigest()[:8]
+        key = f"{key[:MAX_METRIC_NAME - 9]}_{digest}"
+    return key
+
+
 def flatten_metrics(d: dict, prefix: str = "") -> dict[str, float]:
-    """Numeric leaves of a nested summary as ``a.b.c`` -> float (NaN and strings dropped)."""
+    """Numeric leaves of a nested summary as ``a.b.c`` -> float (NaN, booleans and strings
+    dropped), each name made a valid MLflow metric name (``metric_name``)."""
     out = {}
     for k, v in d.items():
         name = f"{prefix}{k}"
@@ -91,5 +109,5 @@ def flatten_metrics(d: dict, prefix: str = "") -> dict[str, float]:
         elif isinstance(v, bool):
             continue
         elif isinstance(v, (int, float)) and v == v:
-            out[name.replace("@", "_at_")] = float(v)
+            out[metric_name(name)] = float(v)
     return out

@@ -18,6 +18,7 @@ from gnss_outliers.pipelines import model_registry, training
 from gnss_outliers.pipelines.config import ExperimentConfig
 from gnss_outliers.pipelines.errors import ConfigError
 from gnss_outliers.pipelines.runner import load_output
+from gnss_outliers.pipelines.tracking import MAX_METRIC_NAME, flatten_metrics, metric_name
 
 SMALL = {"xgboost": {"n_estimators": 20, "max_depth": 3},
          "svm": {"n_components": 30, "max_iter": 10},
@@ -185,3 +186,19 @@ def test_two_receivers_on_one_vehicle_pool_into_one_training_table():
                                  {"n_estimators": 20}, (0.6, 0.2, 0.2))
     assert set(fit.blocks["test"]["dataset"]) == {"receiver_a", "receiver_b"}
     assert len(fit.frame) == len(a) + len(b)
+
+
+def test_metric_names_are_valid_mlflow_names_of_bounded_length():
+    assert metric_name("test.nlos_f1") == "test.nlos_f1"
+    assert metric_name("svm@a+b.nlos_f1") == "svm_at_a_plus_b.nlos_f1"
+    assert metric_name("xgboost [invariant]@receiver=novatel.f1") == \
+        "xgboost _invariant__at_receiver_novatel.f1"
+    assert metric_name("d.OOD.none.te_lstm:inflate/lcauchy_80.m") == \
+        "d.OOD.none.te_lstm_inflate_lcauchy_80.m"
+    pool = "+".join(f"urbannav_hk2021_{p}_{r}" for p in ("tst", "wp", "mk")
+                    for r in ("ublox", "xiaomi", "novatel"))
+    long_a, long_b = metric_name(f"svm@{pool}.nlos_f1"), metric_name(f"svm@{pool}.nlos_f1_id")
+    assert len(long_a) <= MAX_METRIC_NAME and len(long_b) <= MAX_METRIC_NAME
+    assert long_a != long_b and long_a == metric_name(f"svm@{pool}.nlos_f1")
+    assert flatten_metrics({"a@b": {"x": 1, "nan": float("nan"), "flag": True}}) == {
+        "a_at_b.x": 1.0}
