@@ -213,13 +213,16 @@ def run_fold_job(job: FoldJob, tables: dict[str, pd.DataFrame]) -> dict:
     thr = float(model.threshold_)
     bins = job.reliability_bins
     ood = pd.concat([tables[n] for n in job.test_sets], ignore_index=True)
-    tests = [("ID", POOLED, blocks["test"]), ("OOD", POOLED, ood)]
-    tests += [("OOD", n, tables[n]) for n in job.test_sets]
+    # each held-out dataset is predicted once; the pooled rows are their concatenation (a
+    # model reads each dataset's tracks and epochs on their own)
+    p_held = {n: model.predict_proba(tables[n]) for n in job.test_sets}
+    tests = [("ID", POOLED, blocks["test"], model.predict_proba(blocks["test"])),
+             ("OOD", POOLED, ood, np.concatenate([p_held[n] for n in job.test_sets]))]
+    tests += [("OOD", n, tables[n], p_held[n]) for n in job.test_sets]
     rows, reliability = [], []
     learned = job.kind not in FOLD_BASELINES and job.kind not in BASELINES
-    for kind, name, df in tests:
+    for kind, name, df, p in tests:
         y = df["is_nlos"].to_numpy(bool)
-        p = model.predict_proba(df)
         adaptive = adaptive_decisions(df, p, thr) if learned else None
         rows.append(_row(job, job.kind, kind, name, score(y, p, thr, bins, adaptive)))
         if learned and name == POOLED and not job.drop:

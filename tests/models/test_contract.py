@@ -45,6 +45,12 @@ def test_conformance(kind, synth_frames, fitted_models, tmp_path):
     p_s, e_s = m.predict(test.iloc[perm])
     np.testing.assert_allclose(p_s, p[perm], atol=1e-6)
     np.testing.assert_allclose(e_s, e[perm], atol=1e-4)
+    # two receivers on one vehicle (same times and satellites) predicted together -> each as
+    # on its own (the leave-one-out folds pool held-out datasets from their own predictions)
+    twin = test.assign(dataset="twin_receiver")
+    p_both = m.predict_proba(pd.concat([test, twin], ignore_index=True))
+    np.testing.assert_allclose(p_both[:len(test)], p, atol=1e-6)
+    np.testing.assert_allclose(p_both[len(test):], p, atol=1e-6)
     out = m.save(tmp_path / kind)
     man = read_manifest(out)
     assert man["model_kind"] == kind and man["feature_names"] == list(names)
