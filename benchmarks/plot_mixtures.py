@@ -91,6 +91,15 @@ def pick_satellite(obs) -> str:
     return str(g.std()[cand].idxmax())
 
 
+def save_panels(fig, axes, title, path):
+    """Label the row of density panels, title it and write it to ``path``."""
+    np.atleast_1d(axes)[0].set_ylabel("density")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def plot_receiver(shots, path):
     fig, axes = plt.subplots(1, len(shots), figsize=(4 * len(shots), 3.2), sharey=True)
     x = np.linspace(-6, 30, 600)
@@ -105,11 +114,7 @@ def plot_receiver(shots, path):
         ax.set_title(f"t = {t:.0f} s")
         ax.set_xlabel("whitened residual")
         ax.legend(fontsize=7)
-    np.atleast_1d(axes)[0].set_ylabel("density")
-    fig.suptitle("msm_vbi: the receiver's mixture (every pseudorange of the 30-s window)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_panels(fig, axes, "msm_vbi: the receiver's mixture (every pseudorange of the 30-s window)", path)
 
 
 def plot_satellite(shots, sv, path):
@@ -127,11 +132,7 @@ def plot_satellite(shots, sv, path):
         ax.set_title(f"{sv}, t = {t:.0f} s")
         ax.set_xlabel("residual (m)")
         ax.legend(fontsize=7)
-    np.atleast_1d(axes)[0].set_ylabel("density")
-    fig.suptitle("mhgmm: one satellite's mixture")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_panels(fig, axes, "mhgmm: one satellite's mixture", path)
 
 
 def main(argv=None) -> int:
