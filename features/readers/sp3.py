@@ -5,7 +5,8 @@ the time system (GPS, GLO, GAL, BDT, UTC, TAI). Body: ``*`` epoch lines and ``P`
 (satellite, x, y, z in km, clock in microseconds); ``V`` (velocity) and ``E``/``EP``/``EV``
 lines are skipped. A zero position and the clock 999999.999999 are "no value".
 
-Error policy: an unreadable epoch or ``P`` line raises ``InputFileError`` naming the line;
+Error policy: an unreadable epoch or ``P`` line, or a position beyond 100,000 km, raises
+``InputFileError`` naming the line;
 missing positions are skipped and counted (``report['missing_position']``), missing clocks
 are NaN (``missing_clock``), a satellite repeated within an epoch keeps its first line
 (``duplicate_position``); epochs out of time order and lines after ``EOF`` are refused.
@@ -24,6 +25,8 @@ from ..errors import InputFileError
 from ..timescales import GLONASS_UTC_OFFSET_S, calendar_to_gps_s, gps_minus_utc_s
 
 _BAD_CLOCK_US = 999999.0
+#: no GNSS orbit reaches this far from the Earth's centre (geostationary: 42,164 km)
+_MAX_COORDINATE_KM = 100_000.0
 
 
 @dataclass
@@ -105,6 +108,9 @@ def read_sp3(path) -> Sp3Orbits:
                 raise InputFileError(path, "unreadable position or clock", line=i) from None
             if not np.isfinite(vals).all() or not np.isfinite(c):
                 raise InputFileError(path, "non-finite position or clock", line=i)
+            if max(abs(v) for v in vals) > _MAX_COORDINATE_KM:
+                raise InputFileError(path, f"satellite position beyond {_MAX_COORDINATE_KM:.0f} km "
+                                           "of the Earth's centre", line=i)
             if sv in seen:
                 count("duplicate_position")
                 continue

@@ -68,7 +68,10 @@ def test_damage_names_the_line(tmp_path):
     p = tmp_path / "x.sp3"
     for bad, what, line in (("PG01  20000.00x000", "unreadable position", 7),
                             ("*  2016 13  6  0  0  0.00000000", "epoch out of range", 6),
-                            ("P#01  20000.000000", "garbled satellite", 7)):
+                            ("P#01  20000.000000", "garbled satellite", 7),
+                            # a garbled digit or exponent: finite, but no orbit is that far
+                            (f"PG01{2.6e305:14.6g}{-15000.0:14.6f}{5000.0:14.6f}{-12.5:14.6f}",
+                             "beyond 100000 km", 7)):
         lines = _file().splitlines(keepends=True)
         lines[line - 1] = bad + "\n"
         p.write_text("".join(lines))
