@@ -77,8 +77,9 @@ class RowMixture:
         la = np.log(self.weights) - np.log(self.sds)
         return np.append(la, np.log(self.floor)) if self.floor > 0 else la
 
-    def _parts(self, u):
-        """(u, e, ll): component errors e_k (the floor's: 0) and log a_k - e_k^2 / 2."""
+    def parts(self, u):
+        """(u, e, ll): component errors e_k (the floor's: 0) and log a_k - e_k^2 / 2, the
+        unnormalised log-likelihood of each residual under each component (n, K[+1])."""
         u = np.asarray(u, np.float64)
         e = (u[..., None] - self.means) / self.sds          # (n, K)
         if self.floor > 0:
@@ -89,12 +90,12 @@ class RowMixture:
     def best(self, u, gaussian_only: bool = False) -> np.ndarray:
         """Index of the most likely component of each residual (K: the floor), or of the
         most likely Gaussian one."""
-        ll = self._parts(u)[2]
+        ll = self.parts(u)[2]
         return np.argmax(ll[..., :self.n_components] if gaussian_only else ll, axis=-1)
 
     def nll(self, u) -> np.ndarray:
         """-log sum_k a_k exp(-e_k^2/2): the sum-mixture cost (msm) or -max_k of it (mm)."""
-        _, _, ll = self._parts(u)
+        _, _, ll = self.parts(u)
         mx = ll.max(axis=-1)
         if self.kind == "mm":
             return -mx
@@ -102,7 +103,7 @@ class RowMixture:
 
     def rows(self, u) -> tuple[np.ndarray, np.ndarray]:
         """(e, de): the two factor rows (n, 2) of each residual and their derivatives d/du."""
-        u, e, ll = self._parts(u)
+        u, e, ll = self.parts(u)
         n = u.shape[0]
         i = np.arange(n)
         k = np.argmax(ll, axis=-1)

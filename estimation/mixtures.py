@@ -373,7 +373,7 @@ class _WindowedMixtures:
                     r = np.concatenate([np.fromiter(self._windows[sv], float) for sv in sv_have])
                     s_w = np.concatenate([np.fromiter(self._sigmas[sv], float)
                                           for sv in sv_have])
-                    ll = mix._parts(r / (s_w if mix.per_sigma else 1.0))[2][:, :K]
+                    ll = mix.parts(r / (s_w if mix.per_sigma else 1.0))[2][:, :K]
                     resp = np.exp(ll - ll.max(axis=1, keepdims=True))
                     resp /= resp.sum(axis=1, keepdims=True)
                     starts = np.r_[0, np.cumsum(lens[have])[:-1]]
