@@ -1,7 +1,9 @@
-"""Wall time and headline figures of a whole cross-evaluation on 2 worker processes.
+"""Wall time, peak memory and headline figures of the whole out-of-distribution protocol (the
+folds and the matrix of a cross-evaluation) on 2 worker processes.
 
 Usage: python benchmarks/bench_crosseval.py [CONFIG] [--backend B] [--n-jobs N] [--out DIR]
-CONFIG defaults to ``real_labels`` (leave one receiver / place / city out + the matrix);
+CONFIG defaults to ``real_labels`` (out of distribution by receiver / place / city / cell,
+never training on a test drive, + the matrix);
 ``crosseval`` is the older matrix on threshold labels. The feature tables come from the
 experiment's cached stages (computed on first use; real datasets need GNSS_OUTLIERS_DATA).
 The evaluation itself is forced to recompute; its outputs and MLflow run go to a temporary
@@ -61,10 +63,20 @@ def main(argv=None) -> int:
                   f"{r['feature_set']:10s} OOD F1 {r['f1']:.3f} (adaptive "
                   f"{r['f1_adaptive']:.3f}) ID {r['f1_id']:.3f} ECE {r['ece']:.3f}")
         for decision, a in folds["aims"].items():
-            for label, d in a["loro"].items():
-                print(f"  [{decision}] {label}: least margin over the training-fold C/N0 rule "
-                      f"{d['min_margin']:+.3f}, mean F1 {d['mean_f1']:.3f} vs oracle "
-                      f"{d['oracle_mean_f1']:.3f}")
+            c = a.get("cells")
+            if c:
+                print(f"  [{decision}] {a['preregistered']} in the cells: mean F1 "
+                      f"{c['mean_f1']:.3f} vs the oracle rule {c['mean_oracle_f1']:.3f} "
+                      f"(mean margin {c['mean_margin']:+.3f}, least {c['min_margin']:+.3f})")
+            for axis, d in a.get("axes", {}).items():
+                print(f"  [{decision}] axis {axis}: " + ", ".join(
+                    f"{k} {v:.3f}" for k, v in d.items() if k != "folds"))
+            r = a.get("ood_over_id")
+            if r:
+                print(f"  [{decision}] OOD / ID: mean {r['mean_ratio']:.2f}, least "
+                      f"{r['min_ratio']:.2f}")
+            print(f"  [{decision}] leak probe above the oracle in "
+                  f"{a['leak_probe']['folds_where_probe_beats_oracle'] or 'no fold'}")
     print(f"peak RSS: main {self_mb:.0f} MB, largest worker {kids_mb:.0f} MB")
     return 0
 

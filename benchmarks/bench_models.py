@@ -41,14 +41,15 @@ def main():
     torch.set_num_threads(1)
     from gnss_outliers.estimation.predictor import ArtifactPredictor, OnlinePredictor
     from gnss_outliers.features.schemas import FEATURES
-    from gnss_outliers.models.base import build_model, time_block_split
+    from gnss_outliers.features.splits import TimeSplit
+    from gnss_outliers.models.base import build_model
     from gnss_outliers.models.registry import MODEL_KINDS
     from gnss_outliers.models.metrics import evaluate
 
     kinds = [k for k in args.kinds.split(",") if k] or list(MODEL_KINDS)
     df = FEATURES.validate(make_features(args.epochs_per_seq, args.sats, seed=0,
                                          n_sequences=args.sequences))
-    train, val, test = time_block_split(df)
+    train, val, test = TimeSplit.from_frames([df]).split(df).values()
     print(f"table: {len(df)} rows ({len(train)} train, {len(val)} val, {len(test)} test), "
           f"{df.is_nlos.mean():.1%} NLOS, {args.sats} satellites; torch threads 1")
     seq = test[test.sequence == test.sequence.iloc[0]].sort_values(["time_gps_s", "sv_id"])

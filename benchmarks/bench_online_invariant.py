@@ -26,7 +26,8 @@ import torch
 from gnss_outliers.estimation.predictor import ArtifactPredictor, OnlinePredictor
 from gnss_outliers.features import schemas as S
 from gnss_outliers.features.invariant import InvariantFeatureState
-from gnss_outliers.models.base import build_model, time_block_split
+from gnss_outliers.features.splits import TimeSplit
+from gnss_outliers.models.base import build_model
 from gnss_outliers.pipelines.context import make_context
 from gnss_outliers.pipelines.stages import dataset_context, features, ingest
 from gnss_outliers.pipelines.training import model_params
@@ -52,7 +53,7 @@ def main(argv=None) -> int:
     obs = obs.reset_index(drop=True)
     wls = ing.table("wls", S.WLS)
     feats = features(dctx).table("features", S.FEATURES)
-    train, val, _ = time_block_split(feats)
+    train, val, _ = TimeSplit.from_frames([feats]).split(feats).values()
     t = obs["time_gps_s"].to_numpy()
     bounds = np.flatnonzero(np.r_[True, t[1:] != t[:-1], True])
     cols = {c: obs[c].to_numpy() for c in obs.columns}

@@ -4,6 +4,10 @@
 # `reader` names a catalog reader (features/readers/__init__.py: READERS), which says the file
 # roles it requires and accepts and the `options` it takes. receiver / place / city are the
 # dataset's properties (cross-evaluation groups by them; the features table carries them).
+# `drive` names the recording: datasets recorded together, on one vehicle at one time, share
+# one (the three UrbanNav 2021 receivers of a place; the three preprocessings of the smartLoc
+# Berlin drive). No out-of-distribution split trains on a dataset of its test set's drive;
+# time blocks cut every dataset of a drive at the same GPS times. Unset: a drive of its own.
 datasets:
   urbannav_hk_tst:
     reader: rinex
@@ -19,7 +23,8 @@ datasets:
       nav: [urbannav_hk_tst_20190428/hksc1180.19n, urbannav_hk_tst_20190428/hksc1180.19b]
       ground_truth: urbannav_hk_tst_20190428/groundTruth_TST.csv
     constellations: [G, C]
-    # ground truth covers TOW 46701-47185 of GPS week 2051; the file starts at TOW 45874
+    # the whole file (TOW 45874-47633 of GPS week 2051; ingest keeps the epochs inside);
+    # ground truth covers TOW 46701-47185 only
     time_span_gps_s: [1240490674.0, 1240492433.0]
     sequences:
       tst_gt_first_half: [827.0, 1070.0]
@@ -29,6 +34,7 @@ datasets:
     receiver: ublox_m8t
     place: berlin_potsdamer_platz
     city: berlin
+    drive: smartloc_berlin_potsdamer_platz
     description: smartLoc Berlin Potsdamer Platz, libRSF preprocessing, ~5 Hz, GPS+GLONASS, dense urban
     source: >-
       smartLoc (TU Chemnitz, CC BY-SA 4.0) via github.com/TUC-ProAut/libRSF datasets/smartLoc;
@@ -48,6 +54,7 @@ datasets:
     receiver: ublox_m8t
     place: berlin_potsdamer_platz
     city: berlin
+    drive: smartloc_berlin_potsdamer_platz
     description: >-
       smartLoc Berlin Potsdamer Platz from the raw files, 5 Hz, GPS+GLONASS, dense urban: RINEX
       2.11 + broadcast orbits, NovAtel truth, odometry, the city-model NLOS label of every
@@ -73,6 +80,7 @@ datasets:
     receiver: ublox_m8t
     place: berlin_potsdamer_platz
     city: berlin
+    drive: smartloc_berlin_potsdamer_platz
     description: smartLoc Berlin Potsdamer Platz, RTKLIB preprocessing (range3 lines)
     source: smartLoc (TU Chemnitz, CC BY-SA 4.0) via github.com/TUC-ProAut/libRSF datasets/smartLoc-RTKLIB
     files:
@@ -95,6 +103,7 @@ datasets:
     receiver: ublox_f9p
     place: hk_tst
     city: hong_kong
+    drive: urbannav_hk2021_tst
     description: UrbanNav Hong Kong 2021 Tsim Sha Tsui, medium urban (2021-05-17), u-blox F9P, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
       UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
@@ -114,6 +123,7 @@ datasets:
     receiver: xiaomi_mi8
     place: hk_tst
     city: hong_kong
+    drive: urbannav_hk2021_tst
     description: UrbanNav Hong Kong 2021 Tsim Sha Tsui, medium urban (2021-05-17), Xiaomi Mi 8 phone, GPS only, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
       UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
@@ -133,6 +143,7 @@ datasets:
     receiver: novatel
     place: hk_tst
     city: hong_kong
+    drive: urbannav_hk2021_tst
     description: UrbanNav Hong Kong 2021 Tsim Sha Tsui, medium urban (2021-05-17), NovAtel, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
       UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
@@ -152,6 +163,7 @@ datasets:
     receiver: ublox_f9p
     place: hk_wp
     city: hong_kong
+    drive: urbannav_hk2021_wp
     description: UrbanNav Hong Kong 2021 Whampoa, deep urban (2021-05-21), u-blox F9P, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
       UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
@@ -171,6 +183,7 @@ datasets:
     receiver: xiaomi_mi8
     place: hk_wp
     city: hong_kong
+    drive: urbannav_hk2021_wp
     description: UrbanNav Hong Kong 2021 Whampoa, deep urban (2021-05-21), Xiaomi Mi 8 phone, GPS only, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
       UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
@@ -190,6 +203,7 @@ datasets:
     receiver: novatel
     place: hk_wp
     city: hong_kong
+    drive: urbannav_hk2021_wp
     description: UrbanNav Hong Kong 2021 Whampoa, deep urban (2021-05-21), NovAtel, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
       UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
@@ -209,6 +223,7 @@ datasets:
     receiver: xiaomi_mi8
     place: hk_mk
     city: hong_kong
+    drive: urbannav_hk2021_mk
     description: UrbanNav Hong Kong 2021 Mongkok, harsh urban (2021-05-18), Xiaomi Mi 8 phone, GPS only, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
       UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
@@ -226,6 +241,7 @@ datasets:
     receiver: novatel
     place: hk_mk
     city: hong_kong
+    drive: urbannav_hk2021_mk
     description: UrbanNav Hong Kong 2021 Mongkok, harsh urban (2021-05-18), NovAtel, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
       UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature

@@ -22,12 +22,14 @@ stages:
   localize:
     datasets: [urbannav_hk_tst, smartloc_berlin]
     # each M-estimator at its best efficiency by `compare configs/robust.yaml` (online mean
-    # over its datasets, summary.json's best_per_kernel), the mixtures, and every learned
-    # model x strategy; the strategies run on the best static kernel there (one-sided 80 %)
+    # over its datasets, summary.json's best_per_kernel: picked with these drives' truth, so
+    # those rows are oracle rows), the mixtures, and every learned model x strategy; the
+    # strategies run on the static kernel that does best on each model's own training drive
+    # outside its test block (strategy_base: auto), chosen before the test runs
     variants: [gaussian, fair_95, cauchy_90, gm_95, welsch_90, huber_85, tukey_90, lcauchy_80,
                gmm, mhgmm, mhgmm_mpma]
     strategies: [exclude, inflate, correct, prior]
-    strategy_base: lcauchy_80
+    strategy_base: auto
     prior_base: mhgmm_mpma
     online: true
     odometry: true

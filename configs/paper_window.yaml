@@ -21,7 +21,7 @@ stages:
     datasets: [urbannav_hk_tst, smartloc_berlin]
     variants: [gaussian, cauchy_90, lcauchy_80, lcauchy_50, mhgmm_mpma]
     strategies: [exclude, inflate, correct, prior]
-    strategy_base: lcauchy_50
+    strategy_base: auto
     prior_base: mhgmm_mpma
     online: true
     odometry: true

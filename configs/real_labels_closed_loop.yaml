@@ -1,11 +1,13 @@
 # Closed loop with models trained on real labels, out of distribution:
 # `gnss-outliers run configs/real_labels_closed_loop.yaml` (needs the data directory).
 # Every model trains on all the real-label drives of the other places (leave one place out:
-# Tsim Sha Tsui, Whampoa, Mongkok, Berlin) and runs, online, on every drive of the place it
-# never saw, excluding or inflating the satellites it flags, on top of the strategy base;
-# beside it the Gaussian and every M-estimator at every efficiency (the best static kernel
-# of each drive is picked after the fact, with its ground truth). The learned rows and
-# learned_vs_static.md say whether learning beats the best static kernel there.
+# Tsim Sha Tsui, Whampoa, Mongkok, Berlin) and runs, online, on every receiver of the place
+# it never saw, excluding or inflating the satellites it flags, on top of a base kernel
+# chosen before the test: per train set, the static kernel (Gaussian or an M-estimator at any
+# efficiency) with the lowest mean online error on that train set's own drives. The reported
+# row is the pre-registered one (XGBoost, inflate); the best static kernel and the best
+# learned row of each test drive, picked with its ground truth, are shown as oracle rows.
+# learned_vs_static.md says whether learning beats the static base there.
 experiment: real_labels_closed_loop
 description: real-label models in the localizer, leave one place out
 datasets: [urbannav_hk2021_tst_ublox, urbannav_hk2021_tst_xiaomi, urbannav_hk2021_tst_novatel,
@@ -37,9 +39,8 @@ stages:
                huber_95, huber_90, huber_85, huber_80, tukey_95, tukey_90, tukey_85, tukey_80,
                lcauchy_80, lcauchy_70, lcauchy_60, lcauchy_50]
     strategies: [exclude, inflate]
-    # the static kernel with the lowest mean online error over these nine drives
-    # (`gnss-outliers compare configs/real_labels_closed_loop.yaml`, docs/learning.md)
-    strategy_base: lcauchy_80
+    strategy_base: auto
+    preregistered: {model: xgboost, strategy: inflate}
     groups: [OOD]
     online: true
     odometry: true

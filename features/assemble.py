@@ -17,7 +17,7 @@ _CARRIED = ("true_nlos", "true_pr_error_m")
 
 
 #: dataset properties a features table may carry (one value per dataset)
-PROPERTIES = ("receiver", "place", "city")
+PROPERTIES = ("receiver", "place", "city", "drive")
 
 
 def build_features(observations: pd.DataFrame, labels: pd.DataFrame, dataset: str,

@@ -242,6 +242,8 @@ FEATURES = TableSchema(
         _c("receiver", "string", required=False, doc="the dataset's receiver (catalog)"),
         _c("place", "string", required=False, doc="the dataset's place (catalog)"),
         _c("city", "string", required=False, doc="the dataset's city (catalog)"),
+        _c("drive", "string", required=False,
+           doc="the recording the dataset belongs to (catalog; siblings share it)"),
         _c("true_nlos", "bool", required=False),
         _c("true_pr_error_m", "float64", "m", required=False),
         _c("nlos_given", "int8", required=False, doc="dataset's own label, -1 unknown"),

@@ -16,7 +16,7 @@ Contract
   stopping, the calibration of ``p_nlos`` (``params["calibration"]``: ``none``, ``platt``,
   ``isotonic``; ``models/calibration.py``) and then the decision threshold on the calibrated
   probability (``tune_threshold``); the caller splits by time blocks
-  (:func:`time_block_split`), never by shuffled rows.
+  (``features.splits.TimeSplit``: per drive, in time order), never by shuffled rows.
   Learned state ends in ``_``: ``feature_names_``, ``threshold_``, ``calibrator_``,
   ``training_data_sha256_``, ``label_rule_``, ``n_train_rows_`` and the model's own.
 - ``predict_proba(df) -> p_nlos (N,)`` (calibrated) and ``predict_error(df) ->
@@ -87,30 +87,6 @@ def frame_sha256(df: pd.DataFrame, columns) -> str:
         h.update(c.encode())
         h.update(pd.util.hash_pandas_object(df[c], index=False).to_numpy().tobytes())
     return h.hexdigest()
-
-
-def time_block_split(df: pd.DataFrame, fractions=(0.7, 0.15, 0.15)):
-    """Split each (dataset, sequence) by time into consecutive blocks.
-
-    Epochs (distinct ``time_gps_s``) of every group are cut at the cumulative ``fractions``;
-    all satellites of one epoch land in the same block. Returns one frame per fraction.
-    """
-    fr = np.asarray(fractions, dtype=float)
-    if fr.ndim != 1 or len(fr) < 1 or np.any(fr < 0) or not np.isclose(fr.sum(), 1.0):
-        raise ValueError(f"fractions must be non-negative and sum to 1, got {fractions}")
-    keys = [c for c in ("dataset", "sequence") if c in df.columns]
-    codes = (df.groupby(keys, sort=False, dropna=False).ngroup().to_numpy()
-             if keys else np.zeros(len(df), dtype=np.int64))
-    t = df["time_gps_s"].to_numpy(np.float64)
-    block = np.zeros(len(df), dtype=np.int64)
-    edges = np.cumsum(fr)[:-1]
-    for g in np.unique(codes):
-        sel = codes == g
-        times = np.unique(t[sel])
-        # rank of each epoch within its group, as a fraction of the group's epochs
-        r = np.searchsorted(times, t[sel]) / max(len(times), 1)
-        block[sel] = np.searchsorted(edges, r, side="right")
-    return tuple(df[block == i] for i in range(len(fr)))
 
 
 def subsample_epochs(df: pd.DataFrame, max_rows: int, n_chunks: int = 10) -> pd.DataFrame:

@@ -23,6 +23,7 @@ import contextlib
 import io
 import json
 import logging
+import os
 import tempfile
 import warnings
 from pathlib import Path
@@ -34,7 +35,9 @@ from torch import nn
 
 from gnss_outliers.features.windows import DEFAULT_MAX_GAP_S, epoch_sets, track_windows
 
-from .base import LABEL_COLUMN, TARGET_COLUMN, OutlierModel, time_block_split
+from gnss_outliers.features.splits import TimeSplit
+
+from .base import LABEL_COLUMN, TARGET_COLUMN, OutlierModel
 from .export import ONNX_OPSET, OUTPUT_NAMES
 from .nets import LSTMNet, OutputHead, TELSTMNet
 
@@ -97,13 +100,26 @@ class OutlierLitModule(_lightning().LightningModule):
 class _BestWeights(_lightning().Callback):
     """Writes the network weights at the lowest validation loss (``best.pt``, a state dict,
     with ``best.json``) and the per-epoch curves (``history.json``: one dict per epoch of the
-    epoch-level logged losses) into ``folder``, from rank 0 only. Files, not attributes: with
-    spawned DDP ranks this callback runs in other processes than the one that called fit."""
+    epoch-level logged losses) into ``folder``, from rank 0 only, and from every rank what it
+    did (``rank<k>.json``: process id, world size, training batches and rows it took). Files,
+    not attributes: with spawned DDP ranks this callback runs in other processes than the
+    one that called fit."""
 
     def __init__(self, folder: str):
         self.folder = Path(folder)
         self.best = float("inf")
         self.history: list[dict] = []
+        self.batches = 0
+        self.rows = 0
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        self.batches += 1
+        self.rows += int(len(batch[0]))
+
+    def on_train_end(self, trainer, pl_module):
+        (self.folder / f"rank{trainer.global_rank}.json").write_text(json.dumps(
+            {"rank": trainer.global_rank, "world_size": trainer.world_size,
+             "pid": os.getpid(), "batches": self.batches, "rows": self.rows}))
 
     def on_validation_epoch_end(self, trainer, pl_module):
         if trainer.sanity_checking:
@@ -124,6 +140,12 @@ class _BestWeights(_lightning().Callback):
         self.history.append(row)
         if trainer.is_global_zero:
             (self.folder / "history.json").write_text(json.dumps(self.history))
+
+    @staticmethod
+    def ranks(folder: str) -> list[dict]:
+        """What every rank reported, by rank."""
+        return sorted((json.loads(p.read_text()) for p in Path(folder).glob("rank*.json")),
+                      key=lambda r: r["rank"])
 
     @staticmethod
     def read(folder: str, net: nn.Module) -> tuple[int, float, list[dict]]:
@@ -262,7 +284,9 @@ class DeepModel(OutlierModel):
         if p["num_threads"] > 0:
             torch.set_num_threads(p["num_threads"])
         if val is None or not len(val):
-            train, val = time_block_split(train, (1 - p["val_fraction"], p["val_fraction"]))
+            # the last epochs of every drive validate (no gap: both are training data)
+            fr = (1 - p["val_fraction"], p["val_fraction"])
+            train, val = TimeSplit.from_frames([train], fr, guard_s=0.0).split(train).values()
         L.seed_everything(p["seed"], workers=True, verbose=False)
         x = train.loc[:, list(self.feature_names_)].to_numpy(np.float32).astype(np.float64)
         sd = x.std(axis=0)
@@ -315,6 +339,7 @@ class DeepModel(OutlierModel):
                 trainer.fit(module, tl, vl)
             self.best_epoch_, self.best_val_loss_, self.history_ = _BestWeights.read(folder,
                                                                                      net)
+            self.ranks_ = _BestWeights.ranks(folder)
         self.epochs_run_ = len(self.history_)
         self.head_ = OutputHead(net.cpu(), self.err_mean_, self.err_std_).eval()
 

@@ -112,6 +112,31 @@ def regression_metrics(err_true, err_pred, bins=DEFAULT_ERROR_BINS_M) -> dict:
     return out
 
 
+def large_error_metrics(err_true, err_pred, large_m: float = 10.0) -> dict:
+    """How a regression does on the large errors (``|err_true| > large_m``): the fraction
+    with the right sign (``sign_accuracy_large``), within half the true magnitude of it
+    (``magnitude_accuracy_large``: ``||pred| - |true|| <= |true| / 2``), their RMSE, each for
+    the large positive and negative errors too, and their count. NaN where none."""
+    e = np.asarray(err_true, np.float64).reshape(-1)
+    ep = np.asarray(err_pred, np.float64).reshape(-1)
+    out = {}
+    for tag, sel in (("large", np.abs(e) > large_m), ("large_pos", e > large_m),
+                     ("large_neg", e < -large_m)):
+        n = int(sel.sum())
+        out[f"n_{tag}"] = n
+        if not n:
+            out.update({f"sign_accuracy_{tag}": float("nan"),
+                        f"magnitude_accuracy_{tag}": float("nan"),
+                        f"rmse_m_{tag}": float("nan")})
+            continue
+        t, q = e[sel], ep[sel]
+        out[f"sign_accuracy_{tag}"] = float(np.mean(np.sign(q) == np.sign(t)))
+        out[f"magnitude_accuracy_{tag}"] = float(np.mean(np.abs(np.abs(q) - np.abs(t))
+                                                         <= 0.5 * np.abs(t)))
+        out[f"rmse_m_{tag}"] = float(np.sqrt(np.mean((q - t) ** 2)))
+    return out
+
+
 def _fmt(v: float) -> str:
     if np.isinf(v):
         return "inf" if v > 0 else "-inf"

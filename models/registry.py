@@ -35,6 +35,9 @@ MODELS: dict[str, ModelSpec] = {
 }
 
 MODEL_KINDS: tuple[str, ...] = tuple(MODELS)
+#: the kind a user gets without naming one (training, the Python API, the folds' reported
+#: configuration): chosen by the out-of-distribution folds (docs/real_labels.md)
+DEFAULT_MODEL = "xgboost"
 
 
 def model_class(kind: str):

@@ -177,7 +177,7 @@ def _cmd_stage(args):
 def _cmd_train(args):
     from . import training
     ctx = _context(args)
-    s = training.train_model(ctx, training.parse_train_set(args.dataset), args.model,
+    s = training.train_model(ctx, training.train_set(args.dataset), args.model,
                              args.out, force=args.force)
     keep = ("dataset", "datasets", "model_kind", "feature_set", "test", "baselines", "train_s",
             "class_balance", "decision_threshold", "mlflow", "out_dir", "artifact", "cached",

@@ -2,10 +2,17 @@
 
 For each dataset of ``stages.localize.datasets``:
 
-- OOD: models trained on train sets that do not contain the dataset, scored on all its
-  epochs;
-- ID: models trained on a train set that contains it, scored only on its held-out block
-  (the last split block of every sequence: epochs no model saw in training).
+- OOD: models trained on train sets with no dataset of the dataset's drive (a sibling
+  receiver on the same car is the same drive), scored on all its epochs;
+- ID: models trained on a train set with a dataset of its drive, scored only on the drive's
+  test block (epochs after all training and validation time: ``features.splits``).
+
+Every choice is made before a test drive is run: the strategies' base kernel is fixed in the
+config, or (``strategy_base: auto``) chosen per train set as the static kernel (Gaussian or an
+M-estimator of ``variants``) with the lowest mean online 2-D error on the train set's own
+drives with ground truth; the reported learned row is the pre-registered one
+(``stages.localize.preregistered``: a model kind and a strategy). The best static kernel and the
+best learned row of a drive picked with its ground truth stay in the tables, labelled oracle.
 
 Rows of each group: gaussian, each M-estimator kernel at its best efficiency (lowest mean
 2-D error on that dataset among the variants run), gmm, mhgmm, mhgmm_mpma, and every
@@ -21,19 +28,22 @@ from __future__ import annotations
 import logging
 import math
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import pandas as pd
 
 from gnss_outliers.features import schemas as S
 from gnss_outliers.features.strict_json import to_strict
+from gnss_outliers.features.splits import TrainSet
 from gnss_outliers.features.tables import read_table
 
-from .config import ExperimentConfig
+from .config import AUTO, ExperimentConfig
 from .context import PipelineContext
 from .plots import GROUND_TRUTH_STYLE, legend_outside, png_bytes, pyplot, variant_style
 from .localize import (KERNEL_ROWS, LocalizeJob, table_row, best_per_kernel, heldout_times,
                        kernel_table, markdown_table, noise_table, run_jobs, text_table)
+from .errors import ConfigError
 from .runner import StageOutput, commit_outputs
 from .stages import absolute_sequences, dataset_context, features, ingest
 
@@ -43,24 +53,80 @@ TABLE_COLUMNS = ("dataset", "group", "train_set", "variant", "err2d_mean_m", "er
                  "err2d_p95_m", "availability", "diverged_epochs", "ms_per_epoch")
 
 
-def _contains(train_set: str, dataset: str) -> bool:
-    return dataset in train_set.split("+")
+#: the static kernels a base can be chosen among (mixtures adapt: they are not static)
+STATIC_ROWS = ("gaussian", *KERNEL_ROWS)
 
 
-def closed_loop_jobs(cfg: ExperimentConfig, datasets, trained: list[dict]) -> list[LocalizeJob]:
-    """Baseline jobs per dataset and variant, learned jobs per dataset, trained model and
-    strategy. trained: dicts with ``train_set``, ``kind`` and ``artifact`` (folder)."""
+def shares_drive(train_set: str, dataset: str, drive_of: Callable[[str], str]) -> bool:
+    """Whether ``train_set`` holds a dataset recorded on the drive of ``dataset``."""
+    return drive_of(dataset) in {drive_of(n) for n in TrainSet.parse(train_set)}
+
+
+def baseline_jobs(cfg: ExperimentConfig, datasets) -> list[LocalizeJob]:
+    """Every variant of ``stages.localize.variants`` on every dataset."""
+    return [LocalizeJob(d, v) for d in datasets for v in cfg.stages.localize.variants]
+
+
+def choose_bases(cfg: ExperimentConfig, trained: list[dict], results: list[dict],
+                 test_times: dict[str, np.ndarray] | None = None) -> dict:
+    """``{train set: (base variant, how it was chosen)}``: ``strategy_base`` itself, or for
+    ``auto`` the static variant with the lowest mean online 2-D error over the train set's own
+    datasets (never a test drive), on their epochs outside their test blocks
+    (``test_times``: the epochs to leave out, by dataset), among the baseline ``results``."""
     st = cfg.stages.localize
-    jobs = []
+    out = {}
+    for t in trained:
+        ts = t["train_set"]
+        if st.strategy_base != AUTO:
+            out[ts] = (st.strategy_base, "fixed in the config")
+            continue
+        inside = set(TrainSet.parse(ts))
+        errs: dict[str, list[float]] = {}
+        for r in results:
+            if r["dataset"] in inside and not r.get("strategy") and r["variant"] in STATIC_ROWS:
+                e = training_error(r, (test_times or {}).get(r["dataset"]))
+                if math.isfinite(e):
+                    errs.setdefault(r["variant"], []).append(e)
+        full = {v: float(np.mean(e)) for v, e in errs.items()
+                if len(e) == max(len(x) for x in errs.values())}
+        if not full:
+            raise ConfigError(f"stages.localize.strategy_base: auto needs a static variant "
+                              f"run with ground truth on a dataset of the train set {ts}")
+        best = min(full, key=full.get)
+        out[ts] = (best, f"lowest mean online 2-D error ({full[best]:.2f} m) on the training "
+                         f"drives outside their test blocks")
+    return out
+
+
+def training_error(result: dict, drop_times: np.ndarray | None) -> float:
+    """Mean 2-D error (m) of a localizer run outside ``drop_times`` (its summary's mean when
+    nothing is left out)."""
+    if drop_times is None or not len(drop_times) or "out_dir" not in result:
+        e = result["row"].get("err2d_mean_m")
+        return float(e) if e is not None else math.nan
+    traj = read_table(Path(result["out_dir"]) / "trajectory.parquet", S.TRAJECTORY)
+    keep = ~np.isin(traj["time_gps_s"].to_numpy(np.float64), drop_times)
+    e = traj["err2d_m"].to_numpy(np.float64)[keep]
+    e = e[np.isfinite(e)]
+    return float(e.mean()) if len(e) else math.nan
+
+
+def closed_loop_jobs(cfg: ExperimentConfig, datasets, trained: list[dict],
+                     bases: dict | None = None,
+                     drive_of: Callable[[str], str] = lambda n: n) -> list[LocalizeJob]:
+    """Baseline jobs per dataset and variant, learned jobs per dataset, trained model and
+    strategy (on the base of ``bases`` by train set, else ``strategy_base``). trained: dicts
+    with ``train_set``, ``kind`` and ``artifact`` (folder)."""
+    st = cfg.stages.localize
+    jobs = baseline_jobs(cfg, datasets)
     for d in datasets:
-        for v in st.variants:
-            jobs.append(LocalizeJob(d, v))
         for t in trained:
-            group = "ID" if _contains(t["train_set"], d) else "OOD"
+            group = "ID" if shares_drive(t["train_set"], d, drive_of) else "OOD"
             if group not in st.groups:
                 continue
             for s in st.strategies:
-                base = st.prior_base if s == "prior" else st.strategy_base
+                base = (st.prior_base if s == "prior"
+                        else (bases or {}).get(t["train_set"], (st.strategy_base,))[0])
                 jobs.append(LocalizeJob(d, base, s, model=str(t["artifact"]),
                                         model_label=t["kind"], group=group,
                                         train_set=t["train_set"]))
@@ -89,27 +155,37 @@ def _pick_rows(results: list[dict], dataset: str, also=()) -> list[dict]:
 LEARNED_STRATEGIES = ("exclude", "inflate")
 
 
-def learned_against_static(rows: list[dict], strategy_base: str) -> dict:
-    """For one dataset and group: the best static M-estimator (gaussian or a kernel, the
-    lowest online mean 2-D error among those run: a choice made with ground truth), the
-    strategies' bare base, and the best learned ``exclude`` / ``inflate`` row."""
+def learned_against_static(rows: list[dict], base: str, preregistered: str | None = None
+                           ) -> dict:
+    """For one dataset and group: the static base chosen before the run (``base``: on the
+    training drives, or fixed), the pre-registered learned row (``preregistered``, a variant
+    label such as ``xgboost:inflate/lcauchy_80``), and, picked with this drive's ground
+    truth (oracle), the best static kernel and the best ``exclude`` / ``inflate`` row."""
     def err(r):
         e = r["err2d_mean_m"]
         return e if e is not None and math.isfinite(e) else math.inf
 
-    static = [r for r in rows if r["variant"] in ("gaussian", *KERNEL_ROWS)]
+    static = [r for r in rows if r["variant"] in STATIC_ROWS]
     learned = [r for r in rows if ":" in r["variant"]
                and r["variant"].split(":", 1)[1].split("/", 1)[0] in LEARNED_STRATEGIES]
-    base = [r for r in rows if r["variant"] == strategy_base]
     if not static or not learned:
         return {}
     s, lr = min(static, key=err), min(learned, key=err)
-    out = {"best_static": s["variant"], "best_static_m": err(s),
-           "best_learned": lr["variant"], "best_learned_m": err(lr),
-           "train_set": lr["train_set"], "beats_best_static": err(lr) < err(s)}
-    if base:
-        out.update({"strategy_base": strategy_base, "strategy_base_m": err(base[0]),
-                    "beats_base": err(lr) < err(base[0])})
+    out = {"best_static_oracle": s["variant"], "best_static_oracle_m": err(s),
+           "best_learned_oracle": lr["variant"], "best_learned_oracle_m": err(lr),
+           "train_set": lr["train_set"]}
+    b = [r for r in rows if r["variant"] == base]
+    if b:
+        out.update({"static_base": base, "static_base_m": err(b[0]),
+                    "best_learned_oracle_beats_base": err(lr) < err(b[0])})
+    pre = [r for r in learned if r["variant"] == preregistered]
+    if pre:
+        p = pre[0]
+        out.update({"preregistered": p["variant"], "preregistered_m": err(p),
+                    "train_set": p["train_set"],
+                    "gap_to_oracle_static_m": err(p) - err(s)})
+        if b:
+            out["preregistered_beats_base"] = err(p) < err(b[0])
     return out
 
 
@@ -119,16 +195,30 @@ def closed_loop(ctx: PipelineContext, trained: list[dict], force=(),
     into ``out_dir`` (default ``<experiment>/closed_loop``)."""
     cfg = ctx.config
     st = cfg.stages.localize
-    datasets = st.datasets or cfg.datasets
-    for d in datasets:  # upstream stages once, in this process, before the fan-out
+    datasets = list(st.datasets or cfg.datasets)
+    drive_of = ctx.catalog.drive
+    # a base chosen on the training drives needs the static variants run there too
+    base_sets = list(dict.fromkeys([*datasets, *(
+        n for t in trained for n in TrainSet.parse(t["train_set"])
+        if st.strategy_base == AUTO)]))
+    for d in base_sets:  # upstream stages once, in this process, before the fan-out
         # (forcing them is the caller's business: experiment.prepare_datasets)
         dctx = dataset_context(ctx, d)
         ingest(dctx)
-        if any(_contains(t["train_set"], d) for t in trained):
+        if d in datasets and any(shares_drive(t["train_set"], d, drive_of) for t in trained):
             features(dctx)
-    jobs = closed_loop_jobs(cfg, datasets, trained)
-    results = run_jobs(ctx, jobs, force=tuple(f for f in force if f == "localize"),
-                       desc="closed loop")
+    force_localize = tuple(f for f in force if f == "localize")
+    results = run_jobs(ctx, baseline_jobs(cfg, base_sets), force=force_localize,
+                       desc="closed loop (static kernels)")
+    test_times = ({n: heldout_times(dataset_context(ctx, n)) for n in base_sets
+                   if any(n in TrainSet.parse(t["train_set"]) for t in trained)}
+                  if st.strategy_base == AUTO else None)
+    bases = choose_bases(cfg, trained, results, test_times)
+    learned = [j for j in closed_loop_jobs(cfg, datasets, trained, bases, drive_of)
+               if j.strategy]
+    results += run_jobs(ctx, learned, force=force_localize, desc="closed loop (learned)")
+    results = [r for r in results if r["dataset"] in datasets]
+    pre = st.preregistered
     out_dir = Path(out_dir) if out_dir else ctx.experiment_dir / "closed_loop"
     mode = "online" if st.online else "batch"
     rows, text, files, versus = [], [], {}, []
@@ -148,7 +238,8 @@ def closed_loop(ctx: PipelineContext, trained: list[dict], force=(),
         if any(r.get("group") == "ID" for r in res_d):
             groups.append("ID")
         held = heldout_times(dctx) if "ID" in groups else None
-        baselines = _pick_rows(results, d, (st.strategy_base, st.prior_base))
+        used = {bases[t["train_set"]][0] for t in trained}
+        baselines = _pick_rows(results, d, (*sorted(used), st.prior_base))
         d_sum = {"best_per_kernel": best_per_kernel(res_d, d), "groups": {}}
         trajs: dict[str, dict[str, pd.DataFrame]] = {}
         for g in groups:
@@ -173,10 +264,17 @@ def closed_loop(ctx: PipelineContext, trained: list[dict], force=(),
             rows += g_rows
             trajs[g] = g_traj
             d_sum["groups"][g] = to_strict([{k: v for k, v in x.items()} for x in g_rows])
-            aim = learned_against_static(g_rows, st.strategy_base)
-            if aim:
-                d_sum.setdefault("learned_vs_static", {})[g] = to_strict(aim)
-                versus.append({"dataset": d, "place": dctx.entry.place, "group": g, **aim})
+            for ts in dict.fromkeys(x["train_set"] for x in g_rows if x["train_set"]):
+                base, how = bases[ts]
+                label = LocalizeJob(d, base, pre.strategy, model_label=pre.model).label
+                aim = learned_against_static(
+                    [x for x in g_rows if x["train_set"] in ("", ts)], base, label)
+                if aim:
+                    aim = {**aim, "train_set": ts, "base_chosen": how}
+                    d_sum.setdefault("learned_vs_static", {}).setdefault(g, []).append(
+                        to_strict(aim))
+                    versus.append({"dataset": d, "place": dctx.entry.place, "group": g,
+                                   **aim})
             df = pd.DataFrame([{k: x[k] for k in TABLE_COLUMNS} for x in g_rows])
             title = (f"== {d} [{g}] closed loop, {mode}, "
                      f"{'held-out block' if g == 'ID' else 'all epochs'}")
@@ -198,14 +296,17 @@ def closed_loop(ctx: PipelineContext, trained: list[dict], force=(),
         summary["datasets"][d] = d_sum
     if versus:
         vs = pd.DataFrame(versus)
-        for c in ("beats_best_static", "beats_base"):
+        for c in ("preregistered_beats_base", "best_learned_oracle_beats_base"):
             if c in vs:
                 vs[c] = vs[c].map({True: "yes", False: "no"})
         files["learned_vs_static.csv"] = vs.to_csv(index=False).encode()
         files["learned_vs_static.md"] = markdown_table(vs).encode()
         summary["learned_vs_static"] = to_strict(versus)
-        text += ["== learned exclusion / inflation against the best static kernel",
-                 text_table(vs.drop(columns=[c for c in ("train_set",) if c in vs])), ""]
+        summary["bases"] = {ts: {"variant": v, "chosen": how} for ts, (v, how) in bases.items()}
+        text += ["== the pre-registered learned row against the static base chosen before the "
+                 "run (oracle columns: picked with the drive's ground truth)",
+                 text_table(vs.drop(columns=[c for c in ("train_set", "base_chosen")
+                                             if c in vs])), ""]
     full = pd.DataFrame([{k: x[k] for k in TABLE_COLUMNS} for x in rows])
     files["closed_loop.csv"] = full.to_csv(index=False).encode()
     files["closed_loop.md"] = markdown_table(full).encode()

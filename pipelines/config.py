@@ -26,9 +26,9 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from gnss_outliers.estimation import registry
-from gnss_outliers.features.feature_sets import FEATURE_SETS
+from gnss_outliers.features.feature_sets import DEFAULT_FEATURE_SET, FEATURE_SETS
 from gnss_outliers.features.readers import READERS, reader_spec
-from gnss_outliers.models.registry import MODEL_KINDS
+from gnss_outliers.models.registry import DEFAULT_MODEL, MODEL_KINDS
 
 from .errors import ConfigError
 
@@ -73,12 +73,19 @@ class DatasetEntry(_Strict):
     receiver: str = Field("unknown", pattern=r"^[a-z0-9_]+$", description="e.g. ublox_m8t")
     place: str = Field("unknown", pattern=r"^[a-z0-9_]+$", description="e.g. hk_tst")
     city: str = Field("unknown", pattern=r"^[a-z0-9_]+$", description="e.g. hong_kong")
+    drive: str | None = Field(
+        None, pattern=r"^[a-z0-9_]+$",
+        description="the recording: datasets recorded together, on one vehicle at one time, "
+                    "share one (receivers on one car); unset: the dataset is a drive of its "
+                    "own. Out-of-distribution splits never train on a test set's drive")
     files: dict[str, str | list[str]] = Field(default_factory=dict,
                                               description="role -> path(s) under the data dir")
     options: dict[str, Any] = Field(default_factory=dict,
                                     description="the reader's dataset options")
     constellations: tuple[str, ...] = ("G",)
-    time_span_gps_s: tuple[float, float] | None = None
+    time_span_gps_s: tuple[float, float] | None = Field(
+        None, description="[first, last] GPS s: ingest keeps only the epochs inside (cuts a "
+                          "drive); unset keeps every epoch")
     sequences: dict[str, tuple[float, float]] = Field(
         default_factory=dict, description="named windows, seconds from the first epoch")
     label_threshold_m: float | None = None
@@ -92,6 +99,13 @@ class DatasetEntry(_Strict):
     @classmethod
     def _known_constellations(cls, v):
         return _only_known(v, CONSTELLATIONS, "constellation(s)")
+
+    @field_validator("time_span_gps_s")
+    @classmethod
+    def _span_ordered(cls, v):
+        if v is not None and not v[1] > v[0]:
+            raise ValueError(f"time_span_gps_s ends ({v[1]}) before it starts ({v[0]})")
+        return v
 
     @field_validator("sequences")
     @classmethod
@@ -132,6 +146,21 @@ class Catalog:
                               f"{sorted(self.datasets)} (add your own with --catalog FILE)")
         return self.datasets[name]
 
+    def drive(self, name: str) -> str:
+        """The drive of dataset ``name``: its entry's ``drive``, else its own name."""
+        return self.entry(name).drive or name
+
+    def siblings(self, name: str) -> list[str]:
+        """Every dataset of the catalog on the drive of ``name`` (itself included)."""
+        d = self.drive(name)
+        return sorted(n for n in self.datasets if (self.datasets[n].drive or n) == d)
+
+    def properties(self, name: str) -> dict[str, str]:
+        """The properties a features table carries and folds group by."""
+        e = self.entry(name)
+        return {"receiver": e.receiver, "place": e.place, "city": e.city,
+                "drive": self.drive(name)}
+
 
 # --------------------------------------------------------------------------- experiment
 
@@ -166,7 +195,12 @@ class WindowSettings(_Strict):
 class TrainStage(_Strict):
     models: tuple[str, ...] = ("cn0_threshold", "xgboost")
     train_sets: tuple[str, ...] = ()
-    split: tuple[float, float, float] = (0.7, 0.15, 0.15)
+    split: tuple[float, float, float] = Field(
+        (0.7, 0.15, 0.15), description="train / validation / test fractions of every drive's "
+                                       "epochs, in time order")
+    guard_s: float = Field(20.0, ge=0, description="seconds left out before each cut (between "
+                           "train and validation, validation and test): at least the longest "
+                           "model window (features.splits.DEFAULT_GUARD_S, kept light here)")
     params: dict[str, dict] = Field(default_factory=dict)
     register_models: bool = True
 
@@ -190,6 +224,24 @@ class TrainStage(_Strict):
         return self
 
 
+class Preregistered(_Strict):
+    """The one learned configuration an out-of-distribution fold reports: chosen before any
+    fold runs (the package's default model and feature set)."""
+
+    model: str = DEFAULT_MODEL
+    feature_set: str = DEFAULT_FEATURE_SET
+
+    @field_validator("model")
+    @classmethod
+    def _known_model(cls, v):
+        return _only_known(v, MODEL_KINDS, "model")
+
+    @field_validator("feature_set")
+    @classmethod
+    def _known_set(cls, v):
+        return _only_known(v, tuple(FEATURE_SETS), "feature set")
+
+
 class EvaluateStage(_Strict):
     train_sets: tuple[str, ...] = Field((), description="dataset names; 'a+b' trains on both")
     test_sets: tuple[str, ...] = ()
@@ -198,15 +250,25 @@ class EvaluateStage(_Strict):
     importance_repeats: int = Field(5, ge=1, le=100)
     importance_rows: int = Field(20000, ge=100)
     scatter_points: int = Field(3000, ge=100, description="points per predicted-vs-true panel")
-    # leave-one-out folds over the datasets of the experiment (pipelines/folds.py)
-    leave_one_out: tuple[Literal["receiver", "place", "city"], ...] = Field(
-        (), description="axes of leave-one-out folds: train on the other groups, test on one")
+    # out-of-distribution folds over the datasets of the experiment (pipelines/folds.py)
+    leave_one_out: tuple[Literal["receiver", "place", "city", "cell"], ...] = Field(
+        (), description="axes of out-of-distribution folds: train on the other groups (none "
+                        "of their drives), test on one; 'cell': per dataset, train on every "
+                        "dataset of another receiver and another drive")
+    preregistered: Preregistered = Field(
+        default_factory=lambda: Preregistered(),
+        description="the learned configuration every fold reports, fixed before the folds run")
+    seeds: tuple[int, ...] = Field((), description="folds: every learned model once per seed "
+                                   "(spreads); empty: the experiment seed")
+    seeded_feature_sets: tuple[str, ...] = Field(
+        (), description="folds: the feature sets run at every seed (the others at the first "
+                        "seed only); empty: all")
     feature_sets: tuple[str, ...] = Field(
         (), description="feature sets every learned model is evaluated with (matrix and "
                         "folds); empty: the model's own parameters")
     ablation_models: tuple[str, ...] = Field(
         (), description="models refitted without each feature in turn (fold axes below)")
-    ablation_axes: tuple[Literal["receiver", "place", "city"], ...] = ("receiver",)
+    ablation_axes: tuple[Literal["receiver", "place", "city", "cell"], ...] = ("receiver",)
     max_train_rows: int = Field(0, ge=0, description="folds: at most about this many "
                                 "training rows (runs of consecutive epochs); 0 keeps all")
     reliability_bins: int = Field(10, ge=2, le=50)
@@ -216,17 +278,42 @@ class EvaluateStage(_Strict):
     def _known_models(cls, v):
         return _only_known(v, MODEL_KINDS, "model(s)")
 
-    @field_validator("feature_sets")
+    @field_validator("feature_sets", "seeded_feature_sets")
     @classmethod
     def _known_feature_sets(cls, v):
         return _only_known(v, tuple(FEATURE_SETS), "feature set(s)")
+
+
+#: ``strategy_base: auto``: chosen per train set on its own drives (pipelines/closed_loop.py)
+AUTO = "auto"
+
+
+class LearnedChoice(_Strict):
+    """The learned closed-loop row a drive reports, fixed before any drive runs."""
+
+    model: str = DEFAULT_MODEL
+    strategy: str = "inflate"
+
+    @field_validator("model")
+    @classmethod
+    def _known_model(cls, v):
+        return _only_known(v, MODEL_KINDS, "model")
+
+    @field_validator("strategy")
+    @classmethod
+    def _known_strategy(cls, v):
+        return _only_known(v, registry.STRATEGY_NAMES, "strategy")
 
 
 class LocalizeStage(_Strict):
     datasets: tuple[str, ...] = ()
     variants: tuple[str, ...] = ("gaussian", "cauchy_95")
     strategies: tuple[str, ...] = ()
-    strategy_base: str = "cauchy_95"
+    strategy_base: str = Field("cauchy_95", description="base variant of the learned "
+                               "strategies; 'auto': per train set, the static variant with the "
+                               "lowest mean online error on its own drives")
+    preregistered: LearnedChoice = Field(default_factory=lambda: LearnedChoice(),
+                                         description="the learned row each drive reports")
     prior_base: str = Field("mhgmm_mpma", description="base variant of the 'prior' strategy")
     groups: tuple[Literal["OOD", "ID"], ...] = Field(
         ("OOD", "ID"), description="closed loop: run learned models out of distribution "
@@ -239,9 +326,10 @@ class LocalizeStage(_Strict):
 
     @field_validator("variants", "strategy_base", "prior_base")
     @classmethod
-    def _known_variants(cls, v):
+    def _known_variants(cls, v, info):
         vals = (v,) if isinstance(v, str) else v
-        bad = [x for x in vals if x not in registry.VARIANT_NAMES]
+        bad = [x for x in vals if x not in registry.VARIANT_NAMES
+               and not (info.field_name == "strategy_base" and x == AUTO)]
         if bad:
             raise ValueError(f"unknown variant(s) {bad}; known: gaussian, "
                              f"<kernel>_<eff> for kernels {list(registry.KERNELS)} and "

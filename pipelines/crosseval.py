@@ -1,11 +1,13 @@
 """Cross-evaluation: every model trained on every train set, scored in and out of distribution.
 
 For each train set (one dataset or ``a+b``) and each model (the configured ones plus both
-threshold baselines) one *job* trains on the train block of a time-block split, tunes the
-decision threshold on the validation block, then scores
+threshold baselines) one *job* trains on the training block of its drives (time blocks per
+drive: ``features.splits``), tunes the decision threshold on the validation block, then scores
 
-- in distribution (ID): the held-out test block of each of its own datasets;
-- out of distribution (OOD): every other test set, whole.
+- in distribution (ID): the test block (after all training time) of each of its own datasets
+  and of every test set recorded on one of its drives (a sibling receiver on the same car is
+  the same data, never out of distribution);
+- out of distribution (OOD): every test set of another drive, whole.
 
 Each test is scored against every label the test set has: ``label`` (the training target:
 the dataset's own NLOS label where given, synthetic truth, else the error threshold),
@@ -41,9 +43,11 @@ from .runner import StageOutput, run_stage
 from .tracking import flatten_metrics, tracked_run
 from . import folds
 from .folds import model_label
+from .fold_report import fold_figures, fold_report
 from .training import (BASELINES, DEEP_KINDS, check_model_params, fit_timed,
-                       given_or_loaded_tables, label_threshold_m,
-                       parse_train_set, split_blocks)
+                       given_or_loaded_tables, label_threshold_m, time_split, train_set)
+
+from gnss_outliers.features.splits import TimeSplit, dataset_drives, sharing_drive
 
 log = logging.getLogger("gnss_outliers")
 
@@ -59,7 +63,7 @@ class JobSpec:
     params: dict
     train_set: tuple[str, ...]
     test_sets: tuple[str, ...]
-    split: tuple[float, float, float]
+    split: TimeSplit
     thresholds_m: dict = field(default_factory=dict)
     importance_repeats: int = 5
     importance_rows: int = 20000
@@ -130,10 +134,13 @@ def run_job(spec: JobSpec, tables: dict[str, pd.DataFrame]) -> dict:
     from gnss_outliers.models.importance import permutation_importance
 
     train_df = pd.concat([tables[n] for n in spec.train_set], ignore_index=True)
-    blocks = split_blocks(train_df, spec.split)
+    blocks = spec.split.split(train_df)
     model, train_s = fit_timed(spec.kind, spec.params, blocks["train"], blocks["val"])
     tests = [(n, "ID", blocks["test"][blocks["test"]["dataset"] == n]) for n in spec.train_set]
-    tests += [(n, "OOD", tables[n]) for n in spec.test_sets if n not in spec.train_set]
+    others = [n for n in spec.test_sets if n not in spec.train_set]
+    siblings = set(sharing_drive(spec.train_set, dataset_drives(tables), others))
+    tests += [(n, "ID", spec.split.test_rows(tables[n])) if n in siblings
+              else (n, "OOD", tables[n]) for n in others]
     rows, confusion, scatter, importance = [], {}, {}, []
     rng = np.random.default_rng(spec.seed)
     for name, kind, df in tests:
@@ -184,19 +191,23 @@ def evaluation_models(cfg: ExperimentConfig) -> tuple[str, ...]:
     return tuple(dict.fromkeys([*models, *BASELINES]))
 
 
-def job_specs(ctx: PipelineContext) -> list[JobSpec]:
+def matrix_datasets(cfg: ExperimentConfig) -> tuple[list[tuple[str, ...]], tuple[str, ...]]:
+    """The matrix's train sets and test sets."""
+    train_sets = [train_set(t).datasets for t in cfg.stages.evaluate.train_sets]
+    test_sets = tuple(cfg.stages.evaluate.test_sets) or tuple(
+        dict.fromkeys(n for t in train_sets for n in t))
+    return train_sets, test_sets
+
+
+def job_specs(ctx: PipelineContext, split: TimeSplit) -> list[JobSpec]:
     """The matrix jobs: every model (and feature set) on every train set."""
     cfg = ctx.config
     ev = cfg.stages.evaluate
-    if not ev.train_sets and not ev.leave_one_out:
-        raise ConfigError("stages.evaluate: neither train_sets nor leave_one_out is set: "
-                          "nothing to evaluate")
-    train_sets = [parse_train_set(t) for t in ev.train_sets]
-    test_sets = tuple(ev.test_sets) or tuple(dict.fromkeys(n for t in train_sets for n in t))
+    train_sets, test_sets = matrix_datasets(cfg)
     names = sorted({n for t in train_sets for n in t} | set(test_sets))
     thresholds = {n: label_threshold_m(ctx, n) for n in names}
     return [JobSpec(kind=k, params=params, train_set=t, test_sets=test_sets,
-                    split=tuple(cfg.stages.train.split), thresholds_m=thresholds,
+                    split=split, thresholds_m=thresholds,
                     importance_repeats=ev.importance_repeats, importance_rows=ev.importance_rows,
                     scatter_points=ev.scatter_points, seed=cfg.seed, feature_set=fs)
             for t in train_sets for k in evaluation_models(cfg)
@@ -217,14 +228,24 @@ def evaluate(ctx: PipelineContext, out_dir=None, *,
     parallel = Parallel.model_validate({**cfg.parallel.model_dump(),
                                         **({"backend": backend} if backend else {}),
                                         **({"n_jobs": n_jobs} if n_jobs else {})})
-    specs = job_specs(ctx)
-    names = {n for s in specs for n in (*s.train_set, *s.test_sets)}
+    ev = cfg.stages.evaluate
+    if not ev.train_sets and not ev.leave_one_out:
+        raise ConfigError("stages.evaluate: neither train_sets nor leave_one_out is set: "
+                          "nothing to evaluate")
+    train_sets, test_sets = matrix_datasets(cfg)
+    names = {n for t in train_sets for n in t} | set(test_sets)
     if cfg.stages.evaluate.leave_one_out:
         names |= set(cfg.datasets)
+    given = tables is not None
     tables, digests = given_or_loaded_tables(ctx, sorted(names), tables, "evaluate")
+    st = cfg.stages.train
+    # given frames carry their own epochs; else every drive is cut over all its datasets
+    split = (TimeSplit.from_frames(tables.values(), st.split, st.guard_s) if given
+             else time_split(ctx, sorted(names)))
+    specs = job_specs(ctx, split)
     if cfg.stages.evaluate.leave_one_out:
         specs = specs + folds.fold_jobs(cfg, {n: tables[n] for n in cfg.datasets},
-                                        evaluation_models(cfg))
+                                        evaluation_models(cfg), split)
     out_dir = Path(out_dir) if out_dir else ctx.experiment_dir / "evaluate"
     key = {"features": digests, "specs": [{"type": type(s).__name__, **s.__dict__}
                                           for s in specs],
@@ -254,18 +275,21 @@ def _evaluate_compute(ctx: PipelineContext, specs, tables, digests, parallel: Pa
                "data_sha256": digests}
     lines = [f"# Cross-evaluation: {cfg.experiment}", "",
              f"{summary['jobs']} jobs on backend `{backend}` with {n_jobs} workers took "
-             f"{jobs_s:.1f} s. Split by time blocks {list(cfg.stages.train.split)} "
-             f"(train/validation/test) within every sequence. Seed {cfg.seed}.", ""]
+             f"{jobs_s:.1f} s. Every drive (the datasets recorded together) is cut by time "
+             f"into blocks {list(cfg.stages.train.split)} (train / validation / test, in that "
+             f"order, {cfg.stages.train.guard_s:g} s guard gaps between). Seed {cfg.seed}.", ""]
     headline: dict = {}
     if fold_results:
         ft = folds.fold_tables(fold_results)
-        fig = folds.fold_figures(ft)
+        fig = fold_figures(ft)
         figures.update(fig)
-        lines += folds.fold_report(ft, fig)
+        lines += fold_report(ft, fig)
         for name, df in ft.items():
             files[folds.FILES[name]] = df.to_csv(**csv).encode()
         pooled = folds.pooled_ood(ft["folds"])
-        summary["folds"] = {"aims": {c: folds.aims(pooled, c) for c in folds.DECISIONS},
+        summary["folds"] = {"aims": {c: folds.aims(pooled, c, ft["folds"])
+                                     for c in folds.DECISIONS},
+                            "fold_sets": ft["fold_sets"].to_dict(orient="records"),
                             "statement": folds.generalisation_statement(pooled),
                             "pooled": pooled.to_dict(orient="records")}
         for r in pooled.itertuples():
@@ -300,8 +324,9 @@ def _evaluate_compute(ctx: PipelineContext, specs, tables, digests, parallel: Pa
     summary["train_s"] = {f"{r['kind']}@{r['train_set']}": round(r["train_s"], 3)
                           for r in results}
     summary["train_s"].update({
-        f"{folds.model_label(r['kind'], r['feature_set'])}@{r['axis']}={r['held_out']}"
-        + (f"-{r['drop']}" if r["drop"] else ""): round(r["train_s"], 3) for r in fold_results})
+        f"{folds.model_label(r['kind'], r['feature_set'])}@{a}={h}"
+        + (f"-{r['drop']}" if r["drop"] else "") + (f"-seed{r['seed']}" if r["seed"] else ""):
+        round(r["train_s"], 3) for r in fold_results for a, h, _, _ in r["folds"]})
     files["report.md"] = ("\n".join(lines) + "\n").encode()
     files.update({f"figures/{k}": v for k, v in figures.items()})
     with tracked_run(experiment, uri, ctx.workspace, "crosseval",
@@ -420,7 +445,7 @@ def make_figures(results, matrix, importance, specs) -> dict[str, bytes]:
         for t in trains:
             r = by_job[(k, t)]
             for ts, (e, ep) in r["scatter"].items():
-                if ts in parse_train_set(t):
+                if ts in train_set(t):
                     panels.append((f"{t} (ID)", e, ep))
         figs[f"error_scatter_{_safe(k)}.png"] = plots.scatter_grid_png(
             panels, f"{k}: predicted vs true pseudorange error")
@@ -544,8 +569,9 @@ def render_report(cfg, matrix, importance, agreement, receivers, headline, figur
         f1_show[str(c)] = [f"**{v:.2f}**" if flag else _fmt(v) for v, flag in
                            zip(f1[c].to_numpy(), is_id[c].to_numpy())]
     lines = ["## The in/out-of-distribution matrix", "",
-             f"{len(results)} jobs (train set × model): ID = the test block of the training "
-             f"dataset, OOD = a whole other dataset.", "",
+             f"{len(results)} jobs (train set × model): ID = the test block of a dataset "
+             f"recorded on a training drive (its own or a sibling receiver's), OOD = a whole "
+             f"dataset of another drive.", "",
              "### What held out of distribution", ""]
     lines += [f"- {s}" for s in findings(matrix, headline)]
     lines += ["", "### NLOS F1 (training labels; bold = in distribution)", "",

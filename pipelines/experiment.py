@@ -143,7 +143,7 @@ def closed_loop_metrics(rows: list[dict]) -> dict[str, float]:
     (a pooled train set by its short stable name)."""
     metrics = {}
     for r in rows:
-        train = training.train_set_name(r["train_set"]) if r["train_set"] else "none"
+        train = training.train_set(r["train_set"]).name if r["train_set"] else "none"
         key = f"{r['dataset']}.{r['group']}.{train}.{r['variant']}"
         metrics.update(flatten_metrics({k: r[k] for k in ("err2d_mean_m", "err2d_p95_m",
                                                           "availability", "ms_per_epoch")

@@ -148,12 +148,12 @@ def _localizer_settings(cfg: ExperimentConfig):
 
 
 def heldout_times(ctx: DatasetContext) -> np.ndarray:
-    """Epoch times of the held-out (last) split block of every sequence of a dataset."""
-    from gnss_outliers.models.base import time_block_split
+    """Epoch times of the dataset in the test (last) time block of its drive (every dataset
+    of the drive cut at the same times: ``training.time_split``)."""
+    from .training import time_split
     feats = features(ctx).table("features", S.FEATURES)
-    blocks = time_block_split(feats[["time_gps_s", "dataset", "sequence"]],
-                              ctx.cfg.stages.train.split)
-    return np.unique(blocks[-1]["time_gps_s"].to_numpy(np.float64))
+    test = time_split(ctx.pipeline, [ctx.name]).test_rows(feats)
+    return np.unique(test["time_gps_s"].to_numpy(np.float64))
 
 
 def _event_lines(events: list[dict], t_first: float) -> list[str]:

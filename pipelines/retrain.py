@@ -9,10 +9,11 @@ Meant for cron or a systemd timer (``docs/scheduling.md``):
    whose inputs changed are recomputed (a new raw file, a changed setting);
 3. every model that was retrained is a new version of ``{experiment}-{model}-{train_set}``
    with the alias ``challenger``. Challenger and champion are scored on **the same
-   evaluation data, which neither was trained on**: the held-out (last) time block of every
-   sequence of the train set's datasets plus every row of the experiment's other datasets
-   (``promotion.evaluation``), less every row inside the time spans either model saw in its
-   training or validation blocks (recorded in each artifact's manifest). The challenger
+   evaluation data, which neither was trained on**: the test (last) time block of every
+   dataset recorded on one of the train set's drives (siblings included) plus every row of
+   the experiment's datasets of other drives (``promotion.evaluation``), less every row inside
+   the time spans of a drive either model saw in its training or validation blocks (recorded
+   in each artifact's manifest). The challenger
    becomes ``promotion.alias`` (``champion``) only if it beats the champion by the margin
    ``promotion.min_improvement``. A model with no champion yet becomes the first champion;
 4. logs every decision (promoted, refused, first champion, unchanged) to MLflow as a run with
@@ -32,6 +33,7 @@ import numpy as np
 import pandas as pd
 
 from gnss_outliers.features.errors import MissingDataError
+from gnss_outliers.features.splits import TimeSplit, TrainSet, dataset_drives, unseen_rows
 from gnss_outliers.features.strict_json import to_strict
 from gnss_outliers.features.tables import atomic_write_json
 
@@ -101,41 +103,26 @@ def decide(challenger: float, champion: float | None, rule: Promotion) -> Decisi
                     f"gain {gain:+.4f} < {rule.min_improvement:g} (needs {cmp})")
 
 
-def drop_seen(df: pd.DataFrame, spans: list) -> pd.DataFrame:
-    """``df`` without the rows inside any ``[t_first, t_last]`` of ``spans``."""
-    if not spans or df.empty:
-        return df
-    t = df["time_gps_s"].to_numpy(np.float64)
-    seen = np.zeros(len(df), bool)
-    for t0, t1 in spans:
-        seen |= (t >= t0) & (t <= t1)
-    return df[~seen]
+def seen_by_drive(manifest: dict, drives: dict[str, str]) -> dict[str, list]:
+    """The spans a model's artifact says it trained on, per drive (older artifacts keyed
+    them by dataset: mapped to the dataset's drive, so a sibling's rows count as seen)."""
+    training = manifest.get("training") or {}
+    if "seen_drive_spans_gps_s" in training:
+        return dict(training["seen_drive_spans_gps_s"])
+    out: dict[str, list] = {}
+    for name, spans in (training.get("seen_spans_gps_s") or {}).items():
+        out.setdefault(drives.get(name, name), []).extend(spans)
+    return out
 
 
-def evaluation_data(tables: dict[str, pd.DataFrame], train_set: str, split, where: str,
-                    manifests: list[dict]) -> pd.DataFrame:
-    """The rows both models are scored on (module docstring, step 3): held-out blocks of the
-    train set's datasets and/or the other datasets, less what any of ``manifests`` saw."""
-    from gnss_outliers.models.base import time_block_split
-    from .training import parse_train_set
-    inside = set(parse_train_set(train_set))
-    parts = []
-    for name, df in sorted(tables.items()):
-        if name in inside and where in ("heldout_and_ood", "heldout"):
-            part = time_block_split(df, tuple(split))[-1]
-        elif name not in inside and where in ("heldout_and_ood", "ood"):
-            part = df
-        else:
-            continue
-        for m in manifests:
-            part = drop_seen(part, (m.get("training") or {}).get("seen_spans_gps_s", {})
-                             .get(name, []))
-        parts.append(part)
-    parts = [p for p in parts if len(p)]
-    if not parts:
-        return pd.DataFrame()
-    return pd.concat(parts, ignore_index=True).sort_values(
-        ["dataset", "time_gps_s", "sv_id"], kind="stable", ignore_index=True)
+def evaluation_data(tables: dict[str, pd.DataFrame], train_set: str, split: TimeSplit,
+                    where: str, manifests: list[dict]) -> pd.DataFrame:
+    """The rows both models are scored on (module docstring, step 3): the test blocks of the
+    datasets on the train set's drives and/or every dataset of another drive, less every
+    span any of ``manifests`` saw (``features.splits.unseen_rows``)."""
+    drives = dataset_drives(tables)
+    return unseen_rows(tables, TrainSet.parse(train_set), split, where,
+                       [seen_by_drive(m, drives) for m in manifests])
 
 
 def score_artifact(artifact: Path, metric: str, data: pd.DataFrame) -> float:
@@ -172,7 +159,7 @@ class Candidate:
     train_set: str
 
 
-def _score_unit(artifact: str, metric: str, train_set: str, split: tuple, where: str,
+def _score_unit(artifact: str, metric: str, train_set: str, split: TimeSplit, where: str,
                 pair: tuple[str, ...], tables: dict[str, pd.DataFrame]) -> tuple[float, int, str]:
     """One score, in whichever worker the executor chose (the tables are shipped once): the
     model ``artifact`` on the evaluation data of the models in ``pair`` (neither saw it);
@@ -209,7 +196,9 @@ def promote_all(ctx: PipelineContext, candidates: list[Candidate],
             needed += [(c.artifact, c.train_set, (c.artifact, o)),
                        (o, c.train_set, (c.artifact, o))]
     needed = list(dict.fromkeys(needed))
-    split = tuple(cfg.stages.train.split)
+    # the tables' own epochs cut the drives; whatever either model saw is dropped anyway
+    st = cfg.stages.train
+    split = TimeSplit.from_frames(tables.values(), st.split, st.guard_s)
     scores = dict(zip(needed, run_units(
         _score_unit, [(a, rule.metric, t, split, rule.evaluation, pair) for a, t, pair in needed],
         cfg.parallel, shared=tables, desc="retrain scoring", noun="scores", kept=False)))

@@ -18,6 +18,7 @@ from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.invariant import InvariantSettings
 from gnss_outliers.features.readers import reader_spec
 from gnss_outliers.features.tables import sha256_file
+from gnss_outliers.features.wls import wls_summary
 
 from .config import DatasetEntry, ExperimentConfig, missing_files
 from .context import PipelineContext
@@ -103,16 +104,32 @@ def _ingest_settings(ctx: DatasetContext):
 def _ingest_compute(ctx: DatasetContext, files: dict) -> StageOutput:
     read = reader_spec(ctx.entry.reader).load()
     result = read(files, ctx.entry.reader_options(), _ingest_settings(ctx))
-    tables = {"observations": (result.observations, S.OBSERVATIONS),
-              "wls": (result.wls, S.WLS)}
+    obs, wls, odom = result.observations, result.wls, result.odometry
+    report = dict(result.report)
+    if ctx.entry.time_span_gps_s is not None:
+        # the catalog's cut of the drive: only the epochs inside it
+        t0, t1 = ctx.entry.time_span_gps_s
+        inside = lambda df: df[df["time_gps_s"].between(t0, t1)].reset_index(drop=True)
+        n_before = int(obs["time_gps_s"].nunique())
+        obs, wls = inside(obs), inside(wls)
+        odom = inside(odom) if odom is not None else None
+        report["time_span_gps_s"] = [t0, t1]
+        report["epochs_outside_time_span"] = n_before - int(obs["time_gps_s"].nunique())
+        report.update(epochs=int(wls.shape[0]), observations=int(len(obs)),
+                      wls_ok_epochs=int(wls["ok"].sum()))
+        if result.ground_truth is not None:
+            report["wls_summary"] = wls_summary(wls, result.ground_truth)
+        if obs.empty:
+            raise MissingDataError(f"dataset '{ctx.name}': no epoch inside the catalog's "
+                                   f"time_span_gps_s [{t0}, {t1}]")
+    tables = {"observations": (obs, S.OBSERVATIONS), "wls": (wls, S.WLS)}
     if result.ground_truth is not None:
         tables["ground_truth"] = (result.ground_truth, S.GROUND_TRUTH)
-    if result.odometry is not None:
-        tables["odometry"] = (result.odometry, S.ODOMETRY)
-    obs = result.observations
+    if odom is not None:
+        tables["odometry"] = (odom, S.ODOMETRY)
     summary = {"dataset": ctx.name, "epochs": int(obs["time_gps_s"].nunique()),
                "sat_epochs": int(len(obs)),
-               "constellations": sorted(obs["gnss"].unique().tolist()), **result.report}
+               "constellations": sorted(obs["gnss"].unique().tolist()), **report}
     return StageOutput(tables, summary)
 
 
@@ -197,21 +214,17 @@ def _features_compute(ctx: DatasetContext, ing_res: StageResult,
     labels = ref_res.table("labels", S.LABELS)
     t_first = float(obs["time_gps_s"].min())
     feats = build_features(obs, labels, ctx.name, absolute_sequences(ctx.entry, t_first),
-                           properties=_properties(ctx.entry),
+                           properties=ctx.pipeline.catalog.properties(ctx.name),
                            positions=ing_res.table("wls", S.WLS))
     summary = {"dataset": ctx.name, **feature_summary(feats), "build": feats.attrs["report"]}
     return StageOutput({"features": (feats, S.FEATURES)}, summary)
-
-
-def _properties(entry: DatasetEntry) -> dict[str, str]:
-    return {"receiver": entry.receiver, "place": entry.place, "city": entry.city}
 
 
 def features(ctx: DatasetContext) -> StageResult:
     ing_res = ingest(ctx)
     ref_res = reference(ctx)
     key = {"ingest": stage_digest(ing_res), "reference": stage_digest(ref_res),
-           "sequences": ctx.entry.sequences, "properties": _properties(ctx.entry),
+           "sequences": ctx.entry.sequences, "properties": ctx.pipeline.catalog.properties(ctx.name),
            "invariant": InvariantSettings().__dict__}
     return run_stage("features", ctx.stage_dir("features"), key,
                      lambda: _features_compute(ctx, ing_res, ref_res),
@@ -219,6 +232,26 @@ def features(ctx: DatasetContext) -> StageResult:
 
 
 STAGES = {"ingest": ingest, "reference": reference, "features": features}
+
+
+def drive_epochs(ctx: PipelineContext, names) -> dict[str, np.ndarray]:
+    """Epoch times (GPS s) of every drive of the datasets ``names``: the union over every
+    dataset of the catalog on that drive whose files are present (ingest runs as needed), so
+    that time blocks cut siblings at the same times. A sibling not in ``names`` whose files
+    are missing is left out, with a log line."""
+    out = {}
+    for drive in sorted({ctx.catalog.drive(n) for n in names}):
+        times = []
+        for sib in ctx.catalog.siblings(next(n for n in names if ctx.catalog.drive(n) == drive)):
+            dctx = dataset_context(ctx, sib)
+            if sib not in names and missing_files(dctx.entry, dctx.data_dir):
+                log.info("drive %s: sibling %s has no files here; its epochs do not shape the "
+                         "time blocks", drive, sib)
+                continue
+            wls = ingest(dctx).table("wls", S.WLS)
+            times.append(wls["time_gps_s"].to_numpy(np.float64))
+        out[drive] = np.unique(np.concatenate(times))
+    return out
 
 
 def run_dataset_stage(ctx: PipelineContext, stage: str, dataset: str, out: Path | None = None,

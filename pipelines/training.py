@@ -34,6 +34,7 @@ import pandas as pd
 from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.strict_json import dumps_strict
 from gnss_outliers.features.schemas import FEATURES, PREDICTIONS
+from gnss_outliers.features.splits import BLOCKS, TimeSplit, TrainSet, seen_spans
 
 from gnss_outliers.models.registry import MODEL_KINDS
 
@@ -42,52 +43,34 @@ from .errors import ConfigError
 from .context import PipelineContext
 from .model_registry import get_alias_version, log_pyfunc_model, register_model, set_alias
 from .runner import StageOutput, run_stage, stage_digest
+from . import stages
 from .tracking import flatten_metrics, tracked_run
 
 log = logging.getLogger("gnss_outliers")
 
 BASELINES = ("cn0_threshold", "elevation_threshold")
-BLOCKS = ("train", "val", "test")
 GPS_WEEK_S = 604800.0
 
 
 # --------------------------------------------------------------------------- data
 
-def parse_train_set(name: str | list | tuple) -> tuple[str, ...]:
-    """``'a+b'``, ``'a,b'`` (or a list) -> ('a', 'b'): a train set may pool datasets."""
-    parts = name.replace(",", "+").split("+") if isinstance(name, str) else list(name)
-    parts = tuple(dict.fromkeys(p.strip() for p in parts if p.strip()))
-    if not parts:
-        raise ConfigError(f"empty train set name {name!r}")
-    return parts
-
-
-#: a pooled train set's joined name longer than this gets a short stable name
-MAX_TRAIN_SET_NAME = 48
-
-
-def train_set_name(names) -> str:
-    """The stable name of a train set: the dataset itself, ``a+b`` for a short pool, else
-    ``pool<N>-<hash>`` (the same datasets in any order give the same name)."""
-    names = parse_train_set(names)
-    joined = "+".join(names)
-    if len(names) == 1 or len(joined) <= MAX_TRAIN_SET_NAME:
-        return joined
-    digest = hashlib.sha256("+".join(sorted(names)).encode()).hexdigest()[:8]
-    return f"pool{len(names)}-{digest}"
+def train_set(value) -> TrainSet:
+    """The :class:`TrainSet` of ``'a+b'``, ``'a,b'`` or a list; ConfigError when empty."""
+    try:
+        return TrainSet.parse(value)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def registered_model_name(cfg: ExperimentConfig, kind: str, names) -> str:
     """``{experiment}-{model}-{train_set}``, e.g. ``demo-xgboost-synthetic_dense``."""
-    return f"{cfg.experiment}-{kind}-{train_set_name(names)}"
+    return f"{cfg.experiment}-{kind}-{train_set(names).name}"
 
 
 def load_feature_tables(ctx: PipelineContext, names,
                         force=()) -> tuple[dict[str, pd.DataFrame], dict[str, str]]:
     """Each dataset's FEATURES table (running the upstream stages as needed) and a digest of
     each features stage's outputs."""
-    from . import stages
-
     tables, digests = {}, {}
     for name in names:
         res = stages.features(stages.dataset_context(ctx, name, force=force))
@@ -108,10 +91,11 @@ def label_threshold_m(ctx: PipelineContext, dataset: str) -> float:
     return float(thr or ctx.config.stages.labels.threshold_m)
 
 
-def split_blocks(df: pd.DataFrame, fractions) -> dict[str, pd.DataFrame]:
-    from gnss_outliers.models.base import time_block_split
-    parts = time_block_split(df, tuple(fractions))
-    return dict(zip(BLOCKS, parts))
+def time_split(ctx: PipelineContext, names) -> TimeSplit:
+    """The time blocks of every drive of ``names`` (the config's fractions and guard gap),
+    cut over the epochs of every dataset of the drive (:func:`stages.drive_epochs`)."""
+    st = ctx.config.stages.train
+    return TimeSplit.from_epochs(stages.drive_epochs(ctx, names), st.split, st.guard_s)
 
 
 def class_balance(df: pd.DataFrame) -> dict:
@@ -220,37 +204,39 @@ class FitResult:
     e_test: np.ndarray
 
 
+def check_window(kind: str, params: dict, split: TimeSplit) -> None:
+    """ConfigError when the model reads more past epochs than the split's guard gap spans."""
+    from gnss_outliers.models.base import build_model
+    window = int(build_model(kind, params).params.get("window_length", 0) or 0)
+    try:
+        split.check_window(window, f"model '{kind}'")
+    except ValueError as exc:
+        raise ConfigError(f"stages.train.guard_s: {exc}") from None
+
+
 def fit_on_blocks(df: pd.DataFrame, kind: str, params: dict, split) -> FitResult:
-    """Split a FEATURES table by time blocks (per dataset and sequence), fit ``kind`` on the
+    """Split a FEATURES table into the time blocks of its drives (``split``: a
+    :class:`TimeSplit`, or fractions cutting the drives found in ``df``), fit ``kind`` on the
     training block (threshold tuned on the validation block) and score the test block."""
     if kind not in MODEL_KINDS:
         raise ConfigError(f"unknown model '{kind}'; known: {list(MODEL_KINDS)}")
     df = FEATURES.validate(df, where="training features")
     df = df.sort_values(["dataset", "time_gps_s", "sv_id"], kind="stable", ignore_index=True)
-    blocks = split_blocks(df, split)
+    if not isinstance(split, TimeSplit):
+        split = TimeSplit.from_frames([df], split)
+    check_window(kind, params, split)
+    blocks = split.split(df)
     train, val, test = blocks["train"], blocks["val"], blocks["test"]
     names = "+".join(sorted(map(str, pd.unique(df["dataset"])))) or "features"
     if not len(train) or not len(test):
-        raise MissingDataError(f"{names}: split {list(split)} leaves {len(train)} training "
-                               f"and {len(test)} test rows")
+        raise MissingDataError(f"{names}: split {list(split.fractions)} leaves {len(train)} "
+                               f"training and {len(test)} test rows")
     if train["is_nlos"].nunique() < 2:
         raise MissingDataError(f"{names}: the training block holds one class only")
     model, train_s = fit_timed(kind, params, train, val)
     test_metrics, p_test, e_test = score(model, test)
     val_metrics = score(model, val)[0] if len(val) else {}
     return FitResult(model, df, blocks, train_s, test_metrics, val_metrics, p_test, e_test)
-
-
-def seen_spans(blocks: dict[str, pd.DataFrame]) -> dict[str, list[list[float]]]:
-    """Per dataset, the time spans ``[t_first, t_last]`` (GPS s) of the training and
-    validation blocks of each sequence: the data a model has seen, so that a later comparison
-    can leave it out."""
-    seen = pd.concat([blocks["train"], blocks["val"]])
-    out: dict[str, list[list[float]]] = {}
-    for (ds, _seq), g in seen.groupby(["dataset", "sequence"], sort=True):
-        out.setdefault(str(ds), []).append([float(g["time_gps_s"].min()),
-                                            float(g["time_gps_s"].max())])
-    return out
 
 
 # --------------------------------------------------------------------------- the stage
@@ -268,7 +254,7 @@ def given_or_loaded_tables(ctx: PipelineContext, names, tables, stage: str):
 
 
 def default_train_dir(ctx: PipelineContext, names, kind: str) -> Path:
-    return ctx.experiment_dir / train_set_name(names) / "train" / kind
+    return ctx.experiment_dir / train_set(names).name / "train" / kind
 
 
 def train_model(ctx: PipelineContext, dataset_names, kind: str, out_dir=None, *,
@@ -281,24 +267,32 @@ def train_model(ctx: PipelineContext, dataset_names, kind: str, out_dir=None, *,
     ``cached``.
     """
     cfg = ctx.config
-    names = parse_train_set(dataset_names)
+    names = train_set(dataset_names).datasets
     if kind not in MODEL_KINDS:
         raise ConfigError(f"unknown model '{kind}'; known: {list(MODEL_KINDS)}")
     check_model_params(ctx)
+    given = tables is not None
     tables, digests = given_or_loaded_tables(ctx, names, tables, "train")
     out_dir = Path(out_dir) if out_dir else default_train_dir(ctx, names, kind)
     params = model_params(cfg, kind)
     from gnss_outliers.models.base import build_model
     # the resolved parameters: a changed default (the feature set, say) retrains
+    st = cfg.stages.train
+    # given frames carry their own epochs; else every drive is cut over all its datasets
+    split = (TimeSplit.from_frames([tables[n] for n in names], st.split, st.guard_s) if given
+             else time_split(ctx, names))
     key = {"features": digests, "kind": kind, "params": build_model(kind, params).params,
            "seed": cfg.seed, "split": list(cfg.stages.train.split),
+           "guard_s": cfg.stages.train.guard_s,
+           "cuts": {d: list(b.cuts_gps_s) for d, b in split.drives.items()},
            "tracking": [ctx.tracking_uri(), ctx.mlflow_experiment],
            "register": cfg.stages.train.register_models,
            "registered_name": registered_model_name(cfg, kind, names)}
     if not force and not _artifact_ok(out_dir / "model"):
         force = True
     res = run_stage("train", out_dir, key,
-                    lambda: _train_compute(ctx, names, kind, params, tables, digests, out_dir),
+                    lambda: _train_compute(ctx, names, kind, params, tables, digests, split,
+                                           out_dir),
                     force=force, provenance={"dataset": "+".join(names), "model_kind": kind})
     return {**res.summary, "out_dir": str(out_dir), "artifact": str(out_dir / "model"),
             "cached": res.skipped}
@@ -314,10 +308,10 @@ def _artifact_ok(path: Path) -> bool:
 
 
 def _train_compute(ctx: PipelineContext, names, kind, params, tables, digests,
-                   out_dir: Path) -> StageOutput:
+                   split: TimeSplit, out_dir: Path) -> StageOutput:
     cfg = ctx.config
     df = pd.concat([tables[n] for n in names], ignore_index=True)
-    fit = fit_on_blocks(df, kind, params, cfg.stages.train.split)
+    fit = fit_on_blocks(df, kind, params, split)
     model, blocks, train_s, df = fit.model, fit.blocks, fit.train_s, fit.frame
     train, val, test = blocks["train"], blocks["val"], blocks["test"]
     test_metrics, val_metrics, p_test, e_test = (fit.test_metrics, fit.val_metrics, fit.p_test,
@@ -341,7 +335,10 @@ def _train_compute(ctx: PipelineContext, names, kind, params, tables, digests,
         "feature_names": list(model.feature_names_),
         "calibration": model.calibrator_.to_state(),
         "label_rule": model.label_rule_, "split": list(cfg.stages.train.split),
+        "guard_s": cfg.stages.train.guard_s,
+        "cuts_gps_s": {d: list(b.cuts_gps_s) for d, b in split.drives.items()},
         "class_balance": {b: class_balance(blocks[b]) for b in BLOCKS},
+        "guard_rows": int(len(df) - sum(len(blocks[b]) for b in BLOCKS)),
         "decision_threshold": float(model.threshold_),
         "test": test_metrics, "val": val_metrics,
         "baselines": baselines,
@@ -353,7 +350,7 @@ def _train_compute(ctx: PipelineContext, names, kind, params, tables, digests,
 
     # predictions over every row (deep models see the full history of each track)
     p_all, e_all = model.predict(df)
-    block_of = np.empty(len(df), dtype=object)
+    block_of = np.full(len(df), "guard", dtype=object)   # rows in a gap between blocks
     for b in BLOCKS:
         block_of[blocks[b].index.to_numpy()] = b
 
@@ -373,7 +370,7 @@ def _train_compute(ctx: PipelineContext, names, kind, params, tables, digests,
     reg_name = registered_model_name(cfg, kind, names)
     uri = ctx.tracking_uri()
     with tracked_run(ctx.mlflow_experiment, uri, ctx.workspace,
-                     f"train-{kind}-{train_set_name(names)}",
+                     f"train-{kind}-{train_set(names).name}",
                      tags={"stage": "train", "model_kind": kind, "dataset": "+".join(names),
                            "feature_set": model.params["feature_set"],
                            **{f"data_sha256.{n}": d for n, d in digests.items()},
@@ -397,8 +394,9 @@ def _train_compute(ctx: PipelineContext, names, kind, params, tables, digests,
                             **flatten_metrics(baselines, "baseline."),
                             "train_s": train_s})
         # the artifact carries the run id; written under a temporary name, then renamed
-        training = {"datasets": list(names), "train_set": train_set_name(names),
-                    "seen_spans_gps_s": seen_spans(blocks)}
+        training = {"datasets": list(names), "train_set": train_set(names).name,
+                    "drives": sorted(set(split.drives)),
+                    "seen_drive_spans_gps_s": seen_spans(blocks)}
         art = model.save(out_dir / "model", metrics={"test": test_metrics},
                          mlflow_run_id=run_id, training=training)
         model_uri = log_pyfunc_model(art, model.feature_names_, test.head(8))

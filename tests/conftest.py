@@ -1,4 +1,10 @@
-"""Shared fixtures: the real-data directory and small seeded helpers."""
+"""Shared fixtures: the real-data directory and small seeded helpers.
+
+Every test that reads the real data (through ``data_dir``, ``tst_dir`` or ``berlin_dir``, at any
+depth of its fixtures) must carry the ``real_data`` marker: collection fails otherwise, so that
+``-m "not real_data"`` is a true offline run. Without the data directory those tests skip with
+a reason, unless ``GNSS_OUTLIERS_REQUIRE_DATA=1`` (CI), where they fail.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +15,8 @@ import numpy as np
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
+DATA_FIXTURES = ("data_dir", "tst_dir", "berlin_dir")
+REQUIRE_ENV = "GNSS_OUTLIERS_REQUIRE_DATA"
 
 
 def _data_dir() -> Path | None:
@@ -26,8 +34,20 @@ def data_dir() -> Path:
     """The real datasets' root (``GNSS_OUTLIERS_DATA``); tests needing it skip with a reason."""
     d = _data_dir()
     if d is None:
+        if os.environ.get(REQUIRE_ENV) == "1":
+            pytest.fail(f"real data directory not found ({REQUIRE_ENV}=1): set "
+                        f"GNSS_OUTLIERS_DATA", pytrace=False)
         pytest.skip("real data directory not found: set GNSS_OUTLIERS_DATA")
     return d
+
+
+def pytest_collection_modifyitems(config, items):
+    unmarked = [item.nodeid for item in items
+                if set(DATA_FIXTURES) & set(getattr(item, "fixturenames", ()))
+                and item.get_closest_marker("real_data") is None]
+    if unmarked:
+        raise pytest.UsageError("tests reading the real data without the real_data marker: "
+                                + ", ".join(unmarked))
 
 
 @pytest.fixture(scope="session")

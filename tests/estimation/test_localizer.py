@@ -194,6 +194,7 @@ def tst_real(tst_dir):
     return obs, gt, wls
 
 
+@pytest.mark.real_data
 def test_real_tst_cauchy_batch_and_online(tst_real):
     """Measured: batch 5.7 m, online 6.7 m mean 2-D (485 epochs); bounds with margin."""
     from gnss_outliers.estimation.variants import make_noise
@@ -268,6 +269,7 @@ def test_periodic_smoother_restart_keeps_the_solution():
     assert errs[20] < errs[None] + 0.3, errs
 
 
+@pytest.mark.real_data
 def test_lock_on_guard_recovers_a_redescending_kernel_online(tst_real):
     """On TST, Tukey 85 % online locks onto wrong solutions (every satellite rejected, the
     motion prior drifting) unless the guard re-solves such epochs Gaussian first. (The case

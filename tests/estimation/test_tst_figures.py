@@ -33,6 +33,7 @@ def tst(tst_dir):
     return obs, gt, r.wls
 
 
+@pytest.mark.real_data
 @pytest.mark.parametrize("variant", sorted(BEFORE))
 def test_split_localizer_reproduces_the_tst_figures(tst, variant):
     obs, gt, wls = tst

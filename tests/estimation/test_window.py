@@ -96,6 +96,7 @@ def test_unknown_online_solver_is_refused():
         LocalizerSettings(online_solver="window", window_s=0.0)
 
 
+@pytest.mark.real_data
 def test_berlin_window_keeps_an_aggressive_kernel_locked(berlin_dir):
     """First 100 s of smartLoc Berlin, one-sided Cauchy 50 %: the fixed-lag smoother loses
     the satellites to the kernel under NLOS (about 31 m), the re-solved window does not

@@ -95,6 +95,7 @@ def test_duplicate_and_unsorted_epochs_are_counted(tmp_path):
     assert np.all(np.diff(t) >= 0) and len(np.unique(t)) == 3 and len(r.table) == 9
 
 
+@pytest.mark.real_data
 def test_nav_garbled_number_names_line(tmp_path, tst_dir):
     lines = (tst_dir / "hksc1180.19n").read_text().splitlines()
     lines[9] = lines[9][:10] + "X" + lines[9][11:]
@@ -169,6 +170,7 @@ def test_nav_rinex2_prn_must_be_two_digits(tmp_path):
         assert e.value.line == 3
 
 
+@pytest.mark.real_data
 def test_nav_rinex3_prn_must_be_two_digits(tmp_path, tst_dir):
     lines = (tst_dir / "hksc1180.19n").read_text().splitlines()
     lines[7] = "G.1" + lines[7][3:]

@@ -89,6 +89,6 @@ FAST_PARAMS = {
 
 
 def split_frames(df: pd.DataFrame):
-    """Train / validation / test by time blocks (70/15/15)."""
-    from gnss_outliers.models.base import time_block_split
-    return time_block_split(df, (0.7, 0.15, 0.15))
+    """Train / validation / test by time blocks (70/15/15, no guard gap)."""
+    from gnss_outliers.features.splits import TimeSplit
+    return tuple(TimeSplit.from_frames([df], (0.7, 0.15, 0.15), guard_s=0.0).split(df).values())

@@ -51,6 +51,16 @@ def test_ddp_on_two_processes_matches_one_process(trained):
     assert abs(m1["nlos_f1"] - m2["nlos_f1"]) <= F1_TOLERANCE, (m1["nlos_f1"], m2["nlos_f1"])
     for a, b in ((one.best_val_loss_, ddp.best_val_loss_), (m1["rmse_m"], m2["rmse_m"])):
         assert abs(a - b) <= RELATIVE_TOLERANCE * a, (a, b)
+    # two ranks ran, in two other processes, each on about half the training rows
+    import os
+    assert len(ddp.ranks_) == 2 and [r["rank"] for r in ddp.ranks_] == [0, 1]
+    assert {r["world_size"] for r in ddp.ranks_} == {2}
+    pids = {r["pid"] for r in ddp.ranks_}
+    assert len(pids) == 2 and os.getpid() not in pids
+    rows = [r["rows"] for r in ddp.ranks_]
+    assert abs(rows[0] - rows[1]) <= 2 * PARAMS["max_epochs"], rows   # dealt out evenly
+    assert len(one.ranks_) == 1 and one.ranks_[0]["world_size"] == 1
+    assert one.ranks_[0]["rows"] == pytest.approx(sum(rows), rel=0.02)
     # the per-epoch curves came back from the ranks, and the best weights with them
     assert len(ddp.history_) == ddp.epochs_run_ == PARAMS["max_epochs"]
     assert min(h["val_loss"] for h in ddp.history_) == pytest.approx(ddp.best_val_loss_)

@@ -6,7 +6,6 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from gnss_outliers.models.base import time_block_split
 from gnss_outliers.models.metrics import (classification_metrics, evaluate,
                                           regression_metrics, tune_threshold)
 
@@ -55,22 +54,3 @@ def test_tune_threshold_separates_and_beats_default():
     thr2, acc = tune_threshold(y, p, metric="accuracy")
     assert acc == pytest.approx(1.0)
     assert evaluate(y, p, np.zeros(2000), np.zeros(2000), thr)["nlos_f1"] == pytest.approx(1.0)
-
-
-def test_time_block_split_by_sequence_and_epoch():
-    rows = []
-    for seq, t0 in (("a", 0.0), ("b", 1000.0)):
-        for t in range(100):
-            for sv in ("G01", "G02", "G03"):
-                rows.append((t0 + t, sv, "d", seq))
-    df = pd.DataFrame(rows, columns=["time_gps_s", "sv_id", "dataset", "sequence"])
-    tr, va, te = time_block_split(df, (0.7, 0.15, 0.15))
-    assert len(tr) + len(va) + len(te) == len(df)
-    for seq in ("a", "b"):
-        a, b, c = (x[x.sequence == seq].time_gps_s for x in (tr, va, te))
-        assert a.max() < b.min() and b.max() < c.min()  # blocks follow time
-        assert len(a.unique()) == 70 and len(b.unique()) == 15 and len(c.unique()) == 15
-    # an epoch's satellites stay together
-    assert not set(tr.time_gps_s) & set(va.time_gps_s)
-    with pytest.raises(ValueError):
-        time_block_split(df, (0.5, 0.2))

@@ -184,6 +184,13 @@ def test_config_names_come_from_the_light_estimation_registry():
     assert out.stdout.split() == ["msm_vbi", "window"]
 
 
+def test_split_defaults_are_those_of_the_splits_room():
+    from gnss_outliers.features import splits
+    from gnss_outliers.pipelines.config import TrainStage
+    assert TrainStage().guard_s == splits.DEFAULT_GUARD_S
+    assert TrainStage().split == splits.DEFAULT_FRACTIONS
+
+
 def test_builtin_catalog_entries_say_where_they_are_from():
     cat = load_catalog()
     for name, entry in cat.datasets.items():
@@ -218,3 +225,52 @@ def test_a_store_this_process_set_is_not_taken_for_the_users_choice(tmp_path, mo
     assert tracking_uri(None, tmp_path / "b") == f"sqlite:///{(tmp_path / 'b').resolve()}/mlflow.db"
     monkeypatch.setenv("MLFLOW_TRACKING_URI", "sqlite:///elsewhere.db")  # the user's own
     assert tracking_uri(None, tmp_path / "b") == "sqlite:///elsewhere.db"
+
+
+def test_drives_group_the_receivers_of_one_recording(tmp_path):
+    cat = load_catalog(env=False)
+    tst = [f"urbannav_hk2021_tst_{r}" for r in ("novatel", "ublox", "xiaomi")]
+    assert {cat.drive(n) for n in tst} == {"urbannav_hk2021_tst"}
+    assert cat.siblings("urbannav_hk2021_tst_ublox") == tst
+    assert cat.siblings("urbannav_hk2021_mk_xiaomi") == ["urbannav_hk2021_mk_novatel",
+                                                         "urbannav_hk2021_mk_xiaomi"]
+    # one Berlin recording, three preprocessings
+    assert set(cat.siblings("smartloc_berlin")) == {"smartloc_berlin", "smartloc_berlin_full",
+                                                    "smartloc_berlin_rtklib"}
+    # unset: a drive of its own
+    assert cat.drive("urbannav_hk_tst") == "urbannav_hk_tst"
+    assert cat.siblings("gsdc2021_mtv_pixel5") == ["gsdc2021_mtv_pixel5"]
+    assert cat.properties("urbannav_hk2021_wp_novatel") == {
+        "receiver": "novatel", "place": "hk_wp", "city": "hong_kong",
+        "drive": "urbannav_hk2021_wp"}
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("datasets:\n  x:\n    reader: synthetic\n    drive: Car One\n")
+    with pytest.raises(ConfigError, match="x.drive"):
+        load_catalog([bad], env=False)
+    span = tmp_path / "span.yaml"
+    span.write_text("datasets:\n  x:\n    reader: synthetic\n    time_span_gps_s: [5.0, 1.0]\n")
+    with pytest.raises(ConfigError, match="time_span_gps_s ends"):
+        load_catalog([span], env=False)
+
+
+def test_time_span_cuts_the_drive_at_ingest(tmp_path):
+    from gnss_outliers.features import schemas as S
+    from gnss_outliers.pipelines.context import make_context
+    from gnss_outliers.pipelines.stages import run_dataset_stage
+
+    entry = ("datasets:\n  d:\n    reader: synthetic\n    constellations: [G, E, C]\n"
+             "    options: {preset: synthetic_dense, settings: {duration_s: 60, rate_hz: 1, "
+             "seed: 3}}\n")
+    (tmp_path / "whole.yaml").write_text(entry)
+    ctx = make_context(None, catalogs=[tmp_path / "whole.yaml"], workspace=tmp_path / "w1")
+    whole = run_dataset_stage(ctx, "ingest", "d").table("observations", S.OBSERVATIONS)
+    t = whole["time_gps_s"].drop_duplicates().sort_values().to_numpy()
+    cut = entry + f"    time_span_gps_s: [{t[10]}, {t[39]}]\n"
+    (tmp_path / "cut.yaml").write_text(cut)
+    ctx = make_context(None, catalogs=[tmp_path / "cut.yaml"], workspace=tmp_path / "w2")
+    res = run_dataset_stage(ctx, "ingest", "d")
+    part = res.table("observations", S.OBSERVATIONS)
+    assert part["time_gps_s"].nunique() == 30
+    assert part["time_gps_s"].between(t[10], t[39]).all()
+    assert res.summary["epochs_outside_time_span"] == 30 and res.summary["epochs"] == 30
+    assert res.table("wls", S.WLS)["time_gps_s"].between(t[10], t[39]).all()

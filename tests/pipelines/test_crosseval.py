@@ -9,6 +9,7 @@ import pytest
 from feature_frames import context, two_dataset_tables
 
 from gnss_outliers.features.feature_sets import DEFAULT_FEATURE_SET, feature_set
+from gnss_outliers.features.splits import TimeSplit
 from gnss_outliers.pipelines import crosseval
 from gnss_outliers.pipelines.config import ExperimentConfig, Parallel
 from gnss_outliers.pipelines.errors import ConfigError
@@ -108,7 +109,7 @@ def test_same_seed_same_numbers_and_backends_agree(first_run, tables, tmp_path):
         with open(f"{s['out_dir']}/{f}", "rb") as a, open(f"{again['out_dir']}/{f}", "rb") as b:
             assert a.read() == b.read(), f
     # the process pool (spawned workers) gives the same job results
-    specs = [sp for sp in crosseval.job_specs(context(cfg))
+    specs = [sp for sp in crosseval.job_specs(context(cfg), TimeSplit.from_frames(tables.values()))
              if sp.kind in ("xgboost", "cn0_threshold")]
     seq = crosseval.run_jobs(specs, tables, Parallel(backend="sequential"))
     proc = crosseval.run_jobs(specs, tables, Parallel(backend="processes", n_jobs=2))
@@ -165,4 +166,25 @@ def test_subsample_keeps_whole_epochs(tables):
 def test_config_errors(tmp_path, tables):
     cfg = ExperimentConfig.model_validate({"experiment": "x", "datasets": ["synthetic_dense"]})
     with pytest.raises(ConfigError, match="neither train_sets nor leave_one_out"):
-        crosseval.job_specs(context(cfg))
+        crosseval.evaluate(context(cfg), tables=tables)
+
+
+def test_a_sibling_receiver_is_in_distribution_on_its_test_block(tables):
+    # a second receiver on the car of synthetic_dense: the same epochs and satellites
+    dense = tables["synthetic_dense"].assign(drive="car")
+    sibling = dense.assign(dataset="urbannav_hk2021_tst_xiaomi",
+                           cn0_dbhz=dense["cn0_dbhz"] - 5.0)
+    both = {"synthetic_dense": dense, "urbannav_hk2021_tst_xiaomi": sibling,
+            "smartloc_berlin": tables["smartloc_berlin"]}
+    split = TimeSplit.from_frames(both.values())
+    spec = crosseval.JobSpec(kind="xgboost", params={"n_estimators": 10}, split=split,
+                             train_set=("synthetic_dense",),
+                             test_sets=("urbannav_hk2021_tst_xiaomi", "smartloc_berlin"),
+                             importance_repeats=1, importance_rows=200, scatter_points=100)
+    rows = pd.DataFrame(crosseval.run_job(spec, both)["rows"])
+    kind = rows.groupby("test_set")["test_kind"].first().to_dict()
+    assert kind == {"synthetic_dense": "ID", "urbannav_hk2021_tst_xiaomi": "ID",
+                    "smartloc_berlin": "OOD"}
+    n = rows[rows["label_source"] == "label"].groupby("test_set")["n_rows"].first()
+    assert n["urbannav_hk2021_tst_xiaomi"] == len(split.test_rows(sibling)) < len(sibling)
+    assert n["smartloc_berlin"] == len(both["smartloc_berlin"])

@@ -18,6 +18,7 @@ from live_processes import live_descendants, wait_gone
 
 from gnss_outliers.features import schemas as S
 from gnss_outliers.features.tables import read_table
+from gnss_outliers.features.splits import TimeSplit
 from gnss_outliers.pipelines import crosseval, localize
 from gnss_outliers.pipelines import model_registry as registry
 from gnss_outliers.pipelines.config import ExperimentConfig, Parallel
@@ -66,7 +67,8 @@ def _same_job_results(a: list[dict], b: list[dict]) -> None:
 
 
 def test_crosseval_jobs_on_an_own_local_cluster_match_sequential(tmp_path, tables):
-    specs = [s for s in crosseval.job_specs(context(_ce_config(tmp_path)))
+    specs = [s for s in crosseval.job_specs(context(_ce_config(tmp_path)),
+                                           TimeSplit.from_frames(tables.values()))
              if s.kind in ("xgboost", "cn0_threshold")]
     seq = crosseval.run_jobs(specs, tables, Parallel(backend="sequential"))
     before = live_descendants()

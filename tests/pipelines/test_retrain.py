@@ -15,7 +15,8 @@ from gnss_outliers.pipelines import cli
 from gnss_outliers.pipelines import model_registry as registry
 from gnss_outliers.pipelines.config import Promotion
 from gnss_outliers.pipelines.context import make_context
-from gnss_outliers.pipelines.retrain import (decide, drop_seen, evaluation_data, lock_path,
+from gnss_outliers.features.splits import TimeSplit, drop_seen
+from gnss_outliers.pipelines.retrain import (decide, evaluation_data, lock_path,
                                              promote_if_better)
 
 
@@ -97,7 +98,8 @@ def _artifact(tmp_path, tag: str, train: pd.DataFrame, flip: bool, seen=None):
 def test_evaluation_data_is_heldout_plus_ood_less_what_either_model_saw():
     tables = {"a": cn0_rule_table("a", 1000, 1), "b": cn0_rule_table("b", 500, 2)}
     t_a = tables["a"]["time_gps_s"]
-    full = evaluation_data(tables, "a", (0.7, 0.15, 0.15), "heldout_and_ood", [])
+    split = TimeSplit.from_frames(tables.values())
+    full = evaluation_data(tables, "a", split, "heldout_and_ood", [])
     # a's last 15 % of epochs and all of b
     assert set(full["dataset"]) == {"a", "b"}
     assert (full["dataset"] == "b").sum() == 500
@@ -107,12 +109,21 @@ def test_evaluation_data_is_heldout_plus_ood_less_what_either_model_saw():
     t0 = float(held_a["time_gps_s"].min())
     seen = [{"training": {"seen_spans_gps_s": {"a": [[t0, t0 + 5]]}}},
             {"training": {"seen_spans_gps_s": {"b": [[1e9, 1e9 + 10]]}}}]
-    less = evaluation_data(tables, "a", (0.7, 0.15, 0.15), "heldout_and_ood", seen)
+    less = evaluation_data(tables, "a", split, "heldout_and_ood", seen)
     assert less["time_gps_s"][less["dataset"] == "a"].min() > t0 + 5
     assert (less["time_gps_s"][less["dataset"] == "b"] > 1e9 + 10).all()
-    assert len(drop_seen(tables["b"], [[1e9, 1e9 + 10]])) == 500 - 11 * 5
-    only_ood = evaluation_data(tables, "a", (0.7, 0.15, 0.15), "ood", [])
+    assert len(drop_seen(tables["b"], {"b": [[1e9, 1e9 + 10]]})) == 500 - 11 * 5
+    only_ood = evaluation_data(tables, "a", split, "ood", [])
     assert set(only_ood["dataset"]) == {"b"}
+    # the spans a new artifact records are per drive: a sibling of a counts as seen
+    sib = {**tables, "a2": tables["a"].assign(dataset="a2", drive="car"),
+           "a": tables["a"].assign(drive="car")}
+    split = TimeSplit.from_frames(sib.values())
+    seen = [{"training": {"seen_drive_spans_gps_s": {"car": [[t0, t0 + 5]]}}}]
+    both = evaluation_data(sib, "a", split, "heldout_and_ood", seen)
+    assert set(both["dataset"]) == {"a", "a2", "b"}
+    for d in ("a", "a2"):   # the sibling never trained on is held to the drive's test block
+        assert both["time_gps_s"][both["dataset"] == d].min() > t0 + 5
 
 
 @pytest.mark.slow  # MLflow's SQLite schema set-up alone takes ~15-30 s

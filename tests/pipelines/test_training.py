@@ -53,7 +53,9 @@ def test_train_writes_summary_artifact_predictions_and_mlflow(tmp_path, tables):
         assert 0 <= disk["test"][k] < np.inf, k
     assert disk["train_s"] > 0
     bal = disk["class_balance"]
-    assert sum(bal[b]["rows"] for b in ("train", "val", "test")) == 160 * 8
+    # every row is in a block or in a guard gap between two (20 s before each cut)
+    assert sum(bal[b]["rows"] for b in ("train", "val", "test")) + disk["guard_rows"] == 160 * 8
+    assert disk["guard_rows"] == 2 * 20 * 8
     assert bal["test"]["n_nlos"] + bal["test"]["n_los"] == bal["test"]["rows"]
     base = disk["baselines"]["cn0_threshold"]
     assert 0 < base["nlos_f1"] <= 1 and np.isfinite(base["feature_threshold"])
@@ -69,10 +71,12 @@ def test_train_writes_summary_artifact_predictions_and_mlflow(tmp_path, tables):
     df = tables["synthetic_dense"]
     merged = df.merge(preds, on=["time_gps_s", "sv_id"])
     np.testing.assert_allclose(model.predict_proba(merged), merged["p_nlos"], rtol=1e-6)
-    # blocks follow time within each sequence: train < val < test
-    for _, g in merged.groupby("sequence"):
-        t = {b: g.loc[g["block"] == b, "time_gps_s"] for b in ("train", "val", "test")}
-        assert t["train"].max() < t["val"].min() and t["val"].max() < t["test"].min()
+    # blocks follow time over the whole drive (not per sequence): train < val < test, each
+    # gap at least the 20-s guard
+    t = {b: merged.loc[merged["block"] == b, "time_gps_s"] for b in ("train", "val", "test")}
+    assert t["val"].min() - t["train"].max() > 20 - 1e-6
+    assert t["test"].min() - t["val"].max() > 20 - 1e-6
+    assert set(merged["block"]) == {"train", "val", "test", "guard"}
     # the test metrics are those of the test block's predictions
     test = merged[merged["block"] == "test"]
     yp = test["p_nlos"] >= disk["decision_threshold"]
@@ -122,7 +126,7 @@ def test_train_writes_summary_artifact_predictions_and_mlflow(tmp_path, tables):
                                              cache_dir=tmp_path / "cache")
     assert read_verified(local)[0]["files"] == manifest["files"]
     assert manifest["training"]["datasets"] == ["synthetic_dense"]
-    assert set(manifest["training"]["seen_spans_gps_s"]) == {"synthetic_dense"}
+    assert set(manifest["training"]["seen_drive_spans_gps_s"]) == {"synthetic_dense"}  # its drive
     with pytest.raises(MissingDataError, match="not in the model registry"):
         model_registry.resolve_model_uri(f"models:/{name}@nope", uri,
                                          cache_dir=tmp_path / "cache")
@@ -156,7 +160,9 @@ def test_bad_inputs_are_named(tmp_path, tables):
         "train": {"params": {"svm": {"n_componentz": 3}}}}})
     with pytest.raises(ConfigError, match="n_componentz"):
         training.train_model(context(bad), ["synthetic_dense"], "svm", tables=tables)
-    assert training.parse_train_set("a+b") == ("a", "b")
+    assert training.train_set("a+b").datasets == ("a", "b")
+    with pytest.raises(ConfigError, match="empty train set"):
+        training.train_model(context(cfg), "+", "svm", tables=tables)
 
 
 def test_cli_train_prints_summary(tmp_path, tables, monkeypatch, capsys):
@@ -168,6 +174,9 @@ def test_cli_train_prints_summary(tmp_path, tables, monkeypatch, capsys):
     monkeypatch.setattr(training, "load_feature_tables",
                         lambda ctx, names, force=(): (
                             {n: tables[n] for n in names}, {n: "x" for n in names}))
+    # the drive's epochs are those of the frames standing in for the features stage
+    monkeypatch.setattr(training.stages, "drive_epochs", lambda ctx, names: {
+        n: tables[n]["time_gps_s"].to_numpy() for n in names})
     rc = cli.main(["train", "--dataset", "synthetic_dense", "--model", "svm", "--config",
                    str(cfg_path), "--out", str(tmp_path / "out")])
     assert rc == 0
