@@ -14,6 +14,7 @@ datasets:
     receiver: ublox_m8t
     place: hk_tst
     city: hong_kong
+    licence: "UrbanNav (PolyU IPNL), as shipped in GraphGNSSLib (GPLv3 repository); cite UrbanNav"
     description: UrbanNav Hong Kong Tsim Sha Tsui, u-blox M8T, 1 Hz, deep urban (2019-04-28)
     source: >-
       UrbanNav-HK-Data20190428 (PolyU IPNL), as shipped in github.com/weisongwen/GraphGNSSLib,
@@ -34,6 +35,7 @@ datasets:
     receiver: ublox_m8t
     place: berlin_potsdamer_platz
     city: berlin
+    licence: "CC BY-SA 4.0 (smartLoc, TU Chemnitz)"
     drive: smartloc_berlin_potsdamer_platz
     description: smartLoc Berlin Potsdamer Platz, libRSF preprocessing, ~5 Hz, GPS+GLONASS, dense urban
     source: >-
@@ -54,6 +56,7 @@ datasets:
     receiver: ublox_m8t
     place: berlin_potsdamer_platz
     city: berlin
+    licence: "CC BY-SA 4.0 (smartLoc, TU Chemnitz)"
     drive: smartloc_berlin_potsdamer_platz
     description: >-
       smartLoc Berlin Potsdamer Platz from the raw files, 5 Hz, GPS+GLONASS, dense urban: RINEX
@@ -80,6 +83,7 @@ datasets:
     receiver: ublox_m8t
     place: berlin_potsdamer_platz
     city: berlin
+    licence: "CC BY-SA 4.0 (smartLoc, TU Chemnitz)"
     drive: smartloc_berlin_potsdamer_platz
     description: smartLoc Berlin Potsdamer Platz, RTKLIB preprocessing (range3 lines)
     source: smartLoc (TU Chemnitz, CC BY-SA 4.0) via github.com/TUC-ProAut/libRSF datasets/smartLoc-RTKLIB
@@ -103,6 +107,7 @@ datasets:
     receiver: ublox_f9p
     place: hk_tst
     city: hong_kong
+    licence: "UrbanNav (PolyU IPNL; MIT repository, other copies CC BY-NC-SA 4.0): research use, cite UrbanNav"
     drive: urbannav_hk2021_tst
     description: UrbanNav Hong Kong 2021 Tsim Sha Tsui, medium urban (2021-05-17), u-blox F9P, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
@@ -123,6 +128,7 @@ datasets:
     receiver: xiaomi_mi8
     place: hk_tst
     city: hong_kong
+    licence: "UrbanNav (PolyU IPNL; MIT repository, other copies CC BY-NC-SA 4.0): research use, cite UrbanNav"
     drive: urbannav_hk2021_tst
     description: UrbanNav Hong Kong 2021 Tsim Sha Tsui, medium urban (2021-05-17), Xiaomi Mi 8 phone, GPS only, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
@@ -143,6 +149,7 @@ datasets:
     receiver: novatel
     place: hk_tst
     city: hong_kong
+    licence: "UrbanNav (PolyU IPNL; MIT repository, other copies CC BY-NC-SA 4.0): research use, cite UrbanNav"
     drive: urbannav_hk2021_tst
     description: UrbanNav Hong Kong 2021 Tsim Sha Tsui, medium urban (2021-05-17), NovAtel, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
@@ -163,6 +170,7 @@ datasets:
     receiver: ublox_f9p
     place: hk_wp
     city: hong_kong
+    licence: "UrbanNav (PolyU IPNL; MIT repository, other copies CC BY-NC-SA 4.0): research use, cite UrbanNav"
     drive: urbannav_hk2021_wp
     description: UrbanNav Hong Kong 2021 Whampoa, deep urban (2021-05-21), u-blox F9P, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
@@ -183,6 +191,7 @@ datasets:
     receiver: xiaomi_mi8
     place: hk_wp
     city: hong_kong
+    licence: "UrbanNav (PolyU IPNL; MIT repository, other copies CC BY-NC-SA 4.0): research use, cite UrbanNav"
     drive: urbannav_hk2021_wp
     description: UrbanNav Hong Kong 2021 Whampoa, deep urban (2021-05-21), Xiaomi Mi 8 phone, GPS only, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
@@ -203,6 +212,7 @@ datasets:
     receiver: novatel
     place: hk_wp
     city: hong_kong
+    licence: "UrbanNav (PolyU IPNL; MIT repository, other copies CC BY-NC-SA 4.0): research use, cite UrbanNav"
     drive: urbannav_hk2021_wp
     description: UrbanNav Hong Kong 2021 Whampoa, deep urban (2021-05-21), NovAtel, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
@@ -223,6 +233,7 @@ datasets:
     receiver: xiaomi_mi8
     place: hk_mk
     city: hong_kong
+    licence: "UrbanNav (PolyU IPNL; MIT repository, other copies CC BY-NC-SA 4.0): research use, cite UrbanNav"
     drive: urbannav_hk2021_mk
     description: UrbanNav Hong Kong 2021 Mongkok, harsh urban (2021-05-18), Xiaomi Mi 8 phone, GPS only, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
@@ -241,6 +252,7 @@ datasets:
     receiver: novatel
     place: hk_mk
     city: hong_kong
+    licence: "UrbanNav (PolyU IPNL; MIT repository, other copies CC BY-NC-SA 4.0): research use, cite UrbanNav"
     drive: urbannav_hk2021_mk
     description: UrbanNav Hong Kong 2021 Mongkok, harsh urban (2021-05-18), NovAtel, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
@@ -259,6 +271,7 @@ datasets:
     receiver: pixel5
     place: mountain_view
     city: mountain_view
+    licence: "GSDC terms (Google), republished in an Apache-2.0 repository"
     description: >-
       Google Smartphone Decimeter Challenge 2021, 2021-04-28-US-MTV-1, Pixel 5 phone, suburban
       Mountain View, 1 Hz, GPS L1 C/A (only GPS navigation is there), threshold labels
@@ -283,6 +296,7 @@ datasets:
     receiver: synthetic
     place: synthetic_dense
     city: synthetic
+    licence: "generated by the package (MIT)"
     description: generated dense urban drive (tall buildings, narrow streets; Hong Kong-like)
     source: generated by the package, no files needed
     constellations: [G, E, C]
@@ -297,6 +311,7 @@ datasets:
     receiver: synthetic
     place: synthetic_suburban
     city: synthetic
+    licence: "generated by the package (MIT)"
     description: generated suburban drive (low buildings, wide streets; Berlin-like place)
     source: generated by the package, no files needed
     constellations: [G, E, C]
@@ -311,6 +326,7 @@ datasets:
     receiver: synthetic
     place: synthetic_open
     city: synthetic
+    licence: "generated by the package (MIT)"
     description: generated open-sky drive (sparse low buildings)
     source: generated by the package, no files needed
     constellations: [G, E, C]

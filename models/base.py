@@ -282,11 +282,11 @@ class OutlierModel:
         raise NotImplementedError
 
     def save(self, path, metrics: dict | None = None, mlflow_run_id: str | None = None,
-             overwrite: bool = True, training: dict | None = None):
+             overwrite: bool = True, training: dict | None = None, card: dict | None = None):
         """Write the artifact folder (see ``models/export.py``); returns its path."""
         from .export import export_artifact
         return export_artifact(self, path, metrics=metrics, mlflow_run_id=mlflow_run_id,
-                               overwrite=overwrite, training=training)
+                               overwrite=overwrite, training=training, card=card)
 
     @classmethod
     def load(cls, path):

@@ -18,7 +18,8 @@ model's raw ``p_nlos`` to the calibrated one, fitted on the validation block, ap
 the graph: ``models/calibration.py``), ``label`` (column, rule, regression target, decision threshold),
 ``training_data_sha256``, ``n_train_rows``, ``metrics``, ``mlflow_run_id`` (optional, set by
 the caller), ``training`` (datasets, train set, the time spans the model saw; set by the
-caller), ``onnx`` (file, opsets, outputs) and ``files`` (name -> sha256).
+caller), ``card`` (a pretrained model's card, ``pipelines/pretrained.py``; optional), ``onnx``
+(file, opsets, outputs) and ``files`` (name -> sha256).
 
 The folder is written under a temporary name beside the target and renamed into place.
 """
@@ -81,7 +82,8 @@ def npy_load(data: bytes) -> np.ndarray:
 
 # ---------------------------------------------------------------------- writing
 def export_artifact(model, path, metrics: dict | None = None, mlflow_run_id: str | None = None,
-                    overwrite: bool = True, training: dict | None = None) -> Path:
+                    overwrite: bool = True, training: dict | None = None,
+                    card: dict | None = None) -> Path:
     """Write ``model`` (fitted) as an artifact folder at ``path``; returns ``path``.
     ``training``: what the model was trained on (datasets, train set name, the time spans of
     its training and validation blocks), recorded in the manifest."""
@@ -132,6 +134,7 @@ def export_artifact(model, path, metrics: dict | None = None, mlflow_run_id: str
         "metrics": to_strict(metrics or {}),
         "mlflow_run_id": mlflow_run_id,
         "training": to_strict(training or {}),
+        **({"card": to_strict(card)} if card else {}),
         "onnx": {"file": "model.onnx", "outputs": list(OUTPUT_NAMES),
                  "opsets": {o.domain or "ai.onnx": o.version for o in onnx_proto.opset_import}},
         "files": {name: sha256_bytes(data) for name, data in sorted(files.items())},

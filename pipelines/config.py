@@ -89,6 +89,7 @@ class DatasetEntry(_Strict):
     sequences: dict[str, tuple[float, float]] = Field(
         default_factory=dict, description="named windows, seconds from the first epoch")
     label_threshold_m: float | None = None
+    licence: str = Field("", description="the data's licence, shown in pretrained model cards")
 
     @field_validator("reader")
     @classmethod
@@ -351,6 +352,43 @@ class LocalizeStage(_Strict):
         return v
 
 
+class PretrainedEntry(_Strict):
+    """One pretrained predictor: a model kind trained (with ``stages.train.params``) on the
+    pooled train set, and what is known to go wrong with it."""
+
+    model: str
+    failure_modes: tuple[str, ...] = ()
+
+    @field_validator("model")
+    @classmethod
+    def _known_model(cls, v):
+        return _only_known(v, MODEL_KINDS, "model")
+
+
+class PretrainedStage(_Strict):
+    """``pipelines/pretrained.py``: the artifacts a package ships as ``pretrained:NAME``."""
+
+    train_set: str = Field("", description="'a+b+...': the pooled datasets; empty: every "
+                                           "dataset of the experiment")
+    models: dict[str, PretrainedEntry] = Field(default_factory=dict)
+    default: str = Field("auto", description="the entry 'pretrained:default' names; 'auto': "
+                         "the best mean out-of-distribution F1 over the protocol's folds")
+    out: str | None = Field(None, description="folder the artifacts go to (default "
+                            "<workspace>/<experiment>/pretrained)")
+    protocol: str = Field("", description="the experiment config whose out-of-distribution "
+                          "folds score the entries for their cards (its evaluate stage, "
+                          "cached; its model parameters must be these); empty: this one's")
+
+    @field_validator("models")
+    @classmethod
+    def _names(cls, v):
+        bad = [n for n in v if not re.fullmatch(r"[a-z0-9][a-z0-9_.-]*", n) or n == "default"]
+        if bad:
+            raise ValueError(f"pretrained names {bad}: lower-case letters, digits, '_', '.', "
+                             f"'-' ('default' is the alias)")
+        return v
+
+
 class Stages(_Strict):
     ingest: IngestSettings = IngestSettings()
     reference: ReferenceStage = ReferenceStage()
@@ -359,6 +397,7 @@ class Stages(_Strict):
     train: TrainStage = TrainStage()
     evaluate: EvaluateStage = EvaluateStage()
     localize: LocalizeStage = LocalizeStage()
+    pretrained: PretrainedStage = PretrainedStage()
 
 
 class Tracking(_Strict):

@@ -1,8 +1,11 @@
 """``gnss-outliers run CONFIG``: every stage of an experiment, reusing what did not change.
 
 ingest -> reference -> features (each dataset) -> train (each train set x model) ->
-evaluate (cross-evaluation, when ``stages.evaluate.train_sets`` is set) -> closed loop
-(localizer baselines and learned strategies, ``pipelines/closed_loop.py``).
+evaluate (cross-evaluation and out-of-distribution folds, when ``stages.evaluate`` sets
+``train_sets`` or ``leave_one_out``) -> pretrained (the artifacts with their model cards, when
+``stages.pretrained.models`` is set: ``pipelines/pretrained.py``) -> closed loop (localizer
+baselines and learned strategies, ``pipelines/closed_loop.py``; skipped without
+``stages.localize`` variants).
 
 Each stage goes through the runner, so a stage whose inputs did not change is reused;
 ``--force STAGE`` (repeatable; ``all`` for everything) reruns one. Progress goes to the log
@@ -13,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import time
+from pathlib import Path
 
 from gnss_outliers.features.strict_json import dumps_strict
 from gnss_outliers.features.tables import atomic_write_json
@@ -21,7 +25,7 @@ from .config import ExperimentConfig, Parallel, config_hash
 from .errors import ConfigError
 from .context import PipelineContext
 from .executor import run_units
-from . import closed_loop, crosseval, training
+from . import closed_loop, crosseval, pretrained, training
 from .stages import dataset_context, features
 from .tracking import flatten_metrics, tracked_run
 
@@ -108,25 +112,34 @@ def run_experiment(ctx: PipelineContext, force=()) -> dict:
 
     t0 = time.perf_counter()
     evaluation = None
-    if cfg.stages.evaluate.train_sets:
+    if cfg.stages.evaluate.train_sets or cfg.stages.evaluate.leave_one_out:
         log.info("stage 3/4: cross-evaluation")
         ev = crosseval.evaluate(ctx, force=("evaluate" in force or "all" in force))
         evaluation = {"out_dir": ev.get("out_dir"), "cached": ev.get("cached"),
                       "headline": ev.get("headline")}
     else:
-        log.info("stage 3/4: cross-evaluation skipped (stages.evaluate.train_sets is empty)")
+        log.info("stage 3/4: cross-evaluation skipped (stages.evaluate sets neither "
+                 "train_sets nor leave_one_out)")
     timings["evaluate_s"] = time.perf_counter() - t0
+    shipped = None
+    if cfg.stages.pretrained.models:
+        folds_csv = Path(evaluation["out_dir"]) / "folds.csv" if evaluation else None
+        shipped = pretrained.build_pretrained(ctx, trained, folds_csv)
 
     t0 = time.perf_counter()
-    log.info("stage 4/4: closed loop on %s",
-             list(cfg.stages.localize.datasets or cfg.datasets))
-    loop = closed_loop.closed_loop(ctx, trained, force)
+    if cfg.stages.localize.variants:
+        log.info("stage 4/4: closed loop on %s",
+                 list(cfg.stages.localize.datasets or cfg.datasets))
+        loop = closed_loop.closed_loop(ctx, trained, force)
+        _log_closed_loop(ctx, loop)
+    else:
+        log.info("stage 4/4: closed loop skipped (stages.localize.variants is empty)")
+        loop = {"out_dir": None, "rows": [], "_text": "closed loop skipped"}
     timings["closed_loop_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - t_start
-    _log_closed_loop(ctx, loop)
 
     summary = {"experiment": cfg.experiment, "datasets": prepared, "trained": trained,
-               "evaluate": evaluation, "closed_loop": {"out_dir": loop["out_dir"],
+               "evaluate": evaluation, "pretrained": shipped, "closed_loop": {"out_dir": loop["out_dir"],
                                                        "rows": loop["rows"]},
                "timings_s": {k: round(v, 2) for k, v in timings.items()}}
     out = ctx.experiment_dir / "run_summary.json"
