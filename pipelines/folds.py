@@ -420,6 +420,8 @@ def _over_seeds(rows: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
     """Rows of ``rows`` averaged over seeds per ``keys``, with ``f1_seed_std`` and
     ``n_seeds``."""
     scores = [c for c in SCORES if c in rows.columns]
+    # a rule has no feature set: "" in memory, empty (NaN) when read back from folds.csv
+    rows = rows.assign(feature_set=rows["feature_set"].fillna("").astype(str))
     agg = rows.groupby(keys, sort=False)
     out = agg[scores].mean()
     first = agg[[c for c in ("held_out_datasets", "train_datasets", "n_rows",
