@@ -1,10 +1,9 @@
 """Outlier predictions from an exported model artifact, with onnxruntime alone.
 
-The artifact folder (written by ``gnss_outliers.models.export``) holds ``manifest.json``,
-``model.onnx`` and native files. Every file the manifest lists is checked against its sha256
-before use; a missing or altered file is refused with an :class:`ArtifactError`
-naming it. The graph takes raw-unit features in the manifest's order (normalisation is
-inside it) in one of three layouts: ``table`` (N, F), ``track_window`` (N, T, F) + mask,
+The artifact (format, manifest, checksums and the ONNX session: ``features/artifact.py``,
+the one owner, also read by ``models/export.py``) is verified before use; a missing or altered
+file is refused with an :class:`ArtifactError` naming it. The graph takes raw-unit features
+in the manifest's order (normalisation is inside it) in one of three layouts: ``table`` (N, F), ``track_window`` (N, T, F) + mask,
 ``epoch_set`` (E, S, T, F) + mask; windows are built by ``features.windows``.
 
 - :class:`ArtifactPredictor` predicts a whole FEATURES table.
@@ -19,83 +18,45 @@ inside it) in one of three layouts: ``table`` (N, F), ``track_window`` (N, T, F)
 
 from __future__ import annotations
 
-import hashlib
-import json
 from pathlib import Path
 
 import numpy as np
-import onnxruntime as ort
 import pandas as pd
 
-from gnss_outliers.features.errors import ArtifactError
+from gnss_outliers.features.artifact import Artifact, open_artifact
 from gnss_outliers.features.feature_sets import INVARIANT_COLUMNS, feature_set_name
 from gnss_outliers.features.invariant import InvariantFeatureState
 from gnss_outliers.features.schemas import PREDICTIONS
 from gnss_outliers.features.windows import epoch_sets, track_windows
 
-ARTIFACT_FORMAT = "gnss_outliers.model_artifact"
-ARTIFACT_FORMAT_VERSION = 1
 SECONDS_PER_WEEK = 604800.0
 
 
-def _verified_files(path: Path) -> tuple[dict, dict[str, bytes]]:
-    mpath = path / "manifest.json"
-    if not mpath.is_file():
-        raise ArtifactError(f"{path}: no manifest.json (not a model artifact folder)")
-    try:
-        manifest = json.loads(mpath.read_bytes())
-    except json.JSONDecodeError as exc:
-        raise ArtifactError(f"{mpath}: not valid JSON ({exc})") from None
-    if manifest.get("format") != ARTIFACT_FORMAT or \
-            manifest.get("format_version") != ARTIFACT_FORMAT_VERSION:
-        raise ArtifactError(
-            f"{mpath}: format {manifest.get('format')!r} v{manifest.get('format_version')}, "
-            f"this code reads {ARTIFACT_FORMAT!r} v{ARTIFACT_FORMAT_VERSION}")
-    listed = manifest.get("files") or {}
-    onnx_name = manifest.get("onnx", {}).get("file", "model.onnx")
-    if onnx_name not in listed:
-        raise ArtifactError(f"{mpath}: the ONNX file '{onnx_name}' has no checksum")
-    data = {}
-    for name, digest in listed.items():
-        f = path / name
-        if not f.is_file():
-            raise ArtifactError(f"{path}: file '{name}' listed in the manifest is missing")
-        b = f.read_bytes()
-        if hashlib.sha256(b).hexdigest() != digest:
-            raise ArtifactError(
-                f"{path}: file '{name}' does not match its sha256 in the manifest "
-                f"(tampered or corrupted); refusing to use the artifact")
-        data[name] = b
-    return manifest, data
-
-
 class ArtifactPredictor:
-    """Predict ``(p_nlos, pr_error_pred_m)`` for FEATURES tables from an artifact folder."""
+    """Predict ``(p_nlos, pr_error_pred_m)`` for FEATURES tables from an artifact (a folder,
+    verified here, or an already verified :class:`~features.artifact.Artifact`)."""
 
-    def __init__(self, path, intra_op_threads: int = 1):
-        self.path = Path(path)
-        self.manifest, files = _verified_files(self.path)
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = intra_op_threads
-        opts.inter_op_num_threads = 1
+    def __init__(self, artifact: Artifact | str | Path, intra_op_threads: int = 1):
+        self.artifact = open_artifact(artifact)
+        self.path = self.artifact.path
+        self.manifest = self.artifact.manifest
         # the session is built from the bytes that were hashed, not by re-reading the file
-        self.session = ort.InferenceSession(files[self.manifest["onnx"]["file"]], opts,
-                                            providers=["CPUExecutionProvider"])
-        inp = self.manifest["input"]
-        self.feature_names = tuple(self.manifest["feature_names"])
+        self.session = self.artifact.session(intra_op_threads)
+        art = self.artifact
+        self.feature_names = art.feature_names
         # artifacts written before feature sets were named read the paper's columns
-        self.feature_set = self.manifest.get("feature_set", feature_set_name(self.feature_names))
-        self.layout = inp["layout"]
-        self.window_length = int(inp["window_length"])
-        self.max_gap_s = float(inp["max_gap_s"])
+        self.feature_set = art.feature_set or feature_set_name(self.feature_names)
+        self.layout = art.layout
+        self.window_length = art.window_length
+        self.max_gap_s = art.max_gap_s
         self.threshold = float(self.manifest["label"]["decision_threshold"])
-        self.model_kind = self.manifest["model_kind"]
-        self._outputs = list(self.manifest["onnx"]["outputs"])
+        self.model_kind = art.model_kind
+        self._outputs = art.outputs
 
     @property
     def model_id(self) -> str:
         """``<kind>-<first 12 hex of the ONNX file's sha256>``."""
-        return f"{self.model_kind}-{self.manifest['files'][self.manifest['onnx']['file']][:12]}"
+        return self.artifact.model_id
 
     def check_features(self, df: pd.DataFrame) -> None:
         missing = [c for c in (*self.feature_names, "time_gps_s", "sv_id") if c not in df.columns]

@@ -50,6 +50,8 @@ import pandas as pd
 from gnss_outliers.features.feature_sets import (CUSTOM, DEFAULT_FEATURE_SET, feature_set,
                                                  feature_set_name)
 
+from gnss_outliers.features.artifact import open_artifact
+
 from .calibration import CALIBRATIONS, Calibrator, fit_calibrator
 from .metrics import tune_threshold
 from .registry import model_class
@@ -72,10 +74,10 @@ def build_model(kind: str, params: dict | None = None):
 
 
 def load_model(path):
-    """Load any saved model folder (the kind is read from its manifest)."""
-    from .export import read_manifest
-    manifest = read_manifest(path)
-    return model_class(manifest["model_kind"]).load(path)
+    """Load any saved model folder or verified artifact (the kind is read from its manifest,
+    parsed and verified once)."""
+    art = open_artifact(path)
+    return model_class(art.model_kind).load(art)
 
 
 def frame_sha256(df: pd.DataFrame, columns) -> str:

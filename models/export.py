@@ -1,70 +1,33 @@
-"""Data-only model artifacts: a folder with ``manifest.json``, ``model.onnx`` and native files.
+"""Writing model artifacts, restoring trainable models from them, and ONNX graph helpers.
 
-Layout of an artifact folder::
-
-    manifest.json   what the model is and how to feed it (below), sha256 of every other file
-    model.onnx      graph from raw-unit inputs to outputs ``p_nlos`` and ``pr_error_pred_m``
-    state.json      hyper-parameters and learned state as plain JSON
-    <native files>  XGBoost JSON boosters, a torch ``state_dict`` (loaded with
-                    ``weights_only=True``) or ``.npy`` arrays; never pickles
-
-Manifest fields: ``format``, ``format_version``, ``model_kind``, ``model_version``,
-``package_version``, ``created_utc``, ``feature_set`` (the registered set's name or
-``custom``), ``feature_names`` (input order), ``input`` (``layout``
-``table``/``track_window``/``epoch_set``, ``window_length``, ``max_gap_s``, ONNX input names,
-shapes and dtypes), ``normalisation`` (per-feature mean/std fitted on training rows, applied
-inside the graph, or null), ``calibration`` (method and parameters of the map from the
-model's raw ``p_nlos`` to the calibrated one, fitted on the validation block, applied inside
-the graph: ``models/calibration.py``), ``label`` (column, rule, regression target, decision threshold),
-``training_data_sha256``, ``n_train_rows``, ``metrics``, ``mlflow_run_id`` (optional, set by
-the caller), ``training`` (datasets, train set, the time spans the model saw; set by the
-caller), ``onnx`` (file, opsets, outputs) and ``files`` (name -> sha256).
-
-The folder is written under a temporary name beside the target and renamed into place.
+The artifact's format, manifest, checksums, verification and loading belong to
+``features/artifact.py`` (read by this module and by the estimator alike); here a fitted model
+is turned into the files and model-specific manifest fields (``model_kind``,
+``feature_names``, ``input``, ``normalisation``, ``calibration``, ``label``, ``training``, ...;
+listed there) and a model is restored from a verified :class:`~features.artifact.Artifact`.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
-import hashlib
 import io
 import json
-import os
-import shutil
-import uuid
 from pathlib import Path
 
 import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
+from gnss_outliers import __version__
+from gnss_outliers.features.artifact import (LAYOUT_INPUTS, ONNX_FILE, OUTPUT_NAMES,
+                                             STATE_FILE, Artifact, open_artifact,
+                                             write_artifact)
 from gnss_outliers.features.errors import ArtifactError
 from gnss_outliers.features.strict_json import dumps_strict, to_strict
-from gnss_outliers.features.tables import pid_alive
 
 from .calibration import Calibrator, calibrated_graph
 
-ARTIFACT_FORMAT = "gnss_outliers.model_artifact"
-ARTIFACT_FORMAT_VERSION = 1
-OUTPUT_NAMES = ("p_nlos", "pr_error_pred_m")
 ONNX_OPSET = 17
-LAYOUT_INPUTS = {
-    "table": [("features", "float32", ["N", "F"])],
-    "track_window": [("x", "float32", ["N", "T", "F"]), ("mask", "bool", ["N", "T"])],
-    "epoch_set": [("x", "float32", ["E", "S", "T", "F"]), ("mask", "bool", ["E", "S", "T"])],
-}
-
-
-def sha256_bytes(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
-
-
-def _package_version() -> str:
-    try:
-        from gnss_outliers import __version__
-        return __version__
-    except ImportError:  # pragma: no cover
-        return "unknown"
 
 
 # ---------------------------------------------------------------------- npy bytes
@@ -95,23 +58,20 @@ def export_artifact(model, path, metrics: dict | None = None, mlflow_run_id: str
                "n_train_rows_")}
     common["calibrator_"] = model.calibrator_.to_state()
     files: dict[str, bytes] = {
-        "state.json": dumps_strict({"params": model.params, "common": common,
-                                    "state": state}).encode(),
-        "model.onnx": calibrated_graph(model.onnx_model(),
-                                       model.calibrator_).SerializeToString(),
+        STATE_FILE: dumps_strict({"params": model.params, "common": common,
+                                  "state": state}).encode(),
+        ONNX_FILE: calibrated_graph(model.onnx_model(), model.calibrator_).SerializeToString(),
     }
     for name, data in native.items():
-        if name in files or name == "manifest.json" or "/" in name:
+        if name in files:
             raise ValueError(f"bad native file name '{name}'")
         files[name] = data
-    onnx_proto = onnx.load_from_string(files["model.onnx"])
+    onnx_proto = onnx.load_from_string(files[ONNX_FILE])
     onnx.checker.check_model(onnx_proto)
     manifest = {
-        "format": ARTIFACT_FORMAT,
-        "format_version": ARTIFACT_FORMAT_VERSION,
         "model_kind": model.kind,
         "model_version": model.version,
-        "package_version": _package_version(),
+        "package_version": __version__,
         "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "feature_set": model.params["feature_set"],
         "feature_names": list(model.feature_names_),
@@ -132,84 +92,21 @@ def export_artifact(model, path, metrics: dict | None = None, mlflow_run_id: str
         "metrics": to_strict(metrics or {}),
         "mlflow_run_id": mlflow_run_id,
         "training": to_strict(training or {}),
-        "onnx": {"file": "model.onnx", "outputs": list(OUTPUT_NAMES),
+        "onnx": {"file": ONNX_FILE, "outputs": list(OUTPUT_NAMES),
                  "opsets": {o.domain or "ai.onnx": o.version for o in onnx_proto.opset_import}},
-        "files": {name: sha256_bytes(data) for name, data in sorted(files.items())},
     }
-    files["manifest.json"] = dumps_strict(manifest).encode()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    _remove_dead_writers_folders(path)
-    tag = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
-    tmp = path.with_name(f".{path.name}.tmp-{tag}")
-    tmp.mkdir()
-    try:
-        for name, data in files.items():
-            with open(tmp / name, "wb") as f:
-                f.write(data)
-                f.flush()
-                os.fsync(f.fileno())
-        old = None
-        if path.exists():
-            old = path.with_name(f".{path.name}.old-{tag}")
-            os.replace(path, old)
-        os.replace(tmp, path)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return path
-
-
-def _remove_dead_writers_folders(path: Path) -> None:
-    """Delete ``.<name>.tmp-<pid>-<tag>`` / ``.old-`` folders left by a killed exporter."""
-    for p in path.parent.glob(f".{path.name}.*-*-*"):
-        kind, _, rest = p.name[len(path.name) + 2:].partition("-")
-        pid = rest.split("-", 1)[0]
-        if kind in ("tmp", "old") and pid.isdigit() and not pid_alive(int(pid)):
-            shutil.rmtree(p, ignore_errors=True)
+    return write_artifact(path, manifest, files, overwrite=overwrite)
 
 
 # ---------------------------------------------------------------------- reading
-def read_manifest(path) -> dict:
-    p = Path(path) / "manifest.json"
-    if not p.is_file():
-        raise ArtifactError(f"{path}: no manifest.json (not a model artifact folder)")
-    m = json.loads(p.read_text())
-    if m.get("format") != ARTIFACT_FORMAT:
-        raise ArtifactError(f"{p}: format {m.get('format')!r}, expected {ARTIFACT_FORMAT!r}")
-    if m.get("format_version") != ARTIFACT_FORMAT_VERSION:
-        raise ArtifactError(f"{p}: format version {m.get('format_version')}, this code reads "
-                            f"{ARTIFACT_FORMAT_VERSION}")
-    return m
-
-
-def read_verified(path) -> tuple[dict, dict[str, bytes]]:
-    """The manifest and every listed file's bytes, each checked against its sha256."""
-    path = Path(path)
-    m = read_manifest(path)
-    out = {}
-    for name, digest in m.get("files", {}).items():
-        f = path / name
-        if not f.is_file():
-            raise ArtifactError(f"{path}: file '{name}' listed in the manifest is missing")
-        data = f.read_bytes()
-        if sha256_bytes(data) != digest:
-            raise ArtifactError(f"{path}: file '{name}' does not match its sha256 in the "
-                                f"manifest (tampered or corrupted); refusing to load")
-        out[name] = data
-    for required in ("model.onnx", "state.json"):
-        if required not in out:
-            raise ArtifactError(f"{path}: manifest lists no '{required}'")
-    return m, out
-
-
-def load_artifact(cls, path):
-    """Restore a model of class ``cls`` from an artifact folder (checksums verified)."""
-    m, files = read_verified(path)
-    if m["model_kind"] != cls.kind:
-        raise ArtifactError(f"{path}: holds a '{m['model_kind']}' model, not '{cls.kind}'")
-    state = json.loads(files.pop("state.json"))
+def load_artifact(cls, artifact: Artifact | str | Path):
+    """Restore a model of class ``cls`` from an artifact (a verified :class:`Artifact` or a
+    folder, verified here)."""
+    art = open_artifact(artifact)
+    if art.model_kind != cls.kind:
+        raise ArtifactError(f"{art.path}: holds a '{art.model_kind}' model, not '{cls.kind}'")
+    files = dict(art.files)
+    state = json.loads(files.pop(STATE_FILE))
     model = cls(state["params"])
     c = state["common"]
     model.feature_names_ = tuple(c["feature_names_"])
@@ -218,7 +115,7 @@ def load_artifact(cls, path):
     model.label_rule_ = c["label_rule_"]
     model.n_train_rows_ = int(c["n_train_rows_"])
     model.calibrator_ = Calibrator.from_state(c.get("calibrator_"))
-    files.pop("model.onnx")
+    files.pop(art.onnx_file)
     model.restore_native(state["state"], files)
     return model
 

@@ -8,12 +8,13 @@ artifact folder (registry versions are downloaded once into the workspace's mode
 from __future__ import annotations
 
 import hashlib
-import json
 import shutil
 import tempfile
 import time
 from pathlib import Path
 
+from gnss_outliers.features.artifact import (Artifact, files_digest, open_artifact,
+                                             read_artifact_manifest)
 from gnss_outliers.features.errors import MissingDataError
 
 from .context import PipelineContext
@@ -100,14 +101,12 @@ def resolve_model_uri(model_uri: str | Path, uri: str | None = None,
     ``runs:/ID/PATH`` or a local folder (returned as is). Registry artifacts are downloaded
     once per version into ``cache_dir`` (default: a folder under the system temp dir) and
     their checksums verified."""
-    from gnss_outliers.models.export import read_verified
-
     s = str(model_uri)
     if not s.startswith(("models:/", "runs:/")):
         p = Path(s)
         if not p.is_dir():
             raise MissingDataError(f"model artifact folder {p} does not exist")
-        read_verified(p)
+        open_artifact(p)
         return p
     import mlflow
     from mlflow.exceptions import MlflowException
@@ -136,7 +135,7 @@ def resolve_model_uri(model_uri: str | Path, uri: str | None = None,
     dst = base / key.replace(":/", "_").replace("/", "_").replace("@", "_")
     if (dst / "manifest.json").is_file():
         try:
-            read_verified(dst)
+            open_artifact(dst)
             return dst
         except ValueError:
             shutil.rmtree(dst, ignore_errors=True)
@@ -145,7 +144,7 @@ def resolve_model_uri(model_uri: str | Path, uri: str | None = None,
     try:
         got = artifact_folder(Path(mlflow.artifacts.download_artifacts(artifact_uri=source,
                                                                       dst_path=str(tmp))))
-        read_verified(got)
+        open_artifact(got)
         if dst.exists():
             shutil.rmtree(dst, ignore_errors=True)
         got.replace(dst)
@@ -171,14 +170,11 @@ def resolve_model(ctx: PipelineContext, ref: str | Path) -> Path:
 
 
 def artifact_digest(artifact: Path) -> str:
-    """A digest of an artifact's files (from its manifest; the creation time is left out, so
-    the same model exported twice keys the same cached runs)."""
-    man = json.loads((Path(artifact) / "manifest.json").read_text())
-    return hashlib.sha256(json.dumps(man.get("files", {}), sort_keys=True).encode()).hexdigest()
+    """A digest of an artifact's files (the creation time is left out, so the same model
+    exported twice keys the same cached runs)."""
+    return files_digest(read_artifact_manifest(artifact).get("files", {}))
 
 
 def artifact_threshold(artifact: Path) -> float | None:
     """The decision threshold recorded in an artifact's manifest (label.decision_threshold)."""
-    man = json.loads((Path(artifact) / "manifest.json").read_text())
-    v = (man.get("label") or {}).get("decision_threshold")
-    return float(v) if isinstance(v, (int, float)) else None
+    return Artifact(Path(artifact), read_artifact_manifest(artifact), {}).threshold

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from gnss_outliers.features.artifact import read_artifact_manifest
 from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.strict_json import to_strict
 from gnss_outliers.features.tables import atomic_write_json
@@ -177,8 +178,8 @@ def _score_unit(artifact: str, metric: str, train_set: str, split: tuple, where:
     """One score, in whichever worker the executor chose (the tables are shipped once): the
     model ``artifact`` on the evaluation data of the models in ``pair`` (neither saw it);
     also the row count and digest of that data."""
-    from gnss_outliers.models.export import read_manifest
-    data = evaluation_data(tables, train_set, split, where, [read_manifest(a) for a in pair])
+    data = evaluation_data(tables, train_set, split, where,
+                           [read_artifact_manifest(a) for a in pair])
     return score_artifact(Path(artifact), metric, data), len(data), frame_key(data)
 
 

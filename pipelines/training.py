@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from gnss_outliers.features.artifact import is_artifact
 from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.strict_json import dumps_strict
 from gnss_outliers.features.schemas import FEATURES, PREDICTIONS
@@ -295,7 +296,7 @@ def train_model(ctx: PipelineContext, dataset_names, kind: str, out_dir=None, *,
            "tracking": [ctx.tracking_uri(), ctx.mlflow_experiment],
            "register": cfg.stages.train.register_models,
            "registered_name": registered_model_name(cfg, kind, names)}
-    if not force and not _artifact_ok(out_dir / "model"):
+    if not force and not is_artifact(out_dir / "model"):
         force = True
     res = run_stage("train", out_dir, key,
                     lambda: _train_compute(ctx, names, kind, params, tables, digests, out_dir),
@@ -304,13 +305,6 @@ def train_model(ctx: PipelineContext, dataset_names, kind: str, out_dir=None, *,
             "cached": res.skipped}
 
 
-def _artifact_ok(path: Path) -> bool:
-    from gnss_outliers.models.export import read_verified
-    try:
-        read_verified(path)
-        return True
-    except (ValueError, OSError):
-        return False
 
 
 def _train_compute(ctx: PipelineContext, names, kind, params, tables, digests,

@@ -101,6 +101,49 @@ def test_tampered_and_missing_files_refused(artifacts, tmp_path):
         load_model(bad)
 
 
+@pytest.mark.parametrize("fault", ["format_version", "no_state", "bad_json"])
+def test_both_readers_keep_one_set_of_rules(fault, artifacts, tmp_path):
+    """The estimator and the model loader read artifacts through one owner
+    (``features/artifact.py``): each fault is refused by both, with the same message."""
+    import shutil
+
+    from gnss_outliers.models.base import load_model
+    models, _ = artifacts
+    bad = tmp_path / "bad"
+    shutil.copytree(models["xgboost"][1], bad)
+    man = json.loads((bad / "manifest.json").read_text())
+    if fault == "format_version":
+        man["format_version"] = 99
+        (bad / "manifest.json").write_text(json.dumps(man))
+        want = "format version 99"
+    elif fault == "no_state":
+        man["files"].pop("state.json")
+        (bad / "manifest.json").write_text(json.dumps(man))
+        want = "state.json"
+    else:
+        (bad / "manifest.json").write_text("{not json")
+        want = "not valid JSON"
+    msgs = []
+    for reader in (ArtifactPredictor, load_model):
+        with pytest.raises(ArtifactError, match=want) as exc:
+            reader(bad)
+        msgs.append(str(exc.value))
+    assert msgs[0] == msgs[1]
+
+
+def test_manifest_parsed_once_per_load(artifacts, monkeypatch):
+    from gnss_outliers.features import artifact as A
+    from gnss_outliers.models.base import load_model
+    models, _ = artifacts
+    calls = []
+    real = A.read_artifact_manifest
+    monkeypatch.setattr(A, "read_artifact_manifest", lambda p: calls.append(p) or real(p))
+    art = A.open_artifact(models["xgboost"][1])
+    ArtifactPredictor(art)
+    load_model(art)
+    assert len(calls) == 1
+
+
 def test_predictor_does_not_import_training_stack(artifacts, tmp_path):
     models, test = artifacts
     test.to_csv(tmp_path / "f.csv", index=False)

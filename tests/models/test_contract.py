@@ -11,7 +11,7 @@ from gnss_outliers.features.feature_sets import DEFAULT_FEATURE_SET, feature_set
 from gnss_outliers.models.base import COMMON_DEFAULTS, build_model, load_model
 from gnss_outliers.models.registry import MODEL_KINDS, model_class
 from gnss_outliers.features.errors import ArtifactError
-from gnss_outliers.models.export import read_manifest
+from gnss_outliers.features.artifact import read_artifact_manifest
 
 
 def test_every_kind_has_test_settings():
@@ -52,7 +52,7 @@ def test_conformance(kind, synth_frames, fitted_models, tmp_path):
     np.testing.assert_allclose(p_both[:len(test)], p, atol=1e-6)
     np.testing.assert_allclose(p_both[len(test):], p, atol=1e-6)
     out = m.save(tmp_path / kind)
-    man = read_manifest(out)
+    man = read_artifact_manifest(out)
     assert man["model_kind"] == kind and man["feature_names"] == list(names)
     assert man["feature_set"] == set_name
     assert man["calibration"]["method"] == m.params["calibration"]

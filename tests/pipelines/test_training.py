@@ -13,7 +13,7 @@ from feature_frames import context, synthetic_features
 from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.schemas import PREDICTIONS
 from gnss_outliers.models.base import load_model
-from gnss_outliers.models.export import read_verified
+from gnss_outliers.features.artifact import open_artifact
 from gnss_outliers.pipelines import model_registry, training
 from gnss_outliers.pipelines.config import ExperimentConfig
 from gnss_outliers.pipelines.errors import ConfigError
@@ -60,7 +60,7 @@ def test_train_writes_summary_artifact_predictions_and_mlflow(tmp_path, tables):
     assert "elevation_threshold" in disk["baselines"]
 
     # the artifact: checksums valid, run id recorded, model reloads and predicts the same
-    manifest, _ = read_verified(out / "model")
+    manifest = open_artifact(out / "model").manifest
     run_id = disk["mlflow"]["run_id"]
     assert manifest["mlflow_run_id"] == run_id and manifest["model_kind"] == "xgboost"
     preds = load_output(out, "predictions", PREDICTIONS)
@@ -120,7 +120,7 @@ def test_train_writes_summary_artifact_predictions_and_mlflow(tmp_path, tables):
     # and resolves to a local verified artifact folder with the same files
     local = model_registry.resolve_model_uri(f"models:/{name}@champion", uri,
                                              cache_dir=tmp_path / "cache")
-    assert read_verified(local)[0]["files"] == manifest["files"]
+    assert open_artifact(local).manifest["files"] == manifest["files"]
     assert manifest["training"]["datasets"] == ["synthetic_dense"]
     assert set(manifest["training"]["seen_spans_gps_s"]) == {"synthetic_dense"}
     with pytest.raises(MissingDataError, match="not in the model registry"):
@@ -138,7 +138,7 @@ def test_deep_model_and_baseline_train(tmp_path, tables):
     cfg = _cfg(tmp_path, register_models=False)
     s = training.train_model(context(cfg), ["synthetic_dense"], "lstm", tables=tables)
     assert s["model_kind"] == "lstm" and "version" not in s["mlflow"]
-    manifest, _ = read_verified(s["artifact"])
+    manifest = open_artifact(s["artifact"]).manifest
     assert manifest["input"]["layout"] == "track_window"
     b = training.train_model(context(cfg), ["synthetic_dense"], "cn0_threshold", tables=tables)
     # the baseline does not repeat itself among its baselines

@@ -202,8 +202,8 @@ def _predictions(root: Path) -> pd.DataFrame:
 
 
 def _model_files(root: Path) -> dict:
-    from gnss_outliers.models.export import read_verified
-    manifest, _ = read_verified(_train_dir(root) / "model")
+    from gnss_outliers.features.artifact import open_artifact
+    manifest = open_artifact(_train_dir(root) / "model").manifest
     return manifest["files"]
 
 
