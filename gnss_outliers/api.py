@@ -26,9 +26,12 @@ import pandas as pd
 from gnss_outliers.features import schemas as S
 from gnss_outliers.features.errors import (ArtifactError, InputFileError,  # noqa: F401 (API)
                                            MissingDataError, SchemaError)
+from gnss_outliers.features.artifact import is_artifact
+from gnss_outliers.features.model_ref import ModelRef, parse_model_ref
 from gnss_outliers.features.strict_json import dumps_strict
 from gnss_outliers.models import base
-from gnss_outliers.pipelines import crosseval, experiment, prediction, stages, training
+from gnss_outliers.pipelines import (crosseval, experiment, model_registry, prediction, stages,
+                                     training)
 from gnss_outliers.pipelines import localize as localize_stage
 from gnss_outliers.pipelines.errors import ConfigError
 from gnss_outliers.pipelines.config import (Catalog, DatasetEntry, ExperimentConfig,
@@ -193,31 +196,40 @@ def export(model: OutlierModel, path: str | Path) -> Path:
     return Path(model.save(Path(path), metrics=getattr(model, "metrics_", None)))
 
 
-def load_model(path: str | Path) -> OutlierModel:
-    """A model back from an artifact folder (checksums verified)."""
-    return base.load_model(Path(path))
+def load_model(model: str | Path, *, workspace: str | Path | None = None) -> OutlierModel:
+    """A model back from any model reference: an artifact folder, ``models:/NAME/VERSION``,
+    ``models:/NAME@ALIAS`` (the registry of ``workspace``) or ``pretrained:NAME``; checksums
+    verified."""
+    ref = parse_model_ref(model)
+    ctx = _context(workspace=workspace)
+    return base.load_model(model_registry.resolve_model(ctx, ref))
 
 
-def _artifact_for(ctx: PipelineContext, model) -> str:
-    """An artifact folder or ``models:/`` URI for ``model``; a fitted model is exported into
-    the workspace once (keyed by its kind, parameters, training data and threshold)."""
-    if isinstance(model, (str, Path)):
-        return str(model)
+def _artifact_for(ctx: PipelineContext, model) -> ModelRef:
+    """The model reference of ``model``: any reference, parsed; a fitted model is exported
+    into the workspace once (keyed by its kind, parameters, training data and threshold)."""
+    if isinstance(model, (str, Path, ModelRef)):
+        return parse_model_ref(model)
+    if not isinstance(model, OutlierModel):
+        raise TypeError(f"model: expected a fitted model or a model reference, got "
+                        f"{type(model).__name__}")
     ident = dumps_strict({"kind": model.kind, "params": model.params,
                           "data": getattr(model, "training_data_sha256_", ""),
                           "threshold": getattr(model, "threshold_", None)})
     path = ctx.workspace / "models" / f"{model.kind}-{hashlib.sha256(ident.encode()).hexdigest()[:12]}"
-    if not (path / "manifest.json").is_file():
+    if not is_artifact(path):
         export(model, path)
-    return str(path)
+    return parse_model_ref(path)
 
 
 def predict(dataset: Dataset | str, model) -> pd.DataFrame:
-    """PREDICTIONS of ``model`` (a fitted model, an artifact folder or ``models:/NAME@ALIAS``)
+    """PREDICTIONS of ``model`` (a fitted model or any model reference: an artifact folder,
+    ``models:/NAME@ALIAS``, ``models:/NAME/VERSION``, ``pretrained:NAME``)
     on every row of the dataset's features table, with ``is_nlos_pred`` at the model's own
     tuned threshold; ``.attrs['summary']`` holds the scores where the dataset has labels."""
     ds = _as_dataset(dataset)
-    res = prediction.predict(ds.context, ds.name, _artifact_for(ds.context, model))
+    ref = _artifact_for(ds.context, model)
+    res = prediction.predict(ds.context, ds.name, ref)
     preds = res.table("predictions", S.PREDICTIONS)
     preds.attrs["summary"] = dict(res.summary)
     return preds
@@ -246,8 +258,8 @@ def localize(dataset: Dataset | str, variant: str = "gaussian", model=None,
              online: bool = True, settings: dict | None = None,
              out: str | Path | None = None, force: bool = False) -> LocalizationResult:
     """Run localizer ``variant`` (``gaussian``, ``cauchy_95``, ``lcauchy_50``, a mixture, ...)
-    on ``dataset``; with ``model`` (a fitted model, an artifact folder or
-    ``models:/NAME@ALIAS``) or ``predictions`` (a PREDICTIONS Parquet file) the closed loop
+    on ``dataset``; with ``model`` (a fitted model or any model reference, e.g.
+    ``models:/NAME@ALIAS`` or ``pretrained:NAME``) or ``predictions`` (a PREDICTIONS Parquet file) the closed loop
     applies ``strategy`` (``exclude`` when not given; ``inflate``, ``correct``, ``prior``).
     ``settings`` override LocalizerSettings by name; ``online=False`` solves in batch."""
     ds = _as_dataset(dataset)
@@ -259,13 +271,13 @@ def localize(dataset: Dataset | str, variant: str = "gaussian", model=None,
         update={"localize": loc_cfg})})
     cfg = ExperimentConfig.model_validate(cfg.model_dump(mode="json"))
     ctx = ctx.with_config(cfg)
-    artifact = _artifact_for(ctx, model) if model is not None else None
-    if (artifact or predictions) and strategy is None:
+    ref = _artifact_for(ctx, model) if model is not None else None
+    if (ref or predictions) and strategy is None:
         strategy = "exclude"
-    job = localize_stage.LocalizeJob(ds.name, variant, strategy, artifact,
-                           localize_stage.model_label(artifact) if artifact else None,
-                           str(predictions) if predictions else None,
-                           out_dir=str(out) if out else None)
+    job = localize_stage.LocalizeJob(ds.name, variant, strategy, ref.text if ref else None,
+                                     ref.label if ref else None,
+                                     str(predictions) if predictions else None,
+                                     out_dir=str(out) if out else None)
     res = localize_stage.localize(stages.dataset_context(ctx, ds.name,
                                                force=("localize",) if force else ()), job)
     traj = res.table("trajectory", S.TRAJECTORY)

@@ -32,6 +32,10 @@ DATA_DIR_HELP = ("real data root; files of the catalog are looked up under it (d
                  "else ./data)")
 
 
+MODEL_REF_HELP = ("artifact folder, models:/NAME@ALIAS, models:/NAME/VERSION or "
+                  "pretrained:NAME (shipped with the package)")
+
+
 class _Formatter(argparse.RawDescriptionHelpFormatter):
     pass
 
@@ -104,7 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
              "models:/demo-xgboost-synthetic_dense@champion --out preds/")
     p.add_argument("--dataset", required=True, metavar="NAME", help="catalog name")
     p.add_argument("--model", required=True, metavar="REF",
-                   help="artifact folder, models:/NAME@ALIAS or models:/NAME/VERSION")
+                   help=MODEL_REF_HELP)
     _stage_options(p, "predictions.parquet and summary.json")
 
     p = _sub(sub, "localize", "run one localizer variant on a dataset (closed loop with a model)",
@@ -116,7 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="noise model: gaussian, <kernel>_<eff> (e.g. cauchy_95, lcauchy_50), "
                         f"a mixture ({', '.join(noise_registry.MIXTURE_VARIANTS)})")
     p.add_argument("--model", default=None, metavar="REF",
-                   help="artifact folder or models:/NAME@ALIAS (closed loop)")
+                   help=MODEL_REF_HELP + " (closed loop)")
     p.add_argument("--strategy", default=None, choices=noise_registry.STRATEGY_NAMES,
                    help="how predictions enter (default with --model: exclude)")
     p.add_argument("--predictions", default=None, metavar="FILE",

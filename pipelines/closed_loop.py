@@ -33,7 +33,8 @@ from .config import ExperimentConfig
 from .context import PipelineContext
 from .plots import GROUND_TRUTH_STYLE, legend_outside, png_bytes, pyplot, variant_style
 from .localize import (KERNEL_ROWS, LocalizeJob, table_row, best_per_kernel, heldout_times,
-                       kernel_table, markdown_table, noise_table, run_jobs, text_table)
+                       kernel_table, noise_table, run_jobs)
+from .reports import markdown_table, text_table
 from .runner import StageOutput, commit_outputs
 from .stages import absolute_sequences, dataset_context, features, ingest
 

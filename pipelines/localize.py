@@ -29,6 +29,7 @@ import pandas as pd
 from gnss_outliers.estimation import registry
 from gnss_outliers.features import schemas as S
 from gnss_outliers.features.strict_json import to_strict
+from gnss_outliers.features.artifact import Artifact
 from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.feature_sets import INVARIANT_COLUMNS
 from gnss_outliers.features.invariant import invariant_features
@@ -38,7 +39,8 @@ from .config import ExperimentConfig
 from .context import PipelineContext
 from .errors import ConfigError
 from .executor import run_units
-from .model_registry import artifact_digest, artifact_threshold, resolve_model
+from .model_registry import resolve_model
+from .reports import markdown_table, text_table
 from .runner import StageOutput, StageResult, commit_outputs, run_stage, stage_digest
 from .stages import DatasetContext, absolute_sequences, dataset_context, features, ingest
 from .trajectory_export import FRAME, csv_bytes, geojson_bytes, with_geodetic
@@ -86,7 +88,7 @@ class LocalizeJob:
 
 # --------------------------------------------------------------------------- predictions
 
-def model_predictions(artifact: Path, observations: pd.DataFrame, online: bool,
+def model_predictions(artifact: Artifact | Path, observations: pd.DataFrame, online: bool,
                       positions: pd.DataFrame | None = None) -> pd.DataFrame:
     """PREDICTIONS for the rows of ``observations`` whose features are finite (the rows a
     features table keeps), from an exported artifact.
@@ -182,7 +184,7 @@ def table_row(block: dict, mode: str) -> dict:
 
 
 def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResult,
-                      artifact: Path | None) -> StageOutput:
+                      artifact: Artifact | None) -> StageOutput:
     from gnss_outliers.estimation.evaluation import add_errors, summarize
     from gnss_outliers.estimation.localizer import Localizer
     from gnss_outliers.estimation.strategies import (PRIOR_COLUMN, StrategySettings,
@@ -206,7 +208,7 @@ def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResul
         else:
             t0 = time.perf_counter()
             preds = model_predictions(artifact, obs, online, wls)
-            threshold = artifact_threshold(artifact)
+            threshold = artifact.threshold
             pred_info["predict_ms_per_epoch"] = 1e3 * (time.perf_counter() - t0) / max(
                 obs["time_gps_s"].nunique(), 1)
         pred_info["rows_predicted"] = int(len(preds))
@@ -302,7 +304,7 @@ def localize(ctx: DatasetContext, job: LocalizeJob) -> StageResult:
                                                                "strategies", "strategy_base",
                                                                "prior_base"}),
            "elevation_mask": cfg.stages.ingest.elevation_mask_deg,
-           "model": artifact_digest(artifact) if artifact else None,
+           "model": artifact.digest if artifact else None,
            "predictions": sha256_file(job.predictions) if job.predictions else None,
            "scope": job.scope, "label": job.label}
     if job.scope == "heldout":
@@ -311,13 +313,6 @@ def localize(ctx: DatasetContext, job: LocalizeJob) -> StageResult:
     return run_stage("localize", job_dir(ctx.pipeline, job), key,
                      lambda: _localize_compute(ctx, job, ing_res, artifact),
                      force=ctx.forced("localize"), provenance={"dataset": ctx.name})
-
-
-def model_label(model: str) -> str:
-    """The short name of a model reference in tables: the registered name or the folder."""
-    if model.startswith("models:/"):
-        return model[len("models:/"):]
-    return Path(model).name
 
 
 # --------------------------------------------------------------------------- fan-out
@@ -342,37 +337,6 @@ def run_jobs(ctx: PipelineContext, jobs: list[LocalizeJob], force: tuple = (),
 
 
 # --------------------------------------------------------------------------- compare
-
-def _fmt(v, nd: int = 2) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "nan"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    return f"{v:.{nd}f}"
-
-
-def markdown_table(df: pd.DataFrame, nd: int = 2) -> str:
-    cols = list(df.columns)
-    lines = ["| " + " | ".join(map(str, cols)) + " |", "|" + "---|" * len(cols)]
-    for _, r in df.iterrows():
-        lines.append("| " + " | ".join(_fmt(r[c], nd) if not isinstance(r[c], str) else r[c]
-                                       for c in cols) + " |")
-    return "\n".join(lines)
-
-
-def text_table(df: pd.DataFrame, nd: int = 2) -> str:
-    cells = [[str(c) for c in df.columns]]
-    for _, r in df.iterrows():
-        cells.append([r[c] if isinstance(r[c], str) else _fmt(r[c], nd) for c in df.columns])
-    w = [max(len(row[i]) for row in cells) for i in range(len(df.columns))]
-    out = []
-    for j, row in enumerate(cells):
-        out.append("  ".join(c.ljust(w[i]) if i == 0 else c.rjust(w[i])
-                             for i, c in enumerate(row)))
-        if j == 0:
-            out.append("  ".join("-" * x for x in w))
-    return "\n".join(out)
-
 
 def kernel_table(results: list[dict], dataset: str) -> pd.DataFrame:
     """Efficiency x kernel rows, one column per sequence plus 'overall' (mean 2-D error of

@@ -1,21 +1,23 @@
-"""The MLflow model registry: versions, aliases, and artifact folders for model references.
+"""The MLflow model registry: versions, aliases, and the artifacts behind model references.
 
-A model reference is an artifact folder, ``models:/NAME@ALIAS``, ``models:/NAME/VERSION`` or
-``runs:/ID/PATH``; :func:`resolve_model` turns any of them into a local, checksum-verified
-artifact folder (registry versions are downloaded once into the workspace's model cache).
+A model reference (parsed by ``features/model_ref.py``: an artifact folder, ``models:/NAME@ALIAS``,
+``models:/NAME/VERSION``, ``runs:/ID/PATH`` or ``pretrained:NAME``) is turned by
+:func:`resolve_model` into a verified :class:`~features.artifact.Artifact` (registry versions
+are downloaded once into the workspace's model cache).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import shutil
 import tempfile
 import time
 from pathlib import Path
 
-from gnss_outliers.features.artifact import (Artifact, files_digest, open_artifact,
-                                             read_artifact_manifest)
-from gnss_outliers.features.errors import MissingDataError
+from gnss_outliers.features.artifact import MANIFEST, Artifact, open_artifact
+from gnss_outliers.features.model_ref import ModelRef, parse_model_ref
+from gnss_outliers.features.errors import ArtifactError, MissingDataError
 
 from .context import PipelineContext
 from .tracking import use_store
@@ -95,64 +97,54 @@ def get_alias_version(name: str, alias: str, uri: str | None = None) -> str | No
         return None
 
 
-def resolve_model_uri(model_uri: str | Path, uri: str | None = None,
-                      cache_dir: str | Path | None = None) -> Path:
-    """A local artifact folder for ``models:/NAME@ALIAS``, ``models:/NAME/VERSION``,
-    ``runs:/ID/PATH`` or a local folder (returned as is). Registry artifacts are downloaded
-    once per version into ``cache_dir`` (default: a folder under the system temp dir) and
-    their checksums verified."""
-    s = str(model_uri)
-    if not s.startswith(("models:/", "runs:/")):
-        p = Path(s)
-        if not p.is_dir():
-            raise MissingDataError(f"model artifact folder {p} does not exist")
-        open_artifact(p)
-        return p
+def resolve_model_uri(model_ref: str | Path | ModelRef, uri: str | None = None,
+                      cache_dir: str | Path | None = None) -> Artifact:
+    """The verified artifact of a model reference (``features/model_ref.py``): a local or
+    pretrained folder is opened where it lies; a registry version or run artifact is
+    downloaded once per version into ``cache_dir`` (default: a folder under the system temp
+    dir). The manifest is parsed once, here."""
+    ref = parse_model_ref(model_ref)
+    if not ref.needs_registry:
+        if not ref.path.is_dir():
+            raise MissingDataError(f"model artifact folder {ref.path} does not exist")
+        return open_artifact(ref.path)
     import mlflow
     from mlflow.exceptions import MlflowException
     if uri:
         use_store(uri)
-    key = s
-    if s.startswith("models:/"):
-        rest = s[len("models:/"):]
+    key = ref.text
+    if ref.scheme == "registry":
         client = mlflow_client(uri)
         try:
-            if "@" in rest:
-                name, alias = rest.split("@", 1)
-                mv = client.get_model_version_by_alias(name, alias)
-            else:
-                name, version = rest.rsplit("/", 1)
-                mv = client.get_model_version(name, version)
+            mv = (client.get_model_version_by_alias(ref.name, ref.alias) if ref.alias
+                  else client.get_model_version(ref.name, ref.version))
         except (MlflowException, ValueError) as exc:
-            raise MissingDataError(f"{s}: not in the model registry at "
+            raise MissingDataError(f"{ref}: not in the model registry at "
                                    f"{mlflow.get_tracking_uri()} ({exc})") from None
         source = mv.source
         # the source in the key: a recreated store reuses version numbers
         key = f"{mv.name}/{mv.version}-{hashlib.sha256(source.encode()).hexdigest()[:8]}"
     else:
-        source = s
+        source = ref.text
     base = Path(cache_dir) if cache_dir else Path(tempfile.gettempdir()) / "gnss_outliers_models"
     dst = base / key.replace(":/", "_").replace("/", "_").replace("@", "_")
-    if (dst / "manifest.json").is_file():
+    if (dst / MANIFEST).is_file():
         try:
-            open_artifact(dst)
-            return dst
-        except ValueError:
+            return open_artifact(dst)
+        except ArtifactError:  # a damaged cache entry: download it again
             shutil.rmtree(dst, ignore_errors=True)
     tmp = dst.with_name(f".{dst.name}.tmp-{time.time_ns()}")
     tmp.mkdir(parents=True)
     try:
         got = artifact_folder(Path(mlflow.artifacts.download_artifacts(artifact_uri=source,
                                                                       dst_path=str(tmp))))
-        open_artifact(got)
+        art = open_artifact(got)
         if dst.exists():
             shutil.rmtree(dst, ignore_errors=True)
         got.replace(dst)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    return dst
-
-
+    return dataclasses.replace(art, path=dst)
 
 
 def artifact_folder(path: Path) -> Path:
@@ -164,17 +156,6 @@ def artifact_folder(path: Path) -> Path:
     return inner[0].parent if len(inner) == 1 else path
 
 
-def resolve_model(ctx: PipelineContext, ref: str | Path) -> Path:
-    """The local artifact folder of a model reference in experiment ``ctx``."""
+def resolve_model(ctx: PipelineContext, ref: str | Path | ModelRef) -> Artifact:
+    """The verified artifact of a model reference in experiment ``ctx``."""
     return resolve_model_uri(ref, ctx.tracking_uri(), cache_dir=ctx.workspace / "model_cache")
-
-
-def artifact_digest(artifact: Path) -> str:
-    """A digest of an artifact's files (the creation time is left out, so the same model
-    exported twice keys the same cached runs)."""
-    return files_digest(read_artifact_manifest(artifact).get("files", {}))
-
-
-def artifact_threshold(artifact: Path) -> float | None:
-    """The decision threshold recorded in an artifact's manifest (label.decision_threshold)."""
-    return Artifact(Path(artifact), read_artifact_manifest(artifact), {}).threshold

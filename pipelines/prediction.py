@@ -10,25 +10,21 @@ the predicted error against the reference solution's ``pr_error_m``.
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from gnss_outliers.features import schemas as S
+from gnss_outliers.features.lazy import lazy_module
+from gnss_outliers.features.model_ref import ModelRef, parse_model_ref
 
 from .context import PipelineContext
-from .model_registry import artifact_digest, resolve_model
+from .model_registry import resolve_model
 from .runner import StageOutput, StageResult, run_stage, stage_digest
 from .stages import dataset_context, features
 
-
-def model_folder_name(ref: str | Path) -> str:
-    """A folder name for a model reference (``models:/a@champion`` -> ``a@champion``)."""
-    s = str(ref)
-    s = s[len("models:/"):] if s.startswith("models:/") else Path(s).name
-    return re.sub(r"[^A-Za-z0-9_.@-]+", "-", s).strip("-") or "model"
+predictor = lazy_module("gnss_outliers.estimation.predictor")
 
 
 def score_predictions(feats: pd.DataFrame, p: np.ndarray, e: np.ndarray,
@@ -53,24 +49,25 @@ def score_predictions(feats: pd.DataFrame, p: np.ndarray, e: np.ndarray,
     return out
 
 
-def predict(ctx: PipelineContext, dataset: str, model_ref: str | Path,
+def predict(ctx: PipelineContext, dataset: str, model_ref: str | Path | ModelRef,
             out_dir: str | Path | None = None, force: bool = False) -> StageResult:
-    """Score the model ``model_ref`` (artifact folder or registry URI) on ``dataset``."""
+    """Score the model ``model_ref`` (any model reference: ``features/model_ref.py``) on
+    ``dataset``."""
+    ref = parse_model_ref(model_ref)
     dctx = dataset_context(ctx, dataset)
     feat_res = features(dctx)
-    artifact = resolve_model(ctx, model_ref)
+    artifact = resolve_model(ctx, ref)
     out = Path(out_dir) if out_dir else (ctx.experiment_dir / dataset / "predict"
-                                         / model_folder_name(model_ref))
-    key = {"features": stage_digest(feat_res), "model": artifact_digest(artifact)}
+                                         / ref.folder_name)
+    key = {"features": stage_digest(feat_res), "model": artifact.digest}
 
     def compute() -> StageOutput:
-        from gnss_outliers.estimation.predictor import ArtifactPredictor, predictions_frame
         feats = feat_res.table("features", S.FEATURES)
-        ap = ArtifactPredictor(artifact)
+        ap = predictor.ArtifactPredictor(artifact)
         p, e = ap.predict(feats)
-        preds = predictions_frame(feats, p, e, ap.model_id)
+        preds = predictor.predictions_frame(feats, p, e, ap.model_id)
         preds["is_nlos_pred"] = p >= ap.threshold
-        summary = {"dataset": dataset, "model": str(model_ref), "model_id": ap.model_id,
+        summary = {"dataset": dataset, "model": ref.text, "model_id": ap.model_id,
                    "model_kind": ap.model_kind, "decision_threshold": ap.threshold,
                    "feature_set": ap.feature_set, "feature_names": list(ap.feature_names),
                    **score_predictions(feats, p, e, ap.threshold)}

@@ -199,7 +199,8 @@ def promote_all(ctx: PipelineContext, candidates: list[Candidate],
     for c in candidates:
         if c.name not in champions:
             v = registry.get_alias_version(c.name, rule.alias, uri)
-            d = str(registry.resolve_model(ctx, f"models:/{c.name}@{rule.alias}")) if v else None
+            d = (str(registry.resolve_model(ctx, f"models:/{c.name}@{rule.alias}").path)
+                 if v else None)
             champions[c.name] = (v, d)
     needed: list[tuple[str, str, tuple[str, ...]]] = []
     for k, c in enumerate(candidates):

@@ -44,7 +44,7 @@ def test_import_is_light_and_names_the_api():
 
 
 @pytest.mark.slow  # generates a drive, solves the reference, trains and localizes (~20 s)
-def test_synthetic_drive_to_closed_loop_through_the_api(catalog, tmp_path):
+def test_synthetic_drive_to_closed_loop_through_the_api(catalog, tmp_path, monkeypatch):
     ds = go.load_dataset("short_dense", catalog=catalog)
     assert isinstance(ds.observations, pd.DataFrame) and len(ds.observations) > 1000
     assert ds.ground_truth is not None and ds.missing_files == []
@@ -76,6 +76,15 @@ def test_synthetic_drive_to_closed_loop_through_the_api(catalog, tmp_path):
     preds = go.predict(ds, art)
     assert len(preds) == len(feats) and "is_nlos_pred" in preds
     assert 0 < preds.attrs["summary"]["nlos_f1"] <= 1
+    # the same artifact shipped as package data: pretrained:NAME everywhere a model goes
+    from gnss_outliers.features import model_ref
+    monkeypatch.setattr(model_ref, "pretrained_root", lambda: tmp_path)
+    pre = go.predict(ds, "pretrained:xgb")
+    np.testing.assert_allclose(pre["p_nlos"], preds["p_nlos"])
+    assert go.load_model("pretrained:xgb").params == model.params
+    res3 = go.localize(ds, variant="cauchy_95", model="pretrained:xgb", strategy="exclude")
+    assert res3.summary["err2d_mean_m"] == pytest.approx(res.summary["err2d_mean_m"])
+    assert res3.summary["model"] == "pretrained:xgb"
     # a plain robust run without a model
     base = go.localize(ds, variant="gaussian")
     assert base.summary["strategy"] is None and np.isfinite(base.summary["err2d_mean_m"])

@@ -118,8 +118,19 @@ def test_train_writes_summary_artifact_predictions_and_mlflow(tmp_path, tables):
     np.testing.assert_allclose(out_pf["p_nlos"], model.predict_proba(df.iloc[:50]), rtol=1e-5)
     assert out_pf["is_nlos_pred"].dtype == bool
     # and resolves to a local verified artifact folder with the same files
-    local = model_registry.resolve_model_uri(f"models:/{name}@champion", uri,
-                                             cache_dir=tmp_path / "cache")
+    # the manifest is parsed once per resolution (downloaded, then from the cache), and the
+    # verified artifact goes on to the predictor without another read
+    from gnss_outliers.estimation.predictor import ArtifactPredictor
+    from gnss_outliers.features import artifact as A
+    parsed = []
+    real = A.read_artifact_manifest
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(A, "read_artifact_manifest", lambda p: parsed.append(p) or real(p))
+        for expect in (1, 2):
+            local = model_registry.resolve_model_uri(f"models:/{name}@champion", uri,
+                                                     cache_dir=tmp_path / "cache")
+            ArtifactPredictor(local)
+            assert len(parsed) == expect
     assert open_artifact(local).manifest["files"] == manifest["files"]
     assert manifest["training"]["datasets"] == ["synthetic_dense"]
     assert set(manifest["training"]["seen_spans_gps_s"]) == {"synthetic_dense"}
