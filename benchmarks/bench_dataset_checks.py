@@ -31,6 +31,7 @@ from gnss_outliers.features.readers.rinex_obs import read_rinex_obs
 from gnss_outliers.features.readers.urbannav2021 import read_urbannav2021, truth_difference
 from gnss_outliers.features.readers.urbannav_gt import read_urbannav_span
 from gnss_outliers.features.wls import solve_wls, wls_summary
+from gnss_outliers.pipelines.reports import markdown_header, markdown_row
 
 FILES = ("TST_ublox", "TST_xiaomi", "TST_novatel", "WP_ublox", "WP_xiaomi", "WP_novatel",
          "MK_xiaomi", "MK_novatel")
@@ -60,21 +61,20 @@ def urbannav2021(d: Path) -> None:
     read = spec.load()
     settings = IngestSettings(preprocess=PreprocessSettings(constellations=("G", "C")))
     print("UrbanNav 2021: satellite frame (WLS 2-D mean against the table's truth)")
-    print("| file | positions as given | turned to the frame of transmission |")
-    print("|---|---|---|")
+    print(markdown_header(["file", "positions as given", "turned to the frame of transmission"]))
     for name in FILES:
         obs, truth = read_urbannav2021(base / "csv" / f"{name}.csv", 2158)
         wls_given, _ = solve_wls(obs)
         r = read({"table": base / "csv" / f"{name}.csv"}, spec.resolve_options({"gps_week": 2158}),
                  settings)
-        print(f"| {name} | {wls_summary(wls_given, truth)['wls_2d_mean_m']:.2f} m | "
-              f"{r.report['wls_summary']['wls_2d_mean_m']:.2f} m |")
+        print(markdown_row([name, f"{wls_summary(wls_given, truth)['wls_2d_mean_m']:.2f} m",
+                            f"{r.report['wls_summary']['wls_2d_mean_m']:.2f} m"]))
 
     print("\nUrbanNav 2021: the tables' truth (gt_*) against the SPAN files, and the median "
           "|LOS residual| against each")
-    print("| file | epochs | gt - SPAN 2-D p50 / p90 | height p50 / p90 | epochs > 1 m apart | "
-          "LOS residual vs gt | vs SPAN | at the epochs > 1 m apart: vs gt / vs SPAN |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(markdown_header(["file", "epochs", "gt - SPAN 2-D p50 / p90", "height p50 / p90",
+                           "epochs > 1 m apart", "LOS residual vs gt", "vs SPAN",
+                           "at the epochs > 1 m apart: vs gt / vs SPAN"]))
     for name in FILES:
         place = name.split("_")[0]
         if place not in SPAN:
@@ -90,17 +90,17 @@ def urbannav2021(d: Path) -> None:
             axis=1) > 1.0])
         med = lambda df, sel=None: np.nanmedian(np.abs(df["x"][df["los"] & (  # noqa: E731
             df["t"].isin(far) if sel else True)]))
-        print(f"| {name} | {c['epochs']} | {c['h_p50_m']:.2f} / {c['h_p90_m']:.2f} m | "
-              f"{c['up_p50_m']:.2f} / {c['up_p90_m']:.2f} m | "
-              f"{100 * c['fraction_3d_beyond_1m']:.1f} % | {med(a):.2f} m | {med(b):.2f} m | "
-              f"{med(a, True):.2f} / {med(b, True):.2f} m |")
+        print(markdown_row([name, c["epochs"], f"{c['h_p50_m']:.2f} / {c['h_p90_m']:.2f} m",
+                            f"{c['up_p50_m']:.2f} / {c['up_p90_m']:.2f} m",
+                            f"{100 * c['fraction_3d_beyond_1m']:.1f} %", f"{med(a):.2f} m",
+                            f"{med(b):.2f} m", f"{med(a, True):.2f} / {med(b, True):.2f} m"]))
 
     print("\nUrbanNav 2021: troposphere. Median LOS residual (m) by elevation, without | with "
           "Saastamoinen; median |LOS residual|")
     bins = [0, 20, 30, 45, 60, 90]
-    print("| file | <20 | 20-30 | 30-45 | 45-60 | >60 deg | median abs | with Saastamoinen: "
-          "<20 | 20-30 | 30-45 | 45-60 | >60 | median abs |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print(markdown_header(["file", "<20", "20-30", "30-45", "45-60", ">60 deg", "median abs",
+                           "with Saastamoinen: <20", "20-30", "30-45", "45-60", ">60",
+                           "median abs"]))
     for name in FILES:
         cells = []
         for tropo in ("none", "saastamoinen"):
@@ -109,22 +109,24 @@ def urbannav2021(d: Path) -> None:
             df = los_residuals(r.observations, r.ground_truth, tropo=tropo != "none")
             los = df[df["los"]]
             by = los.groupby(pd.cut(los["el"], bins), observed=False)["x"].median()
-            cells += [f"{v:+.2f}" if np.isfinite(v) else "-" for v in by.to_numpy()]
-            cells.append(f"{np.nanmedian(np.abs(los['x'])):.2f}")
-        print(f"| {name} | " + " | ".join(cells) + " |")
+            cells += [f"{v:+.2f}" if np.isfinite(v) else None for v in by.to_numpy()]
+            cells.append(float(np.nanmedian(np.abs(los["x"]))))
+        print(markdown_row([name, *cells]))
 
     print("\nUrbanNav 2021: label polarity (label 1 = LOS). Medians of LOS / NLOS rows")
-    print("| file | rows | NLOS | C/N0 dB-Hz | elevation deg | residual m | |residual| > 10 m |")
-    print("|---|---|---|---|---|---|---|")
+    print(markdown_header(["file", "rows", "NLOS", "C/N0 dB-Hz", "elevation deg", "residual m",
+                           "|residual| > 10 m"]))
     for name in FILES:
         r = read({"table": base / "csv" / f"{name}.csv"}, spec.resolve_options({"gps_week": 2158}),
                  settings)
         df = los_residuals(r.observations, r.ground_truth)
         lo, nl = df[df["los"]], df[~df["los"]]
-        print(f"| {name} | {len(df):,} | {len(nl) / len(df):.3f} | {lo['cn0'].median():.1f} / "
-              f"{nl['cn0'].median():.1f} | {lo['el'].median():.1f} / {nl['el'].median():.1f} | "
-              f"{lo['x'].median():.2f} / {nl['x'].median():.2f} | "
-              f"{np.mean(np.abs(lo['x']) > 10):.3f} / {np.mean(np.abs(nl['x']) > 10):.3f} |")
+        print(markdown_row([name, f"{len(df):,}", f"{len(nl) / len(df):.3f}",
+                            f"{lo['cn0'].median():.1f} / {nl['cn0'].median():.1f}",
+                            f"{lo['el'].median():.1f} / {nl['el'].median():.1f}",
+                            f"{lo['x'].median():.2f} / {nl['x'].median():.2f}",
+                            f"{np.mean(np.abs(lo['x']) > 10):.3f} / "
+                            f"{np.mean(np.abs(nl['x']) > 10):.3f}"]))
 
 
 def pixel5(d: Path) -> None:

@@ -24,6 +24,7 @@ import pandas as pd
 from gnss_outliers.features import schemas as S
 from gnss_outliers.pipelines import stages
 from gnss_outliers.pipelines.config import CONFIG_DIR, load_catalog, load_experiment
+from gnss_outliers.pipelines.reports import markdown_header, markdown_row
 
 
 def _label_source(rules: dict) -> str:
@@ -75,36 +76,37 @@ def main() -> None:
     wall = time.perf_counter() - t_all
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
-    print("\n| dataset | place | receiver | epochs | rows | satellites | systems | label source "
-          "| NLOS fraction | WLS avail. | WLS 2-D mean |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("\n" + markdown_header(["dataset", "place", "receiver", "epochs", "rows", "satellites",
+                                  "systems", "label source", "NLOS fraction", "WLS avail.",
+                                  "WLS 2-D mean"]))
     for r in rows:
-        print(f"| `{r['dataset']}` | {r['place']} | {r['receiver']} | {r['epochs']:,} | "
-              f"{r['rows']:,} | {r['satellites']} | {r['constellations']} | {r['labels']} | "
-              f"{r['nlos']:.3f} | {100 * r['wls_avail']:.1f} % | {r['wls_2d']:.2f} m |")
+        print(markdown_row([f"`{r['dataset']}`", r["place"], r["receiver"], f"{r['epochs']:,}",
+                            f"{r['rows']:,}", r["satellites"], r["constellations"], r["labels"],
+                            f"{r['nlos']:.3f}", f"{100 * r['wls_avail']:.1f} %",
+                            f"{r['wls_2d']:.2f} m"]))
 
     print("\nThreshold label (|error| > 15 m against the reference) against the dataset's own "
           "label, on the rows the reference covers:")
-    print("| dataset | rows | agreement | Cohen's kappa | F1 | precision | recall | "
-          "NLOS: dataset / threshold |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(markdown_header(["dataset", "rows", "agreement", "Cohen's kappa", "F1", "precision",
+                           "recall", "NLOS: dataset / threshold"]))
     for r in rows:
         a = r["agree"]
         if a:
-            print(f"| `{r['dataset']}` | {a['n']:,} | {a['agreement']:.3f} | {a['kappa']:.3f} | "
-                  f"{a['f1']:.3f} | {a['precision']:.3f} | {a['recall']:.3f} | "
-                  f"{a['positive_rate_b']:.3f} / {a['positive_rate_a']:.3f} |")
+            print(markdown_row([f"`{r['dataset']}`", f"{a['n']:,}", a["agreement"], a["kappa"],
+                                a["f1"], a["precision"], a["recall"],
+                                f"{a['positive_rate_b']:.3f} / {a['positive_rate_a']:.3f}"],
+                               digits=3))
 
     allf = pd.concat(feats, ignore_index=True)
     lab = allf[allf["label_rule"] == "dataset"]
     print("\nC/N0 (dB-Hz) of LOS and NLOS rows by receiver (dataset labels only):")
-    print("| receiver | datasets | LOS rows | LOS median | NLOS rows | NLOS median | "
-          "LOS - NLOS |")
-    print("|---|---|---|---|---|---|---|")
+    print(markdown_header(["receiver", "datasets", "LOS rows", "LOS median", "NLOS rows",
+                           "NLOS median", "LOS - NLOS"]))
     for rcv, g in lab.groupby("receiver"):
         los, nlos = g[~g["is_nlos"]]["cn0_dbhz"], g[g["is_nlos"]]["cn0_dbhz"]
-        print(f"| {rcv} | {g['dataset'].nunique()} | {len(los):,} | {los.median():.1f} | "
-              f"{len(nlos):,} | {nlos.median():.1f} | {los.median() - nlos.median():.1f} |")
+        print(markdown_row([rcv, g["dataset"].nunique(), f"{len(los):,}", float(los.median()),
+                            f"{len(nlos):,}", float(nlos.median()),
+                            float(los.median() - nlos.median())], digits=1))
     print("\nC/N0 median (dB-Hz) LOS / NLOS by place and receiver (the same sky):")
     piv = lab.groupby(["place", "receiver", "is_nlos"])["cn0_dbhz"].median().unstack()
     for (place, rcv), v in piv.iterrows():

@@ -22,6 +22,7 @@ from bench_reference import localizer_drives
 from gnss_outliers.estimation.evaluation import summarize
 from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
 from gnss_outliers.estimation.variants import make_noise
+from gnss_outliers.pipelines.reports import markdown_header, markdown_row
 
 
 def main(argv):
@@ -49,14 +50,14 @@ def main(argv):
                   f"{s['online_availability']:.3f}, diverged {s['online_diverged_epochs']}, "
                   f"bridged {s['online_bridged_epochs']}", flush=True)
             print(f"    events batch {ev_b[:4]} online {ev_o[:4]}", flush=True)
-    print("\n| dataset | variant | batch mean | batch p95 | online mean | online p95 |"
-          " online wall ms/epoch | online CPU ms/epoch |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("\n" + markdown_header(["dataset", "variant", "batch mean", "batch p95",
+                                  "online mean", "online p95", "online wall ms/epoch",
+                                  "online CPU ms/epoch"]))
     for name, v, s, cpu, _, _ in rows:
-        print(f"| {name} | {v} | {s['err2d_mean_m']:.2f} | {s['err2d_p95_m']:.2f} | "
-              f"{s['online_err2d_mean_m']:.2f} | {s['online_err2d_p95_m']:.2f} | "
-              f"{s['online_solve_ms_mean']:.2f} ± {s['online_solve_ms_std']:.2f} | "
-              f"{cpu.mean():.2f} ± {cpu.std():.2f} |")
+        print(markdown_row([name, v, s["err2d_mean_m"], s["err2d_p95_m"],
+                            s["online_err2d_mean_m"], s["online_err2d_p95_m"],
+                            f"{s['online_solve_ms_mean']:.2f} ± {s['online_solve_ms_std']:.2f}",
+                            f"{cpu.mean():.2f} ± {cpu.std():.2f}"]))
     print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
 
 

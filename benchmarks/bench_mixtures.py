@@ -41,6 +41,7 @@ from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
 from gnss_outliers.estimation.variants import make_noise
 from gnss_outliers.features.synthetic.drive import generate_drive, settings_for
 from gnss_outliers.features.wls import solve_wls
+from gnss_outliers.pipelines.reports import markdown_header, markdown_row
 
 DEFAULT_VARIANTS = ("gaussian", "lcauchy_50", "gmm", "mhgmm", "mhgmm_mpma", "mm_vbi",
                     "msm_vbi")
@@ -142,23 +143,22 @@ def main(argv=None) -> int:
                   + f"; {row['ms']:.2f} ms/epoch wall, {row['cpu_ms']:.2f} CPU; {wall:.1f} s",
                   flush=True)
     print(f"\nsettings: LocalizerSettings defaults{' + ' + str(overrides) if overrides else ''}")
-    print("\n| drive | variant | online mean | online p95 | delayed mean |"
-          + (" batch mean |" if a.batch else "") + " ms / epoch (wall) | CPU ms | vs libRSF default |")
-    print("|---|---|---|---|---|" + ("---|" if a.batch else "") + "---|---|---|")
+    print("\n" + markdown_header(["drive", "variant", "online mean", "online p95", "delayed mean",
+                                  *(["batch mean"] if a.batch else []), "ms / epoch (wall)",
+                                  "CPU ms", "vs libRSF default"]))
     peer_mean = {r["drive"]: r.get("mean") for r in rows if r["variant"] == "libRSF default"}
     for r in rows:
         ref = peer_mean.get(r["drive"])
         ratio = f"{r['mean'] / ref:.2f}" if ref and "mean" in r else ""
         if r["variant"].startswith("libRSF"):
             if "error" in r:
-                print(f"| {r['drive']} | {r['variant']} | failed: {r['error'][:60]} |")
+                print(markdown_row([r["drive"], r["variant"], f"failed: {r['error'][:60]}"]))
                 continue
-            print(f"| {r['drive']} | {r['variant']} | {r['mean']:.2f} | {r['p95']:.2f} | |"
-                  + (" |" if a.batch else "") + f" {r['ms']:.1f} | | {ratio} |")
+            print(markdown_row([r["drive"], r["variant"], r["mean"], r["p95"], "",
+                                *([""] if a.batch else []), f"{r['ms']:.1f}", "", ratio]))
             continue
-        print(f"| {r['drive']} | {r['variant']} | {r['mean']:.2f} | {r['p95']:.2f} | "
-              f"{r['delayed']:.2f} |" + (f" {r['batch']:.2f} |" if a.batch else "")
-              + f" {r['ms']:.2f} | {r['cpu_ms']:.2f} | {ratio} |")
+        print(markdown_row([r["drive"], r["variant"], r["mean"], r["p95"], r["delayed"],
+                            *([r["batch"]] if a.batch else []), r["ms"], r["cpu_ms"], ratio]))
     print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
     if a.json:
         Path(a.json).write_text(json.dumps(rows, indent=1))

@@ -35,6 +35,7 @@ from gnss_outliers.features.readers.smartloc_raw import (read_odometry, read_pos
 from gnss_outliers.features.readers.sp3 import read_sp3
 from gnss_outliers.features.readers.urbannav2021 import read_urbannav2021
 from gnss_outliers.features.readers.urbannav_gt import read_urbannav_gt, read_urbannav_span
+from gnss_outliers.pipelines.reports import markdown_header, markdown_row
 
 
 def _rows(x) -> int:
@@ -89,8 +90,7 @@ def reader_cases(d: Path) -> list[tuple[str, str, object]]:
 
 def time_readers(d: Path, repeats: int) -> None:
     print(f"Readers on the real files (best of {repeats}; rows per second of the reader alone)")
-    print(f"| {'reader':<36} | {'rows':>8} | {'ms':>8} | {'rows/s':>11} |")
-    print(f"|{'-' * 38}|{'-' * 10}|{'-' * 10}|{'-' * 13}|")
+    print(markdown_header(["reader", "rows", "ms", "rows/s", "unit"]))
     for name, unit, fn in reader_cases(d):
         best, n = np.inf, 0
         for _ in range(repeats):
@@ -98,7 +98,7 @@ def time_readers(d: Path, repeats: int) -> None:
             out = fn()
             best = min(best, time.perf_counter() - t)
             n = _rows(out)
-        print(f"| {name:<36} | {n:>8,} | {1e3 * best:>8.1f} | {n / best:>11,.0f} |  {unit}")
+        print(markdown_row([name, f"{n:,}", f"{1e3 * best:.1f}", f"{n / best:,.0f}", unit]))
 
 
 def _score(times, xyz, truth: pd.DataFrame, tol_s: float = 0.1) -> tuple[float, float]:
@@ -149,9 +149,8 @@ def compare_with_rtklib(d: Path, repeats: int, peer: bool) -> None:
     print()
     print(f"Whole ingest on the raw drives (best of {repeats}) beside RTKLIB rnx2rtkp -p 0 "
           f"(single point, its defaults){'' if use_peer else ' [peer not run]'}")
-    print("| drive | ours: wall s | rows/s | WLS avail. | WLS 2-D mean | RTKLIB: wall s | "
-          "avail. | 2-D mean |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(markdown_header(["drive", "ours: wall s", "rows/s", "WLS avail.", "WLS 2-D mean",
+                           "RTKLIB: wall s", "avail.", "2-D mean"]))
     for name, reader, cons, sys_arg, files, options in drives:
         spec = reader_spec(reader)
         read = spec.load()
@@ -162,8 +161,8 @@ def compare_with_rtklib(d: Path, repeats: int, peer: bool) -> None:
             r = read(files, spec.resolve_options(options), settings)
             best = min(best, time.perf_counter() - t)
         w = r.report["wls_summary"]
-        line = (f"| {name} | {best:.2f} | {len(r.observations) / best:,.0f} | "
-                f"{100 * w['wls_availability']:.1f} % | {w['wls_2d_mean_m']:.2f} m |")
+        row = [name, best, f"{len(r.observations) / best:,.0f}",
+               f"{100 * w['wls_availability']:.1f} %", f"{w['wls_2d_mean_m']:.2f} m"]
         if use_peer:
             with tempfile.TemporaryDirectory() as tmp:
                 walls, res = [], None
@@ -173,10 +172,10 @@ def compare_with_rtklib(d: Path, repeats: int, peer: bool) -> None:
                     walls.append(wall)
                     res = (times, xyz)
             avail, err = _score(res[0], res[1], r.ground_truth)
-            line += f" {min(walls):.2f} | {100 * avail:.1f} % | {err:.2f} m |"
+            row += [min(walls), f"{100 * avail:.1f} %", f"{err:.2f} m"]
         else:
-            line += " - | - | - |"
-        print(line)
+            row += [None, None, None]
+        print(markdown_row(row))
 
 
 def main() -> None:

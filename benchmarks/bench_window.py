@@ -30,6 +30,7 @@ from gnss_outliers.estimation.evaluation import summarize
 from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
 from gnss_outliers.estimation.variants import make_noise
 from gnss_outliers.features.geometry import sagnac_m
+from gnss_outliers.pipelines.reports import markdown_header, markdown_row
 
 
 def oracle_exclusion(obs, gt, bound_m: float = 10.0) -> np.ndarray:
@@ -43,7 +44,7 @@ def oracle_exclusion(obs, gt, bound_m: float = 10.0) -> np.ndarray:
 
 
 def sweep(data_dir: Path) -> None:
-    print("| drive | window s | online mean | delayed mean | ms / epoch |\n|---|---|---|---|---|")
+    print(markdown_header(["drive", "window s", "online mean", "delayed mean", "ms / epoch"]))
     for name, obs, gt, odo, wls, use_odo in localizer_drives(data_dir):
         if not use_odo:
             continue
@@ -51,9 +52,10 @@ def sweep(data_dir: Path) -> None:
             loc = Localizer(make_noise("lcauchy_50"),
                             LocalizerSettings(online_solver="window", window_s=w))
             s = summarize(loc.run_online(obs, odo, wls), gt)["overall"]
-            print(f"| {name} | {w:g} | {s['online_err2d_mean_m']:.2f} | "
-                  f"{s['online_smoothed_err2d_mean_m']:.2f} | {s['online_solve_ms_mean']:.2f} ± "
-                  f"{s['online_solve_ms_std']:.2f} |", flush=True)
+            print(markdown_row([name, f"{w:g}", s["online_err2d_mean_m"],
+                                s["online_smoothed_err2d_mean_m"],
+                                f"{s['online_solve_ms_mean']:.2f} ± "
+                                f"{s['online_solve_ms_std']:.2f}"]), flush=True)
 
 
 def main(argv):
@@ -88,14 +90,13 @@ def main(argv):
                              loc.last_cpu_ms))
                 print(f"{name} oracle {solver}: online {s['online_err2d_mean_m']:.2f} m, delayed"
                       f" {s['online_smoothed_err2d_mean_m']:.2f}", flush=True)
-    print("\n| drive | variant | solver | online mean | online p95 | delayed mean |"
-          " wall ms/epoch | CPU ms/epoch |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("\n" + markdown_header(["drive", "variant", "solver", "online mean", "online p95",
+                                  "delayed mean", "wall ms/epoch", "CPU ms/epoch"]))
     for name, v, solver, s, cpu in rows:
-        print(f"| {name} | {v} | {solver} | {s['online_err2d_mean_m']:.2f} | "
-              f"{s['online_err2d_p95_m']:.2f} | {s['online_smoothed_err2d_mean_m']:.2f} | "
-              f"{s['online_solve_ms_mean']:.2f} ± {s['online_solve_ms_std']:.2f} | "
-              f"{cpu.mean():.2f} |")
+        print(markdown_row([name, v, solver, s["online_err2d_mean_m"], s["online_err2d_p95_m"],
+                            s["online_smoothed_err2d_mean_m"],
+                            f"{s['online_solve_ms_mean']:.2f} ± {s['online_solve_ms_std']:.2f}",
+                            float(cpu.mean())]))
     print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
 
 

@@ -9,7 +9,7 @@ as one, a float with ``digits`` decimals, a string as it is (pre-formatted cells
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 
 from gnss_outliers.features.lazy import lazy_module
 
@@ -44,13 +44,22 @@ def _rows(table, columns: Sequence[str] | None) -> tuple[list[str], list[list]]:
     return [str(c) for c in columns], [list(r) for r in table]
 
 
+def markdown_header(columns: Sequence[str]) -> str:
+    """The header and rule lines of a Markdown table (a table streamed row by row, as a
+    benchmark prints it, is this and then :func:`markdown_row` per row)."""
+    return "| " + " | ".join(map(str, columns)) + " |\n" + "|" + "---|" * len(columns)
+
+
+def markdown_row(values: Sequence, digits: int = 2) -> str:
+    """One Markdown table row."""
+    return "| " + " | ".join(cell(v, digits) for v in values) + " |"
+
+
 def markdown_table(table, columns: Sequence[str] | None = None, digits: int = 2) -> str:
     """A Markdown table of a DataFrame, or of ``rows`` (an iterable of sequences) under
     ``columns``."""
     cols, rows = _rows(table, columns)
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(cell(v, digits) for v in r) + " |" for r in rows]
-    return "\n".join(lines)
+    return "\n".join([markdown_header(cols), *(markdown_row(r, digits) for r in rows)])
 
 
 def text_table(table, columns: Sequence[str] | None = None, digits: int = 2) -> str:
@@ -65,8 +74,3 @@ def text_table(table, columns: Sequence[str] | None = None, digits: int = 2) -> 
         if j == 0:
             out.append("  ".join("-" * x for x in w))
     return "\n".join(out)
-
-
-def print_markdown(rows: Iterable[Sequence], columns: Sequence[str], digits: int = 2) -> None:
-    """Print a Markdown table (for benchmarks)."""
-    print(markdown_table(list(rows), columns, digits))
