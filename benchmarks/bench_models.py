@@ -64,7 +64,7 @@ def main():
         t0 = time.perf_counter()
         m = build_model(kind, params).fit(train, val)
         fit_s = time.perf_counter() - t0
-        p, e = m.predict(test)
+        p, e = m.predict_outputs(test)
         r = evaluate(test.is_nlos, p, test.pr_error_m, e, m.threshold_)
         path = m.save(tmp / kind)
         size = sum(f.stat().st_size for f in path.iterdir()) / 1024

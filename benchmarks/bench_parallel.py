@@ -228,7 +228,7 @@ def part_ddp(repeats: int) -> None:
             t0 = time.perf_counter()
             m = build_model("lstm", {**params, **extra}).fit(train, val)
             fit_s = time.perf_counter() - t0
-            p, e = m.predict(test)
+            p, e = m.predict_outputs(test)
             met = evaluate(test["is_nlos"].to_numpy(bool), p,
                            test["pr_error_m"].to_numpy(np.float64), e, threshold=m.threshold_)
             runs.setdefault(name, []).append((fit_s, m.best_val_loss_, met["nlos_f1"],

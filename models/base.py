@@ -2,14 +2,17 @@
 
 Contract
 --------
-- ``Model(params: dict | None = None)``: the constructor only stores hyper-parameters,
-  merged over the class's ``DEFAULTS`` and validated (unknown name or wrong type ->
-  ValueError naming it). Nothing is learned or computed there.
-- Inputs: ``params["feature_set"]`` names a registered feature set
-  (``features/feature_sets.py``: ``paper`` = el_deg, az_deg, cn0_dbhz, residual_ls_m,
-  rss_ls_m; ``invariant``, the default, = the receiver-invariant causal columns), or
-  ``params["feature_names"]`` lists the columns (the set is then the registered one with
-  exactly those columns, else ``custom``); both given must agree.
+- ``Model(**params)``: keyword hyper-parameters, as in scikit-learn. The constructor only
+  stores them, merged over the class's ``DEFAULTS`` and validated (unknown name or wrong type
+  -> ValueError naming it); nothing is learned or computed there. ``get_params()`` returns
+  them exactly as given (scikit-learn's ``clone`` relies on it), ``set_params(**p)`` changes
+  them, and ``params`` holds the resolved values (the feature set's columns filled in) that
+  the model runs with and the artifact records.
+- Inputs: ``feature_set`` names a registered feature set (``features/feature_sets.py``:
+  ``paper`` = el_deg, az_deg, cn0_dbhz, residual_ls_m, rss_ls_m; ``invariant``, the default
+  (the class's ``default_feature_set``), = the receiver-invariant causal columns), or
+  ``feature_names`` lists the columns (the set is then the registered one with exactly those
+  columns, else ``custom``); both given must agree.
 - ``fit(train, val=None) -> self``: ``train`` and ``val`` are frames in the FEATURES schema
   (``features/schemas.py``): the input columns, the labels ``is_nlos`` and ``pr_error_m``,
   the keys ``time_gps_s``, ``sv_id`` and ``dataset``/``sequence``. ``val`` serves early
@@ -19,11 +22,13 @@ Contract
   (:func:`time_block_split`), never by shuffled rows.
   Learned state ends in ``_``: ``feature_names_``, ``threshold_``, ``calibrator_``,
   ``training_data_sha256_``, ``label_rule_``, ``n_train_rows_`` and the model's own.
-- ``predict_proba(df) -> p_nlos (N,)`` (calibrated) and ``predict_error(df) ->
-  pr_error_pred_m (N,)`` (metres, measured minus modelled), one value per row of ``df`` in
-  its order;
-  ``predict(df)`` gives both. ``df`` must hold every column in ``feature_names_``, numeric
-  and finite; otherwise a ValueError names the column.
+- Predictions, one value per row of ``df`` in its order, with scikit-learn's meanings where
+  its names are used: ``predict(df) -> is_nlos (N,) bool`` (the decision at ``threshold_``),
+  ``predict_proba(df) -> (N, 2)`` (columns: LOS, NLOS; calibrated). Under names of their own:
+  ``predict_p_nlos(df) -> (N,)`` (the NLOS column), ``predict_error(df) -> pr_error_pred_m
+  (N,)`` (metres, measured minus modelled) and ``predict_outputs(df)`` giving
+  ``(p_nlos, pr_error_pred_m)`` at once (the artifact's two outputs). ``df`` must hold every
+  column in ``feature_names_``, numeric and finite; otherwise a ValueError names the column.
 - ``save(dir)`` writes a data-only artifact folder (manifest, ONNX graph, native parameters;
   see ``models/export.py``); ``Model.load(dir)`` (or :func:`load_model`) verifies the
   checksums and restores a model that predicts the same values.
@@ -60,7 +65,7 @@ LABEL_COLUMN = "is_nlos"
 TARGET_COLUMN = "pr_error_m"
 
 COMMON_DEFAULTS = {
-    "feature_set": DEFAULT_FEATURE_SET,
+    "feature_set": None,        # None: the class's default_feature_set (or from feature_names)
     "feature_names": (),        # empty: the columns of ``feature_set``
     "calibration": "platt",
     "seed": 0,
@@ -69,8 +74,9 @@ COMMON_DEFAULTS = {
 
 
 def build_model(kind: str, params: dict | None = None):
-    """A new, unfitted model of ``kind`` with ``params`` over its defaults."""
-    return model_class(kind)(params)
+    """A new, unfitted model of ``kind`` with ``params`` (a mapping of keyword
+    hyper-parameters) over its defaults."""
+    return model_class(kind)(**(params or {}))
 
 
 def load_model(path):
@@ -155,34 +161,57 @@ class OutlierModel:
     version: ClassVar[str] = "1"
     layout: ClassVar[str] = "table"
     DEFAULTS: ClassVar[dict] = {}
+    #: the feature set used when neither ``feature_set`` nor ``feature_names`` is given
+    default_feature_set: ClassVar[str] = DEFAULT_FEATURE_SET
 
-    def __init__(self, params: dict | None = None):
-        defaults = {**COMMON_DEFAULTS, **self.DEFAULTS}
-        params = dict(params or {})
-        unknown = sorted(set(params) - set(defaults))
+    def __init__(self, **params):
+        self._configure(params)
+
+    @classmethod
+    def defaults(cls) -> dict:
+        """Every hyper-parameter of the class with its default."""
+        return {**COMMON_DEFAULTS, **cls.DEFAULTS}
+
+    def _configure(self, given: dict) -> None:
+        defaults = self.defaults()
+        unknown = sorted(set(given) - set(defaults))
         if unknown:
             raise ValueError(f"model '{self.kind}': unknown parameter(s) {unknown}; "
                              f"known: {sorted(defaults)}")
-        for k, v in params.items():
+        for k, v in given.items():
             _check_type(self.kind, k, v, defaults[k])
-        merged = {**defaults, **params}
-        self._resolve_features(merged, "feature_set" in params)
+        raw = {**defaults, **given}
+        merged = dict(raw)
+        self._resolve_features(merged)
         if merged["calibration"] not in CALIBRATIONS:
             raise ValueError(f"model '{self.kind}': parameter 'calibration' must be one of "
                              f"{list(CALIBRATIONS)}, got {merged['calibration']!r}")
         self._validate(merged)
+        # the values as given (scikit-learn's clone checks that it gets these very objects
+        # back) and the resolved ones the model runs with
+        self._given_params = raw
         self.params = merged
 
-    def _resolve_features(self, merged: dict, set_given: bool) -> None:
+    def get_params(self, deep: bool = True) -> dict:
+        """The hyper-parameters as given (defaults filled in), scikit-learn style."""
+        return dict(self._given_params)
+
+    def set_params(self, **params):
+        """Change hyper-parameters (validated as in the constructor); returns self."""
+        self._configure({**self._given_params, **params})
+        return self
+
+    def _resolve_features(self, merged: dict) -> None:
         """``feature_names`` from ``feature_set`` or ``feature_set`` from ``feature_names``."""
         names = tuple(merged["feature_names"])
         name = merged["feature_set"]
         if not names:
             try:
-                names = feature_set(name).columns
+                names = feature_set(name or self.default_feature_set).columns
+                name = name or self.default_feature_set
             except ValueError as exc:
                 raise ValueError(f"model '{self.kind}': parameter 'feature_set': {exc}") from None
-        elif set_given and name != CUSTOM and feature_set(name).columns != names:
+        elif name is not None and name != CUSTOM and feature_set(name).columns != names:
             raise ValueError(f"model '{self.kind}': parameter 'feature_names' {list(names)} "
                              f"differ from feature set '{name}' {list(feature_set(name).columns)}")
         else:
@@ -193,7 +222,8 @@ class OutlierModel:
         """Per-model checks of parameter values (raise ValueError naming the parameter)."""
 
     def __repr__(self):
-        return f"{type(self).__name__}({self.params!r})"
+        given = {k: v for k, v in self._given_params.items() if v != self.defaults()[k]}
+        return f"{type(self).__name__}({', '.join(f'{k}={v!r}' for k, v in given.items())})"
 
     # ------------------------------------------------------------------ fitting
     def fit(self, train: pd.DataFrame, val: pd.DataFrame | None = None):
@@ -213,9 +243,9 @@ class OutlierModel:
         if val is not None and len(val):
             y_val = val[LABEL_COLUMN].to_numpy(bool)
             self.calibrator_ = fit_calibrator(self.params["calibration"], y_val,
-                                              self.predict_proba(val))
+                                              self.predict_p_nlos(val))
             if self.params["tune_threshold"]:
-                self.threshold_ = float(tune_threshold(y_val, self.predict_proba(val))[0])
+                self.threshold_ = float(tune_threshold(y_val, self.predict_p_nlos(val))[0])
         return self
 
     def _fit(self, train: pd.DataFrame, val: pd.DataFrame | None) -> None:
@@ -272,20 +302,32 @@ class OutlierModel:
     def _predict_arrays(self, arrays: dict):
         raise NotImplementedError
 
-    def predict(self, df: pd.DataFrame):
-        """``(p_nlos, pr_error_pred_m)`` (N,) float64 each, in ``df``'s row order."""
+    def predict_outputs(self, df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+        """``(p_nlos, pr_error_pred_m)`` (N,) float64 each, in ``df``'s row order: the
+        calibrated NLOS probability and the predicted pseudorange error (m)."""
         arrays, rows = self.encode(df)
         return self.predict_encoded(arrays, rows, len(df))
 
-    def predict_proba(self, df: pd.DataFrame) -> np.ndarray:
-        return self.predict(df)[0]
+    def predict_p_nlos(self, df: pd.DataFrame) -> np.ndarray:
+        """The calibrated NLOS probability (N,)."""
+        return self.predict_outputs(df)[0]
 
     def predict_error(self, df: pd.DataFrame) -> np.ndarray:
-        return self.predict(df)[1]
+        """The predicted pseudorange error (N,), metres, measured minus modelled."""
+        return self.predict_outputs(df)[1]
 
-    def predict_label(self, df: pd.DataFrame) -> np.ndarray:
-        """Boolean NLOS decision at ``threshold_``."""
-        return self.predict_proba(df) >= self.threshold_
+    def predict_proba(self, df: pd.DataFrame) -> np.ndarray:
+        """Class probabilities (N, 2), columns LOS then NLOS (``classes_``), scikit-learn
+        style."""
+        p = self.predict_p_nlos(df)
+        return np.column_stack([1.0 - p, p])
+
+    def predict(self, df: pd.DataFrame) -> np.ndarray:
+        """The NLOS decision (N,) bool at ``threshold_``, scikit-learn style."""
+        return self.predict_p_nlos(df) >= self.threshold_
+
+    #: the labels of predict_proba's columns (False: LOS, True: NLOS)
+    classes_ = np.array([False, True])
 
     # ------------------------------------------------------------------ persistence
     def window_length(self) -> int:

@@ -23,8 +23,8 @@ class _ThresholdModel(OutlierModel):
     column: str = ""
     slopes: tuple = (0.0,)            # candidate dB-Hz (or deg) per degree of elevation
     # rules read raw units and decide at p = 0.5: no calibration, the paper's columns
-    DEFAULTS = {"softness": 1.0, "tune_threshold": False, "feature_set": "paper",
-                "calibration": "none"}
+    DEFAULTS = {"softness": 1.0, "tune_threshold": False, "calibration": "none"}
+    default_feature_set = "paper"
 
     def _validate(self, params):
         if params["softness"] <= 0:

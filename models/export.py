@@ -107,7 +107,7 @@ def load_artifact(cls, artifact: Artifact | str | Path):
         raise ArtifactError(f"{art.path}: holds a '{art.model_kind}' model, not '{cls.kind}'")
     files = dict(art.files)
     state = json.loads(files.pop(STATE_FILE))
-    model = cls(state["params"])
+    model = cls(**state["params"])
     c = state["common"]
     model.feature_names_ = tuple(c["feature_names_"])
     model.threshold_ = float(c["threshold_"])

@@ -139,7 +139,7 @@ def run_job(spec: JobSpec, tables: dict[str, pd.DataFrame]) -> dict:
     for name, kind, df in tests:
         if not len(df):
             continue
-        p, e = model.predict(df)
+        p, e = model.predict_outputs(df)
         r, c = _cell_rows(spec, name, kind, df, p, e, model.threshold_)
         rows += r
         confusion[name] = c

@@ -215,8 +215,8 @@ def run_fold_job(job: FoldJob, tables: dict[str, pd.DataFrame]) -> dict:
     ood = pd.concat([tables[n] for n in job.test_sets], ignore_index=True)
     # each held-out dataset is predicted once; the pooled rows are their concatenation (a
     # model reads each dataset's tracks and epochs on their own)
-    p_held = {n: model.predict_proba(tables[n]) for n in job.test_sets}
-    tests = [("ID", POOLED, blocks["test"], model.predict_proba(blocks["test"])),
+    p_held = {n: model.predict_p_nlos(tables[n]) for n in job.test_sets}
+    tests = [("ID", POOLED, blocks["test"], model.predict_p_nlos(blocks["test"])),
              ("OOD", POOLED, ood, np.concatenate([p_held[n] for n in job.test_sets]))]
     tests += [("OOD", n, tables[n], p_held[n]) for n in job.test_sets]
     rows, reliability = [], []
@@ -233,7 +233,7 @@ def run_fold_job(job: FoldJob, tables: dict[str, pd.DataFrame]) -> dict:
         for n in job.test_sets:
             df = tables[n]
             o = build_model("cn0_threshold", job.params).fit(df)
-            y, p = df["is_nlos"].to_numpy(bool), o.predict_proba(df)
+            y, p = df["is_nlos"].to_numpy(bool), o.predict_p_nlos(df)
             ys.append(y)
             ps.append(p)
             rows.append(_row(job, ORACLE, "OOD", n, {**score(y, p, 0.5, bins),

@@ -147,7 +147,7 @@ def score_artifact(artifact: Path, metric: str, data: pd.DataFrame) -> float:
     if data.empty:
         return float("nan")
     model = load_model(artifact)
-    p, e = model.predict(data)
+    p, e = model.predict_outputs(data)
     y = data["is_nlos"].to_numpy(bool)
     m = evaluate(y, p, data["pr_error_m"].to_numpy(np.float64), e, threshold=model.threshold_)
     m["nlos_pr_auc"] = average_precision(y, p)

@@ -147,7 +147,7 @@ def score(model, df: pd.DataFrame) -> tuple[dict, np.ndarray, np.ndarray]:
     """Test metrics of a fitted model on ``df`` (labels ``is_nlos``, target ``pr_error_m``):
     ``(metrics, p_nlos, pr_error_pred_m)``."""
     from gnss_outliers.models.metrics import evaluate
-    p, e = model.predict(df)
+    p, e = model.predict_outputs(df)
     m = evaluate(df["is_nlos"].to_numpy(bool), p, df["pr_error_m"].to_numpy(np.float64), e,
                  threshold=model.threshold_)
     return m, p, e
@@ -317,7 +317,7 @@ def _train_compute(ctx: PipelineContext, names, kind, params, tables, digests,
     test_metrics, val_metrics, p_test, e_test = (fit.test_metrics, fit.val_metrics, fit.p_test,
                                                  fit.e_test)
     t0 = time.perf_counter()
-    model.predict(test)
+    model.predict_outputs(test)
     predict_ms = (time.perf_counter() - t0) * 1e3
 
     baselines = {}
@@ -346,7 +346,7 @@ def _train_compute(ctx: PipelineContext, names, kind, params, tables, digests,
     history = training_history(model)
 
     # predictions over every row (deep models see the full history of each track)
-    p_all, e_all = model.predict(df)
+    p_all, e_all = model.predict_outputs(df)
     block_of = np.empty(len(df), dtype=object)
     for b in BLOCKS:
         block_of[blocks[b].index.to_numpy()] = b

@@ -57,8 +57,8 @@ def test_synthetic_drive_to_closed_loop_through_the_api(catalog, tmp_path, monke
     art = go.export(model, tmp_path / "xgb")
     assert (art / "manifest.json").is_file() and (art / "model.onnx").is_file()
     again = go.load_model(art)
-    np.testing.assert_allclose(again.predict_proba(feats.head(50)),
-                               model.predict_proba(feats.head(50)), rtol=1e-6)
+    np.testing.assert_allclose(again.predict_p_nlos(feats.head(50)),
+                               model.predict_p_nlos(feats.head(50)), rtol=1e-6)
 
     res = go.localize(ds, variant="cauchy_95", model=art, strategy="exclude")
     assert np.isfinite(res.summary["err2d_mean_m"]) and res.summary["err2d_mean_m"] < 30

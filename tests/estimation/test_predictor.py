@@ -39,7 +39,7 @@ def artifacts(tmp_path_factory):
 def test_onnx_matches_native(kind, artifacts):
     models, test = artifacts
     m, path = models[kind]
-    p_ref, e_ref = m.predict(test)
+    p_ref, e_ref = m.predict_outputs(test)
     pred = ArtifactPredictor(path)
     p, e = pred.predict(test)
     np.testing.assert_allclose(p, p_ref, rtol=0, atol=1e-5)

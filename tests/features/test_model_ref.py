@@ -80,7 +80,7 @@ def test_pretrained_resolves_to_package_data(pretrained, small_artifact):
     assert R.available_pretrained() == ["tiny"]
     import gnss_outliers as go
     loaded = go.load_model("pretrained:tiny")
-    np.testing.assert_allclose(loaded.predict_proba(test), model.predict_proba(test))
+    np.testing.assert_allclose(loaded.predict_p_nlos(test), model.predict_p_nlos(test))
     assert open_artifact(ref.path).model_kind == "cn0_threshold"
 
 

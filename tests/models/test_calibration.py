@@ -111,7 +111,7 @@ def test_a_calibrated_model_is_better_calibrated_on_held_out_rows(synth_frames):
         m = build_model("lstm", {"num_threads": 1, "max_epochs": 3, "hidden": 16,
                                  "window_length": 5, "batch_size": 64,
                                  "calibration": method}).fit(train, val)
-        ece[method] = expected_calibration_error(y, m.predict_proba(test))
+        ece[method] = expected_calibration_error(y, m.predict_p_nlos(test))
         assert m.calibrator_.method == ("none" if method == "none" else method)
     # pos_weight makes the raw network over-state NLOS; calibration on the validation block
     # brings the test block's probabilities close to the observed frequencies

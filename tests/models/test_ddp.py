@@ -37,7 +37,7 @@ def trained():
     out = {}
     for name, extra in (("one", {}), ("ddp", {"strategy": "ddp", "devices": 2})):
         model = build_model("lstm", {**PARAMS, **extra}).fit(train, val)
-        p, e = model.predict(test)
+        p, e = model.predict_outputs(test)
         out[name] = (model, evaluate(test["is_nlos"].to_numpy(bool), p,
                                      test["pr_error_m"].to_numpy(np.float64), e,
                                      threshold=model.threshold_))
@@ -68,8 +68,8 @@ def test_the_artifact_does_not_depend_on_the_strategy(trained, tmp_path):
     differ = {n for n in states["one"] if states["one"][n] != states["ddp"][n]}
     assert differ == {"strategy", "devices"}  # the run's settings, recorded; nothing else
     ddp = out["ddp"][0]
-    p, e = load_model(arts["ddp"]).predict(test)
-    p0, e0 = ddp.predict(test)
+    p, e = load_model(arts["ddp"]).predict_outputs(test)
+    p0, e0 = ddp.predict_outputs(test)
     np.testing.assert_allclose(p, p0, atol=1e-6)
     np.testing.assert_allclose(e, e0, atol=1e-4)
 

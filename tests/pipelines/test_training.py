@@ -68,7 +68,7 @@ def test_train_writes_summary_artifact_predictions_and_mlflow(tmp_path, tables):
     model = load_model(out / "model")
     df = tables["synthetic_dense"]
     merged = df.merge(preds, on=["time_gps_s", "sv_id"])
-    np.testing.assert_allclose(model.predict_proba(merged), merged["p_nlos"], rtol=1e-6)
+    np.testing.assert_allclose(model.predict_p_nlos(merged), merged["p_nlos"], rtol=1e-6)
     # blocks follow time within each sequence: train < val < test
     for _, g in merged.groupby("sequence"):
         t = {b: g.loc[g["block"] == b, "time_gps_s"] for b in ("train", "val", "test")}
@@ -115,7 +115,7 @@ def test_train_writes_summary_artifact_predictions_and_mlflow(tmp_path, tables):
     mlflow.set_tracking_uri(uri)
     pyfunc = mlflow.pyfunc.load_model(f"models:/{name}@champion")
     out_pf = pyfunc.predict(df.iloc[:50])
-    np.testing.assert_allclose(out_pf["p_nlos"], model.predict_proba(df.iloc[:50]), rtol=1e-5)
+    np.testing.assert_allclose(out_pf["p_nlos"], model.predict_p_nlos(df.iloc[:50]), rtol=1e-5)
     assert out_pf["is_nlos_pred"].dtype == bool
     # and resolves to a local verified artifact folder with the same files
     # the manifest is parsed once per resolution (downloaded, then from the cache), and the
