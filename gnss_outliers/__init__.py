@@ -17,7 +17,12 @@ Sub-packages (one per room): ``features`` (data layer), ``estimation`` (GTSAM gr
 
 from __future__ import annotations
 
+from gnss_outliers.features.lazy import lazy_module
+
 __version__ = "0.1.0"
+
+#: the Python API, loaded on first use of one of its names
+api = lazy_module("gnss_outliers.api")
 
 #: the names of the top-level API (defined in ``gnss_outliers.api``)
 __all__ = ["Dataset", "LocalizationResult", "load_dataset", "list_datasets", "build_features",
@@ -29,7 +34,6 @@ __all__ = ["Dataset", "LocalizationResult", "load_dataset", "list_datasets", "bu
 
 def __getattr__(name: str):
     if name in __all__:
-        from . import api
         return getattr(api, name)
     raise AttributeError(f"module 'gnss_outliers' has no attribute '{name}'")
 

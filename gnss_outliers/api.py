@@ -29,14 +29,21 @@ from gnss_outliers.features.errors import (ArtifactError, InputFileError,  # noq
 from gnss_outliers.features.artifact import is_artifact
 from gnss_outliers.features.model_ref import ModelRef, parse_model_ref
 from gnss_outliers.features.strict_json import dumps_strict
+from gnss_outliers.features.lazy import lazy_module
 from gnss_outliers.models import base
-from gnss_outliers.pipelines import (crosseval, experiment, model_registry, prediction, stages,
-                                     training)
-from gnss_outliers.pipelines import localize as localize_stage
+from gnss_outliers.pipelines import stages
 from gnss_outliers.pipelines.errors import ConfigError
 from gnss_outliers.pipelines.config import (Catalog, DatasetEntry, ExperimentConfig,
                                             load_experiment, missing_files)
 from gnss_outliers.pipelines.context import PipelineContext, make_context
+
+# each loaded by the functions that run it (listing datasets loads none of them)
+crosseval = lazy_module("gnss_outliers.pipelines.crosseval")
+experiment = lazy_module("gnss_outliers.pipelines.experiment")
+localize_stage = lazy_module("gnss_outliers.pipelines.localize")
+model_registry = lazy_module("gnss_outliers.pipelines.model_registry")
+prediction = lazy_module("gnss_outliers.pipelines.prediction")
+training = lazy_module("gnss_outliers.pipelines.training")
 
 OutlierModel = base.OutlierModel
 CatalogArg = Catalog | str | Path | Sequence[str | Path] | None

@@ -56,10 +56,14 @@ from gnss_outliers.features.feature_sets import (CUSTOM, DEFAULT_FEATURE_SET, fe
                                                  feature_set_name)
 
 from gnss_outliers.features.artifact import open_artifact
+from gnss_outliers.features.lazy import lazy_module
 
 from .calibration import CALIBRATIONS, Calibrator, fit_calibrator
 from .metrics import tune_threshold
 from .registry import model_class
+
+# ONNX graph building and artifact writing, loaded when a model is saved or loaded
+export = lazy_module("gnss_outliers.models.export")
 
 LABEL_COLUMN = "is_nlos"
 TARGET_COLUMN = "pr_error_m"
@@ -352,11 +356,9 @@ class OutlierModel:
     def save(self, path, metrics: dict | None = None, mlflow_run_id: str | None = None,
              overwrite: bool = True, training: dict | None = None):
         """Write the artifact folder (see ``models/export.py``); returns its path."""
-        from .export import export_artifact
-        return export_artifact(self, path, metrics=metrics, mlflow_run_id=mlflow_run_id,
+        return export.export_artifact(self, path, metrics=metrics, mlflow_run_id=mlflow_run_id,
                                overwrite=overwrite, training=training)
 
     @classmethod
     def load(cls, path):
-        from .export import load_artifact
-        return load_artifact(cls, path)
+        return export.load_artifact(cls, path)

@@ -23,9 +23,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import onnx
-from onnx import TensorProto, helper
-from scipy.special import expit
+
+from gnss_outliers.features.lazy import lazy_module
+
+# graph building only (export): fitting and applying a calibration need neither
+onnx = lazy_module("onnx")
+special = lazy_module("scipy.special")
 
 CALIBRATIONS = ("none", "platt", "isotonic")
 _EPS = 1e-6
@@ -49,7 +52,7 @@ class Calibrator:
         if self.method == "none":
             return p
         if self.method == "platt":
-            return expit(self.params["a"] * _logit(p) + self.params["b"])
+            return special.expit(self.params["a"] * _logit(p) + self.params["b"])
         return np.interp(p, self.params["x"], self.params["y"])
 
     def to_state(self) -> dict:
@@ -70,7 +73,7 @@ def fit_platt(y, p, iterations: int = 50) -> Calibrator:
     t = np.where(y, (n_pos + 1.0) / (n_pos + 2.0), 1.0 / (n_neg + 2.0))
     a, b = 1.0, 0.0
     for _ in range(iterations):
-        q = expit(a * z + b)
+        q = special.expit(a * z + b)
         g = np.array([np.sum((q - t) * z), np.sum(q - t)])
         w = q * (1.0 - q) + 1e-12
         h = np.array([[np.sum(w * z * z), np.sum(w * z)], [np.sum(w * z), np.sum(w)]])
@@ -152,15 +155,15 @@ def calibrated_graph(model: onnx.ModelProto, calibrator: Calibrator,
     nodes, inits = [], []
 
     def const(name, value):
-        inits.append(helper.make_tensor(name, TensorProto.DOUBLE, np.shape(value),
+        inits.append(onnx.helper.make_tensor(name, onnx.TensorProto.DOUBLE, np.shape(value),
                                         np.asarray(value, np.float64).ravel().tolist()))
         return name
 
     def op(kind, inputs, out, **attrs):
-        nodes.append(helper.make_node(kind, inputs, [out], **attrs))
+        nodes.append(onnx.helper.make_node(kind, inputs, [out], **attrs))
         return out
 
-    pd_ = op("Cast", [raw], "cal_p64", to=TensorProto.DOUBLE)
+    pd_ = op("Cast", [raw], "cal_p64", to=onnx.TensorProto.DOUBLE)
     if calibrator.method == "platt":
         pc = op("Clip", [pd_, const("cal_eps", _EPS), const("cal_1m_eps", 1.0 - _EPS)], "cal_pc")
         one = const("cal_one", 1.0)
@@ -186,7 +189,7 @@ def calibrated_graph(model: onnx.ModelProto, calibrator: Calibrator,
             inc = op("ReduceSum", [op("Mul", [seg, const("cal_slope", slope)], "cal_inc"),
                                    const_i64(inits, "cal_red", [-1])], "cal_sum", keepdims=0)
             out64 = op("Add", [inc, const("cal_y0", float(y[0]))], "cal_out64")
-    op("Cast", [out64], output, to=TensorProto.FLOAT)
+    op("Cast", [out64], output, to=onnx.TensorProto.FLOAT)
     g.node.extend(nodes)
     g.initializer.extend(inits)
     return m
@@ -194,5 +197,5 @@ def calibrated_graph(model: onnx.ModelProto, calibrator: Calibrator,
 
 def const_i64(inits: list, name: str, value) -> str:
     """An int64 initializer (axes of Unsqueeze and ReduceSum)."""
-    inits.append(helper.make_tensor(name, TensorProto.INT64, [len(value)], list(value)))
+    inits.append(onnx.helper.make_tensor(name, onnx.TensorProto.INT64, [len(value)], list(value)))
     return name

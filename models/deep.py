@@ -27,27 +27,26 @@ import tempfile
 import warnings
 from pathlib import Path
 
+import lightning as L
 import numpy as np
 import torch
 import torch.multiprocessing
 from torch import nn
 
+from gnss_outliers.features.lazy import lazy_module
 from gnss_outliers.features.windows import DEFAULT_MAX_GAP_S, epoch_sets, track_windows
 
 from .base import LABEL_COLUMN, TARGET_COLUMN, OutlierModel, time_block_split
 from .export import ONNX_OPSET, OUTPUT_NAMES
 from .nets import LSTMNet, OutputHead, TELSTMNet
 
+onnx = lazy_module("onnx")  # to check the exported graph
+
 #: values of the ``strategy`` parameter: one process, or data-parallel ranks (DDP)
 STRATEGIES = ("auto", "ddp")
 
 
-def _lightning():
-    import lightning as L
-    return L
-
-
-class OutlierLitModule(_lightning().LightningModule):
+class OutlierLitModule(L.LightningModule):
     """Joint NLOS classification + error regression around ``net`` (passed in).
 
     Batches are ``(x, mask, y, e, valid)``; ``valid`` marks the target slots (all rows for
@@ -94,7 +93,7 @@ class OutlierLitModule(_lightning().LightningModule):
         return torch.optim.AdamW(self.parameters(), lr=self.lr, weight_decay=self.weight_decay)
 
 
-class _BestWeights(_lightning().Callback):
+class _BestWeights(L.Callback):
     """Writes the network weights at the lowest validation loss (``best.pt``, a state dict,
     with ``best.json``) and the per-epoch curves (``history.json``: one dict per epoch of the
     epoch-level logged losses) into ``folder``, from rank 0 only. Files, not attributes: with
@@ -165,7 +164,7 @@ def quiet_lightning() -> None:
     warnings.filterwarnings("ignore", message=".*treespec.*")
 
 
-class SpawnedDDP(_lightning().pytorch.strategies.DDPStrategy):
+class SpawnedDDP(L.pytorch.strategies.DDPStrategy):
     """Lightning's DDP with ranks started by spawning, quiet in every rank."""
 
     def setup_environment(self) -> None:
@@ -257,7 +256,6 @@ class DeepModel(OutlierModel):
 
     # ---------------------------------------------------------------- fit
     def _fit(self, train, val):
-        L = _lightning()
         p = self.params
         if p["num_threads"] > 0:
             torch.set_num_threads(p["num_threads"])
@@ -377,7 +375,6 @@ class DeepModel(OutlierModel):
         return x, m
 
     def onnx_model(self):
-        import onnx
         x, m = self._dummy_inputs()
         if self.layout == "track_window":
             axes = {"x": {0: "N"}, "mask": {0: "N"}, OUTPUT_NAMES[0]: {0: "N"},

@@ -21,8 +21,15 @@ import warnings
 import numpy as np
 from onnx import TensorProto
 
+from gnss_outliers.features.lazy import lazy_module
+
 from .base import LABEL_COLUMN, TARGET_COLUMN, OutlierModel
 from .export import GraphBuilder, npy_bytes, npy_load, table_io
+
+# scikit-learn fits the model; a loaded one predicts with numpy alone
+kernel_approximation = lazy_module("sklearn.kernel_approximation")
+linear_model = lazy_module("sklearn.linear_model")
+sk_exceptions = lazy_module("sklearn.exceptions")
 
 _ARRAYS = ("mean", "std", "components", "normalization", "coef", "reg_coef")
 
@@ -63,9 +70,11 @@ class SVMModel(OutlierModel):
         return idx
 
     def _fit(self, train, val):
-        from sklearn.kernel_approximation import Nystroem
-        from sklearn.exceptions import ConvergenceWarning
-        from sklearn.linear_model import LogisticRegression, SGDClassifier, SGDRegressor
+        Nystroem = kernel_approximation.Nystroem
+        ConvergenceWarning = sk_exceptions.ConvergenceWarning
+        LogisticRegression, SGDClassifier, SGDRegressor = (
+            linear_model.LogisticRegression, linear_model.SGDClassifier,
+            linear_model.SGDRegressor)
 
         with warnings.catch_warnings():
             # SGD stops at max_iter on large sets; the fit is still usable

@@ -10,8 +10,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from gnss_outliers.features.lazy import lazy_module
+
 from .base import LABEL_COLUMN, TARGET_COLUMN, OutlierModel
 from .export import merge_tree_graphs
+
+xgb = lazy_module("xgboost")
+# the converter, for export only
+onnx_convert = lazy_module("onnxmltools.convert")
+onnx_types = lazy_module("onnxmltools.convert.common.data_types")
 
 _ONNX_TREE_OPSET = 15  # the highest onnxmltools' XGBoost converter supports
 
@@ -49,8 +56,6 @@ class XGBoostModel(OutlierModel):
                     random_state=p["seed"])
 
     def _fit(self, train, val):
-        import xgboost as xgb
-
         names = list(self.feature_names_)
         x = train.loc[:, names].to_numpy(np.float32)
         y = train[LABEL_COLUMN].to_numpy(bool).astype(np.int32)
@@ -84,18 +89,16 @@ class XGBoostModel(OutlierModel):
                  "xgb_regressor.json": bytes(self.reg_.get_booster().save_raw("json"))})
 
     def restore_native(self, state, files):
-        import xgboost as xgb
         self.clf_ = xgb.XGBClassifier()
         self.clf_.load_model(bytearray(files["xgb_classifier.json"]))
         self.reg_ = xgb.XGBRegressor()
         self.reg_.load_model(bytearray(files["xgb_regressor.json"]))
 
     def onnx_model(self):
-        from onnxmltools.convert import convert_xgboost
-        from onnxmltools.convert.common.data_types import FloatTensorType
-
         n = len(self.feature_names_)
-        types = [("features", FloatTensorType([None, n]))]
-        c = convert_xgboost(self.clf_, initial_types=types, target_opset=_ONNX_TREE_OPSET)
-        r = convert_xgboost(self.reg_, initial_types=types, target_opset=_ONNX_TREE_OPSET)
+        types = [("features", onnx_types.FloatTensorType([None, n]))]
+        c = onnx_convert.convert_xgboost(self.clf_, initial_types=types,
+                                         target_opset=_ONNX_TREE_OPSET)
+        r = onnx_convert.convert_xgboost(self.reg_, initial_types=types,
+                                         target_opset=_ONNX_TREE_OPSET)
         return merge_tree_graphs(c, c.graph.output[1].name, r, r.graph.output[0].name, n)

@@ -19,9 +19,23 @@ from gnss_outliers.features.errors import (ArtifactError, InputFileError, Missin
                                            SchemaError)
 from gnss_outliers.models.registry import MODELS
 
+from gnss_outliers.features.lazy import lazy_module
+from gnss_outliers.features.strict_json import dumps_strict
+
 from . import interrupts
 from .errors import ConfigError, LockedError
-from gnss_outliers.features.strict_json import dumps_strict
+
+# a command loads only the modules it runs (``ingest`` never loads MLflow, GTSAM or torch)
+api = lazy_module("gnss_outliers.api")
+context = lazy_module("gnss_outliers.pipelines.context")
+crosseval = lazy_module("gnss_outliers.pipelines.crosseval")
+experiment = lazy_module("gnss_outliers.pipelines.experiment")
+localize = lazy_module("gnss_outliers.pipelines.localize")
+prediction = lazy_module("gnss_outliers.pipelines.prediction")
+retrain = lazy_module("gnss_outliers.pipelines.retrain")
+runner = lazy_module("gnss_outliers.pipelines.runner")
+stages = lazy_module("gnss_outliers.pipelines.stages")
+training = lazy_module("gnss_outliers.pipelines.training")
 
 EXIT_BAD_INPUT = 2
 EXIT_LOCKED = 3
@@ -152,13 +166,12 @@ def build_parser() -> argparse.ArgumentParser:
 # --------------------------------------------------------------------------- commands
 
 def _context(args, config=None):
-    from .context import make_context
-    return make_context(config if config is not None else args.config, catalogs=args.catalog,
-                        data_dir=args.data_dir, workspace=args.workspace)
+    return context.make_context(config if config is not None else args.config,
+                                catalogs=args.catalog, data_dir=args.data_dir,
+                                workspace=args.workspace)
 
 
 def _cmd_datasets(args):
-    from gnss_outliers import api
     df = api.list_datasets(args.catalog, args.data_dir)
     if args.json:
         return df.to_dict(orient="records")
@@ -172,14 +185,12 @@ def _cmd_datasets(args):
 
 
 def _cmd_stage(args):
-    from . import stages
     res = stages.run_dataset_stage(_context(args), args.command, args.dataset, args.out,
                                    args.force)
     return {**res.summary, "out_dir": str(res.out_dir), "cached": res.skipped}
 
 
 def _cmd_train(args):
-    from . import training
     ctx = _context(args)
     s = training.train_model(ctx, training.parse_train_set(args.dataset), args.model,
                              args.out, force=args.force)
@@ -190,13 +201,11 @@ def _cmd_train(args):
 
 
 def _cmd_predict(args):
-    from . import prediction
     res = prediction.predict(_context(args), args.dataset, args.model, args.out, args.force)
     return {**res.summary, "out_dir": str(res.out_dir), "cached": res.skipped}
 
 
 def _cmd_localize(args):
-    from gnss_outliers import api
     ds = api.load_dataset(args.dataset, args.catalog, args.data_dir, config=args.config,
                           workspace=args.workspace)
     res = api.localize(ds, args.variant, args.model, args.strategy,
@@ -206,7 +215,6 @@ def _cmd_localize(args):
 
 
 def _cmd_evaluate(args):
-    from . import crosseval
     s = crosseval.evaluate(_context(args), out_dir=args.out, force=args.force)
     keep = ("experiment", "jobs", "backend", "n_jobs", "jobs_wall_s", "matrix_rows", "out_dir",
             "cached")
@@ -214,19 +222,16 @@ def _cmd_evaluate(args):
 
 
 def _cmd_compare(args):
-    from . import localize
     s = localize.compare(_context(args), out_dir=args.out,
                          force=("localize",) if args.force else ())
     return s["_text"]
 
 
 def _cmd_run(args):
-    from . import experiment
     return experiment.run_experiment(_context(args), tuple(args.force or ()))["_text"]
 
 
 def _cmd_retrain(args):
-    from . import retrain
     ctx = _context(args)
     lock = retrain.acquire_lock(ctx)
     try:
@@ -237,11 +242,10 @@ def _cmd_retrain(args):
 
 def _check_folders(args) -> None:
     """--out and --workspace are folders this process can write, before any work."""
-    from .runner import writable_dir
     for opt in ("out", "workspace"):
         value = getattr(args, opt, None)
         if value:
-            writable_dir(value, f"--{opt}")
+            runner.writable_dir(value, f"--{opt}")
 
 
 COMMANDS = {"datasets": _cmd_datasets, "ingest": _cmd_stage, "reference": _cmd_stage,

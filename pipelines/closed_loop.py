@@ -25,7 +25,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from gnss_outliers.estimation.evaluation import ground_truth_at, summarize
 from gnss_outliers.features import schemas as S
+from gnss_outliers.features.geometry import ecef_to_enu
 from gnss_outliers.features.strict_json import to_strict
 from gnss_outliers.features.tables import read_table
 
@@ -69,7 +71,6 @@ def closed_loop_jobs(cfg: ExperimentConfig, datasets, trained: list[dict]) -> li
 
 
 def _score(traj: pd.DataFrame, gt: pd.DataFrame | None, seqs: dict, mode: str) -> dict:
-    from gnss_outliers.estimation.evaluation import summarize
     if gt is None or traj.empty:
         return {"overall": {}}
     return summarize(traj, gt, seqs)
@@ -241,8 +242,6 @@ def _focus(trajs: dict[str, pd.DataFrame], n: int = 6) -> list[str]:
 def figures(trajs: dict[str, pd.DataFrame], gt: pd.DataFrame, seqs: dict[str, tuple],
             title: str) -> dict[str, bytes]:
     """{'trajectories', 'error_cdf', 'error_time'} PNG bytes."""
-    from gnss_outliers.estimation.evaluation import ground_truth_at
-    from gnss_outliers.features.geometry import ecef_to_enu
     plt = pyplot()
     gts = gt.sort_values("time_gps_s")
     ref = gts[["x_m", "y_m", "z_m"]].to_numpy(np.float64)[0]

@@ -31,7 +31,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from gnss_outliers.features.labels import label_agreement
 from gnss_outliers.models.base import subsample_epochs
+from gnss_outliers.models.importance import permutation_importance
+from gnss_outliers.models.metrics import classification_metrics, regression_metrics
 
 from .config import ExperimentConfig, Parallel, config_hash
 from .context import PipelineContext
@@ -39,7 +42,7 @@ from .errors import ConfigError
 from .executor import run_units
 from .runner import StageOutput, run_stage
 from .tracking import flatten_metrics, tracked_run
-from . import folds
+from . import folds, plots
 from .folds import model_label
 from .training import (BASELINES, DEEP_KINDS, check_model_params, fit_timed,
                        given_or_loaded_tables, label_threshold_m,
@@ -103,8 +106,6 @@ def label_sets(df: pd.DataFrame, threshold_m: float) -> dict[str, tuple[np.ndarr
 def _cell_rows(spec: JobSpec, test_set: str, test_kind: str, df: pd.DataFrame, p: np.ndarray,
                e: np.ndarray, threshold: float) -> tuple[list[dict], dict]:
     """Matrix rows (per label source and class) and confusion counts of one test."""
-    from gnss_outliers.models.metrics import classification_metrics, regression_metrics
-
     reg = regression_metrics(df["pr_error_m"].to_numpy(np.float64), e)
     rows, confusion = [], {}
     yp_all = p >= threshold
@@ -127,8 +128,6 @@ def _cell_rows(spec: JobSpec, test_set: str, test_kind: str, df: pd.DataFrame, p
 
 def run_job(spec: JobSpec, tables: dict[str, pd.DataFrame]) -> dict:
     """Train one model on one train set and score it on every test set (see module doc)."""
-    from gnss_outliers.models.importance import permutation_importance
-
     train_df = pd.concat([tables[n] for n in spec.train_set], ignore_index=True)
     blocks = split_blocks(train_df, spec.split)
     model, train_s = fit_timed(spec.kind, spec.params, blocks["train"], blocks["val"])
@@ -332,7 +331,6 @@ def _evaluate_compute(ctx: PipelineContext, specs, tables, digests, parallel: Pa
 
 def label_disagreement(tables: dict[str, pd.DataFrame], thresholds: dict[str, float]) -> dict:
     """Per dataset: how threshold labels agree with synthetic truth / the dataset's labels."""
-    from gnss_outliers.features.labels import label_agreement
     out = {}
     for name, df in tables.items():
         sets = label_sets(df, thresholds[name])
@@ -404,7 +402,6 @@ def _safe(s: str) -> str:
 
 
 def make_figures(results, matrix, importance, specs) -> dict[str, bytes]:
-    from . import plots
     figs = {}
     kinds = list(dict.fromkeys(s.label for s in specs))
     trains = list(dict.fromkeys(s.train_name for s in specs))

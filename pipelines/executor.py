@@ -43,9 +43,14 @@ import threading
 import time
 from typing import Any, Callable, Sequence
 
+from gnss_outliers.features.lazy import lazy_module
+
 from .config import ConfigError, Parallel
 from .interrupts import (GRACE_S, Interrupted, end_processes, process_tree, signals_blocked,
                          worker_setup)
+
+tqdm = lazy_module("tqdm")  # the progress bar on a terminal
+distributed = lazy_module("distributed")  # parallel.backend: dask
 
 log = logging.getLogger("gnss_outliers")
 
@@ -107,8 +112,7 @@ class Progress:
         self.t0 = self.last = time.monotonic()
         self.bar = None
         if sys.stderr is not None and sys.stderr.isatty():
-            from tqdm import tqdm
-            self.bar = tqdm(total=total, desc=desc, unit=noun.rstrip("s") or "unit",
+            self.bar = tqdm.tqdm(total=total, desc=desc, unit=noun.rstrip("s") or "unit",
                             leave=False)
 
     def finished(self, result) -> None:
@@ -259,7 +263,7 @@ class _Dask:
 
     def __init__(self, n: int, shared, address: str | None):
         try:
-            import distributed
+            distributed.Client  # noqa: B018 (loads Dask distributed, an optional extra)
         except ImportError:
             raise ConfigError("parallel.backend 'dask' needs Dask distributed: "
                               "pip install 'gnss-outliers[distributed]'") from None

@@ -40,6 +40,7 @@ from gnss_outliers.models.metrics import (average_precision, causal_thresholds,
                                           classification_metrics, expected_calibration_error,
                                           reliability_curve, tune_threshold)
 
+from . import plots
 from .config import ExperimentConfig
 from .errors import ConfigError
 from .training import BASELINES, fit_timed, model_params, split_blocks
@@ -394,7 +395,6 @@ def generalisation_statement(pooled: pd.DataFrame) -> str:
 def fold_figures(tables: dict[str, pd.DataFrame]) -> dict[str, bytes]:
     """A heat map of OOD F1 per fold and the reliability diagrams (ID and OOD, pooled over
     the folds) per model."""
-    from . import plots
     figs = {}
     pooled = pooled_ood(tables["folds"])
     if len(pooled):

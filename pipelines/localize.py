@@ -16,6 +16,7 @@ CSV + markdown under ``<artifacts>/<experiment>/compare``.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import re
@@ -33,7 +34,9 @@ from gnss_outliers.features.artifact import Artifact
 from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.feature_sets import INVARIANT_COLUMNS
 from gnss_outliers.features.invariant import invariant_features
+from gnss_outliers.features.lazy import lazy_module
 from gnss_outliers.features.tables import read_table, sha256_file
+from gnss_outliers.models.base import time_block_split
 
 from .config import ExperimentConfig
 from .context import PipelineContext
@@ -46,6 +49,12 @@ from .stages import DatasetContext, absolute_sequences, dataset_context, feature
 from .trajectory_export import FRAME, csv_bytes, geojson_bytes, with_geodetic
 
 log = logging.getLogger("gnss_outliers")
+
+# the estimator (GTSAM) and the predictor (onnxruntime) load with the first run
+evaluation = lazy_module("gnss_outliers.estimation.evaluation")
+localizer = lazy_module("gnss_outliers.estimation.localizer")
+predictor = lazy_module("gnss_outliers.estimation.predictor")
+strategies = lazy_module("gnss_outliers.estimation.strategies")
 
 #: the paper's symmetric M-estimators, then the one-sided Cauchy rows
 MESTIMATORS = registry.MESTIMATOR_VARIANTS
@@ -76,8 +85,7 @@ class LocalizeJob:
 
     @property
     def label(self) -> str:
-        from gnss_outliers.estimation.strategies import variant_label
-        return variant_label(self.variant, self.strategy, self.model_label or (
+        return strategies.variant_label(self.variant, self.strategy, self.model_label or (
             "predictions" if self.predictions else None))
 
     def folder_name(self) -> str:
@@ -98,8 +106,7 @@ def model_predictions(artifact: Artifact | Path, observations: pd.DataFrame, onl
     online: epoch by epoch through ``OnlinePredictor.update_observations`` (epoch t sees data
     up to t only); otherwise the whole table at once with ``ArtifactPredictor`` (the same
     values: every feature and every exported layout is causal)."""
-    from gnss_outliers.estimation import predictor as P
-    ap = P.ArtifactPredictor(artifact)
+    ap = predictor.ArtifactPredictor(artifact)
     names = list(ap.feature_names)
     obs = observations.sort_values(["time_gps_s", "sv_id"], kind="stable").reset_index(drop=True)
     if not online:
@@ -109,8 +116,8 @@ def model_predictions(artifact: Artifact | Path, observations: pd.DataFrame, onl
         obs = obs[np.isfinite(obs[names].to_numpy(np.float64)).all(axis=1)]
         obs = obs.reset_index(drop=True)
         p, e = ap.predict(obs)
-        return P.predictions_frame(obs, p, e, ap.model_id)
-    op = P.OnlinePredictor(ap)
+        return predictor.predictions_frame(obs, p, e, ap.model_id)
+    op = predictor.OnlinePredictor(ap)
     t = obs["time_gps_s"].to_numpy(np.float64)
     cols = {c: obs[c].to_numpy() for c in obs.columns}
     at = {}
@@ -125,16 +132,15 @@ def model_predictions(artifact: Artifact | Path, observations: pd.DataFrame, onl
         p[a:b], e[a:b] = op.update_observations(float(t[a]), {c: v[a:b] for c, v in cols.items()},
                                                 at.get(float(t[a])))
     keep = np.isfinite(p)
-    return P.predictions_frame(obs[keep].reset_index(drop=True), p[keep], e[keep], ap.model_id)
+    return predictor.predictions_frame(obs[keep].reset_index(drop=True), p[keep], e[keep],
+                                       ap.model_id)
 
 
 # --------------------------------------------------------------------------- the stage
 
 def _localizer_settings(cfg: ExperimentConfig):
     """LocalizerSettings from the config (``stages.localize.localizer`` overrides by name)."""
-    import dataclasses
-
-    from gnss_outliers.estimation.localizer import LocalizerSettings
+    LocalizerSettings = localizer.LocalizerSettings
     st = cfg.stages.localize
     known = {f.name for f in dataclasses.fields(LocalizerSettings)}
     bad = sorted(set(st.localizer) - known)
@@ -151,7 +157,6 @@ def _localizer_settings(cfg: ExperimentConfig):
 
 def heldout_times(ctx: DatasetContext) -> np.ndarray:
     """Epoch times of the held-out (last) split block of every sequence of a dataset."""
-    from gnss_outliers.models.base import time_block_split
     feats = features(ctx).table("features", S.FEATURES)
     blocks = time_block_split(feats[["time_gps_s", "dataset", "sequence"]],
                               ctx.cfg.stages.train.split)
@@ -185,11 +190,6 @@ def table_row(block: dict, mode: str) -> dict:
 
 def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResult,
                       artifact: Artifact | None) -> StageOutput:
-    from gnss_outliers.estimation.evaluation import add_errors, summarize
-    from gnss_outliers.estimation.localizer import Localizer
-    from gnss_outliers.estimation.strategies import (PRIOR_COLUMN, StrategySettings,
-                                                     apply_strategy, make_strategy_noise)
-
     cfg = ctx.cfg
     obs = ing_res.table("observations", S.OBSERVATIONS)
     outs = ing_res.manifest["outputs"]
@@ -213,23 +213,24 @@ def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResul
                 obs["time_gps_s"].nunique(), 1)
         pred_info["rows_predicted"] = int(len(preds))
         pred_info["mean_p_nlos"] = float(preds["p_nlos"].mean()) if len(preds) else float("nan")
-    st = StrategySettings()
-    noise = make_strategy_noise(job.variant, job.strategy, st)
+    st = strategies.StrategySettings()
+    noise = strategies.make_strategy_noise(job.variant, job.strategy, st)
     adjust = None
     if preds is not None:
 
         def adjust(o, _p=preds, _s=job.strategy):
-            return apply_strategy(_s, o, _p, st, model_threshold=threshold)
+            return strategies.apply_strategy(_s, o, _p, st, model_threshold=threshold)
 
         if job.strategy == "prior":
-            prior_obs = apply_strategy("prior", obs, preds, st)
+            prior_obs = strategies.apply_strategy("prior", obs, preds, st)
             noise.set_priors(prior_obs["time_gps_s"].to_numpy(), prior_obs["sv_id"].to_numpy(),
-                             prior_obs[PRIOR_COLUMN].to_numpy())
+                             prior_obs[strategies.PRIOR_COLUMN].to_numpy())
         if job.strategy == "exclude":
-            n_ex = int(apply_strategy("exclude", obs, preds, st, threshold)["exclude"].sum())
+            n_ex = int(strategies.apply_strategy("exclude", obs, preds, st,
+                                                 threshold)["exclude"].sum())
             pred_info["excluded_rows"] = n_ex
             pred_info["excluded_fraction"] = n_ex / max(len(obs), 1)
-    loc = Localizer(noise, _localizer_settings(cfg), adjust=adjust)
+    loc = localizer.Localizer(noise, _localizer_settings(cfg), adjust=adjust)
     t0 = time.perf_counter()
     traj = loc.run_online(obs, odom, wls) if online else loc.run_batch(obs, odom, wls)
     wall_s = time.perf_counter() - t0
@@ -238,7 +239,7 @@ def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResul
         traj = pd.concat([loc.run_batch(obs, odom, wls), traj], ignore_index=True)
     traj["variant"] = job.label
     if gt is not None:
-        traj = add_errors(traj, gt)
+        traj = evaluation.add_errors(traj, gt)
     t_first = float(obs["time_gps_s"].min())
     seqs = absolute_sequences(ctx.entry, t_first)
     scored = traj
@@ -252,7 +253,7 @@ def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResul
                      "scored_epochs": int(len(scored)), "localizer_wall_s": round(wall_s, 3),
                      **pred_info}
     if gt is not None and len(scored):
-        stats = summarize(scored, gt, seqs)
+        stats = evaluation.summarize(scored, gt, seqs)
         summary["sequences"] = stats
         summary["row"] = table_row(stats["overall"], mode)
     else:

@@ -15,20 +15,27 @@ import tempfile
 import time
 from pathlib import Path
 
+from gnss_outliers import __version__
 from gnss_outliers.features.artifact import MANIFEST, Artifact, open_artifact
 from gnss_outliers.features.model_ref import ModelRef, parse_model_ref
 from gnss_outliers.features.errors import ArtifactError, MissingDataError
+from gnss_outliers.features.lazy import lazy_module
 
 from .context import PipelineContext
 from .tracking import use_store
 
+# MLflow is loaded by the first registry call (a folder or pretrained reference needs none)
+mlflow = lazy_module("mlflow")
+mlflow_exceptions = lazy_module("mlflow.exceptions")
+mlflow_signature = lazy_module("mlflow.models.signature")
+mlflow_tracking = lazy_module("mlflow.tracking")
+mlflow_types = lazy_module("mlflow.types")
+
 
 def mlflow_client(uri: str | None):
     """An MLflow client of the store ``uri`` (None: MLflow's current URI)."""
-    import mlflow
-    from mlflow.tracking import MlflowClient
     uri = uri or mlflow.get_tracking_uri()
-    return MlflowClient(tracking_uri=uri)
+    return mlflow_tracking.MlflowClient(tracking_uri=uri)
 
 
 #: the file MLflow runs to load a registered model ("models from code": no pickle)
@@ -42,18 +49,14 @@ def log_pyfunc_model(artifact: Path, feature_names, example) -> str:
     """Log the artifact folder as an MLflow model of the active run (a ``pyfunc`` flavour
     around it, with a signature; ``example``: a few feature rows MLflow stores and checks the
     model predicts on); returns the logged model's URI."""
-    import mlflow
-    from mlflow.models.signature import ModelSignature
-    from mlflow.types import ColSpec, Schema
-
-    from gnss_outliers import __version__
-    inputs = Schema([ColSpec("double", "time_gps_s"), ColSpec("string", "sv_id"),
-                     *(ColSpec("double", f) for f in feature_names)])
-    outputs = Schema([ColSpec("double", "p_nlos"), ColSpec("double", "pr_error_pred_m"),
-                      ColSpec("boolean", "is_nlos_pred")])
+    col = mlflow_types.ColSpec
+    inputs = mlflow_types.Schema([col("double", "time_gps_s"), col("string", "sv_id"),
+                                  *(col("double", f) for f in feature_names)])
+    outputs = mlflow_types.Schema([col("double", "p_nlos"), col("double", "pr_error_pred_m"),
+                                   col("boolean", "is_nlos_pred")])
     info = mlflow.pyfunc.log_model(name="model", python_model=str(PYFUNC_CODE),
                                    artifacts={ARTIFACT_KEY: str(artifact)},
-                                   signature=ModelSignature(inputs, outputs),
+                                   signature=mlflow_signature.ModelSignature(inputs, outputs),
                                    input_example=example[["time_gps_s", "sv_id",
                                                           *feature_names]],
                                    pip_requirements=[f"gnss-outliers=={__version__}"])
@@ -62,7 +65,6 @@ def log_pyfunc_model(artifact: Path, feature_names, example) -> str:
 
 def register_model(name: str, model_uri: str, tags: dict | None = None) -> str:
     """Register a logged MLflow model as a new version of ``name``; returns the version."""
-    import mlflow
     mv = mlflow.register_model(model_uri, name,
                                tags={k: str(v) for k, v in (tags or {}).items()})
     return str(mv.version)
@@ -72,11 +74,10 @@ def register_artifact(name: str, artifact_uri: str, run_id: str, uri: str,
                       tags: dict | None = None) -> str:
     """Register a logged plain artifact folder ``artifact_uri`` (not an MLflow model) as a
     new version of ``name``; returns the version."""
-    from mlflow.exceptions import MlflowException
     client = mlflow_client(uri)
     try:
         client.get_registered_model(name)
-    except MlflowException:
+    except mlflow_exceptions.MlflowException:
         client.create_registered_model(name)
     mv = client.create_model_version(name, source=artifact_uri, run_id=run_id,
                                      tags={k: str(v) for k, v in (tags or {}).items()})
@@ -90,10 +91,9 @@ def set_alias(name: str, version: str | int, alias: str, uri: str | None = None)
 
 def get_alias_version(name: str, alias: str, uri: str | None = None) -> str | None:
     """The version ``alias`` points at, or None when the alias is not set."""
-    from mlflow.exceptions import MlflowException
     try:
         return str(mlflow_client(uri).get_model_version_by_alias(name, alias).version)
-    except MlflowException:
+    except mlflow_exceptions.MlflowException:
         return None
 
 
@@ -108,8 +108,6 @@ def resolve_model_uri(model_ref: str | Path | ModelRef, uri: str | None = None,
         if not ref.path.is_dir():
             raise MissingDataError(f"model artifact folder {ref.path} does not exist")
         return open_artifact(ref.path)
-    import mlflow
-    from mlflow.exceptions import MlflowException
     if uri:
         use_store(uri)
     key = ref.text
@@ -118,7 +116,7 @@ def resolve_model_uri(model_ref: str | Path | ModelRef, uri: str | None = None,
         try:
             mv = (client.get_model_version_by_alias(ref.name, ref.alias) if ref.alias
                   else client.get_model_version(ref.name, ref.version))
-        except (MlflowException, ValueError) as exc:
+        except (mlflow_exceptions.MlflowException, ValueError) as exc:
             raise MissingDataError(f"{ref}: not in the model registry at "
                                    f"{mlflow.get_tracking_uri()} ({exc})") from None
         source = mv.source

@@ -14,6 +14,14 @@ import re
 
 import numpy as np
 
+from gnss_outliers.features.lazy import lazy_module
+
+# matplotlib loads with the first figure; pyplot after the backend is chosen (pyplot())
+matplotlib = lazy_module("matplotlib")
+plt_module = lazy_module("matplotlib.pyplot")
+patches = lazy_module("matplotlib.patches")
+ticker = lazy_module("matplotlib.ticker")
+
 #: one colour per noise-model family (tab10 / tab20 entries), the same in every figure
 FAMILY_COLOURS = {
     "gaussian": "#7f7f7f", "fair": "#1f77b4", "cauchy": "#ff7f0e", "gm": "#2ca02c",
@@ -70,10 +78,9 @@ def legend_outside(ax, fontsize: int = 7, **kw) -> None:
 
 
 def pyplot():
-    import matplotlib
+    """matplotlib's pyplot on the file-only Agg backend (chosen before pyplot loads)."""
     matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-    return plt
+    return plt_module
 
 
 def _error_scatter(ax, e, ep) -> None:
@@ -161,9 +168,8 @@ def heatmap_png(values: np.ndarray, row_labels, col_labels, title: str,
     fig, ax = plt.subplots(figsize=(1.3 * v.shape[1] + 2.5, 0.42 * v.shape[0] + 1.4))
     im = ax.imshow(v, cmap="viridis", vmin=0, vmax=1, aspect="auto")
     if highlight is not None:
-        from matplotlib.patches import Rectangle
         for i, j in zip(*np.nonzero(np.asarray(highlight, bool))):
-            ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec="red", lw=1.5))
+            ax.add_patch(patches.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec="red", lw=1.5))
     for i in range(v.shape[0]):
         for j in range(v.shape[1]):
             if np.isfinite(v[i, j]):
@@ -178,12 +184,11 @@ def heatmap_png(values: np.ndarray, row_labels, col_labels, title: str,
 
 def curves_png(history: dict[str, list[float]], title: str) -> bytes:
     """Per-epoch training curves (losses unitless, error metrics in metres), integer epochs."""
-    from matplotlib.ticker import MaxNLocator
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(4.6, 3.0))
     for k, vals in history.items():
         ax.plot(np.arange(1, len(vals) + 1), vals, marker="o", ms=2.5, label=k)
-    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.xaxis.set_major_locator(ticker.MaxNLocator(integer=True))
     ax.set_xlabel("training epoch [-]")
     ax.set_ylabel("value [-] (loss), [m] (error)")
     legend_outside(ax)

@@ -18,6 +18,8 @@ import pandas as pd
 from gnss_outliers.features import schemas as S
 from gnss_outliers.features.lazy import lazy_module
 from gnss_outliers.features.model_ref import ModelRef, parse_model_ref
+from gnss_outliers.models.metrics import (average_precision, classification_metrics,
+                                          regression_metrics)
 
 from .context import PipelineContext
 from .model_registry import resolve_model
@@ -30,8 +32,6 @@ predictor = lazy_module("gnss_outliers.estimation.predictor")
 def score_predictions(feats: pd.DataFrame, p: np.ndarray, e: np.ndarray,
                       threshold: float) -> dict:
     """Scores of predictions against a features table's labels (NLOS at ``threshold``)."""
-    from gnss_outliers.models.metrics import (average_precision, classification_metrics,
-                                              regression_metrics)
     y = feats["is_nlos"].to_numpy(bool)
     out = {"n_rows": int(len(feats)),
            "label_rules": {str(k): int(v) for k, v in

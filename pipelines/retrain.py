@@ -28,6 +28,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import filelock
 import numpy as np
 import pandas as pd
 
@@ -35,12 +36,17 @@ from gnss_outliers.features.artifact import read_artifact_manifest
 from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.strict_json import to_strict
 from gnss_outliers.features.tables import atomic_write_json
+from gnss_outliers.models.base import frame_sha256, load_model, time_block_split
+from gnss_outliers.models.metrics import average_precision, evaluate
 
+from . import closed_loop, experiment, training
 from . import model_registry as registry
 from .config import Promotion
 from .context import PipelineContext
 from .errors import ConfigError, LockedError
 from .executor import run_units
+from .tracking import tracked_run
+from .training import parse_train_set
 
 log = logging.getLogger("gnss_outliers")
 
@@ -55,15 +61,13 @@ def lock_path(ctx: PipelineContext) -> Path:
 def acquire_lock(ctx: PipelineContext):
     """The experiment's FileLock, acquired; raises ``cli.LockedError`` if another run holds it
     for longer than ``lock_timeout_s``."""
-    from filelock import FileLock, Timeout
-
     cfg = ctx.config
     path = lock_path(ctx)
     path.parent.mkdir(parents=True, exist_ok=True)
-    lock = FileLock(str(path), timeout=cfg.lock_timeout_s)
+    lock = filelock.FileLock(str(path), timeout=cfg.lock_timeout_s)
     try:
         lock.acquire()
-    except Timeout:
+    except filelock.Timeout:
         raise LockedError(f"another retrain of experiment '{cfg.experiment}' is running "
                           f"(lock {path} held; waited {cfg.lock_timeout_s:g} s); "
                           f"nothing done") from None
@@ -117,8 +121,6 @@ def evaluation_data(tables: dict[str, pd.DataFrame], train_set: str, split, wher
                     manifests: list[dict]) -> pd.DataFrame:
     """The rows both models are scored on (module docstring, step 3): held-out blocks of the
     train set's datasets and/or the other datasets, less what any of ``manifests`` saw."""
-    from gnss_outliers.models.base import time_block_split
-    from .training import parse_train_set
     inside = set(parse_train_set(train_set))
     parts = []
     for name, df in sorted(tables.items()):
@@ -142,8 +144,6 @@ def evaluation_data(tables: dict[str, pd.DataFrame], train_set: str, split, wher
 def score_artifact(artifact: Path, metric: str, data: pd.DataFrame) -> float:
     """``metric`` (a key of ``models.metrics.evaluate``, or ``nlos_pr_auc``) of an exported
     model on ``data`` at the model's own tuned threshold; NaN without data."""
-    from gnss_outliers.models.base import load_model
-    from gnss_outliers.models.metrics import average_precision, evaluate
     if data.empty:
         return float("nan")
     model = load_model(artifact)
@@ -158,7 +158,6 @@ def score_artifact(artifact: Path, metric: str, data: pd.DataFrame) -> float:
 
 def frame_key(df: pd.DataFrame) -> str:
     """A short digest of the rows a decision scored on (keys and labels)."""
-    from gnss_outliers.models.base import frame_sha256
     return frame_sha256(df, ["dataset", "time_gps_s", "sv_id", "is_nlos"])[:16] if len(df) \
         else "empty"
 
@@ -244,7 +243,6 @@ def promote_if_better(ctx: PipelineContext, name: str, version: str, artifact: P
 def _log_decision(ctx: PipelineContext, name: str, version: str | None,
                   champion_before: str | None, champion_after: str | None, train_set: str,
                   kind: str, d: Decision) -> str:
-    from .tracking import tracked_run
     cfg = ctx.config
     with tracked_run(ctx.mlflow_experiment, ctx.tracking_uri(), ctx.workspace,
                      f"retrain-{kind}-{train_set}",
@@ -273,7 +271,6 @@ def _log_decision(ctx: PipelineContext, name: str, version: str | None,
 
 def retrain(ctx: PipelineContext) -> dict:
     """One unattended retraining round (module docstring); the caller holds the lock."""
-    from . import experiment, training
     cfg, uri = ctx.config, ctx.tracking_uri()
     t0 = time.perf_counter()
     training.check_model_params(ctx)
@@ -316,7 +313,6 @@ def retrain(ctx: PipelineContext) -> dict:
                           "evaluation_digest": d.evaluation_digest, "mlflow_run_id": run_id})
     loop = None
     if cfg.stages.localize.datasets:
-        from . import closed_loop
         loop = closed_loop.closed_loop(ctx, trained)
     summary = {"experiment": cfg.experiment, "decisions": decisions,
                "closed_loop": loop["out_dir"] if loop else None,

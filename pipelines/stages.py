@@ -17,6 +17,7 @@ from gnss_outliers.features import schemas as S
 from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.invariant import InvariantSettings
 from gnss_outliers.features.readers import reader_spec
+from gnss_outliers.features.lazy import lazy_module
 from gnss_outliers.features.tables import sha256_file
 
 from .config import DatasetEntry, ExperimentConfig, missing_files
@@ -24,6 +25,14 @@ from .context import PipelineContext
 from .runner import StageOutput, StageResult, run_stage, stage_digest
 
 log = logging.getLogger("gnss_outliers")
+
+# each loaded by the one stage that runs it (the reference solution brings GTSAM)
+ingest_mod = lazy_module("gnss_outliers.features.ingest")
+preprocess_mod = lazy_module("gnss_outliers.features.preprocess")
+wls_mod = lazy_module("gnss_outliers.features.wls")
+reference_mod = lazy_module("gnss_outliers.estimation.reference")
+labels_mod = lazy_module("gnss_outliers.features.labels")
+assemble = lazy_module("gnss_outliers.features.assemble")
 
 
 @dataclass
@@ -88,16 +97,12 @@ def absolute_sequences(entry: DatasetEntry, t_first_gps_s: float) -> dict[str, t
 # --------------------------------------------------------------------------- ingest
 
 def _ingest_settings(ctx: DatasetContext):
-    from gnss_outliers.features.ingest import IngestSettings
-    from gnss_outliers.features.preprocess import PreprocessSettings
-    from gnss_outliers.features.wls import WlsSettings
-
     st = ctx.cfg.stages.ingest
-    return IngestSettings(
-        preprocess=PreprocessSettings(elevation_mask_deg=st.elevation_mask_deg,
-                                      cn0_mask_dbhz=st.cn0_mask_dbhz or None,
-                                      constellations=ctx.entry.constellations),
-        wls=WlsSettings(rss_window=st.rss_window))
+    return ingest_mod.IngestSettings(
+        preprocess=preprocess_mod.PreprocessSettings(
+            elevation_mask_deg=st.elevation_mask_deg, cn0_mask_dbhz=st.cn0_mask_dbhz or None,
+            constellations=ctx.entry.constellations),
+        wls=wls_mod.WlsSettings(rss_window=st.rss_window))
 
 
 def _ingest_compute(ctx: DatasetContext, files: dict) -> StageOutput:
@@ -134,44 +139,41 @@ def _optional(res: StageResult, name: str, schema) -> pd.DataFrame | None:
 # --------------------------------------------------------------------------- reference
 
 def _reference_compute(ctx: DatasetContext, ing_res: StageResult) -> StageOutput:
-    from gnss_outliers.estimation.reference import (ReferenceSettings, pseudorange_error,
-                                                    solve_reference)
-    from gnss_outliers.features.labels import (LabelSettings, error_statistics, label_agreement,
-                                               make_labels)
-
     obs = ing_res.table("observations", S.OBSERVATIONS)
     gt = _optional(ing_res, "ground_truth", S.GROUND_TRUTH)
     odom = _optional(ing_res, "odometry", S.ODOMETRY)
     wls = ing_res.table("wls", S.WLS)
     st = ctx.cfg.stages.reference
-    reference, info = solve_reference(obs, gt, odom, wls,
-                                      ReferenceSettings(kernel=st.kernel, kernel_k=st.kernel_k,
-                                                        kernel_k_short=st.kernel_k_short,
-                                                        gt_sigma_m=st.gt_sigma_m,
-                                                        clock_bias_q_m2ps=st.clock_bias_q_m2ps,
-                                                        clock_drift_q_m2ps3=st.clock_drift_q_m2ps3,
-                                                        solver=st.solver))
-    pr_error = pseudorange_error(obs, reference)
+    reference, info = reference_mod.solve_reference(
+        obs, gt, odom, wls,
+        reference_mod.ReferenceSettings(kernel=st.kernel, kernel_k=st.kernel_k,
+                                        kernel_k_short=st.kernel_k_short,
+                                        gt_sigma_m=st.gt_sigma_m,
+                                        clock_bias_q_m2ps=st.clock_bias_q_m2ps,
+                                        clock_drift_q_m2ps3=st.clock_drift_q_m2ps3,
+                                        solver=st.solver))
+    pr_error = reference_mod.pseudorange_error(obs, reference)
     threshold = ctx.entry.label_threshold_m or ctx.cfg.stages.labels.threshold_m
-    labels = make_labels(obs, pr_error, LabelSettings(threshold_m=threshold))
+    labels = labels_mod.make_labels(obs, pr_error,
+                                    labels_mod.LabelSettings(threshold_m=threshold))
     summary = {"dataset": ctx.name, "epochs": int(reference.shape[0]),
                "sat_epochs": int(len(labels)), **info,
                "label_threshold_m": threshold,
                "label_rules": labels["label_rule"].value_counts().to_dict(),
                "labelling": labels.attrs.get("report", {}),
-               **error_statistics(labels["pr_error_m"].to_numpy(),
+               **labels_mod.error_statistics(labels["pr_error_m"].to_numpy(),
                                   labels["sv_id"].str[0].to_numpy(),
                                   labels["is_nlos"].to_numpy())}
     threshold_labels = np.abs(pr_error) > threshold
     if "true_pr_error_m" in obs.columns:
         diff = pr_error - obs["true_pr_error_m"].to_numpy()
         summary["pr_error_vs_truth_rms_m"] = float(np.sqrt(np.nanmean(diff ** 2)))
-        summary["threshold_vs_true_nlos"] = label_agreement(threshold_labels,
-                                                            obs["true_nlos"].to_numpy())
+        summary["threshold_vs_true_nlos"] = labels_mod.label_agreement(
+            threshold_labels, obs["true_nlos"].to_numpy())
     if "nlos" in obs.columns and (obs["nlos"] >= 0).any():
         # rows the reference does not cover have no threshold label: leave them out
         known = (obs["nlos"].to_numpy() >= 0) & np.isfinite(pr_error)
-        summary["threshold_vs_dataset_nlos"] = label_agreement(
+        summary["threshold_vs_dataset_nlos"] = labels_mod.label_agreement(
             threshold_labels[known], obs["nlos"].to_numpy()[known] == 1)
     return StageOutput({"reference": (reference, S.REFERENCE), "labels": (labels, S.LABELS)},
                        summary)
@@ -191,15 +193,15 @@ def reference(ctx: DatasetContext) -> StageResult:
 
 def _features_compute(ctx: DatasetContext, ing_res: StageResult,
                       ref_res: StageResult) -> StageOutput:
-    from gnss_outliers.features.assemble import build_features, feature_summary
-
     obs = ing_res.table("observations", S.OBSERVATIONS)
     labels = ref_res.table("labels", S.LABELS)
     t_first = float(obs["time_gps_s"].min())
-    feats = build_features(obs, labels, ctx.name, absolute_sequences(ctx.entry, t_first),
-                           properties=_properties(ctx.entry),
-                           positions=ing_res.table("wls", S.WLS))
-    summary = {"dataset": ctx.name, **feature_summary(feats), "build": feats.attrs["report"]}
+    feats = assemble.build_features(obs, labels, ctx.name,
+                                    absolute_sequences(ctx.entry, t_first),
+                                    properties=_properties(ctx.entry),
+                                    positions=ing_res.table("wls", S.WLS))
+    summary = {"dataset": ctx.name, **assemble.feature_summary(feats),
+               "build": feats.attrs["report"]}
     return StageOutput({"features": (feats, S.FEATURES)}, summary)
 
 

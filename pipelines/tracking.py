@@ -14,10 +14,13 @@ import subprocess
 from contextlib import contextmanager
 from pathlib import Path
 
+from gnss_outliers.features.lazy import lazy_module
+
 log = logging.getLogger("gnss_outliers")
 # MLflow's download progress bars are noise in logs and on a terminal alike
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 
+mlflow = lazy_module("mlflow")  # loaded by the first tracked run
 
 #: the stores this process pointed MLflow at: ``mlflow.set_tracking_uri`` also writes
 #: ``$MLFLOW_TRACKING_URI``, which must not then pass for the user's choice (a second
@@ -27,7 +30,6 @@ _STORES_SET_HERE: set[str] = set()
 
 def use_store(uri: str) -> None:
     """Point MLflow at ``uri`` (and remember that it was this package that did)."""
-    import mlflow
     mlflow.set_tracking_uri(uri)
     _STORES_SET_HERE.add(uri)
 
@@ -60,7 +62,6 @@ def git_revision(repo: Path | None = None) -> str:
 
 def ensure_experiment(name: str, uri: str, workspace: str | Path) -> str:
     """The experiment's id, creating it with artifacts under ``workspace/mlartifacts``."""
-    import mlflow
     use_store(uri)
     exp = mlflow.get_experiment_by_name(name)
     if exp is not None:
@@ -75,7 +76,6 @@ def ensure_experiment(name: str, uri: str, workspace: str | Path) -> str:
 def tracked_run(experiment: str, uri: str, workspace: str | Path, run_name: str,
                 tags: dict | None = None):
     """An MLflow run with the git revision tagged; yields the ``mlflow`` module."""
-    import mlflow
     exp_id = ensure_experiment(experiment, uri, workspace)
     with mlflow.start_run(experiment_id=exp_id, run_name=run_name,
                           tags={"git_revision": git_revision(), **(tags or {})}):

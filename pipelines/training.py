@@ -33,11 +33,14 @@ import pandas as pd
 
 from gnss_outliers.features.artifact import is_artifact
 from gnss_outliers.features.errors import MissingDataError
+from gnss_outliers.features.lazy import lazy_module
 from gnss_outliers.features.strict_json import dumps_strict
 from gnss_outliers.features.schemas import FEATURES, PREDICTIONS
-
+from gnss_outliers.models.base import build_model, frame_sha256, time_block_split
+from gnss_outliers.models.metrics import evaluate
 from gnss_outliers.models.registry import MODEL_KINDS
 
+from . import stages
 from .config import ExperimentConfig, config_hash
 from .errors import ConfigError
 from .context import PipelineContext
@@ -46,6 +49,9 @@ from .runner import StageOutput, run_stage, stage_digest
 from .tracking import flatten_metrics, tracked_run
 
 log = logging.getLogger("gnss_outliers")
+
+plots = lazy_module("gnss_outliers.pipelines.plots")  # matplotlib, for the figures only
+torch = lazy_module("torch")  # only to pin the thread count before a fit
 
 BASELINES = ("cn0_threshold", "elevation_threshold")
 BLOCKS = ("train", "val", "test")
@@ -87,8 +93,6 @@ def load_feature_tables(ctx: PipelineContext, names,
                         force=()) -> tuple[dict[str, pd.DataFrame], dict[str, str]]:
     """Each dataset's FEATURES table (running the upstream stages as needed) and a digest of
     each features stage's outputs."""
-    from . import stages
-
     tables, digests = {}, {}
     for name in names:
         res = stages.features(stages.dataset_context(ctx, name, force=force))
@@ -98,7 +102,6 @@ def load_feature_tables(ctx: PipelineContext, names,
 
 
 def frame_digest(df: pd.DataFrame) -> str:
-    from gnss_outliers.models.base import frame_sha256
     return frame_sha256(df, FEATURES.names)[:16]
 
 
@@ -110,7 +113,6 @@ def label_threshold_m(ctx: PipelineContext, dataset: str) -> float:
 
 
 def split_blocks(df: pd.DataFrame, fractions) -> dict[str, pd.DataFrame]:
-    from gnss_outliers.models.base import time_block_split
     parts = time_block_split(df, tuple(fractions))
     return dict(zip(BLOCKS, parts))
 
@@ -124,7 +126,6 @@ def class_balance(df: pd.DataFrame) -> dict:
 def check_model_params(ctx: PipelineContext) -> None:
     """Every model section of ``stages.train.params`` builds (known names, right types), also
     for models this run does not train; else a ConfigError naming the file and the field."""
-    from gnss_outliers.models.base import build_model
     for kind, params in ctx.config.stages.train.params.items():
         try:
             build_model(kind, params)
@@ -146,7 +147,6 @@ def model_params(cfg: ExperimentConfig, kind: str) -> dict:
 def score(model, df: pd.DataFrame) -> tuple[dict, np.ndarray, np.ndarray]:
     """Test metrics of a fitted model on ``df`` (labels ``is_nlos``, target ``pr_error_m``):
     ``(metrics, p_nlos, pr_error_pred_m)``."""
-    from gnss_outliers.models.metrics import evaluate
     p, e = model.predict_outputs(df)
     m = evaluate(df["is_nlos"].to_numpy(bool), p, df["pr_error_m"].to_numpy(np.float64), e,
                  threshold=model.threshold_)
@@ -163,9 +163,7 @@ _DEEP_FIT_LOCK = threading.Lock()
 def fit_timed(kind: str, params: dict, train: pd.DataFrame, val: pd.DataFrame):
     """``(model, seconds)``: a model of ``kind`` fitted on ``train`` (threshold on ``val``);
     deep models one at a time per process."""
-    from gnss_outliers.models.base import build_model
     try:
-        import torch
         torch.set_num_threads(1)
     except ImportError:  # pragma: no cover
         pass
@@ -289,7 +287,6 @@ def train_model(ctx: PipelineContext, dataset_names, kind: str, out_dir=None, *,
     tables, digests = given_or_loaded_tables(ctx, names, tables, "train")
     out_dir = Path(out_dir) if out_dir else default_train_dir(ctx, names, kind)
     params = model_params(cfg, kind)
-    from gnss_outliers.models.base import build_model
     # the resolved parameters: a changed default (the feature set, say) retrains
     key = {"features": digests, "kind": kind, "params": build_model(kind, params).params,
            "seed": cfg.seed, "split": list(cfg.stages.train.split),
@@ -352,7 +349,6 @@ def _train_compute(ctx: PipelineContext, names, kind, params, tables, digests,
         block_of[blocks[b].index.to_numpy()] = b
 
     files: dict[str, bytes] = {}
-    from . import plots
     files["confusion_test.png"] = plots.confusion_png(
         test["is_nlos"].to_numpy(bool), p_test >= model.threshold_,
         f"{kind} on {'+'.join(names)} (test block)")

@@ -90,7 +90,7 @@ def test_the_champion_serves_the_closed_loop_and_mlflow(experiment, capsys, monk
     mlflow.set_tracking_uri(uri)
     model = mlflow.pyfunc.load_model(f"models:/{name}@champion")
     feats = read_table(ws / "mini" / "mini_dense" / "features" / "features.parquet", S.FEATURES)
-    pred = model.predict_outputs(feats)
+    pred = model.predict(feats)
     assert len(pred) == len(feats) and pred["p_nlos"].between(0, 1).all()
 
 

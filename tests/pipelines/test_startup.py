@@ -1,0 +1,89 @@
+"""Start-up budget per command: what each command imports before (and, for the cheap ones,
+while) it works, in a fresh interpreter.
+
+Two holds: the modules a command must not load (deterministic: the training stack, MLflow,
+GTSAM, onnxruntime and matplotlib stay out of every command until its work needs them), and
+the CPU seconds of the imports (CPU, not wall time, so a busy machine moves it little; the
+budgets are about twice what an idle 2-core machine measures, so a regression such as torch
+on the ingest path, ~1.5 s, fails them).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+#: loaded by no command before its work runs
+TRAINING_STACK = ("torch", "lightning", "sklearn", "xgboost", "mlflow", "gtsam", "onnx",
+                  "onnxruntime", "matplotlib", "scipy", "distributed")
+
+PROBE = r"""
+import json, resource, sys
+import gnss_outliers.pipelines.cli as cli
+for name in sys.argv[1:]:
+    getattr(cli, name).__file__       # the command's module, through the CLI's lazy binding
+r = resource.getrusage(resource.RUSAGE_SELF)
+print(json.dumps({"cpu_s": r.ru_utime + r.ru_stime, "modules": sorted(sys.modules)}))
+"""
+
+#: command -> (the modules the CLI binds for it, CPU budget in seconds for loading them)
+COMMANDS = {
+    "--help / argument parsing": ((), 0.35),
+    "datasets": (("api",), 2.0),
+    "ingest / reference / features": (("stages",), 2.0),
+    "train": (("training",), 2.2),
+    "predict": (("prediction",), 2.2),
+    "localize": (("api", "localize"), 2.2),
+    "evaluate": (("crosseval",), 2.4),
+    "compare": (("localize",), 2.2),
+    "run": (("experiment",), 2.4),
+    "retrain": (("retrain",), 2.4),
+}
+
+
+def probe(*modules: str) -> dict:
+    r = subprocess.run([sys.executable, "-c", PROBE, *modules], capture_output=True,
+                       text=True, check=True, timeout=120)
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def loaded(modules: list[str], names) -> list[str]:
+    return [n for n in names if n in modules or any(m.startswith(n + ".") for m in modules)]
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_import_budget_per_command(command):
+    mods, budget = COMMANDS[command]
+    out = probe(*mods)
+    assert loaded(out["modules"], TRAINING_STACK) == [], command
+    if not mods:  # parsing the command line loads no numerical library at all
+        assert loaded(out["modules"], ("numpy", "pandas", "pyarrow", "pydantic")) == []
+    assert out["cpu_s"] <= budget, (command, out["cpu_s"])
+
+
+def test_a_whole_ingest_loads_no_training_stack(tmp_path):
+    """The real command on a short generated drive: after its work, still none of them."""
+    cat = tmp_path / "cat.yaml"
+    cat.write_text("""datasets:
+  tiny:
+    reader: synthetic
+    description: a short generated drive
+    constellations: [G, E]
+    options: {preset: synthetic_dense, settings: {duration_s: 60, rate_hz: 1, seed: 2}}
+    sequences: {all: [0.0, 60.0]}
+""")
+    code = (
+        "import json, sys\n"
+        "from gnss_outliers.pipelines.cli import main\n"
+        f"rc = main(['ingest', '--dataset', 'tiny', '--catalog', {str(cat)!r}, "
+        f"'--workspace', {str(tmp_path / 'ws')!r}])\n"
+        "print(json.dumps({'rc': rc, 'modules': sorted(sys.modules)}))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=300)
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["rc"] == 0, r.stderr[-2000:]
+    # (the drive generator filters its noise with scipy.signal: a real reader needs none)
+    assert loaded(out["modules"], [m for m in TRAINING_STACK if m != "scipy"]) == []
