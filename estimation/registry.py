@@ -53,6 +53,8 @@ NOISE_VARIANTS: dict[str, str] = {
 }
 
 VARIANT_NAMES = tuple(NOISE_VARIANTS)
+#: the variant ``localize`` runs unless told otherwise (the command line and the API read it)
+DEFAULT_VARIANT = "gaussian"
 
 #: every online solver with a one-line description
 ONLINE_SOLVERS: dict[str, str] = {

@@ -23,14 +23,17 @@ from typing import Any, Sequence
 
 import pandas as pd
 
+from gnss_outliers.estimation import registry as estimation_registry
+from gnss_outliers.estimation.registry import DEFAULT_VARIANT
 from gnss_outliers.features import schemas as S
+from gnss_outliers.features.artifact import is_artifact
 from gnss_outliers.features.errors import (ArtifactError, InputFileError,  # noqa: F401 (API)
                                            MissingDataError, SchemaError)
-from gnss_outliers.features.artifact import is_artifact
+from gnss_outliers.features.lazy import lazy_module
 from gnss_outliers.features.model_ref import ModelRef, parse_model_ref
 from gnss_outliers.features.strict_json import dumps_strict
-from gnss_outliers.features.lazy import lazy_module
 from gnss_outliers.models import base
+from gnss_outliers.models.registry import DEFAULT_MODEL, MODEL_KINDS
 from gnss_outliers.pipelines import stages
 from gnss_outliers.pipelines.errors import ConfigError
 from gnss_outliers.pipelines.config import (Catalog, DatasetEntry, ExperimentConfig,
@@ -181,7 +184,13 @@ def build_features(dataset: Dataset | str, **settings) -> pd.DataFrame:
 
 # --------------------------------------------------------------------------- models
 
-def train(features: pd.DataFrame, model: str = "xgboost", params: dict | None = None, *,
+def _known(what: str, value, names) -> None:
+    """ConfigError naming ``value`` and the known names unless it is one of them."""
+    if value not in names:
+        raise ConfigError(f"unknown {what} {value!r}; known: {', '.join(names)}")
+
+
+def train(features: pd.DataFrame, model: str = DEFAULT_MODEL, params: dict | None = None, *,
           split: Sequence[float] = (0.7, 0.15, 0.15), seed: int = 0) -> OutlierModel:
     """A model of kind ``model`` fitted on a FEATURES table (one dataset or several, e.g.
     ``pd.concat`` of :func:`build_features` results).
@@ -190,7 +199,13 @@ def train(features: pd.DataFrame, model: str = "xgboost", params: dict | None = 
     test by ``split``); the model tunes its decision threshold on the validation block. The
     test-block scores are in ``model.metrics_["test"]`` (NLOS precision / recall / F1,
     PR-AUC, calibration, error regression)."""
-    fit = training.fit_on_blocks(features, model, {"seed": seed, **(params or {})}, split)
+    _known("model kind", model, MODEL_KINDS)
+    params = {"seed": seed, **(params or {})}
+    try:  # every parameter (the feature set among them) before any work
+        base.build_model(model, params)
+    except ValueError as exc:
+        raise ConfigError(f"train: {exc}") from None
+    fit = training.fit_on_blocks(features, model, params, split)
     fitted = fit.model
     fitted.metrics_ = {"test": fit.test_metrics, "val": fit.val_metrics,
                        "split": list(split), "train_s": fit.train_s}
@@ -260,7 +275,7 @@ class LocalizationResult:
     cached: bool = False
 
 
-def localize(dataset: Dataset | str, variant: str = "gaussian", model=None,
+def localize(dataset: Dataset | str, variant: str = DEFAULT_VARIANT, model=None,
              strategy: str | None = None, *, predictions: str | Path | None = None,
              online: bool = True, settings: dict | None = None,
              out: str | Path | None = None, force: bool = False) -> LocalizationResult:
@@ -268,8 +283,12 @@ def localize(dataset: Dataset | str, variant: str = "gaussian", model=None,
     on ``dataset``; with ``model`` (a fitted model or any model reference, e.g.
     ``models:/NAME@ALIAS`` or ``pretrained:NAME``) or ``predictions`` (a PREDICTIONS Parquet file) the closed loop
     applies ``strategy`` (``exclude`` when not given; ``inflate``, ``correct``, ``prior``).
-    ``settings`` override LocalizerSettings by name; ``online=False`` solves in batch."""
+    ``settings`` override LocalizerSettings by name; ``online=False`` solves in batch.
+    Every name (dataset, variant, strategy, model reference) is checked before any work."""
     ds = _as_dataset(dataset)
+    _known("variant", variant, estimation_registry.VARIANT_NAMES)
+    if strategy is not None:
+        _known("strategy", strategy, estimation_registry.STRATEGY_NAMES)
     ctx = ds.context
     loc_cfg = ctx.config.stages.localize.model_copy(
         update={"online": online, "localizer": {**ctx.config.stages.localize.localizer,

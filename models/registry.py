@@ -35,6 +35,8 @@ MODELS: dict[str, ModelSpec] = {
 }
 
 MODEL_KINDS: tuple[str, ...] = tuple(MODELS)
+#: the kind ``train`` fits unless told otherwise (the command line and the API read it)
+DEFAULT_MODEL = "xgboost"
 
 
 def model_class(kind: str):

@@ -17,7 +17,7 @@ from gnss_outliers import __version__
 from gnss_outliers.estimation import registry as noise_registry
 from gnss_outliers.features.errors import (ArtifactError, InputFileError, MissingDataError,
                                            SchemaError)
-from gnss_outliers.models.registry import MODELS
+from gnss_outliers.models.registry import DEFAULT_MODEL, MODELS
 
 from gnss_outliers.features.lazy import lazy_module
 from gnss_outliers.features.strict_json import dumps_strict
@@ -113,8 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dataset", required=True, metavar="A[,B...]",
                    help="catalog name(s); several (comma- or '+'-separated) are pooled, each "
                         "split by its own time blocks")
-    p.add_argument("--model", required=True, choices=tuple(MODELS), metavar="KIND",
-                   help="one of: " + ", ".join(MODELS))
+    p.add_argument("--model", default=DEFAULT_MODEL, choices=tuple(MODELS), metavar="KIND",
+                   help="one of: " + ", ".join(MODELS) + " (default: %(default)s)")
     _stage_options(p, "stage folder and model artifact")
 
     p = _sub(sub, "predict", "score an exported model on a dataset",
@@ -129,10 +129,11 @@ def build_parser() -> argparse.ArgumentParser:
              "gnss-outliers localize --dataset synthetic_dense --variant cauchy_95 "
              "--model models:/demo-xgboost-synthetic_dense@champion --strategy exclude")
     p.add_argument("--dataset", required=True, metavar="NAME", help="catalog name")
-    p.add_argument("--variant", required=True, metavar="VARIANT",
+    p.add_argument("--variant", default=noise_registry.DEFAULT_VARIANT, metavar="VARIANT",
                    choices=noise_registry.VARIANT_NAMES,
                    help="noise model: gaussian, <kernel>_<eff> (e.g. cauchy_95, lcauchy_50), "
-                        f"a mixture ({', '.join(noise_registry.MIXTURE_VARIANTS)})")
+                        f"a mixture ({', '.join(noise_registry.MIXTURE_VARIANTS)}); "
+                        "default: %(default)s")
     p.add_argument("--model", default=None, metavar="REF",
                    help=MODEL_REF_HELP + " (closed loop)")
     p.add_argument("--strategy", default=None, choices=noise_registry.STRATEGY_NAMES,

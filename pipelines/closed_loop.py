@@ -34,9 +34,9 @@ from gnss_outliers.features.tables import read_table
 from .config import ExperimentConfig
 from .context import PipelineContext
 from .plots import GROUND_TRUTH_STYLE, legend_outside, png_bytes, pyplot, variant_style
-from .localize import (KERNEL_ROWS, LocalizeJob, table_row, best_per_kernel, heldout_times,
-                       kernel_table, noise_table, run_jobs)
-from .reports import markdown_table, text_table
+from .localize import LocalizeJob, heldout_times, run_jobs, table_row
+from .reports import (KERNEL_ROWS, best_per_kernel, kernel_table, markdown_table, noise_table,
+                      text_table)
 from .runner import StageOutput, commit_outputs
 from .stages import absolute_sequences, dataset_context, features, ingest
 

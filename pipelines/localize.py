@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 import re
 import time
 from dataclasses import dataclass
@@ -43,7 +42,8 @@ from .context import PipelineContext
 from .errors import ConfigError
 from .executor import run_units
 from .model_registry import resolve_model
-from .reports import markdown_table, text_table
+from .reports import (best_mestimator, best_per_kernel, kernel_table, markdown_table,
+                      noise_table, text_table)
 from .runner import StageOutput, StageResult, commit_outputs, run_stage, stage_digest
 from .stages import DatasetContext, absolute_sequences, dataset_context, features, ingest
 from .trajectory_export import FRAME, csv_bytes, geojson_bytes, with_geodetic
@@ -56,9 +56,6 @@ localizer = lazy_module("gnss_outliers.estimation.localizer")
 predictor = lazy_module("gnss_outliers.estimation.predictor")
 strategies = lazy_module("gnss_outliers.estimation.strategies")
 
-#: the paper's symmetric M-estimators, then the one-sided Cauchy rows
-MESTIMATORS = registry.MESTIMATOR_VARIANTS
-KERNEL_ROWS = MESTIMATORS + registry.ONE_SIDED_VARIANTS
 NOISE_MODELS = ("gaussian", *registry.MIXTURE_VARIANTS)
 ROW_FIELDS = ("err2d_mean_m", "err2d_std_m", "err2d_p95_m", "availability", "diverged_epochs",
               "solve_ms_mean", "solve_ms_std")
@@ -338,87 +335,6 @@ def run_jobs(ctx: PipelineContext, jobs: list[LocalizeJob], force: tuple = (),
 
 
 # --------------------------------------------------------------------------- compare
-
-def kernel_table(results: list[dict], dataset: str) -> pd.DataFrame:
-    """Efficiency x kernel rows, one column per sequence plus 'overall' (mean 2-D error of
-    the run's mode) and, for online runs that also solved in batch, 'batch_overall'."""
-    rows = []
-    for r in results:
-        if r["dataset"] != dataset or r["variant"] not in KERNEL_ROWS or r.get("strategy"):
-            continue
-        kernel, eff = r["variant"].rsplit("_", 1)
-        row = {"efficiency_pct": int(eff), "kernel": kernel}
-        seqs = r.get("sequences") or {}
-        pre = "online_" if r["mode"] == "online" else ""
-        for name, block in seqs.items():
-            if name != "overall":
-                row[name] = block.get(pre + "err2d_mean_m")
-        overall = seqs.get("overall") or {}
-        row["overall"] = overall.get(pre + "err2d_mean_m")
-        if pre and "err2d_mean_m" in overall:
-            row["batch_overall"] = overall["err2d_mean_m"]
-        rows.append(row)
-    df = pd.DataFrame(rows)
-    if df.empty:
-        return df
-    order = {k: i for i, k in enumerate(registry.KERNELS + (registry.ONE_SIDED_KERNEL,))}
-    df = df.sort_values(["efficiency_pct", "kernel"], ascending=[False, True],
-                        key=lambda s: s.map(order) if s.name == "kernel" else s)
-    return df.astype({c: float for c in df.columns if c not in ("kernel", "efficiency_pct")})
-
-
-def best_mestimator(results: list[dict], dataset: str | None = None,
-                    names: tuple[str, ...] = MESTIMATORS) -> str | None:
-    """The variant of ``names`` (default: the symmetric M-estimators) with the lowest overall
-    mean 2-D error (diverging runs and NaN lose); over all datasets (mean of per-dataset
-    errors) when ``dataset`` is None."""
-    best = {}
-    for r in results:
-        if r["variant"] in names and not r.get("strategy") and (
-                dataset is None or r["dataset"] == dataset):
-            e = (r.get("row") or {}).get("err2d_mean_m")
-            e = float("inf") if e is None or not math.isfinite(e) else e
-            best.setdefault(r["variant"], []).append(e)
-    if not best:
-        return None
-    return min(best, key=lambda v: (np.mean(best[v]), v))
-
-
-def best_per_kernel(results: list[dict], dataset: str | None = None) -> dict[str, str]:
-    """{kernel: its best efficiency's variant name} by overall mean 2-D error."""
-    out = {}
-    for k in registry.KERNELS + (registry.ONE_SIDED_KERNEL,):
-        sub = [r for r in results if r["variant"].startswith(k + "_")]
-        b = best_mestimator(sub, dataset, KERNEL_ROWS)
-        if b:
-            out[k] = b
-    return out
-
-
-def noise_table(results: list[dict], dataset: str) -> pd.DataFrame:
-    best = best_mestimator(results, dataset)
-    best_one_sided = best_mestimator(results, dataset, registry.ONE_SIDED_VARIANTS)
-    rows = []
-    for name in ("gaussian", best, best_one_sided, *registry.MIXTURE_VARIANTS):
-        if name is None:
-            continue
-        hit = [r for r in results if r["dataset"] == dataset and r["variant"] == name
-               and not r.get("strategy")]
-        if not hit:
-            continue
-        row = hit[0]["row"]
-        label = (f"M-estimator ({name})" if name == best else
-                 f"one-sided M-estimator ({name})" if name == best_one_sided else name)
-        out = {"noise_model": label, "err2d_mean_m": row["err2d_mean_m"],
-               "err2d_std_m": row["err2d_std_m"], "ms_mean": row["solve_ms_mean"],
-               "ms_std": row["solve_ms_std"], "diverged_epochs": row["diverged_epochs"]}
-        overall = (hit[0].get("sequences") or {}).get("overall") or {}
-        if hit[0]["mode"] == "online" and "err2d_mean_m" in overall:
-            out["batch_err2d_mean_m"] = overall["err2d_mean_m"]
-            out["batch_err2d_std_m"] = overall["err2d_std_m"]
-        rows.append(out)
-    return pd.DataFrame(rows)
-
 
 def compare(ctx: PipelineContext, out_dir: str | Path | None = None, force=()) -> dict:
     """Every variant of ``stages.localize.variants`` on every dataset (cached runs), and the

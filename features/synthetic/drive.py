@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import time as _time
 from dataclasses import dataclass, field, fields
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -32,6 +31,7 @@ from ..constants import C_MPS, F_B1I_HZ, F_L1_HZ, SECONDS_PER_WEEK
 from ..corrections import klobuchar_iono_m, saastamoinen_tropo_m
 from ..geometry import ecef_to_geodetic, elevation_azimuth, enu_rotation, geodetic_to_ecef, sagnac_m
 from ..schemas import GROUND_TRUTH, OBSERVATIONS, ODOMETRY
+from ..readers.rinex_write import NAV_FIELDS, write_rinex_nav, write_rinex_obs
 from .city import City, build_city
 from .orbits import broadcast_elements, build_constellations, sv_clock_m, sv_position_ecef
 from .raytrace import knife_edge_loss_db, reflect, trace
@@ -690,67 +690,26 @@ def drive_statistics(observations: pd.DataFrame, error_col: str = "true_pr_error
 
 
 # ---------------------------------------------------------------------------------------
-# RINEX export
+# RINEX export (the writer lives beside the readers: features/readers/rinex_write.py)
 # ---------------------------------------------------------------------------------------
 
-_RINEX_TYPES = {"G": ("C1C", "D1C", "S1C"), "E": ("C1C", "D1C", "S1C"), "C": ("C2I", "D2I", "S2I")}
-
-
-def _hdr(text: str, label: str) -> str:
-    return f"{text:<60.60}{label}\n"
-
-
-def _gps_calendar(t_gps_s: np.ndarray):
-    """Calendar fields (GPS time scale, no leap seconds) of continuous GPS seconds."""
-    whole = np.floor(t_gps_s)
-    dt = np.datetime64("1980-01-06T00:00:00", "s") + whole.astype("int64").astype("timedelta64[s]")
-    return dt, t_gps_s - whole
-
-
-def _d19(v: float) -> str:
-    return f"{v:19.12E}".replace("E", "D")
-
-
-def _write_nav(drive: SyntheticDrive, nav_path) -> None:
-    """RINEX 3.03 mixed navigation file: one record per satellite every 2 h over the drive
-    (toe on even GPS hours); the Klobuchar terms of the drive go in the header (GPSA/GPSB)."""
+def _broadcast_records(drive: SyntheticDrive) -> dict[str, list]:
+    """Navigation records reproducing the drive's orbits and satellite clocks exactly: one per
+    satellite every 2 h over the drive (toe on even GPS hours)."""
     rep = drive.report
     const = build_constellations(tuple(rep["constellations"]), seed=rep["seed"],
                                  clock_ref_gps_s=rep["start_gps_s"])
     t0 = drive.observations["time_gps_s"].min() if len(drive.observations) else rep["start_gps_s"]
     t1 = drive.observations["time_gps_s"].max() if len(drive.observations) else t0
-    toes = np.arange(np.floor(t0 / 7200.0) * 7200.0, t1 + 7200.0, 7200.0)
-    a, b = rep["klobuchar_alpha"], rep["klobuchar_beta"]
-    out = [_hdr(f"{3.03:9.2f}{'':11}{'N: GNSS NAV DATA':<20}{'M: Mixed':<20}",
-                "RINEX VERSION / TYPE"),
-           _hdr(f"{'gnss-outliers':<20}{'synthetic':<20}{'':<20}", "PGM / RUN BY / DATE"),
-           _hdr("GPSA " + "".join(f"{v:12.4E}".replace("E", "D") for v in a), "IONOSPHERIC CORR"),
-           _hdr("GPSB " + "".join(f"{v:12.4E}".replace("E", "D") for v in b), "IONOSPHERIC CORR"),
-           _hdr("", "END OF HEADER")]
-    for toe in toes:
+    out: dict[str, list] = {k: [] for k in NAV_FIELDS}
+    for toe in np.arange(np.floor(t0 / 7200.0) * 7200.0, t1 + 7200.0, 7200.0):
         el = broadcast_elements(const, float(toe))
         for k, sv in enumerate(const.sv_id):
-            cal, frac = _gps_calendar(np.array([el["toe_sys_s"][k]]))
-            c = cal[0].astype(object)
-            g = sv[0]
-            week = int(el["toe_sys_s"][k] // SECONDS_PER_WEEK)
-            iod = float(int(toe // 7200.0) % 256)
-            tgd = el["tgd_s"][k]
-            vals = [
-                [el["af0"][k], el["af1"][k], el["af2"][k]],
-                [iod, 0.0, 0.0, el["m0"][k]],
-                [0.0, el["e"][k], 0.0, el["sqrt_a"][k]],
-                [el["toe_sow"][k], 0.0, el["omega0"][k], 0.0],
-                [el["i0"][k], 0.0, el["omega"][k], el["omega_dot"][k]],
-                [0.0, 1.0 if g == "G" else 0.0, float(week), 0.0],
-                [2.0, 0.0, tgd, iod if g == "G" else tgd],
-                [el["toe_sow"][k], 4.0 if g == "G" else 0.0],
-            ]
-            out.append(f"{sv} {c.year:4d} {c.month:02d} {c.day:02d} {c.hour:02d} {c.minute:02d} "
-                       f"{int(c.second + frac[0]):02d}" + "".join(_d19(v) for v in vals[0]) + "\n")
-            for row in vals[1:]:
-                out.append("    " + "".join(_d19(v) for v in row) + "\n")
-    Path(nav_path).write_text("".join(out))
+            out["sv_id"].append(sv)
+            out["iod"].append(int(toe // 7200.0) % 256)
+            for f in NAV_FIELDS[2:]:
+                out[f].append(el[f][k])
+    return out
 
 
 def export_rinex(drive: SyntheticDrive, obs_path, nav_path=None, marker: str = "SYNTHETIC",
@@ -763,44 +722,14 @@ def export_rinex(drive: SyntheticDrive, obs_path, nav_path=None, marker: str = "
     are the receiver's clock readings (true time + bias/c), as a real receiver writes them,
     so that t_rx - pseudorange/c + dt_sv is the exact transmit time."""
     if nav_path is not None:
-        _write_nav(drive, nav_path)
-
+        write_rinex_nav(nav_path, _broadcast_records(drive), drive.report["klobuchar_alpha"],
+                        drive.report["klobuchar_beta"])
     o = drive.observations
-    gt = drive.ground_truth
-    systems = [g for g in ("G", "E", "C") if (o["gnss"] == g).any()]
-    lines = [
-        _hdr(f"{3.03:9.2f}{'':11}{'OBSERVATION DATA':<20}{'M: Mixed':<20}", "RINEX VERSION / TYPE"),
-        _hdr(f"{'gnss-outliers':<20}{'synthetic':<20}{'':<20}", "PGM / RUN BY / DATE"),
-        _hdr(marker, "MARKER NAME"),
-        _hdr("".join(f"{v:14.4f}" for v in gt[["x_m", "y_m", "z_m"]].iloc[0]),
-             "APPROX POSITION XYZ"),
-        _hdr(f"{0.0:14.4f}{0.0:14.4f}{0.0:14.4f}", "ANTENNA: DELTA H/E/N"),
-    ]
-    for g in systems:
-        ty = _RINEX_TYPES[g]
-        lines.append(_hdr(f"{g}  {len(ty):3d}" + "".join(f" {t}" for t in ty),
-                          "SYS / # / OBS TYPES"))
-    t0, f0 = _gps_calendar(np.array([o["time_gps_s"].min()]))
-    c = t0[0].astype(object)
-    lines.append(_hdr(f"{c.year:6d}{c.month:6d}{c.day:6d}{c.hour:6d}{c.minute:6d}"
-                      f"{c.second + f0[0]:13.7f}     GPS", "TIME OF FIRST OBS"))
-    lines.append(_hdr("", "END OF HEADER"))
-
-    t = o["time_gps_s"].to_numpy()
-    starts = np.concatenate([[0], np.nonzero(np.diff(t))[0] + 1, [len(t)]])
-    t_tag = t[starts[:-1]]
+    tags = None
     if receiver_time_tags and drive.receiver_clock is not None:
+        t = o["time_gps_s"].to_numpy()
+        t_ep = t[np.concatenate([[0], np.nonzero(np.diff(t))[0] + 1])]
         clk = drive.receiver_clock.set_index("time_gps_s")["clock_bias_m"]
-        t_tag = t_tag + clk.reindex(t_tag).to_numpy() / C_MPS
-    cal, frac = _gps_calendar(t_tag)
-    sv = o["sv_id"].to_numpy()
-    pr, dop, cn0 = (o[k].to_numpy() for k in ("pseudorange_m", "doppler_hz", "cn0_dbhz"))
-    body = []
-    for k in range(len(starts) - 1):           # per epoch and satellite line: file I/O only
-        c = cal[k].astype(object)
-        a, b = starts[k], starts[k + 1]
-        body.append(f"> {c.year:4d} {c.month:02d} {c.day:02d} {c.hour:02d} {c.minute:02d}"
-                    f"{c.second + frac[k]:11.7f}  0{b - a:3d}\n")
-        for i in range(a, b):
-            body.append(f"{sv[i]}{pr[i]:14.3f}  {dop[i]:14.3f}  {cn0[i]:14.3f}  \n")
-    Path(obs_path).write_text("".join(lines) + "".join(body))
+        tags = t_ep + clk.reindex(t_ep).to_numpy() / C_MPS
+    write_rinex_obs(obs_path, o, drive.ground_truth[["x_m", "y_m", "z_m"]].iloc[0].to_numpy(),
+                    marker, tags)

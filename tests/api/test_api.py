@@ -107,3 +107,44 @@ def test_list_datasets_reports_files(catalog, tmp_path):
     assert not row["ready"] and row["files_present"] == 0 and row["catalog"] == "built-in"
     mine = df.set_index("name").loc["short_dense"]
     assert mine["ready"] and mine["catalog"] == str(catalog)
+
+
+def test_every_name_is_checked_before_any_work(catalog, monkeypatch):
+    """Dataset, model kind, feature set, variant, strategy and model reference: a bad one is
+    a ConfigError / ArtifactError naming it and the known ones, before any stage runs."""
+    from gnss_outliers.pipelines import localize, prediction, runner, stages, training
+
+    def no_work(*a, **k):
+        raise AssertionError("work ran before the names were checked")
+    for module in (runner, stages, localize, prediction, training):
+        monkeypatch.setattr(module, "run_stage", no_work)
+    monkeypatch.setattr(training, "fit_on_blocks", no_work)
+    ds = go.load_dataset("short_dense", catalog=catalog)
+    with pytest.raises(go.ConfigError, match="unknown variant 'cauchy_99'.*gaussian"):
+        go.localize(ds, variant="cauchy_99")
+    with pytest.raises(go.ConfigError, match="unknown strategy 'ignore'.*exclude"):
+        go.localize(ds, variant="gaussian", model="some/folder", strategy="ignore")
+    with pytest.raises(go.ArtifactError, match="pretrained:nope': no such pretrained model"):
+        go.localize(ds, model="pretrained:nope")
+    with pytest.raises(go.ArtifactError, match="models:/NAME/VERSION"):
+        go.predict(ds, "models:/only-a-name")
+    feats = pd.DataFrame()
+    with pytest.raises(go.ConfigError, match="unknown model kind 'forest'.*xgboost"):
+        go.train(feats, model="forest")
+    with pytest.raises(go.ConfigError, match="unknown feature set 'raw'"):
+        go.train(feats, params={"feature_set": "raw"})
+    with pytest.raises(go.ConfigError, match="n_trees"):
+        go.train(feats, params={"n_trees": 3})
+
+
+def test_the_command_line_and_the_api_read_one_default_each():
+    import inspect
+
+    from gnss_outliers.estimation.registry import DEFAULT_VARIANT
+    from gnss_outliers.models.registry import DEFAULT_MODEL
+    from gnss_outliers.pipelines.cli import build_parser
+    p = build_parser()
+    assert p.parse_args(["train", "--dataset", "a"]).model == DEFAULT_MODEL
+    assert p.parse_args(["localize", "--dataset", "a"]).variant == DEFAULT_VARIANT
+    assert inspect.signature(go.train).parameters["model"].default == DEFAULT_MODEL
+    assert inspect.signature(go.localize).parameters["variant"].default == DEFAULT_VARIANT

@@ -14,8 +14,8 @@ import pytest
 from gnss_outliers.features import schemas as S
 from gnss_outliers.features.tables import read_table
 from gnss_outliers.pipelines import cli
-from gnss_outliers.pipelines.localize import (best_mestimator, best_per_kernel, kernel_table,
-                                              noise_table)
+from gnss_outliers.pipelines.reports import (best_mestimator, best_per_kernel, kernel_table,
+                                             noise_table)
 
 
 @pytest.fixture(scope="module")
