@@ -17,11 +17,25 @@ from gnss_outliers import __version__
 from gnss_outliers.estimation import registry as noise_registry
 from gnss_outliers.features.errors import (ArtifactError, InputFileError, MissingDataError,
                                            SchemaError)
-from gnss_outliers.models.registry import MODELS
+from gnss_outliers.models.registry import DEFAULT_MODEL, MODELS
+
+from gnss_outliers.features.lazy import lazy_module
+from gnss_outliers.features.strict_json import dumps_strict
 
 from . import interrupts
 from .errors import ConfigError, LockedError
-from gnss_outliers.features.strict_json import dumps_strict
+
+# a command loads only the modules it runs (``ingest`` never loads MLflow, GTSAM or torch)
+api = lazy_module("gnss_outliers.api")
+context = lazy_module("gnss_outliers.pipelines.context")
+crosseval = lazy_module("gnss_outliers.pipelines.crosseval")
+experiment = lazy_module("gnss_outliers.pipelines.experiment")
+localize = lazy_module("gnss_outliers.pipelines.localize")
+prediction = lazy_module("gnss_outliers.pipelines.prediction")
+retrain = lazy_module("gnss_outliers.pipelines.retrain")
+runner = lazy_module("gnss_outliers.pipelines.runner")
+stages = lazy_module("gnss_outliers.pipelines.stages")
+training = lazy_module("gnss_outliers.pipelines.training")
 
 EXIT_BAD_INPUT = 2
 EXIT_LOCKED = 3
@@ -30,6 +44,10 @@ EXIT_LOCKED = 3
 DATA_DIR_HELP = ("real data root; files of the catalog are looked up under it (default: "
                  "$GNSS_OUTLIERS_DATA, else the shared data folder beside a source checkout, "
                  "else ./data)")
+
+
+MODEL_REF_HELP = ("artifact folder, models:/NAME@ALIAS, models:/NAME/VERSION or "
+                  "pretrained:NAME (shipped with the package)")
 
 
 class _Formatter(argparse.RawDescriptionHelpFormatter):
@@ -81,6 +99,13 @@ def build_parser() -> argparse.ArgumentParser:
              "gnss-outliers datasets --catalog my.yaml --data-dir /data/gnss")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
+    p = _sub(sub, "models", "list the pretrained and registered models any --model can name",
+             "gnss-outliers models --show pretrained:default")
+    p.add_argument("--show", default=None, metavar="REF",
+                   help="print one model's card (a pretrained name, pretrained:NAME, "
+                        "models:/NAME@ALIAS or an artifact folder)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+
     for name, helptext, what in (
             ("ingest", "read raw files: observations, ground truth, odometry, WLS", "tables"),
             ("reference", "GTSAM reference solution, pseudorange errors and NLOS labels",
@@ -95,8 +120,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dataset", required=True, metavar="A[,B...]",
                    help="catalog name(s); several (comma- or '+'-separated) are pooled, each "
                         "split by its own time blocks")
-    p.add_argument("--model", required=True, choices=tuple(MODELS), metavar="KIND",
-                   help="one of: " + ", ".join(MODELS))
+    p.add_argument("--model", default=DEFAULT_MODEL, choices=tuple(MODELS), metavar="KIND",
+                   help="one of: " + ", ".join(MODELS) + " (default: %(default)s)")
     _stage_options(p, "stage folder and model artifact")
 
     p = _sub(sub, "predict", "score an exported model on a dataset",
@@ -104,19 +129,20 @@ def build_parser() -> argparse.ArgumentParser:
              "models:/demo-xgboost-synthetic_dense@champion --out preds/")
     p.add_argument("--dataset", required=True, metavar="NAME", help="catalog name")
     p.add_argument("--model", required=True, metavar="REF",
-                   help="artifact folder, models:/NAME@ALIAS or models:/NAME/VERSION")
+                   help=MODEL_REF_HELP)
     _stage_options(p, "predictions.parquet and summary.json")
 
     p = _sub(sub, "localize", "run one localizer variant on a dataset (closed loop with a model)",
              "gnss-outliers localize --dataset synthetic_dense --variant cauchy_95 "
              "--model models:/demo-xgboost-synthetic_dense@champion --strategy exclude")
     p.add_argument("--dataset", required=True, metavar="NAME", help="catalog name")
-    p.add_argument("--variant", required=True, metavar="VARIANT",
+    p.add_argument("--variant", default=noise_registry.DEFAULT_VARIANT, metavar="VARIANT",
                    choices=noise_registry.VARIANT_NAMES,
                    help="noise model: gaussian, <kernel>_<eff> (e.g. cauchy_95, lcauchy_50), "
-                        f"a mixture ({', '.join(noise_registry.MIXTURE_VARIANTS)})")
+                        f"a mixture ({', '.join(noise_registry.MIXTURE_VARIANTS)}); "
+                        "default: %(default)s")
     p.add_argument("--model", default=None, metavar="REF",
-                   help="artifact folder or models:/NAME@ALIAS (closed loop)")
+                   help=MODEL_REF_HELP + " (closed loop)")
     p.add_argument("--strategy", default=None, choices=noise_registry.STRATEGY_NAMES,
                    help="how predictions enter (default with --model: exclude)")
     p.add_argument("--predictions", default=None, metavar="FILE",
@@ -148,13 +174,12 @@ def build_parser() -> argparse.ArgumentParser:
 # --------------------------------------------------------------------------- commands
 
 def _context(args, config=None):
-    from .context import make_context
-    return make_context(config if config is not None else args.config, catalogs=args.catalog,
-                        data_dir=args.data_dir, workspace=args.workspace)
+    return context.make_context(config if config is not None else args.config,
+                                catalogs=args.catalog, data_dir=args.data_dir,
+                                workspace=args.workspace)
 
 
 def _cmd_datasets(args):
-    from gnss_outliers import api
     df = api.list_datasets(args.catalog, args.data_dir)
     if args.json:
         return df.to_dict(orient="records")
@@ -167,15 +192,60 @@ def _cmd_datasets(args):
     return "\n".join(lines)
 
 
+def _cmd_models(args):
+    if args.show:
+        ref = args.show if ":" in args.show or "/" in args.show else f"pretrained:{args.show}"
+        card = api.model_card(ref, workspace=args.workspace)
+        return card if args.json else card_text(card)
+    df = api.list_models(workspace=args.workspace)
+    if args.json:
+        return df.to_dict(orient="records")
+    if df.empty:
+        return "no pretrained or registered models"
+    lines = [f"{'reference':<44} {'kind':<9} {'features':<10} {'OOD F1':>6}  trained on"]
+    for r in df.itertuples():
+        f1 = f"{r.ood_nlos_f1:.3f}" if r.ood_nlos_f1 is not None and r.ood_nlos_f1 == \
+            r.ood_nlos_f1 else ""
+        mark = " (default)" if r.default else ""
+        lines.append(f"{r.reference + mark:<44} {r.model_kind:<9} {r.feature_set or '':<10} "
+                     f"{f1:>6}  {r.trained_on}")
+    return "\n".join(lines)
+
+
+def card_text(card: dict) -> str:
+    """A model card as text: what it is, what it learnt from, how it scored, what fails."""
+    if "honest_protocol" not in card:
+        return dumps_strict(card)
+    lines = [f"{card['name']}: {card['model_kind']} on the '{card['feature_set']}' features "
+             f"({card['feature_set_description']}); calibration {card['calibration']}, "
+             f"decision threshold {card['decision_threshold']:.3f}",
+             f"needs: {'; '.join(card['observables'])}",
+             f"trained on {card['n_train_rows']} rows of:"]
+    lines += [f"  {t['dataset']} ({t['receiver']}, {t['place']}, {t['city']}; drive "
+              f"{t['drive']}; licence: {t['licence']})" for t in card["training"]]
+    lines.append("out of distribution (folds that never train on the test drive; NLOS F1):")
+    for axis, d in card["honest_protocol"].items():
+        if axis == "distinct_folds" or not isinstance(d, dict) or "folds" not in d:
+            continue
+        lines.append(f"  {axis}: mean {d['mean_nlos_f1']:.3f} +- {d['sd_over_folds']:.3f} over "
+                     f"{len(d['folds'])} folds (C/N0 rule tuned on each target's own labels: "
+                     f"{d['mean_oracle_rule_nlos_f1']:.3f})")
+        for h, f in d["folds"].items():
+            sd = f.get("nlos_f1_seed_sd")
+            lines.append(f"    {h}: {f['nlos_f1']:.3f}" + (f" (sd {sd:.3f} over {f['seeds']} "
+                                                            f"seeds)" if sd else ""))
+    lines.append("known failure modes:")
+    lines += [f"  - {m}" for m in card["known_failure_modes"]]
+    return "\n".join(lines)
+
+
 def _cmd_stage(args):
-    from . import stages
     res = stages.run_dataset_stage(_context(args), args.command, args.dataset, args.out,
                                    args.force)
     return {**res.summary, "out_dir": str(res.out_dir), "cached": res.skipped}
 
 
 def _cmd_train(args):
-    from . import training
     ctx = _context(args)
     s = training.train_model(ctx, training.train_set(args.dataset), args.model,
                              args.out, force=args.force)
@@ -186,13 +256,11 @@ def _cmd_train(args):
 
 
 def _cmd_predict(args):
-    from . import prediction
     res = prediction.predict(_context(args), args.dataset, args.model, args.out, args.force)
     return {**res.summary, "out_dir": str(res.out_dir), "cached": res.skipped}
 
 
 def _cmd_localize(args):
-    from gnss_outliers import api
     ds = api.load_dataset(args.dataset, args.catalog, args.data_dir, config=args.config,
                           workspace=args.workspace)
     res = api.localize(ds, args.variant, args.model, args.strategy,
@@ -202,7 +270,6 @@ def _cmd_localize(args):
 
 
 def _cmd_evaluate(args):
-    from . import crosseval
     s = crosseval.evaluate(_context(args), out_dir=args.out, force=args.force)
     keep = ("experiment", "jobs", "backend", "n_jobs", "jobs_wall_s", "matrix_rows", "out_dir",
             "cached")
@@ -210,19 +277,16 @@ def _cmd_evaluate(args):
 
 
 def _cmd_compare(args):
-    from . import localize
     s = localize.compare(_context(args), out_dir=args.out,
                          force=("localize",) if args.force else ())
     return s["_text"]
 
 
 def _cmd_run(args):
-    from . import experiment
     return experiment.run_experiment(_context(args), tuple(args.force or ()))["_text"]
 
 
 def _cmd_retrain(args):
-    from . import retrain
     ctx = _context(args)
     lock = retrain.acquire_lock(ctx)
     try:
@@ -233,14 +297,13 @@ def _cmd_retrain(args):
 
 def _check_folders(args) -> None:
     """--out and --workspace are folders this process can write, before any work."""
-    from .runner import writable_dir
     for opt in ("out", "workspace"):
         value = getattr(args, opt, None)
         if value:
-            writable_dir(value, f"--{opt}")
+            runner.writable_dir(value, f"--{opt}")
 
 
-COMMANDS = {"datasets": _cmd_datasets, "ingest": _cmd_stage, "reference": _cmd_stage,
+COMMANDS = {"datasets": _cmd_datasets, "models": _cmd_models, "ingest": _cmd_stage, "reference": _cmd_stage,
             "features": _cmd_stage, "train": _cmd_train, "predict": _cmd_predict,
             "localize": _cmd_localize, "evaluate": _cmd_evaluate, "compare": _cmd_compare,
             "run": _cmd_run, "retrain": _cmd_retrain}

@@ -33,7 +33,9 @@ from typing import Callable
 import numpy as np
 import pandas as pd
 
+from gnss_outliers.estimation.evaluation import ground_truth_at, summarize
 from gnss_outliers.features import schemas as S
+from gnss_outliers.features.geometry import ecef_to_enu
 from gnss_outliers.features.strict_json import to_strict
 from gnss_outliers.features.splits import TrainSet
 from gnss_outliers.features.tables import read_table
@@ -41,9 +43,10 @@ from gnss_outliers.features.tables import read_table
 from .config import AUTO, ExperimentConfig
 from .context import PipelineContext
 from .plots import GROUND_TRUTH_STYLE, legend_outside, png_bytes, pyplot, variant_style
-from .localize import (KERNEL_ROWS, LocalizeJob, table_row, best_per_kernel, heldout_times,
-                       kernel_table, markdown_table, noise_table, run_jobs, text_table)
 from .errors import ConfigError
+from .localize import LocalizeJob, heldout_times, run_jobs, table_row
+from .reports import (KERNEL_ROWS, best_per_kernel, kernel_table, markdown_table, noise_table,
+                      text_table)
 from .runner import StageOutput, commit_outputs
 from .stages import absolute_sequences, dataset_context, features, ingest
 
@@ -134,7 +137,6 @@ def closed_loop_jobs(cfg: ExperimentConfig, datasets, trained: list[dict],
 
 
 def _score(traj: pd.DataFrame, gt: pd.DataFrame | None, seqs: dict, mode: str) -> dict:
-    from gnss_outliers.estimation.evaluation import summarize
     if gt is None or traj.empty:
         return {"overall": {}}
     return summarize(traj, gt, seqs)
@@ -341,8 +343,6 @@ def _focus(trajs: dict[str, pd.DataFrame], n: int = 6) -> list[str]:
 def figures(trajs: dict[str, pd.DataFrame], gt: pd.DataFrame, seqs: dict[str, tuple],
             title: str) -> dict[str, bytes]:
     """{'trajectories', 'error_cdf', 'error_time'} PNG bytes."""
-    from gnss_outliers.estimation.evaluation import ground_truth_at
-    from gnss_outliers.features.geometry import ecef_to_enu
     plt = pyplot()
     gts = gt.sort_values("time_gps_s")
     ref = gts[["x_m", "y_m", "z_m"]].to_numpy(np.float64)[0]

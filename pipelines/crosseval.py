@@ -33,7 +33,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from gnss_outliers.features.labels import label_agreement
 from gnss_outliers.models.base import subsample_epochs
+from gnss_outliers.models.importance import permutation_importance
+from gnss_outliers.models.metrics import classification_metrics, regression_metrics
 
 from .config import ExperimentConfig, Parallel, config_hash
 from .context import PipelineContext
@@ -41,7 +44,7 @@ from .errors import ConfigError
 from .executor import run_units
 from .runner import StageOutput, run_stage
 from .tracking import flatten_metrics, tracked_run
-from . import folds
+from . import folds, plots
 from .folds import model_label
 from .fold_report import fold_figures, fold_report
 from .training import (BASELINES, DEEP_KINDS, check_model_params, fit_timed,
@@ -107,8 +110,6 @@ def label_sets(df: pd.DataFrame, threshold_m: float) -> dict[str, tuple[np.ndarr
 def _cell_rows(spec: JobSpec, test_set: str, test_kind: str, df: pd.DataFrame, p: np.ndarray,
                e: np.ndarray, threshold: float) -> tuple[list[dict], dict]:
     """Matrix rows (per label source and class) and confusion counts of one test."""
-    from gnss_outliers.models.metrics import classification_metrics, regression_metrics
-
     reg = regression_metrics(df["pr_error_m"].to_numpy(np.float64), e)
     rows, confusion = [], {}
     yp_all = p >= threshold
@@ -131,8 +132,6 @@ def _cell_rows(spec: JobSpec, test_set: str, test_kind: str, df: pd.DataFrame, p
 
 def run_job(spec: JobSpec, tables: dict[str, pd.DataFrame]) -> dict:
     """Train one model on one train set and score it on every test set (see module doc)."""
-    from gnss_outliers.models.importance import permutation_importance
-
     train_df = pd.concat([tables[n] for n in spec.train_set], ignore_index=True)
     blocks = spec.split.split(train_df)
     model, train_s = fit_timed(spec.kind, spec.params, blocks["train"], blocks["val"])
@@ -146,7 +145,7 @@ def run_job(spec: JobSpec, tables: dict[str, pd.DataFrame]) -> dict:
     for name, kind, df in tests:
         if not len(df):
             continue
-        p, e = model.predict(df)
+        p, e = model.predict_outputs(df)
         r, c = _cell_rows(spec, name, kind, df, p, e, model.threshold_)
         rows += r
         confusion[name] = c
@@ -357,7 +356,6 @@ def _evaluate_compute(ctx: PipelineContext, specs, tables, digests, parallel: Pa
 
 def label_disagreement(tables: dict[str, pd.DataFrame], thresholds: dict[str, float]) -> dict:
     """Per dataset: how threshold labels agree with synthetic truth / the dataset's labels."""
-    from gnss_outliers.features.labels import label_agreement
     out = {}
     for name, df in tables.items():
         sets = label_sets(df, thresholds[name])
@@ -429,7 +427,6 @@ def _safe(s: str) -> str:
 
 
 def make_figures(results, matrix, importance, specs) -> dict[str, bytes]:
-    from . import plots
     figs = {}
     kinds = list(dict.fromkeys(s.label for s in specs))
     trains = list(dict.fromkeys(s.train_name for s in specs))

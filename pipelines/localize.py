@@ -16,8 +16,8 @@ CSV + markdown under ``<artifacts>/<experiment>/compare``.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
-import math
 import re
 import time
 from dataclasses import dataclass
@@ -29,25 +29,34 @@ import pandas as pd
 from gnss_outliers.estimation import registry
 from gnss_outliers.features import schemas as S
 from gnss_outliers.features.strict_json import to_strict
+from gnss_outliers.features.artifact import Artifact
 from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.feature_sets import INVARIANT_COLUMNS
 from gnss_outliers.features.invariant import invariant_features
+from gnss_outliers.features.lazy import lazy_module
 from gnss_outliers.features.tables import read_table, sha256_file
 
 from .config import ExperimentConfig
 from .context import PipelineContext
 from .errors import ConfigError
 from .executor import run_units
-from .model_registry import artifact_digest, artifact_threshold, resolve_model
+from .model_registry import resolve_model
+from .reports import (best_mestimator, best_per_kernel, kernel_table, markdown_table,
+                      noise_table, text_table)
 from .runner import StageOutput, StageResult, commit_outputs, run_stage, stage_digest
 from .stages import DatasetContext, absolute_sequences, dataset_context, features, ingest
 from .trajectory_export import FRAME, csv_bytes, geojson_bytes, with_geodetic
 
 log = logging.getLogger("gnss_outliers")
 
-#: the paper's symmetric M-estimators, then the one-sided Cauchy rows
-MESTIMATORS = registry.MESTIMATOR_VARIANTS
-KERNEL_ROWS = MESTIMATORS + registry.ONE_SIDED_VARIANTS
+# the estimator (GTSAM) and the predictor (onnxruntime) load with the first run
+evaluation = lazy_module("gnss_outliers.estimation.evaluation")
+localizer = lazy_module("gnss_outliers.estimation.localizer")
+predictor = lazy_module("gnss_outliers.estimation.predictor")
+strategies = lazy_module("gnss_outliers.estimation.strategies")
+#: the time blocks of a drive (``heldout_times``); the training stack loads on that path only
+training = lazy_module("gnss_outliers.pipelines.training")
+
 NOISE_MODELS = ("gaussian", *registry.MIXTURE_VARIANTS)
 ROW_FIELDS = ("err2d_mean_m", "err2d_std_m", "err2d_p95_m", "availability", "diverged_epochs",
               "solve_ms_mean", "solve_ms_std")
@@ -74,8 +83,7 @@ class LocalizeJob:
 
     @property
     def label(self) -> str:
-        from gnss_outliers.estimation.strategies import variant_label
-        return variant_label(self.variant, self.strategy, self.model_label or (
+        return strategies.variant_label(self.variant, self.strategy, self.model_label or (
             "predictions" if self.predictions else None))
 
     def folder_name(self) -> str:
@@ -86,7 +94,7 @@ class LocalizeJob:
 
 # --------------------------------------------------------------------------- predictions
 
-def model_predictions(artifact: Path, observations: pd.DataFrame, online: bool,
+def model_predictions(artifact: Artifact | Path, observations: pd.DataFrame, online: bool,
                       positions: pd.DataFrame | None = None) -> pd.DataFrame:
     """PREDICTIONS for the rows of ``observations`` whose features are finite (the rows a
     features table keeps), from an exported artifact.
@@ -96,8 +104,7 @@ def model_predictions(artifact: Path, observations: pd.DataFrame, online: bool,
     online: epoch by epoch through ``OnlinePredictor.update_observations`` (epoch t sees data
     up to t only); otherwise the whole table at once with ``ArtifactPredictor`` (the same
     values: every feature and every exported layout is causal)."""
-    from gnss_outliers.estimation import predictor as P
-    ap = P.ArtifactPredictor(artifact)
+    ap = predictor.ArtifactPredictor(artifact)
     names = list(ap.feature_names)
     obs = observations.sort_values(["time_gps_s", "sv_id"], kind="stable").reset_index(drop=True)
     if not online:
@@ -107,8 +114,8 @@ def model_predictions(artifact: Path, observations: pd.DataFrame, online: bool,
         obs = obs[np.isfinite(obs[names].to_numpy(np.float64)).all(axis=1)]
         obs = obs.reset_index(drop=True)
         p, e = ap.predict(obs)
-        return P.predictions_frame(obs, p, e, ap.model_id)
-    op = P.OnlinePredictor(ap)
+        return predictor.predictions_frame(obs, p, e, ap.model_id)
+    op = predictor.OnlinePredictor(ap)
     t = obs["time_gps_s"].to_numpy(np.float64)
     cols = {c: obs[c].to_numpy() for c in obs.columns}
     at = {}
@@ -123,16 +130,15 @@ def model_predictions(artifact: Path, observations: pd.DataFrame, online: bool,
         p[a:b], e[a:b] = op.update_observations(float(t[a]), {c: v[a:b] for c, v in cols.items()},
                                                 at.get(float(t[a])))
     keep = np.isfinite(p)
-    return P.predictions_frame(obs[keep].reset_index(drop=True), p[keep], e[keep], ap.model_id)
+    return predictor.predictions_frame(obs[keep].reset_index(drop=True), p[keep], e[keep],
+                                       ap.model_id)
 
 
 # --------------------------------------------------------------------------- the stage
 
 def _localizer_settings(cfg: ExperimentConfig):
     """LocalizerSettings from the config (``stages.localize.localizer`` overrides by name)."""
-    import dataclasses
-
-    from gnss_outliers.estimation.localizer import LocalizerSettings
+    LocalizerSettings = localizer.LocalizerSettings
     st = cfg.stages.localize
     known = {f.name for f in dataclasses.fields(LocalizerSettings)}
     bad = sorted(set(st.localizer) - known)
@@ -150,9 +156,8 @@ def _localizer_settings(cfg: ExperimentConfig):
 def heldout_times(ctx: DatasetContext) -> np.ndarray:
     """Epoch times of the dataset in the test (last) time block of its drive (every dataset
     of the drive cut at the same times: ``training.time_split``)."""
-    from .training import time_split
     feats = features(ctx).table("features", S.FEATURES)
-    test = time_split(ctx.pipeline, [ctx.name]).test_rows(feats)
+    test = training.time_split(ctx.pipeline, [ctx.name]).test_rows(feats)
     return np.unique(test["time_gps_s"].to_numpy(np.float64))
 
 
@@ -182,12 +187,7 @@ def table_row(block: dict, mode: str) -> dict:
 
 
 def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResult,
-                      artifact: Path | None) -> StageOutput:
-    from gnss_outliers.estimation.evaluation import add_errors, summarize
-    from gnss_outliers.estimation.localizer import Localizer
-    from gnss_outliers.estimation.strategies import (PRIOR_COLUMN, StrategySettings,
-                                                     apply_strategy, make_strategy_noise)
-
+                      artifact: Artifact | None) -> StageOutput:
     cfg = ctx.cfg
     obs = ing_res.table("observations", S.OBSERVATIONS)
     outs = ing_res.manifest["outputs"]
@@ -206,28 +206,29 @@ def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResul
         else:
             t0 = time.perf_counter()
             preds = model_predictions(artifact, obs, online, wls)
-            threshold = artifact_threshold(artifact)
+            threshold = artifact.threshold
             pred_info["predict_ms_per_epoch"] = 1e3 * (time.perf_counter() - t0) / max(
                 obs["time_gps_s"].nunique(), 1)
         pred_info["rows_predicted"] = int(len(preds))
         pred_info["mean_p_nlos"] = float(preds["p_nlos"].mean()) if len(preds) else float("nan")
-    st = StrategySettings()
-    noise = make_strategy_noise(job.variant, job.strategy, st)
+    st = strategies.StrategySettings()
+    noise = strategies.make_strategy_noise(job.variant, job.strategy, st)
     adjust = None
     if preds is not None:
 
         def adjust(o, _p=preds, _s=job.strategy):
-            return apply_strategy(_s, o, _p, st, model_threshold=threshold)
+            return strategies.apply_strategy(_s, o, _p, st, model_threshold=threshold)
 
         if job.strategy == "prior":
-            prior_obs = apply_strategy("prior", obs, preds, st)
+            prior_obs = strategies.apply_strategy("prior", obs, preds, st)
             noise.set_priors(prior_obs["time_gps_s"].to_numpy(), prior_obs["sv_id"].to_numpy(),
-                             prior_obs[PRIOR_COLUMN].to_numpy())
+                             prior_obs[strategies.PRIOR_COLUMN].to_numpy())
         if job.strategy == "exclude":
-            n_ex = int(apply_strategy("exclude", obs, preds, st, threshold)["exclude"].sum())
+            n_ex = int(strategies.apply_strategy("exclude", obs, preds, st,
+                                                 threshold)["exclude"].sum())
             pred_info["excluded_rows"] = n_ex
             pred_info["excluded_fraction"] = n_ex / max(len(obs), 1)
-    loc = Localizer(noise, _localizer_settings(cfg), adjust=adjust)
+    loc = localizer.Localizer(noise, _localizer_settings(cfg), adjust=adjust)
     t0 = time.perf_counter()
     traj = loc.run_online(obs, odom, wls) if online else loc.run_batch(obs, odom, wls)
     wall_s = time.perf_counter() - t0
@@ -236,7 +237,7 @@ def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResul
         traj = pd.concat([loc.run_batch(obs, odom, wls), traj], ignore_index=True)
     traj["variant"] = job.label
     if gt is not None:
-        traj = add_errors(traj, gt)
+        traj = evaluation.add_errors(traj, gt)
     t_first = float(obs["time_gps_s"].min())
     seqs = absolute_sequences(ctx.entry, t_first)
     scored = traj
@@ -250,7 +251,7 @@ def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResul
                      "scored_epochs": int(len(scored)), "localizer_wall_s": round(wall_s, 3),
                      **pred_info}
     if gt is not None and len(scored):
-        stats = summarize(scored, gt, seqs)
+        stats = evaluation.summarize(scored, gt, seqs)
         summary["sequences"] = stats
         summary["row"] = table_row(stats["overall"], mode)
     else:
@@ -302,7 +303,7 @@ def localize(ctx: DatasetContext, job: LocalizeJob) -> StageResult:
                                                                "strategies", "strategy_base",
                                                                "prior_base"}),
            "elevation_mask": cfg.stages.ingest.elevation_mask_deg,
-           "model": artifact_digest(artifact) if artifact else None,
+           "model": artifact.digest if artifact else None,
            "predictions": sha256_file(job.predictions) if job.predictions else None,
            "scope": job.scope, "label": job.label}
     if job.scope == "heldout":
@@ -311,13 +312,6 @@ def localize(ctx: DatasetContext, job: LocalizeJob) -> StageResult:
     return run_stage("localize", job_dir(ctx.pipeline, job), key,
                      lambda: _localize_compute(ctx, job, ing_res, artifact),
                      force=ctx.forced("localize"), provenance={"dataset": ctx.name})
-
-
-def model_label(model: str) -> str:
-    """The short name of a model reference in tables: the registered name or the folder."""
-    if model.startswith("models:/"):
-        return model[len("models:/"):]
-    return Path(model).name
 
 
 # --------------------------------------------------------------------------- fan-out
@@ -342,118 +336,6 @@ def run_jobs(ctx: PipelineContext, jobs: list[LocalizeJob], force: tuple = (),
 
 
 # --------------------------------------------------------------------------- compare
-
-def _fmt(v, nd: int = 2) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "nan"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    return f"{v:.{nd}f}"
-
-
-def markdown_table(df: pd.DataFrame, nd: int = 2) -> str:
-    cols = list(df.columns)
-    lines = ["| " + " | ".join(map(str, cols)) + " |", "|" + "---|" * len(cols)]
-    for _, r in df.iterrows():
-        lines.append("| " + " | ".join(_fmt(r[c], nd) if not isinstance(r[c], str) else r[c]
-                                       for c in cols) + " |")
-    return "\n".join(lines)
-
-
-def text_table(df: pd.DataFrame, nd: int = 2) -> str:
-    cells = [[str(c) for c in df.columns]]
-    for _, r in df.iterrows():
-        cells.append([r[c] if isinstance(r[c], str) else _fmt(r[c], nd) for c in df.columns])
-    w = [max(len(row[i]) for row in cells) for i in range(len(df.columns))]
-    out = []
-    for j, row in enumerate(cells):
-        out.append("  ".join(c.ljust(w[i]) if i == 0 else c.rjust(w[i])
-                             for i, c in enumerate(row)))
-        if j == 0:
-            out.append("  ".join("-" * x for x in w))
-    return "\n".join(out)
-
-
-def kernel_table(results: list[dict], dataset: str) -> pd.DataFrame:
-    """Efficiency x kernel rows, one column per sequence plus 'overall' (mean 2-D error of
-    the run's mode) and, for online runs that also solved in batch, 'batch_overall'."""
-    rows = []
-    for r in results:
-        if r["dataset"] != dataset or r["variant"] not in KERNEL_ROWS or r.get("strategy"):
-            continue
-        kernel, eff = r["variant"].rsplit("_", 1)
-        row = {"efficiency_pct": int(eff), "kernel": kernel}
-        seqs = r.get("sequences") or {}
-        pre = "online_" if r["mode"] == "online" else ""
-        for name, block in seqs.items():
-            if name != "overall":
-                row[name] = block.get(pre + "err2d_mean_m")
-        overall = seqs.get("overall") or {}
-        row["overall"] = overall.get(pre + "err2d_mean_m")
-        if pre and "err2d_mean_m" in overall:
-            row["batch_overall"] = overall["err2d_mean_m"]
-        rows.append(row)
-    df = pd.DataFrame(rows)
-    if df.empty:
-        return df
-    order = {k: i for i, k in enumerate(registry.KERNELS + (registry.ONE_SIDED_KERNEL,))}
-    df = df.sort_values(["efficiency_pct", "kernel"], ascending=[False, True],
-                        key=lambda s: s.map(order) if s.name == "kernel" else s)
-    return df.astype({c: float for c in df.columns if c not in ("kernel", "efficiency_pct")})
-
-
-def best_mestimator(results: list[dict], dataset: str | None = None,
-                    names: tuple[str, ...] = MESTIMATORS) -> str | None:
-    """The variant of ``names`` (default: the symmetric M-estimators) with the lowest overall
-    mean 2-D error (diverging runs and NaN lose); over all datasets (mean of per-dataset
-    errors) when ``dataset`` is None."""
-    best = {}
-    for r in results:
-        if r["variant"] in names and not r.get("strategy") and (
-                dataset is None or r["dataset"] == dataset):
-            e = (r.get("row") or {}).get("err2d_mean_m")
-            e = float("inf") if e is None or not math.isfinite(e) else e
-            best.setdefault(r["variant"], []).append(e)
-    if not best:
-        return None
-    return min(best, key=lambda v: (np.mean(best[v]), v))
-
-
-def best_per_kernel(results: list[dict], dataset: str | None = None) -> dict[str, str]:
-    """{kernel: its best efficiency's variant name} by overall mean 2-D error."""
-    out = {}
-    for k in registry.KERNELS + (registry.ONE_SIDED_KERNEL,):
-        sub = [r for r in results if r["variant"].startswith(k + "_")]
-        b = best_mestimator(sub, dataset, KERNEL_ROWS)
-        if b:
-            out[k] = b
-    return out
-
-
-def noise_table(results: list[dict], dataset: str) -> pd.DataFrame:
-    best = best_mestimator(results, dataset)
-    best_one_sided = best_mestimator(results, dataset, registry.ONE_SIDED_VARIANTS)
-    rows = []
-    for name in ("gaussian", best, best_one_sided, *registry.MIXTURE_VARIANTS):
-        if name is None:
-            continue
-        hit = [r for r in results if r["dataset"] == dataset and r["variant"] == name
-               and not r.get("strategy")]
-        if not hit:
-            continue
-        row = hit[0]["row"]
-        label = (f"M-estimator ({name})" if name == best else
-                 f"one-sided M-estimator ({name})" if name == best_one_sided else name)
-        out = {"noise_model": label, "err2d_mean_m": row["err2d_mean_m"],
-               "err2d_std_m": row["err2d_std_m"], "ms_mean": row["solve_ms_mean"],
-               "ms_std": row["solve_ms_std"], "diverged_epochs": row["diverged_epochs"]}
-        overall = (hit[0].get("sequences") or {}).get("overall") or {}
-        if hit[0]["mode"] == "online" and "err2d_mean_m" in overall:
-            out["batch_err2d_mean_m"] = overall["err2d_mean_m"]
-            out["batch_err2d_std_m"] = overall["err2d_std_m"]
-        rows.append(out)
-    return pd.DataFrame(rows)
-
 
 def compare(ctx: PipelineContext, out_dir: str | Path | None = None, force=()) -> dict:
     """Every variant of ``stages.localize.variants`` on every dataset (cached runs), and the

@@ -19,7 +19,6 @@ the artifact's manifest.
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import logging
 import re
 import tempfile
@@ -31,22 +30,28 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from gnss_outliers.features.artifact import is_artifact
 from gnss_outliers.features.errors import MissingDataError
+from gnss_outliers.features.lazy import lazy_module
 from gnss_outliers.features.strict_json import dumps_strict
 from gnss_outliers.features.schemas import FEATURES, PREDICTIONS
 from gnss_outliers.features.splits import BLOCKS, TimeSplit, TrainSet, seen_spans
-
+from gnss_outliers.models.base import build_model, frame_sha256
+from gnss_outliers.models.metrics import evaluate
 from gnss_outliers.models.registry import MODEL_KINDS
 
+from . import stages
 from .config import ExperimentConfig, config_hash
 from .errors import ConfigError
 from .context import PipelineContext
 from .model_registry import get_alias_version, log_pyfunc_model, register_model, set_alias
 from .runner import StageOutput, run_stage, stage_digest
-from . import stages
 from .tracking import flatten_metrics, tracked_run
 
 log = logging.getLogger("gnss_outliers")
+
+plots = lazy_module("gnss_outliers.pipelines.plots")  # matplotlib, for the figures only
+torch = lazy_module("torch")  # only to pin the thread count before a fit
 
 BASELINES = ("cn0_threshold", "elevation_threshold")
 GPS_WEEK_S = 604800.0
@@ -80,7 +85,6 @@ def load_feature_tables(ctx: PipelineContext, names,
 
 
 def frame_digest(df: pd.DataFrame) -> str:
-    from gnss_outliers.models.base import frame_sha256
     return frame_sha256(df, FEATURES.names)[:16]
 
 
@@ -107,7 +111,6 @@ def class_balance(df: pd.DataFrame) -> dict:
 def check_model_params(ctx: PipelineContext) -> None:
     """Every model section of ``stages.train.params`` builds (known names, right types), also
     for models this run does not train; else a ConfigError naming the file and the field."""
-    from gnss_outliers.models.base import build_model
     for kind, params in ctx.config.stages.train.params.items():
         try:
             build_model(kind, params)
@@ -129,8 +132,7 @@ def model_params(cfg: ExperimentConfig, kind: str) -> dict:
 def score(model, df: pd.DataFrame) -> tuple[dict, np.ndarray, np.ndarray]:
     """Test metrics of a fitted model on ``df`` (labels ``is_nlos``, target ``pr_error_m``):
     ``(metrics, p_nlos, pr_error_pred_m)``."""
-    from gnss_outliers.models.metrics import evaluate
-    p, e = model.predict(df)
+    p, e = model.predict_outputs(df)
     m = evaluate(df["is_nlos"].to_numpy(bool), p, df["pr_error_m"].to_numpy(np.float64), e,
                  threshold=model.threshold_)
     return m, p, e
@@ -146,9 +148,7 @@ _DEEP_FIT_LOCK = threading.Lock()
 def fit_timed(kind: str, params: dict, train: pd.DataFrame, val: pd.DataFrame):
     """``(model, seconds)``: a model of ``kind`` fitted on ``train`` (threshold on ``val``);
     deep models one at a time per process."""
-    from gnss_outliers.models.base import build_model
     try:
-        import torch
         torch.set_num_threads(1)
     except ImportError:  # pragma: no cover
         pass
@@ -206,7 +206,6 @@ class FitResult:
 
 def check_window(kind: str, params: dict, split: TimeSplit) -> None:
     """ConfigError when the model reads more past epochs than the split's guard gap spans."""
-    from gnss_outliers.models.base import build_model
     window = int(build_model(kind, params).params.get("window_length", 0) or 0)
     try:
         split.check_window(window, f"model '{kind}'")
@@ -275,7 +274,6 @@ def train_model(ctx: PipelineContext, dataset_names, kind: str, out_dir=None, *,
     tables, digests = given_or_loaded_tables(ctx, names, tables, "train")
     out_dir = Path(out_dir) if out_dir else default_train_dir(ctx, names, kind)
     params = model_params(cfg, kind)
-    from gnss_outliers.models.base import build_model
     # the resolved parameters: a changed default (the feature set, say) retrains
     st = cfg.stages.train
     # given frames carry their own epochs; else every drive is cut over all its datasets
@@ -288,7 +286,7 @@ def train_model(ctx: PipelineContext, dataset_names, kind: str, out_dir=None, *,
            "tracking": [ctx.tracking_uri(), ctx.mlflow_experiment],
            "register": cfg.stages.train.register_models,
            "registered_name": registered_model_name(cfg, kind, names)}
-    if not force and not _artifact_ok(out_dir / "model"):
+    if not force and not is_artifact(out_dir / "model"):
         force = True
     res = run_stage("train", out_dir, key,
                     lambda: _train_compute(ctx, names, kind, params, tables, digests, split,
@@ -298,13 +296,6 @@ def train_model(ctx: PipelineContext, dataset_names, kind: str, out_dir=None, *,
             "cached": res.skipped}
 
 
-def _artifact_ok(path: Path) -> bool:
-    from gnss_outliers.models.export import read_verified
-    try:
-        read_verified(path)
-        return True
-    except (ValueError, OSError):
-        return False
 
 
 def _train_compute(ctx: PipelineContext, names, kind, params, tables, digests,
@@ -317,7 +308,7 @@ def _train_compute(ctx: PipelineContext, names, kind, params, tables, digests,
     test_metrics, val_metrics, p_test, e_test = (fit.test_metrics, fit.val_metrics, fit.p_test,
                                                  fit.e_test)
     t0 = time.perf_counter()
-    model.predict(test)
+    model.predict_outputs(test)
     predict_ms = (time.perf_counter() - t0) * 1e3
 
     baselines = {}
@@ -349,13 +340,12 @@ def _train_compute(ctx: PipelineContext, names, kind, params, tables, digests,
     history = training_history(model)
 
     # predictions over every row (deep models see the full history of each track)
-    p_all, e_all = model.predict(df)
+    p_all, e_all = model.predict_outputs(df)
     block_of = np.full(len(df), "guard", dtype=object)   # rows in a gap between blocks
     for b in BLOCKS:
         block_of[blocks[b].index.to_numpy()] = b
 
     files: dict[str, bytes] = {}
-    from . import plots
     files["confusion_test.png"] = plots.confusion_png(
         test["is_nlos"].to_numpy(bool), p_test >= model.threshold_,
         f"{kind} on {'+'.join(names)} (test block)")

@@ -44,7 +44,7 @@ def test_import_is_light_and_names_the_api():
 
 
 @pytest.mark.slow  # generates a drive, solves the reference, trains and localizes (~20 s)
-def test_synthetic_drive_to_closed_loop_through_the_api(catalog, tmp_path):
+def test_synthetic_drive_to_closed_loop_through_the_api(catalog, tmp_path, monkeypatch):
     ds = go.load_dataset("short_dense", catalog=catalog)
     assert isinstance(ds.observations, pd.DataFrame) and len(ds.observations) > 1000
     assert ds.ground_truth is not None and ds.missing_files == []
@@ -57,8 +57,8 @@ def test_synthetic_drive_to_closed_loop_through_the_api(catalog, tmp_path):
     art = go.export(model, tmp_path / "xgb")
     assert (art / "manifest.json").is_file() and (art / "model.onnx").is_file()
     again = go.load_model(art)
-    np.testing.assert_allclose(again.predict_proba(feats.head(50)),
-                               model.predict_proba(feats.head(50)), rtol=1e-6)
+    np.testing.assert_allclose(again.predict_p_nlos(feats.head(50)),
+                               model.predict_p_nlos(feats.head(50)), rtol=1e-6)
 
     res = go.localize(ds, variant="cauchy_95", model=art, strategy="exclude")
     assert np.isfinite(res.summary["err2d_mean_m"]) and res.summary["err2d_mean_m"] < 30
@@ -76,6 +76,15 @@ def test_synthetic_drive_to_closed_loop_through_the_api(catalog, tmp_path):
     preds = go.predict(ds, art)
     assert len(preds) == len(feats) and "is_nlos_pred" in preds
     assert 0 < preds.attrs["summary"]["nlos_f1"] <= 1
+    # the same artifact shipped as package data: pretrained:NAME everywhere a model goes
+    from gnss_outliers.features import model_ref
+    monkeypatch.setattr(model_ref, "pretrained_root", lambda: tmp_path)
+    pre = go.predict(ds, "pretrained:xgb")
+    np.testing.assert_allclose(pre["p_nlos"], preds["p_nlos"])
+    assert go.load_model("pretrained:xgb").params == model.params
+    res3 = go.localize(ds, variant="cauchy_95", model="pretrained:xgb", strategy="exclude")
+    assert res3.summary["err2d_mean_m"] == pytest.approx(res.summary["err2d_mean_m"])
+    assert res3.summary["model"] == "pretrained:xgb"
     # a plain robust run without a model
     base = go.localize(ds, variant="gaussian")
     assert base.summary["strategy"] is None and np.isfinite(base.summary["err2d_mean_m"])
@@ -98,3 +107,44 @@ def test_list_datasets_reports_files(catalog, tmp_path):
     assert not row["ready"] and row["files_present"] == 0 and row["catalog"] == "built-in"
     mine = df.set_index("name").loc["short_dense"]
     assert mine["ready"] and mine["catalog"] == str(catalog)
+
+
+def test_every_name_is_checked_before_any_work(catalog, monkeypatch):
+    """Dataset, model kind, feature set, variant, strategy and model reference: a bad one is
+    a ConfigError / ArtifactError naming it and the known ones, before any stage runs."""
+    from gnss_outliers.pipelines import localize, prediction, runner, stages, training
+
+    def no_work(*a, **k):
+        raise AssertionError("work ran before the names were checked")
+    for module in (runner, stages, localize, prediction, training):
+        monkeypatch.setattr(module, "run_stage", no_work)
+    monkeypatch.setattr(training, "fit_on_blocks", no_work)
+    ds = go.load_dataset("short_dense", catalog=catalog)
+    with pytest.raises(go.ConfigError, match="unknown variant 'cauchy_99'.*gaussian"):
+        go.localize(ds, variant="cauchy_99")
+    with pytest.raises(go.ConfigError, match="unknown strategy 'ignore'.*exclude"):
+        go.localize(ds, variant="gaussian", model="some/folder", strategy="ignore")
+    with pytest.raises(go.ArtifactError, match="pretrained:nope': no such pretrained model"):
+        go.localize(ds, model="pretrained:nope")
+    with pytest.raises(go.ArtifactError, match="models:/NAME/VERSION"):
+        go.predict(ds, "models:/only-a-name")
+    feats = pd.DataFrame()
+    with pytest.raises(go.ConfigError, match="unknown model kind 'forest'.*xgboost"):
+        go.train(feats, model="forest")
+    with pytest.raises(go.ConfigError, match="unknown feature set 'raw'"):
+        go.train(feats, params={"feature_set": "raw"})
+    with pytest.raises(go.ConfigError, match="n_trees"):
+        go.train(feats, params={"n_trees": 3})
+
+
+def test_the_command_line_and_the_api_read_one_default_each():
+    import inspect
+
+    from gnss_outliers.estimation.registry import DEFAULT_VARIANT
+    from gnss_outliers.models.registry import DEFAULT_MODEL
+    from gnss_outliers.pipelines.cli import build_parser
+    p = build_parser()
+    assert p.parse_args(["train", "--dataset", "a"]).model == DEFAULT_MODEL
+    assert p.parse_args(["localize", "--dataset", "a"]).variant == DEFAULT_VARIANT
+    assert inspect.signature(go.train).parameters["model"].default == DEFAULT_MODEL
+    assert inspect.signature(go.localize).parameters["variant"].default == DEFAULT_VARIANT
