@@ -38,6 +38,9 @@ class ClockInit:
     drift_mps: np.ndarray
     jump: np.ndarray
     jump_m: np.ndarray
+    #: (K, G) inter-system bias of each constellation against the reference, m, as known
+    #: at each epoch (constant over the drive unless causal)
+    isb_m: np.ndarray | None = None
 
     @property
     def n_jumps(self) -> int:
@@ -81,12 +84,24 @@ def epoch_clocks(observations: pd.DataFrame, epoch_times: np.ndarray,
 
 
 def init_clocks(observations: pd.DataFrame, epoch_times: np.ndarray, epoch_xyz: np.ndarray,
-                jump_threshold_m: float = DEFAULT_JUMP_THRESHOLD_M) -> ClockInit:
-    """Per-epoch clocks, drift and resets from initial positions (see module doc)."""
+                jump_threshold_m: float = DEFAULT_JUMP_THRESHOLD_M, causal: bool = False,
+                ref: str | None = None) -> ClockInit:
+    """Per-epoch clocks, drift and resets from initial positions (see module doc).
+
+    ``causal``: every value of epoch k from the epochs up to k only (the online localizer):
+    the inter-system biases are trailing medians (``ISB_WINDOW_EPOCHS``), a reset is a step
+    beyond the threshold after the drift of the steps before it, the drift a trailing median
+    of the last jump-free slopes (0 before the second epoch), and an epoch without any clock
+    is propagated from the last one before it. Otherwise (the reference solution) whole-drive
+    medians and centred smoothing. ``ref``: the constellation the inter-system biases are
+    taken against (default: the one with the most epochs; causal: GPS if present)."""
     med = epoch_clocks(observations, epoch_times, epoch_xyz)
     gnss = [g for g in med.columns if med[g].notna().any()]
+    if causal:
+        return _causal_clocks(med, gnss, np.asarray(epoch_times, np.float64),
+                              jump_threshold_m, ref)
     counts = med[gnss].notna().sum().to_numpy()
-    ref = gnss[int(np.argmax(counts))]
+    ref = ref if ref in gnss else gnss[int(np.argmax(counts))]
     # Resets hit every constellation alike: the inter-system bias is free of them.
     isb = {g: float(np.nanmedian((med[g] - med[ref]).to_numpy())) if g != ref else 0.0
            for g in gnss}
@@ -127,11 +142,68 @@ def init_clocks(observations: pd.DataFrame, epoch_times: np.ndarray, epoch_xyz: 
                 filled[miss] = common[k0] + drift_ref * (t[miss] - t[k0])
         common = filled
     common = np.where(np.isfinite(common), common, 0.0)
+    isb_k = np.tile([isb[g] for g in gnss], (len(t), 1)) if gnss else np.zeros((len(t), 0))
+    return _clock_init(t, gnss, med, common, isb_k, drift, jump, jump_m)
+
+
+#: causal inter-system biases: the median over this many epochs up to each one
+ISB_WINDOW_EPOCHS = 600
+#: causal drift: the median slope of this many jump-free steps up to each epoch
+DRIFT_WINDOW_STEPS = 5
+#: causal reset test: the drift of this many jump-free steps before a step
+JUMP_DRIFT_STEPS = 30
+
+
+def _causal_clocks(med: pd.DataFrame, gnss: list[str], t: np.ndarray, jump_threshold_m: float,
+                   ref: str | None) -> ClockInit:
+    """``init_clocks`` with every value of epoch k from epochs up to k (``causal=True``)."""
+    n = len(t)
+    if not gnss:
+        z = np.zeros(n)
+        return ClockInit(t, [], np.zeros((n, 0)), z, np.zeros(n, bool), z.copy())
+    ref = ref if ref in gnss else ("G" if "G" in gnss else gnss[0])
+    isb_k = np.column_stack([
+        np.zeros(n) if g == ref else
+        pd.Series((med[g] - med[ref]).to_numpy()).rolling(ISB_WINDOW_EPOCHS, min_periods=1)
+        .median().ffill().fillna(0.0).to_numpy() for g in gnss])
+    aligned = np.column_stack([med[g].to_numpy() for g in gnss]) - isb_k
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # epochs without any satellite
+        common = np.nanmedian(aligned, axis=1)
+    jump = np.zeros(n, bool)
+    jump_m = np.zeros(n)
+    drift = np.zeros(n)
+    slopes: list[float] = []  # jump-free slopes so far
+    last = None  # the last epoch with a clock
+    for k in range(n):
+        if np.isfinite(common[k]):
+            if last is not None:
+                dt = t[k] - t[last]
+                recent = slopes[-JUMP_DRIFT_STEPS:]
+                drift_ref = float(np.median(recent)) if recent else 0.0
+                step = common[k] - common[last] - drift_ref * dt
+                if abs(step) > jump_threshold_m:
+                    jump[k], jump_m[k] = True, step
+                else:
+                    slopes.append((common[k] - common[last]) / dt)
+            last = k
+        elif last is not None:
+            # no clock at this epoch: the last one propagated by the drift so far
+            common[k] = common[last] + drift[last] * (t[k] - t[last])
+        if slopes:
+            drift[k] = float(np.median(slopes[-DRIFT_WINDOW_STEPS:]))
+    common = np.where(np.isfinite(common), common, 0.0)
+    return _clock_init(t, gnss, med, common, isb_k, drift, jump, jump_m)
+
+
+def _clock_init(t, gnss, med, common, isb_k, drift, jump, jump_m) -> ClockInit:
+    """The ClockInit of the common clock: each constellation's own median where it has one,
+    else the common clock plus its inter-system bias."""
     clock = np.column_stack([np.where(np.isfinite(med[g].to_numpy()), med[g].to_numpy(),
-                                      common + isb[g]) for g in gnss]) if gnss else \
-        np.zeros((len(t), 0))
+                                      common + isb_k[:, i]) for i, g in enumerate(gnss)]) \
+        if gnss else np.zeros((len(t), 0))
     return ClockInit(times=t, gnss=list(gnss), clock_m=clock, drift_mps=drift, jump=jump,
-                     jump_m=jump_m)
+                     jump_m=jump_m, isb_m=isb_k)
 
 
 def clock_m_to_s(clock_m):

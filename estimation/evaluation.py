@@ -58,12 +58,14 @@ def _summary_block(tr: pd.DataFrame, gt: pd.DataFrame) -> dict:
         if part.empty:
             continue
         scored = add_errors(part, gt)
-        e = scored["err2d_m"].to_numpy()
+        st = part["status"].to_numpy() if "status" in part else np.array(["ok"] * len(part))
+        # an online epoch before the first WLS fix has no estimate: unscored, unavailable
+        e = np.where(st == "no_fix", np.nan, scored["err2d_m"].to_numpy())
         out.update(_stats(e, prefix))
         out[f"{prefix}n_epochs"] = int(len(part))
         out[f"{prefix}n_scored"] = int(np.isfinite(e).sum())
-        st = part["status"].to_numpy() if "status" in part else np.array(["ok"] * len(part))
-        out[f"{prefix}availability"] = float(np.mean(st != "diverged"))
+        out[f"{prefix}availability"] = float(np.mean(~np.isin(st, ["diverged", "no_fix"])))
+        out[f"{prefix}no_fix_epochs"] = int((st == "no_fix").sum())
         out[f"{prefix}diverged_epochs"] = int(np.isin(st, ["diverged", "reinitialised"]).sum())
         out[f"{prefix}bridged_epochs"] = int((st == "bridged").sum())
         ms = part["solve_ms"].to_numpy(np.float64) if "solve_ms" in part else np.zeros(len(part))
@@ -71,7 +73,8 @@ def _summary_block(tr: pd.DataFrame, gt: pd.DataFrame) -> dict:
         out[f"{prefix}solve_ms_std"] = float(np.nanstd(ms))
         if mode == "online" and "x_smoothed_m" in part:
             sm = add_errors(part, gt, ("x_smoothed_m", "y_smoothed_m", "z_smoothed_m"))
-            out.update(_stats(sm["err2d_m"].to_numpy(), "online_smoothed_"))
+            out.update(_stats(np.where(st == "no_fix", np.nan, sm["err2d_m"].to_numpy()),
+                              "online_smoothed_"))
     return out
 
 

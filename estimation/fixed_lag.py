@@ -52,11 +52,11 @@ def run_fixed_lag(p: LocalizationProblem, rec: OnlineRecord) -> None:
     s, ep = p.settings, p.ep
     box = _Smoother(p)
     sm = None
-    first_k = 0   # first epoch of the current smoother
+    first_k = p.first_fix   # first epoch of the current smoother
     prev: EpochState | None = None
     anchor = None
     pending: dict[int, float] = {}  # epoch -> stamp, still inside the window
-    t_chain = float(ep.times[0])
+    t_chain = float(ep.times[p.first_fix])
     warm_model = warmup_noise(p.noise, _GAUSSIAN)
 
     def harvest(k_now, force=False):
@@ -69,7 +69,7 @@ def run_fixed_lag(p: LocalizationProblem, rec: OnlineRecord) -> None:
                     pass
                 del pending[j]
 
-    for k in range(ep.n):
+    for k in range(p.first_fix, ep.n):
         t = ep.times[k]
         t0 = time.perf_counter()
         c0 = time.thread_time()
@@ -88,7 +88,13 @@ def run_fixed_lag(p: LocalizationProblem, rec: OnlineRecord) -> None:
         rec.n_sats[k] = e.n_used
         fac = gtsam.NonlinearFactorGraph()
         vals = gtsam.Values()
-        p.insert_values(vals, k, initial)
+        lin = initial
+        if chained and p.wls_ok[k] and np.linalg.norm(initial.x - prev.x) < 1e-3:
+            # a prediction that did not move (no start velocity yet) would linearise the
+            # odometry distance |X(k) - X(k-1)| where its direction is undefined: start the
+            # epoch at its own WLS fix instead (known at k)
+            lin = EpochState(p.x0[k], initial.v, initial.clocks_m, initial.drift_mps)
+        p.insert_values(vals, k, lin)
         if restart:
             head = p.prior_factors(k, initial, s.restart_sigmas)
             first_k = k
@@ -110,7 +116,7 @@ def run_fixed_lag(p: LocalizationProblem, rec: OnlineRecord) -> None:
             est = p.read(sm.calculateEstimate(), k)
             if noise.iterative and e.mask.any():
                 est = _noise_rounds(p, sm, e, est)
-            if noise is not warm_model and noise.name != "gaussian" and p.locked_on(e, est):
+            if noise.name != "gaussian" and p.locked_on(e, est):
                 p.events.append({"event": "lock_on_resolved", "time_gps_s": float(t)})
                 est = _resolve_epoch(p, sm, e, est)
         except Exception as exc:  # noqa: BLE001 - a failed solve must not stop the run

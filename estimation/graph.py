@@ -215,7 +215,11 @@ class OdometryAtEpochs:
 
 def odometry_at_epochs(odometry: pd.DataFrame | None, times: np.ndarray,
                        max_gap_s: float = 1.0) -> OdometryAtEpochs | None:
-    """Integrate speed and yaw rate of the ODOMETRY table and sample them at ``times``."""
+    """Integrate speed and yaw rate of the ODOMETRY table and sample them at ``times``,
+    causally: an epoch reads the last odometry sample at or before it (no later than
+    ``max_gap_s`` before), the distance and heading integrated up to that sample and carried
+    on to the epoch by its speed and yaw rate (never an interpolation towards a later
+    sample)."""
     if odometry is None or len(odometry) < 2:
         return None
     od = odometry.sort_values("time_gps_s")
@@ -231,15 +235,16 @@ def odometry_at_epochs(odometry: pd.DataFrame | None, times: np.ndarray,
     dt = np.diff(t)
     dist = np.concatenate([[0.0], np.cumsum(0.5 * (s[1:] + s[:-1]) * dt)])
     head = np.concatenate([[0.0], np.cumsum(0.5 * (w[1:] + w[:-1]) * dt)])
-    j = np.clip(np.searchsorted(t, times), 1, len(t) - 1)
-    gap = np.minimum(np.abs(times - t[j - 1]), np.abs(t[j] - times))
-    valid = (times >= t[0] - max_gap_s) & (times <= t[-1] + max_gap_s) & (gap <= max_gap_s)
+    # the last sample at or before each epoch (1e-6 s: a sample stamped at the epoch)
+    j = np.searchsorted(t, np.asarray(times, np.float64) + 1e-6, side="right") - 1
+    valid = j >= 0
+    j = np.maximum(j, 0)
+    ahead = np.where(valid, times - t[j], 0.0)
+    valid &= ahead <= max_gap_s
     fin = lambda a, d: np.where(np.isfinite(a), a, d)  # noqa: E731
-    return OdometryAtEpochs(speed=np.interp(times, t, np.abs(s)), dist=np.interp(times, t, dist),
-                            heading=np.interp(times, t, head),
-                            var_speed=fin(np.interp(times, t, vs), 0.1),
-                            var_yaw_rate=fin(np.interp(times, t, vw), 1e-3), valid=valid,
-                            yaw_rate=np.interp(times, t, w))
+    return OdometryAtEpochs(speed=np.abs(s[j]), dist=dist[j] + s[j] * ahead,
+                            heading=head[j] + w[j] * ahead, var_speed=fin(vs[j], 0.1),
+                            var_yaw_rate=fin(vw[j], 1e-3), valid=valid, yaw_rate=w[j])
 
 
 @dataclass

@@ -62,18 +62,19 @@ class Localizer:
         self.last_cpu_ms: np.ndarray | None = None
 
     def problem(self, observations: pd.DataFrame, odometry: pd.DataFrame | None,
-                wls: pd.DataFrame) -> LocalizationProblem:
-        """The problem of a run (the noise model reset: every run learns from scratch)."""
+                wls: pd.DataFrame, causal: bool = True) -> LocalizationProblem:
+        """The problem of a run (the noise model reset: every run learns from scratch);
+        ``causal`` for an online run (``LocalizationProblem.build``)."""
         reset_noise(self.noise)
         p = LocalizationProblem.build(observations, odometry, wls, self.noise, self.settings,
-                                      self.adjust)
+                                      self.adjust, causal)
         self.events = p.events
         return p
 
     def run_batch(self, observations: pd.DataFrame, odometry: pd.DataFrame | None,
                   wls: pd.DataFrame) -> pd.DataFrame:
         """Smooth a whole sequence at once (LM); returns a TRAJECTORY table, mode 'batch'."""
-        p = self.problem(observations, odometry, wls)
+        p = self.problem(observations, odometry, wls, causal=False)
         table, self.last_residuals, self.last_states = run_batch(p)
         return table
 

@@ -64,18 +64,73 @@ def is_solver_failure(exc: Exception) -> bool:
 
 def interpolate_wls(wls: pd.DataFrame | None, times: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray]:
-    """WLS positions (K,3) at epoch times, gaps filled by interpolation, and an ok mask."""
+    """WLS positions (K,3) at epoch times, gaps filled by interpolation (not causal: the
+    batch solver's start), and an ok mask."""
+    x0, ok_at, _ = causal_wls(wls, times)
+    w = wls.sort_values("time_gps_s")
+    ok = w["ok"].to_numpy(bool) & np.isfinite(w[["x_m", "y_m", "z_m"]].to_numpy()).all(axis=1)
+    tw = w["time_gps_s"].to_numpy(np.float64)[ok]
+    xyz = w[["x_m", "y_m", "z_m"]].to_numpy(np.float64)[ok]
+    return np.column_stack([np.interp(times, tw, xyz[:, i]) for i in range(3)]), ok_at
+
+
+def causal_wls(wls: pd.DataFrame | None, times: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, int]:
+    """WLS positions (K,3) at epoch times as known in real time, an ok mask and the first
+    epoch with a valid fix: an epoch's own fix where it has one, else the last valid fix
+    before it (held). The epochs before the first valid fix are given that fix (the online
+    solvers start there and report them as 'no_fix')."""
     if wls is None or len(wls) == 0:
         raise MissingDataError("localizer: an initial WLS table is required")
     w = wls.sort_values("time_gps_s")
     ok = w["ok"].to_numpy(bool) & np.isfinite(w[["x_m", "y_m", "z_m"]].to_numpy()).all(axis=1)
-    if not ok.any():
-        raise MissingDataError("localizer: the WLS table has no valid epoch")
     tw = w["time_gps_s"].to_numpy(np.float64)[ok]
     xyz = w[["x_m", "y_m", "z_m"]].to_numpy(np.float64)[ok]
-    out = np.column_stack([np.interp(times, tw, xyz[:, i]) for i in range(3)])
     ok_at = np.isin(times, tw)
-    return out, ok_at
+    if not ok_at.any():
+        raise MissingDataError("localizer: the WLS table has no valid fix at any epoch")
+    # the last fix at or before each epoch
+    j = np.searchsorted(tw, times, side="right") - 1
+    first = int(np.flatnonzero(ok_at)[0])
+    out = xyz[np.maximum(j, 0)]
+    out[:first] = xyz[np.searchsorted(tw, times[first])]
+    return out, ok_at, first
+
+
+#: start velocities: the median of the WLS velocities of this many fixes up to an epoch
+START_VELOCITY_FIXES = 9
+#: start velocities are clipped to this (m/s per axis)
+MAX_START_SPEED_MPS = 40.0
+
+
+def causal_start_velocities(times: np.ndarray, x0: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """Velocity (K,3) to start a chain at each epoch: the median of the velocities between
+    consecutive valid WLS fixes over the last ``START_VELOCITY_FIXES`` fixes up to it (zero
+    until a second fix), clipped to ``MAX_START_SPEED_MPS``."""
+    v0 = np.zeros_like(x0)
+    kf = np.flatnonzero(ok)
+    if len(kf) < 2:
+        return v0
+    v = np.diff(x0[kf], axis=0) / np.diff(times[kf])[:, None]  # belongs to fixes kf[1:]
+    med = pd.DataFrame(v).rolling(START_VELOCITY_FIXES - 1, min_periods=1).median().to_numpy()
+    # each epoch takes the median of the fixes up to it
+    j = np.searchsorted(kf[1:], np.arange(len(times)), side="right") - 1
+    have = j >= 0
+    v0[have] = med[j[have]]
+    return np.clip(v0, -MAX_START_SPEED_MPS, MAX_START_SPEED_MPS)
+
+
+def centred_start_velocities(times: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    """Start velocities of the batch solver (not causal): the differences of the start
+    positions, a centred median over ``START_VELOCITY_FIXES`` epochs, clipped."""
+    v0 = np.zeros_like(x0)
+    if len(times) > 1:
+        v = np.diff(x0, axis=0) / np.diff(times)[:, None]
+        v0[1:] = v
+        v0[0] = v[0]
+        v0 = pd.DataFrame(v0).rolling(START_VELOCITY_FIXES, center=True,
+                                      min_periods=1).median().to_numpy()
+    return np.clip(v0, -MAX_START_SPEED_MPS, MAX_START_SPEED_MPS)
 
 
 @dataclass
@@ -125,40 +180,52 @@ class LocalizationProblem:
     clocks: ClockInit
     gnss: list[str]
     ref: str
-    isb: dict[str, float]
+    #: (K, G) inter-system bias of each constellation of ``gnss`` against ``ref`` (m) known at
+    #: each epoch
+    isb: np.ndarray
     od: G.OdometryAtEpochs | None
     frame: np.ndarray
     v0: np.ndarray
+    #: the first epoch with a valid WLS fix: the online solvers start there
+    first_fix: int = 0
     events: list[dict] = field(default_factory=list)
 
     @classmethod
     def build(cls, observations: pd.DataFrame, odometry: pd.DataFrame | None,
               wls: pd.DataFrame, noise: PseudorangeNoise, settings: LocalizerSettings,
-              adjust: Callable[[pd.DataFrame], pd.DataFrame] | None = None
-              ) -> LocalizationProblem:
+              adjust: Callable[[pd.DataFrame], pd.DataFrame] | None = None,
+              causal: bool = True) -> LocalizationProblem:
+        """The problem of a run. ``causal`` (online): every value of epoch k -- start
+        position and velocity, clocks, inter-system biases, odometry -- from the inputs up to
+        k; otherwise (batch) the WLS start is interpolated across gaps, start velocities are
+        centred medians and the clocks whole-drive medians."""
         s = settings
         obs = adjust(observations) if adjust is not None else observations
         ep = G.prepare_epochs(obs, s.elevation_mask_deg, s.use_source_variance)
         if ep.n == 0:
             raise MissingDataError("localizer: no observations")
-        x0, wls_ok = interpolate_wls(wls, ep.times)
+        if causal:
+            x0, wls_ok, first = causal_wls(wls, ep.times)
+        else:
+            (x0, wls_ok), first = interpolate_wls(wls, ep.times), 0
         sub = obs.iloc[ep.row_index[ep.usable]]
-        ci = init_clocks(sub, ep.times, x0, s.jump_threshold_m)
-        gnss = ci.gnss or ep.constellations()
-        ref = gnss[0] if "G" not in gnss else "G"
-        isb = {g: float(np.median(ci.clock_m[:, i] - ci.clock_m[:, gnss.index(ref)]))
-               for i, g in enumerate(gnss)}
+        present = ep.constellations()
+        ref = "G" if "G" in present else present[0]
+        ci = init_clocks(sub, ep.times, x0, s.jump_threshold_m, causal=causal,
+                         ref=ref if causal else None)
+        gnss = ci.gnss or present
+        ref = ref if ref in gnss else gnss[0]
+        if causal:
+            i_ref = gnss.index(ref)
+            isb = (ci.isb_m - ci.isb_m[:, [i_ref]]) if ci.gnss else np.zeros((ep.n, len(gnss)))
+            v0 = causal_start_velocities(ep.times, x0, wls_ok)
+        else:
+            isb = np.tile([float(np.median(ci.clock_m[:, i] - ci.clock_m[:, gnss.index(ref)]))
+                           for i in range(len(gnss))], (ep.n, 1))
+            v0 = centred_start_velocities(ep.times, x0)
         od = G.odometry_at_epochs(odometry, ep.times) if s.use_odometry else None
-        frame = G.local_frame(x0[0])
-        v0 = np.zeros_like(x0)
-        if ep.n > 1:
-            dt = np.diff(ep.times)
-            v = np.diff(x0, axis=0) / dt[:, None]
-            v0[1:] = v
-            v0[0] = v[0]
-            v0 = pd.DataFrame(v0).rolling(9, center=True, min_periods=1).median().to_numpy()
-            v0 = np.clip(v0, -40.0, 40.0)
-        return cls(s, noise, ep, x0, wls_ok, ci, gnss, ref, isb, od, frame, v0)
+        frame = G.local_frame(x0[first])
+        return cls(s, noise, ep, x0, wls_ok, ci, gnss, ref, isb, od, frame, v0, first)
 
     @property
     def n(self) -> int:
@@ -171,6 +238,10 @@ class LocalizationProblem:
         return EpochState(self.x0[k], self.v0[k],
                           {g: ci.clock_m[k, i] for i, g in enumerate(self.gnss)},
                           ci.drift_mps[k])
+
+    def isb_at(self, k: int) -> dict[str, float]:
+        """The inter-system bias (m) of each constellation against ``ref`` known at epoch k."""
+        return {g: float(self.isb[k, i]) for i, g in enumerate(self.gnss)}
 
     def jump_into(self, k: int) -> float | None:
         """The receiver clock reset (m) between epochs k-1 and k, None without one."""
@@ -312,8 +383,8 @@ class LocalizationProblem:
         s, ep = self.settings, self.ep
         t0, t1 = ep.times[k0], ep.times[k1]
         fs = [G.motion_factor(k0, k1, t0, t1, s.motion_q_m2ps3)]
-        fs += G.clock_factors(k0, k1, t1 - t0, self.gnss, self.ref, jump_m, self.isb,
-                              s.process_noise())
+        fs += G.clock_factors(k0, k1, t1 - t0, self.gnss, self.ref, jump_m,
+                              self.isb_at(k1), s.process_noise())
         return fs + G.odometry_factors(k0, k1, self.odometry_step(k0, k1, direction))
 
     def unary_factors(self, k: int) -> list[gtsam.NonlinearFactor]:
@@ -383,6 +454,9 @@ class OnlineRecord:
         self.cpu_ms = np.zeros(n)
         self.n_sats = np.zeros(n, np.int64)
         self.status = np.array(["ok"] * n, dtype=object)
+        # before the first WLS fix nothing is known in real time: no estimate is made
+        self.status[:problem.first_fix] = "no_fix"
+        self.xyz[:problem.first_fix] = problem.x0[:problem.first_fix]
         self.res_all: list[tuple[int, np.ndarray]] = []
         self.residuals: pd.DataFrame | None = None
 

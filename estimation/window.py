@@ -129,7 +129,7 @@ def link_factors(p: LocalizationProblem, lay: StateLayout, k: int, jump_m: float
             rows.add([(b1, 1.0), (b0, -1.0), (d0, -dt)], jump_m, pn.jump_sigma_m)
             if g != p.ref:
                 rows.add([(b1, 1.0), (ns + 7 + lay.gnss.index(p.ref), -1.0)],
-                         p.isb.get(g, 0.0), pn.isb_sigma_m)
+                         p.isb_at(k).get(g, 0.0), pn.isb_sigma_m)
     rows.add([(d1, 1.0), (d0, -1.0)], 0.0, sig_d)
     step = p.odometry_step(k - 1, k, direction)
     distance = None
@@ -343,7 +343,7 @@ class Window:
         self.p = p
         self.lay = StateLayout(p.gnss)
         self.keys: list[str] = []
-        self.start(0, p.wls_state(0))
+        self.start(p.first_fix, p.wls_state(p.first_fix))
 
     def start(self, k: int, st: EpochState) -> None:
         """A new chain at epoch k with its loose priors (no pseudorange rows)."""
@@ -515,7 +515,7 @@ def run_window(p: LocalizationProblem, rec: OnlineRecord) -> None:
     w = Window(p)
     prev: EpochState | None = None
     anchor = None
-    t_chain = float(ep.times[0])
+    t_chain = float(ep.times[p.first_fix])
     fit_window = callable(getattr(p.noise, "observe_window", None))
     fit_delayed = callable(getattr(p.noise, "observe_delayed", None))
     warm_model = warmup_noise(p.noise, _GAUSSIAN)
@@ -544,7 +544,7 @@ def run_window(p: LocalizationProblem, rec: OnlineRecord) -> None:
             else:
                 w.first += 1
 
-    for k in range(ep.n):
+    for k in range(p.first_fix, ep.n):
         t = ep.times[k]
         t0 = time.perf_counter()
         c0 = time.thread_time()
@@ -554,7 +554,8 @@ def run_window(p: LocalizationProblem, rec: OnlineRecord) -> None:
             t_chain = t
         # Adaptive models: Gaussian (or their own warm-up model) for online_warmup_s after
         # a (re)start, so that their windows start clean. Static kernels need no warm-up
-        # here, the re-solved window recovers them.
+        # here, the re-solved window recovers them (a Gaussian start on Berlin: first 100 s,
+        # one-sided Cauchy 50 %, 7.7 -> 11.9 m).
         warm = p.noise.iterative and t - t_chain < s.online_warmup_s
         e = p.epoch(k, initial, chained, warm_model if warm else p.noise,
                     None if prev is None else prev.x)
@@ -586,7 +587,7 @@ def run_window(p: LocalizationProblem, rec: OnlineRecord) -> None:
                 w.add_rows(e)
                 w.solve(s.window_iterations, mixtures)
                 est = w.state(k)
-            if not warm and e.noise.name != "gaussian" and p.locked_on(e, est):
+            if e.noise.name != "gaussian" and p.locked_on(e, est):
                 p.events.append({"event": "lock_on_resolved", "time_gps_s": float(t)})
                 est = resolve_epoch(p, w, e, mixtures)
         except Exception as exc:  # noqa: BLE001 - a failed solve must not stop the run

@@ -29,7 +29,8 @@ class PreprocessSettings:
     keep (None = all with ephemerides); ``tx_iterations``: transmit-time iterations;
     ``max_eph_age_s``: per-letter override of the ephemeris age limit (default 4 h);
     ``max_height_jump_m``: first-WLS epochs whose height is farther than this from the
-    sequence median do not give geometry (the nearest plausible epoch does)."""
+    median height of the first-WLS epochs up to them do not give geometry (the last
+    plausible epoch before does). Every epoch's geometry reads epochs up to it only."""
 
     elevation_mask_deg: float = 10.0
     cn0_mask_dbhz: float | None = None
@@ -45,20 +46,31 @@ def _count(report, key, n):
 
 
 def fill_positions(times: np.ndarray, xyz: np.ndarray, ok: np.ndarray, fallback=None):
-    """Per-epoch receiver position for geometry: the WLS where ok, else the nearest ok epoch in
-    time, else ``fallback`` (3,), else NaN."""
+    """Per-epoch receiver position for geometry, causal: the WLS where ok, else the last ok
+    epoch before (held); before the first ok epoch ``fallback`` (3,) when given, else that
+    first ok epoch's position (a receiver's first fix), else NaN."""
     out = np.array(xyz, dtype=np.float64, copy=True)
     good = np.flatnonzero(ok)
     if len(good) == 0:
         out[:] = np.nan if fallback is None else np.asarray(fallback, dtype=np.float64)
         return out
-    j = np.searchsorted(times[good], times)
-    lo = good[np.clip(j - 1, 0, len(good) - 1)]
-    hi = good[np.clip(j, 0, len(good) - 1)]
-    near = np.where(np.abs(times[lo] - times) <= np.abs(times[hi] - times), lo, hi)
-    bad = ~ok
-    out[bad] = xyz[near[bad]]
+    j = np.searchsorted(times[good], times, side="right") - 1
+    before = j < 0
+    last = good[np.maximum(j, 0)]
+    bad = ~np.asarray(ok, bool)
+    out[bad] = xyz[last[bad]]
+    lead = bad & before
+    if lead.any() and fallback is not None:
+        out[lead] = np.asarray(fallback, dtype=np.float64)
     return out
+
+
+def causal_height_ok(height_m: np.ndarray, max_jump_m: float) -> np.ndarray:
+    """True for epochs whose height lies within ``max_jump_m`` of the median height of the
+    epochs up to and including them (a running median: nothing later is read)."""
+    h = pd.Series(np.asarray(height_m, np.float64))
+    ref = h.expanding().median().to_numpy()
+    return np.abs(h.to_numpy() - ref) <= max_jump_m
 
 
 def carrier_frequency_hz(sv_ids: np.ndarray, codes: dict, nav: NavData) -> np.ndarray:
@@ -142,9 +154,8 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
     # geometry needs a plausible position: poorly conditioned epochs can be km off vertically
     if ok.any():
         h_first = ecef_to_geodetic(xyz[ok])[2]
-        h_bad = np.abs(h_first - np.median(h_first)) > settings.max_height_jump_m
         ok = ok.copy()
-        ok[np.flatnonzero(ok)[h_bad]] = False
+        ok[np.flatnonzero(ok)] = causal_height_ok(h_first, settings.max_height_jump_m)
     report["first_wls_ok_epochs"] = int(ok.sum())
     rx = fill_positions(times, xyz, ok, x0 if x0 is not None and np.linalg.norm(x0) > 1e6
                         else None)[epoch]

@@ -140,7 +140,10 @@ def test_all_weights_zero_in_epochs_is_survived():
         tr = run(obs, None, sc["wls"])
         _check(tr, tr["mode"].iloc[0], 60)
         err = add_errors(tr, sc["ground_truth"])["err2d_m"].to_numpy()
-        assert np.isfinite(err).all() and err.max() < 10.0
+        assert np.isfinite(err).all() and err[2:].max() < 10.0
+        # online the chain's second epoch is predicted without a velocity (one WLS fix is
+        # all a causal start has; 11.3 m with the window solver's two steps)
+        assert err[:2].max() < 15.0
 
 
 def test_iterative_noise_alternates_and_observes():

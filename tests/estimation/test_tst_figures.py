@@ -2,7 +2,8 @@
 localizer it replaced, on the real UrbanNav TST drive (GPS + BeiDou, 495 epochs).
 
 Reference values: mean 2-D error (m) measured with the localizer before the split (batch LM
-and the fixed-lag smoother of 8 epochs, then the online default), same loading and scoring.
+and the fixed-lag smoother of 8 epochs, then the online default), same loading and scoring;
+one online value re-measured since (below).
 """
 
 from __future__ import annotations
@@ -17,7 +18,9 @@ from gnss_outliers.features.ingest import IngestSettings
 from gnss_outliers.features.preprocess import PreprocessSettings
 from gnss_outliers.features.readers import reader_spec
 
-BEFORE = {"gaussian": (7.3031, 6.7128), "cauchy_90": (5.0490, 6.1240)}  # (batch, online)
+# (batch, online); cauchy_90 online was 6.1240 before online runs became causal (start
+# positions, start velocities and clocks from the epochs up to each one, issue 24)
+BEFORE = {"gaussian": (7.3031, 6.7128), "cauchy_90": (5.0490, 5.8894)}
 TOL_M = 0.05
 
 
