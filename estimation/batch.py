@@ -19,7 +19,7 @@ import pandas as pd
 
 from .mixtures import GaussianNoise
 from .noise_models import SEED_NOISE_ATTR, UNGATED_ATTR, reset_noise
-from .problem import EpochState, LocalizationProblem, is_solver_failure
+from .problem import SOLVE_ERRORS, EpochState, LocalizationProblem, is_solver_failure
 
 
 def run_batch(p: LocalizationProblem) -> tuple[pd.DataFrame, pd.DataFrame | None,
@@ -105,13 +105,13 @@ def run_batch(p: LocalizationProblem) -> tuple[pd.DataFrame, pd.DataFrame | None
                 est, hyps = new, new_hyps
                 if same:
                     break
-    except Exception as exc:  # noqa: BLE001 - a failed solve must not stop the run
+    except SOLVE_ERRORS as exc:  # a numerical failure must not stop the run; a bug must
         if not is_solver_failure(exc):
             raise
         p.events.append({"event": "solve_failed", "mode": "batch", "error": str(exc)[:200]})
         try:
             est, _ = solve(GaussianNoise(), values, None)
-        except Exception as exc2:  # noqa: BLE001
+        except SOLVE_ERRORS as exc2:
             if not is_solver_failure(exc2):
                 raise
             failed = True

@@ -21,7 +21,7 @@ import numpy as np
 from . import graph as G
 from .mixtures import GaussianNoise
 from .noise_models import warmup_noise
-from .problem import EpochProblem, EpochState, LocalizationProblem, OnlineRecord
+from .problem import SOLVE_ERRORS, EpochProblem, EpochState, LocalizationProblem, OnlineRecord
 
 _GAUSSIAN = GaussianNoise()
 
@@ -60,14 +60,16 @@ def run_fixed_lag(p: LocalizationProblem, rec: OnlineRecord) -> None:
     warm_model = warmup_noise(p.noise, _GAUSSIAN)
 
     def harvest(k_now, force=False):
+        """The estimates of the pending epochs about to leave the smoother (all: force)."""
         t_now = box.stamp(k_now)
-        for j in list(pending):
-            if force or pending[j] < t_now - box.lag + 1.0:
-                try:
-                    rec.smooth[j] = sm.calculateEstimatePoint3(G.X(j))
-                except Exception:  # noqa: BLE001 - already marginalised
-                    pass
-                del pending[j]
+        due = [j for j in pending if force or pending[j] < t_now - box.lag + 1.0]
+        if not due:
+            return
+        values = sm.calculateEstimate()
+        for j in due:
+            if values.exists(G.X(j)):  # else already marginalised: no delayed estimate
+                rec.smooth[j] = values.atPoint3(G.X(j))
+            del pending[j]
 
     for k in range(p.first_fix, ep.n):
         t = ep.times[k]
@@ -88,13 +90,7 @@ def run_fixed_lag(p: LocalizationProblem, rec: OnlineRecord) -> None:
         rec.n_sats[k] = e.n_used
         fac = gtsam.NonlinearFactorGraph()
         vals = gtsam.Values()
-        lin = initial
-        if chained and p.wls_ok[k] and np.linalg.norm(initial.x - prev.x) < 1e-3:
-            # a prediction that did not move (no start velocity yet) would linearise the
-            # odometry distance |X(k) - X(k-1)| where its direction is undefined: start the
-            # epoch at its own WLS fix instead (known at k)
-            lin = EpochState(p.x0[k], initial.v, initial.clocks_m, initial.drift_mps)
-        p.insert_values(vals, k, lin)
+        p.insert_values(vals, k, initial)
         if restart:
             head = p.prior_factors(k, initial, s.restart_sigmas)
             first_k = k
@@ -119,7 +115,7 @@ def run_fixed_lag(p: LocalizationProblem, rec: OnlineRecord) -> None:
             if noise.name != "gaussian" and p.locked_on(e, est):
                 p.events.append({"event": "lock_on_resolved", "time_gps_s": float(t)})
                 est = _resolve_epoch(p, sm, e, est)
-        except Exception as exc:  # noqa: BLE001 - a failed solve must not stop the run
+        except SOLVE_ERRORS as exc:  # a numerical failure must not stop the run; a bug must
             p.record_solve_failure(t, exc)
             # The smoother may be inconsistent now: restart it from the prediction.
             sm = box.new()

@@ -56,10 +56,25 @@ def innovation_gate(residual_m: np.ndarray, sigma_m: np.ndarray, gnss: np.ndarra
     return gated
 
 
-def is_solver_failure(exc: Exception) -> bool:
-    """Whether ``exc`` is a failed solve (singular system, bad values), not a bug."""
-    return (isinstance(exc, (RuntimeError, ValueError, np.linalg.LinAlgError))
-            or "Indeterminant" in type(exc).__name__)
+#: What a solve may raise when it fails numerically (a singular or indefinite system): the
+#: window solver's ``LinAlgError``, GTSAM's C++ exceptions (a ``RuntimeError`` in Python).
+#: A solver catches only these, and ``is_solver_failure`` tells GTSAM's numerical failures
+#: from any other ``RuntimeError``, which is raised again.
+SOLVE_ERRORS = (np.linalg.LinAlgError, RuntimeError)
+#: the messages of GTSAM's numerical failures (IndeterminantLinearSystemException,
+#: CholeskyFailed, NegativeMatrixException)
+GTSAM_FAILURE_MESSAGES = ("Indeterminate linear system", "Indeterminant linear system",
+                          "Cholesky", "not positive definite", "negative matrix")
+
+
+def is_solver_failure(exc: BaseException) -> bool:
+    """Whether ``exc`` is the solver's own numerical failure -- a linear-algebra error or
+    one of GTSAM's (indeterminate system, failed Cholesky) -- and not a bug."""
+    if isinstance(exc, np.linalg.LinAlgError):
+        return True
+    text = str(exc).lower()
+    return (type(exc) is RuntimeError
+            and any(m.lower() in text for m in GTSAM_FAILURE_MESSAGES))
 
 
 def interpolate_wls(wls: pd.DataFrame | None, times: np.ndarray
@@ -188,6 +203,8 @@ class LocalizationProblem:
     v0: np.ndarray
     #: the first epoch with a valid WLS fix: the online solvers start there
     first_fix: int = 0
+    #: built for an online run (every value of epoch k from the inputs up to k)
+    causal: bool = True
     events: list[dict] = field(default_factory=list)
 
     @classmethod
@@ -225,7 +242,7 @@ class LocalizationProblem:
             v0 = centred_start_velocities(ep.times, x0)
         od = G.odometry_at_epochs(odometry, ep.times) if s.use_odometry else None
         frame = G.local_frame(x0[first])
-        return cls(s, noise, ep, x0, wls_ok, ci, gnss, ref, isb, od, frame, v0, first)
+        return cls(s, noise, ep, x0, wls_ok, ci, gnss, ref, isb, od, frame, v0, first, causal)
 
     @property
     def n(self) -> int:
@@ -250,14 +267,20 @@ class LocalizationProblem:
     def predict(self, k: int, prev: EpochState, anchor: G.HeadingAnchor | None
                 ) -> EpochState:
         """Epoch k predicted from the previous epoch's estimate: motion model, odometry speed
-        along the anchored direction of travel, clock drift and a detected receiver reset."""
+        along the anchored direction of travel, clock drift and a detected receiver reset.
+        The epoch after the run's first fix, whose estimate knew no velocity (one fix is all a
+        causal start has), starts at its own WLS fix with the velocity of the two fixes."""
         ep, s = self.ep, self.settings
         dt = ep.times[k] - ep.times[k - 1]
-        v = G.predicted_velocity(prev.v, anchor, self.od, k, self.frame, s.odometry_noise)
         clk = {g: prev.clocks_m[g] + prev.drift_mps * dt for g in self.gnss}
         jump = self.jump_into(k)
         if jump is not None:
             clk = {g: clk[g] + jump for g in self.gnss}
+        if k - 1 == self.first_fix and self.wls_ok[k] and self.causal:
+            v = G.predicted_velocity(self.v0[k], anchor, self.od, k, self.frame,
+                                     s.odometry_noise)
+            return EpochState(self.x0[k], v, clk, prev.drift_mps)
+        v = G.predicted_velocity(prev.v, anchor, self.od, k, self.frame, s.odometry_noise)
         return EpochState(prev.x + 0.5 * (prev.v + v) * dt, v, clk, prev.drift_mps)
 
     def read(self, values: gtsam.Values, k: int) -> EpochState:
@@ -334,9 +357,10 @@ class LocalizationProblem:
         return EpochProblem(k, float(self.ep.times[k]), initial, chained,
                             self.jump_into(k) if chained else None, mask, res0, noise, ctx, fn)
 
-    def record_solve_failure(self, t: float, exc: Exception) -> None:
-        """Record an online solve that failed at time ``t`` as an event; anything that is
-        not a failed solve (``is_solver_failure``) is a bug and raised again."""
+    def record_solve_failure(self, t: float, exc: BaseException) -> None:
+        """Record an online solve that failed numerically at time ``t`` as a
+        'solve_failed' event; anything else (``is_solver_failure``) is a bug and raised
+        again."""
         if not is_solver_failure(exc):
             raise exc
         self.events.append({"event": "solve_failed", "time_gps_s": float(t),

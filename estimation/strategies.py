@@ -16,7 +16,13 @@ through the per-satellite hooks of the observations table (``exclude``, ``sigma_
              :class:`PriorNoise`): P(d = 0, outlier) = p_nlos, P(d = 1, inlier) = 1 − p_nlos.
 
 Any strategy combines with any base variant (``variants.make_noise``): the hooks act on
-the measurements and leave the noise model as it is; ``prior`` wraps it.
+the measurements and leave the noise model as it is; ``prior`` wraps it. Each strategy is a
+``Strategy`` in ``STRATEGY_CLASSES``, named in ``registry.STRATEGIES``.
+
+A pseudorange without a prediction (its features were not finite, or the predictions table
+lacks it) follows ``StrategySettings.missing`` (``MISSING_POLICIES``; default 'base': the
+row is left as the base variant has it); ``apply_strategy`` marks those rows
+(``prediction_missing``) and the localize stage logs and counts them.
 
 Causality (online use): the features of epoch t (el, az, C/N0, the WLS residual of that
 epoch and the windowed RSS behind it) are computed per epoch from data up to t, so
@@ -27,20 +33,35 @@ predictor's track windows only look backwards (``OnlinePredictor``).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, fields
 from typing import Sequence
 
 import numpy as np
 import pandas as pd
 
+from gnss_outliers.features.errors import MissingDataError
+
 from .kernels import tuning_constant
 from .mpma import mpma_mean
-from .noise_models import EpochContext, FactorNoise, Kernel
+from .noise_models import EpochContext, FactorNoise, Kernel, PseudorangeNoise
 from .registry import STRATEGY_NAMES
 from .sigma import pseudorange_sigma
 from .variants import make_noise
 
 PRIOR_COLUMN = "p_nlos_prior"
+#: True on the rows of the observations that no prediction matched
+MISSING_COLUMN = "prediction_missing"
+
+
+#: what a pseudorange without a prediction gets (``StrategySettings.missing``)
+MISSING_POLICIES = {
+    "base": "left to the base variant: not excluded, not inflated, not corrected, an "
+            "uninformative prior (0.5)",
+    "los": "taken as line of sight: p_nlos = 0 and no predicted error",
+    "exclude": "left out of the solve",
+    "error": "refused: the run stops with an error naming the rows",
+}
 
 
 @dataclass(frozen=True)
@@ -49,7 +70,8 @@ class StrategySettings:
     decision threshold, else 0.5); min_sats: satellites ``exclude`` always keeps per epoch;
     sigma_nlos_m: the regression uncertainty added to an inflated σ (m); max_inflation:
     cap on σ_new/σ; correct_weighted: ``correct`` subtracts p·e (True) or e (False);
-    max_correction_m: |correction| cap (m); prior_floor: clip of p_nlos in the prior."""
+    max_correction_m: |correction| cap (m); prior_floor: clip of p_nlos in the prior;
+    missing: what a pseudorange without a prediction gets (``MISSING_POLICIES``)."""
 
     threshold: float | None = None
     min_sats: int = 5
@@ -58,17 +80,42 @@ class StrategySettings:
     correct_weighted: bool = True
     max_correction_m: float = 200.0
     prior_floor: float = 0.05
+    missing: str = "base"
+
+    def __post_init__(self):
+        if self.missing not in MISSING_POLICIES:
+            raise ValueError(f"missing must be one of {', '.join(MISSING_POLICIES)}, got "
+                             f"'{self.missing}'")
+        if self.threshold is not None and not 0.0 <= self.threshold <= 1.0:
+            raise ValueError(f"threshold must lie in [0, 1], got {self.threshold}")
+        if self.min_sats < 0 or not 0.0 <= self.prior_floor < 0.5:
+            raise ValueError(f"min_sats must be >= 0 and prior_floor in [0, 0.5), got "
+                             f"{self.min_sats} and {self.prior_floor}")
+
+    @classmethod
+    def from_dict(cls, values: dict | None) -> StrategySettings:
+        """Settings from a mapping (a config's ``stages.localize.strategy``, the API's
+        ``strategy_settings``); an unknown field is refused with a ValueError naming the
+        known ones."""
+        values = dict(values or {})
+        known = [f.name for f in fields(cls)]
+        bad = sorted(set(values) - set(known))
+        if bad:
+            raise ValueError(f"unknown strategy setting(s) {bad}; known: {', '.join(known)}")
+        return cls(**values)
 
 
 def attach_predictions(observations: pd.DataFrame, predictions: pd.DataFrame) -> pd.DataFrame:
-    """``observations`` with ``p_nlos`` and ``pr_error_pred_m`` merged in by (time, sv);
-    rows without a prediction get p_nlos = 0, e_pred = 0 (treated as LOS, left alone)."""
-    obs = observations.drop(columns=[c for c in ("p_nlos", "pr_error_pred_m")
-                                     if c in observations.columns])
+    """``observations`` with ``p_nlos`` and ``pr_error_pred_m`` merged in by (time, sv) and
+    ``prediction_missing`` (True where no prediction matched; p_nlos and pr_error_pred_m
+    NaN there: what they get is the strategy settings' ``missing`` policy)."""
+    obs = observations.drop(columns=[c for c in ("p_nlos", "pr_error_pred_m",
+                                                 MISSING_COLUMN) if c in observations.columns])
     pred = predictions[["time_gps_s", "sv_id", "p_nlos", "pr_error_pred_m"]]
     out = obs.merge(pred, on=["time_gps_s", "sv_id"], how="left", validate="one_to_one")
-    out["p_nlos"] = np.clip(out["p_nlos"].fillna(0.0).to_numpy(np.float64), 0.0, 1.0)
-    out["pr_error_pred_m"] = out["pr_error_pred_m"].fillna(0.0).to_numpy(np.float64)
+    p = out["p_nlos"].to_numpy(np.float64)
+    out[MISSING_COLUMN] = ~np.isfinite(p)
+    out["p_nlos"] = np.clip(p, 0.0, 1.0)
     return out
 
 
@@ -83,27 +130,47 @@ def _epoch_rank(times: np.ndarray, p: np.ndarray) -> np.ndarray:
     return rank
 
 
-def apply_strategy(strategy: str, observations: pd.DataFrame, predictions: pd.DataFrame,
-                   settings: StrategySettings = StrategySettings(),
-                   model_threshold: float | None = None) -> pd.DataFrame:
-    """Observations with the hook columns of ``strategy`` set from ``predictions``.
+class Strategy(ABC):
+    """One way a prediction enters the localizer (a row of ``STRATEGY_CLASSES``, named in
+    ``registry.STRATEGIES``): ``apply`` sets the observation hooks from p_nlos and the
+    predicted error of every row; ``noise`` wraps the base variant's noise model (default:
+    the base itself). ``neutral_p_nlos``: the p_nlos that leaves a row as the base variant
+    has it (the ``missing='base'`` policy gives it to rows without a prediction)."""
 
-    Returns a new frame; for ``prior`` only the column ``p_nlos_prior`` is added (the noise
-    model reads it through :class:`PriorNoise`)."""
-    if strategy not in STRATEGY_NAMES:
-        raise ValueError(f"unknown strategy '{strategy}'; valid: {', '.join(STRATEGY_NAMES)}")
-    obs = attach_predictions(observations, predictions)
-    p = obs["p_nlos"].to_numpy(np.float64)
-    e = obs["pr_error_pred_m"].to_numpy(np.float64)
-    e = np.where(np.isfinite(e), e, 0.0)
-    if strategy == "exclude":
+    name: str
+    neutral_p_nlos: float = 0.0
+
+    @abstractmethod
+    def apply(self, obs: pd.DataFrame, p: np.ndarray, e: np.ndarray,
+              settings: StrategySettings, model_threshold: float | None) -> pd.DataFrame:
+        """``obs`` (a copy with the predictions attached) with the strategy's hook columns
+        set from ``p`` (p_nlos) and ``e`` (predicted error, m), one per row."""
+
+    def noise(self, base: PseudorangeNoise, settings: StrategySettings) -> PseudorangeNoise:
+        return base
+
+
+class Exclude(Strategy):
+    """Drop the rows above the threshold, keeping the ``min_sats`` lowest per epoch."""
+
+    name = "exclude"
+
+    def apply(self, obs, p, e, settings, model_threshold):
         thr = settings.threshold if settings.threshold is not None else (
             model_threshold if model_threshold is not None else 0.5)
         rank = _epoch_rank(obs["time_gps_s"].to_numpy(np.float64), p)
         drop = (p > thr) & (rank > settings.min_sats)
         prior = obs["exclude"].fillna(False).to_numpy(bool) if "exclude" in obs else False
         obs["exclude"] = drop | prior
-    elif strategy == "inflate":
+        return obs
+
+
+class Inflate(Strategy):
+    """σ² + p·e² + p·σ_nlos², as ``sigma_scale`` (capped at ``max_inflation``)."""
+
+    name = "inflate"
+
+    def apply(self, obs, p, e, settings, model_threshold):
         base = obs.drop(columns=["sigma_scale"]) if "sigma_scale" in obs else obs
         sigma = pseudorange_sigma(base)
         var = sigma ** 2 + p * e ** 2 + p * settings.sigma_nlos_m ** 2
@@ -112,16 +179,73 @@ def apply_strategy(strategy: str, observations: pd.DataFrame, predictions: pd.Da
             old = obs["sigma_scale"].to_numpy(np.float64)
             scale = scale * np.where(np.isfinite(old) & (old > 0), old, 1.0)
         obs["sigma_scale"] = scale
-    elif strategy == "correct":
+        return obs
+
+
+class Correct(Strategy):
+    """Subtract p·e (or e) from the pseudorange, capped at ``max_correction_m``."""
+
+    name = "correct"
+
+    def apply(self, obs, p, e, settings, model_threshold):
         corr = (p * e) if settings.correct_weighted else e
         corr = np.clip(corr, -settings.max_correction_m, settings.max_correction_m)
         if "pr_correction_m" in obs:
             old = obs["pr_correction_m"].to_numpy(np.float64)
             corr = corr + np.where(np.isfinite(old), old, 0.0)
         obs["pr_correction_m"] = corr
-    else:
+        return obs
+
+
+class Prior(Strategy):
+    """p_nlos as the prior of the two-hypothesis selector (``PriorNoise``)."""
+
+    name = "prior"
+    neutral_p_nlos = 0.5
+
+    def apply(self, obs, p, e, settings, model_threshold):
         obs[PRIOR_COLUMN] = np.clip(p, settings.prior_floor, 1.0 - settings.prior_floor)
+        return obs
+
+    def noise(self, base, settings):
+        return PriorNoise(base, settings.prior_floor)
+
+
+def apply_strategy(strategy: str, observations: pd.DataFrame, predictions: pd.DataFrame,
+                   settings: StrategySettings = StrategySettings(),
+                   model_threshold: float | None = None) -> pd.DataFrame:
+    """Observations with the hook columns of ``strategy`` set from ``predictions``.
+
+    Returns a new frame with ``prediction_missing`` (rows no prediction matched, treated by
+    ``settings.missing``); for ``prior`` the column ``p_nlos_prior`` is added (the noise
+    model reads it through :class:`PriorNoise`)."""
+    impl = strategy_of(strategy)
+    obs = attach_predictions(observations, predictions)
+    missing = obs[MISSING_COLUMN].to_numpy(bool)
+    if missing.any() and settings.missing == "error":
+        first = obs[missing].iloc[0]
+        raise MissingDataError(f"{int(missing.sum())} of {len(obs)} pseudoranges have no "
+                               f"prediction (the first: {first['sv_id']} at "
+                               f"{first['time_gps_s']:.1f} s) and the strategy settings "
+                               f"say missing='error'")
+    neutral = 0.0 if settings.missing == "los" else impl.neutral_p_nlos
+    p = np.where(missing, neutral, obs["p_nlos"].to_numpy(np.float64))
+    e = obs["pr_error_pred_m"].to_numpy(np.float64)
+    e = np.where(missing | ~np.isfinite(e), 0.0, e)
+    obs = impl.apply(obs, p, e, settings, model_threshold)
+    if settings.missing == "exclude" and missing.any():
+        prior = obs["exclude"].fillna(False).to_numpy(bool) if "exclude" in obs else False
+        obs["exclude"] = missing | prior
     return obs
+
+
+def strategy_of(name: str) -> Strategy:
+    """The registered strategy ``name`` (ValueError naming the valid ones)."""
+    try:
+        return STRATEGY_CLASSES[name]
+    except KeyError:
+        raise ValueError(f"unknown strategy '{name}'; valid: {', '.join(STRATEGY_NAMES)}"
+                         ) from None
 
 
 class PriorNoise:
@@ -224,13 +348,16 @@ class PriorNoise:
         self.base.observe(ctx, residual_m)
 
 
+#: strategy name (``registry.STRATEGIES``) -> its implementation
+STRATEGY_CLASSES: dict[str, Strategy] = {s.name: s for s in (Exclude(), Inflate(), Correct(),
+                                                            Prior())}
+
+
 def make_strategy_noise(base_variant: str, strategy: str | None,
                         settings: StrategySettings = StrategySettings(), **params):
     """The noise model for ``base_variant`` under ``strategy`` (None: the bare variant)."""
     base = make_noise(base_variant, **params)
-    if strategy == "prior":
-        return PriorNoise(base, settings.prior_floor)
-    return base
+    return base if strategy is None else strategy_of(strategy).noise(base, settings)
 
 
 def variant_label(base_variant: str, strategy: str | None, model: str | None = None) -> str:

@@ -39,7 +39,7 @@ from . import one_sided
 from .mixtures import GaussianNoise
 from .noise_models import (EpochContext, mixtures_of, observe_delayed,
                            observe_window, warmup_noise)
-from .problem import EpochProblem, EpochState, LocalizationProblem, OnlineRecord
+from .problem import SOLVE_ERRORS, EpochProblem, EpochState, LocalizationProblem, OnlineRecord
 
 _GAUSSIAN = GaussianNoise()
 #: kernel name -> code of the row arrays
@@ -590,7 +590,7 @@ def run_window(p: LocalizationProblem, rec: OnlineRecord) -> None:
             if e.noise.name != "gaussian" and p.locked_on(e, est):
                 p.events.append({"event": "lock_on_resolved", "time_gps_s": float(t)})
                 est = resolve_epoch(p, w, e, mixtures)
-        except Exception as exc:  # noqa: BLE001 - a failed solve must not stop the run
+        except SOLVE_ERRORS as exc:  # a numerical failure must not stop the run; a bug must
             p.record_solve_failure(t, exc)
             est = initial
             failed = bridged = True

@@ -244,17 +244,20 @@ class LocalizationResult:
 def localize(dataset: Dataset | str, variant: str = "gaussian", model=None,
              strategy: str | None = None, *, predictions: str | Path | None = None,
              online: bool = True, settings: dict | None = None,
+             strategy_settings: dict | None = None,
              out: str | Path | None = None, force: bool = False) -> LocalizationResult:
     """Run localizer ``variant`` (``gaussian``, ``cauchy_95``, ``lcauchy_50``, a mixture, ...)
     on ``dataset``; with ``model`` (a fitted model, an artifact folder or
     ``models:/NAME@ALIAS``) or ``predictions`` (a PREDICTIONS Parquet file) the closed loop
     applies ``strategy`` (``exclude`` when not given; ``inflate``, ``correct``, ``prior``).
-    ``settings`` override LocalizerSettings by name; ``online=False`` solves in batch."""
+    ``settings`` override LocalizerSettings by name, ``strategy_settings`` StrategySettings
+    (e.g. ``{"threshold": 0.6, "missing": "exclude"}``); ``online=False`` solves in batch."""
     ds = _as_dataset(dataset)
     ctx = ds.context
-    loc_cfg = ctx.config.stages.localize.model_copy(
-        update={"online": online, "localizer": {**ctx.config.stages.localize.localizer,
-                                                **(settings or {})}})
+    loc = ctx.config.stages.localize
+    loc_cfg = loc.model_copy(
+        update={"online": online, "localizer": {**loc.localizer, **(settings or {})},
+                "strategy": {**loc.strategy, **(strategy_settings or {})}})
     cfg = ctx.config.model_copy(update={"stages": ctx.config.stages.model_copy(
         update={"localize": loc_cfg})})
     cfg = ExperimentConfig.model_validate(cfg.model_dump(mode="json"))

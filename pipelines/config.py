@@ -236,6 +236,9 @@ class LocalizeStage(_Strict):
     odometry: bool = True
     localizer: dict[str, float | int | bool | str] = Field(
         default_factory=dict, description="LocalizerSettings overrides, e.g. fixed_lag_s")
+    strategy: dict[str, float | int | bool | str | None] = Field(
+        default_factory=dict, description="closed loop: StrategySettings overrides, e.g. "
+        "threshold, min_sats, missing (what a pseudorange without a prediction gets)")
 
     @field_validator("variants", "strategy_base", "prior_base")
     @classmethod

@@ -147,6 +147,15 @@ def _localizer_settings(cfg: ExperimentConfig):
         raise ConfigError(f"stages.localize.localizer: {exc}") from None
 
 
+def strategy_settings(cfg: ExperimentConfig):
+    """StrategySettings from the config (``stages.localize.strategy`` overrides by name)."""
+    from gnss_outliers.estimation.strategies import StrategySettings
+    try:
+        return StrategySettings.from_dict(cfg.stages.localize.strategy)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"stages.localize.strategy: {exc}") from None
+
+
 def heldout_times(ctx: DatasetContext) -> np.ndarray:
     """Epoch times of the held-out (last) split block of every sequence of a dataset."""
     from gnss_outliers.models.base import time_block_split
@@ -185,7 +194,7 @@ def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResul
                       artifact: Path | None) -> StageOutput:
     from gnss_outliers.estimation.evaluation import add_errors, summarize
     from gnss_outliers.estimation.localizer import Localizer
-    from gnss_outliers.estimation.strategies import (PRIOR_COLUMN, StrategySettings,
+    from gnss_outliers.estimation.strategies import (MISSING_COLUMN, PRIOR_COLUMN,
                                                      apply_strategy, make_strategy_noise)
 
     cfg = ctx.cfg
@@ -211,7 +220,7 @@ def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResul
                 obs["time_gps_s"].nunique(), 1)
         pred_info["rows_predicted"] = int(len(preds))
         pred_info["mean_p_nlos"] = float(preds["p_nlos"].mean()) if len(preds) else float("nan")
-    st = StrategySettings()
+    st = strategy_settings(cfg)
     noise = make_strategy_noise(job.variant, job.strategy, st)
     adjust = None
     if preds is not None:
@@ -219,12 +228,18 @@ def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResul
         def adjust(o, _p=preds, _s=job.strategy):
             return apply_strategy(_s, o, _p, st, model_threshold=threshold)
 
+        adjusted = adjust(obs)
+        n_missing = int(adjusted[MISSING_COLUMN].sum())
+        pred_info["missing_predictions"] = n_missing
+        pred_info["missing_prediction_policy"] = st.missing
+        if n_missing:
+            log.warning("%s: %d of %d pseudoranges have no prediction; policy '%s'",
+                        ctx.name, n_missing, len(adjusted), st.missing)
         if job.strategy == "prior":
-            prior_obs = apply_strategy("prior", obs, preds, st)
-            noise.set_priors(prior_obs["time_gps_s"].to_numpy(), prior_obs["sv_id"].to_numpy(),
-                             prior_obs[PRIOR_COLUMN].to_numpy())
-        if job.strategy == "exclude":
-            n_ex = int(apply_strategy("exclude", obs, preds, st, threshold)["exclude"].sum())
+            noise.set_priors(adjusted["time_gps_s"].to_numpy(), adjusted["sv_id"].to_numpy(),
+                             adjusted[PRIOR_COLUMN].to_numpy())
+        if "exclude" in adjusted:
+            n_ex = int(adjusted["exclude"].fillna(False).to_numpy(bool).sum())
             pred_info["excluded_rows"] = n_ex
             pred_info["excluded_fraction"] = n_ex / max(len(obs), 1)
     loc = Localizer(noise, _localizer_settings(cfg), adjust=adjust)
@@ -294,6 +309,16 @@ def localize(ctx: DatasetContext, job: LocalizeJob) -> StageResult:
     if (job.model or job.predictions) and not job.strategy:
         raise ConfigError("--model/--predictions need --strategy (exclude, inflate, correct, "
                           "prior)")
+    # a bad name or setting fails before any work
+    try:
+        registry.describe_variant(job.variant)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    if job.strategy and job.strategy not in registry.STRATEGIES:
+        raise ConfigError(f"unknown strategy '{job.strategy}'; valid: "
+                          f"{', '.join(registry.STRATEGY_NAMES)}")
+    _localizer_settings(cfg)
+    strategy_settings(cfg)
     ing_res = ingest(ctx)
     artifact = resolve_model(ctx.pipeline, job.model) if job.model else None
     key = {"ingest": stage_digest(ing_res), "variant": job.variant, "strategy": job.strategy,

@@ -18,6 +18,7 @@ from gnss_outliers.estimation.strategies import (PRIOR_COLUMN, PriorNoise, Strat
                                                  _epoch_rank, apply_strategy,
                                                  make_strategy_noise)
 from gnss_outliers.estimation.variants import make_noise
+from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.synthetic.drive import generate_drive, settings_for
 from gnss_outliers.features.wls import solve_wls
 
@@ -168,3 +169,52 @@ def test_oracle_prior_beats_uninformed_prior_online(drive):
     informed = _err(drive, "cauchy_95", "prior", oracle, online=True)
     uninformed = _err(drive, "cauchy_95", "prior", flat, online=True)
     assert informed < uninformed
+
+
+# --------------------------------------------------------------------------- missing rows
+
+def _half_predicted():
+    svs = [f"G{i:02d}" for i in range(1, 9)]
+    obs = _obs([0.0] * 8, svs)
+    pred = _pred(obs.iloc[:4], [0.9, 0.9, 0.9, 0.9], [30.0] * 4)
+    return obs, pred
+
+
+@pytest.mark.parametrize("strategy", ["exclude", "inflate", "correct", "prior"])
+def test_missing_predictions_follow_the_policy(strategy):
+    obs, pred = _half_predicted()
+    missing = np.array([False] * 4 + [True] * 4)
+    base = apply_strategy(strategy, obs, pred, StrategySettings(min_sats=0))
+    assert base["prediction_missing"].tolist() == missing.tolist()
+    # 'base' (default): the rows without a prediction are left as the base variant has them
+    if strategy == "exclude":
+        assert not base["exclude"][missing].any() and base["exclude"][~missing].all()
+    elif strategy == "inflate":
+        assert (base["sigma_scale"][missing] == 1.0).all()
+        assert (base["sigma_scale"][~missing] > 1.0).all()
+    elif strategy == "correct":
+        assert (base["pr_correction_m"][missing] == 0.0).all()
+    else:
+        assert base[PRIOR_COLUMN][missing].tolist() == [0.5] * 4
+    # 'los': taken as line of sight (the prior says so, clipped at its floor)
+    los = apply_strategy(strategy, obs, pred, StrategySettings(min_sats=0, missing="los"))
+    if strategy == "prior":
+        assert los[PRIOR_COLUMN][missing].tolist() == pytest.approx([0.05] * 4)
+    # 'exclude': left out, whatever the strategy
+    ex = apply_strategy(strategy, obs, pred, StrategySettings(min_sats=0, missing="exclude"))
+    assert ex["exclude"][missing].all()
+    # 'error': refused, naming the count and the first row
+    with pytest.raises(MissingDataError, match="4 of 8 pseudoranges have no prediction "
+                                               r"\(the first: G05"):
+        apply_strategy(strategy, obs, pred, StrategySettings(missing="error"))
+
+
+def test_strategy_settings_refuse_unknown_fields_and_policies():
+    assert StrategySettings.from_dict({"threshold": 0.6, "missing": "exclude"}) == \
+        StrategySettings(threshold=0.6, missing="exclude")
+    with pytest.raises(ValueError, match=r"unknown strategy setting\(s\) \['treshold'\]"):
+        StrategySettings.from_dict({"treshold": 0.6})
+    with pytest.raises(ValueError, match="missing must be one of base, los, exclude, error"):
+        StrategySettings(missing="guess")
+    with pytest.raises(ValueError, match="threshold must lie in"):
+        StrategySettings(threshold=1.5)

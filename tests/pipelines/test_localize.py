@@ -86,6 +86,22 @@ def test_localize_writes_trajectory_and_summary(cfg_path, tmp_path, capsys):
     _no_nan(ex)
     assert ex["label"] == "predictions:exclude/cauchy_95" and ex["excluded_rows"] > 0
     assert ex["row"]["err2d_mean_m"] < row["err2d_mean_m"]
+    assert ex["missing_predictions"] == 0 and ex["missing_prediction_policy"] == "base"
+
+    # a third of the rows without a prediction, left out by the config's policy: counted
+    pq_part = tmp_path / "oracle_part.parquet"
+    pred.iloc[::3].to_parquet(pq_part)
+    cfg2 = cfg_path.parent / "exp_missing.yaml"
+    cfg2.write_text(cfg_path.read_text().replace(
+        "localize: {online: true, odometry: true}",
+        "localize: {online: true, odometry: true, strategy: {missing: exclude}}"))
+    part = _run(["localize", "--config", str(cfg2), "--dataset", "synthetic_dense",
+                 "--variant", "cauchy_95", "--strategy", "inflate", "--predictions",
+                 str(pq_part)], capsys)
+    n_missing = len(pred) - len(pred.iloc[::3])
+    assert part["missing_predictions"] == n_missing
+    assert part["missing_prediction_policy"] == "exclude"
+    assert part["excluded_rows"] == n_missing
 
 
 def test_strategy_without_predictions_is_a_config_error(cfg_path, capsys):
@@ -93,6 +109,23 @@ def test_strategy_without_predictions_is_a_config_error(cfg_path, capsys):
                    "--variant", "gaussian", "--strategy", "inflate"])
     assert rc == cli.EXIT_BAD_INPUT
     assert "needs --model or --predictions" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("block,message", [
+    ("strategy: {treshold: 0.6}", "unknown strategy setting(s) ['treshold']"),
+    ("strategy: {missing: guess}", "missing must be one of base, los, exclude, error"),
+    ("localizer: {window_s: -1.0}", "window_s must be > 0 s")])
+def test_a_bad_setting_is_refused_before_any_work(cfg_path, capsys, block, message):
+    bad = cfg_path.parent / "exp_bad.yaml"
+    bad.write_text(cfg_path.read_text().replace(
+        "localize: {online: true, odometry: true}",
+        f"localize: {{online: true, odometry: true, {block}}}"))
+    rc = cli.main(["localize", "--config", str(bad), "--dataset", "synthetic_open",
+                   "--variant", "gaussian"])
+    err = capsys.readouterr().err
+    assert rc == cli.EXIT_BAD_INPUT and message in err, err
+    assert "Traceback" not in err
+    assert not list(cfg_path.parent.rglob("*synthetic_open*"))  # nothing was ingested
 
 
 def _result(dataset, variant, err, seqs=None, ms=10.0):
