@@ -1,17 +1,21 @@
-"""The localizer's noise models against libRSF, in one run, with the localizer's defaults.
+"""The localizer's noise models against libRSF, in one run, through the command a user runs.
 
 Usage: python benchmarks/bench_mixtures.py [--data DIR] [--drives TST,Berlin,...]
        [--variants gaussian,lcauchy_50,msm_vbi,...] [--librsf default,gauss,mm,mm_vbi_full_inc]
-       [--peer PATH] [--batch] [--set NAME=VALUE ...] [--json OUT]
+       [--peer PATH] [--batch] [--set NAME=VALUE ...] [--catalog FILE] [--json OUT]
 
-For every drive (UrbanNav TST; smartLoc Berlin on the libRSF files and on the RTKLIB files;
-the generated dense and suburban drives, 600 s at 1 Hz, seeds 1 and 2 as in the dataset
-catalog) and variant: the online mean / p95 2-D error (the estimate each epoch had in real
-time), the delayed one (each epoch when it left the solver's window), optionally the batch
-mean, and the online cost per epoch (wall and this thread's CPU, ms). Same loaders and
-scoring as ``bench_localizer.py``. ``--set`` overrides a ``LocalizerSettings`` field (e.g.
-``--set online_solver=fixed_lag``; ``--set odometry_noise.heading_q=1e-4`` for a field of
-the odometry noise).
+Every row is ``gnss_outliers.localize(DATASET, VARIANT)`` -- what ``gnss-outliers localize
+--dataset DATASET --variant VARIANT`` runs, with the catalog's loading, the default config's
+ingest settings (its elevation mask) and the localize stage's scoring -- in a fresh
+workspace: the drives are the catalog's datasets (TST: ``urbannav_hk_tst``; Berlin:
+``smartloc_berlin`` and ``smartloc_berlin_rtklib``; the generated drives ``synthetic_dense``
+and ``synthetic_suburban``, 600 s at 1 Hz; any other catalog name as it is, ``--catalog``
+adds a user catalog). Per drive and variant: the online mean / p95 2-D error (the estimate
+each epoch had in real time), the delayed one (each epoch when it left the solver's window),
+optionally the batch mean, and the online cost per epoch (wall and this thread's CPU, ms).
+``--set`` overrides a ``LocalizerSettings`` field (e.g. ``--set online_solver=fixed_lag``;
+``--set odometry_noise.heading_q=1e-4`` for a field of the odometry noise), as
+``localize(settings=...)`` and a config's ``stages.localize.localizer`` do.
 
 On the Berlin files libRSF's own GNSS application runs in the same process tree, before
 ours: ``PEER CONFIG INPUT GT OUT`` (default peer: ``<data dir>/../peers/librsf/run``), whose
@@ -21,7 +25,6 @@ printed mean 2-D error and ms per epoch go beside ours, with the ratio ours / li
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import re
@@ -32,34 +35,30 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-from bench_reference import localizer_drives
-
-from gnss_outliers.estimation.evaluation import summarize
-from gnss_outliers.estimation.graph import OdometryNoise
-from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
-from gnss_outliers.estimation.variants import make_noise
-from gnss_outliers.features.synthetic.drive import generate_drive, settings_for
-from gnss_outliers.features.wls import solve_wls
+import gnss_outliers as go
 
 DEFAULT_VARIANTS = ("gaussian", "lcauchy_50", "gmm", "mhgmm", "mhgmm_mpma", "mm_vbi",
                     "msm_vbi")
+#: the benchmark's drive names -> catalog datasets
+DATASETS = {"TST": "urbannav_hk_tst", "Berlin": "smartloc_berlin",
+            "Berlin RTKLIB": "smartloc_berlin_rtklib", "synthetic dense": "synthetic_dense",
+            "synthetic suburban": "synthetic_suburban"}
 LIBRSF_FILES = {"Berlin": ("librsf", "Berlin_Potsdamer_Platz"),
                 "Berlin RTKLIB": ("librsf_rtklib", "Berlin_Potsdamer_Platz_RTK")}
 _PEER_LINE = re.compile(r"2-D mean ([0-9.]+) m.*?p95 ([0-9.]+) m.*?\(([0-9.]+) ms/epoch\)")
 
 
-def drives(data_dir: Path, names: list[str]):
-    """(name, observations, ground truth, odometry, wls) of the requested drives."""
-    for name, obs, gt, odo, wls, use_odo in localizer_drives(data_dir):
-        if name in names:
-            yield name, obs, gt, odo if use_odo else None, wls
-    for name, seed in (("synthetic dense", 1), ("synthetic suburban", 2)):
-        if name in names:
-            d = generate_drive(settings_for(name.replace(" ", "_"), duration_s=600,
-                                            rate_hz=1, seed=seed))
-            wls, obs = solve_wls(d.observations)
-            yield name, obs, d.ground_truth, d.odometry, wls
+def bench_row(drive: str, variant: str, summary: dict) -> dict:
+    """The benchmark row of one ``localize`` summary (online mode; batch when it ran)."""
+    overall = summary["sequences"]["overall"]
+    row = {"drive": drive, "dataset": summary["dataset"], "variant": variant,
+           "mean": summary["row"]["err2d_mean_m"], "p95": summary["row"]["err2d_p95_m"],
+           "delayed": overall["online_smoothed_err2d_mean_m"],
+           "ms": summary["row"]["solve_ms_mean"], "cpu_ms": summary["cpu_ms_per_epoch"],
+           "diverged": summary["row"]["diverged_epochs"]}
+    if "err2d_mean_m" in overall:
+        row["batch"] = overall["err2d_mean_m"]
+    return row
 
 
 def run_peer(peer: Path, config: str, data_dir: Path, drive: str) -> dict:
@@ -77,21 +76,15 @@ def run_peer(peer: Path, config: str, data_dir: Path, drive: str) -> dict:
 
 
 def parse_settings(pairs: list[str]) -> dict:
-    """``NAME=VALUE`` overrides of ``LocalizerSettings`` (VALUE as JSON where it parses);
-    ``odometry_noise.FIELD=VALUE`` sets a field of its ``OdometryNoise``."""
-    out, odometry = {}, {}
+    """``NAME=VALUE`` overrides of ``LocalizerSettings`` (VALUE as JSON where it parses;
+    ``odometry_noise.FIELD`` names a field of its ``OdometryNoise``)."""
+    out = {}
     for pair in pairs:
         key, _, value = pair.partition("=")
         try:
-            value = json.loads(value)
+            out[key] = json.loads(value)
         except json.JSONDecodeError:
-            pass
-        if key.startswith("odometry_noise."):
-            odometry[key.split(".", 1)[1]] = value
-        else:
             out[key] = value
-    if odometry:
-        out["odometry_noise"] = dataclasses.replace(OdometryNoise(), **odometry)
     return out
 
 
@@ -106,6 +99,7 @@ def main(argv=None) -> int:
     ap.add_argument("--peer", default=None, help="libRSF run script")
     ap.add_argument("--batch", action="store_true", help="also the batch solution")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
+    ap.add_argument("--catalog", default=None, help="a user catalog (more datasets)")
     ap.add_argument("--json", default=None, help="write the rows here")
     a = ap.parse_args(argv)
     data_dir = Path(a.data)
@@ -113,34 +107,28 @@ def main(argv=None) -> int:
     names = [n for n in a.drives.split(",") if n]
     overrides = parse_settings(a.set)
     rows = []
-    for name, obs, gt, odo, wls in drives(data_dir, names):
-        if name in LIBRSF_FILES:
-            for cfg in [c for c in a.librsf.split(",") if c]:
+    with tempfile.TemporaryDirectory() as workspace:
+        for name in names:
+            if name in LIBRSF_FILES:
+                for cfg in [c for c in a.librsf.split(",") if c]:
+                    t0 = time.perf_counter()
+                    r = run_peer(peer, cfg, data_dir, name)
+                    rows.append({"drive": name, "variant": f"libRSF {cfg}", **r})
+                    print(f"{name} libRSF {cfg}: {r} ({time.perf_counter() - t0:.0f} s)",
+                          flush=True)
+            ds = go.load_dataset(DATASETS.get(name, name), catalog=a.catalog,
+                                 data_dir=data_dir, workspace=workspace)
+            for v in [x for x in a.variants.split(",") if x]:
                 t0 = time.perf_counter()
-                r = run_peer(peer, cfg, data_dir, name)
-                rows.append({"drive": name, "variant": f"libRSF {cfg}", **r})
-                print(f"{name} libRSF {cfg}: {r} ({time.perf_counter() - t0:.0f} s)",
-                      flush=True)
-        for v in [x for x in a.variants.split(",") if x]:
-            settings = LocalizerSettings(**{"use_odometry": odo is not None, **overrides})
-            loc = Localizer(make_noise(v), settings)
-            t0 = time.perf_counter()
-            tr = loc.run_online(obs, odo, wls)
-            wall = time.perf_counter() - t0
-            s = summarize(tr, gt)["overall"]
-            row = {"drive": name, "variant": v, "mean": s["online_err2d_mean_m"],
-                   "p95": s["online_err2d_p95_m"],
-                   "delayed": s["online_smoothed_err2d_mean_m"],
-                   "ms": s["online_solve_ms_mean"], "cpu_ms": float(loc.last_cpu_ms.mean()),
-                   "diverged": s["online_diverged_epochs"], "run_s": wall}
-            if a.batch:
-                row["batch"] = summarize(loc.run_batch(obs, odo, wls), gt)["overall"][
-                    "err2d_mean_m"]
-            rows.append(row)
-            print(f"{name} {v}: online {row['mean']:.2f} m (p95 {row['p95']:.2f}), delayed "
-                  f"{row['delayed']:.2f}" + (f", batch {row['batch']:.2f}" if a.batch else "")
-                  + f"; {row['ms']:.2f} ms/epoch wall, {row['cpu_ms']:.2f} CPU; {wall:.1f} s",
-                  flush=True)
+                res = go.localize(ds, v, settings=overrides, batch=a.batch)
+                wall = time.perf_counter() - t0
+                row = bench_row(name, v, res.summary)
+                rows.append(row)
+                print(f"{name} {v}: online {row['mean']:.2f} m (p95 {row['p95']:.2f}), "
+                      f"delayed {row['delayed']:.2f}"
+                      + (f", batch {row['batch']:.2f}" if a.batch else "")
+                      + f"; {row['ms']:.2f} ms/epoch wall, {row['cpu_ms']:.2f} CPU; "
+                      f"{wall:.1f} s", flush=True)
     print(f"\nsettings: LocalizerSettings defaults{' + ' + str(overrides) if overrides else ''}")
     print("\n| drive | variant | online mean | online p95 | delayed mean |"
           + (" batch mean |" if a.batch else "") + " ms / epoch (wall) | CPU ms | vs libRSF default |")

@@ -18,7 +18,6 @@ import numpy as np
 import pandas as pd
 
 from .mixtures import GaussianNoise
-from .noise_models import SEED_NOISE_ATTR, UNGATED_ATTR, reset_noise
 from .problem import SOLVE_ERRORS, EpochState, LocalizationProblem, is_solver_failure
 
 
@@ -50,7 +49,7 @@ def run_batch(p: LocalizationProblem) -> tuple[pd.DataFrame, pd.DataFrame | None
         hyps = []
         adaptive = residuals is not None and model.iterative
         if adaptive:
-            reset_noise(model)
+            model.reset()
             xyz_prev = np.array([p.read(init, j).x for j in range(ep.n)])
             moved = np.r_[0.0, np.linalg.norm(np.diff(xyz_prev, axis=0), axis=1)]
         for k in range(ep.n):
@@ -83,14 +82,14 @@ def run_batch(p: LocalizationProblem) -> tuple[pd.DataFrame, pd.DataFrame | None
     try:
         if s.warm_start_gaussian and noise.name != "gaussian":
             est, _ = solve(GaussianNoise(), est, None)
-        seed = getattr(noise, SEED_NOISE_ATTR, None) if noise.iterative else None
+        seed = noise.seed_noise() if noise.iterative else None
         if seed is not None:
             # an adaptive model's windows start from a robust pass, not from the Gaussian
             # one whose outlier-pulled residuals it would learn as mean shifts
             est, _ = solve(seed, est, None)
         res = all_residuals(est) if (s.warm_start_gaussian or seed is not None) else None
         gate = (s.innovation_gate_m is not None and res is not None
-                and (s.gate_adaptive or not getattr(noise, UNGATED_ATTR, False)))
+                and (s.gate_adaptive or not noise.ungated))
         if gate:
             regate(res)
         est, hyps = solve(noise, est, res)

@@ -20,7 +20,6 @@ import numpy as np
 
 from . import graph as G
 from .mixtures import GaussianNoise
-from .noise_models import warmup_noise
 from .problem import SOLVE_ERRORS, EpochProblem, EpochState, LocalizationProblem, OnlineRecord
 
 _GAUSSIAN = GaussianNoise()
@@ -57,7 +56,7 @@ def run_fixed_lag(p: LocalizationProblem, rec: OnlineRecord) -> None:
     anchor = None
     pending: dict[int, float] = {}  # epoch -> stamp, still inside the window
     t_chain = float(ep.times[p.first_fix])
-    warm_model = warmup_noise(p.noise, _GAUSSIAN)
+    warm_model = p.noise.warmup_noise() or _GAUSSIAN
 
     def harvest(k_now, force=False):
         """The estimates of the pending epochs about to leave the smoother (all: force)."""

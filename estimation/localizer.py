@@ -4,9 +4,9 @@ The graph is the one of ``graph.py``; the pseudorange noise comes from a ``Pseud
 variant (``variants.make_noise``). ``LocalizationProblem`` (``problem.py``) holds what every
 solver shares -- the epochs, the WLS start, the clocks, the odometry and the epoch step --
 and the solvers own the order of the steps: ``batch.py`` (Levenberg-Marquardt over the whole
-sequence) and the online solvers of ``ONLINE_SOLVER_RUNNERS`` (``window.py``: the sliding
+sequence) and the online solvers of ``registry.ONLINE_SOLVERS`` (``window.py``: the sliding
 window re-solved at every epoch; ``fixed_lag.py``: GTSAM's fixed-lag smoother), chosen by
-``LocalizerSettings.online_solver`` among the names of ``registry.ONLINE_SOLVERS``.
+``LocalizerSettings.online_solver``.
 
 Per-satellite overrides for closed-loop strategies are read from optional observation columns:
 ``exclude`` (bool: leave the row out), ``sigma_scale`` (multiplies the a-priori sigma) and
@@ -30,17 +30,16 @@ import numpy as np
 import pandas as pd
 
 from .batch import run_batch
-from .fixed_lag import run_fixed_lag
-from .noise_models import PseudorangeNoise, reset_noise
+from .noise_models import PseudorangeNoise
 from .problem import LocalizationProblem, OnlineRecord
+from .registry import ONLINE_SOLVERS, load
 from .settings import LocalizerSettings
-from .window import run_window
 
-#: online solver name (``registry.ONLINE_SOLVERS``) -> run(problem, record)
-ONLINE_SOLVER_RUNNERS: dict[str, Callable[[LocalizationProblem, OnlineRecord], None]] = {
-    "window": run_window,
-    "fixed_lag": run_fixed_lag,
-}
+
+def online_solver(name: str) -> Callable[[LocalizationProblem, OnlineRecord], None]:
+    """The ``run(problem, record)`` of the online solver ``name`` (``registry.ONLINE_SOLVERS``,
+    a name ``LocalizerSettings`` has validated)."""
+    return load(ONLINE_SOLVERS[name].runner)
 
 
 class Localizer:
@@ -65,7 +64,7 @@ class Localizer:
                 wls: pd.DataFrame, causal: bool = True) -> LocalizationProblem:
         """The problem of a run (the noise model reset: every run learns from scratch);
         ``causal`` for an online run (``LocalizationProblem.build``)."""
-        reset_noise(self.noise)
+        self.noise.reset()
         p = LocalizationProblem.build(observations, odometry, wls, self.noise, self.settings,
                                       self.adjust, causal)
         self.events = p.events
@@ -86,10 +85,10 @@ class Localizer:
         p = self.problem(observations, odometry, wls)
         rec = OnlineRecord(p)
         self.last_cpu_ms = rec.cpu_ms
-        ONLINE_SOLVER_RUNNERS[self.settings.online_solver](p, rec)
+        online_solver(self.settings.online_solver)(p, rec)
         out = rec.table()
         self.last_residuals = rec.residuals
         return out
 
 
-__all__ = ["Localizer", "LocalizerSettings", "ONLINE_SOLVER_RUNNERS"]
+__all__ = ["Localizer", "LocalizerSettings", "online_solver"]

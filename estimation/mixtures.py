@@ -2,7 +2,8 @@
 
 All classes implement ``noise_models.PseudorangeNoise``.
 
-``GaussianNoise``, ``RobustKernelNoise``, ``OneSidedCauchyNoise``: static, on the a-priori
+``GaussianNoise``, ``RobustKernelNoise`` (any kernel of the table, the one-sided Cauchy
+included): static, on the a-priori
 σ; they ignore feedback.
 
 ``GMMNoise`` (after Pfeifer): every satellite keeps a sliding window of its residuals from the
@@ -46,32 +47,26 @@ from collections import deque
 
 import numpy as np
 
-from . import one_sided
-from .kernels import KERNELS, tuning_constant
+from . import kernels as K
+from .kernels import tuning_constant
 from .mpma import mpma_mean
-from .noise_models import EpochContext, FactorNoise, Kernel, Switch
+from .noise_models import EpochContext, FactorNoise, Kernel, PseudorangeNoise, Switch
+from .registry import ONE_SIDED_KERNEL
 from .shared_mixture import SharedMixture, SharedMixtureSettings
 from .vbgmm import GMM1D, VBGMM
 
 _D1_THRESHOLD = 2.0 * math.log(2.0)  # m² below which p(ε|d=1) > p(ε|d=0)
 
 
-class _Static:
+class _Static(PseudorangeNoise):
     """A static model: the same kernel on the a-priori σ of every pseudorange."""
 
-    iterative = False
     kernel = Kernel()
 
     def factor_noise(self, ctx: EpochContext, residual_m: np.ndarray | None
                      ) -> list[FactorNoise]:
         k = self.kernel
         return [FactorNoise(float(s), 0.0, k) for s in np.asarray(ctx.sigma_m, np.float64)]
-
-    def observe(self, ctx: EpochContext, residual_m: np.ndarray) -> None:
-        return None
-
-    def reset(self) -> None:
-        return None
 
 
 class GaussianNoise(_Static):
@@ -81,35 +76,22 @@ class GaussianNoise(_Static):
 
 
 class RobustKernelNoise(_Static):
-    """A static M-estimator (``kernel`` in kernels.KERNELS) on the a-priori σ, its constant
-    from ``efficiency`` (%) or given as ``c``."""
+    """A static robust kernel (``kernel``: a row of ``kernels.KERNEL_TABLE``, the one-sided
+    Cauchy included) on the a-priori σ, its constant from ``efficiency`` (%) or given as
+    ``c`` (``c2``: the second constant of a two-constant kernel, None: its default)."""
 
     def __init__(self, kernel: str, efficiency: float | None = 95, c: float | None = None,
-                 name: str | None = None):
-        if kernel not in KERNELS:
-            raise ValueError(f"unknown kernel '{kernel}'; valid: {', '.join(KERNELS)}")
+                 name: str | None = None, c2: float | None = None):
+        row = K.kernel(kernel)
         self.efficiency = efficiency
-        self.c = float(c) if c is not None else tuning_constant(kernel, efficiency)
-        self.kernel = Kernel(kernel, self.c)
+        self.c = float(c) if c is not None else row.constant(efficiency)
+        self.c2 = row.second(c2)
+        self.kernel = Kernel(kernel, self.c, self.c2)
         self.name = name or (f"{kernel}_{int(round(efficiency))}" if c is None
                              else f"{kernel}_c{self.c:g}")
 
 
-class OneSidedCauchyNoise(_Static):
-    """The one-sided Cauchy (``one_sided.py``) on the a-priori σ: ``c_long`` from
-    ``efficiency`` (%) or given, ``c_short`` the symmetric Cauchy's 95 % constant."""
-
-    def __init__(self, efficiency: float | None = 60, c_long: float | None = None):
-        self.efficiency = efficiency
-        self.c_long = (float(c_long) if c_long is not None
-                       else one_sided.tuning_constant(efficiency))
-        self.c_short = one_sided.short_constant()
-        self.kernel = Kernel(one_sided.NAME, self.c_long, self.c_short)
-        self.name = (f"{one_sided.NAME}_{int(round(efficiency))}" if c_long is None
-                     else f"{one_sided.NAME}_c{self.c_long:g}")
-
-
-class _WindowedMixtures:
+class WindowedMixtures(PseudorangeNoise):
     """Per-satellite residual windows (``window`` samples) and their VB-GMM posteriors, refitted
     lazily every ``refit_every`` new residuals; ``cauchy_efficiency`` (%) sets the Cauchy
     fallback / d = 0 hypothesis, ``one_sided_efficiency`` (%, None: the paper's symmetric
@@ -147,7 +129,7 @@ class _WindowedMixtures:
                               warm_max_iter=warm_max_iter)
         self.cauchy_c = tuning_constant("cauchy", cauchy_efficiency)
         self._one_sided = (None if one_sided_efficiency is None
-                           else OneSidedCauchyNoise(one_sided_efficiency))
+                           else RobustKernelNoise(ONE_SIDED_KERNEL, one_sided_efficiency))
         self.shared = None if shared is None else SharedMixture(shared)
         if tied and self.shared is None:
             raise ValueError("tied components need the shared mixture (shared=None given)")
@@ -282,19 +264,17 @@ class _WindowedMixtures:
         self._refresh([sv])
         return self._fits.get(sv)
 
-    @property
-    def seed_noise(self) -> RobustKernelNoise | OneSidedCauchyNoise:
+    def seed_noise(self) -> RobustKernelNoise:
         """The static model of the pass whose residuals seed the windows in batch (the
         Cauchy fallback)."""
         if self._one_sided is not None:
             return self._one_sided
         return RobustKernelNoise("cauchy", c=self.cauchy_c, name="cauchy_seed")
 
-    @property
-    def warmup_noise(self) -> RobustKernelNoise | OneSidedCauchyNoise:
+    def warmup_noise(self) -> RobustKernelNoise:
         """Online, the same static guard while the solver warms up: the windows then fill
         with the residuals of a robust (and innovation-gated) solution."""
-        return self.seed_noise
+        return self.seed_noise()
 
     def guard(self, sigma: float, hypothesis: int = 0) -> FactorNoise:
         """The robust guard on the a-priori σ (no fit yet, d = 0, or no component fits)."""
@@ -388,7 +368,7 @@ class _WindowedMixtures:
         return w, mu, var, ok
 
 
-class GMMNoise(_WindowedMixtures):
+class GMMNoise(WindowedMixtures):
     """Adaptive per-satellite GMM as a max-mixture (see the module docstring); ``gate_sigma``:
     a residual beyond that many σ of its chosen component gets the Cauchy guard instead (None:
     never), without which a wide outlier component pulls the solution away."""
@@ -440,7 +420,7 @@ class GMMNoise(_WindowedMixtures):
         return out
 
 
-class MHGMMNoise(_WindowedMixtures):
+class MHGMMNoise(WindowedMixtures):
     """The paper's multi-hypothesis GMM noise model, with or without MPMA.
 
     component: 'dominant' (the paper's k*, the largest weight) or 'max_likelihood'

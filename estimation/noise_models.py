@@ -20,13 +20,12 @@ Gaussian approximation for the GTSAM solvers.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Protocol
 
 import numpy as np
 
 from . import kernels as K
-from . import one_sided
 
 
 @dataclass(frozen=True)
@@ -70,36 +69,38 @@ class EpochContext:
 class Kernel:
     """A robust kernel on the whitened residual u = (measured - modelled - shift) / sigma.
 
-    name: 'gaussian', one of ``kernels.KERNELS`` or ``one_sided.NAME`` ('lcauchy'); c: its
-    constant (c_long for the one-sided Cauchy); c_short: the one-sided Cauchy's short side."""
+    name: 'gaussian' or a kernel of ``kernels.KERNEL_TABLE`` (``registry.KERNEL_NAMES``); c:
+    its constant (c_long for the one-sided Cauchy); c2: its second constant (the one-sided
+    Cauchy's short side; None: the table's default)."""
 
     name: str = "gaussian"
     c: float = 0.0
-    c_short: float = 0.0
+    c2: float | None = None
 
     def __post_init__(self):
-        if self.name not in ("gaussian", one_sided.NAME, *K.KERNELS):
-            raise ValueError(f"unknown kernel '{self.name}'")
+        if self.name != "gaussian":
+            K.kernel(self.name)  # a clear error for an unknown kernel
 
     @property
     def is_gaussian(self) -> bool:
         return self.name == "gaussian"
 
+    @property
+    def second(self) -> float:
+        """c2 as the kernel uses it (the table's default where None)."""
+        return 0.0 if self.name == "gaussian" else K.kernel(self.name).second(self.c2)
+
     def weight(self, u: np.ndarray) -> np.ndarray:
         """IRLS weight w(u) (vectorised), as GTSAM's ``Robust`` model applies it."""
         if self.name == "gaussian":
             return np.ones_like(np.asarray(u, np.float64))
-        if self.name == one_sided.NAME:
-            return one_sided.weight(u, self.c, self.c_short)
-        return K.weight(self.name, u, self.c)
+        return K.weight(self.name, u, self.c, self.c2)
 
     def gtsam_noise(self, sigma_m: float):
         """The GTSAM 1-D noise model of this kernel on ``sigma_m`` (shared objects)."""
         if self.name == "gaussian":
             return K.gaussian_noise(sigma_m)
-        if self.name == one_sided.NAME:
-            return one_sided.robust_noise(self.c, self.c_short, sigma_m)
-        return K.robust_noise(self.name, self.c, sigma_m)
+        return K.robust_noise(self.name, self.c, sigma_m, self.c2)
 
 
 GAUSSIAN = Kernel()
@@ -143,79 +144,63 @@ class FactorNoise:
         return self.kernel.gtsam_noise(self.sigma_m)
 
 
-class PseudorangeNoise(Protocol):
-    """One noise model variant, e.g. ``gaussian``, ``cauchy_95``, ``mhgmm_mpma``, ``msm_vbi``."""
+class PseudorangeNoise(ABC):
+    """One noise model variant, e.g. ``gaussian``, ``cauchy_95``, ``mhgmm_mpma``, ``msm_vbi``.
+
+    ``factor_noise`` is the one method a variant must have; every optional hook has its
+    default here, so a solver calls it on any variant (no attribute probing). The flags:
+    ``iterative`` (factor_noise depends on residual_m, so the solvers re-solve an epoch,
+    alternating discrete and continuous, until the hypotheses stop changing), ``ungated``
+    (the model must see every pseudorange of an epoch: per-satellite windows would learn as
+    noise the biases the innovation gate hides from them; the gate leaves its epochs alone
+    unless ``LocalizerSettings.gate_adaptive``), ``uses_window`` / ``uses_delayed`` (the
+    window solver hands it the residuals of its window / of the epochs leaving it)."""
 
     name: str
+    iterative: bool = False
+    ungated: bool = False
+    uses_window: bool = False
+    uses_delayed: bool = False
 
+    @abstractmethod
     def factor_noise(self, ctx: EpochContext, residual_m: np.ndarray | None
                      ) -> list[FactorNoise]:
         """Noise for the pseudoranges of ``ctx`` (residual_m: measured minus modelled at the
         latest estimate or prediction, None before any)."""
-        ...
 
     def observe(self, ctx: EpochContext, residual_m: np.ndarray) -> None:
         """The residuals of a solved epoch (``ctx.motion_delta_m``: distance moved since the
-        previous estimate)."""
-        ...
-
-    @property
-    def iterative(self) -> bool:
-        """True when factor_noise depends on residual_m, so the localizer re-solves an epoch
-        (alternating discrete and continuous) until the hypotheses stop changing."""
-        ...
+        previous estimate); static models ignore them."""
+        return None
 
     def reset(self) -> None:
         """Forget everything learned (the localizer calls it before each run and before each
         batch round that refills the windows in time order)."""
-        ...
+        return None
 
+    def warmup_noise(self) -> PseudorangeNoise | None:
+        """The model an online solver uses for ``online_warmup_s`` after a (re)start (None:
+        the solver's default, Gaussian); a self-tuning mixture: its static fallback, whose
+        robust solution its first fit then learns from."""
+        return None
 
-#: Optional attribute of an iterative ``PseudorangeNoise``: ``seed_noise``, a static model
-#: whose batch solve gives the residuals of the first adaptive round.
-SEED_NOISE_ATTR = "seed_noise"
+    def seed_noise(self) -> PseudorangeNoise | None:
+        """An iterative model's static seed: the batch solve whose residuals give its first
+        adaptive round (None: none)."""
+        return None
 
+    def mixtures(self) -> dict:
+        """The shared mixtures the model whitens its ``mixture`` rows with (key -> mixture
+        with ``rows(u)``, see ``max_sum_mixture.RowMixture``); empty for other models."""
+        return {}
 
-#: Optional attribute: ``ungated`` True for a model that must see every pseudorange of an
-#: epoch (per-satellite windows would learn as noise the biases the innovation gate hides
-#: from them); the gate leaves its epochs alone unless ``LocalizerSettings.gate_adaptive``.
-UNGATED_ATTR = "ungated"
+    def observe_window(self, times: np.ndarray, gnss: np.ndarray, sigma_m: np.ndarray,
+                       residual_m: np.ndarray) -> None:
+        """The residuals of every used pseudorange of the window solver's current window
+        (called when ``uses_window``)."""
+        return None
 
-
-def warmup_noise(noise, default):
-    """The model an online solver uses for ``online_warmup_s`` after a (re)start: the
-    model's own ``warmup_noise`` when it has one (a self-tuning mixture: its static
-    fallback, whose robust solution its first fit then learns from), else ``default``."""
-    return getattr(noise, "warmup_noise", None) or default
-
-
-def mixtures_of(noise) -> dict:
-    """The shared mixtures a noise model whitens its ``mixture`` rows with (key -> mixture
-    with ``rows(u)``, see ``max_sum_mixture.RowMixture``); empty for other models."""
-    fn = getattr(noise, "mixtures", None)
-    return fn() if callable(fn) else {}
-
-
-def observe_window(noise, times: np.ndarray, gnss: np.ndarray, sigma_m: np.ndarray,
-                   residual_m: np.ndarray) -> None:
-    """Hand a model that fits a shared mixture (``observe_window``) the residuals of every
-    used pseudorange of the solver's current window; nothing for other models."""
-    fn = getattr(noise, "observe_window", None)
-    if callable(fn):
-        fn(times, gnss, sigma_m, residual_m)
-
-
-def observe_delayed(noise, ctx: EpochContext, residual_m: np.ndarray) -> None:
-    """Hand a model that learns from delayed estimates (``observe_delayed``) the residuals
-    of an epoch leaving the solver's window (its estimate re-solved with the epochs that
-    followed it); nothing for other models."""
-    fn = getattr(noise, "observe_delayed", None)
-    if callable(fn):
-        fn(ctx, residual_m)
-
-
-def reset_noise(noise) -> None:
-    """Call ``noise.reset()`` when the model has one (static models: nothing to forget)."""
-    fn = getattr(noise, "reset", None)
-    if callable(fn):
-        fn()
+    def observe_delayed(self, ctx: EpochContext, residual_m: np.ndarray) -> None:
+        """The residuals of an epoch leaving the window solver's window, its estimate
+        re-solved with the epochs that followed it (called when ``uses_delayed``)."""
+        return None

@@ -34,7 +34,7 @@ from gnss_outliers.features.errors import MissingDataError
 
 from . import graph as G
 from .clock import ClockInit, init_clocks
-from .noise_models import UNGATED_ATTR, EpochContext, FactorNoise, PseudorangeNoise
+from .noise_models import EpochContext, FactorNoise, PseudorangeNoise
 from .settings import LocalizerSettings
 
 
@@ -268,18 +268,19 @@ class LocalizationProblem:
                 ) -> EpochState:
         """Epoch k predicted from the previous epoch's estimate: motion model, odometry speed
         along the anchored direction of travel, clock drift and a detected receiver reset.
-        The epoch after the run's first fix, whose estimate knew no velocity (one fix is all a
-        causal start has), starts at its own WLS fix with the velocity of the two fixes."""
+        The epoch after the run's first fix, whose estimate knew no velocity and no clock drift
+        (one epoch is all a causal start has), starts from its own initialisation instead: its
+        WLS fix, the velocity of the two fixes, its clocks and the drift between them."""
         ep, s = self.ep, self.settings
+        if k - 1 == self.first_fix and self.wls_ok[k] and self.causal:
+            st = self.wls_state(k)
+            v = G.predicted_velocity(st.v, anchor, self.od, k, self.frame, s.odometry_noise)
+            return EpochState(st.x, v, st.clocks_m, st.drift_mps)
         dt = ep.times[k] - ep.times[k - 1]
         clk = {g: prev.clocks_m[g] + prev.drift_mps * dt for g in self.gnss}
         jump = self.jump_into(k)
         if jump is not None:
             clk = {g: clk[g] + jump for g in self.gnss}
-        if k - 1 == self.first_fix and self.wls_ok[k] and self.causal:
-            v = G.predicted_velocity(self.v0[k], anchor, self.od, k, self.frame,
-                                     s.odometry_noise)
-            return EpochState(self.x0[k], v, clk, prev.drift_mps)
         v = G.predicted_velocity(prev.v, anchor, self.od, k, self.frame, s.odometry_noise)
         return EpochState(prev.x + 0.5 * (prev.v + v) * dt, v, clk, prev.drift_mps)
 
@@ -319,7 +320,7 @@ class LocalizationProblem:
         s = self.settings
         model = self.noise if noise is None else noise
         if (s.innovation_gate_m is None or residual_m is None or mask.sum() <= s.min_sats
-                or (getattr(model, UNGATED_ATTR, False) and not s.gate_adaptive)):
+                or (model.ungated and not s.gate_adaptive)):
             return mask
         ep = self.ep
         sl = ep.rows(k)
@@ -460,7 +461,7 @@ class LocalizationProblem:
         ep = self.ep
         return pd.DataFrame({"time_gps_s": ep.times, "x_m": xyz[:, 0], "y_m": xyz[:, 1],
                              "z_m": xyz[:, 2], "err2d_m": np.nan, "solve_ms": solve_ms,
-                             "mode": mode, "variant": getattr(self.noise, "name", "unknown"),
+                             "mode": mode, "variant": self.noise.name,
                              "n_sats": n_sats, "status": np.asarray(status).astype(object)})
 
 

@@ -25,7 +25,7 @@ from .clock import init_clocks
 from .evaluation import ground_truth_at
 from .localizer import Localizer, LocalizerSettings
 from . import one_sided
-from .noise_models import EpochContext, FactorNoise, Kernel
+from .noise_models import EpochContext, FactorNoise, Kernel, PseudorangeNoise
 
 #: reference kernel -> the localizer's kernel name ('lower_cauchy': the one-sided Cauchy)
 _KERNELS = {"cauchy": "cauchy", "huber": "huber", "gaussian": "gaussian",
@@ -53,10 +53,8 @@ class ReferenceSettings:
     jump_threshold_m: float = 3000.0
 
 
-class _KernelNoise:
+class _KernelNoise(PseudorangeNoise):
     """A static robust kernel over the a-priori sigma (internal default for the reference)."""
-
-    iterative = False
 
     def __init__(self, kernel: str, k: float, k_short: float = 0.65):
         if kernel not in _KERNELS:
@@ -64,16 +62,10 @@ class _KernelNoise:
         self.name = kernel
         name = _KERNELS[kernel]
         self.kernel = (Kernel() if name == "gaussian" else
-                       Kernel(name, k, k_short if name == one_sided.NAME else 0.0))
+                       Kernel(name, k, k_short if name == one_sided.NAME else None))
 
     def factor_noise(self, ctx: EpochContext, residual_m):
         return [FactorNoise(float(s), 0.0, self.kernel) for s in ctx.sigma_m]
-
-    def observe(self, ctx, residual_m):
-        pass
-
-    def reset(self):
-        pass
 
 
 def _gt_velocity(gt: pd.DataFrame, times: np.ndarray, xyz: np.ndarray) -> np.ndarray:

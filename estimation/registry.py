@@ -1,71 +1,145 @@
-"""The names of the localizer's extension points: pseudorange noise variants and online solvers.
+"""The names of the localizer's extension points: robust kernels, pseudorange noise variants,
+online solvers and closed-loop strategies -- one line each, and the default variant.
 
 One place for every name a config, a table or the command line may use. Importing this module
-costs nothing (no GTSAM, no numpy): ``pipelines/config.py`` validates configs against it and
-``pipelines/localize.py`` orders its tables by it. The factories stay with the heavy code:
-``variants.make_noise`` builds a variant, ``localizer.ONLINE_SOLVER_RUNNERS`` runs a solver; a
-test checks that both cover exactly the names below.
+costs nothing (no GTSAM, no numpy): ``pipelines/config.py`` validates configs against it,
+``pipelines/cli.py`` offers its names and ``pipelines/localize.py`` orders its tables by it.
+Each line names its implementation as ``"module:attribute"`` (a module of this package),
+loaded on first use by ``load``: the heavy code is imported only when an entry is built.
+A variant name is parsed once, here, into a typed ``VariantSpec`` (its kernel and efficiency
+are fields, never split out of the name again).
 
-Adding a noise model: a class keeping ``noise_models.PseudorangeNoise``, a branch in
-``variants.make_noise`` and a line in ``NOISE_VARIANTS``. Adding an online solver: a function
-``run(problem, record)`` (see ``fixed_lag.py``, ``window.py``), an entry in
-``localizer.ONLINE_SOLVER_RUNNERS`` and a line in ``ONLINE_SOLVERS``.
+Extending (worked examples in ``docs/design.md``, "Extending the estimator"):
+
+- a kernel: a ``kernels.KernelRow`` in ``kernels.KERNEL_TABLE`` and a ``KernelInfo`` line in
+  ``KERNEL_INFO`` (its variants ``<name>_<efficiency>`` follow);
+- a noise variant: a module with a ``noise_models.PseudorangeNoise`` subclass and a
+  ``VariantSpec`` line in ``_OTHER_VARIANTS`` (its factory is called with the spec's options
+  and the caller's parameters);
+- an online solver: a module with ``run(problem, record)`` and a ``SolverSpec`` line;
+- a strategy: a ``strategies.Strategy`` subclass and a ``StrategySpec`` line.
+
+The conformance suites (``tests/estimation/test_*_conformance.py``, ``test_kernel_table.py``)
+run over every entry registered here.
 """
 
 from __future__ import annotations
 
-#: the paper's six symmetric M-estimators and the asymptotic efficiencies (%) studied
-KERNELS = ("fair", "cauchy", "gm", "welsch", "huber", "tukey")
+import importlib
+from dataclasses import dataclass
+
+PACKAGE = "gnss_outliers.estimation"
+
+
+def load(ref: str):
+    """The object ``"module:attribute"`` of this package names (the module imported on first
+    use)."""
+    module, _, attr = ref.partition(":")
+    return getattr(importlib.import_module(f"{PACKAGE}.{module}"), attr)
+
+
+# ------------------------------------------------------------------------------- kernels
+
+@dataclass(frozen=True)
+class KernelInfo:
+    """A robust kernel: its name, a line of text, the efficiencies (%) its variants take, and
+    whether it is one-sided (hard on long pseudoranges only)."""
+
+    name: str
+    text: str
+    efficiencies: tuple[int, ...]
+    one_sided: bool = False
+
+    def variant_text(self, efficiency: int) -> str:
+        if self.one_sided:
+            return f"{self.text}, long side at {efficiency} % efficiency (NLOS only delays)"
+        return f"{self.text}, constant for {efficiency} % efficiency"
+
+
+#: the paper's symmetric M-estimators and the asymptotic efficiencies (%) studied
 EFFICIENCIES = (95, 90, 85, 80)
 #: the one-sided Cauchy (robust against long pseudoranges) and its efficiencies (%)
 ONE_SIDED_KERNEL = "lcauchy"
 ONE_SIDED_EFFICIENCIES = (80, 70, 60, 50)
 
-_KERNEL_TEXT = {
-    "fair": "Fair M-estimator",
-    "cauchy": "Cauchy M-estimator",
-    "gm": "Geman-McClure M-estimator",
-    "welsch": "Welsch M-estimator",
-    "huber": "Huber M-estimator",
-    "tukey": "Tukey biweight M-estimator",
-}
+KERNEL_INFO: tuple[KernelInfo, ...] = (
+    KernelInfo("fair", "Fair M-estimator", EFFICIENCIES),
+    KernelInfo("cauchy", "Cauchy M-estimator", EFFICIENCIES),
+    KernelInfo("gm", "Geman-McClure M-estimator", EFFICIENCIES),
+    KernelInfo("welsch", "Welsch M-estimator", EFFICIENCIES),
+    KernelInfo("huber", "Huber M-estimator", EFFICIENCIES),
+    KernelInfo("tukey", "Tukey biweight M-estimator", EFFICIENCIES),
+    KernelInfo(ONE_SIDED_KERNEL, "one-sided Cauchy", ONE_SIDED_EFFICIENCIES, one_sided=True),
+)
+KERNEL_NAMES = tuple(k.name for k in KERNEL_INFO)
+#: the symmetric kernels (the paper's six)
+KERNELS = tuple(k.name for k in KERNEL_INFO if not k.one_sided)
+ONE_SIDED_KERNELS = tuple(k.name for k in KERNEL_INFO if k.one_sided)
 
-MESTIMATOR_VARIANTS = tuple(f"{k}_{e}" for k in KERNELS for e in EFFICIENCIES)
-ONE_SIDED_VARIANTS = tuple(f"{ONE_SIDED_KERNEL}_{e}" for e in ONE_SIDED_EFFICIENCIES)
+
+# ------------------------------------------------------------------------------ variants
+
+@dataclass(frozen=True)
+class VariantSpec:
+    """A registered noise variant, parsed: its name, a line of text, its factory
+    (``"module:attribute"``), its family ('gaussian', 'kernel', 'mixture'), the kernel and
+    efficiency (%) of a kernel variant, and the options its factory is called with."""
+
+    name: str
+    text: str
+    factory: str
+    family: str
+    kernel: str | None = None
+    efficiency: int | None = None
+    options: tuple[tuple[str, object], ...] = ()
+
+    @property
+    def one_sided(self) -> bool:
+        return self.kernel in ONE_SIDED_KERNELS
+
+
+def _kernel_variant(k: KernelInfo, e: int) -> VariantSpec:
+    return VariantSpec(f"{k.name}_{e}", k.variant_text(e), "mixtures:RobustKernelNoise",
+                       "kernel", k.name, e, (("kernel", k.name), ("efficiency", e)))
+
+
 #: the adaptive mixtures: the paper's per-satellite ones, then the libRSF-style shared ones
-MIXTURE_VARIANTS = ("gmm", "mhgmm", "mhgmm_mpma", "mm_vbi", "msm_vbi")
+_OTHER_VARIANTS: tuple[VariantSpec, ...] = (
+    VariantSpec("gmm", "per-satellite VB-GMM of 30 residuals as a max-mixture with a Cauchy "
+                "guard (shared mixture while a window is short)", "mixtures:GMMNoise",
+                "mixture"),
+    VariantSpec("mhgmm", "the paper's MH-GMM: Cauchy (d=0) or the dominant per-satellite "
+                "component (d=1), fitted with the shared mixture as prior",
+                "mixtures:MHGMMNoise", "mixture", options=(("mpma", False),)),
+    VariantSpec("mhgmm_mpma", "MH-GMM with the paper's maximum posterior mean augmentation "
+                "(MPMA)", "mixtures:MHGMMNoise", "mixture", options=(("mpma", True),)),
+    VariantSpec("mm_vbi", "self-tuning max-mixture, VB-EM over the residuals of every "
+                "pseudorange of the receiver and constellation (libRSF's mm_vbi_full_inc)",
+                "variants:self_tuning_mixture", "mixture", options=(("kind", "mm"),)),
+    VariantSpec("msm_vbi", "self-tuning max-sum-mixture, VB-EM as mm_vbi (libRSF's default)",
+                "variants:self_tuning_mixture", "mixture", options=(("kind", "msm"),)),
+)
 
-#: every noise variant with a one-line description
-NOISE_VARIANTS: dict[str, str] = {
-    "gaussian": "Gaussian on the a-priori sigma (C/N0 model)",
-    **{f"{k}_{e}": f"{_KERNEL_TEXT[k]}, constant for {e} % efficiency"
-       for k in KERNELS for e in EFFICIENCIES},
-    **{f"{ONE_SIDED_KERNEL}_{e}": f"one-sided Cauchy, long side at {e} % efficiency "
-                                  "(NLOS only delays)" for e in ONE_SIDED_EFFICIENCIES},
-    "gmm": "per-satellite VB-GMM of 30 residuals as a max-mixture with a Cauchy guard "
-           "(shared mixture while a window is short)",
-    "mhgmm": "the paper's MH-GMM: Cauchy (d=0) or the dominant per-satellite component (d=1), "
-             "fitted with the shared mixture as prior",
-    "mhgmm_mpma": "MH-GMM with the paper's maximum posterior mean augmentation (MPMA)",
-    "mm_vbi": "self-tuning max-mixture, VB-EM over the residuals of every pseudorange of the "
-              "receiver and constellation (libRSF's mm_vbi_full_inc)",
-    "msm_vbi": "self-tuning max-sum-mixture, VB-EM as mm_vbi (libRSF's default)",
-}
+#: every noise variant, parsed, in table order
+NOISE_VARIANTS: dict[str, VariantSpec] = {v.name: v for v in (
+    VariantSpec("gaussian", "Gaussian on the a-priori sigma (C/N0 model)",
+                "mixtures:GaussianNoise", "gaussian"),
+    *(_kernel_variant(k, e) for k in KERNEL_INFO for e in k.efficiencies),
+    *_OTHER_VARIANTS)}
 
 VARIANT_NAMES = tuple(NOISE_VARIANTS)
+MESTIMATOR_VARIANTS = tuple(n for n, v in NOISE_VARIANTS.items()
+                            if v.family == "kernel" and not v.one_sided)
+ONE_SIDED_VARIANTS = tuple(n for n, v in NOISE_VARIANTS.items()
+                           if v.family == "kernel" and v.one_sided)
+MIXTURE_VARIANTS = tuple(n for n, v in NOISE_VARIANTS.items() if v.family == "mixture")
 
-#: every online solver with a one-line description
-ONLINE_SOLVERS: dict[str, str] = {
-    "window": "the last window_s seconds re-solved by Gauss-Newton at every epoch, older "
-              "epochs marginalised into a prior (sparse numpy solver)",
-    "fixed_lag": "GTSAM IncrementalFixedLagSmoother (ISAM2) over the last fixed_lag_epochs",
-}
-
-SOLVER_NAMES = tuple(ONLINE_SOLVERS)
+#: the variant ``gnss_outliers.localize`` and ``gnss-outliers localize`` run without one
+DEFAULT_VARIANT = "gaussian"
 
 
-def describe_variant(name: str) -> str:
-    """The one-line description of variant ``name`` (ValueError naming the valid ones)."""
+def parse_variant(name: str) -> VariantSpec:
+    """The registered variant ``name`` (ValueError naming the valid ones)."""
     try:
         return NOISE_VARIANTS[name]
     except KeyError:
@@ -73,14 +147,54 @@ def describe_variant(name: str) -> str:
                          ) from None
 
 
+def describe_variant(name: str) -> str:
+    """The one-line description of variant ``name`` (ValueError naming the valid ones)."""
+    return parse_variant(name).text
+
+
+# ------------------------------------------------------------------------ online solvers
+
+@dataclass(frozen=True)
+class SolverSpec:
+    """An online solver: its name, a line of text and its ``run(problem, record)``."""
+
+    name: str
+    text: str
+    runner: str
+
+
+ONLINE_SOLVERS: dict[str, SolverSpec] = {s.name: s for s in (
+    SolverSpec("window", "the last window_s seconds re-solved by Gauss-Newton at every epoch, "
+               "older epochs marginalised into a prior (sparse numpy solver)",
+               "window:run_window"),
+    SolverSpec("fixed_lag", "GTSAM IncrementalFixedLagSmoother (ISAM2) over the last "
+               "fixed_lag_epochs", "fixed_lag:run_fixed_lag"),
+)}
+
+SOLVER_NAMES = tuple(ONLINE_SOLVERS)
+
+
+# ---------------------------------------------------------------------------- strategies
+
+@dataclass(frozen=True)
+class StrategySpec:
+    """A closed-loop strategy: its name, a line of text and its ``strategies.Strategy``."""
+
+    name: str
+    text: str
+    impl: str
+
+
 #: how a learned prediction enters the localizer (``strategies.py``), one line each
-STRATEGIES: dict[str, str] = {
-    "exclude": "drop the pseudoranges whose p_nlos is above the model's threshold, keeping "
-               "min_sats per epoch",
-    "inflate": "add the expected NLOS variance (p_nlos times the predicted error squared) to "
-               "each pseudorange's a-priori variance",
-    "correct": "subtract the predicted error, weighted by p_nlos",
-    "prior": "p_nlos as the prior of the two-hypothesis selector (MH-GMM style)",
-}
+STRATEGIES: dict[str, StrategySpec] = {s.name: s for s in (
+    StrategySpec("exclude", "drop the pseudoranges whose p_nlos is above the model's "
+                 "threshold, keeping min_sats per epoch", "strategies:Exclude"),
+    StrategySpec("inflate", "add the expected NLOS variance (p_nlos times the predicted error "
+                 "squared) to each pseudorange's a-priori variance", "strategies:Inflate"),
+    StrategySpec("correct", "subtract the predicted error, weighted by p_nlos",
+                 "strategies:Correct"),
+    StrategySpec("prior", "p_nlos as the prior of the two-hypothesis selector (MH-GMM style)",
+                 "strategies:Prior"),
+)}
 
 STRATEGY_NAMES = tuple(STRATEGIES)

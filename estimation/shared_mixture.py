@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .max_sum_mixture import RowMixture
-from .noise_models import EpochContext, FactorNoise, Kernel
+from .noise_models import EpochContext, FactorNoise, Kernel, PseudorangeNoise
 from .vbgmm import GMM1D, VBGMM
 
 POOLED = "*"
@@ -220,12 +220,14 @@ class SharedMixture:
         return self._fitted_on.get(key)
 
 
-class SelfTuningMixtureNoise:
+class SelfTuningMixtureNoise(PseudorangeNoise):
     """``mm_vbi`` / ``msm_vbi``: every pseudorange weighed by the receiver's shared mixture
     (see the module docstring); ``fallback``: the static variant used before the first fit
     (a noise model built by ``variants.make_noise``)."""
 
     iterative = True
+    uses_window = True
+    uses_delayed = True
 
     def __init__(self, fallback, settings: SharedMixtureSettings | None = None):
         self.shared = SharedMixture(settings)
@@ -237,13 +239,11 @@ class SelfTuningMixtureNoise:
         self.fallback = fallback
         self._windowed = False
 
-    @property
-    def seed_noise(self):
+    def seed_noise(self) -> PseudorangeNoise:
         """The static pass whose residuals seed the first mixture in batch."""
         return self.fallback
 
-    @property
-    def warmup_noise(self):
+    def warmup_noise(self) -> PseudorangeNoise:
         """Online, the static fallback (not a Gaussian) while the solver warms up."""
         return self.fallback
 

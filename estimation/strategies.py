@@ -43,9 +43,10 @@ import pandas as pd
 from gnss_outliers.features.errors import MissingDataError
 
 from .kernels import tuning_constant
+from .mixtures import MHGMMNoise, WindowedMixtures
 from .mpma import mpma_mean
 from .noise_models import EpochContext, FactorNoise, Kernel, PseudorangeNoise
-from .registry import STRATEGY_NAMES
+from .registry import STRATEGIES, STRATEGY_NAMES, load
 from .sigma import pseudorange_sigma
 from .variants import make_noise
 
@@ -240,15 +241,17 @@ def apply_strategy(strategy: str, observations: pd.DataFrame, predictions: pd.Da
 
 
 def strategy_of(name: str) -> Strategy:
-    """The registered strategy ``name`` (ValueError naming the valid ones)."""
+    """The registered strategy ``name`` (``registry.STRATEGIES``; ValueError naming the
+    valid ones)."""
     try:
-        return STRATEGY_CLASSES[name]
+        spec = STRATEGIES[name]
     except KeyError:
         raise ValueError(f"unknown strategy '{name}'; valid: {', '.join(STRATEGY_NAMES)}"
                          ) from None
+    return load(spec.impl)()
 
 
-class PriorNoise:
+class PriorNoise(PseudorangeNoise):
     """A base noise model whose outlier/inlier choice is steered by a predicted prior.
 
     Two hypotheses per pseudorange, as in the paper's MH-GMM: d = 0 (outlier) takes the base
@@ -287,9 +290,7 @@ class PriorNoise:
         return np.clip(p, self.floor, 1.0 - self.floor)
 
     def reset(self) -> None:
-        fn = getattr(self.base, "reset", None)
-        if callable(fn):
-            fn()
+        self.base.reset()
 
     # -- the PseudorangeNoise contract
     def _inlier_components(self, ctx: EpochContext, residual_m):
@@ -297,16 +298,15 @@ class PriorNoise:
         sigma = np.asarray(ctx.sigma_m, float)
         mu = np.zeros(n)
         prec = 1.0 / sigma ** 2
-        components = getattr(self.base, "components", None)
-        if components is None:
+        if not isinstance(self.base, WindowedMixtures):
             return mu, prec
         # the base's mixture of each pseudorange (none yet: the a-priori Gaussian)
-        ready, w, means, var = components(ctx)
+        ready, w, means, var = self.base.components(ctx)
         k = np.argmax(w, axis=1)
         i = np.arange(n)
         mu = np.where(ready, means[i, k], 0.0)
         prec = np.where(ready, 1.0 / var[i, k], prec)
-        if getattr(self.base, "mpma", False) and residual_m is not None:
+        if isinstance(self.base, MHGMMNoise) and self.base.mpma and residual_m is not None:
             res = np.asarray(residual_m, dtype=float)
             ok = ready & np.isfinite(res)
             if ok.any():
@@ -315,7 +315,7 @@ class PriorNoise:
 
     def _outlier_noise(self, ctx: EpochContext, residual_m) -> list[FactorNoise]:
         sigma = np.asarray(ctx.sigma_m, float)
-        if getattr(self.base, "components", None) is not None:
+        if isinstance(self.base, WindowedMixtures):
             return [self.base.guard(s) for s in sigma]
         if self.base.name == "gaussian":
             k = Kernel("cauchy", tuning_constant("cauchy", 95))
@@ -346,11 +346,6 @@ class PriorNoise:
 
     def observe(self, ctx: EpochContext, residual_m) -> None:
         self.base.observe(ctx, residual_m)
-
-
-#: strategy name (``registry.STRATEGIES``) -> its implementation
-STRATEGY_CLASSES: dict[str, Strategy] = {s.name: s for s in (Exclude(), Inflate(), Correct(),
-                                                            Prior())}
 
 
 def make_strategy_noise(base_variant: str, strategy: str | None,

@@ -1,22 +1,23 @@
-"""The factory of the pseudorange noise-model variants named in ``registry.NOISE_VARIANTS``.
+"""The factory of the pseudorange noise variants registered in ``registry.NOISE_VARIANTS``.
 
-``gaussian``; ``{fair,cauchy,gm,welsch,huber,tukey}_{95,90,85,80}`` (static M-estimators,
-constants derived in ``kernels.py``); ``lcauchy_{80,70,60,50}`` (one-sided Cauchy, robust
-against long pseudoranges, ``one_sided.py``); ``gmm`` (adaptive per-satellite max-mixture);
-``mhgmm`` and ``mhgmm_mpma`` (multi-hypothesis GMM without / with MPMA), all three with the
-receiver's shared mixture as fallback and prior (``mixtures.py``); ``mm_vbi`` and ``msm_vbi``
-(the receiver's self-tuning max- and max-sum-mixture, ``shared_mixture.py``). Which
-efficiency is best per kernel is decided by the comparison stage, not here.
+``make_noise(name)`` parses the name once (``registry.parse_variant``: a typed
+``VariantSpec``) and calls the factory its registry line names with the line's options and
+the caller's parameters: ``gaussian``; ``{fair,cauchy,gm,welsch,huber,tukey}_{95,90,85,80}``
+(static M-estimators, constants from the kernel table, ``kernels.py``);
+``lcauchy_{80,70,60,50}`` (the one-sided Cauchy, a row of the same table); ``gmm``
+(adaptive per-satellite max-mixture); ``mhgmm`` and ``mhgmm_mpma`` (multi-hypothesis GMM
+without / with MPMA), all three with the receiver's shared mixture as fallback and prior
+(``mixtures.py``); ``mm_vbi`` and ``msm_vbi`` (the receiver's self-tuning max- and
+max-sum-mixture, ``self_tuning_mixture`` below). Which efficiency is best per kernel is
+decided by the comparison stage, not here.
 """
 
 from __future__ import annotations
 
 import dataclasses
 
-from .mixtures import GaussianNoise, GMMNoise, MHGMMNoise, OneSidedCauchyNoise, RobustKernelNoise
 from .noise_models import PseudorangeNoise
-from .registry import (MESTIMATOR_VARIANTS, ONE_SIDED_VARIANTS, VARIANT_NAMES,
-                       describe_variant)
+from .registry import VARIANT_NAMES, load, parse_variant
 from .shared_mixture import SelfTuningMixtureNoise, SharedMixtureSettings
 
 #: the static variant the self-tuning mixtures use before their first fit
@@ -24,29 +25,25 @@ DEFAULT_MIXTURE_FALLBACK = "lcauchy_50"
 
 
 def make_noise(name: str, **params) -> PseudorangeNoise:
-    """A fresh noise model for variant ``name``; ``params`` go to its constructor (e.g.
+    """A fresh noise model for variant ``name``; ``params`` go to its factory (e.g.
     ``window``, ``min_samples``, ``n_components``, ``cauchy_efficiency`` for the per-satellite
     mixtures; ``fallback`` (a variant name) and any ``SharedMixtureSettings`` field, e.g.
     ``whitened``, ``per_constellation``, ``min_sd``, for ``mm_vbi`` / ``msm_vbi``)."""
-    describe_variant(name)  # a clear error for an unknown name
-    if name == "gaussian":
-        return GaussianNoise(**params)
-    if name in MESTIMATOR_VARIANTS:
-        kernel, eff = name.rsplit("_", 1)
-        return RobustKernelNoise(kernel, int(eff), **params)
-    if name in ONE_SIDED_VARIANTS:
-        return OneSidedCauchyNoise(int(name.rsplit("_", 1)[1]), **params)
-    if name == "gmm":
-        return GMMNoise(**params)
-    if name in ("mhgmm", "mhgmm_mpma"):
-        return MHGMMNoise(mpma=name == "mhgmm_mpma", **params)
-    fallback = params.pop("fallback", DEFAULT_MIXTURE_FALLBACK)
-    known = {f.name for f in dataclasses.fields(SharedMixtureSettings)}
+    spec = parse_variant(name)  # a clear error for an unknown name
+    return load(spec.factory)(**dict(spec.options), **params)
+
+
+def self_tuning_mixture(kind: str, fallback: str = DEFAULT_MIXTURE_FALLBACK,
+                        **params) -> SelfTuningMixtureNoise:
+    """``mm_vbi`` (kind 'mm') / ``msm_vbi`` ('msm'): the receiver's self-tuning mixture with
+    the static variant ``fallback`` before its first fit; ``params``: ``SharedMixtureSettings``
+    fields (an unknown one is refused)."""
+    known = {f.name for f in dataclasses.fields(SharedMixtureSettings)} - {"kind"}
     bad = sorted(set(params) - known)
     if bad:
-        raise TypeError(f"{name}: unknown parameter(s) {bad}; known: fallback, {sorted(known)}")
-    settings = SharedMixtureSettings(kind=name.split("_")[0], **params)
-    return SelfTuningMixtureNoise(make_noise(fallback), settings)
+        raise TypeError(f"{kind}_vbi: unknown parameter(s) {bad}; known: fallback, "
+                        f"{sorted(known)}")
+    return SelfTuningMixtureNoise(make_noise(fallback), SharedMixtureSettings(kind=kind, **params))
 
 
-__all__ = ["make_noise", "VARIANT_NAMES", "DEFAULT_MIXTURE_FALLBACK"]
+__all__ = ["make_noise", "self_tuning_mixture", "VARIANT_NAMES", "DEFAULT_MIXTURE_FALLBACK"]

@@ -35,17 +35,15 @@ from gnss_outliers.features.constants import C_MPS, OMEGA_E_RADPS
 
 from . import graph as G
 from . import kernels as K
-from . import one_sided
 from .mixtures import GaussianNoise
-from .noise_models import (EpochContext, mixtures_of, observe_delayed,
-                           observe_window, warmup_noise)
+from .noise_models import EpochContext
+from .registry import KERNEL_NAMES
 from .problem import SOLVE_ERRORS, EpochProblem, EpochState, LocalizationProblem, OnlineRecord
 
 _GAUSSIAN = GaussianNoise()
-#: kernel name -> code of the row arrays
-KERNEL_CODES = {"gaussian": 0, **{k: i + 1 for i, k in enumerate(K.KERNELS)},
-                one_sided.NAME: len(K.KERNELS) + 1}
-_KERNEL_NAMES = {v: k for k, v in KERNEL_CODES.items()}
+#: kernel name -> code of the row arrays (0: Gaussian; every row of the kernel table)
+KERNEL_CODES = {"gaussian": 0, **{k: i + 1 for i, k in enumerate(KERNEL_NAMES)}}
+_KERNEL_ROWS = {i + 1: K.KERNEL_TABLE[k] for i, k in enumerate(KERNEL_NAMES)}
 
 
 class StateLayout:
@@ -245,7 +243,7 @@ class RowSpecs:
                                    for f in fn]),
                 "kcode": np.array([KERNEL_CODES[k.name] for k in kern], np.int64),
                 "kc": np.array([k.c for k in kern], np.float64),
-                "kc2": np.array([k.c_short for k in kern], np.float64),
+                "kc2": np.array([k.second for k in kern], np.float64),
                 "mix": np.array(mix, np.int64),
                 "sw_shift": np.array([nan if f.switch is None else f.switch.shift_m for f in fn]),
                 "sw_sigma": np.array([nan if f.switch is None else f.switch.sigma_m for f in fn]),
@@ -325,12 +323,8 @@ def pseudorange_terms(p: LocalizationProblem, lay: StateLayout, S: np.ndarray, R
         wgt = np.ones(int(plain.sum()))
         for code in np.unique(kcode[kcode > 0]):
             m = kcode == code
-            name = _KERNEL_NAMES[int(code)]
-            c1 = R.kc[idx][plain][m]
-            if name == one_sided.NAME:
-                wgt[m] = one_sided.weight(u[m], c1, R.kc2[idx][plain][m])
-            else:
-                wgt[m] = K.weight(name, u[m], c1)
+            wgt[m] = _KERNEL_ROWS[int(code)].weight(u[m], R.kc[idx][plain][m],
+                                                    R.kc2[idx][plain][m])
         h[plain] = wgt / sigma ** 2
         g[plain] = wgt * fk / sigma ** 2
     return J, h, g, f0
@@ -516,12 +510,12 @@ def run_window(p: LocalizationProblem, rec: OnlineRecord) -> None:
     prev: EpochState | None = None
     anchor = None
     t_chain = float(ep.times[p.first_fix])
-    fit_window = callable(getattr(p.noise, "observe_window", None))
-    fit_delayed = callable(getattr(p.noise, "observe_delayed", None))
-    warm_model = warmup_noise(p.noise, _GAUSSIAN)
+    fit_window = p.noise.uses_window
+    fit_delayed = p.noise.uses_delayed
+    warm_model = p.noise.warmup_noise() or _GAUSSIAN
 
     def drop_before(j: int, marginalise: bool = True) -> None:
-        mixtures = mixtures_of(p.noise)
+        mixtures = p.noise.mixtures()
         while w.first < j:
             rec.smooth[w.first] = w.S[0, 0:3]
             if fit_delayed and marginalise:
@@ -531,7 +525,7 @@ def run_window(p: LocalizationProblem, rec: OnlineRecord) -> None:
                     k0 = w.first
                     ctx = EpochContext(k0, float(ep.times[k0]), ep.sv_id[ridx], ep.gnss[ridx],
                                        ep.sigma_m[ridx])
-                    observe_delayed(p.noise, ctx, w.residuals(oldest))
+                    p.noise.observe_delayed(ctx, w.residuals(oldest))
             if marginalise and w.n > 1:
                 try:
                     w.marginalise_first(mixtures)
@@ -572,7 +566,7 @@ def run_window(p: LocalizationProblem, rec: OnlineRecord) -> None:
         bridged = e.n_used < s.min_sats
         failed = False
         try:
-            mixtures = mixtures_of(p.noise)
+            mixtures = p.noise.mixtures()
             w.solve(s.window_iterations, mixtures)
             est = w.state(k)
             # adaptive models: re-choose the newest epoch's hypotheses at the solution, as the
@@ -614,8 +608,8 @@ def run_window(p: LocalizationProblem, rec: OnlineRecord) -> None:
             used = times <= t - s.mixture_fit_delay_s
             if used.any():
                 ridx = w.R.ridx[used]
-                observe_window(p.noise, times[used], ep.gnss[ridx], ep.sigma_m[ridx],
-                               w.residuals(used))
+                p.noise.observe_window(times[used], ep.gnss[ridx], ep.sigma_m[ridx],
+                                       w.residuals(used))
         rec.close_epoch(e, est, None if prev is None else prev.x, t0, c0)
         prev = est
         anchor = p.update_anchor(anchor, k, est.v)

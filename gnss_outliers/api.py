@@ -241,7 +241,7 @@ class LocalizationResult:
     cached: bool = False
 
 
-def localize(dataset: Dataset | str, variant: str = "gaussian", model=None,
+def localize(dataset: Dataset | str, variant: str | None = None, model=None,
              strategy: str | None = None, *, predictions: str | Path | None = None,
              online: bool = True, settings: dict | None = None,
              strategy_settings: dict | None = None,
@@ -251,7 +251,9 @@ def localize(dataset: Dataset | str, variant: str = "gaussian", model=None,
     ``models:/NAME@ALIAS``) or ``predictions`` (a PREDICTIONS Parquet file) the closed loop
     applies ``strategy`` (``exclude`` when not given; ``inflate``, ``correct``, ``prior``).
     ``settings`` override LocalizerSettings by name, ``strategy_settings`` StrategySettings
-    (e.g. ``{"threshold": 0.6, "missing": "exclude"}``); ``online=False`` solves in batch."""
+    (e.g. ``{"threshold": 0.6, "missing": "exclude"}``); ``online=False`` solves in batch.
+    Without ``variant``: the registry's ``DEFAULT_VARIANT``."""
+    variant = variant or localize_stage.DEFAULT_VARIANT
     ds = _as_dataset(dataset)
     ctx = ds.context
     loc = ctx.config.stages.localize

@@ -52,6 +52,8 @@ NOISE_MODELS = ("gaussian", *registry.MIXTURE_VARIANTS)
 ROW_FIELDS = ("err2d_mean_m", "err2d_std_m", "err2d_p95_m", "availability", "diverged_epochs",
               "solve_ms_mean", "solve_ms_std")
 MAX_EVENTS = 50
+#: the variant a run gets without one (``registry.DEFAULT_VARIANT``)
+DEFAULT_VARIANT = registry.DEFAULT_VARIANT
 
 
 @dataclass(frozen=True)
@@ -406,8 +408,8 @@ def kernel_table(results: list[dict], dataset: str) -> pd.DataFrame:
     for r in results:
         if r["dataset"] != dataset or r["variant"] not in KERNEL_ROWS or r.get("strategy"):
             continue
-        kernel, eff = r["variant"].rsplit("_", 1)
-        row = {"efficiency_pct": int(eff), "kernel": kernel}
+        spec = registry.parse_variant(r["variant"])
+        row = {"efficiency_pct": spec.efficiency, "kernel": spec.kernel}
         seqs = r.get("sequences") or {}
         pre = "online_" if r["mode"] == "online" else ""
         for name, block in seqs.items():
@@ -421,7 +423,7 @@ def kernel_table(results: list[dict], dataset: str) -> pd.DataFrame:
     df = pd.DataFrame(rows)
     if df.empty:
         return df
-    order = {k: i for i, k in enumerate(registry.KERNELS + (registry.ONE_SIDED_KERNEL,))}
+    order = {k: i for i, k in enumerate(registry.KERNEL_NAMES)}
     df = df.sort_values(["efficiency_pct", "kernel"], ascending=[False, True],
                         key=lambda s: s.map(order) if s.name == "kernel" else s)
     return df.astype({c: float for c in df.columns if c not in ("kernel", "efficiency_pct")})
@@ -447,8 +449,9 @@ def best_mestimator(results: list[dict], dataset: str | None = None,
 def best_per_kernel(results: list[dict], dataset: str | None = None) -> dict[str, str]:
     """{kernel: its best efficiency's variant name} by overall mean 2-D error."""
     out = {}
-    for k in registry.KERNELS + (registry.ONE_SIDED_KERNEL,):
-        sub = [r for r in results if r["variant"].startswith(k + "_")]
+    for k in registry.KERNEL_NAMES:
+        sub = [r for r in results if r["variant"] in registry.NOISE_VARIANTS
+               and registry.NOISE_VARIANTS[r["variant"]].kernel == k]
         b = best_mestimator(sub, dataset, KERNEL_ROWS)
         if b:
             out[k] = b

@@ -12,23 +12,16 @@ from _synth import make_scenario
 from gnss_outliers.estimation import graph as G
 from gnss_outliers.estimation.evaluation import add_errors, summarize
 from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
-from gnss_outliers.estimation.noise_models import FactorNoise, Kernel
+from gnss_outliers.estimation.noise_models import FactorNoise, Kernel, PseudorangeNoise
 from gnss_outliers.estimation.problem import LocalizationProblem
 from gnss_outliers.features.schemas import TRAJECTORY
 
 
-class Gaussian:
+class Gaussian(PseudorangeNoise):
     name = "gaussian"
-    iterative = False
 
     def factor_noise(self, ctx, residual_m):
         return [FactorNoise(float(s)) for s in ctx.sigma_m]
-
-    def observe(self, ctx, residual_m):
-        pass
-
-    def reset(self):
-        pass
 
 
 class Tukey(Gaussian):
@@ -140,10 +133,7 @@ def test_all_weights_zero_in_epochs_is_survived():
         tr = run(obs, None, sc["wls"])
         _check(tr, tr["mode"].iloc[0], 60)
         err = add_errors(tr, sc["ground_truth"])["err2d_m"].to_numpy()
-        assert np.isfinite(err).all() and err[2:].max() < 10.0
-        # online the chain's second epoch is predicted without a velocity (one WLS fix is
-        # all a causal start has; 11.3 m with the window solver's two steps)
-        assert err[:2].max() < 15.0
+        assert np.isfinite(err).all() and err.max() < 10.0
 
 
 def test_iterative_noise_alternates_and_observes():
@@ -287,7 +277,9 @@ def test_lock_on_guard_recovers_a_redescending_kernel_online(tst_real):
         errs[frac] = summarize(to, gt)["overall"]["online_err2d_mean_m"]
         if frac is not None:
             assert any(e["event"] == "lock_on_resolved" for e in loc.events)
-    assert errs[0.5] < 8.0 and errs[None] > 1.4 * errs[0.5], errs  # measured 6.7, 11.0
+    # measured 6.7, 11.0 m before online runs were causal; 6.4, 8.2 m since (a causal start
+    # with its own clocks and drift loses the satellites less often)
+    assert errs[0.5] < 7.5 and errs[None] > 1.2 * errs[0.5], errs
 
 
 def test_restart_after_a_stop_keeps_the_direction_of_travel():

@@ -12,6 +12,7 @@ from gnss_outliers.estimation import one_sided as O
 from gnss_outliers.estimation.evaluation import add_errors
 from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
 from gnss_outliers.estimation.noise_models import EpochContext
+from gnss_outliers.estimation.registry import ONE_SIDED_EFFICIENCIES
 from gnss_outliers.estimation.variants import make_noise
 
 E = np.array([-30.0, -4.0, -1.1, -0.2, 0.0, 0.3, 0.9, 2.5, 7.0, 100.0])
@@ -36,8 +37,8 @@ def test_psi_and_dpsi_are_derivatives():
 
 def test_symmetric_limit_is_the_cauchy():
     c = K.tuning_constant("cauchy", 90)
-    assert O.clock_shift(c, c) == 0.0
-    assert O.efficiency(c, c) == pytest.approx(0.90, abs=1e-8)
+    assert K.clock_shift("lcauchy", c, c) == 0.0
+    assert K.efficiency("lcauchy", c, c) == pytest.approx(0.90, abs=1e-8)
 
 
 def _grid_efficiency(c_long, c_short):
@@ -56,20 +57,20 @@ def _grid_efficiency(c_long, c_short):
             / (O.psi(z - d, c_long, c_short) ** 2 * w).sum()), d
 
 
-@pytest.mark.parametrize("eff", O.ONE_SIDED_EFFICIENCIES)
+@pytest.mark.parametrize("eff", ONE_SIDED_EFFICIENCIES)
 def test_derived_constants_reach_their_efficiency(eff):
-    c = O.tuning_constant(eff)
-    got, shift = _grid_efficiency(c, O.short_constant())
+    c = K.tuning_constant("lcauchy", eff)
+    got, shift = _grid_efficiency(c, K.short_constant())
     assert got == pytest.approx(eff / 100, abs=1e-4)
     # the clock takes up a negative shift: long residuals pull less than short ones
-    assert shift == pytest.approx(O.clock_shift(c, O.short_constant()), abs=1e-4) and shift < 0
-    cs = [O.tuning_constant(e) for e in O.ONE_SIDED_EFFICIENCIES]
+    assert shift == pytest.approx(K.clock_shift("lcauchy", c), abs=1e-4) and shift < 0
+    cs = [K.tuning_constant("lcauchy", e) for e in ONE_SIDED_EFFICIENCIES]
     assert cs == sorted(cs, reverse=True) and cs[0] < K.tuning_constant("cauchy", 80)
 
 
 def test_unreachable_efficiency_is_refused():
     with pytest.raises(ValueError, match="not reachable"):
-        O.tuning_constant(99)
+        K.tuning_constant("lcauchy", 99)
 
 
 def test_long_pseudorange_pulls_less_than_short():
@@ -92,10 +93,10 @@ def test_long_pseudorange_pulls_less_than_short():
 
 def test_variant_uses_the_derived_constant_and_a_100_m_outlier_gets_no_weight():
     nm = make_noise("lcauchy_60")
-    assert nm.c_long == pytest.approx(O.tuning_constant(60))
+    assert nm.c == pytest.approx(K.tuning_constant("lcauchy", 60))
     f = nm.factor_noise(EpochContext.of(["G01"], [4.0]), None)[0]
     # (Robust.weight takes the norm of its argument; the kernel itself sees the sign)
-    m = O.mestimator(nm.c_long, nm.c_short)
+    m = O.mestimator(nm.c, nm.c2)
     assert m.weight(100.0 / 4.0) < 1e-3 and m.weight(-100.0 / 4.0) < 0.01
     assert m.weight(-2.0 / 4.0) > 0.95 > 0.7 > m.weight(2.0 / 4.0)
     assert f.noise is nm.factor_noise(EpochContext.of(["G09"], [4.001]), None)[0].noise  # cached
@@ -121,9 +122,9 @@ def test_localizer_beats_the_symmetric_cauchy_under_nlos_delays():
 @pytest.mark.parametrize("name", ["gmm", "mhgmm"])
 def test_mixtures_can_guard_with_the_one_sided_kernel(name):
     nm = make_noise(name, one_sided_efficiency=60)
-    c = O.tuning_constant(60)
+    c = K.tuning_constant("lcauchy", 60)
     f = nm.factor_noise(EpochContext.of(["G01"], [3.0]), None)[0]  # no fit yet: the guard
-    assert f.noise is O.robust_noise(c, O.short_constant(), 3.0)
-    assert nm.seed_noise.name == "lcauchy_60"
+    assert f.noise is K.robust_noise("lcauchy", c, 3.0)
+    assert nm.seed_noise().name == "lcauchy_60"
     paper = make_noise(name).factor_noise(EpochContext.of(["G01"], [3.0]), None)[0]
     assert paper.noise is K.robust_noise("cauchy", K.tuning_constant("cauchy", 85), 3.0)

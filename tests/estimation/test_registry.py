@@ -9,14 +9,14 @@ import pandas as pd
 import pytest
 
 from gnss_outliers.estimation import registry
-from gnss_outliers.estimation.localizer import ONLINE_SOLVER_RUNNERS
+from gnss_outliers.estimation.localizer import online_solver
 from gnss_outliers.estimation.strategies import StrategySettings, apply_strategy
 from gnss_outliers.estimation.variants import make_noise
 
 
 def test_every_registered_variant_is_built_by_make_noise_under_its_name():
-    for name, text in registry.NOISE_VARIANTS.items():
-        assert text and "\n" not in text, name
+    for name, spec in registry.NOISE_VARIANTS.items():
+        assert spec.name == name and spec.text and "\n" not in spec.text, name
         assert make_noise(name).name == name
 
 
@@ -28,8 +28,8 @@ def test_make_noise_refuses_a_name_the_registry_lacks():
 
 
 def test_online_solvers_and_runners_agree():
-    assert tuple(ONLINE_SOLVER_RUNNERS) == registry.SOLVER_NAMES
-    assert all(registry.ONLINE_SOLVERS[n] for n in registry.SOLVER_NAMES)
+    for name, spec in registry.ONLINE_SOLVERS.items():
+        assert spec.name == name and spec.text and callable(online_solver(name))
 
 
 def test_every_registered_strategy_is_applied_and_another_is_refused():
@@ -41,7 +41,7 @@ def test_every_registered_strategy_is_applied_and_another_is_refused():
                          "pr_error_pred_m": [30.0, 0.0, 0.0, 0.0, 0.0]})
     changed = {}
     for name in registry.STRATEGY_NAMES:
-        assert registry.STRATEGIES[name] and "\n" not in registry.STRATEGIES[name]
+        assert registry.STRATEGIES[name].text and "\n" not in registry.STRATEGIES[name].text
         out = apply_strategy(name, obs, pred, StrategySettings(min_sats=4))
         changed[name] = [c for c in out.columns if c not in obs.columns]
     assert all(changed.values()), changed

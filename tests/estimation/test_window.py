@@ -75,10 +75,7 @@ def test_window_survives_epochs_with_every_weight_zero():
     obs.loc[(t >= 20) & (t < 25), "pseudorange_m"] += 400.0
     tr = Localizer(Tukey(), _window()).run_online(obs, None, sc["wls"])
     _check(tr, "online", 60)
-    err = add_errors(tr, sc["ground_truth"])["err2d_m"].to_numpy()
-    assert err[2:].max() < 10.0
-    # the second epoch: a causal start knows no velocity at the first (11.3 m)
-    assert err[:2].max() < 15.0
+    assert add_errors(tr, sc["ground_truth"])["err2d_m"].max() < 10.0
 
 
 def test_window_with_an_adaptive_model_observes_every_epoch():
