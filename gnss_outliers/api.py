@@ -243,22 +243,25 @@ class LocalizationResult:
 
 def localize(dataset: Dataset | str, variant: str | None = None, model=None,
              strategy: str | None = None, *, predictions: str | Path | None = None,
-             online: bool = True, settings: dict | None = None,
+             online: bool = True, batch: bool = False, settings: dict | None = None,
              strategy_settings: dict | None = None,
              out: str | Path | None = None, force: bool = False) -> LocalizationResult:
     """Run localizer ``variant`` (``gaussian``, ``cauchy_95``, ``lcauchy_50``, a mixture, ...)
     on ``dataset``; with ``model`` (a fitted model, an artifact folder or
     ``models:/NAME@ALIAS``) or ``predictions`` (a PREDICTIONS Parquet file) the closed loop
     applies ``strategy`` (``exclude`` when not given; ``inflate``, ``correct``, ``prior``).
-    ``settings`` override LocalizerSettings by name, ``strategy_settings`` StrategySettings
-    (e.g. ``{"threshold": 0.6, "missing": "exclude"}``); ``online=False`` solves in batch.
+    ``settings`` override LocalizerSettings by name (``odometry_noise.FIELD`` for a field of
+    its odometry noise), ``strategy_settings`` StrategySettings
+    (e.g. ``{"threshold": 0.6, "missing": "exclude"}``); ``online=False`` solves in batch,
+    ``batch=True`` (online) solves in batch too (the summary's ``err2d_*`` fields).
     Without ``variant``: the registry's ``DEFAULT_VARIANT``."""
     variant = variant or localize_stage.DEFAULT_VARIANT
     ds = _as_dataset(dataset)
     ctx = ds.context
     loc = ctx.config.stages.localize
     loc_cfg = loc.model_copy(
-        update={"online": online, "localizer": {**loc.localizer, **(settings or {})},
+        update={"online": online, "batch": bool(batch and online),
+                "localizer": {**loc.localizer, **(settings or {})},
                 "strategy": {**loc.strategy, **(strategy_settings or {})}})
     cfg = ctx.config.model_copy(update={"stages": ctx.config.stages.model_copy(
         update={"localize": loc_cfg})})

@@ -130,21 +130,33 @@ def model_predictions(artifact: Path, observations: pd.DataFrame, online: bool,
 
 # --------------------------------------------------------------------------- the stage
 
+#: the prefix of a ``stages.localize.localizer`` key naming a field of the odometry noise
+ODOMETRY_PREFIX = "odometry_noise."
+
+
 def _localizer_settings(cfg: ExperimentConfig):
-    """LocalizerSettings from the config (``stages.localize.localizer`` overrides by name)."""
+    """LocalizerSettings from the config (``stages.localize.localizer`` overrides by name;
+    ``odometry_noise.FIELD`` sets a field of its ``OdometryNoise``)."""
     import dataclasses
 
+    from gnss_outliers.estimation.graph import OdometryNoise
     from gnss_outliers.estimation.localizer import LocalizerSettings
     st = cfg.stages.localize
+    plain = {k: v for k, v in st.localizer.items() if not k.startswith(ODOMETRY_PREFIX)}
+    odo = {k[len(ODOMETRY_PREFIX):]: v for k, v in st.localizer.items()
+           if k.startswith(ODOMETRY_PREFIX)}
     known = {f.name for f in dataclasses.fields(LocalizerSettings)}
-    bad = sorted(set(st.localizer) - known)
+    known_odo = {f.name for f in dataclasses.fields(OdometryNoise)}
+    bad = sorted(set(plain) - known) + sorted(ODOMETRY_PREFIX + k for k in set(odo) - known_odo)
     if bad:
         raise ConfigError(f"stages.localize.localizer: unknown setting(s) {bad}; known: "
-                          f"{sorted(known)}")
+                          f"{sorted(known)} and {ODOMETRY_PREFIX}<{', '.join(sorted(known_odo))}>")
     try:
+        if odo:
+            plain["odometry_noise"] = dataclasses.replace(OdometryNoise(), **odo)
         return LocalizerSettings(**{"use_odometry": st.odometry,
                                     "elevation_mask_deg": cfg.stages.ingest.elevation_mask_deg,
-                                    **st.localizer})
+                                    **plain})
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"stages.localize.localizer: {exc}") from None
 
@@ -265,6 +277,9 @@ def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResul
                      "scope": job.scope, "group": job.group, "train_set": job.train_set,
                      "epochs": int(len(traj)),
                      "scored_epochs": int(len(scored)), "localizer_wall_s": round(wall_s, 3),
+                     # online: this thread's CPU ms per epoch, free of other processes' load
+                     "cpu_ms_per_epoch": (float(np.mean(loc.last_cpu_ms)) if online
+                                          and loc.last_cpu_ms is not None else None),
                      **pred_info}
     if gt is not None and len(scored):
         stats = summarize(scored, gt, seqs)
