@@ -39,7 +39,7 @@ from .settings import LocalizerSettings
 def online_solver(name: str) -> Callable[[LocalizationProblem, OnlineRecord], None]:
     """The ``run(problem, record)`` of the online solver ``name`` (``registry.ONLINE_SOLVERS``,
     a name ``LocalizerSettings`` has validated)."""
-    return load(ONLINE_SOLVERS[name].runner)
+    return load(ONLINE_SOLVERS[name].ref)
 
 
 class Localizer:

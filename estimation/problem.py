@@ -34,6 +34,7 @@ from gnss_outliers.features.errors import MissingDataError
 
 from . import graph as G
 from .clock import ClockInit, init_clocks
+from .mixtures import GaussianNoise
 from .noise_models import EpochContext, FactorNoise, PseudorangeNoise
 from .settings import LocalizerSettings
 
@@ -87,6 +88,10 @@ def interpolate_wls(wls: pd.DataFrame | None, times: np.ndarray
     tw = w["time_gps_s"].to_numpy(np.float64)[ok]
     xyz = w[["x_m", "y_m", "z_m"]].to_numpy(np.float64)[ok]
     return np.column_stack([np.interp(times, tw, xyz[:, i]) for i in range(3)]), ok_at
+
+
+#: the model of an epoch too poorly observed for a robust one (``robust_min_redundancy``)
+GAUSSIAN_NOISE = GaussianNoise()
 
 
 def causal_wls(wls: pd.DataFrame | None, times: np.ndarray
@@ -348,6 +353,9 @@ class LocalizationProblem:
         mask, res0 = self.gross_mask(k, initial)
         if chained:
             mask = self.gate(k, mask, res0, noise)
+        floor = self.settings.robust_min_redundancy
+        if floor is not None and mask.any() and self.redundancy(k, mask) < floor:
+            noise = GAUSSIAN_NOISE  # too few pseudoranges to tell an outlier
         motion = (float(np.linalg.norm(initial.x - prev_x))
                   if chained and prev_x is not None else None)
         ctx = self.context(k, mask, motion)
@@ -357,6 +365,12 @@ class LocalizationProblem:
             fn = noise.factor_noise(ctx, r)
         return EpochProblem(k, float(self.ep.times[k]), initial, chained,
                             self.jump_into(k) if chained else None, mask, res0, noise, ctx, fn)
+
+    def redundancy(self, k: int, mask: np.ndarray) -> int:
+        """Pseudoranges of epoch k's rows ``mask`` beyond its unknowns (position and one
+        clock per constellation among them)."""
+        g = self.ep.gnss[self.ep.rows(k)][mask]
+        return int(mask.sum()) - 3 - len(set(g.tolist()))
 
     def record_solve_failure(self, t: float, exc: BaseException) -> None:
         """Record an online solve that failed numerically at time ``t`` as a

@@ -16,8 +16,9 @@ Extending (worked examples in ``docs/design.md``, "Extending the estimator"):
 - a noise variant: a module with a ``noise_models.PseudorangeNoise`` subclass and a
   ``VariantSpec`` line in ``_OTHER_VARIANTS`` (its factory is called with the spec's options
   and the caller's parameters);
-- an online solver: a module with ``run(problem, record)`` and a ``SolverSpec`` line;
-- a strategy: a ``strategies.Strategy`` subclass and a ``StrategySpec`` line.
+- an online solver: a module with ``run(problem, record)`` and an ``Entry`` line in
+  ``ONLINE_SOLVERS``;
+- a strategy: a ``strategies.Strategy`` subclass and an ``Entry`` line in ``STRATEGIES``.
 
 The conformance suites (``tests/estimation/test_*_conformance.py``, ``test_kernel_table.py``)
 run over every entry registered here.
@@ -155,19 +156,20 @@ def describe_variant(name: str) -> str:
 # ------------------------------------------------------------------------ online solvers
 
 @dataclass(frozen=True)
-class SolverSpec:
-    """An online solver: its name, a line of text and its ``run(problem, record)``."""
+class Entry:
+    """An online solver or a strategy: its name, a line of text and its implementation
+    (``"module:attribute"``: a solver's ``run(problem, record)``, a ``strategies.Strategy``)."""
 
     name: str
     text: str
-    runner: str
+    ref: str
 
 
-ONLINE_SOLVERS: dict[str, SolverSpec] = {s.name: s for s in (
-    SolverSpec("window", "the last window_s seconds re-solved by Gauss-Newton at every epoch, "
+ONLINE_SOLVERS: dict[str, Entry] = {s.name: s for s in (
+    Entry("window", "the last window_s seconds re-solved by Gauss-Newton at every epoch, "
                "older epochs marginalised into a prior (sparse numpy solver)",
                "window:run_window"),
-    SolverSpec("fixed_lag", "GTSAM IncrementalFixedLagSmoother (ISAM2) over the last "
+    Entry("fixed_lag", "GTSAM IncrementalFixedLagSmoother (ISAM2) over the last "
                "fixed_lag_epochs", "fixed_lag:run_fixed_lag"),
 )}
 
@@ -176,24 +178,15 @@ SOLVER_NAMES = tuple(ONLINE_SOLVERS)
 
 # ---------------------------------------------------------------------------- strategies
 
-@dataclass(frozen=True)
-class StrategySpec:
-    """A closed-loop strategy: its name, a line of text and its ``strategies.Strategy``."""
-
-    name: str
-    text: str
-    impl: str
-
-
 #: how a learned prediction enters the localizer (``strategies.py``), one line each
-STRATEGIES: dict[str, StrategySpec] = {s.name: s for s in (
-    StrategySpec("exclude", "drop the pseudoranges whose p_nlos is above the model's "
+STRATEGIES: dict[str, Entry] = {s.name: s for s in (
+    Entry("exclude", "drop the pseudoranges whose p_nlos is above the model's "
                  "threshold, keeping min_sats per epoch", "strategies:Exclude"),
-    StrategySpec("inflate", "add the expected NLOS variance (p_nlos times the predicted error "
+    Entry("inflate", "add the expected NLOS variance (p_nlos times the predicted error "
                  "squared) to each pseudorange's a-priori variance", "strategies:Inflate"),
-    StrategySpec("correct", "subtract the predicted error, weighted by p_nlos",
+    Entry("correct", "subtract the predicted error, weighted by p_nlos",
                  "strategies:Correct"),
-    StrategySpec("prior", "p_nlos as the prior of the two-hypothesis selector (MH-GMM style)",
+    Entry("prior", "p_nlos as the prior of the two-hypothesis selector (MH-GMM style)",
                  "strategies:Prior"),
 )}
 

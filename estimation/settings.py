@@ -61,6 +61,12 @@ class LocalizerSettings:
     prior_clock_sigma_m: float = 100.0
     prior_drift_sigma_mps: float = 10.0
     warm_start_gaussian: bool = True
+    #: online: an epoch whose pseudoranges exceed its unknowns (position, one clock per
+    #: constellation) by fewer than this is solved Gaussian (None: never). Without
+    #: redundancy a kernel cannot tell an outlier from geometry and only throws the geometry
+    #: away: on the HK 2021 NovAtel drives, with 4-5 satellites, the robust variants then
+    #: followed the motion model 200 m off for tens of seconds (docs/localizer.md).
+    robust_min_redundancy: int | None = 2
     #: online: Gaussian pseudoranges for this long after a (re)start of the smoother, the
     #: online counterpart of the batch's Gaussian warm start (a robust kernel started far
     #: off down-weights every satellite alike and follows the motion model for tens of s)

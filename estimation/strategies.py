@@ -248,7 +248,7 @@ def strategy_of(name: str) -> Strategy:
     except KeyError:
         raise ValueError(f"unknown strategy '{name}'; valid: {', '.join(STRATEGY_NAMES)}"
                          ) from None
-    return load(spec.impl)()
+    return load(spec.ref)()
 
 
 class PriorNoise(PseudorangeNoise):

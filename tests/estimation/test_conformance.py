@@ -248,7 +248,7 @@ def test_strategy_contract(name):
 
 
 def test_every_strategy_impl_is_registered_once():
-    impls = [registry.STRATEGIES[n].impl for n in registry.STRATEGY_NAMES]
+    impls = [registry.STRATEGIES[n].ref for n in registry.STRATEGY_NAMES]
     assert len(set(impls)) == len(impls)
     with pytest.raises(ValueError, match="unknown strategy 'drop'; valid: exclude"):
         strategy_of("drop")

@@ -326,3 +326,24 @@ def test_a_failed_solve_is_an_event_and_a_bug_is_raised():
     with pytest.raises(TypeError):
         LocalizationProblem.record_solve_failure(p, 13.0, TypeError("a bug"))
     assert len(p.events) == 1
+
+
+def test_an_epoch_without_redundancy_is_solved_gaussian():
+    """Position and one clock per constellation are the unknowns of an epoch: with fewer
+    than ``robust_min_redundancy`` pseudoranges beyond them a robust kernel cannot tell an
+    outlier and is not used (the epoch is Gaussian); with more, the variant's kernel is."""
+    from gnss_outliers.estimation.variants import make_noise
+
+    sc = make_scenario(seed=12, n_epochs=20)
+    obs = sc["observations"].copy()
+    t = obs["time_gps_s"] - obs["time_gps_s"].min()
+    few = (t >= 10) & ~obs["sv_id"].isin(["G01", "G02", "G03", "G04", "C01", "C02"])
+    obs["exclude"] = few  # 6 pseudoranges, 5 unknowns: redundancy 1
+    for floor, robust_at_10 in ((2, False), (1, True), (None, True)):
+        loc = Localizer(make_noise("lcauchy_50"), LocalizerSettings(robust_min_redundancy=floor))
+        p = loc.problem(obs, None, sc["wls"])
+        e5 = p.epoch(5, p.wls_state(5), False, p.noise)
+        e10 = p.epoch(10, p.wls_state(10), False, p.noise)
+        assert p.redundancy(10, e10.mask) == 1 and p.redundancy(5, e5.mask) == 14 - 5
+        assert e5.noise.name == "lcauchy_50"
+        assert (e10.noise.name == "lcauchy_50") == robust_at_10
