@@ -234,8 +234,9 @@ class LocalizeStage(_Strict):
     online: bool = True
     batch: bool = Field(False, description="with online: also run batch (summary gets both)")
     odometry: bool = True
-    localizer: dict[str, float | int | bool | str] = Field(
-        default_factory=dict, description="LocalizerSettings overrides, e.g. fixed_lag_s")
+    localizer: dict[str, float | int | bool | str | None] = Field(
+        default_factory=dict, description="LocalizerSettings overrides, e.g. fixed_lag_s "
+        "(null for a setting that can be off, e.g. innovation_gate_m)")
     strategy: dict[str, float | int | bool | str | None] = Field(
         default_factory=dict, description="closed loop: StrategySettings overrides, e.g. "
         "threshold, min_sats, missing (what a pseudorange without a prediction gets)")
