@@ -4,12 +4,17 @@
 # `reader` names a catalog reader (features/readers/__init__.py: READERS), which says the file
 # roles it requires and accepts and the `options` it takes. receiver / place / city are the
 # dataset's properties (cross-evaluation groups by them; the features table carries them).
+# `drive` names the recording: datasets recorded together, on one vehicle at one time, share
+# one (the three UrbanNav 2021 receivers of a place; the three preprocessings of the smartLoc
+# Berlin drive). No out-of-distribution split trains on a dataset of its test set's drive;
+# time blocks cut every dataset of a drive at the same GPS times. Unset: a drive of its own.
 datasets:
   urbannav_hk_tst:
     reader: rinex
     receiver: ublox_m8t
     place: hk_tst
     city: hong_kong
+    licence: "UrbanNav (PolyU IPNL), as shipped in GraphGNSSLib (GPLv3 repository); cite UrbanNav"
     description: UrbanNav Hong Kong Tsim Sha Tsui, u-blox M8T, 1 Hz, deep urban (2019-04-28)
     source: >-
       UrbanNav-HK-Data20190428 (PolyU IPNL), as shipped in github.com/weisongwen/GraphGNSSLib,
@@ -19,7 +24,8 @@ datasets:
       nav: [urbannav_hk_tst_20190428/hksc1180.19n, urbannav_hk_tst_20190428/hksc1180.19b]
       ground_truth: urbannav_hk_tst_20190428/groundTruth_TST.csv
     constellations: [G, C]
-    # ground truth covers TOW 46701-47185 of GPS week 2051; the file starts at TOW 45874
+    # the whole file (TOW 45874-47633 of GPS week 2051; ingest keeps the epochs inside);
+    # ground truth covers TOW 46701-47185 only
     time_span_gps_s: [1240490674.0, 1240492433.0]
     sequences:
       tst_gt_first_half: [827.0, 1070.0]
@@ -29,6 +35,8 @@ datasets:
     receiver: ublox_m8t
     place: berlin_potsdamer_platz
     city: berlin
+    licence: "CC BY-SA 4.0 (smartLoc, TU Chemnitz)"
+    drive: smartloc_berlin_potsdamer_platz
     description: smartLoc Berlin Potsdamer Platz, libRSF preprocessing, ~5 Hz, GPS+GLONASS, dense urban
     source: >-
       smartLoc (TU Chemnitz, CC BY-SA 4.0) via github.com/TUC-ProAut/libRSF datasets/smartLoc;
@@ -48,6 +56,8 @@ datasets:
     receiver: ublox_m8t
     place: berlin_potsdamer_platz
     city: berlin
+    licence: "CC BY-SA 4.0 (smartLoc, TU Chemnitz)"
+    drive: smartloc_berlin_potsdamer_platz
     description: >-
       smartLoc Berlin Potsdamer Platz from the raw files, 5 Hz, GPS+GLONASS, dense urban: RINEX
       2.11 + broadcast orbits, NovAtel truth, odometry, the city-model NLOS label of every
@@ -73,6 +83,8 @@ datasets:
     receiver: ublox_m8t
     place: berlin_potsdamer_platz
     city: berlin
+    licence: "CC BY-SA 4.0 (smartLoc, TU Chemnitz)"
+    drive: smartloc_berlin_potsdamer_platz
     description: smartLoc Berlin Potsdamer Platz, RTKLIB preprocessing (range3 lines)
     source: smartLoc (TU Chemnitz, CC BY-SA 4.0) via github.com/TUC-ProAut/libRSF datasets/smartLoc-RTKLIB
     files:
@@ -95,6 +107,8 @@ datasets:
     receiver: ublox_f9p
     place: hk_tst
     city: hong_kong
+    licence: "UrbanNav (PolyU IPNL; MIT repository, other copies CC BY-NC-SA 4.0): research use, cite UrbanNav"
+    drive: urbannav_hk2021_tst
     description: UrbanNav Hong Kong 2021 Tsim Sha Tsui, medium urban (2021-05-17), u-blox F9P, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
       UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
@@ -114,6 +128,8 @@ datasets:
     receiver: xiaomi_mi8
     place: hk_tst
     city: hong_kong
+    licence: "UrbanNav (PolyU IPNL; MIT repository, other copies CC BY-NC-SA 4.0): research use, cite UrbanNav"
+    drive: urbannav_hk2021_tst
     description: UrbanNav Hong Kong 2021 Tsim Sha Tsui, medium urban (2021-05-17), Xiaomi Mi 8 phone, GPS only, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
       UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
@@ -133,6 +149,8 @@ datasets:
     receiver: novatel
     place: hk_tst
     city: hong_kong
+    licence: "UrbanNav (PolyU IPNL; MIT repository, other copies CC BY-NC-SA 4.0): research use, cite UrbanNav"
+    drive: urbannav_hk2021_tst
     description: UrbanNav Hong Kong 2021 Tsim Sha Tsui, medium urban (2021-05-17), NovAtel, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
       UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
@@ -152,6 +170,8 @@ datasets:
     receiver: ublox_f9p
     place: hk_wp
     city: hong_kong
+    licence: "UrbanNav (PolyU IPNL; MIT repository, other copies CC BY-NC-SA 4.0): research use, cite UrbanNav"
+    drive: urbannav_hk2021_wp
     description: UrbanNav Hong Kong 2021 Whampoa, deep urban (2021-05-21), u-blox F9P, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
       UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
@@ -171,6 +191,8 @@ datasets:
     receiver: xiaomi_mi8
     place: hk_wp
     city: hong_kong
+    licence: "UrbanNav (PolyU IPNL; MIT repository, other copies CC BY-NC-SA 4.0): research use, cite UrbanNav"
+    drive: urbannav_hk2021_wp
     description: UrbanNav Hong Kong 2021 Whampoa, deep urban (2021-05-21), Xiaomi Mi 8 phone, GPS only, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
       UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
@@ -190,6 +212,8 @@ datasets:
     receiver: novatel
     place: hk_wp
     city: hong_kong
+    licence: "UrbanNav (PolyU IPNL; MIT repository, other copies CC BY-NC-SA 4.0): research use, cite UrbanNav"
+    drive: urbannav_hk2021_wp
     description: UrbanNav Hong Kong 2021 Whampoa, deep urban (2021-05-21), NovAtel, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
       UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
@@ -209,6 +233,8 @@ datasets:
     receiver: xiaomi_mi8
     place: hk_mk
     city: hong_kong
+    licence: "UrbanNav (PolyU IPNL; MIT repository, other copies CC BY-NC-SA 4.0): research use, cite UrbanNav"
+    drive: urbannav_hk2021_mk
     description: UrbanNav Hong Kong 2021 Mongkok, harsh urban (2021-05-18), Xiaomi Mi 8 phone, GPS only, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
       UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
@@ -226,6 +252,8 @@ datasets:
     receiver: novatel
     place: hk_mk
     city: hong_kong
+    licence: "UrbanNav (PolyU IPNL; MIT repository, other copies CC BY-NC-SA 4.0): research use, cite UrbanNav"
+    drive: urbannav_hk2021_mk
     description: UrbanNav Hong Kong 2021 Mongkok, harsh urban (2021-05-18), NovAtel, 1 Hz, per-row 3-D-map LOS/NLOS labels
     source: >-
       UrbanNav (PolyU IPNL); labelled tables from github.com/ZhengdaoLI0602/FYP (Feature
@@ -243,6 +271,7 @@ datasets:
     receiver: pixel5
     place: mountain_view
     city: mountain_view
+    licence: "GSDC terms (Google), republished in an Apache-2.0 repository"
     description: >-
       Google Smartphone Decimeter Challenge 2021, 2021-04-28-US-MTV-1, Pixel 5 phone, suburban
       Mountain View, 1 Hz, GPS L1 C/A (only GPS navigation is there), threshold labels
@@ -267,6 +296,7 @@ datasets:
     receiver: synthetic
     place: synthetic_dense
     city: synthetic
+    licence: "generated by the package (MIT)"
     description: generated dense urban drive (tall buildings, narrow streets; Hong Kong-like)
     source: generated by the package, no files needed
     constellations: [G, E, C]
@@ -281,6 +311,7 @@ datasets:
     receiver: synthetic
     place: synthetic_suburban
     city: synthetic
+    licence: "generated by the package (MIT)"
     description: generated suburban drive (low buildings, wide streets; Berlin-like place)
     source: generated by the package, no files needed
     constellations: [G, E, C]
@@ -295,6 +326,7 @@ datasets:
     receiver: synthetic
     place: synthetic_open
     city: synthetic
+    licence: "generated by the package (MIT)"
     description: generated open-sky drive (sparse low buildings)
     source: generated by the package, no files needed
     constellations: [G, E, C]
