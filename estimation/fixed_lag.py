@@ -20,8 +20,7 @@ import numpy as np
 
 from . import graph as G
 from .mixtures import GaussianNoise
-from .noise_models import warmup_noise
-from .problem import EpochProblem, EpochState, LocalizationProblem, OnlineRecord
+from .problem import SOLVE_ERRORS, EpochProblem, EpochState, LocalizationProblem, OnlineRecord
 
 _GAUSSIAN = GaussianNoise()
 
@@ -52,24 +51,26 @@ def run_fixed_lag(p: LocalizationProblem, rec: OnlineRecord) -> None:
     s, ep = p.settings, p.ep
     box = _Smoother(p)
     sm = None
-    first_k = 0   # first epoch of the current smoother
+    first_k = p.first_fix   # first epoch of the current smoother
     prev: EpochState | None = None
     anchor = None
     pending: dict[int, float] = {}  # epoch -> stamp, still inside the window
-    t_chain = float(ep.times[0])
-    warm_model = warmup_noise(p.noise, _GAUSSIAN)
+    t_chain = float(ep.times[p.first_fix])
+    warm_model = p.noise.warmup_noise() or _GAUSSIAN
 
     def harvest(k_now, force=False):
+        """The estimates of the pending epochs about to leave the smoother (all: force)."""
         t_now = box.stamp(k_now)
-        for j in list(pending):
-            if force or pending[j] < t_now - box.lag + 1.0:
-                try:
-                    rec.smooth[j] = sm.calculateEstimatePoint3(G.X(j))
-                except Exception:  # noqa: BLE001 - already marginalised
-                    pass
-                del pending[j]
+        due = [j for j in pending if force or pending[j] < t_now - box.lag + 1.0]
+        if not due:
+            return
+        values = sm.calculateEstimate()
+        for j in due:
+            if values.exists(G.X(j)):  # else already marginalised: no delayed estimate
+                rec.smooth[j] = values.atPoint3(G.X(j))
+            del pending[j]
 
-    for k in range(ep.n):
+    for k in range(p.first_fix, ep.n):
         t = ep.times[k]
         t0 = time.perf_counter()
         c0 = time.thread_time()
@@ -110,10 +111,10 @@ def run_fixed_lag(p: LocalizationProblem, rec: OnlineRecord) -> None:
             est = p.read(sm.calculateEstimate(), k)
             if noise.iterative and e.mask.any():
                 est = _noise_rounds(p, sm, e, est)
-            if noise is not warm_model and noise.name != "gaussian" and p.locked_on(e, est):
+            if noise.name != "gaussian" and p.locked_on(e, est):
                 p.events.append({"event": "lock_on_resolved", "time_gps_s": float(t)})
                 est = _resolve_epoch(p, sm, e, est)
-        except Exception as exc:  # noqa: BLE001 - a failed solve must not stop the run
+        except SOLVE_ERRORS as exc:  # a numerical failure must not stop the run; a bug must
             p.record_solve_failure(t, exc)
             # The smoother may be inconsistent now: restart it from the prediction.
             sm = box.new()

@@ -35,17 +35,15 @@ from gnss_outliers.features.constants import C_MPS, OMEGA_E_RADPS
 
 from . import graph as G
 from . import kernels as K
-from . import one_sided
 from .mixtures import GaussianNoise
-from .noise_models import (EpochContext, mixtures_of, observe_delayed,
-                           observe_window, warmup_noise)
-from .problem import EpochProblem, EpochState, LocalizationProblem, OnlineRecord
+from .noise_models import EpochContext
+from .registry import KERNEL_NAMES
+from .problem import SOLVE_ERRORS, EpochProblem, EpochState, LocalizationProblem, OnlineRecord
 
 _GAUSSIAN = GaussianNoise()
-#: kernel name -> code of the row arrays
-KERNEL_CODES = {"gaussian": 0, **{k: i + 1 for i, k in enumerate(K.KERNELS)},
-                one_sided.NAME: len(K.KERNELS) + 1}
-_KERNEL_NAMES = {v: k for k, v in KERNEL_CODES.items()}
+#: kernel name -> code of the row arrays (0: Gaussian; every row of the kernel table)
+KERNEL_CODES = {"gaussian": 0, **{k: i + 1 for i, k in enumerate(KERNEL_NAMES)}}
+_KERNEL_ROWS = {i + 1: K.KERNEL_TABLE[k] for i, k in enumerate(KERNEL_NAMES)}
 
 
 class StateLayout:
@@ -129,7 +127,7 @@ def link_factors(p: LocalizationProblem, lay: StateLayout, k: int, jump_m: float
             rows.add([(b1, 1.0), (b0, -1.0), (d0, -dt)], jump_m, pn.jump_sigma_m)
             if g != p.ref:
                 rows.add([(b1, 1.0), (ns + 7 + lay.gnss.index(p.ref), -1.0)],
-                         p.isb.get(g, 0.0), pn.isb_sigma_m)
+                         p.isb_at(k).get(g, 0.0), pn.isb_sigma_m)
     rows.add([(d1, 1.0), (d0, -1.0)], 0.0, sig_d)
     step = p.odometry_step(k - 1, k, direction)
     distance = None
@@ -245,7 +243,7 @@ class RowSpecs:
                                    for f in fn]),
                 "kcode": np.array([KERNEL_CODES[k.name] for k in kern], np.int64),
                 "kc": np.array([k.c for k in kern], np.float64),
-                "kc2": np.array([k.c_short for k in kern], np.float64),
+                "kc2": np.array([k.second for k in kern], np.float64),
                 "mix": np.array(mix, np.int64),
                 "sw_shift": np.array([nan if f.switch is None else f.switch.shift_m for f in fn]),
                 "sw_sigma": np.array([nan if f.switch is None else f.switch.sigma_m for f in fn]),
@@ -325,12 +323,8 @@ def pseudorange_terms(p: LocalizationProblem, lay: StateLayout, S: np.ndarray, R
         wgt = np.ones(int(plain.sum()))
         for code in np.unique(kcode[kcode > 0]):
             m = kcode == code
-            name = _KERNEL_NAMES[int(code)]
-            c1 = R.kc[idx][plain][m]
-            if name == one_sided.NAME:
-                wgt[m] = one_sided.weight(u[m], c1, R.kc2[idx][plain][m])
-            else:
-                wgt[m] = K.weight(name, u[m], c1)
+            wgt[m] = _KERNEL_ROWS[int(code)].weight(u[m], R.kc[idx][plain][m],
+                                                    R.kc2[idx][plain][m])
         h[plain] = wgt / sigma ** 2
         g[plain] = wgt * fk / sigma ** 2
     return J, h, g, f0
@@ -343,7 +337,7 @@ class Window:
         self.p = p
         self.lay = StateLayout(p.gnss)
         self.keys: list[str] = []
-        self.start(0, p.wls_state(0))
+        self.start(p.first_fix, p.wls_state(p.first_fix))
 
     def start(self, k: int, st: EpochState) -> None:
         """A new chain at epoch k with its loose priors (no pseudorange rows)."""
@@ -515,13 +509,13 @@ def run_window(p: LocalizationProblem, rec: OnlineRecord) -> None:
     w = Window(p)
     prev: EpochState | None = None
     anchor = None
-    t_chain = float(ep.times[0])
-    fit_window = callable(getattr(p.noise, "observe_window", None))
-    fit_delayed = callable(getattr(p.noise, "observe_delayed", None))
-    warm_model = warmup_noise(p.noise, _GAUSSIAN)
+    t_chain = float(ep.times[p.first_fix])
+    fit_window = p.noise.uses_window
+    fit_delayed = p.noise.uses_delayed
+    warm_model = p.noise.warmup_noise() or _GAUSSIAN
 
     def drop_before(j: int, marginalise: bool = True) -> None:
-        mixtures = mixtures_of(p.noise)
+        mixtures = p.noise.mixtures()
         while w.first < j:
             rec.smooth[w.first] = w.S[0, 0:3]
             if fit_delayed and marginalise:
@@ -531,7 +525,7 @@ def run_window(p: LocalizationProblem, rec: OnlineRecord) -> None:
                     k0 = w.first
                     ctx = EpochContext(k0, float(ep.times[k0]), ep.sv_id[ridx], ep.gnss[ridx],
                                        ep.sigma_m[ridx])
-                    observe_delayed(p.noise, ctx, w.residuals(oldest))
+                    p.noise.observe_delayed(ctx, w.residuals(oldest))
             if marginalise and w.n > 1:
                 try:
                     w.marginalise_first(mixtures)
@@ -544,7 +538,7 @@ def run_window(p: LocalizationProblem, rec: OnlineRecord) -> None:
             else:
                 w.first += 1
 
-    for k in range(ep.n):
+    for k in range(p.first_fix, ep.n):
         t = ep.times[k]
         t0 = time.perf_counter()
         c0 = time.thread_time()
@@ -554,7 +548,8 @@ def run_window(p: LocalizationProblem, rec: OnlineRecord) -> None:
             t_chain = t
         # Adaptive models: Gaussian (or their own warm-up model) for online_warmup_s after
         # a (re)start, so that their windows start clean. Static kernels need no warm-up
-        # here, the re-solved window recovers them.
+        # here, the re-solved window recovers them (a Gaussian start on Berlin: first 100 s,
+        # one-sided Cauchy 50 %, 7.7 -> 11.9 m).
         warm = p.noise.iterative and t - t_chain < s.online_warmup_s
         e = p.epoch(k, initial, chained, warm_model if warm else p.noise,
                     None if prev is None else prev.x)
@@ -571,7 +566,7 @@ def run_window(p: LocalizationProblem, rec: OnlineRecord) -> None:
         bridged = e.n_used < s.min_sats
         failed = False
         try:
-            mixtures = mixtures_of(p.noise)
+            mixtures = p.noise.mixtures()
             w.solve(s.window_iterations, mixtures)
             est = w.state(k)
             # adaptive models: re-choose the newest epoch's hypotheses at the solution, as the
@@ -586,10 +581,10 @@ def run_window(p: LocalizationProblem, rec: OnlineRecord) -> None:
                 w.add_rows(e)
                 w.solve(s.window_iterations, mixtures)
                 est = w.state(k)
-            if not warm and e.noise.name != "gaussian" and p.locked_on(e, est):
+            if e.noise.name != "gaussian" and p.locked_on(e, est):
                 p.events.append({"event": "lock_on_resolved", "time_gps_s": float(t)})
                 est = resolve_epoch(p, w, e, mixtures)
-        except Exception as exc:  # noqa: BLE001 - a failed solve must not stop the run
+        except SOLVE_ERRORS as exc:  # a numerical failure must not stop the run; a bug must
             p.record_solve_failure(t, exc)
             est = initial
             failed = bridged = True
@@ -613,8 +608,8 @@ def run_window(p: LocalizationProblem, rec: OnlineRecord) -> None:
             used = times <= t - s.mixture_fit_delay_s
             if used.any():
                 ridx = w.R.ridx[used]
-                observe_window(p.noise, times[used], ep.gnss[ridx], ep.sigma_m[ridx],
-                               w.residuals(used))
+                p.noise.observe_window(times[used], ep.gnss[ridx], ep.sigma_m[ridx],
+                                       w.residuals(used))
         rec.close_epoch(e, est, None if prev is None else prev.x, t0, c0)
         prev = est
         anchor = p.update_anchor(anchor, k, est.v)

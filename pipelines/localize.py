@@ -51,6 +51,7 @@ log = logging.getLogger("gnss_outliers")
 
 # the estimator (GTSAM) and the predictor (onnxruntime) load with the first run
 evaluation = lazy_module("gnss_outliers.estimation.evaluation")
+graph = lazy_module("gnss_outliers.estimation.graph")
 localizer = lazy_module("gnss_outliers.estimation.localizer")
 predictor = lazy_module("gnss_outliers.estimation.predictor")
 strategies = lazy_module("gnss_outliers.estimation.strategies")
@@ -61,6 +62,8 @@ NOISE_MODELS = ("gaussian", *registry.MIXTURE_VARIANTS)
 ROW_FIELDS = ("err2d_mean_m", "err2d_std_m", "err2d_p95_m", "availability", "diverged_epochs",
               "solve_ms_mean", "solve_ms_std")
 MAX_EVENTS = 50
+#: the variant a run gets without one (``registry.DEFAULT_VARIANT``)
+DEFAULT_VARIANT = registry.DEFAULT_VARIANT
 
 
 @dataclass(frozen=True)
@@ -136,21 +139,41 @@ def model_predictions(artifact: Artifact | Path, observations: pd.DataFrame, onl
 
 # --------------------------------------------------------------------------- the stage
 
+#: the prefix of a ``stages.localize.localizer`` key naming a field of the odometry noise
+ODOMETRY_PREFIX = "odometry_noise."
+
+
 def _localizer_settings(cfg: ExperimentConfig):
-    """LocalizerSettings from the config (``stages.localize.localizer`` overrides by name)."""
+    """LocalizerSettings from the config (``stages.localize.localizer`` overrides by name;
+    ``odometry_noise.FIELD`` sets a field of its ``OdometryNoise``)."""
     LocalizerSettings = localizer.LocalizerSettings
+    OdometryNoise = graph.OdometryNoise
     st = cfg.stages.localize
+    plain = {k: v for k, v in st.localizer.items() if not k.startswith(ODOMETRY_PREFIX)}
+    odo = {k[len(ODOMETRY_PREFIX):]: v for k, v in st.localizer.items()
+           if k.startswith(ODOMETRY_PREFIX)}
     known = {f.name for f in dataclasses.fields(LocalizerSettings)}
-    bad = sorted(set(st.localizer) - known)
+    known_odo = {f.name for f in dataclasses.fields(OdometryNoise)}
+    bad = sorted(set(plain) - known) + sorted(ODOMETRY_PREFIX + k for k in set(odo) - known_odo)
     if bad:
         raise ConfigError(f"stages.localize.localizer: unknown setting(s) {bad}; known: "
-                          f"{sorted(known)}")
+                          f"{sorted(known)} and {ODOMETRY_PREFIX}<{', '.join(sorted(known_odo))}>")
     try:
+        if odo:
+            plain["odometry_noise"] = dataclasses.replace(OdometryNoise(), **odo)
         return LocalizerSettings(**{"use_odometry": st.odometry,
                                     "elevation_mask_deg": cfg.stages.ingest.elevation_mask_deg,
-                                    **st.localizer})
+                                    **plain})
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"stages.localize.localizer: {exc}") from None
+
+
+def strategy_settings(cfg: ExperimentConfig):
+    """StrategySettings from the config (``stages.localize.strategy`` overrides by name)."""
+    try:
+        return strategies.StrategySettings.from_dict(cfg.stages.localize.strategy)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"stages.localize.strategy: {exc}") from None
 
 
 def heldout_times(ctx: DatasetContext) -> np.ndarray:
@@ -211,7 +234,7 @@ def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResul
                 obs["time_gps_s"].nunique(), 1)
         pred_info["rows_predicted"] = int(len(preds))
         pred_info["mean_p_nlos"] = float(preds["p_nlos"].mean()) if len(preds) else float("nan")
-    st = strategies.StrategySettings()
+    st = strategy_settings(cfg)
     noise = strategies.make_strategy_noise(job.variant, job.strategy, st)
     adjust = None
     if preds is not None:
@@ -219,13 +242,18 @@ def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResul
         def adjust(o, _p=preds, _s=job.strategy):
             return strategies.apply_strategy(_s, o, _p, st, model_threshold=threshold)
 
+        adjusted = adjust(obs)
+        n_missing = int(adjusted[strategies.MISSING_COLUMN].sum())
+        pred_info["missing_predictions"] = n_missing
+        pred_info["missing_prediction_policy"] = st.missing
+        if n_missing:
+            log.warning("%s: %d of %d pseudoranges have no prediction; policy '%s'",
+                        ctx.name, n_missing, len(adjusted), st.missing)
         if job.strategy == "prior":
-            prior_obs = strategies.apply_strategy("prior", obs, preds, st)
-            noise.set_priors(prior_obs["time_gps_s"].to_numpy(), prior_obs["sv_id"].to_numpy(),
-                             prior_obs[strategies.PRIOR_COLUMN].to_numpy())
-        if job.strategy == "exclude":
-            n_ex = int(strategies.apply_strategy("exclude", obs, preds, st,
-                                                 threshold)["exclude"].sum())
+            noise.set_priors(adjusted["time_gps_s"].to_numpy(), adjusted["sv_id"].to_numpy(),
+                             adjusted[strategies.PRIOR_COLUMN].to_numpy())
+        if "exclude" in adjusted:
+            n_ex = int(adjusted["exclude"].fillna(False).to_numpy(bool).sum())
             pred_info["excluded_rows"] = n_ex
             pred_info["excluded_fraction"] = n_ex / max(len(obs), 1)
     loc = localizer.Localizer(noise, _localizer_settings(cfg), adjust=adjust)
@@ -249,6 +277,9 @@ def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResul
                      "scope": job.scope, "group": job.group, "train_set": job.train_set,
                      "epochs": int(len(traj)),
                      "scored_epochs": int(len(scored)), "localizer_wall_s": round(wall_s, 3),
+                     # online: this thread's CPU ms per epoch, free of other processes' load
+                     "cpu_ms_per_epoch": (float(np.mean(loc.last_cpu_ms)) if online
+                                          and loc.last_cpu_ms is not None else None),
                      **pred_info}
     if gt is not None and len(scored):
         stats = evaluation.summarize(scored, gt, seqs)
@@ -295,6 +326,16 @@ def localize(ctx: DatasetContext, job: LocalizeJob) -> StageResult:
     if (job.model or job.predictions) and not job.strategy:
         raise ConfigError("--model/--predictions need --strategy (exclude, inflate, correct, "
                           "prior)")
+    # a bad name or setting fails before any work
+    try:
+        registry.describe_variant(job.variant)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    if job.strategy and job.strategy not in registry.STRATEGIES:
+        raise ConfigError(f"unknown strategy '{job.strategy}'; valid: "
+                          f"{', '.join(registry.STRATEGY_NAMES)}")
+    _localizer_settings(cfg)
+    strategy_settings(cfg)
     ing_res = ingest(ctx)
     artifact = resolve_model(ctx.pipeline, job.model) if job.model else None
     key = {"ingest": stage_digest(ing_res), "variant": job.variant, "strategy": job.strategy,

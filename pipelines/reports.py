@@ -92,7 +92,8 @@ def kernel_table(results: list[dict], dataset: str) -> pd.DataFrame:
     for r in results:
         if r["dataset"] != dataset or r["variant"] not in KERNEL_ROWS or r.get("strategy"):
             continue
-        kernel, eff = r["variant"].rsplit("_", 1)
+        spec = registry.parse_variant(r["variant"])
+        kernel, eff = spec.kernel, spec.efficiency
         row = {"efficiency_pct": int(eff), "kernel": kernel}
         seqs = r.get("sequences") or {}
         pre = "online_" if r["mode"] == "online" else ""
@@ -107,7 +108,7 @@ def kernel_table(results: list[dict], dataset: str) -> pd.DataFrame:
     df = pd.DataFrame(rows)
     if df.empty:
         return df
-    order = {k: i for i, k in enumerate(registry.KERNELS + (registry.ONE_SIDED_KERNEL,))}
+    order = {k: i for i, k in enumerate(registry.KERNEL_NAMES)}
     df = df.sort_values(["efficiency_pct", "kernel"], ascending=[False, True],
                         key=lambda s: s.map(order) if s.name == "kernel" else s)
     return df.astype({c: float for c in df.columns if c not in ("kernel", "efficiency_pct")})
@@ -133,8 +134,9 @@ def best_mestimator(results: list[dict], dataset: str | None = None,
 def best_per_kernel(results: list[dict], dataset: str | None = None) -> dict[str, str]:
     """{kernel: its best efficiency's variant name} by overall mean 2-D error."""
     out = {}
-    for k in registry.KERNELS + (registry.ONE_SIDED_KERNEL,):
-        sub = [r for r in results if r["variant"].startswith(k + "_")]
+    for k in registry.KERNEL_NAMES:
+        sub = [r for r in results if r["variant"] in registry.NOISE_VARIANTS
+               and registry.NOISE_VARIANTS[r["variant"]].kernel == k]
         b = best_mestimator(sub, dataset, KERNEL_ROWS)
         if b:
             out[k] = b

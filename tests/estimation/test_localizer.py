@@ -12,23 +12,16 @@ from _synth import make_scenario
 from gnss_outliers.estimation import graph as G
 from gnss_outliers.estimation.evaluation import add_errors, summarize
 from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
-from gnss_outliers.estimation.noise_models import FactorNoise, Kernel
+from gnss_outliers.estimation.noise_models import FactorNoise, Kernel, PseudorangeNoise
 from gnss_outliers.estimation.problem import LocalizationProblem
 from gnss_outliers.features.schemas import TRAJECTORY
 
 
-class Gaussian:
+class Gaussian(PseudorangeNoise):
     name = "gaussian"
-    iterative = False
 
     def factor_noise(self, ctx, residual_m):
         return [FactorNoise(float(s)) for s in ctx.sigma_m]
-
-    def observe(self, ctx, residual_m):
-        pass
-
-    def reset(self):
-        pass
 
 
 class Tukey(Gaussian):
@@ -286,7 +279,9 @@ def test_lock_on_guard_recovers_a_redescending_kernel_online(tst_real):
         errs[frac] = summarize(to, gt)["overall"]["online_err2d_mean_m"]
         if frac is not None:
             assert any(e["event"] == "lock_on_resolved" for e in loc.events)
-    assert errs[0.5] < 8.0 and errs[None] > 1.4 * errs[0.5], errs  # measured 6.7, 11.0
+    # measured 6.7, 11.0 m before online runs were causal; 6.4, 8.2 m since (a causal start
+    # with its own clocks and drift loses the satellites less often)
+    assert errs[0.5] < 7.5 and errs[None] > 1.2 * errs[0.5], errs
 
 
 def test_restart_after_a_stop_keeps_the_direction_of_travel():
@@ -333,3 +328,24 @@ def test_a_failed_solve_is_an_event_and_a_bug_is_raised():
     with pytest.raises(TypeError):
         LocalizationProblem.record_solve_failure(p, 13.0, TypeError("a bug"))
     assert len(p.events) == 1
+
+
+def test_an_epoch_without_redundancy_is_solved_gaussian():
+    """Position and one clock per constellation are the unknowns of an epoch: with fewer
+    than ``robust_min_redundancy`` pseudoranges beyond them a robust kernel cannot tell an
+    outlier and is not used (the epoch is Gaussian); with more, the variant's kernel is."""
+    from gnss_outliers.estimation.variants import make_noise
+
+    sc = make_scenario(seed=12, n_epochs=20)
+    obs = sc["observations"].copy()
+    t = obs["time_gps_s"] - obs["time_gps_s"].min()
+    few = (t >= 10) & ~obs["sv_id"].isin(["G01", "G02", "G03", "G04", "C01", "C02"])
+    obs["exclude"] = few  # 6 pseudoranges, 5 unknowns: redundancy 1
+    for floor, robust_at_10 in ((2, False), (1, True), (None, True)):
+        loc = Localizer(make_noise("lcauchy_50"), LocalizerSettings(robust_min_redundancy=floor))
+        p = loc.problem(obs, None, sc["wls"])
+        e5 = p.epoch(5, p.wls_state(5), False, p.noise)
+        e10 = p.epoch(10, p.wls_state(10), False, p.noise)
+        assert p.redundancy(10, e10.mask) == 1 and p.redundancy(5, e5.mask) == 14 - 5
+        assert e5.noise.name == "lcauchy_50"
+        assert (e10.noise.name == "lcauchy_50") == robust_at_10
