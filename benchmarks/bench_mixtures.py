@@ -36,6 +36,7 @@ import time
 from pathlib import Path
 
 import gnss_outliers as go
+from gnss_outliers.pipelines.reports import markdown_header, markdown_row
 
 DEFAULT_VARIANTS = ("gaussian", "lcauchy_50", "gmm", "mhgmm", "mhgmm_mpma", "mm_vbi",
                     "msm_vbi")

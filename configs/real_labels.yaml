@@ -49,8 +49,8 @@ stages:
     test_sets: [urbannav_hk2021_tst_ublox, urbannav_hk2021_tst_xiaomi, urbannav_hk2021_tst_novatel,
                 urbannav_hk2021_wp_ublox, urbannav_hk2021_wp_xiaomi, urbannav_hk2021_wp_novatel,
                 urbannav_hk2021_mk_xiaomi, urbannav_hk2021_mk_novatel, smartloc_berlin_full]
-    importance_repeats: 3
-    importance_rows: 5000
+    importance_repeats: 2
+    importance_rows: 4000
   localize:
     variants: [gaussian]
 parallel: {backend: processes, n_jobs: 2}

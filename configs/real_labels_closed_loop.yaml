@@ -16,7 +16,7 @@ datasets: [urbannav_hk2021_tst_ublox, urbannav_hk2021_tst_xiaomi, urbannav_hk202
 seed: 0
 stages:
   train:
-    models: [xgboost, lstm, te_lstm]
+    models: [xgboost, lstm]
     train_sets:
       # all but Tsim Sha Tsui
       - urbannav_hk2021_wp_ublox+urbannav_hk2021_wp_xiaomi+urbannav_hk2021_wp_novatel+urbannav_hk2021_mk_xiaomi+urbannav_hk2021_mk_novatel+smartloc_berlin_full
@@ -33,11 +33,10 @@ stages:
       te_lstm: {window_length: 10, hidden: 32, d_model: 32, max_epochs: 8, patience: 2}
     register_models: false
   localize:
-    variants: [gaussian,
-               fair_95, fair_90, fair_85, fair_80, cauchy_95, cauchy_90, cauchy_85, cauchy_80,
-               gm_95, gm_90, gm_85, gm_80, welsch_95, welsch_90, welsch_85, welsch_80,
-               huber_95, huber_90, huber_85, huber_80, tukey_95, tukey_90, tukey_85, tukey_80,
-               lcauchy_80, lcauchy_70, lcauchy_60, lcauchy_50]
+    # the static kernels the base is chosen among (and the tables' static rows): the
+    # Gaussian, each M-estimator at 95 % and 80 % efficiency, the one-sided Cauchy at 80 / 50 %
+    variants: [gaussian, fair_95, fair_80, cauchy_95, cauchy_80, gm_95, gm_80, welsch_95,
+               welsch_80, huber_95, huber_80, tukey_95, tukey_80, lcauchy_80, lcauchy_50]
     strategies: [exclude, inflate]
     strategy_base: auto
     preregistered: {model: xgboost, strategy: inflate}
