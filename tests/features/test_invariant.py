@@ -1,5 +1,7 @@
 """Receiver-invariant causal features: the envelope converges to the generator's LOS curve,
-nothing reads the future, a constant C/N0 shift changes nothing, hand-worked epochs."""
+nothing reads the future, a constant C/N0 shift changes nothing, hand-worked epochs; the
+table (many epochs per step) and the online path (one epoch per step) equal the per-epoch
+reference on generated and real drives."""
 
 from __future__ import annotations
 
@@ -8,6 +10,7 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
+from invariant_reference import invariant_features as reference_features
 
 from gnss_outliers.features.constants import C_MPS, F_L1_HZ
 from gnss_outliers.features.feature_sets import (CUSTOM, DEFAULT_FEATURE_SET, FEATURE_SETS,
@@ -15,7 +18,9 @@ from gnss_outliers.features.feature_sets import (CUSTOM, DEFAULT_FEATURE_SET, FE
                                                  feature_set_name)
 from gnss_outliers.features.geometry import enu_rotation, geodetic_to_ecef
 from gnss_outliers.features.invariant import (InvariantFeatureState, InvariantSettings,
-                                              invariant_features, quantile, signal_key)
+                                              fill_nearest, group_quantile, interp_rows,
+                                              invariant_features, quantile, quantile_rows,
+                                              signal_key)
 from gnss_outliers.features.schemas import FEATURES
 from gnss_outliers.features.synthetic.drive import generate_drive, settings_for
 from gnss_outliers.features.wls import solve_wls
@@ -227,3 +232,145 @@ def test_the_feature_set_registry():
     assert feature_set_name(("el_deg", "cn0_dbhz")) == CUSTOM
     with pytest.raises(ValueError, match="unknown feature set 'nope'.*paper"):
         feature_set("nope")
+
+
+# --------------------------------------------------------------------------- the many-epoch step
+# The table is computed by ``InvariantFeatureState.update_epochs`` over blocks of epochs; the
+# online path calls the same step with one epoch. Both are pinned, value for value, to the
+# per-epoch, per-satellite implementation they replaced (``invariant_reference``, frozen).
+
+def _assert_identical(got: pd.DataFrame, want: pd.DataFrame):
+    assert got.index.equals(want.index) and list(got.columns) == list(want.columns)
+    for c in want.columns:
+        np.testing.assert_array_equal(got[c].to_numpy(), want[c].to_numpy(), err_msg=c)
+
+
+def _online(obs, wls, settings=InvariantSettings()):
+    """The features of ``obs`` through ``update`` epoch by epoch (rows in ``obs`` order)."""
+    st = InvariantFeatureState(settings)
+    okw = wls[wls["ok"].to_numpy(bool)]
+    pos = dict(zip(okw["time_gps_s"], okw[["x_m", "y_m", "z_m"]].to_numpy()))
+    o = obs.sort_values("time_gps_s", kind="stable")
+    t = o["time_gps_s"].to_numpy()
+    cols = {c: (o[c].to_numpy() if c in o.columns else None)
+            for c in ("sv_id", "gnss", "cn0_dbhz", "el_deg", "az_deg", "residual_ls_m",
+                      "rss_ls_m", "freq_hz", "pseudorange_m", "doppler_hz")}
+    out = np.empty((len(o), len(INVARIANT_COLUMNS)))
+    b = np.flatnonzero(np.r_[True, t[1:] != t[:-1], True])
+    for a, e in zip(b[:-1], b[1:]):
+        f = st.update(t[a], *(None if v is None else v[a:e] for v in cols.values()),
+                      receiver_xyz=pos.get(t[a]))
+        out[a:e] = np.column_stack([f[c] for c in INVARIANT_COLUMNS])
+    return pd.DataFrame(out, index=o.index, columns=list(INVARIANT_COLUMNS)).loc[obs.index], st
+
+
+def _pinned(obs, wls, settings=InvariantSettings()):
+    want = reference_features(obs, wls, settings)
+    _assert_identical(invariant_features(obs, wls, settings), want)
+    online, _ = _online(obs, wls, settings)
+    _assert_identical(online, want)
+    return want
+
+
+def test_the_table_and_the_online_path_equal_the_per_epoch_reference():
+    # 10 Hz: the ring buffers fill and wrap (600 samples), refreshes every few epochs
+    drive = generate_drive(settings_for("synthetic_suburban", duration_s=70.0, rate_hz=10.0,
+                                        seed=7))
+    wls, obs = solve_wls(drive.observations)
+    obs = obs.sample(frac=1.0, random_state=3)          # any row order
+    want = _pinned(obs, wls)
+    assert np.isfinite(want["cn0_rel_dbhz"]).mean() > 0.99
+    assert (want["code_doppler_mps"] != 0).any() and (want["across_track"] != 0.5).any()
+
+
+def test_other_settings_equal_the_per_epoch_reference(dense_drive):
+    # a small envelope, frequent refreshes, a short window and odd bins
+    obs, wls = dense_drive
+    _pinned(obs, wls, InvariantSettings(envelope_samples=37, envelope_min_samples=4,
+                                        envelope_refresh=3, sats_window_epochs=17,
+                                        elevation_bin_deg=7.0, tau_s=1.5, max_gap_s=1.5))
+
+
+@pytest.mark.real_data
+def test_the_table_equals_the_per_epoch_reference_on_a_real_drive(tst_dir):
+    from gnss_outliers.features.ingest import IngestSettings
+    from gnss_outliers.features.preprocess import PreprocessSettings
+    from gnss_outliers.features.readers import reader_spec
+    files = {"obs": tst_dir / "COM3_190428_124409.obs",
+             "nav": [tst_dir / "hksc1180.19n", tst_dir / "hksc1180.19b"]}
+    r = reader_spec("rinex").load()(files, {}, IngestSettings(
+        preprocess=PreprocessSettings(constellations=("G", "C"))))
+    want = _pinned(r.observations, r.wls)
+    assert len(want) > 5000 and set(r.observations["gnss"]) == {"G", "C"}
+
+
+def test_blocks_and_continued_states_do_not_change_a_value(dense_drive, monkeypatch):
+    import gnss_outliers.features.invariant as inv
+    obs, wls = dense_drive
+    want = invariant_features(obs, wls)
+    monkeypatch.setattr(inv, "CHUNK_EPOCHS", 7)
+    _assert_identical(invariant_features(obs, wls), want)
+    # a drive in two time chunks through one state (the streaming features)
+    t = obs["time_gps_s"].to_numpy()
+    cut = np.quantile(np.unique(t), 0.4)
+    st = InvariantFeatureState()
+    a = invariant_features(obs[t <= cut], wls, state=st)
+    b = invariant_features(obs[t > cut], wls, state=st)
+    _assert_identical(pd.concat([a, b]).loc[obs.index], want)
+
+
+def test_cutting_the_drive_never_changes_an_earlier_row(dense_drive):
+    obs, wls = dense_drive
+    want = invariant_features(obs, wls)
+    times = np.unique(obs["time_gps_s"])
+    for cut in (times[3], times[len(times) // 3], times[-2]):
+        keep = obs["time_gps_s"].to_numpy() <= cut
+        _assert_identical(invariant_features(obs[keep], wls), want[keep])
+
+
+def test_the_states_after_the_table_and_after_the_epochs_are_the_same(dense_drive):
+    obs, wls = dense_drive
+    st = InvariantFeatureState()
+    invariant_features(obs, wls, state=st)
+    _, online = _online(obs, wls)
+    assert st.t_last == online.t_last and list(st.n_recent) == list(online.n_recent)
+    assert st.heading_rad == online.heading_rad
+    assert set(st.signals) == set(online.signals)
+    for key, env in st.signals.items():
+        other = online.signals[key]
+        np.testing.assert_array_equal(env.buf, other.buf)
+        np.testing.assert_array_equal(env.value, other.value)
+        assert (env.count, env.pos, env.fresh) == (other.count, other.pos, other.fresh)
+    np.testing.assert_array_equal(st.pooled.buf, online.pooled.buf)
+    live = {k: v for k, v in online.tracks.items() if st.t_last - v[0] <= 3.0}
+    assert {k: st.tracks[k] for k in live} == live
+
+
+def test_the_kernels_match_numpy():
+    rng = np.random.default_rng(4)
+    xp = (np.arange(9) + 0.5) * 10.0
+    fp = rng.normal(40, 5, (50, 9))
+    fp[rng.random(fp.shape) < 0.3] = np.nan
+    fp = fill_nearest(fp)
+    x = np.r_[rng.uniform(-10, 100, 2000), xp, [np.nan, 0.0, 90.0, 5.0, 85.0]]
+    row = rng.integers(0, 50, len(x))
+    want = np.array([np.interp(v, xp, fp[r]) for v, r in zip(x, row)])
+    np.testing.assert_array_equal(interp_rows(x, xp, fp, row), want)
+    one = np.array([[41.5]])
+    np.testing.assert_array_equal(interp_rows(np.array([np.nan, 3.0, 80.0]), np.array([45.0]),
+                                              one, np.zeros(3, int)),
+                                  np.interp([np.nan, 3.0, 80.0], [45.0], [41.5]))
+    # nearest filled bin, the lower on a tie; rows with nothing filled stay empty
+    v = np.array([[np.nan, 1.0, np.nan, np.nan, 2.0, np.nan], [np.nan] * 6])
+    np.testing.assert_array_equal(fill_nearest(v)[0], [1, 1, 1, 2, 2, 2])
+    assert np.isnan(fill_nearest(v)[1]).all()
+    # quantiles: the same values as numpy's default method, row by row and group by group
+    m = rng.normal(size=(30, 41)).round(1)              # ties
+    for q in (0.0, 0.1, 0.5, 0.9, 1.0):
+        np.testing.assert_allclose(quantile_rows(m, q), np.quantile(m, q, axis=1),
+                                   rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(quantile_rows(m, q), [quantile(r, q) for r in m])
+    vals, grp = rng.normal(size=500).round(2), rng.integers(0, 60, 500)
+    g, med = group_quantile(vals, grp, 0.5)
+    np.testing.assert_array_equal(g, np.unique(grp))
+    np.testing.assert_array_equal(med, [quantile(vals[grp == k], 0.5) for k in g])
