@@ -11,6 +11,7 @@ already holds the relativistic term.
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 
 from .constants import (F_REL_BDS, F_REL_GAL, F_REL_GPS, GM_BDS, GM_GAL, GM_GPS,
                         OMEGA_E_BDS_RADPS, OMEGA_E_RADPS)
@@ -28,15 +29,21 @@ MAX_AGE_S = {"G": 4 * 3600.0, "J": 4 * 3600.0, "C": 4 * 3600.0, "E": 4 * 3600.0,
              "R": 1800.0}
 
 
+def _per_satellite(sv_ids, test) -> np.ndarray:
+    """``test(str(sv))`` for each satellite id, evaluated once per distinct id."""
+    codes, uniques = pd.factorize(np.asarray(sv_ids, dtype=object), use_na_sentinel=False)
+    if not len(uniques):
+        return np.zeros(len(codes), dtype=bool)
+    return np.array([test(str(s)) for s in uniques], dtype=bool)[codes]
+
+
 def is_bds_geo(sv_ids) -> np.ndarray:
     """True for BeiDou GEO satellites by PRN (C01-C05, C59-C63)."""
-    codes, inv = np.unique(np.asarray(sv_ids, dtype=object).astype(str), return_inverse=True)
-    geo = np.array([c[0] == "C" and int(c[1:]) in BDS_GEO_PRNS for c in codes], dtype=bool)
-    return geo[inv] if len(codes) else np.zeros(0, dtype=bool)
+    return _per_satellite(sv_ids, lambda c: c[0] == "C" and int(c[1:]) in BDS_GEO_PRNS)
 
 
 def _is_glonass(sv_ids: np.ndarray) -> np.ndarray:
-    return np.array([str(s).startswith("R") for s in sv_ids], dtype=bool)
+    return _per_satellite(sv_ids, lambda s: s.startswith("R"))
 
 
 def select_ephemeris(eph: NavData, sv_ids, t_gps_s, max_age_s: dict | None = None) -> np.ndarray:
@@ -62,12 +69,14 @@ def _select_rows(tab, sv_ids: np.ndarray, t: np.ndarray, max_age_s: dict | None)
     toe = tab["toe_gps_s"].to_numpy()
     tab_sv = tab["sv_id"].to_numpy()
     groups = {s: np.flatnonzero((tab_sv == s) & healthy) for s in np.unique(tab_sv)}
-    q_codes, q_inv = np.unique(sv_ids, return_inverse=True)
+    q_inv, q_codes = pd.factorize(sv_ids)
+    by_sv = np.argsort(q_inv, kind="stable")
+    bounds = np.searchsorted(q_inv[by_sv], np.arange(len(q_codes) + 1))
     for k, s in enumerate(q_codes):
         rows = groups.get(s)
         if rows is None or len(rows) == 0:
             continue
-        q = np.flatnonzero(q_inv == k)
+        q = by_sv[bounds[k]:bounds[k + 1]]          # the queries of satellite s, in order
         d = np.abs(t[q, None] - toe[None, rows])
         j = np.argmin(d, axis=1)
         ok = d[np.arange(len(q)), j] <= ages.get(s[0], 4 * 3600.0)
@@ -173,13 +182,15 @@ def consistent_glonass_records(table, window_s: float = 3600.0,
                                    position_at)
 
 
-def satellite_states(eph: NavData, sv_ids, t_tx_gps_s, max_age_s: dict | None = None):
+def satellite_states(eph: NavData, sv_ids, t_tx_gps_s, max_age_s: dict | None = None,
+                     velocity: bool = True):
     """Satellite ECEF position (N,3) m, velocity (N,3) m/s and clock offset (N,) s at the
     transmit times ``t_tx_gps_s`` (continuous GPS s).
 
     Keplerian: clock_s = af0 + af1*dt + af2*dt^2 + F*e*sqrt(A)*sin(E) - tgd (dt from toc);
     GLONASS: -tau_n + gamma_n (t - t_b). Rows whose satellite has no healthy ephemeris within
-    the maximum age are NaN.
+    the maximum age are NaN. ``velocity=False`` leaves the Keplerian velocities NaN (two of
+    the three orbit evaluations; positions and clocks are the same).
     """
     sv_ids = np.asarray(sv_ids, dtype=object)
     t = np.asarray(t_tx_gps_s, dtype=np.float64)
@@ -191,27 +202,33 @@ def satellite_states(eph: NavData, sv_ids, t_tx_gps_s, max_age_s: dict | None = 
     is_r = _is_glonass(sv_ids)
     ok = (idx >= 0) & ~is_r
     if ok.any():
-        pos[ok], vel[ok], clk[ok] = _kepler_satellite_states(eph, idx[ok], t[ok])
+        pos[ok], vel[ok], clk[ok] = _kepler_satellite_states(eph, idx[ok], t[ok], velocity)
     ok_r = (idx >= 0) & is_r
     if ok_r.any():
         pos[ok_r], vel[ok_r], clk[ok_r] = _glonass_satellite_states(eph, idx[ok_r], t[ok_r])
     return pos, vel, clk
 
 
-def _kepler_satellite_states(eph: NavData, rows: np.ndarray, tt: np.ndarray):
+def _kepler_satellite_states(eph: NavData, rows: np.ndarray, tt: np.ndarray,
+                             velocity: bool = True):
     p = {k: eph.table[k].to_numpy(dtype=np.float64)[rows] for k in _PARAMS}
-    gnss = eph.table["gnss"].to_numpy()[rows]
-    geo = is_bds_geo(eph.table["sv_id"].to_numpy()[rows])
+    # per record first (a few hundred), then per query
+    gnss = eph.table["gnss"].to_numpy().astype(str)[rows]
+    geo = is_bds_geo(eph.table["sv_id"].to_numpy())[rows]
     tk = tt - p["toe_gps_s"]
     r0, ek = _kepler_states(p, tk, gnss, geo)
     h = 0.5  # central difference; orbit curvature error ~ a*h^2/6, sub-mm/s
-    rp, _ = _kepler_states(p, tk + h, gnss, geo)
-    rm, _ = _kepler_states(p, tk - h, gnss, geo)
+    if velocity:
+        rp, _ = _kepler_states(p, tk + h, gnss, geo)
+        rm, _ = _kepler_states(p, tk - h, gnss, geo)
+        vel = (rp - rm) / (2 * h)
+    else:
+        vel = np.full_like(r0, np.nan)
     frel = np.where(gnss == "C", F_REL_BDS, np.where(gnss == "E", F_REL_GAL, F_REL_GPS))
     dt = tt - p["toc_gps_s"]
     clk = (p["af0"] + p["af1"] * dt + p["af2"] * dt * dt
            + frel * p["e"] * p["sqrt_a"] * np.sin(ek) - p["tgd_s"])
-    return r0, (rp - rm) / (2 * h), clk
+    return r0, vel, clk
 
 
 def _glonass_satellite_states(eph: NavData, rows: np.ndarray, tt: np.ndarray):

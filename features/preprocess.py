@@ -122,9 +122,12 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
     t_rx = df["time_gps_s"].to_numpy(dtype=np.float64)
     pr = df["pseudorange_m"].to_numpy(dtype=np.float64)
     clk = np.zeros(len(df))
-    for _ in range(max(settings.tx_iterations, 1)):
+    n_tx = max(settings.tx_iterations, 1)
+    for i in range(n_tx):
         t_tx = t_rx - pr / C_MPS - np.nan_to_num(clk)
-        pos, vel, clk = satellite_states(nav, sv, t_tx, settings.max_eph_age_s)
+        # the earlier iterations only give the clock: no velocities
+        pos, vel, clk = satellite_states(nav, sv, t_tx, settings.max_eph_age_s,
+                                         velocity=i == n_tx - 1)
     has = np.isfinite(pos).all(axis=1) & np.isfinite(clk)
     if len(df) and not has.any():
         raise_uncovered(nav, t_rx)
