@@ -140,16 +140,22 @@ def quantile(values: np.ndarray, q: float) -> float:
 
 def group_quantile(values: np.ndarray, groups: np.ndarray, q: float):
     """``(group ids, quantile of each)``: the ``q`` quantile of ``values`` per group id
-    (finite values; the same order statistics and arithmetic as :func:`quantile`)."""
+    (finite values; the same order statistics and arithmetic as :func:`quantile`), each
+    group's values sorted as one row of a padded matrix."""
     if not len(values):
         return np.empty(0, np.int64), np.empty(0)
-    o = np.lexsort((values, groups))
-    g, v = groups[o], values[o]
+    o = np.argsort(groups, kind="stable")
+    g = groups[o]
     starts = np.flatnonzero(np.r_[True, g[1:] != g[:-1]])
     counts = np.diff(np.r_[starts, len(g)])
+    rows = np.repeat(np.arange(len(starts)), counts)
+    pad = np.full((len(starts), int(counts.max())), np.inf)
+    pad[rows, np.arange(len(g)) - starts[rows]] = values[o]
+    pad.sort(axis=1)
     k, frac, last = _quantile_position(counts, q)
-    lo = v[starts + k]
-    hi = v[starts + np.minimum(k + 1, counts - 1)]
+    r = np.arange(len(starts))
+    lo = pad[r, k]
+    hi = pad[r, np.minimum(k + 1, counts - 1)]
     return g[starts], np.where(last, lo, lo + frac * (hi - lo))
 
 
@@ -278,10 +284,12 @@ class _Envelope:
         for i in np.flatnonzero(~full).tolist():
             out[i] = quantile_rows(seq[None, :ends[i]], self.q)[0]
         idx = np.flatnonzero(full)
-        lag = np.arange(size) - size
+        if not len(idx):
+            return out
+        windows = np.lib.stride_tricks.sliding_window_view(seq, size)   # windows[i]: seq[i:i+size]
         for a in range(0, len(idx), self.CHUNK):
             ii = idx[a:a + self.CHUNK]
-            out[ii] = quantile_rows(seq[ends[ii, None] + lag], self.q, overwrite=True)
+            out[ii] = quantile_rows(windows[ends[ii] - size], self.q, overwrite=True)
         return out
 
 
@@ -534,21 +542,29 @@ class InvariantFeatureState:
         new_r[o], alpha_r[o] = new, alpha_o
         age, rate, has = np.empty(n), np.empty(n), np.empty(n, bool)
         age[o], rate[o], has[o] = age_o, rate_o, has_o
-        # the exponential averages: a recursion in time, vectorised over each epoch's sats
-        x = np.column_stack([cn0, rz])
-        fx = np.isfinite(x)
-        change = np.zeros((n, 2))
-        for a, c in zip(starts.tolist(), counts.tolist()):
-            sl = slice(a, a + c)
-            ids, xs, ok = code[sl], x[sl], fx[sl]
-            lv = lvl[ids]
-            nw = new_r[sl, None]
-            fl = np.isfinite(lv)
-            upd = ok & fl & ~nw
-            diff = xs - lv
-            change[sl] = np.where(upd, diff, 0.0)
-            lvl[ids] = np.where(nw | (ok & ~fl), xs,
-                                np.where(upd, lv + alpha_r[sl, None] * diff, lv))
+        # the exponential averages: a recursion in time, vectorised over each epoch's
+        # satellites, on an (epoch, satellite) grid (absent cells hold NaN: no update)
+        n_ep = len(starts)
+        xg = np.full((n_ep, m, 2), np.nan)
+        xg[ep, code] = np.column_stack([cn0, rz])
+        fx = np.isfinite(xg)
+        reset_new = np.zeros((n_ep, m, 2), bool)
+        reset_new[ep, code] = new_r[:, None]
+        ok_old = fx & ~reset_new
+        ag = np.zeros((n_ep, m, 2))
+        ag[ep, code] = alpha_r[:, None]
+        change_g = np.zeros((n_ep, m, 2))
+        diff, step = np.empty((m, 2)), np.empty((m, 2))
+        for e in range(n_ep):
+            xe = xg[e]
+            fl = np.isfinite(lvl)
+            upd = ok_old[e] & fl                      # level += alpha * (x - level)
+            np.subtract(xe, lvl, out=diff)
+            np.copyto(change_g[e], diff, where=upd)
+            np.multiply(ag[e], diff, out=step)
+            np.add(lvl, step, out=lvl, where=upd)
+            np.copyto(lvl, xe, where=reset_new[e] | (fx[e] > fl))   # a new track, a first value
+        change = change_g[ep, code]
         out["track_age_s"] = age
         out["cn0_change_dbhz"] = change[:, 0]
         out["residual_change_z"] = change[:, 1]
@@ -572,14 +588,16 @@ class InvariantFeatureState:
         s = self.s
         if xyz is not None:
             p = np.asarray(xyz, np.float64).reshape(3)
-            if np.isfinite(p).all():
+            if math.isfinite(p[0]) and math.isfinite(p[1]) and math.isfinite(p[2]):
                 self.positions.append((t, p))
         while self.positions and t - self.positions[0][0] > s.heading_baseline_s:
             self.positions.popleft()
         if len(self.positions) >= 2:
             (t0, p0), (t1, p1) = self.positions[0], self.positions[-1]
             if t1 - t0 >= 0.5 * s.heading_baseline_s:
-                if self._enu is None or np.linalg.norm(p1 - self._enu[0]) > 1.0e4:
+                # |p1 - origin| as np.linalg.norm computes it (sqrt of the dot product)
+                if self._enu is None or math.sqrt((p1 - self._enu[0]).dot(
+                        p1 - self._enu[0])) > 1.0e4:
                     lat, lon, _ = ecef_to_geodetic(p1)
                     self._enu = (p1, enu_rotation(lat, lon))
                 e, nth, _ = self._enu[1] @ (p1 - p0)
