@@ -117,23 +117,29 @@ def solve_epochs(times: np.ndarray, epoch: np.ndarray, clock_idx: np.ndarray, n_
 
     def model(xyz_, clocks_):
         d = S - xyz_[:, None, :]
-        rng = np.linalg.norm(d, axis=2)
+        rng = np.sqrt(np.add.reduce(d * d, axis=2))     # np.linalg.norm(d, axis=2)
         sag = OMEGA_E_RADPS * (S[..., 0] * xyz_[:, None, 1] - S[..., 1] * xyz_[:, None, 0]) / C_MPS
         b = np.take_along_axis(clocks_, CI, axis=1)
         return d, rng, rng + sag + b
 
+    # the parts of the Jacobian that do not change: Sagnac partials and clock columns
+    sag_x = OMEGA_E_RADPS * S[..., 1] / C_MPS
+    sag_y = OMEGA_E_RADPS * S[..., 0] / C_MPS
+    H = np.empty((n_ep, M, P))
+    H[..., 3:] = onehot
+
     def gauss_newton(W, xyz_, clocks_, iters):
         conv = np.zeros(n_ep, dtype=bool)
+        HW = np.empty((n_ep, M, P))
+        np.multiply(H[..., 3:], W[..., None], out=HW[..., 3:])
         for _ in range(iters):
             d, rng, pred = model(xyz_, clocks_)
             r = Y - pred
-            H = np.empty((n_ep, M, P))
             u = d / np.maximum(rng, 1.0)[..., None]
-            H[..., 0] = -u[..., 0] - OMEGA_E_RADPS * S[..., 1] / C_MPS
-            H[..., 1] = -u[..., 1] + OMEGA_E_RADPS * S[..., 0] / C_MPS
+            H[..., 0] = -u[..., 0] - sag_x
+            H[..., 1] = -u[..., 1] + sag_y
             H[..., 2] = -u[..., 2]
-            H[..., 3:] = onehot
-            HW = H * W[..., None]
+            np.multiply(H[..., :3], W[..., None], out=HW[..., :3])
             HWt = HW.transpose(0, 2, 1)
             A = HWt @ H + absent_reg
             g = (HWt @ r[..., None])[..., 0]
