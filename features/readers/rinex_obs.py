@@ -492,6 +492,16 @@ def _body_v2(body: list[bytes], line_no: np.ndarray, n_types: int, offset_s: flo
                     epoch, ep_time)
 
 
+def _repeated(t: np.ndarray, sv: np.ndarray) -> np.ndarray:
+    """True for each row whose (time, satellite) an earlier row already has."""
+    code = pd.factorize(sv)[0]
+    o = np.lexsort((code, t))                  # stable: equal keys keep their order
+    same = (t[o][1:] == t[o][:-1]) & (code[o][1:] == code[o][:-1])
+    out = np.zeros(len(t), dtype=bool)
+    out[o[1:][same]] = True
+    return out
+
+
 def read_rinex_obs(path, constellations=None, code_preference: dict | None = None) -> RinexObs:
     """Read a RINEX 2.11 or 3.0x observation file into a RinexObs (see module doc for the
     error policy).
@@ -516,7 +526,7 @@ def read_rinex_obs(path, constellations=None, code_preference: dict | None = Non
         if n:
             report[key] = report.get(key, 0) + int(n)
 
-    body = [ln.rstrip(b"\r") for ln in lines[n_hdr:]]
+    body = [ln.rstrip(b"\r") for ln in lines[n_hdr:]] if b"\r" in raw else lines[n_hdr:]
     # RINEX 3: drop trailing blank lines only (an interior blank line is garbled structure);
     # RINEX 2 records may end in blank lines (all fields of a line missing): the reader
     # counts lines, and skips blank lines where an epoch line may begin
@@ -578,7 +588,7 @@ def read_rinex_obs(path, constellations=None, code_preference: dict | None = Non
     else:
         df = pd.concat(tables, ignore_index=True)
         df = df.sort_values(["time_gps_s", "_line"], kind="stable")
-        dup = df.duplicated(["time_gps_s", "sv_id"], keep="first")
+        dup = _repeated(df["time_gps_s"].to_numpy(), df["sv_id"].to_numpy())
         skip("duplicate_satellite", int(dup.sum()))
         df = df[~dup]
         pr = df["pseudorange_m"].to_numpy()
