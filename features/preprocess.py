@@ -77,7 +77,9 @@ def carrier_frequency_hz(sv_ids: np.ndarray, codes: dict, nav: NavData) -> np.nd
     """Carrier frequency (Hz) of the code read for each satellite (``codes``: system -> RINEX
     3 code, e.g. ``{"G": "C1C"}``; GLONASS G1 from the satellite's FDMA channel in ``nav``);
     NaN where unknown."""
-    sv = np.asarray(sv_ids, dtype=object).astype(str)
+    # once per distinct satellite, then per row
+    idx, sv = pd.factorize(np.asarray(sv_ids, dtype=object), use_na_sentinel=False)
+    sv = np.asarray(sv, dtype=object).astype(str)
     out = np.full(len(sv), np.nan)
     chan = nav.glonass.groupby("sv_id")["channel"].last().to_dict() if len(nav.glonass) else {}
     for s, code in codes.items():
@@ -86,7 +88,7 @@ def carrier_frequency_hz(sv_ids: np.ndarray, codes: dict, nav: NavData) -> np.nd
             out[m] = glonass_g1_hz([chan.get(x, np.nan) for x in sv[m]])
         else:
             out[m] = BAND_FREQUENCY_HZ.get(s, {}).get(code[1], np.nan)
-    return out
+    return out[idx]
 
 
 def raise_uncovered(nav: NavData, t_rx: np.ndarray) -> None:
@@ -160,16 +162,20 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
         ok = ok.copy()
         ok[np.flatnonzero(ok)] = causal_height_ok(h_first, settings.max_height_jump_m)
     report["first_wls_ok_epochs"] = int(ok.sum())
-    rx = fill_positions(times, xyz, ok, x0 if x0 is not None and np.linalg.norm(x0) > 1e6
-                        else None)[epoch]
+    rx_epoch = fill_positions(times, xyz, ok, x0 if x0 is not None and np.linalg.norm(x0) > 1e6
+                              else None)
+    rx = rx_epoch[epoch]
     has_rx = np.isfinite(rx).all(axis=1)
     _count(report, "no_receiver_position", int((~has_rx).sum()))
     el, az = np.full(len(df), np.nan), np.full(len(df), np.nan)
     if has_rx.any():
         el[has_rx], az[has_rx] = elevation_azimuth(rx[has_rx], pos[has_rx])
-    lat, lon, h = (np.full(len(df), np.nan) for _ in range(3))
-    if has_rx.any():
-        lat[has_rx], lon[has_rx], h[has_rx] = ecef_to_geodetic(rx[has_rx])
+    # the receiver's geodetic position once per epoch (row by row it is the same values)
+    geo_epoch = np.full((len(times), 3), np.nan)
+    has_epoch = np.isfinite(rx_epoch).all(axis=1)
+    if has_epoch.any():
+        geo_epoch[has_epoch] = np.column_stack(ecef_to_geodetic(rx_epoch[has_epoch]))
+    lat, lon, h = geo_epoch[epoch].T
 
     iono = np.zeros(len(df))
     gps_ab = (nav.iono.get("GPSA"), nav.iono.get("GPSB"))
