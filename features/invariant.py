@@ -618,6 +618,9 @@ def _column(df: pd.DataFrame, name: str, order: np.ndarray):
 
 #: epochs per call of the many-epoch step in :func:`invariant_features` (bounded memory)
 CHUNK_EPOCHS = 2000
+#: the observation columns :func:`invariant_features` reads (the last three if present)
+INVARIANT_INPUTS = ("gnss", "cn0_dbhz", "el_deg", "az_deg", "residual_ls_m", "rss_ls_m",
+                    "freq_hz", "pseudorange_m", "doppler_hz")
 
 
 def invariant_features(observations: pd.DataFrame, positions: pd.DataFrame | None = None,
@@ -633,8 +636,8 @@ def invariant_features(observations: pd.DataFrame, positions: pd.DataFrame | Non
     ``state``: a state to continue (a drive processed in time chunks), else a new one with
     ``settings``.
     """
-    missing = [c for c in ("time_gps_s", "sv_id", "gnss", "cn0_dbhz", "el_deg", "az_deg",
-                           "residual_ls_m", "rss_ls_m") if c not in observations.columns]
+    missing = [c for c in ("time_gps_s", "sv_id", *INVARIANT_INPUTS[:6])
+               if c not in observations.columns]
     if missing:
         raise ValueError(f"observations lack {missing} for the invariant features")
     t_all = observations["time_gps_s"].to_numpy(np.float64)
@@ -644,9 +647,7 @@ def invariant_features(observations: pd.DataFrame, positions: pd.DataFrame | Non
     t = t_all[order]
     sv = sv_all[order]
     gn = observations["gnss"].astype(str).to_numpy()[order]
-    cols = {c: _column(observations, c, order)
-            for c in ("cn0_dbhz", "el_deg", "az_deg", "residual_ls_m", "rss_ls_m", "freq_hz",
-                      "pseudorange_m", "doppler_hz")}
+    cols = {c: _column(observations, c, order) for c in INVARIANT_INPUTS[1:]}
     pos_at = {}
     if positions is not None and len(positions):
         p = positions
@@ -662,10 +663,7 @@ def invariant_features(observations: pd.DataFrame, positions: pd.DataFrame | Non
         sl = slice(a, b)
         times = np.unique(t[sl]).tolist()
         f = state.update_epochs(t[sl], sv[sl], gn[sl],
-                                *(None if cols[c] is None else cols[c][sl]
-                                  for c in ("cn0_dbhz", "el_deg", "az_deg", "residual_ls_m",
-                                            "rss_ls_m", "freq_hz", "pseudorange_m",
-                                            "doppler_hz")),
+                                *(None if v is None else v[sl] for v in cols.values()),
                                 receiver_xyz=[pos_at.get(x) for x in times])
         for c in INVARIANT_COLUMNS:
             out[c][sl] = f[c]

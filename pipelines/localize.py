@@ -32,7 +32,7 @@ from gnss_outliers.features.strict_json import to_strict
 from gnss_outliers.features.artifact import Artifact
 from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.feature_sets import INVARIANT_COLUMNS
-from gnss_outliers.features.invariant import invariant_features
+from gnss_outliers.features.invariant import INVARIANT_INPUTS, invariant_features
 from gnss_outliers.features.lazy import lazy_module
 from gnss_outliers.features.tables import read_table, sha256_file
 
@@ -109,15 +109,24 @@ def model_predictions(artifact: Artifact | Path, observations: pd.DataFrame, onl
     values: every feature and every exported layout is causal)."""
     ap = predictor.ArtifactPredictor(artifact)
     names = list(ap.feature_names)
-    obs = observations.sort_values(["time_gps_s", "sv_id"], kind="stable").reset_index(drop=True)
     if not online:
-        if any(c in INVARIANT_COLUMNS for c in names):
+        # only the columns the model and its invariant features read, in time order
+        inv_names = [c for c in names if c in INVARIANT_COLUMNS]
+        keep = ["time_gps_s", "sv_id", *(c for c in names if c not in INVARIANT_COLUMNS)]
+        if inv_names:
+            keep += INVARIANT_INPUTS
+        t = observations["time_gps_s"].to_numpy(np.float64)
+        order = np.lexsort((pd.factorize(observations["sv_id"], sort=True)[0], t))
+        obs = pd.DataFrame({c: observations[c].to_numpy()[order]
+                            for c in dict.fromkeys(keep) if c in observations.columns})
+        if inv_names:
             inv = invariant_features(obs, positions)
-            obs = obs.assign(**{c: inv[c].to_numpy() for c in INVARIANT_COLUMNS})
+            obs = obs.assign(**{c: inv[c].to_numpy() for c in inv_names})
         obs = obs[np.isfinite(obs[names].to_numpy(np.float64)).all(axis=1)]
         obs = obs.reset_index(drop=True)
         p, e = ap.predict(obs)
         return predictor.predictions_frame(obs, p, e, ap.model_id)
+    obs = observations.sort_values(["time_gps_s", "sv_id"], kind="stable").reset_index(drop=True)
     op = predictor.OnlinePredictor(ap)
     t = obs["time_gps_s"].to_numpy(np.float64)
     cols = {c: obs[c].to_numpy() for c in obs.columns}
