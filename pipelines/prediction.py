@@ -62,12 +62,14 @@ def score_predictions(feats: pd.DataFrame, p: np.ndarray, e: np.ndarray,
     return out
 
 
-def has_labels(ing: StageResult) -> bool:
+def has_labels(ing: StageResult, observations: pd.DataFrame | None = None) -> bool:
     """Whether an ingested dataset has something to score predictions against: ground truth
-    (the reference solution's errors) or its own NLOS labels."""
+    (the reference solution's errors) or its own NLOS labels (``observations``: its
+    observations table when already read)."""
     if "ground_truth.parquet" in ing.manifest["outputs"]:
         return True
-    obs = ing.table("observations", S.OBSERVATIONS)
+    obs = observations if observations is not None else ing.table("observations",
+                                                                  S.OBSERVATIONS)
     return "nlos" in obs.columns and bool((obs["nlos"] >= 0).any())
 
 
@@ -97,7 +99,14 @@ def predict(ctx: PipelineContext, dataset: str, model_ref: str | Path | ModelRef
     ref = parse_model_ref(model_ref)
     dctx = dataset_context(ctx, dataset)
     ing = ingest(dctx)
-    labelled = has_labels(ing)
+    # a drive without ground truth: its observations are read once, for both questions
+    obs = (None if "ground_truth.parquet" in ing.manifest["outputs"]
+           else ing.table("observations", S.OBSERVATIONS))
+    labelled = has_labels(ing, obs)
+    # handed to the computation, which drops it (not held while the outputs are written);
+    # not needed with labels: the features table has what they score
+    held = {} if labelled else {"observations": obs}
+    del obs
     upstream = features(dctx) if labelled else ing
     artifact = resolve_model(ctx, ref)
     out = Path(out_dir) if out_dir else (ctx.experiment_dir / dataset / "predict"
@@ -120,9 +129,12 @@ def predict(ctx: PipelineContext, dataset: str, model_ref: str | Path | ModelRef
             preds = predictor.predictions_frame(feats, p, e, ap.model_id)
             summary = {**head, **score_predictions(feats, p, e, ap.threshold)}
         else:
-            preds = localize.model_predictions(artifact, ing.table("observations",
-                                                                   S.OBSERVATIONS),
-                                               online=False, positions=ing.table("wls", S.WLS))
+            obs = held.pop("observations", None)
+            if obs is None:
+                obs = ing.table("observations", S.OBSERVATIONS)
+            preds = localize.model_predictions(artifact, obs, online=False,
+                                               positions=ing.table("wls", S.WLS))
+            del obs
             summary = {**head, "n_rows": int(len(preds)),
                        "epochs": int(preds["time_gps_s"].nunique()),
                        "nlos_fraction_predicted": float(np.mean(preds["p_nlos"] >= ap.threshold))
