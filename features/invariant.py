@@ -34,8 +34,10 @@ Causality and memory: :class:`InvariantFeatureState` holds a bounded state per r
 buffers of C/N0 per signal and elevation bin, a few numbers per satellite, recent positions
 and satellite counts); :meth:`~InvariantFeatureState.update` takes one epoch and returns its
 features from that epoch and the state only. :func:`invariant_features` runs the same state
-over a whole observations table, so the features stage and an online consumer compute the
-same values. Nothing reads labels; nothing is fitted across receivers.
+over a whole observations table through :meth:`~InvariantFeatureState.update_epochs`, the
+many-epoch step (numpy over blocks of epochs; the same arithmetic, so the same values), so
+the features stage and an online consumer compute the same values. Nothing reads labels;
+nothing is fitted across receivers.
 """
 
 from __future__ import annotations
@@ -100,8 +102,9 @@ def signal_key(gnss: str, freq_hz: float) -> str:
 
 
 # ---------------------------------------------------------------------- shared kernels
-# The online state (one epoch per call) and the offline table (many epochs per call) run
-# the same code below: InvariantFeatureState.update is the many-epoch step given one epoch.
+# Kernels of the many-epoch step (InvariantFeatureState.update_epochs, which the offline
+# table runs); the one-epoch step (update, the online path) does the same arithmetic on one
+# epoch with plain numpy calls: tests pin the two, value for value.
 
 def _quantile_position(n, q: float):
     """``(k, frac, last)`` of the ``q`` quantile of ``n`` values (numpy's default linear
@@ -134,8 +137,19 @@ def quantile_rows(values: np.ndarray, q: float, overwrite: bool = False) -> np.n
 
 def quantile(values: np.ndarray, q: float) -> float:
     """The ``q`` quantile of a 1-D array, linear between order statistics (numpy's default
-    method), by partial sorting."""
-    return float(quantile_rows(np.asarray(values, np.float64).reshape(1, -1), q)[0])
+    method), by partial sorting: :func:`quantile_rows` for one row, without its overhead."""
+    n = len(values)
+    h = q * (n - 1)
+    k = int(h)
+    if k + 1 >= n:
+        return float(np.partition(values, n - 1)[n - 1])
+    part = np.partition(values, k)
+    lo = part[k]
+    return float(lo + (h - k) * (part[k + 1:].min() - lo))
+
+
+def _median(x: np.ndarray) -> float:
+    return quantile(x, 0.5)
 
 
 def group_quantile(values: np.ndarray, groups: np.ndarray, q: float):
@@ -230,22 +244,45 @@ class _Envelope:
         self.value = np.full(n_bins, np.nan)
         self.size, self.q, self.min_samples, self.refresh = size, q, min_samples, refresh
 
+    def add(self, bins, cn0) -> None:
+        touched = set()
+        for b, c in zip(bins, cn0):
+            self.buf[b, self.pos[b]] = c
+            self.pos[b] = (self.pos[b] + 1) % self.size
+            self.count[b] = min(self.count[b] + 1, self.size)
+            self.fresh[b] += 1
+            touched.add(b)
+        for b in touched:
+            n = self.count[b]
+            if n < self.min_samples:
+                continue
+            if self.fresh[b] >= self.refresh or not np.isfinite(self.value[b]):
+                self.value[b] = quantile(self.buf[b, :n], self.q)
+                self.fresh[b] = 0
+
     def extend(self, bins: np.ndarray, cn0: np.ndarray, epoch: np.ndarray,
                n_epochs: int) -> np.ndarray:
         """Add samples (``epoch``: non-decreasing index of the epoch of each, in
         ``range(n_epochs)``) as if epoch by epoch, each bin recomputed at the end of an
         epoch that touched it; returns the bins' values after each epoch,
         (n_epochs, n_bins)."""
-        vals = np.broadcast_to(self.value, (n_epochs, len(self.value))).copy()
+        vals = np.repeat(self.value[None, :], n_epochs, axis=0)
+        if not len(bins):
+            return vals
         size = self.size
-        for b in np.unique(bins).tolist():
-            sel = bins == b
-            x, ep = cn0[sel], epoch[sel]
-            n0, p0 = self.count[b], self.pos[b]
-            hist = self.buf[b, :n0] if n0 < size else np.roll(self.buf[b], -p0)
-            seq = np.concatenate([hist, x])            # the bin's samples, oldest first
-            starts = np.flatnonzero(np.r_[True, ep[1:] != ep[:-1]])
-            ends = (n0 + np.r_[starts[1:], len(ep)]).tolist()  # samples after each epoch
+        by_bin = np.argsort(bins, kind="stable")      # each bin's samples in their order
+        sb = bins[by_bin]
+        cuts = np.flatnonzero(sb[1:] != sb[:-1]) + 1
+        for b, i0, i1 in zip(sb[np.r_[0, cuts]].tolist(), [0, *cuts.tolist()],
+                             [*cuts.tolist(), len(sb)]):
+            take = by_bin[i0:i1]
+            x, ep = cn0[take], epoch[take]
+            n0, p0, k = self.count[b], self.pos[b], len(x)
+            if ep[0] == ep[-1]:                        # one epoch touches the bin
+                starts, ends = [0], [n0 + k]
+            else:
+                starts = [0, *(np.flatnonzero(ep[1:] != ep[:-1]) + 1).tolist()]
+                ends = [n0 + s for s in starts[1:]] + [n0 + k]   # samples after each epoch
             # recomputed at the first epoch with min_samples (or at once if it has a
             # value), then whenever refresh samples have come since the last time
             events = []
@@ -258,22 +295,33 @@ class _Envelope:
                     i = bisect.bisect_left(ends, ends[i] + self.refresh, i + 1)
             fresh = (ends[-1] - ends[events[-1]] if events
                      else self.fresh[b] + ends[-1] - n0)
-            ev_epoch = ep[starts[events]] if events else []
-            ev_end = [ends[i] for i in events]
-            if ev_end:
-                q = self._window_quantiles(seq, np.asarray(ev_end, np.int64))
+            # earlier refreshes read the ring as it was then: the bin's samples in order
+            q_early = None
+            if len(events) > 1 or (events and events[-1] != len(ends) - 1):
+                hist = self.buf[b, :n0] if n0 < size else np.roll(self.buf[b], -p0)
+                q_early = self._window_quantiles(np.concatenate([hist, x]),
+                                                 np.asarray([ends[i] for i in events]))
+            # the new samples into the ring (the last `size` of them)
+            w = min(k, size)
+            self.buf[b, (p0 + k - w + np.arange(w)) % size] = x[k - w:]
+            self.pos[b] = (p0 + k) % size
+            self.count[b] = min(n0 + k, size)
+            self.fresh[b] = fresh
+            if not events:
+                continue
+            if q_early is None:                        # one refresh, at the batch's end
+                q = quantile_rows(self.buf[b, None, :self.count[b]], self.q)
+            else:
+                q = q_early
+            ev_epoch = ep[[starts[i] for i in events]]
+            if n_epochs == 1:
+                vals[0, b] = q[-1]
+            else:
                 at = np.full(n_epochs, -1, np.int64)
                 at[ev_epoch] = np.arange(len(ev_epoch))
                 at = np.maximum.accumulate(at)
                 vals[:, b] = np.where(at >= 0, q[np.maximum(at, 0)], vals[:, b])
-                self.value[b] = q[-1]
-            total = len(seq)
-            cnt = min(total, size)
-            g = np.arange(total - cnt, total)
-            self.buf[b, (p0 - n0 + g) % size] = seq[g]
-            self.pos[b] = (p0 + len(x)) % size
-            self.count[b] = cnt
-            self.fresh[b] = fresh
+            self.value[b] = q[-1]
         return vals
 
     def _window_quantiles(self, seq: np.ndarray, ends: np.ndarray) -> np.ndarray:
@@ -299,7 +347,9 @@ class InvariantFeatureState:
     ``update(...)`` takes one epoch (arrays over its satellites) and returns the feature
     columns for them; memory is bounded by the settings whatever the drive's length.
     ``update_epochs(...)`` takes many epochs at once (rows sorted by time, then satellite)
-    and computes the same values with the same code, vectorised over the epochs.
+    and computes the values (and the state) epoch-by-epoch updates give, vectorised over
+    the epochs: the same quantities and the same floating-point operations in the same
+    order (tests pin the two equal on generated and real drives).
     """
 
     def __init__(self, settings: InvariantSettings = InvariantSettings()):
@@ -330,16 +380,21 @@ class InvariantFeatureState:
         can be given yet), with the fallbacks of the module docstring except the last."""
         env = self.signals.get(key)
         v = env.value.copy() if env is not None else np.full(self.n_bins, np.nan)
-        return fill_nearest(np.where(np.isfinite(v), v, self.pooled.value)[None, :])[0]
+        miss = ~np.isfinite(v)
+        v[miss] = self.pooled.value[miss]
+        ok = np.isfinite(v)
+        if ok.any() and not ok.all():     # as fill_nearest, for one curve
+            idx = np.flatnonzero(ok)
+            near = idx[np.argmin(np.abs(np.arange(self.n_bins)[:, None] - idx[None, :]), axis=1)]
+            v = v[near]
+        return v
 
     def envelope(self, key: str, el_deg) -> np.ndarray:
         """The envelope of signal ``key`` at elevations ``el_deg``, interpolated between
-        bin centres (NaN before any bin of the receiver is filled)."""
-        el = np.asarray(el_deg, np.float64)
-        flat = el.reshape(-1)
-        out = interp_rows(flat, self.centres, self.envelope_curve(key)[None, :],
-                           np.zeros(len(flat), np.int64))
-        return out.reshape(el.shape)
+        bin centres (NaN before any bin of the receiver is filled); as interp_rows, for
+        one curve."""
+        curve = self.envelope_curve(key)
+        return np.interp(np.asarray(el_deg, np.float64), self.centres, curve)
 
     # ------------------------------------------------------------------ one epoch
     def update(self, time_gps_s: float, sv_id, gnss, cn0_dbhz, el_deg, az_deg, residual_m,
@@ -353,12 +408,6 @@ class InvariantFeatureState:
         order, so the order they are given in does not matter."""
         sv = np.asarray([str(x) for x in sv_id], dtype=object)
         n = len(sv)
-        t = float(time_gps_s)
-        if n == 0:
-            self._check_after(t)
-            self.t_last = t
-            self.n_recent.append(0)
-            return {c: np.zeros(0) for c in INVARIANT_COLUMNS}
         order = np.argsort(sv, kind="stable")
 
         def arr(v):
@@ -366,14 +415,116 @@ class InvariantFeatureState:
                 return None
             return np.asarray(v, np.float64).reshape(n)[order]
 
-        out = self.update_epochs(
-            np.full(n, t), sv[order], np.asarray([str(x) for x in np.asarray(gnss)[order]],
-                                                 dtype=object),
+        out = self._update_sorted(
+            float(time_gps_s), sv[order].tolist(), [str(x) for x in np.asarray(gnss)[order]],
             arr(cn0_dbhz), arr(el_deg), arr(az_deg), arr(residual_m), arr(rss_m), arr(freq_hz),
-            arr(pseudorange_m), arr(doppler_hz), [receiver_xyz])
+            arr(pseudorange_m), arr(doppler_hz), receiver_xyz)
         inverse = np.empty(n, np.int64)
         inverse[order] = np.arange(n)
         return {c: v[inverse] for c, v in out.items()}
+
+    def _update_sorted(self, t, sv, gn, cn0, el, az, res, rss, freq_hz, pseudorange_m,
+                       doppler_hz, receiver_xyz):
+        s = self.s
+        if self.t_last is not None and t <= self.t_last:
+            raise ValueError(f"epoch {t} s is not after the previous epoch {self.t_last} s")
+        self.t_last = t
+        n = len(sv)
+        freq = np.zeros(n) if freq_hz is None else np.nan_to_num(freq_hz)
+        out = {c: np.zeros(n) for c in INVARIANT_COLUMNS}
+        if n == 0:
+            self.n_recent.append(0)
+            return out
+
+        # C/N0 envelope: this epoch's samples first (data at t may be used), then the curve
+        keys = [signal_key(g, f) for g, f in zip(gn, freq)]
+        bins = self._bins(el)
+        good = np.isfinite(cn0) & np.isfinite(el)
+        for key in set(keys):
+            m = np.array([k == key for k in keys]) & good
+            if not m.any():
+                continue
+            env = self.signals.get(key)
+            if env is None:
+                env = self.signals[key] = self._new_envelope()
+            env.add(bins[m].tolist(), cn0[m].tolist())
+        self.pooled.add(bins[good].tolist(), cn0[good].tolist())
+        ref = np.full(n, np.nan)
+        for key in set(keys):
+            m = np.array([k == key for k in keys])
+            ref[m] = self.envelope(key, el[m])
+        if not np.isfinite(ref).all() and good.any():
+            ref = np.where(np.isfinite(ref), ref, np.quantile(cn0[good], s.envelope_quantile))
+        out["cn0_rel_dbhz"] = cn0 - ref
+
+        # residuals over the epoch's robust spread
+        fin = np.isfinite(res)
+        if fin.any():
+            r = res[fin]
+            spread = max(_MAD_TO_SIGMA * _median(np.abs(r - _median(r))), s.spread_floor_m)
+        else:
+            spread = s.spread_floor_m
+        rz = res / spread
+        out["residual_z"] = rz
+        out["rss_z"] = rss / spread
+
+        # satellites in view, relative to the receiver's recent most
+        self.n_recent.append(n)
+        out["sats_in_view_frac"][:] = n / max(self.n_recent)
+
+        # direction of travel
+        across = np.full(n, 0.5)
+        heading = self._heading(t, receiver_xyz)
+        if heading is not None:
+            across = np.abs(np.sin(np.radians(az) - heading))
+        out["across_track"] = across
+
+        # per-satellite history (plain floats: a handful of satellites per epoch)
+        rz_l, cn0_l = rz.tolist(), cn0.tolist()
+        pr_l = [math.nan] * n if pseudorange_m is None else pseudorange_m.tolist()
+        dop_l = [math.nan] * n if doppler_hz is None else doppler_hz.tolist()
+        age, dcn0, drz, rate = ([0.0] * n for _ in range(4))
+        has_rate = [False] * n
+        for i, k in enumerate(sv):
+            st = self.tracks.get(k)
+            c, r, p_, d_ = cn0_l[i], rz_l[i], pr_l[i], dop_l[i]
+            if st is None or t - st[0] > s.max_gap_s:
+                self.tracks[k] = [t, t, c, r, p_, d_]
+                continue
+            dt = t - st[0]
+            age[i] = min(t - st[1], s.max_track_age_s)
+            a = 1.0 - math.exp(-dt / s.tau_s)
+            if math.isfinite(c):
+                if math.isfinite(st[2]):
+                    dcn0[i] = c - st[2]
+                    st[2] += a * (c - st[2])
+                else:
+                    st[2] = c
+            if math.isfinite(r):
+                if math.isfinite(st[3]):
+                    drz[i] = r - st[3]
+                    st[3] += a * (r - st[3])
+                else:
+                    st[3] = r
+            if math.isfinite(p_ + d_ + st[4] + st[5]):
+                lam = C_MPS / (freq[i] if freq[i] > 0 else _DEFAULT_FREQ_HZ.get(gn[i], F_L1_HZ))
+                rate[i] = (p_ - st[4]) / dt + lam * 0.5 * (d_ + st[5])
+                has_rate[i] = True
+            st[0], st[4], st[5] = t, p_, d_
+        out["track_age_s"] = np.asarray(age)
+        out["cn0_change_dbhz"] = np.asarray(dcn0)
+        # the residual's change is NaN where the residual is (as the residual itself)
+        out["residual_change_z"] = np.where(fin, drz, np.nan)
+        code_dop = np.zeros(n)
+        if any(has_rate):
+            rate_a, ok_a, gna = np.asarray(rate), np.asarray(has_rate), np.asarray(gn)
+            for g in set(gn):
+                m = (gna == g) & ok_a
+                if m.sum() >= 2:
+                    code_dop[m] = rate_a[m] - _median(rate_a[m])
+        out["code_doppler_mps"] = code_dop
+        self._forget(t)
+        return out
 
     def _check_after(self, t: float) -> None:
         if self.t_last is not None and t <= self.t_last:
