@@ -12,15 +12,21 @@ depend on the weights) fitted on a 10-minute generated drive first, not timed.
 Prints the drive's size, the whole command's wall time (process start to exit: imports,
 RINEX reading, WLS, the invariant features, the ONNX model, writing Parquet), its CPU time
 (user + system) and its peak memory (the largest process), against the aim of 30 s and
-1 GiB for an hour at 10 Hz, with the machine's load average before and after. With
-``--breakdown``, one more pass in this process times each step of the same work.
+1 GiB for an hour at 10 Hz, with the machine's load average before and after; ``--runs N``
+alternates N runs of it with the peer, RTKLIB's ``rnx2rtkp -p 0`` (single-point positions)
+on the same two files, when it is on the PATH (``apt-get install rtklib``), and prints the
+medians. With ``--breakdown``, one more pass in this process times each step of the same
+work.
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import os
 import resource
+import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -111,6 +117,31 @@ def breakdown(root: Path, model: Path) -> None:
           f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB)")
 
 
+def in_child(f, *args) -> None:
+    """``f(*args)`` in a fresh process (spawned, not forked)."""
+    p = multiprocessing.get_context("spawn").Process(target=f, args=args)
+    p.start()
+    p.join()
+    if p.exitcode:
+        raise SystemExit(f"{f.__name__} failed (exit {p.exitcode})")
+
+
+def timed(cmd: list[str]) -> tuple[float, float, float] | None:
+    """Wall s, CPU s (user + system) and peak memory (MiB) of one run of ``cmd`` (its own
+    resource usage); None, after printing its error output, when it fails."""
+    with tempfile.TemporaryFile() as err:
+        t0 = time.perf_counter()
+        p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
+        _, status, ru = os.wait4(p.pid, 0)
+        wall = time.perf_counter() - t0
+        p.returncode = os.waitstatus_to_exitcode(status)
+        if p.returncode:
+            err.seek(0)
+            print(err.read().decode(errors="replace")[-2000:])
+            return None
+    return wall, ru.ru_utime + ru.ru_stime, ru.ru_maxrss / 1024
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=3600.0, help="drive length, s")
@@ -118,36 +149,49 @@ def main(argv=None) -> int:
     ap.add_argument("--model", default="xgboost",
                     help="a model reference, or a model kind to fit first (module docstring)")
     ap.add_argument("--drive-dir", default=None, help="keep and reuse the generated RINEX")
+    ap.add_argument("--runs", type=int, default=1, help="alternating runs with the peer")
     ap.add_argument("--breakdown", action="store_true", help="also time each step")
     a = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as td:
         tmp = Path(td)
         root = Path(a.drive_dir) if a.drive_dir else tmp / "drive"
-        write_drive(root, a.duration, a.rate)
+        # in another process: a child's peak memory counts the pages it shares with its
+        # parent when it starts, so the parent must stay small
+        in_child(write_drive, root, a.duration, a.rate)
         model = a.model
         if model in MODEL_KINDS:
-            model = str(build_model(model, tmp / "model"))
+            in_child(build_model, model, tmp / "model")
+            model = str(tmp / "model")
         n_epochs = sum(1 for ln in open(root / "long.obs", "rb") if ln.startswith(b">"))
         print(f"drive: {a.duration:.0f} s at {a.rate:g} Hz, {n_epochs} epochs, RINEX "
               f"{(root / 'long.obs').stat().st_size / 2**20:.0f} MiB; model {a.model}")
-        cmd = [sys.executable, "-m", "gnss_outliers.pipelines.cli", "predict",
-               "--catalog", str(root / "cat.yaml"), "--data-dir", str(root),
-               "--dataset", "long_drive", "--model", model, "--workspace", str(tmp / "ws"),
-               "--out", str(tmp / "pred")]
+        peer = shutil.which("rnx2rtkp")
+        runs = {"predict": [], "rnx2rtkp": []}
         load0 = os.getloadavg()[0]
-        before = resource.getrusage(resource.RUSAGE_CHILDREN)
-        t0 = time.perf_counter()
-        r = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ})
-        wall = time.perf_counter() - t0
-        after = resource.getrusage(resource.RUSAGE_CHILDREN)
-        if r.returncode:
-            print(r.stderr[-2000:])
-            return r.returncode
-        cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-        print(f"predict: {wall:.1f} s end to end (aim <= 30 s), {cpu:.1f} s CPU, peak memory "
-              f"{after.ru_maxrss / 1024:.0f} MiB (aim <= 1024 MiB); load average "
-              f"{load0:.1f} before, {os.getloadavg()[0]:.1f} after, {os.cpu_count()} cores")
-        print(r.stdout.strip()[:400].replace("\n", " "))
+        for i in range(a.runs):
+            r = timed([sys.executable, "-m", "gnss_outliers.pipelines.cli", "predict",
+                       "--catalog", str(root / "cat.yaml"), "--data-dir", str(root),
+                       "--dataset", "long_drive", "--model", model,
+                       "--workspace", str(tmp / f"ws{i}"), "--out", str(tmp / f"pred{i}")])
+            if r is None:
+                return 1
+            runs["predict"].append(r)
+            if peer:
+                rp = timed([peer, "-p", "0", "-sys", "G,E,C", "-o", str(tmp / "rtklib.pos"),
+                            str(root / "long.obs"), str(root / "long.nav")])
+                if rp is not None:
+                    runs["rnx2rtkp"].append(rp)
+        load1 = os.getloadavg()[0]
+        for name, rs in runs.items():
+            if not rs:
+                print(f"{name}: not on the PATH (apt-get install rtklib): no peer figure")
+                continue
+            med = [statistics.median(x[k] for x in rs) for k in range(3)]
+            print(f"{name}: {med[0]:.1f} s end to end, {med[1]:.1f} s CPU, peak memory "
+                  f"{med[2]:.0f} MiB (median of {len(rs)}; wall per run "
+                  f"{', '.join(f'{x[0]:.1f}' for x in rs)})")
+        print(f"aim for predict: <= 30 s, <= 1024 MiB; load average {load0:.1f} before, "
+              f"{load1:.1f} after, {os.cpu_count()} cores")
         if a.breakdown:
             breakdown(root, Path(model))
     return 0
