@@ -809,13 +809,18 @@ def invariant_features(observations: pd.DataFrame, positions: pd.DataFrame | Non
     state = state if state is not None else InvariantFeatureState(settings)
     out = {c: np.empty(len(t)) for c in INVARIANT_COLUMNS}
     starts = np.flatnonzero(np.r_[True, t[1:] != t[:-1]]) if len(t) else np.zeros(0, int)
-    bounds = np.r_[starts[::CHUNK_EPOCHS], len(t)]
+    rank = sv_rank[order]
+    # a satellite twice in one epoch: its rows one after the other, as the epoch step does
+    per_epoch = bool(np.any((t[1:] == t[:-1]) & (rank[1:] == rank[:-1])))
+    bounds = np.r_[starts if per_epoch else starts[::CHUNK_EPOCHS], len(t)]
     for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
         sl = slice(a, b)
-        times = np.unique(t[sl]).tolist()
-        f = state.update_epochs(t[sl], sv[sl], gn[sl],
-                                *(None if v is None else v[sl] for v in cols.values()),
-                                receiver_xyz=[pos_at.get(x) for x in times])
+        args = (sv[sl], gn[sl], *(None if v is None else v[sl] for v in cols.values()))
+        if per_epoch:
+            f = state.update(t[a], *args, receiver_xyz=pos_at.get(float(t[a])))
+        else:
+            f = state.update_epochs(t[sl], *args,
+                                    receiver_xyz=[pos_at.get(x) for x in np.unique(t[sl]).tolist()])
         for c in INVARIANT_COLUMNS:
             out[c][sl] = f[c]
     inverse = np.empty(len(order), np.int64)

@@ -374,3 +374,13 @@ def test_the_kernels_match_numpy():
     g, med = group_quantile(vals, grp, 0.5)
     np.testing.assert_array_equal(g, np.unique(grp))
     np.testing.assert_array_equal(med, [quantile(vals[grp == k], 0.5) for k in g])
+
+
+def test_a_satellite_twice_in_an_epoch_is_taken_row_after_row(dense_drive):
+    # (without Doppler: the code rate of a repeated row would divide by a zero time step)
+    obs, wls = dense_drive
+    obs = obs.drop(columns=["pseudorange_m", "doppler_hz"])
+    twice = pd.concat([obs, obs.iloc[::50].assign(cn0_dbhz=lambda d: d["cn0_dbhz"] - 3.0)],
+                      ignore_index=True)
+    want = _pinned(twice, wls)
+    assert (want.loc[len(obs):, "cn0_change_dbhz"] != 0).any()
