@@ -148,9 +148,9 @@ def resolve_model_uri(model_ref: str | Path | ModelRef, uri: str | None = None,
 def artifact_folder(path: Path) -> Path:
     """The artifact folder in a downloaded registry version: the folder itself, or the one
     inside a logged MLflow model (``artifacts/<folder>/manifest.json``)."""
-    if (path / "manifest.json").is_file():
+    if (path / MANIFEST).is_file():
         return path
-    inner = sorted((path / "artifacts").glob("*/manifest.json"))
+    inner = sorted((path / "artifacts").glob(f"*/{MANIFEST}"))
     return inner[0].parent if len(inner) == 1 else path
 
 

@@ -36,9 +36,10 @@ def two_dataset_tables() -> dict[str, pd.DataFrame]:
                                                   with_given=True)}
 
 
-def context(cfg, data_dir=None) -> PipelineContext:
+def context(cfg, data_dir=None, catalogs=()) -> PipelineContext:
     """A pipeline context for an in-memory config (workspace: the config's ``workspace``)."""
-    return make_context(cfg, data_dir=data_dir, workspace=cfg.workspace)
+    return make_context(cfg, catalogs=list(catalogs), data_dir=data_dir,
+                        workspace=cfg.workspace)
 
 
 def synthetic_features(dataset: str, n_epochs: int = 300, n_sats: int = 10, seed: int = 0,

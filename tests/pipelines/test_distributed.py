@@ -89,27 +89,40 @@ def test_evaluate_stage_on_a_scheduler_address_matches_processes(tmp_path, table
                                                              ).read_bytes(), f
 
 
+#: the built-in open-sky drive cut to 200 s (the backends are compared, not the localizer)
+SHORT_OPEN = """datasets:
+  short_open:
+    reader: synthetic
+    description: a short generated open-sky drive
+    constellations: [G, E, C]
+    options: {preset: synthetic_open, settings: {duration_s: 200, rate_hz: 1, seed: 3}}
+    sequences: {all: [0.0, 200.0]}
+"""
+
+
 def _compare_config(root, **parallel) -> ExperimentConfig:
     """Built in memory, never written to a file: the workers get the object itself."""
     return ExperimentConfig.model_validate({
-        "experiment": "cmp", "datasets": ["synthetic_open"], "workspace": str(root),
-        "stages": {"localize": {"datasets": ["synthetic_open"],
+        "experiment": "cmp", "datasets": ["short_open"], "workspace": str(root),
+        "stages": {"localize": {"datasets": ["short_open"],
                                 "variants": ["gaussian", "cauchy_95", "huber_90"],
                                 "online": False, "odometry": True}},
         "parallel": parallel})
 
 
 def test_compare_on_dask_matches_processes(tmp_path, address):
+    cat = tmp_path / "catalog.yaml"
+    cat.write_text(SHORT_OPEN)
     local = localize.compare(context(_compare_config(tmp_path / "p", backend="processes",
-                                                     n_jobs=2)))
+                                                     n_jobs=2), catalogs=[cat]))
     remote = localize.compare(context(_compare_config(tmp_path / "d", backend="dask",
-                                                      address=address)))
-    a = pd.DataFrame(local["datasets"]["synthetic_open"]["kernels"])
-    b = pd.DataFrame(remote["datasets"]["synthetic_open"]["kernels"])
+                                                      address=address), catalogs=[cat]))
+    a = pd.DataFrame(local["datasets"]["short_open"]["kernels"])
+    b = pd.DataFrame(remote["datasets"]["short_open"]["kernels"])
     pd.testing.assert_frame_equal(a, b, check_exact=True)
     assert local["best_mestimator_overall"] == remote["best_mestimator_overall"]
     for variant in ("gaussian", "cauchy_95", "huber_90"):
-        folder = ("synthetic_open", "localize", variant)
+        folder = ("short_open", "localize", variant)
         ta = read_table(tmp_path.joinpath("p", "cmp", *folder, "trajectory.parquet"),
                         S.TRAJECTORY)
         tb = read_table(tmp_path.joinpath("d", "cmp", *folder, "trajectory.parquet"),

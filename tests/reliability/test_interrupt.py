@@ -30,7 +30,17 @@ pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(sys.platform == "win32", reason="needs POSIX signals")]
 
 EXPERIMENT = "interrupt"
-DATASET = "synthetic_open"
+#: the built-in open-sky drive cut to 200 s (a run takes seconds; six of them on two workers
+#: still leave runs unstarted when the first has finished)
+DATASET = "short_open"
+CATALOG = f"""datasets:
+  {DATASET}:
+    reader: synthetic
+    description: a short generated open-sky drive
+    constellations: [G, E, C]
+    options: {{preset: synthetic_open, settings: {{duration_s: 200, rate_hz: 1, seed: 3}}}}
+    sequences: {{all: [0.0, 200.0]}}
+"""
 VARIANTS = ["gaussian", "cauchy_95", "huber_95", "gm_90", "welsch_90", "fair_95"]
 LIMIT_S = 10.0
 #: the second SIGINT, while the command shuts down
@@ -39,6 +49,7 @@ SECOND_AFTER_S = 0.05
 
 def _config(root: Path) -> Path:
     root.mkdir(parents=True, exist_ok=True)
+    (root / "catalog.yaml").write_text(CATALOG)
     cfg = root / "compare.yaml"
     cfg.write_text(json.dumps({  # JSON is YAML
         "experiment": EXPERIMENT, "datasets": [DATASET], "workspace": str(root / "art"),
@@ -54,8 +65,9 @@ def _env() -> dict:
     return env
 
 
-def _cli(root: Path, *args) -> list[str]:
-    return [sys.executable, "-m", "gnss_outliers.pipelines.cli", *args]
+def _cli(root: Path, command: str, *args) -> list[str]:
+    return [sys.executable, "-m", "gnss_outliers.pipelines.cli", command,
+            "--catalog", str(root / "catalog.yaml"), *args]
 
 
 def _runs(root: Path) -> Path:
