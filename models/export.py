@@ -44,7 +44,8 @@ def npy_load(data: bytes) -> np.ndarray:
 
 # ---------------------------------------------------------------------- writing
 def export_artifact(model, path, metrics: dict | None = None, mlflow_run_id: str | None = None,
-                    overwrite: bool = True, training: dict | None = None) -> Path:
+                    overwrite: bool = True, training: dict | None = None,
+                    card: dict | None = None) -> Path:
     """Write ``model`` (fitted) as an artifact folder at ``path``; returns ``path``.
     ``training``: what the model was trained on (datasets, train set name, the time spans of
     its training and validation blocks), recorded in the manifest."""
@@ -92,6 +93,7 @@ def export_artifact(model, path, metrics: dict | None = None, mlflow_run_id: str
         "metrics": to_strict(metrics or {}),
         "mlflow_run_id": mlflow_run_id,
         "training": to_strict(training or {}),
+        **({"card": to_strict(card)} if card else {}),
         "onnx": {"file": ONNX_FILE, "outputs": list(OUTPUT_NAMES),
                  "opsets": {o.domain or "ai.onnx": o.version for o in onnx_proto.opset_import}},
     }

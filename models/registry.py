@@ -35,7 +35,8 @@ MODELS: dict[str, ModelSpec] = {
 }
 
 MODEL_KINDS: tuple[str, ...] = tuple(MODELS)
-#: the kind ``train`` fits unless told otherwise (the command line and the API read it)
+#: the kind a user gets without naming one (training, the Python API, the folds' reported
+#: configuration): chosen by the out-of-distribution folds (docs/real_labels.md)
 DEFAULT_MODEL = "xgboost"
 
 

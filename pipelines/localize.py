@@ -35,7 +35,7 @@ from gnss_outliers.features.feature_sets import INVARIANT_COLUMNS
 from gnss_outliers.features.invariant import invariant_features
 from gnss_outliers.features.lazy import lazy_module
 from gnss_outliers.features.tables import read_table, sha256_file
-from gnss_outliers.models.base import time_block_split
+
 
 from .config import ExperimentConfig
 from .context import PipelineContext
@@ -46,6 +46,7 @@ from .reports import (best_mestimator, best_per_kernel, kernel_table, markdown_t
                       noise_table, text_table)
 from .runner import StageOutput, StageResult, commit_outputs, run_stage, stage_digest
 from .stages import DatasetContext, absolute_sequences, dataset_context, features, ingest
+from .training import time_split
 from .trajectory_export import FRAME, csv_bytes, geojson_bytes, with_geodetic
 
 log = logging.getLogger("gnss_outliers")
@@ -153,11 +154,11 @@ def _localizer_settings(cfg: ExperimentConfig):
 
 
 def heldout_times(ctx: DatasetContext) -> np.ndarray:
-    """Epoch times of the held-out (last) split block of every sequence of a dataset."""
+    """Epoch times of the dataset in the test (last) time block of its drive (every dataset
+    of the drive cut at the same times: ``training.time_split``)."""
     feats = features(ctx).table("features", S.FEATURES)
-    blocks = time_block_split(feats[["time_gps_s", "dataset", "sequence"]],
-                              ctx.cfg.stages.train.split)
-    return np.unique(blocks[-1]["time_gps_s"].to_numpy(np.float64))
+    test = time_split(ctx.pipeline, [ctx.name]).test_rows(feats)
+    return np.unique(test["time_gps_s"].to_numpy(np.float64))
 
 
 def _event_lines(events: list[dict], t_first: float) -> list[str]:
