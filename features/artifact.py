@@ -19,9 +19,10 @@ Manifest fields (written by ``models/export.py``): ``format``, ``format_version`
 ``feature_names`` (input order), ``input`` (``layout`` of :data:`LAYOUT_INPUTS`,
 ``window_length``, ``max_gap_s``, ``onnx_inputs``), ``normalisation``, ``calibration``,
 ``label`` (column, rule, regression target, ``decision_threshold``), ``training_data_sha256``,
-``n_train_rows``, ``metrics``, ``mlflow_run_id``, ``training``, ``card`` (a pretrained
-model's card, optional), ``onnx`` (file, opsets, outputs), and the format, its version and
-``files`` (name -> sha256), filled in here.
+``n_train_rows``, ``metrics``, ``mlflow_run_id``, ``training`` (datasets, drives, the time
+spans of each drive the model saw), ``card`` (a pretrained model's card:
+``pipelines/pretrained.py``; optional), ``onnx`` (file, opsets, outputs), and the format, its
+version and ``files`` (name -> sha256), filled in here.
 """
 
 from __future__ import annotations

@@ -18,6 +18,7 @@ unknown pretrained name is refused with one line (:class:`ArtifactError`) naming
 from __future__ import annotations
 
 import importlib.resources
+import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +29,9 @@ from .errors import ArtifactError
 REGISTRY_PREFIX = "models:/"
 RUNS_PREFIX = "runs:/"
 PRETRAINED_PREFIX = "pretrained:"
+#: beside the pretrained folders: ``{"default": NAME, "models": {...}}`` (pipelines/pretrained.py)
+PRETRAINED_INDEX = "index.json"
+DEFAULT_PRETRAINED = "default"
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
 
 
@@ -77,18 +81,35 @@ def pretrained_root() -> Path:
     return Path(str(importlib.resources.files("gnss_outliers") / "pretrained"))
 
 
+def pretrained_default(root: Path | None = None) -> str | None:
+    """The name ``pretrained:default`` stands for (the index beside the folders), if any."""
+    root = pretrained_root() if root is None else root
+    index = root / PRETRAINED_INDEX
+    if not index.is_file():
+        return None
+    try:
+        name = json.loads(index.read_text()).get(DEFAULT_PRETRAINED)
+    except (OSError, ValueError) as exc:
+        raise ArtifactError(f"{index}: not a pretrained index ({exc})") from None
+    return name if isinstance(name, str) and (root / name / MANIFEST).is_file() else None
+
+
 def available_pretrained(root: Path | None = None) -> list[str]:
-    """The names of the pretrained artifact folders installed with the package."""
+    """The names of the pretrained artifact folders installed with the package (and
+    ``default`` where the index names one)."""
     root = pretrained_root() if root is None else root
     if not root.is_dir():
         return []
-    return sorted(p.name for p in root.iterdir() if (p / MANIFEST).is_file())
+    names = sorted(p.name for p in root.iterdir() if (p / MANIFEST).is_file())
+    return ([DEFAULT_PRETRAINED] if pretrained_default(root) else []) + names
 
 
 def pretrained_folder(name: str, root: Path | None = None) -> Path:
-    """The folder of ``pretrained:NAME``; an unknown name -> ArtifactError listing the
-    installed ones."""
+    """The folder of ``pretrained:NAME`` (``default``: the one the index names); an unknown
+    name -> ArtifactError listing the installed ones."""
     root = pretrained_root() if root is None else root
+    if name == DEFAULT_PRETRAINED and not (root / name / MANIFEST).is_file():
+        name = pretrained_default(root) or name
     folder = root / name
     if not (folder / MANIFEST).is_file():
         names = available_pretrained(root)

@@ -26,11 +26,13 @@ import pandas as pd
 from gnss_outliers.estimation import registry as estimation_registry
 from gnss_outliers.estimation.registry import DEFAULT_VARIANT
 from gnss_outliers.features import schemas as S
-from gnss_outliers.features.artifact import is_artifact
+from gnss_outliers.features.artifact import is_artifact, open_artifact
 from gnss_outliers.features.errors import (ArtifactError, InputFileError,  # noqa: F401 (API)
                                            MissingDataError, SchemaError)
 from gnss_outliers.features.lazy import lazy_module
-from gnss_outliers.features.model_ref import ModelRef, parse_model_ref
+from gnss_outliers.features.model_ref import (DEFAULT_PRETRAINED, ModelRef, available_pretrained,
+                                              parse_model_ref, pretrained_default,
+                                              pretrained_folder)
 from gnss_outliers.features.strict_json import dumps_strict
 from gnss_outliers.models import base
 from gnss_outliers.models.registry import DEFAULT_MODEL, MODEL_KINDS
@@ -225,6 +227,54 @@ def load_model(model: str | Path, *, workspace: str | Path | None = None) -> Out
     ref = parse_model_ref(model)
     ctx = _context(workspace=workspace)
     return base.load_model(model_registry.resolve_model(ctx, ref))
+
+
+def list_models(*, workspace: str | Path | None = None) -> pd.DataFrame:
+    """The models a ``--model`` can name: every pretrained model shipped with the package
+    (``pretrained:NAME``; ``default`` marked) and every model registered in the workspace's
+    MLflow store (``models:/NAME@ALIAS`` per alias, else ``models:/NAME/VERSION``)."""
+    rows = []
+    default = pretrained_default()
+    for name in available_pretrained():
+        if name == DEFAULT_PRETRAINED:
+            continue
+        m = open_artifact(pretrained_folder(name)).manifest
+        card = m.get("card") or {}
+        rows.append({"reference": f"pretrained:{name}", "source": "pretrained",
+                     "model_kind": m["model_kind"], "feature_set": m.get("feature_set"),
+                     "trained_on": (m.get("training") or {}).get("train_set", ""),
+                     "default": name == default,
+                     "ood_nlos_f1": (card.get("honest_protocol", {}).get("distinct_folds", {})
+                                     .get("mean_nlos_f1"))})
+    ctx = _context(workspace=workspace)
+    db = ctx.tracking_uri()
+    if not db.startswith("sqlite:///") or Path(db[len("sqlite:///"):]).is_file():
+        for r in model_registry.registered_models(db):
+            refs = ([f"models:/{r['name']}@{a}" for a in sorted(r["aliases"])]
+                    or [f"models:/{r['name']}/{r['latest_version']}"])
+            for ref in refs:
+                rows.append({"reference": ref, "source": "registered",
+                             "model_kind": r["tags"].get("model_kind", ""), "feature_set": "",
+                             "trained_on": r["tags"].get("datasets", ""), "default": False,
+                             "ood_nlos_f1": None})
+    return pd.DataFrame(rows, columns=["reference", "source", "model_kind", "feature_set",
+                                       "trained_on", "default", "ood_nlos_f1"])
+
+
+def model_card(model: str | Path, *, workspace: str | Path | None = None) -> dict:
+    """What is known of a model reference: a pretrained model's card, else the artifact's
+    manifest fields (kind, feature set, calibration, threshold, training)."""
+    ref = parse_model_ref(model)
+    art = model_registry.resolve_model(_context(workspace=workspace), ref)
+    m = art.manifest
+    if m.get("card"):
+        return dict(m["card"])
+    return {"reference": str(ref), "model_kind": m["model_kind"],
+            "feature_set": m.get("feature_set"), "feature_names": m["feature_names"],
+            "calibration": (m.get("calibration") or {}).get("method"),
+            "decision_threshold": m["label"]["decision_threshold"],
+            "label_rule": m["label"]["rule"], "training": m.get("training"),
+            "metrics": m.get("metrics")}
 
 
 def _artifact_for(ctx: PipelineContext, model) -> ModelRef:

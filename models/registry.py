@@ -36,7 +36,8 @@ MODELS: dict[str, ModelSpec] = {
 
 MODEL_KINDS: tuple[str, ...] = tuple(MODELS)
 #: the kind a user gets without naming one (training, the Python API, the folds' reported
-#: configuration): chosen by the out-of-distribution folds (docs/real_labels.md)
+#: configuration; the command line and the API read it): chosen by the out-of-distribution
+#: folds (docs/real_labels.md)
 DEFAULT_MODEL = "xgboost"
 
 

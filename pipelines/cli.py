@@ -99,6 +99,13 @@ def build_parser() -> argparse.ArgumentParser:
              "gnss-outliers datasets --catalog my.yaml --data-dir /data/gnss")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
+    p = _sub(sub, "models", "list the pretrained and registered models any --model can name",
+             "gnss-outliers models --show pretrained:default")
+    p.add_argument("--show", default=None, metavar="REF",
+                   help="print one model's card (a pretrained name, pretrained:NAME, "
+                        "models:/NAME@ALIAS or an artifact folder)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+
     for name, helptext, what in (
             ("ingest", "read raw files: observations, ground truth, odometry, WLS", "tables"),
             ("reference", "GTSAM reference solution, pseudorange errors and NLOS labels",
@@ -185,6 +192,53 @@ def _cmd_datasets(args):
     return "\n".join(lines)
 
 
+def _cmd_models(args):
+    if args.show:
+        ref = args.show if ":" in args.show or "/" in args.show else f"pretrained:{args.show}"
+        card = api.model_card(ref, workspace=args.workspace)
+        return card if args.json else card_text(card)
+    df = api.list_models(workspace=args.workspace)
+    if args.json:
+        return df.to_dict(orient="records")
+    if df.empty:
+        return "no pretrained or registered models"
+    lines = [f"{'reference':<44} {'kind':<9} {'features':<10} {'OOD F1':>6}  trained on"]
+    for r in df.itertuples():
+        f1 = f"{r.ood_nlos_f1:.3f}" if r.ood_nlos_f1 is not None and r.ood_nlos_f1 == \
+            r.ood_nlos_f1 else ""
+        mark = " (default)" if r.default else ""
+        lines.append(f"{r.reference + mark:<44} {r.model_kind:<9} {r.feature_set or '':<10} "
+                     f"{f1:>6}  {r.trained_on}")
+    return "\n".join(lines)
+
+
+def card_text(card: dict) -> str:
+    """A model card as text: what it is, what it learnt from, how it scored, what fails."""
+    if "honest_protocol" not in card:
+        return dumps_strict(card)
+    lines = [f"{card['name']}: {card['model_kind']} on the '{card['feature_set']}' features "
+             f"({card['feature_set_description']}); calibration {card['calibration']}, "
+             f"decision threshold {card['decision_threshold']:.3f}",
+             f"needs: {'; '.join(card['observables'])}",
+             f"trained on {card['n_train_rows']} rows of:"]
+    lines += [f"  {t['dataset']} ({t['receiver']}, {t['place']}, {t['city']}; drive "
+              f"{t['drive']}; licence: {t['licence']})" for t in card["training"]]
+    lines.append("out of distribution (folds that never train on the test drive; NLOS F1):")
+    for axis, d in card["honest_protocol"].items():
+        if axis == "distinct_folds" or not isinstance(d, dict) or "folds" not in d:
+            continue
+        lines.append(f"  {axis}: mean {d['mean_nlos_f1']:.3f} +- {d['sd_over_folds']:.3f} over "
+                     f"{len(d['folds'])} folds (C/N0 rule tuned on each target's own labels: "
+                     f"{d['mean_oracle_rule_nlos_f1']:.3f})")
+        for h, f in d["folds"].items():
+            sd = f.get("nlos_f1_seed_sd")
+            lines.append(f"    {h}: {f['nlos_f1']:.3f}" + (f" (sd {sd:.3f} over {f['seeds']} "
+                                                            f"seeds)" if sd else ""))
+    lines.append("known failure modes:")
+    lines += [f"  - {m}" for m in card["known_failure_modes"]]
+    return "\n".join(lines)
+
+
 def _cmd_stage(args):
     res = stages.run_dataset_stage(_context(args), args.command, args.dataset, args.out,
                                    args.force)
@@ -249,7 +303,7 @@ def _check_folders(args) -> None:
             runner.writable_dir(value, f"--{opt}")
 
 
-COMMANDS = {"datasets": _cmd_datasets, "ingest": _cmd_stage, "reference": _cmd_stage,
+COMMANDS = {"datasets": _cmd_datasets, "models": _cmd_models, "ingest": _cmd_stage, "reference": _cmd_stage,
             "features": _cmd_stage, "train": _cmd_train, "predict": _cmd_predict,
             "localize": _cmd_localize, "evaluate": _cmd_evaluate, "compare": _cmd_compare,
             "run": _cmd_run, "retrain": _cmd_retrain}

@@ -7,10 +7,12 @@ import numpy as np
 import pandas as pd
 
 from gnss_outliers.features.feature_sets import feature_set
+from gnss_outliers.features.lazy import lazy_module
 
-from . import plots
 from .folds import (BEST_ORACLE, DECISIONS, ORACLE, PROBE, aims, generalisation_statement,
                     model_label, per_dataset_ood, pooled_ood)
+
+plots = lazy_module("gnss_outliers.pipelines.plots")  # matplotlib, for the figures only
 
 
 def fold_figures(tables: dict[str, pd.DataFrame]) -> dict[str, bytes]:

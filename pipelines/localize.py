@@ -36,7 +36,6 @@ from gnss_outliers.features.invariant import invariant_features
 from gnss_outliers.features.lazy import lazy_module
 from gnss_outliers.features.tables import read_table, sha256_file
 
-
 from .config import ExperimentConfig
 from .context import PipelineContext
 from .errors import ConfigError
@@ -56,6 +55,8 @@ evaluation = lazy_module("gnss_outliers.estimation.evaluation")
 localizer = lazy_module("gnss_outliers.estimation.localizer")
 predictor = lazy_module("gnss_outliers.estimation.predictor")
 strategies = lazy_module("gnss_outliers.estimation.strategies")
+#: the time blocks of a drive (``heldout_times``); the training stack loads on that path only
+training = lazy_module("gnss_outliers.pipelines.training")
 
 NOISE_MODELS = ("gaussian", *registry.MIXTURE_VARIANTS)
 ROW_FIELDS = ("err2d_mean_m", "err2d_std_m", "err2d_p95_m", "availability", "diverged_epochs",
@@ -157,7 +158,7 @@ def heldout_times(ctx: DatasetContext) -> np.ndarray:
     """Epoch times of the dataset in the test (last) time block of its drive (every dataset
     of the drive cut at the same times: ``training.time_split``)."""
     feats = features(ctx).table("features", S.FEATURES)
-    test = time_split(ctx.pipeline, [ctx.name]).test_rows(feats)
+    test = training.time_split(ctx.pipeline, [ctx.name]).test_rows(feats)
     return np.unique(test["time_gps_s"].to_numpy(np.float64))
 
 

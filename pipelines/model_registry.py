@@ -157,3 +157,19 @@ def artifact_folder(path: Path) -> Path:
 def resolve_model(ctx: PipelineContext, ref: str | Path | ModelRef) -> Artifact:
     """The verified artifact of a model reference in experiment ``ctx``."""
     return resolve_model_uri(ref, ctx.tracking_uri(), cache_dir=ctx.workspace / "model_cache")
+
+
+def registered_models(uri: str | None) -> list[dict]:
+    """Every registered model of the store ``uri``: name, latest version, aliases (alias ->
+    version) and the latest version's tags; an empty store gives none."""
+    client = mlflow_client(uri)
+    out = []
+    for rm in client.search_registered_models():
+        versions = sorted((int(v.version) for v in rm.latest_versions or []), default=0)
+        tags = {}
+        if versions:
+            tags = dict(client.get_model_version(rm.name, str(versions[-1])).tags or {})
+        out.append({"name": rm.name, "latest_version": str(versions[-1]) if versions else None,
+                    "aliases": {a: str(v) for a, v in (rm.aliases or {}).items()},
+                    "tags": tags})
+    return sorted(out, key=lambda r: r["name"])

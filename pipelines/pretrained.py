@@ -12,7 +12,8 @@ licences, the feature set and the observables it needs, the calibration, the dec
 threshold, the protocol's scores per receiver / place / city / cell fold with their spreads,
 and the known failure modes. ``default`` names the entry ``pretrained:default`` resolves to:
 an entry, or ``auto`` — the one with the best mean out-of-distribution NLOS F1 over the
-protocol's distinct folds. ``index.json`` beside the folders lists them and the alias.
+protocol's distinct folds. ``index.json`` beside the folders lists them and the alias
+(``features/model_ref.py`` resolves ``pretrained:default`` through it).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import pandas as pd
 
 from gnss_outliers.features.artifact import read_artifact_manifest
 from gnss_outliers.features.feature_sets import feature_set
+from gnss_outliers.features.model_ref import PRETRAINED_INDEX
 from gnss_outliers.features.splits import TrainSet
 from gnss_outliers.features.strict_json import to_strict
 from gnss_outliers.features.tables import atomic_write_json
@@ -39,8 +41,6 @@ from . import crosseval
 
 log = logging.getLogger("gnss_outliers")
 
-INDEX = "index.json"
-DEFAULT_ALIAS = "default"
 #: raw observables each feature column is computed from (what a user's drive must log)
 OBSERVABLES = {
     "el_deg": "satellite elevation (navigation data and a receiver position)",
@@ -194,7 +194,7 @@ def build_pretrained(ctx: PipelineContext, trained: list[dict], folds_csv: Path 
     index = {"default": default, "default_chosen": why, "train_set": ts.name,
              "models": {n: {"folder": n, "model_kind": c["model_kind"],
                             "feature_set": c["feature_set"]} for n, c in cards.items()}}
-    atomic_write_json(out_dir / INDEX, to_strict(index))
+    atomic_write_json(out_dir / PRETRAINED_INDEX, to_strict(index))
     for stale in (p for p in out_dir.iterdir() if p.is_dir() and p.name not in cards):
         shutil.rmtree(stale)
     log.info("pretrained: %s into %s (default: %s)", ", ".join(cards), out_dir, default)

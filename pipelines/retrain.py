@@ -110,11 +110,11 @@ def decide(challenger: float, champion: float | None, rule: Promotion) -> Decisi
 def seen_by_drive(manifest: dict, drives: dict[str, str]) -> dict[str, list]:
     """The spans a model's artifact says it trained on, per drive (older artifacts keyed
     them by dataset: mapped to the dataset's drive, so a sibling's rows count as seen)."""
-    training = manifest.get("training") or {}
-    if "seen_drive_spans_gps_s" in training:
-        return dict(training["seen_drive_spans_gps_s"])
+    seen = manifest.get("training") or {}
+    if "seen_drive_spans_gps_s" in seen:
+        return dict(seen["seen_drive_spans_gps_s"])
     out: dict[str, list] = {}
-    for name, spans in (training.get("seen_spans_gps_s") or {}).items():
+    for name, spans in (seen.get("seen_spans_gps_s") or {}).items():
         out.setdefault(drives.get(name, name), []).extend(spans)
     return out
 

@@ -19,7 +19,6 @@ from gnss_outliers.features.invariant import InvariantSettings
 from gnss_outliers.features.readers import reader_spec
 from gnss_outliers.features.lazy import lazy_module
 from gnss_outliers.features.tables import sha256_file
-from gnss_outliers.features.wls import wls_summary
 
 from .config import DatasetEntry, ExperimentConfig, missing_files
 from .context import PipelineContext
@@ -123,7 +122,7 @@ def _ingest_compute(ctx: DatasetContext, files: dict) -> StageOutput:
         report.update(epochs=int(wls.shape[0]), observations=int(len(obs)),
                       wls_ok_epochs=int(wls["ok"].sum()))
         if result.ground_truth is not None:
-            report["wls_summary"] = wls_summary(wls, result.ground_truth)
+            report["wls_summary"] = wls_mod.wls_summary(wls, result.ground_truth)
         if obs.empty:
             raise MissingDataError(f"dataset '{ctx.name}': no epoch inside the catalog's "
                                    f"time_span_gps_s [{t0}, {t1}]")

@@ -19,7 +19,6 @@ the artifact's manifest.
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import logging
 import re
 import tempfile
