@@ -21,8 +21,8 @@ Manifest fields (written by ``models/export.py``): ``format``, ``format_version`
 ``label`` (column, rule, regression target, ``decision_threshold``), ``training_data_sha256``,
 ``n_train_rows``, ``metrics``, ``mlflow_run_id``, ``training`` (datasets, drives, the time
 spans of each drive the model saw), ``card`` (a pretrained model's card:
-``pipelines/pretrained.py``; optional), ``onnx`` (file, opsets, outputs) and ``files``
-(name -> sha256), the last two filled in here.
+``pipelines/pretrained.py``; optional), ``onnx`` (file, opsets, outputs), and the format, its
+version and ``files`` (name -> sha256), filled in here.
 """
 
 from __future__ import annotations
@@ -110,6 +110,11 @@ class Artifact:
         """The decision threshold tuned on the validation block (label.decision_threshold)."""
         v = (self.manifest.get("label") or {}).get("decision_threshold")
         return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
+
+    @property
+    def card(self) -> dict | None:
+        """A pretrained model's card (training data, scores, failure modes), if it has one."""
+        return self.manifest.get("card")
 
     @property
     def onnx_file(self) -> str:
