@@ -22,7 +22,7 @@ __version__ = "0.1.0"
 #: the names of the top-level API (defined in ``gnss_outliers.api``)
 __all__ = ["Dataset", "LocalizationResult", "load_dataset", "list_datasets", "build_features",
            "train", "export", "load_model", "predict", "localize", "load_config", "evaluate",
-           "compare", "run",
+           "compare", "run", "leaderboard",
            # the errors the API raises for bad input (each names the file, line or field)
            "ConfigError", "InputFileError", "MissingDataError", "SchemaError", "ArtifactError"]
 

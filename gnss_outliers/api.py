@@ -29,6 +29,7 @@ from gnss_outliers.features.errors import (ArtifactError, InputFileError,  # noq
 from gnss_outliers.features.strict_json import dumps_strict
 from gnss_outliers.models import base
 from gnss_outliers.pipelines import crosseval, experiment, prediction, stages, training
+from gnss_outliers.pipelines import leaderboard as leaderboard_job
 from gnss_outliers.pipelines import localize as localize_stage
 from gnss_outliers.pipelines.errors import ConfigError
 from gnss_outliers.pipelines.config import (Catalog, DatasetEntry, ExperimentConfig,
@@ -302,3 +303,22 @@ def run(config: ConfigArg, *, catalog: CatalogArg = None, data_dir=None, workspa
     """Every stage of an experiment (datasets, training, cross-evaluation, closed loop)."""
     return experiment.run_experiment(_context(config, catalog, data_dir, workspace),
                                      tuple(force))
+
+
+def leaderboard(models: Sequence[str] | None = None, datasets: Sequence[str] | None = None, *,
+                catalog: CatalogArg = None, data_dir=None, workspace=None,
+                config: ConfigArg = None, out: str | Path | None = None,
+                variants: Sequence[str] | None = None, peers: str | Path | None = None,
+                rnx2rtkp: str | None = None, boards: Sequence[str] = ("predictor", "localizer"),
+                track: bool = True) -> dict:
+    """The leaderboard (``pipelines/leaderboard.py``): ``models`` (``pretrained:NAME``, artifact
+    folders, ``models:/NAME@ALIAS``; default every pretrained and registered model) and the
+    rules on every labelled dataset of the catalog they never trained on (by drive), and every
+    noise variant (``variants``) and the closed loop on every dataset with ground truth, beside
+    the peers (``peers``: the folder holding ``librsf/run``; ``rnx2rtkp``: RTKLIB's program).
+    Writes ``leaderboard.json``, ``.md`` and ``.html`` into ``out`` (default
+    ``<workspace>/<experiment>/leaderboard``) and logs an MLflow run unless ``track=False``;
+    returns the summary (``out_dir``, ``files``, ``headline``, ``mlflow_run_id``)."""
+    ctx = _context(config, catalog, data_dir, workspace)
+    return leaderboard_job.leaderboard(ctx, out, models, datasets, variants, peers, rnx2rtkp,
+                                       tuple(boards), track)

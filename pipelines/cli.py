@@ -125,6 +125,33 @@ def build_parser() -> argparse.ArgumentParser:
                    help="solve the whole drive at once instead of online")
     _stage_options(p, "trajectory and summary")
 
+    p = _sub(sub, "leaderboard", "score every model and rule on every labelled dataset it "
+             "never trained on (by drive), and every localizer variant and the closed loop on "
+             "every drive with ground truth, beside the peers",
+             "gnss-outliers leaderboard --out board/")
+    p.add_argument("--models", default=None, metavar="REF[,REF...]",
+                   help="models to score (pretrained:NAME, an artifact folder, "
+                        "models:/NAME@ALIAS); default: every pretrained and registered model")
+    p.add_argument("--datasets", default=None, metavar="A[,B...]",
+                   help="catalog datasets to score on; default: every catalog dataset whose "
+                        "files are present (the labelled ones on the predictor board, those "
+                        "with ground truth on the localizer board)")
+    p.add_argument("--variants", default=None, metavar="V[,V...]",
+                   help="noise variants of the localizer board (default: every registered "
+                        "one)")
+    p.add_argument("--boards", default="predictor,localizer", metavar="B[,B]",
+                   help="which boards to measure: predictor, localizer (default: both)")
+    p.add_argument("--peers", default=None, metavar="DIR",
+                   help="the peers kit (the folder holding librsf/run; default: "
+                        "$GNSS_OUTLIERS_PEERS, else libRSF is skipped)")
+    p.add_argument("--rnx2rtkp", default=None, metavar="EXE",
+                   help="RTKLIB's rnx2rtkp (default: $GNSS_OUTLIERS_RNX2RTKP, else the PATH)")
+    p.add_argument("--config", default="default", metavar="CONFIG",
+                   help="experiment config whose stage settings apply (default: %(default)s)")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="folder for leaderboard.json, leaderboard.md and leaderboard.html")
+    p.add_argument("--no-mlflow", action="store_true", help="do not log an MLflow run")
+
     for name, helptext, example in (
             ("evaluate", "cross-evaluation matrix and report", "gnss-outliers evaluate crosseval"),
             ("compare", "robust localizer comparison tables", "gnss-outliers compare robust"),
@@ -231,6 +258,32 @@ def _cmd_retrain(args):
         lock.release()
 
 
+def _names(value: str | None, what: str) -> list[str] | None:
+    """A comma-separated option as a list (None when not given); ConfigError when empty."""
+    if value is None:
+        return None
+    names = [v.strip() for v in value.split(",") if v.strip()]
+    if not names:
+        raise ConfigError(f"{what}: no name given")
+    return names
+
+
+def _cmd_leaderboard(args):
+    from gnss_outliers import api
+    boards = _names(args.boards, "--boards")
+    bad = [b for b in boards if b not in ("predictor", "localizer")]
+    if bad:
+        raise ConfigError(f"--boards: unknown board(s) {bad}; known: predictor, localizer")
+    s = api.leaderboard(_names(args.models, "--models"), _names(args.datasets, "--datasets"),
+                        catalog=args.catalog, data_dir=args.data_dir, workspace=args.workspace,
+                        config=args.config, out=args.out,
+                        variants=_names(args.variants, "--variants"), peers=args.peers,
+                        rnx2rtkp=args.rnx2rtkp, boards=tuple(boards),
+                        track=not args.no_mlflow)
+    return dumps_strict({k: s[k] for k in ("out_dir", "files", "wall_s", "models", "datasets",
+                                           "mlflow_run_id") if k in s})
+
+
 def _check_folders(args) -> None:
     """--out and --workspace are folders this process can write, before any work."""
     from .runner import writable_dir
@@ -243,7 +296,7 @@ def _check_folders(args) -> None:
 COMMANDS = {"datasets": _cmd_datasets, "ingest": _cmd_stage, "reference": _cmd_stage,
             "features": _cmd_stage, "train": _cmd_train, "predict": _cmd_predict,
             "localize": _cmd_localize, "evaluate": _cmd_evaluate, "compare": _cmd_compare,
-            "run": _cmd_run, "retrain": _cmd_retrain}
+            "run": _cmd_run, "retrain": _cmd_retrain, "leaderboard": _cmd_leaderboard}
 
 
 def main(argv: list[str] | None = None) -> int:
