@@ -421,6 +421,8 @@ def truth_datasets(ctx: PipelineContext, datasets) -> list[str]:
 def _loc_row(r: dict, kind: str, model: str = "", base: str = "", status: str = SCORED,
              note: str = "") -> dict:
     row = r.get("row") or {}
+    if "failed" in r:
+        status, note = FAILED, r["failed"]
     return {"dataset": r["dataset"], "variant": r.get("label", r.get("variant")),
             "kind": kind, "model": model, "base": base, "status": status,
             "err2d_mean_m": row.get("err2d_mean_m", float("nan")),
@@ -428,6 +430,30 @@ def _loc_row(r: dict, kind: str, model: str = "", base: str = "", status: str = 
             "availability": row.get("availability", float("nan")),
             "ms_per_epoch": row.get("solve_ms_mean", float("nan")),
             "epochs": r.get("scored_epochs"), "note": note}
+
+
+def _localize_unit(dctx, job: localize.LocalizeJob) -> dict:
+    """One localizer run of the board through the localize stage (cached); a run that fails
+    becomes a row saying why instead of ending the board."""
+    try:
+        res = localize.localize(dctx, job)
+    except (ArithmeticError, RuntimeError, ValueError, MissingDataError, SchemaError,
+            ArtifactError) as exc:
+        log.warning("leaderboard: %s on %s failed: %s", job.label, job.dataset, exc)
+        return {"dataset": job.dataset, "variant": job.variant, "label": job.label,
+                "strategy": job.strategy, "failed": f"{type(exc).__name__}: {exc}"[:300],
+                "cached": False}
+    return {**res.summary, "out_dir": str(res.out_dir), "cached": res.skipped}
+
+
+def run_localize(ctx: PipelineContext, jobs: list[localize.LocalizeJob], desc: str
+                 ) -> list[dict]:
+    """Every job through the executor (``config.parallel``), results in order."""
+    from .executor import run_units
+    ctxs = {d: dataset_context(ctx, d) for d in dict.fromkeys(j.dataset for j in jobs)}
+    return run_units(_localize_unit, [(ctxs[j.dataset], j) for j in jobs],
+                     ctx.config.parallel, desc=desc, noun="runs",
+                     is_cached=lambda r: r["cached"])
 
 
 def choose_base(lctx: PipelineContext, model: BoardModel, results: list[dict],
@@ -459,9 +485,13 @@ def localizer_board(ctx: PipelineContext, models: list[BoardModel], datasets: li
     for d in datasets:
         if d not in gt:
             notes.append(f"{d}: no ground truth: not on the localizer board")
-    results = localize.run_jobs(lctx, [localize.LocalizeJob(d, v) for d in gt
-                                       for v in variants], desc="leaderboard localize")
+    # the static variants first (the closed loop's base is chosen among them), one variant on
+    # every dataset at a time, so that a board cut short still compares whole rows
+    static = [v for v in variants if v in closed_loop.STATIC_ROWS]
+    results = run_localize(lctx, [localize.LocalizeJob(d, v) for v in static for d in gt],
+                           "leaderboard localize")
     rows = [_loc_row(r, "variant") for r in results]
+    results = [r for r in results if "failed" not in r]
     drive_of = _drive_of(ctx)
     bases = {}
     jobs, seen_rows = [], []
@@ -478,10 +508,15 @@ def localizer_board(ctx: PipelineContext, models: list[BoardModel], datasets: li
                 seen_rows.append(_loc_row({"dataset": d, "label": label}, "closed loop",
                                           m.label, base, status[d]))
     if jobs:
-        done = localize.run_jobs(lctx, [j for _, j in jobs], desc="leaderboard closed loop")
+        done = run_localize(lctx, [j for _, j in jobs], "leaderboard closed loop")
         rows += [_loc_row(r, "closed loop", m.label, j.variant) for (m, j), r in
                  zip(jobs, done)]
     rows += seen_rows
+    adaptive = [v for v in variants if v not in static]
+    if adaptive:
+        more = run_localize(lctx, [localize.LocalizeJob(d, v) for v in adaptive for d in gt],
+                            "leaderboard localize (mixtures)")
+        rows += [_loc_row(r, "variant") for r in more]
     for peer, d in peers.peer_jobs(ctx, gt, kit):
         r = peers.run_peer(ctx, peer, d, kit)
         rows.append({"dataset": d, "variant": r["variant"], "kind": "peer", "model": "",

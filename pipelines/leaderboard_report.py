@@ -115,7 +115,7 @@ def _models_frame(models: list[dict]) -> pd.DataFrame:
                                  "trained on", "drives"])
 
 
-def _sections(data: dict) -> list[tuple[str, str, pd.DataFrame]]:
+def report_sections(data: dict) -> list[tuple[str, str, pd.DataFrame]]:
     """``(anchor, heading, table)`` of every table of the report, in order."""
     pb, lb = data.get("predictor_board") or {}, data.get("localizer_board") or {}
     return [
@@ -162,7 +162,7 @@ EXPLAIN = [
 def markdown_report(data: dict) -> str:
     """The board as Markdown: meta, notes, then every table."""
     lines = ["# Leaderboard", "", *_meta_lines(data), "", *EXPLAIN[:1], "", *EXPLAIN[1:], ""]
-    for anchor, heading, df in _sections(data):
+    for anchor, heading, df in report_sections(data):
         lines += [f"## {heading}", ""]
         lines += [markdown_table(df) if len(df) else "(none)", ""]
     bases = data.get("closed_loop_bases") or {}
@@ -296,7 +296,7 @@ def localizer_figure(data: dict) -> str:
 
 def html_report(data: dict) -> str:
     """The board as one self-contained HTML page (no network)."""
-    secs = _sections(data)
+    secs = report_sections(data)
     figures = {"predictor-summary": predictor_figure(data),
                "localizer-summary": localizer_figure(data)}
     parts = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',

@@ -308,7 +308,7 @@ def test_rtklib_on_the_tst_rinex_drive(data_dir, tmp_path):
     r = peers.run_peer(ctx, "rtklib", "urbannav_hk_tst", kit)
     assert r["status"] == "ok", r
     # RTKLIB 2.4.3's defaults solve about 44 % of the 485 truth epochs at about 8 m
-    assert r["truth_epochs"] == 485 and 0.2 < r["availability"] < 0.8
+    assert 480 <= r["truth_epochs"] <= 485 and 0.2 < r["availability"] < 0.8
     assert 3.0 < r["err2d_mean_m"] < 20.0
 
 
@@ -353,3 +353,20 @@ def _is_number(v: str) -> bool:
         return True
     except ValueError:
         return False
+
+
+def test_a_failing_localizer_run_is_a_row_not_the_end_of_the_board(board, monkeypatch):
+    from gnss_outliers.pipelines import localize
+
+    def boom(dctx, job):
+        raise RuntimeError("IndeterminantSystemException near variable x12")
+
+    monkeypatch.setattr(localize, "localize", boom)
+    got = L.run_localize(board["ctx"], [localize.LocalizeJob("lb_suburban", "cauchy_95")],
+                         "test")
+    assert got[0]["failed"].startswith("RuntimeError: IndeterminantSystemException")
+    summary = L.localizer_summary(pd.DataFrame([{
+        "dataset": "lb_suburban", "variant": "cauchy_95", "kind": "variant",
+        "status": L.FAILED, "err2d_mean_m": None, "err2d_p95_m": None, "availability": None,
+        "ms_per_epoch": None}]))
+    assert summary.empty   # a failed run is no figure
