@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import resource
 import sys
@@ -37,11 +38,9 @@ TRAIN_SETS = [HK["wp"] + HK["mk"], HK["tst"] + HK["wp"] + HK["mk"], ["smartloc_b
 CONFIG = "leaderboard"
 
 
-def peak_mib() -> tuple[float, float]:
-    """Peak resident memory (MiB) of this process and of its largest finished child."""
-    me = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-    return me, kids
+def peak_mib() -> float:
+    """Peak resident memory (MiB) of this process (the peers are separate processes)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def main(argv=None) -> int:
@@ -52,6 +51,8 @@ def main(argv=None) -> int:
     ap.add_argument("--variants", default=None, help="comma-separated noise variants")
     ap.add_argument("--no-train", action="store_true", help="use the registry as it is")
     a = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s",
+                        stream=sys.stderr)
     data = os.environ.get("GNSS_OUTLIERS_DATA")
     if not data or not Path(data).is_dir():
         print("set GNSS_OUTLIERS_DATA to the real data directory", file=sys.stderr)
@@ -88,10 +89,8 @@ def main(argv=None) -> int:
     print("\nnotes:")
     for n in data_json["notes"]:
         print(f"- {n}")
-    me, kids = peak_mib()
     print(f"\ntraining {train_s:.0f} s, board {board_s:.0f} s, total "
-          f"{time.perf_counter() - t0:.0f} s wall; peak memory {me:.0f} MiB (this process), "
-          f"{kids:.0f} MiB (largest child: the peers)")
+          f"{time.perf_counter() - t0:.0f} s wall; peak memory {peak_mib():.0f} MiB")
     print(f"files: {', '.join(s['files'])} in {out}")
     return 0
 
