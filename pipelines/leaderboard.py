@@ -423,12 +423,15 @@ def _loc_row(r: dict, kind: str, model: str = "", base: str = "", status: str = 
     row = r.get("row") or {}
     if "failed" in r:
         status, note = FAILED, r["failed"]
+    # a closed loop's cost per epoch: the solver's and the model's online predictions
+    predict_ms = r.get("predict_ms_per_epoch", 0.0) if kind == "closed loop" else 0.0
     return {"dataset": r["dataset"], "variant": r.get("label", r.get("variant")),
             "kind": kind, "model": model, "base": base, "status": status,
             "err2d_mean_m": row.get("err2d_mean_m", float("nan")),
             "err2d_p95_m": row.get("err2d_p95_m", float("nan")),
             "availability": row.get("availability", float("nan")),
-            "ms_per_epoch": row.get("solve_ms_mean", float("nan")),
+            "ms_per_epoch": row.get("solve_ms_mean", float("nan")) + (predict_ms or 0.0),
+            "predict_ms_per_epoch": predict_ms if kind == "closed loop" else float("nan"),
             "epochs": r.get("scored_epochs"), "note": note}
 
 
@@ -525,17 +528,28 @@ def localizer_board(ctx: PipelineContext, models: list[BoardModel], datasets: li
                      "epochs": r.get("scored_epochs"),
                      "note": r.get("note") or r.get("command", "")})
     cols = ["dataset", "variant", "kind", "model", "base", "status", *LOCALIZER_COLUMNS,
-            "epochs", "note"]
+            "predict_ms_per_epoch", "epochs", "note"]
     return pd.DataFrame(rows, columns=cols), notes, bases
 
 
+#: the row every localizer row is set beside, on the same datasets
+REFERENCE_VARIANT = "gaussian"
+
+
 def localizer_summary(rows: pd.DataFrame) -> pd.DataFrame:
-    """One row per localizer row label over the datasets every static variant ran on: mean of
-    the per-dataset online mean and p95 errors, availability and ms per epoch, and the
-    datasets it ran on; each row's rank by mean error on those datasets."""
+    """One row per localizer row label: the mean over the datasets it ran on of the online
+    mean and p95 2-D errors, availability and ms per epoch; beside it, on the *same*
+    datasets, the mean online error of ``gaussian`` and, for a closed loop, of its base (rows
+    that ran on different datasets compare only through these)."""
     ok = rows[rows["status"] == SCORED]
     if ok.empty:
         return pd.DataFrame()
+    err = ok[ok["kind"] == "variant"].set_index(["variant", "dataset"])["err2d_mean_m"]
+
+    def same(variant: str, datasets) -> float:
+        v = np.array([err.get((variant, d), np.nan) for d in datasets], np.float64)
+        return float(v.mean()) if len(v) and np.isfinite(v).all() else float("nan")
+
     out = []
     for (variant, kind), g in ok.groupby(["variant", "kind"], sort=False):
         r = {"variant": variant, "kind": kind, "datasets": int(g["dataset"].nunique())}
@@ -543,6 +557,10 @@ def localizer_summary(rows: pd.DataFrame) -> pd.DataFrame:
             v = g[c].to_numpy(np.float64)
             v = v[np.isfinite(v)]
             r[c] = float(v.mean()) if len(v) else float("nan")
+        ds = list(g["dataset"])
+        r["gaussian_same_datasets_m"] = same(REFERENCE_VARIANT, ds)
+        base = g["base"].iloc[0] if "base" in g and kind == "closed loop" else ""
+        r["base_same_datasets_m"] = same(base, ds) if base else float("nan")
         out.append(r)
     return pd.DataFrame(out).sort_values(["datasets", "err2d_mean_m"],
                                          ascending=[False, True]).reset_index(drop=True)

@@ -30,6 +30,9 @@ COLUMNS = {
     "datasets": ("datasets", 0), "err2d_mean_m": ("online mean 2-D (m)", 2),
     "err2d_p95_m": ("online p95 2-D (m)", 2), "availability": ("availability", 3),
     "ms_per_epoch": ("ms / epoch", 2), "epochs": ("epochs scored", 0),
+    "predict_ms_per_epoch": ("of which predictions", 2),
+    "gaussian_same_datasets_m": ("gaussian, same datasets (m)", 2),
+    "base_same_datasets_m": ("its base, same datasets (m)", 2),
 }
 PREDICTOR_SUMMARY = ("predictor", "fit_on", "cells_scored", "cells_seen", "f1", "f1_adaptive",
                      "pr_auc", "ece", "precision", "recall", "rmse_m", "n_rows",
@@ -38,9 +41,10 @@ PREDICTOR_CELLS = ("predictor", "fit_on", "dataset", "drive", "status", "f1", "f
                    "pr_auc", "ece", "precision", "recall", "rmse_m", "n_rows", "nlos_fraction",
                    "threshold", "note")
 LOCALIZER_SUMMARY = ("variant", "kind", "datasets", "err2d_mean_m", "err2d_p95_m",
-                     "availability", "ms_per_epoch")
+                     "availability", "ms_per_epoch", "gaussian_same_datasets_m",
+                     "base_same_datasets_m")
 LOCALIZER_ROWS = ("dataset", "variant", "kind", "status", "err2d_mean_m", "err2d_p95_m",
-                  "availability", "ms_per_epoch", "epochs", "note")
+                  "availability", "ms_per_epoch", "predict_ms_per_epoch", "epochs", "note")
 KIND_COLOURS = {"model": "#1f77b4", "rule": "#ff7f0e", "oracle": "#7f7f7f",
                 "variant": "#2ca02c", "closed loop": "#1f77b4", "peer": "#d62728"}
 
@@ -151,7 +155,8 @@ EXPLAIN = [
     "target's labels). Scores at each predictor's own threshold; `F1 adaptive thr.` is the "
     "causal, label-free adaptive threshold over the model's own calibrated predictions.",
     "Localizer rows are online estimates (every epoch sees data up to itself only) through the "
-    "localize stage; `ms / epoch` is our solver's time per epoch, a peer's is its whole "
+    "localize stage; `ms / epoch` is our solver's time per epoch (a closed loop's adds the "
+    "model's online predictions), a peer's is its whole "
     "process's wall time per epoch (start-up and parsing included). Availability: ours, the "
     "epochs not diverged; a peer's, the ground-truth epochs it solved (its error is over "
     "those only). The closed loop is the pre-registered `inflate` strategy on a base chosen on "

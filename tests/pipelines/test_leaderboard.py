@@ -162,6 +162,17 @@ def test_the_localizer_board_runs_variants_and_the_unseen_closed_loop(board):
     # the base was chosen on the model's own training drive, not on the test drive
     base = next(iter(board["data"]["closed_loop_bases"].values()))
     assert base["base"] == "gaussian" and "training drives" in base["chosen"]
+    # its cost per epoch carries the model's online predictions
+    assert 0 < loop.loc["lb_suburban", "predict_ms_per_epoch"] < loop.loc["lb_suburban",
+                                                                          "ms_per_epoch"]
+    # rows on different datasets compare through gaussian and the base on the same datasets
+    summ = pd.DataFrame(board["data"]["localizer_board"]["summary"]).set_index("kind")
+    g = var.set_index("dataset")["err2d_mean_m"]
+    assert summ.loc["closed loop", "datasets"] == 1
+    assert summ.loc["closed loop", "base_same_datasets_m"] == pytest.approx(g["lb_suburban"])
+    assert summ.loc["closed loop", "gaussian_same_datasets_m"] == pytest.approx(
+        g["lb_suburban"])
+    assert summ.loc["variant", "gaussian_same_datasets_m"] == pytest.approx(g.mean())
     # an absent peer is skipped with a line saying so
     assert any("RTKLIB skipped" in n for n in board["data"]["notes"])
     assert any("libRSF skipped" in n for n in board["data"]["notes"]) or \
