@@ -68,6 +68,7 @@ from .config import AUTO, missing_files
 from .context import PipelineContext
 from .errors import ConfigError
 from .model_registry import mlflow_client, resolve_model
+from .pretrained import DEFAULT_ALIAS, INDEX
 from .runner import StageOutput, commit_outputs
 from .stages import dataset_context, features, ingest
 from .tracking import flatten_metrics, git_revision, tracked_run
@@ -112,14 +113,26 @@ def pretrained_models(root: Path | None = None) -> list[str]:
             if (d / "manifest.json").is_file()]
 
 
+def pretrained_default(root: Path | None = None) -> str | None:
+    """The entry ``pretrained:default`` names (``index.json`` beside the folders), if any."""
+    index = (root or pretrained_dir()) / INDEX
+    if not index.is_file():
+        return None
+    name = json.loads(index.read_text()).get(DEFAULT_ALIAS)
+    return str(name) if name else None
+
+
 def resolve_reference(ctx: PipelineContext, ref: str) -> Path:
-    """The local artifact folder of a model reference: ``pretrained:NAME`` (package data), an
-    artifact folder, ``models:/NAME@ALIAS`` or ``models:/NAME/VERSION``. The one place the
-    board turns a reference into a folder."""
+    """The local artifact folder of a model reference: ``pretrained:NAME`` (package data;
+    ``pretrained:default`` the entry the index names), an artifact folder,
+    ``models:/NAME@ALIAS`` or ``models:/NAME/VERSION``. The one place the board turns a
+    reference into a folder."""
     s = str(ref)
     if s.startswith(PRETRAINED_PREFIX):
         name = s[len(PRETRAINED_PREFIX):]
         path = pretrained_dir() / name
+        if name == DEFAULT_ALIAS and not (path / "manifest.json").is_file():
+            path = pretrained_dir() / (pretrained_default() or name)
         if not name or not (path / "manifest.json").is_file():
             known = ", ".join(pretrained_models()) or "none shipped"
             raise MissingDataError(f"model '{s}': no such pretrained model (known: {known})")
@@ -203,7 +216,11 @@ def board_models(ctx: PipelineContext, refs=None) -> list[BoardModel]:
     if refs:
         return [board_model(ctx, r, "pretrained" if str(r).startswith(PRETRAINED_PREFIX)
                             else "given") for r in dict.fromkeys(refs)]
-    out = [board_model(ctx, r, "pretrained") for r in pretrained_models()]
+    default = pretrained_default()
+    out = [board_model(ctx, r, "pretrained" + (f" ({PRETRAINED_PREFIX}{DEFAULT_ALIAS})"
+                                               if r == PRETRAINED_PREFIX + str(default)
+                                               else ""))
+           for r in pretrained_models()]
     return out + [board_model(ctx, r, "registered") for r in registered_models(ctx)]
 
 

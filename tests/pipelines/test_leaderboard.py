@@ -221,6 +221,12 @@ def test_pretrained_models_are_listed_from_package_data(board, tmp_path, monkeyp
         L.resolve_reference(board["ctx"], "pretrained:nope")
     models = L.board_models(board["ctx"])
     assert [m.source for m in models] == ["pretrained", "registered"]
+    # the index beside the folders names the entry pretrained:default resolves to
+    with pytest.raises(MissingDataError, match="pretrained:default"):
+        L.resolve_reference(board["ctx"], "pretrained:default")
+    (root / "index.json").write_text(json.dumps({"default": "tiny"}))
+    assert L.resolve_reference(board["ctx"], "pretrained:default") == root / "tiny"
+    assert L.board_models(board["ctx"])[0].source == "pretrained (pretrained:default)"
     assert models[0].label == "pretrained:tiny" and models[0].train_datasets == ("lb_dense",)
     monkeypatch.setattr(L, "pretrained_dir", lambda: tmp_path / "absent")
     assert L.pretrained_models() == []
