@@ -137,8 +137,8 @@ def resolve_reference(ctx: PipelineContext, ref: str) -> Path:
         if not name or not (path / "manifest.json").is_file():
             known = ", ".join(pretrained_models()) or "none shipped"
             raise MissingDataError(f"model '{s}': no such pretrained model (known: {known})")
-        return resolve_model(ctx, path)
-    return resolve_model(ctx, s)
+        return resolve_model(ctx, path).path
+    return resolve_model(ctx, s).path
 
 
 def registered_models(ctx: PipelineContext) -> list[str]:
@@ -360,7 +360,7 @@ def predictor_board(ctx: PipelineContext, models: list[BoardModel], datasets: li
             for d in names:
                 if status[d] != SCORED:
                     continue
-                p, e = rule.predict(tables[d])
+                p, e = rule.predict_outputs(tables[d])
                 rows.append(_cell(kind, "rule", f"as {m.label}", d, drive_of(d), SCORED,
                                   _scores(tables[d], p, e, 0.5, adaptive=False)))
     # the rules fitted on every labelled dataset of another drive, and the oracle
@@ -372,11 +372,11 @@ def predictor_board(ctx: PipelineContext, models: list[BoardModel], datasets: li
                                   note="no labelled dataset of another drive"))
                 continue
             rule = fit_rule(ctx, kind, [tables[n] for n in others])
-            p, e = rule.predict(tables[d])
+            p, e = rule.predict_outputs(tables[d])
             rows.append(_cell(kind, "rule", OTHER_DRIVES, d, drive_of(d), SCORED,
                               _scores(tables[d], p, e, 0.5, adaptive=False)))
         oracle = fit_rule(ctx, "cn0_threshold", [tables[d]])
-        p, e = oracle.predict(tables[d])
+        p, e = oracle.predict_outputs(tables[d])
         rows.append(_cell(ORACLE, "oracle", "the dataset's own labels", d, drive_of(d),
                           SCORED, _scores(tables[d], p, e, 0.5, adaptive=False)))
     cols = ["predictor", "kind", "fit_on", "dataset", "drive", "status", *SCORE_COLUMNS, "note"]
