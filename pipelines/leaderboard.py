@@ -69,6 +69,7 @@ from .context import PipelineContext
 from .errors import ConfigError
 from .model_registry import mlflow_client, resolve_model
 from gnss_outliers.features.model_ref import DEFAULT_PRETRAINED as DEFAULT_ALIAS
+from gnss_outliers.features.model_ref import parse_model_ref
 from gnss_outliers.features.model_ref import PRETRAINED_INDEX as INDEX
 from .runner import StageOutput, commit_outputs
 from .stages import dataset_context, features, ingest
@@ -173,7 +174,7 @@ class BoardModel:
 
     @property
     def label(self) -> str:
-        return localize.model_label(self.ref) if not self.ref.startswith(
+        return parse_model_ref(self.ref).label if not self.ref.startswith(
             PRETRAINED_PREFIX) else self.ref
 
     @property
