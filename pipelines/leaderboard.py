@@ -292,8 +292,8 @@ def model_predictions(ctx: PipelineContext, model: BoardModel, dataset: str,
                       table: pd.DataFrame) -> tuple[pd.DataFrame, np.ndarray, np.ndarray]:
     """The model's predictions on the labelled rows ``table`` of ``dataset``, through the
     predict stage (cached): ``(rows with a finite prediction, p_nlos, predicted error)``."""
-    out = ctx.experiment_dir / dataset / "predict" / prediction.model_folder_name(model.label)
-    res = prediction.predict(ctx, dataset, model.artifact, out)
+    out = ctx.experiment_dir / dataset / "predict" / parse_model_ref(model.ref).folder_name
+    res = prediction.predict(ctx, dataset, model.artifact, out, effect=False)
     preds = res.table("predictions", S.PREDICTIONS)[["time_gps_s", "sv_id", "p_nlos",
                                                      "pr_error_pred_m"]]
     m = table.merge(preds, on=["time_gps_s", "sv_id"], how="inner", validate="one_to_one")
