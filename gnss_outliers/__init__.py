@@ -27,7 +27,7 @@ api = lazy_module("gnss_outliers.api")
 #: the names of the top-level API (defined in ``gnss_outliers.api``)
 __all__ = ["Dataset", "LocalizationResult", "load_dataset", "list_datasets", "build_features",
            "train", "export", "load_model", "list_models", "model_card", "predict", "localize",
-           "load_config", "evaluate", "compare", "run",
+           "load_config", "evaluate", "compare", "run", "leaderboard",
            # the errors the API raises for bad input (each names the file, line or field)
            "ConfigError", "InputFileError", "MissingDataError", "SchemaError", "ArtifactError"]
 
