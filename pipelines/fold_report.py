@@ -9,6 +9,7 @@ import pandas as pd
 from gnss_outliers.features.feature_sets import feature_set
 from gnss_outliers.features.lazy import lazy_module
 
+from .reports import markdown_table
 from .folds import (BEST_ORACLE, DECISIONS, ORACLE, PROBE, aims, generalisation_statement,
                     model_label, per_dataset_ood, pooled_ood)
 
@@ -45,15 +46,8 @@ def fold_figures(tables: dict[str, pd.DataFrame]) -> dict[str, bytes]:
     return figs
 
 
-def _md(df: pd.DataFrame, nd: int = 3) -> str:
-    def cell(v):
-        if isinstance(v, (float, np.floating)):
-            return "n/a" if not np.isfinite(v) else f"{v:.{nd}f}"
-        return str(v)
-    cols = [str(c) for c in df.columns]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(cell(v) for v in r) + " |" for r in df.itertuples(index=False)]
-    return "\n".join(lines)
+def _table(df: pd.DataFrame, digits: int = 3) -> str:
+    return markdown_table(df, digits=digits)
 
 
 def fold_report(tables: dict[str, pd.DataFrame], figures: dict[str, bytes]) -> list[str]:
@@ -83,7 +77,7 @@ def _fold_sets(tables: dict) -> list[str]:
             "those of another group left out because they do (a cell also leaves out every "
             "dataset of its receiver). Every drive is cut by time: training, validation (the "
             "threshold and calibration), test (the ID scores), with a guard gap between.", "",
-            _md(show.replace("", "-")), ""]
+            _table(show.replace("", "-")), ""]
 
 
 def _cells(tables: dict, pooled: pd.DataFrame) -> list[str]:
@@ -115,7 +109,7 @@ def _cells(tables: dict, pooled: pd.DataFrame) -> list[str]:
             "dataset of another receiver and another drive; beside it the rules tuned on the "
             "same training datasets, the C/N0 rule tuned on the cell's own labels (an oracle: "
             "it needs the target's labels), the leak probe and the best learned row picked "
-            "with the cell's labels (an oracle too).", "", _md(t), ""]
+            "with the cell's labels (an oracle too).", "", _table(t), ""]
 
 
 def _aim_lines(a: dict) -> list[str]:
@@ -180,7 +174,7 @@ def _fold_tables(pooled: pd.DataFrame, tables: dict, figures: dict) -> list[str]
                   "`best_f1` at the best threshold for the held-out labels (a ranking "
                   "diagnostic); `f1_id` on the training drives' test blocks; `rmse_m` the "
                   "pseudorange-error regression.", "",
-                  _md(g[["held_out", "model", "n_rows", "nlos_fraction", "precision", "recall",
+                  _table(g[["held_out", "model", "n_rows", "nlos_fraction", "precision", "recall",
                          "f1", "f1_seed_std", "f1_adaptive", "best_f1", "pr_auc", "ece",
                          "f1_id", "ece_id", "rmse_m"]].rename(columns={"f1_seed_std": "sd"})),
                   ""]
@@ -190,7 +184,7 @@ def _fold_tables(pooled: pd.DataFrame, tables: dict, figures: dict) -> list[str]
                                                                   per["feature_set"])])
         t = per.pivot_table(index="model", columns="test_set", values="f1", aggfunc="mean")
         lines += ["### OOD NLOS F1 per held-out dataset (mean over the folds holding it out)",
-                  "", _md(t.reset_index()), ""]
+                  "", _table(t.reset_index()), ""]
     if "fold_ood_f1.png" in figures:
         lines += ["![OOD F1 per fold](figures/fold_ood_f1.png)", ""]
     imp = tables["importance"]
@@ -202,14 +196,14 @@ def _fold_tables(pooled: pd.DataFrame, tables: dict, figures: dict) -> list[str]
             u = g.droplevel("feature_set").unstack("feature")
             order = ([c for c in feature_set(fs).columns if c in u.columns] if fs
                      else list(u.columns))
-            lines += [f"`{fs or 'the models own'}` features:", "", _md(u[order].reset_index()),
+            lines += [f"`{fs or 'the models own'}` features:", "", _table(u[order].reset_index()),
                       ""]
     abl = tables["ablation"]
     if len(abl):
         t = abl.groupby(["model", "feature_set", "feature"], sort=False)[
             ["f1_without", "f1_all_features", "f1_gain_from_feature"]].mean().reset_index()
         lines += ["### OOD F1 with and without each feature (refitted; mean over the "
-                  "ablation folds)", "", _md(t), ""]
+                  "ablation folds)", "", _table(t), ""]
     rel = [k for k in figures if k.startswith("reliability_")]
     if rel:
         lines += ["### Calibration", "",
@@ -220,5 +214,5 @@ def _fold_tables(pooled: pd.DataFrame, tables: dict, figures: dict) -> list[str]
     if len(tr):
         t = tr[tr["drop"] == ""].groupby(["model", "feature_set"])[
             ["n_train_rows", "train_s"]].mean().reset_index()
-        lines += ["### Training cost per fold (mean; shared 2-core machine)", "", _md(t, 1), ""]
+        lines += ["### Training cost per fold (mean; shared 2-core machine)", "", _table(t, 1), ""]
     return lines

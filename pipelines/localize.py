@@ -45,7 +45,6 @@ from .reports import (best_mestimator, best_per_kernel, kernel_table, markdown_t
                       noise_table, text_table)
 from .runner import StageOutput, StageResult, commit_outputs, run_stage, stage_digest
 from .stages import DatasetContext, absolute_sequences, dataset_context, features, ingest
-from .training import time_split
 from .trajectory_export import FRAME, csv_bytes, geojson_bytes, with_geodetic
 
 log = logging.getLogger("gnss_outliers")

@@ -10,7 +10,7 @@ from feature_frames import context, two_dataset_tables
 
 from gnss_outliers.features.feature_sets import DEFAULT_FEATURE_SET, feature_set
 from gnss_outliers.features.splits import TimeSplit
-from gnss_outliers.pipelines import crosseval
+from gnss_outliers.pipelines import crosseval, matrix_report
 from gnss_outliers.pipelines.config import ExperimentConfig, Parallel
 from gnss_outliers.pipelines.errors import ConfigError
 
@@ -145,7 +145,7 @@ def test_findings_read_the_numbers():
                      "label_source": "label", "class": "NLOS", "f1": f1, "rmse_m": 5.0,
                      "rmse_bin_-inf_-30": 40.0, "n_bin_-inf_-30": 4})
     m = pd.DataFrame(rows)
-    text = " ".join(crosseval.findings(m, crosseval.headline_numbers(m)))
+    text = " ".join(matrix_report.findings(m, matrix_report.headline_numbers(m)))
     assert "0.80 in distribution and 0.40 out of distribution" in text
     assert "(C/N0 baseline: 0.60 and 0.50)" in text
     assert "beats the C/N0 rule of its train set in 1/1 ID and 0/1 OOD cells" in text
