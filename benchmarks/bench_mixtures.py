@@ -19,7 +19,10 @@ optionally the batch mean, and the online cost per epoch (wall and this thread's
 
 On the Berlin files libRSF's own GNSS application runs in the same process tree, before
 ours: ``PEER CONFIG INPUT GT OUT`` (default peer: ``<data dir>/../peers/librsf/run``), whose
-printed mean 2-D error and ms per epoch go beside ours, with the ratio ours / libRSF.
+printed mean 2-D error and ms per epoch go beside ours, with the ratio ours / libRSF. With
+``--rtklib``, on every drive read from RINEX, RTKLIB's ``rnx2rtkp -p 0`` (single point, its
+defaults, the catalog's constellations) on the same files, scored against the same truth
+(mean 2-D error over the truth's epochs it solved, and the share it solved).
 """
 
 from __future__ import annotations
@@ -35,7 +38,11 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
+
 import gnss_outliers as go
+from gnss_outliers.estimation.evaluation import add_errors
 
 DEFAULT_VARIANTS = ("gaussian", "lcauchy_50", "gmm", "mhgmm", "mhgmm_mpma", "mm_vbi",
                     "msm_vbi")
@@ -59,6 +66,37 @@ def bench_row(drive: str, variant: str, summary: dict) -> dict:
     if "err2d_mean_m" in overall:
         row["batch"] = overall["err2d_mean_m"]
     return row
+
+
+def run_rtklib(ds, data_dir: Path) -> dict | None:
+    """RTKLIB single point (``rnx2rtkp -p 0``) on a RINEX drive of the catalog, scored as
+    ``localize`` scores ours: mean / p95 2-D error over the truth's epochs it solved, the
+    share of those it solved, ms per epoch; None for a drive not read from RINEX."""
+    files = ds.entry.files
+    if "obs" not in files or "nav" not in files:
+        return None
+    navs = files["nav"] if isinstance(files["nav"], list) else [files["nav"]]
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "rtklib.pos"
+        t0 = time.perf_counter()
+        subprocess.run(["rnx2rtkp", "-p", "0", "-sys", ",".join(ds.entry.constellations),
+                        "-e", "-o", str(out), str(data_dir / files["obs"]),
+                        *(str(data_dir / n) for n in navs)], check=True,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        wall = time.perf_counter() - t0
+        rows = [ln.split() for ln in out.read_text().splitlines()
+                if ln.strip() and not ln.startswith("%")]
+    a = np.array([[float(v) for v in r[:5]] for r in rows]).reshape(-1, 5)
+    traj = pd.DataFrame({"time_gps_s": a[:, 0] * 604800.0 + a[:, 1], "x_m": a[:, 2],
+                         "y_m": a[:, 3], "z_m": a[:, 4]})
+    gt = ds.ground_truth
+    err = add_errors(traj, gt)["err2d_m"].to_numpy()
+    ours = add_errors(pd.DataFrame({"time_gps_s": ds.wls["time_gps_s"], "x_m": 0.0,
+                                    "y_m": 0.0, "z_m": 0.0}), gt)["err2d_m"]
+    covered = int(np.isfinite(ours).sum())  # the drive's epochs the truth covers
+    e = err[np.isfinite(err)]
+    return {"mean": float(e.mean()), "p95": float(np.percentile(e, 95)),
+            "availability": len(e) / max(covered, 1), "ms": 1e3 * wall / max(len(a), 1)}
 
 
 def run_peer(peer: Path, config: str, data_dir: Path, drive: str) -> dict:
@@ -99,6 +137,8 @@ def main(argv=None) -> int:
     ap.add_argument("--peer", default=None, help="libRSF run script")
     ap.add_argument("--batch", action="store_true", help="also the batch solution")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
+    ap.add_argument("--rtklib", action="store_true",
+                    help="RTKLIB single point beside ours on every drive read from RINEX")
     ap.add_argument("--catalog", default=None, help="a user catalog (more datasets)")
     ap.add_argument("--json", default=None, help="write the rows here")
     a = ap.parse_args(argv)
@@ -118,6 +158,10 @@ def main(argv=None) -> int:
                           flush=True)
             ds = go.load_dataset(DATASETS.get(name, name), catalog=a.catalog,
                                  data_dir=data_dir, workspace=workspace)
+            peer_row = run_rtklib(ds, data_dir) if a.rtklib else None
+            if peer_row is not None:
+                rows.append({"drive": name, "variant": "RTKLIB single point", **peer_row})
+                print(f"{name} RTKLIB single point: {peer_row}", flush=True)
             for v in [x for x in a.variants.split(",") if x]:
                 t0 = time.perf_counter()
                 res = go.localize(ds, v, settings=overrides, batch=a.batch)
@@ -137,6 +181,11 @@ def main(argv=None) -> int:
     for r in rows:
         ref = peer_mean.get(r["drive"])
         ratio = f"{r['mean'] / ref:.2f}" if ref and "mean" in r else ""
+        if r["variant"] == "RTKLIB single point":
+            print(f"| {r['drive']} | RTKLIB single point ({r['availability']:.1%} of the truth's "
+                  f"epochs) | {r['mean']:.2f} | {r['p95']:.2f} | |" + (" |" if a.batch else "")
+                  + f" {r['ms']:.2f} | | |")
+            continue
         if r["variant"].startswith("libRSF"):
             if "error" in r:
                 print(f"| {r['drive']} | {r['variant']} | failed: {r['error'][:60]} |")

@@ -32,7 +32,7 @@ from gnss_outliers.features.geometry import ecef_to_geodetic, enu_rotation, sagn
 
 from .clock import corrected_pseudorange
 from .noise_models import FactorNoise
-from .sigma import pseudorange_sigma
+from .sigma import pseudorange_sigma, range_rate_sigma_from_cn0
 
 
 def X(k: int) -> int:
@@ -88,6 +88,12 @@ class Epochs:
     sigma_m: np.ndarray
     usable: np.ndarray
     row_index: np.ndarray  # position of each sorted row in the caller's DataFrame
+    #: measured range rate (m/s, -wavelength x Doppler; NaN where the row has no Doppler,
+    #: carrier frequency or satellite velocity), the satellite velocity (ECEF m/s) and the
+    #: a-priori range-rate sigma (m/s)
+    rate_mps: np.ndarray | None = None
+    sat_vel: np.ndarray | None = None
+    rate_sigma_mps: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -120,9 +126,19 @@ def prepare_epochs(observations: pd.DataFrame, elevation_mask_deg: float = 0.0,
         usable &= ~(np.isfinite(el) & (el < elevation_mask_deg))
     if "exclude" in obs.columns:
         usable &= ~obs["exclude"].fillna(False).to_numpy(bool)
+    n = len(obs)
+    rate = np.full(n, np.nan)
+    sat_vel = np.full((n, 3), np.nan)
+    if {"doppler_hz", "freq_hz", "vx_sv_mps", "vy_sv_mps", "vz_sv_mps"} <= set(obs.columns):
+        sat_vel = obs[["vx_sv_mps", "vy_sv_mps", "vz_sv_mps"]].to_numpy(np.float64)
+        rate = -C_MPS / obs["freq_hz"].to_numpy(np.float64) * obs["doppler_hz"].to_numpy(
+            np.float64)
+        rate = np.where(np.isfinite(sat_vel).all(axis=1), rate, np.nan)
     return Epochs(times=times, start=start, sv_id=obs["sv_id"].to_numpy().astype(str),
                   gnss=obs["gnss"].to_numpy().astype(str), sat=sat, rho_m=rho,
-                  sigma_m=sigma, usable=usable, row_index=order)
+                  sigma_m=sigma, usable=usable, row_index=order, rate_mps=rate,
+                  sat_vel=sat_vel,
+                  rate_sigma_mps=range_rate_sigma_from_cn0(obs["cn0_dbhz"].to_numpy()))
 
 
 def modelled_range_m(sat: np.ndarray, rx: np.ndarray) -> np.ndarray:

@@ -61,6 +61,12 @@ class LocalizerSettings:
     prior_clock_sigma_m: float = 100.0
     prior_drift_sigma_mps: float = 10.0
     warm_start_gaussian: bool = True
+    #: window solver: a range-rate row per pseudorange with a Doppler measurement (its
+    #: satellite's velocity known), on the velocity state, the epoch's common rate (receiver
+    #: clock drift, a phone's frequency offset) eliminated per epoch; robust with a Cauchy of
+    #: ``doppler_cauchy_efficiency`` % (None: Gaussian). The other solvers ignore Doppler.
+    use_doppler: bool = True
+    doppler_cauchy_efficiency: float | None = 95.0
     #: online: an epoch whose pseudoranges exceed its unknowns (position, one clock per
     #: constellation) by fewer than this is solved Gaussian (None: never). Without
     #: redundancy a kernel cannot tell an outlier from geometry and only throws the geometry

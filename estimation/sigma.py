@@ -17,6 +17,20 @@ def sigma_from_cn0(cn0_dbhz) -> np.ndarray:
     return np.sqrt(SIGMA_FLOOR_M2 + SIGMA_CN0_COEF_M2 * 10.0 ** (-cn0 / 10.0))
 
 
+#: sigma^2 = A + B * 10^(-C/N0 / 10), (m/s)^2, of a Doppler range rate: fitted to TST 2019's
+#: spread (per-epoch centred MAD) per C/N0 bin, 0.14 m/s at 40-45 dB-Hz, 0.34 at 25-30,
+#: about 1 below 25 (docs/localizer.md, "Doppler")
+RATE_SIGMA_FLOOR_M2PS2 = 0.02
+RATE_SIGMA_CN0_COEF_M2PS2 = 55.0
+
+
+def range_rate_sigma_from_cn0(cn0_dbhz) -> np.ndarray:
+    """A-priori range-rate std (m/s) from C/N0 (dB-Hz); NaN C/N0 gets the 20 dB-Hz value."""
+    cn0 = np.asarray(cn0_dbhz, dtype=np.float64)
+    cn0 = np.where(np.isfinite(cn0), cn0, 20.0)
+    return np.sqrt(RATE_SIGMA_FLOOR_M2PS2 + RATE_SIGMA_CN0_COEF_M2PS2 * 10.0 ** (-cn0 / 10.0))
+
+
 def pseudorange_sigma(observations: pd.DataFrame, use_source_variance: bool = True
                       ) -> np.ndarray:
     """A-priori std (m) for each row: with ``use_source_variance``, sqrt(pr_var_m2) where the

@@ -330,6 +330,73 @@ def pseudorange_terms(p: LocalizationProblem, lay: StateLayout, S: np.ndarray, R
     return J, h, g, f0
 
 
+class RateRows(RowSpecs):
+    """The range-rate (Doppler) rows of the window: global row index and window epoch."""
+
+    FIELDS = ("ridx", "rep")
+    _INT = ("ridx", "rep")
+
+    @staticmethod
+    def of_epoch(p: LocalizationProblem, e: EpochProblem) -> dict:
+        """The range-rate rows of epoch e: its used pseudoranges that have a range rate."""
+        ep = p.ep
+        if not p.settings.use_doppler or ep.rate_mps is None:
+            return {"ridx": np.zeros(0, np.int64)}
+        ridx = np.flatnonzero(e.mask) + ep.rows(e.k).start
+        return {"ridx": ridx[np.isfinite(ep.rate_mps[ridx])]}
+
+
+def range_rate_terms(p: LocalizationProblem, S: np.ndarray, ridx: np.ndarray,
+                     rep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per range-rate row: the Jacobian (n, 3) of the modelled range rate over the receiver
+    velocity, and the measured minus modelled range rate (m/s, before the epoch's common
+    rate). Modelled: (v_sat - v) . u + the rate of the Sagnac term, u the unit vector from the
+    receiver to the satellite (its change with the position, about 1e-4 (m/s)/m, is left
+    out of the Jacobian)."""
+    ep = p.ep
+    x, v = S[rep, 0:3], S[rep, 3:6]
+    sat, vs = ep.sat[ridx], ep.sat_vel[ridx]
+    d = sat - x
+    u = d / np.linalg.norm(d, axis=1)[:, None]
+    w_c = OMEGA_E_RADPS / C_MPS
+    model = (np.sum((vs - v) * u, axis=1)
+             + w_c * (vs[:, 0] * x[:, 1] + sat[:, 0] * v[:, 1]
+                      - vs[:, 1] * x[:, 0] - sat[:, 1] * v[:, 0]))
+    jac = -u
+    jac[:, 0] -= w_c * sat[:, 1]
+    jac[:, 1] += w_c * sat[:, 0]
+    return jac, ep.rate_mps[ridx] - model
+
+
+def range_rate_blocks(p: LocalizationProblem, S: np.ndarray, ridx: np.ndarray,
+                      rep: np.ndarray, cauchy_c: float | None):
+    """Per window epoch with range rates: (epochs, H (m, 3, 3), r (m, 3)), the Gauss-Newton
+    terms of its rows on the velocity with the epoch's common rate eliminated (the Schur
+    complement of a free rate per epoch: H = sum W J J' - (sum W J)(sum W J)' / sum W),
+    robust by IRLS with a Cauchy of constant ``cauchy_c`` (None: Gaussian) on the residual
+    less the epoch's weighted mean."""
+    if len(ridx) == 0:
+        return np.zeros(0, np.int64), np.zeros((0, 3, 3)), np.zeros((0, 3))
+    order = np.argsort(rep, kind="stable")
+    ridx, rep = ridx[order], rep[order]
+    jac, e = range_rate_terms(p, S, ridx, rep)
+    sig = p.ep.rate_sigma_mps[ridx]
+    starts = np.flatnonzero(np.r_[True, rep[1:] != rep[:-1]])
+    group = np.cumsum(np.r_[False, rep[1:] != rep[:-1]])
+    w0 = 1.0 / sig ** 2
+    mean = np.add.reduceat(w0 * e, starts) / np.add.reduceat(w0, starts)
+    wgt = (np.ones_like(e) if cauchy_c is None
+           else K.weight("cauchy", (e - mean[group]) / sig, cauchy_c))
+    W = wgt * w0
+    sw = np.add.reduceat(W, starts)
+    swj = np.add.reduceat(W[:, None] * jac, starts)
+    swe = np.add.reduceat(W * e, starts)
+    H = (np.add.reduceat(W[:, None, None] * jac[:, :, None] * jac[:, None, :], starts)
+         - swj[:, :, None] * swj[:, None, :] / sw[:, None, None])
+    r = np.add.reduceat((W * e)[:, None] * jac, starts) - swj * (swe / sw)[:, None]
+    return rep[starts], H, r
+
+
 class Window:
     """The epochs of the sliding window, their factors and the solver's state."""
 
@@ -337,6 +404,8 @@ class Window:
         self.p = p
         self.lay = StateLayout(p.gnss)
         self.keys: list[str] = []
+        eff = p.settings.doppler_cauchy_efficiency
+        self.rate_c = None if eff is None else K.tuning_constant("cauchy", eff)
         self.start(p.first_fix, p.wls_state(p.first_fix))
 
     def start(self, k: int, st: EpochState) -> None:
@@ -351,6 +420,7 @@ class Window:
         self.dist = np.full((1, 2), np.nan)
         self.prior = start_prior(self.p, self.lay, st)
         self.R = RowSpecs()
+        self.D = RateRows()
 
     @property
     def n(self) -> int:
@@ -370,6 +440,20 @@ class Window:
 
     def add_rows(self, e: EpochProblem) -> None:
         self.R.replace_epoch(RowSpecs.of_epoch(self.p, e, self.keys), e.k - self.first)
+        self.D.replace_epoch(RateRows.of_epoch(self.p, e), e.k - self.first)
+
+    def _rate_blocks(self, sel):
+        """Per-epoch Gauss-Newton terms of the range-rate rows (all, or ``sel``) on the whole
+        state vector: (epochs, H (m, ns, ns), r (m, ns))."""
+        D = self.D
+        ridx, rep = (D.ridx, D.rep) if sel is None else (D.ridx[sel], D.rep[sel])
+        eps, h3, r3 = range_rate_blocks(self.p, self.S, ridx, rep, self.rate_c)
+        ns = self.lay.ns
+        H = np.zeros((len(eps), ns, ns))
+        r = np.zeros((len(eps), ns))
+        H[:, 3:6, 3:6] = h3
+        r[:, 3:6] = r3
+        return eps, H, r
 
     def state(self, k: int) -> EpochState:
         return self.lay.unpack(self.S[k - self.first])
@@ -442,10 +526,10 @@ class Window:
             Ho[:] = H2[:, ns:, :ns]
             rhs[:-1] += r2[:, :ns]
             rhs[1:] += r2[:, ns:]
-        eps, Hr, rr = self._row_blocks(None, mixtures)
-        if len(eps):
-            Hd[eps] += Hr
-            rhs[eps] += rr
+        for eps, Hr, rr in (self._row_blocks(None, mixtures), self._rate_blocks(None)):
+            if len(eps):
+                Hd[eps] += Hr
+                rhs[eps] += rr
         return Hd, Ho, rhs
 
     def solve(self, iterations: int, mixtures: dict) -> None:
@@ -465,10 +549,11 @@ class Window:
         pr = self.prior
         A = pr.H.copy()
         ra = pr.b - pr.H @ (self.S[0] - pr.s_lin)
-        eps, Hr, rr = self._row_blocks(self.R.rep == 0, mixtures)
-        if len(eps):
-            A += Hr[0]
-            ra += rr[0]
+        for eps, Hr, rr in (self._row_blocks(self.R.rep == 0, mixtures),
+                            self._rate_blocks(self.D.rep == 0)):
+            if len(eps):
+                A += Hr[0]
+                ra += rr[0]
         H2, r2 = self._link_terms(1, 2)
         A += H2[0, :ns, :ns]
         ra += r2[0, :ns]
@@ -481,6 +566,7 @@ class Window:
     def drop_first(self) -> None:
         self.S, self.L, self.l, self.dist = self.S[1:], self.L[1:], self.l[1:], self.dist[1:]
         self.R.drop_epochs_before(1)
+        self.D.drop_epochs_before(1)
         self.first += 1
 
     def residuals(self, sel=None) -> np.ndarray:
