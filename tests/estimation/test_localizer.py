@@ -273,8 +273,11 @@ def test_lock_on_guard_recovers_a_redescending_kernel_online(tst_real):
     obs, gt, wls = tst_real
     errs = {}
     for frac in (0.5, None):
+        # without Doppler: with it Tukey keeps the satellites on TST (3.91 m unguarded,
+        # 3.76 m guarded), and the guard has little to do
         loc = Localizer(make_noise("tukey_85"),
-                        LocalizerSettings(use_odometry=False, lock_on_fraction=frac))
+                        LocalizerSettings(use_odometry=False, lock_on_fraction=frac,
+                                          use_doppler=False))
         to = loc.run_online(obs, None, wls)
         errs[frac] = summarize(to, gt)["overall"]["online_err2d_mean_m"]
         if frac is not None:
