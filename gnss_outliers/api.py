@@ -23,17 +23,33 @@ from typing import Any, Sequence
 
 import pandas as pd
 
+from gnss_outliers.estimation import registry as estimation_registry
+from gnss_outliers.estimation.registry import DEFAULT_VARIANT
 from gnss_outliers.features import schemas as S
+from gnss_outliers.features.artifact import is_artifact, open_artifact
 from gnss_outliers.features.errors import (ArtifactError, InputFileError,  # noqa: F401 (API)
                                            MissingDataError, SchemaError)
+from gnss_outliers.features.lazy import lazy_module
+from gnss_outliers.features.model_ref import (DEFAULT_PRETRAINED, ModelRef, available_pretrained,
+                                              parse_model_ref, pretrained_default,
+                                              pretrained_folder)
 from gnss_outliers.features.strict_json import dumps_strict
 from gnss_outliers.models import base
-from gnss_outliers.pipelines import crosseval, experiment, prediction, stages, training
-from gnss_outliers.pipelines import localize as localize_stage
+from gnss_outliers.models.registry import DEFAULT_MODEL, MODEL_KINDS
+from gnss_outliers.pipelines import stages
 from gnss_outliers.pipelines.errors import ConfigError
 from gnss_outliers.pipelines.config import (Catalog, DatasetEntry, ExperimentConfig,
                                             load_experiment, missing_files)
 from gnss_outliers.pipelines.context import PipelineContext, make_context
+
+# each loaded by the functions that run it (listing datasets loads none of them)
+crosseval = lazy_module("gnss_outliers.pipelines.crosseval")
+experiment = lazy_module("gnss_outliers.pipelines.experiment")
+leaderboard_job = lazy_module("gnss_outliers.pipelines.leaderboard")
+localize_stage = lazy_module("gnss_outliers.pipelines.localize")
+model_registry = lazy_module("gnss_outliers.pipelines.model_registry")
+prediction = lazy_module("gnss_outliers.pipelines.prediction")
+training = lazy_module("gnss_outliers.pipelines.training")
 
 OutlierModel = base.OutlierModel
 CatalogArg = Catalog | str | Path | Sequence[str | Path] | None
@@ -171,7 +187,13 @@ def build_features(dataset: Dataset | str, **settings) -> pd.DataFrame:
 
 # --------------------------------------------------------------------------- models
 
-def train(features: pd.DataFrame, model: str = "xgboost", params: dict | None = None, *,
+def _known(what: str, value, names) -> None:
+    """ConfigError naming ``value`` and the known names unless it is one of them."""
+    if value not in names:
+        raise ConfigError(f"unknown {what} {value!r}; known: {', '.join(names)}")
+
+
+def train(features: pd.DataFrame, model: str = DEFAULT_MODEL, params: dict | None = None, *,
           split: Sequence[float] = (0.7, 0.15, 0.15), seed: int = 0) -> OutlierModel:
     """A model of kind ``model`` fitted on a FEATURES table (one dataset or several, e.g.
     ``pd.concat`` of :func:`build_features` results).
@@ -180,7 +202,13 @@ def train(features: pd.DataFrame, model: str = "xgboost", params: dict | None = 
     test by ``split``); the model tunes its decision threshold on the validation block. The
     test-block scores are in ``model.metrics_["test"]`` (NLOS precision / recall / F1,
     PR-AUC, calibration, error regression)."""
-    fit = training.fit_on_blocks(features, model, {"seed": seed, **(params or {})}, split)
+    _known("model kind", model, MODEL_KINDS)
+    params = {"seed": seed, **(params or {})}
+    try:  # every parameter (the feature set among them) before any work
+        base.build_model(model, params)
+    except ValueError as exc:
+        raise ConfigError(f"train: {exc}") from None
+    fit = training.fit_on_blocks(features, model, params, split)
     fitted = fit.model
     fitted.metrics_ = {"test": fit.test_metrics, "val": fit.val_metrics,
                        "split": list(split), "train_s": fit.train_s}
@@ -193,31 +221,88 @@ def export(model: OutlierModel, path: str | Path) -> Path:
     return Path(model.save(Path(path), metrics=getattr(model, "metrics_", None)))
 
 
-def load_model(path: str | Path) -> OutlierModel:
-    """A model back from an artifact folder (checksums verified)."""
-    return base.load_model(Path(path))
+def load_model(model: str | Path, *, workspace: str | Path | None = None) -> OutlierModel:
+    """A model back from any model reference: an artifact folder, ``models:/NAME/VERSION``,
+    ``models:/NAME@ALIAS`` (the registry of ``workspace``) or ``pretrained:NAME``; checksums
+    verified."""
+    ref = parse_model_ref(model)
+    ctx = _context(workspace=workspace)
+    return base.load_model(model_registry.resolve_model(ctx, ref))
 
 
-def _artifact_for(ctx: PipelineContext, model) -> str:
-    """An artifact folder or ``models:/`` URI for ``model``; a fitted model is exported into
-    the workspace once (keyed by its kind, parameters, training data and threshold)."""
-    if isinstance(model, (str, Path)):
-        return str(model)
+def list_models(*, workspace: str | Path | None = None) -> pd.DataFrame:
+    """The models a ``--model`` can name: every pretrained model shipped with the package
+    (``pretrained:NAME``; ``default`` marked) and every model registered in the workspace's
+    MLflow store (``models:/NAME@ALIAS`` per alias, else ``models:/NAME/VERSION``)."""
+    rows = []
+    default = pretrained_default()
+    for name in available_pretrained():
+        if name == DEFAULT_PRETRAINED:
+            continue
+        m = open_artifact(pretrained_folder(name)).manifest
+        card = m.get("card") or {}
+        rows.append({"reference": f"pretrained:{name}", "source": "pretrained",
+                     "model_kind": m["model_kind"], "feature_set": m.get("feature_set"),
+                     "trained_on": (m.get("training") or {}).get("train_set", ""),
+                     "default": name == default,
+                     "ood_nlos_f1": (card.get("honest_protocol", {}).get("distinct_folds", {})
+                                     .get("mean_nlos_f1"))})
+    ctx = _context(workspace=workspace)
+    db = ctx.tracking_uri()
+    if not db.startswith("sqlite:///") or Path(db[len("sqlite:///"):]).is_file():
+        for r in model_registry.registered_models(db):
+            refs = ([f"models:/{r['name']}@{a}" for a in sorted(r["aliases"])]
+                    or [f"models:/{r['name']}/{r['latest_version']}"])
+            for ref in refs:
+                rows.append({"reference": ref, "source": "registered",
+                             "model_kind": r["tags"].get("model_kind", ""), "feature_set": "",
+                             "trained_on": r["tags"].get("datasets", ""), "default": False,
+                             "ood_nlos_f1": None})
+    return pd.DataFrame(rows, columns=["reference", "source", "model_kind", "feature_set",
+                                       "trained_on", "default", "ood_nlos_f1"])
+
+
+def model_card(model: str | Path, *, workspace: str | Path | None = None) -> dict:
+    """What is known of a model reference: a pretrained model's card, else the artifact's
+    manifest fields (kind, feature set, calibration, threshold, training)."""
+    ref = parse_model_ref(model)
+    art = model_registry.resolve_model(_context(workspace=workspace), ref)
+    m = art.manifest
+    if m.get("card"):
+        return dict(m["card"])
+    return {"reference": str(ref), "model_kind": m["model_kind"],
+            "feature_set": m.get("feature_set"), "feature_names": m["feature_names"],
+            "calibration": (m.get("calibration") or {}).get("method"),
+            "decision_threshold": m["label"]["decision_threshold"],
+            "label_rule": m["label"]["rule"], "training": m.get("training"),
+            "metrics": m.get("metrics")}
+
+
+def _artifact_for(ctx: PipelineContext, model) -> ModelRef:
+    """The model reference of ``model``: any reference, parsed; a fitted model is exported
+    into the workspace once (keyed by its kind, parameters, training data and threshold)."""
+    if isinstance(model, (str, Path, ModelRef)):
+        return parse_model_ref(model)
+    if not isinstance(model, OutlierModel):
+        raise TypeError(f"model: expected a fitted model or a model reference, got "
+                        f"{type(model).__name__}")
     ident = dumps_strict({"kind": model.kind, "params": model.params,
                           "data": getattr(model, "training_data_sha256_", ""),
                           "threshold": getattr(model, "threshold_", None)})
     path = ctx.workspace / "models" / f"{model.kind}-{hashlib.sha256(ident.encode()).hexdigest()[:12]}"
-    if not (path / "manifest.json").is_file():
+    if not is_artifact(path):
         export(model, path)
-    return str(path)
+    return parse_model_ref(path)
 
 
 def predict(dataset: Dataset | str, model) -> pd.DataFrame:
-    """PREDICTIONS of ``model`` (a fitted model, an artifact folder or ``models:/NAME@ALIAS``)
+    """PREDICTIONS of ``model`` (a fitted model or any model reference: an artifact folder,
+    ``models:/NAME@ALIAS``, ``models:/NAME/VERSION``, ``pretrained:NAME``)
     on every row of the dataset's features table, with ``is_nlos_pred`` at the model's own
     tuned threshold; ``.attrs['summary']`` holds the scores where the dataset has labels."""
     ds = _as_dataset(dataset)
-    res = prediction.predict(ds.context, ds.name, _artifact_for(ds.context, model))
+    ref = _artifact_for(ds.context, model)
+    res = prediction.predict(ds.context, ds.name, ref)
     preds = res.table("predictions", S.PREDICTIONS)
     preds.attrs["summary"] = dict(res.summary)
     return preds
@@ -241,22 +326,25 @@ class LocalizationResult:
     cached: bool = False
 
 
-def localize(dataset: Dataset | str, variant: str | None = None, model=None,
+def localize(dataset: Dataset | str, variant: str = DEFAULT_VARIANT, model=None,
              strategy: str | None = None, *, predictions: str | Path | None = None,
              online: bool = True, batch: bool = False, settings: dict | None = None,
              strategy_settings: dict | None = None,
              out: str | Path | None = None, force: bool = False) -> LocalizationResult:
     """Run localizer ``variant`` (``gaussian``, ``cauchy_95``, ``lcauchy_50``, a mixture, ...)
-    on ``dataset``; with ``model`` (a fitted model, an artifact folder or
-    ``models:/NAME@ALIAS``) or ``predictions`` (a PREDICTIONS Parquet file) the closed loop
+    on ``dataset``; with ``model`` (a fitted model or any model reference, e.g.
+    ``models:/NAME@ALIAS`` or ``pretrained:NAME``) or ``predictions`` (a PREDICTIONS Parquet file) the closed loop
     applies ``strategy`` (``exclude`` when not given; ``inflate``, ``correct``, ``prior``).
     ``settings`` override LocalizerSettings by name (``odometry_noise.FIELD`` for a field of
     its odometry noise), ``strategy_settings`` StrategySettings
     (e.g. ``{"threshold": 0.6, "missing": "exclude"}``); ``online=False`` solves in batch,
     ``batch=True`` (online) solves in batch too (the summary's ``err2d_*`` fields).
-    Without ``variant``: the registry's ``DEFAULT_VARIANT``."""
-    variant = variant or localize_stage.DEFAULT_VARIANT
+    Without ``variant``: the registry's ``DEFAULT_VARIANT``. Every name (dataset, variant,
+    strategy, model reference) is checked before any work."""
     ds = _as_dataset(dataset)
+    _known("variant", variant, estimation_registry.VARIANT_NAMES)
+    if strategy is not None:
+        _known("strategy", strategy, estimation_registry.STRATEGY_NAMES)
     ctx = ds.context
     loc = ctx.config.stages.localize
     loc_cfg = loc.model_copy(
@@ -267,13 +355,13 @@ def localize(dataset: Dataset | str, variant: str | None = None, model=None,
         update={"localize": loc_cfg})})
     cfg = ExperimentConfig.model_validate(cfg.model_dump(mode="json"))
     ctx = ctx.with_config(cfg)
-    artifact = _artifact_for(ctx, model) if model is not None else None
-    if (artifact or predictions) and strategy is None:
+    ref = _artifact_for(ctx, model) if model is not None else None
+    if (ref or predictions) and strategy is None:
         strategy = "exclude"
-    job = localize_stage.LocalizeJob(ds.name, variant, strategy, artifact,
-                           localize_stage.model_label(artifact) if artifact else None,
-                           str(predictions) if predictions else None,
-                           out_dir=str(out) if out else None)
+    job = localize_stage.LocalizeJob(ds.name, variant, strategy, ref.text if ref else None,
+                                     ref.label if ref else None,
+                                     str(predictions) if predictions else None,
+                                     out_dir=str(out) if out else None)
     res = localize_stage.localize(stages.dataset_context(ctx, ds.name,
                                                force=("localize",) if force else ()), job)
     traj = res.table("trajectory", S.TRAJECTORY)
@@ -310,3 +398,22 @@ def run(config: ConfigArg, *, catalog: CatalogArg = None, data_dir=None, workspa
     """Every stage of an experiment (datasets, training, cross-evaluation, closed loop)."""
     return experiment.run_experiment(_context(config, catalog, data_dir, workspace),
                                      tuple(force))
+
+
+def leaderboard(models: Sequence[str] | None = None, datasets: Sequence[str] | None = None, *,
+                catalog: CatalogArg = None, data_dir=None, workspace=None,
+                config: ConfigArg = None, out: str | Path | None = None,
+                variants: Sequence[str] | None = None, peers: str | Path | None = None,
+                rnx2rtkp: str | None = None, boards: Sequence[str] = ("predictor", "localizer"),
+                track: bool = True) -> dict:
+    """The leaderboard (``pipelines/leaderboard.py``): ``models`` (``pretrained:NAME``, artifact
+    folders, ``models:/NAME@ALIAS``; default every pretrained and registered model) and the
+    rules on every labelled dataset of the catalog they never trained on (by drive), and every
+    noise variant (``variants``) and the closed loop on every dataset with ground truth, beside
+    the peers (``peers``: the folder holding ``librsf/run``; ``rnx2rtkp``: RTKLIB's program).
+    Writes ``leaderboard.json``, ``.md`` and ``.html`` into ``out`` (default
+    ``<workspace>/<experiment>/leaderboard``) and logs an MLflow run unless ``track=False``;
+    returns the summary (``out_dir``, ``files``, ``headline``, ``mlflow_run_id``)."""
+    ctx = _context(config, catalog, data_dir, workspace)
+    return leaderboard_job.leaderboard(ctx, out, models, datasets, variants, peers, rnx2rtkp,
+                                       tuple(boards), track)

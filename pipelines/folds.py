@@ -44,7 +44,7 @@ import numpy as np
 import pandas as pd
 
 from gnss_outliers.features.errors import MissingDataError
-from gnss_outliers.features.feature_sets import feature_set
+from gnss_outliers.features.lazy import lazy_module
 from gnss_outliers.features.splits import (FOLD_AXES, Fold, TimeSplit, leave_one_out,
                                            table_properties)
 from gnss_outliers.models.base import build_model, subsample_epochs
@@ -57,6 +57,8 @@ from gnss_outliers.models.metrics import (average_precision, causal_thresholds,
 from .config import ExperimentConfig
 from .errors import ConfigError
 from .training import BASELINES, fit_timed, model_params
+
+neighbors = lazy_module("sklearn.neighbors")   # the leak probe only
 
 AXES = FOLD_AXES
 #: the rules every fold trains next to the learned models
@@ -258,7 +260,6 @@ def sky_track_probe(train: pd.DataFrame, test: pd.DataFrame, max_rows: int,
     """NLOS decisions of a 1-nearest neighbour on (elevation, azimuth) alone, fitted on at
     most ``max_rows`` training rows: it knows nothing of the signal, so it scores well only
     where training rows saw the same sky tracks as the test (siblings, the same drive)."""
-    from sklearn.neighbors import KNeighborsClassifier
     if len(train) > max_rows:
         train = train.sample(max_rows, random_state=seed)
 
@@ -268,7 +269,7 @@ def sky_track_probe(train: pd.DataFrame, test: pd.DataFrame, max_rows: int,
         # a point on the unit sphere: azimuth wraps, the zenith is one point
         return np.column_stack([np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.sin(el)])
 
-    nn = KNeighborsClassifier(n_neighbors=1).fit(xy(train), train["is_nlos"].to_numpy(bool))
+    nn = neighbors.KNeighborsClassifier(n_neighbors=1).fit(xy(train), train["is_nlos"].to_numpy(bool))
     return nn.predict(xy(test)).astype(bool)
 
 
@@ -285,8 +286,8 @@ def run_fold_job(job: FoldJob, tables: dict[str, pd.DataFrame]) -> dict:
     # each held-out dataset is predicted once (a model reads each dataset's tracks and epochs
     # on their own); a fold's pooled rows are the concatenation of its datasets
     held = sorted({n for f in job.folds for n in f.test})
-    out = {n: model.predict(tables[n]) for n in held}
-    p_id, e_id = model.predict(blocks["test"])
+    out = {n: model.predict_outputs(tables[n]) for n in held}
+    p_id, e_id = model.predict_outputs(blocks["test"])
     scored: dict = {}
 
     def scores(name, df, p, e):
@@ -340,7 +341,7 @@ def _probe_and_oracle(job: FoldJob, tables, train_block: pd.DataFrame, held) -> 
     for n in held:
         df = tables[n]
         o = build_model("cn0_threshold", job.params).fit(df)
-        out[n] = (df["is_nlos"].to_numpy(bool), o.predict_proba(df), o.feature_threshold_,
+        out[n] = (df["is_nlos"].to_numpy(bool), o.predict_p_nlos(df), o.feature_threshold_,
                   sky_track_probe(train_block, df, job.probe_rows, job.seed))
     return out
 

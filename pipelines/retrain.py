@@ -29,19 +29,25 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import filelock
 import numpy as np
 import pandas as pd
 
+from gnss_outliers.features.artifact import read_artifact_manifest
 from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.splits import TimeSplit, TrainSet, dataset_drives, unseen_rows
 from gnss_outliers.features.strict_json import to_strict
 from gnss_outliers.features.tables import atomic_write_json
+from gnss_outliers.models.base import frame_sha256, load_model
+from gnss_outliers.models.metrics import average_precision, evaluate
 
+from . import closed_loop, experiment, training
 from . import model_registry as registry
 from .config import Promotion
 from .context import PipelineContext
 from .errors import ConfigError, LockedError
 from .executor import run_units
+from .tracking import tracked_run
 
 log = logging.getLogger("gnss_outliers")
 
@@ -56,15 +62,13 @@ def lock_path(ctx: PipelineContext) -> Path:
 def acquire_lock(ctx: PipelineContext):
     """The experiment's FileLock, acquired; raises ``cli.LockedError`` if another run holds it
     for longer than ``lock_timeout_s``."""
-    from filelock import FileLock, Timeout
-
     cfg = ctx.config
     path = lock_path(ctx)
     path.parent.mkdir(parents=True, exist_ok=True)
-    lock = FileLock(str(path), timeout=cfg.lock_timeout_s)
+    lock = filelock.FileLock(str(path), timeout=cfg.lock_timeout_s)
     try:
         lock.acquire()
-    except Timeout:
+    except filelock.Timeout:
         raise LockedError(f"another retrain of experiment '{cfg.experiment}' is running "
                           f"(lock {path} held; waited {cfg.lock_timeout_s:g} s); "
                           f"nothing done") from None
@@ -106,11 +110,11 @@ def decide(challenger: float, champion: float | None, rule: Promotion) -> Decisi
 def seen_by_drive(manifest: dict, drives: dict[str, str]) -> dict[str, list]:
     """The spans a model's artifact says it trained on, per drive (older artifacts keyed
     them by dataset: mapped to the dataset's drive, so a sibling's rows count as seen)."""
-    training = manifest.get("training") or {}
-    if "seen_drive_spans_gps_s" in training:
-        return dict(training["seen_drive_spans_gps_s"])
+    seen = manifest.get("training") or {}
+    if "seen_drive_spans_gps_s" in seen:
+        return dict(seen["seen_drive_spans_gps_s"])
     out: dict[str, list] = {}
-    for name, spans in (training.get("seen_spans_gps_s") or {}).items():
+    for name, spans in (seen.get("seen_spans_gps_s") or {}).items():
         out.setdefault(drives.get(name, name), []).extend(spans)
     return out
 
@@ -128,12 +132,10 @@ def evaluation_data(tables: dict[str, pd.DataFrame], train_set: str, split: Time
 def score_artifact(artifact: Path, metric: str, data: pd.DataFrame) -> float:
     """``metric`` (a key of ``models.metrics.evaluate``, or ``nlos_pr_auc``) of an exported
     model on ``data`` at the model's own tuned threshold; NaN without data."""
-    from gnss_outliers.models.base import load_model
-    from gnss_outliers.models.metrics import average_precision, evaluate
     if data.empty:
         return float("nan")
     model = load_model(artifact)
-    p, e = model.predict(data)
+    p, e = model.predict_outputs(data)
     y = data["is_nlos"].to_numpy(bool)
     m = evaluate(y, p, data["pr_error_m"].to_numpy(np.float64), e, threshold=model.threshold_)
     m["nlos_pr_auc"] = average_precision(y, p)
@@ -144,7 +146,6 @@ def score_artifact(artifact: Path, metric: str, data: pd.DataFrame) -> float:
 
 def frame_key(df: pd.DataFrame) -> str:
     """A short digest of the rows a decision scored on (keys and labels)."""
-    from gnss_outliers.models.base import frame_sha256
     return frame_sha256(df, ["dataset", "time_gps_s", "sv_id", "is_nlos"])[:16] if len(df) \
         else "empty"
 
@@ -164,8 +165,8 @@ def _score_unit(artifact: str, metric: str, train_set: str, split: TimeSplit, wh
     """One score, in whichever worker the executor chose (the tables are shipped once): the
     model ``artifact`` on the evaluation data of the models in ``pair`` (neither saw it);
     also the row count and digest of that data."""
-    from gnss_outliers.models.export import read_manifest
-    data = evaluation_data(tables, train_set, split, where, [read_manifest(a) for a in pair])
+    data = evaluation_data(tables, train_set, split, where,
+                           [read_artifact_manifest(a) for a in pair])
     return score_artifact(Path(artifact), metric, data), len(data), frame_key(data)
 
 
@@ -185,7 +186,8 @@ def promote_all(ctx: PipelineContext, candidates: list[Candidate],
     for c in candidates:
         if c.name not in champions:
             v = registry.get_alias_version(c.name, rule.alias, uri)
-            d = str(registry.resolve_model(ctx, f"models:/{c.name}@{rule.alias}")) if v else None
+            d = (str(registry.resolve_model(ctx, f"models:/{c.name}@{rule.alias}").path)
+                 if v else None)
             champions[c.name] = (v, d)
     needed: list[tuple[str, str, tuple[str, ...]]] = []
     for k, c in enumerate(candidates):
@@ -231,7 +233,6 @@ def promote_if_better(ctx: PipelineContext, name: str, version: str, artifact: P
 def _log_decision(ctx: PipelineContext, name: str, version: str | None,
                   champion_before: str | None, champion_after: str | None, train_set: str,
                   kind: str, d: Decision) -> str:
-    from .tracking import tracked_run
     cfg = ctx.config
     with tracked_run(ctx.mlflow_experiment, ctx.tracking_uri(), ctx.workspace,
                      f"retrain-{kind}-{train_set}",
@@ -260,7 +261,6 @@ def _log_decision(ctx: PipelineContext, name: str, version: str | None,
 
 def retrain(ctx: PipelineContext) -> dict:
     """One unattended retraining round (module docstring); the caller holds the lock."""
-    from . import experiment, training
     cfg, uri = ctx.config, ctx.tracking_uri()
     t0 = time.perf_counter()
     training.check_model_params(ctx)
@@ -303,7 +303,6 @@ def retrain(ctx: PipelineContext) -> dict:
                           "evaluation_digest": d.evaluation_digest, "mlflow_run_id": run_id})
     loop = None
     if cfg.stages.localize.datasets:
-        from . import closed_loop
         loop = closed_loop.closed_loop(ctx, trained)
     summary = {"experiment": cfg.experiment, "decisions": decisions,
                "closed_loop": loop["out_dir"] if loop else None,

@@ -11,7 +11,7 @@ import pytest
 from feature_frames import context, synthetic_features
 
 from gnss_outliers.models.base import load_model
-from gnss_outliers.models.export import read_verified
+from gnss_outliers.features.artifact import open_artifact
 from gnss_outliers.pipelines import crosseval, pretrained, training
 from gnss_outliers.pipelines.config import ExperimentConfig
 from gnss_outliers.pipelines.errors import ConfigError
@@ -64,7 +64,7 @@ def test_pretrained_artifacts_carry_their_cards_and_the_default(tables, tmp_path
             ["mean_nlos_f1"] for n, k in (("xgb", "xgboost"), ("svm", "svm"))}
     assert index["default"] == max(best, key=best.get)
     for name in ("xgb", "svm"):
-        manifest, _ = read_verified(out / name)          # checksums hold
+        manifest = open_artifact(out / name).manifest          # checksums hold
         card = manifest["card"]
         assert card["name"] == name and card["feature_set"] == "invariant"
         assert [t["dataset"] for t in card["training"]] == list(NAMES)

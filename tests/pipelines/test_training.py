@@ -13,7 +13,7 @@ from feature_frames import context, synthetic_features
 from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.schemas import PREDICTIONS
 from gnss_outliers.models.base import load_model
-from gnss_outliers.models.export import read_verified
+from gnss_outliers.features.artifact import open_artifact
 from gnss_outliers.pipelines import model_registry, training
 from gnss_outliers.pipelines.config import ExperimentConfig
 from gnss_outliers.pipelines.errors import ConfigError
@@ -62,7 +62,7 @@ def test_train_writes_summary_artifact_predictions_and_mlflow(tmp_path, tables):
     assert "elevation_threshold" in disk["baselines"]
 
     # the artifact: checksums valid, run id recorded, model reloads and predicts the same
-    manifest, _ = read_verified(out / "model")
+    manifest = open_artifact(out / "model").manifest
     run_id = disk["mlflow"]["run_id"]
     assert manifest["mlflow_run_id"] == run_id and manifest["model_kind"] == "xgboost"
     preds = load_output(out, "predictions", PREDICTIONS)
@@ -70,7 +70,7 @@ def test_train_writes_summary_artifact_predictions_and_mlflow(tmp_path, tables):
     model = load_model(out / "model")
     df = tables["synthetic_dense"]
     merged = df.merge(preds, on=["time_gps_s", "sv_id"])
-    np.testing.assert_allclose(model.predict_proba(merged), merged["p_nlos"], rtol=1e-6)
+    np.testing.assert_allclose(model.predict_p_nlos(merged), merged["p_nlos"], rtol=1e-6)
     # blocks follow time over the whole drive (not per sequence): train < val < test, each
     # gap at least the 20-s guard
     t = {b: merged.loc[merged["block"] == b, "time_gps_s"] for b in ("train", "val", "test")}
@@ -119,12 +119,23 @@ def test_train_writes_summary_artifact_predictions_and_mlflow(tmp_path, tables):
     mlflow.set_tracking_uri(uri)
     pyfunc = mlflow.pyfunc.load_model(f"models:/{name}@champion")
     out_pf = pyfunc.predict(df.iloc[:50])
-    np.testing.assert_allclose(out_pf["p_nlos"], model.predict_proba(df.iloc[:50]), rtol=1e-5)
+    np.testing.assert_allclose(out_pf["p_nlos"], model.predict_p_nlos(df.iloc[:50]), rtol=1e-5)
     assert out_pf["is_nlos_pred"].dtype == bool
     # and resolves to a local verified artifact folder with the same files
-    local = model_registry.resolve_model_uri(f"models:/{name}@champion", uri,
-                                             cache_dir=tmp_path / "cache")
-    assert read_verified(local)[0]["files"] == manifest["files"]
+    # the manifest is parsed once per resolution (downloaded, then from the cache), and the
+    # verified artifact goes on to the predictor without another read
+    from gnss_outliers.estimation.predictor import ArtifactPredictor
+    from gnss_outliers.features import artifact as A
+    parsed = []
+    real = A.read_artifact_manifest
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(A, "read_artifact_manifest", lambda p: parsed.append(p) or real(p))
+        for expect in (1, 2):
+            local = model_registry.resolve_model_uri(f"models:/{name}@champion", uri,
+                                                     cache_dir=tmp_path / "cache")
+            ArtifactPredictor(local)
+            assert len(parsed) == expect
+    assert open_artifact(local).manifest["files"] == manifest["files"]
     assert manifest["training"]["datasets"] == ["synthetic_dense"]
     assert set(manifest["training"]["seen_drive_spans_gps_s"]) == {"synthetic_dense"}  # its drive
     with pytest.raises(MissingDataError, match="not in the model registry"):
@@ -142,7 +153,7 @@ def test_deep_model_and_baseline_train(tmp_path, tables):
     cfg = _cfg(tmp_path, register_models=False)
     s = training.train_model(context(cfg), ["synthetic_dense"], "lstm", tables=tables)
     assert s["model_kind"] == "lstm" and "version" not in s["mlflow"]
-    manifest, _ = read_verified(s["artifact"])
+    manifest = open_artifact(s["artifact"]).manifest
     assert manifest["input"]["layout"] == "track_window"
     b = training.train_model(context(cfg), ["synthetic_dense"], "cn0_threshold", tables=tables)
     # the baseline does not repeat itself among its baselines
