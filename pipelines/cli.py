@@ -333,7 +333,6 @@ def _names(value: str | None, what: str) -> list[str] | None:
 
 
 def _cmd_leaderboard(args):
-    from gnss_outliers import api
     boards = _names(args.boards, "--boards")
     bad = [b for b in boards if b not in ("predictor", "localizer")]
     if bad:

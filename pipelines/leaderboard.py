@@ -62,6 +62,7 @@ from gnss_outliers.features import schemas as S
 from gnss_outliers.features.errors import (ArtifactError, MissingDataError, SchemaError)
 from gnss_outliers.features.splits import sharing_drive
 from gnss_outliers.features.strict_json import to_strict
+from gnss_outliers.models.base import build_model
 
 from . import closed_loop, folds, localize, peers, prediction
 from .config import AUTO, missing_files
@@ -69,10 +70,13 @@ from .context import PipelineContext
 from .errors import ConfigError
 from .model_registry import mlflow_client, resolve_model
 from gnss_outliers.features.model_ref import DEFAULT_PRETRAINED as DEFAULT_ALIAS
-from gnss_outliers.features.model_ref import parse_model_ref
-from gnss_outliers.features.model_ref import PRETRAINED_INDEX as INDEX
+from gnss_outliers.features.model_ref import (PRETRAINED_PREFIX, available_pretrained,
+                                              parse_model_ref, pretrained_default)
+from .executor import run_units
+from .leaderboard_report import html_report, markdown_report
 from .runner import StageOutput, commit_outputs
 from .stages import dataset_context, features, ingest
+from .training import model_params
 from .tracking import flatten_metrics, git_revision, tracked_run
 
 log = logging.getLogger("gnss_outliers")
@@ -81,7 +85,6 @@ STAGE = "leaderboard"
 JSON_FILE, MD_FILE, HTML_FILE = "leaderboard.json", "leaderboard.md", "leaderboard.html"
 FORMAT = "gnss-outliers-leaderboard"
 FORMAT_VERSION = 1
-PRETRAINED_PREFIX = "pretrained:"
 #: the rules of the predictor board, fitted on the data their row names
 RULES = ("cn0_threshold", "cn0_elevation_threshold")
 ORACLE = folds.ORACLE
@@ -99,47 +102,17 @@ LOCALIZER_COLUMNS = ("err2d_mean_m", "err2d_p95_m", "availability", "ms_per_epoc
 
 # --------------------------------------------------------------------------- models
 
-def pretrained_dir() -> Path:
-    """The package's pretrained models: ``gnss_outliers/pretrained/<NAME>/manifest.json``."""
-    import gnss_outliers
-    return Path(gnss_outliers.__file__).resolve().parent / "pretrained"
-
-
-def pretrained_models(root: Path | None = None) -> list[str]:
-    """``pretrained:NAME`` of every artifact folder shipped with the package (none when the
-    folder does not exist)."""
-    root = root or pretrained_dir()
-    if not root.is_dir():
-        return []
-    return [PRETRAINED_PREFIX + d.name for d in sorted(root.iterdir())
-            if (d / "manifest.json").is_file()]
-
-
-def pretrained_default(root: Path | None = None) -> str | None:
-    """The entry ``pretrained:default`` names (``index.json`` beside the folders), if any."""
-    index = (root or pretrained_dir()) / INDEX
-    if not index.is_file():
-        return None
-    name = json.loads(index.read_text()).get(DEFAULT_ALIAS)
-    return str(name) if name else None
+def pretrained_models() -> list[str]:
+    """``pretrained:NAME`` of every artifact folder shipped with the package (none when there
+    are none; the ``default`` alias is not a model of its own)."""
+    return [PRETRAINED_PREFIX + n for n in available_pretrained() if n != DEFAULT_ALIAS]
 
 
 def resolve_reference(ctx: PipelineContext, ref: str) -> Path:
-    """The local artifact folder of a model reference: ``pretrained:NAME`` (package data;
-    ``pretrained:default`` the entry the index names), an artifact folder,
-    ``models:/NAME@ALIAS`` or ``models:/NAME/VERSION``. The one place the board turns a
-    reference into a folder."""
-    s = str(ref)
-    if s.startswith(PRETRAINED_PREFIX):
-        name = s[len(PRETRAINED_PREFIX):]
-        path = pretrained_dir() / name
-        if name == DEFAULT_ALIAS and not (path / "manifest.json").is_file():
-            path = pretrained_dir() / (pretrained_default() or name)
-        if not name or not (path / "manifest.json").is_file():
-            known = ", ".join(pretrained_models()) or "none shipped"
-            raise MissingDataError(f"model '{s}': no such pretrained model (known: {known})")
-        return resolve_model(ctx, path).path
-    return resolve_model(ctx, s).path
+    """The local, checksum-verified artifact folder of a model reference (``pretrained:NAME``,
+    an artifact folder, ``models:/NAME@ALIAS``, ``models:/NAME/VERSION``): the one place the
+    board turns a reference into a folder."""
+    return resolve_model(ctx, ref).path
 
 
 def registered_models(ctx: PipelineContext) -> list[str]:
@@ -303,9 +276,6 @@ def model_predictions(ctx: PipelineContext, model: BoardModel, dataset: str,
 
 def fit_rule(ctx: PipelineContext, kind: str, frames: list[pd.DataFrame]):
     """Rule ``kind`` fitted on every row of ``frames`` (the config's parameters)."""
-    from gnss_outliers.models.base import build_model
-
-    from .training import model_params
     return build_model(kind, model_params(ctx.config, kind)).fit(
         pd.concat(frames, ignore_index=True))
 
@@ -471,7 +441,6 @@ def _localize_unit(dctx, job: localize.LocalizeJob) -> dict:
 def run_localize(ctx: PipelineContext, jobs: list[localize.LocalizeJob], desc: str
                  ) -> list[dict]:
     """Every job through the executor (``config.parallel``), results in order."""
-    from .executor import run_units
     ctxs = {d: dataset_context(ctx, d) for d in dict.fromkeys(j.dataset for j in jobs)}
     return run_units(_localize_unit, [(ctxs[j.dataset], j) for j in jobs],
                      ctx.config.parallel, desc=desc, noun="runs",
@@ -676,7 +645,6 @@ def write_leaderboard(ctx: PipelineContext, board: Leaderboard, out_dir: str | P
                       track: bool = True) -> dict:
     """``leaderboard.json``, ``.md`` and ``.html`` into ``out_dir`` (atomically, manifest
     last), and one MLflow run with the headline metrics and the three files."""
-    from .leaderboard_report import html_report, markdown_report
     out_dir = Path(out_dir)
     data = board.to_dict()
     files = {JSON_FILE: (json.dumps(data, indent=2, sort_keys=False, allow_nan=False)

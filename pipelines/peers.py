@@ -35,8 +35,12 @@ import numpy as np
 import pandas as pd
 
 from gnss_outliers.features import schemas as S
+from gnss_outliers.features.lazy import lazy_module
 
 from .stages import dataset_context, ingest
+
+# the estimator's scoring (GTSAM) loads with the first peer scored
+evaluation = lazy_module("gnss_outliers.estimation.evaluation")
 
 log = logging.getLogger("gnss_outliers")
 
@@ -137,14 +141,13 @@ def _command(ctx, peer: str, dataset: str, kit: PeerKit, out: Path) -> list[str]
 def score_peer(solution: pd.DataFrame, epochs: np.ndarray, truth: pd.DataFrame) -> dict:
     """Mean / p95 2-D error and availability of a peer's ``solution`` (time_gps_s, ECEF) over
     the dataset's ``epochs`` that ``truth`` covers."""
-    from gnss_outliers.estimation.evaluation import add_errors, ground_truth_at
     epochs = np.unique(np.asarray(epochs, np.float64))
-    covered = epochs[np.isfinite(ground_truth_at(truth, epochs)).all(axis=1)]
+    covered = epochs[np.isfinite(evaluation.ground_truth_at(truth, epochs)).all(axis=1)]
     sol = solution.dropna().sort_values("time_gps_s")
     grid = pd.DataFrame({"time_gps_s": covered})
     m = pd.merge_asof(grid, sol.rename(columns={"time_gps_s": "t_sol"}), left_on="time_gps_s",
                       right_on="t_sol", direction="nearest", tolerance=MATCH_TOL_S).dropna()
-    e = add_errors(m, truth)["err2d_m"].to_numpy(np.float64) if len(m) else np.array([])
+    e = evaluation.add_errors(m, truth)["err2d_m"].to_numpy(np.float64) if len(m) else np.array([])
     e = e[np.isfinite(e)]
     return {"err2d_mean_m": float(e.mean()) if len(e) else float("nan"),
             "err2d_p95_m": float(np.percentile(e, 95)) if len(e) else float("nan"),

@@ -13,7 +13,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from gnss_outliers.features.errors import MissingDataError
+from gnss_outliers.features import model_ref
+from gnss_outliers.features.errors import ArtifactError
 from gnss_outliers.pipelines import cli, peers
 from gnss_outliers.pipelines import leaderboard as L
 from gnss_outliers.pipelines.context import make_context
@@ -214,21 +215,21 @@ def test_pretrained_models_are_listed_from_package_data(board, tmp_path, monkeyp
     root = tmp_path / "pretrained"
     shutil.copytree(board["artifact"], root / "tiny")
     (root / "no_manifest").mkdir()
-    monkeypatch.setattr(L, "pretrained_dir", lambda: root)
+    monkeypatch.setattr(model_ref, "pretrained_root", lambda: root)
     assert L.pretrained_models() == ["pretrained:tiny"]
     assert L.resolve_reference(board["ctx"], "pretrained:tiny") == root / "tiny"
-    with pytest.raises(MissingDataError, match="pretrained:tiny"):
+    with pytest.raises(ArtifactError, match="pretrained:nope.*available: tiny"):
         L.resolve_reference(board["ctx"], "pretrained:nope")
     models = L.board_models(board["ctx"])
     assert [m.source for m in models] == ["pretrained", "registered"]
     # the index beside the folders names the entry pretrained:default resolves to
-    with pytest.raises(MissingDataError, match="pretrained:default"):
+    with pytest.raises(ArtifactError, match="pretrained:default"):
         L.resolve_reference(board["ctx"], "pretrained:default")
     (root / "index.json").write_text(json.dumps({"default": "tiny"}))
     assert L.resolve_reference(board["ctx"], "pretrained:default") == root / "tiny"
     assert L.board_models(board["ctx"])[0].source == "pretrained (pretrained:default)"
     assert models[0].label == "pretrained:tiny" and models[0].train_datasets == ("lb_dense",)
-    monkeypatch.setattr(L, "pretrained_dir", lambda: tmp_path / "absent")
+    monkeypatch.setattr(model_ref, "pretrained_root", lambda: tmp_path / "absent")
     assert L.pretrained_models() == []
 
 
