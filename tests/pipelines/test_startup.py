@@ -10,11 +10,15 @@ on the ingest path, ~1.5 s, fails them).
 
 from __future__ import annotations
 
+import ast
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
+
+import gnss_outliers
 
 #: loaded by no command before its work runs
 TRAINING_STACK = ("torch", "lightning", "sklearn", "xgboost", "mlflow", "gtsam", "onnx",
@@ -87,3 +91,24 @@ def test_a_whole_ingest_loads_no_training_stack(tmp_path):
     assert out["rc"] == 0, r.stderr[-2000:]
     # (the drive generator filters its noise with scipy.signal: a real reader needs none)
     assert loaded(out["modules"], [m for m in TRAINING_STACK if m != "scipy"]) == []
+
+
+def test_no_project_import_hides_inside_a_function():
+    """The project's own modules are imported at module level (a heavy one through
+    ``features.lazy.lazy_module``), never inside a function, where an import can hide a cycle
+    or a slow path from the budgets above."""
+    root = Path(gnss_outliers.__file__).resolve().parent.parent
+    hidden = []
+    for room in ("gnss_outliers", "features", "estimation", "models", "pipelines"):
+        for path in sorted((root / room).rglob("*.py")):
+            for fn in ast.walk(ast.parse(path.read_text())):
+                if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    continue
+                for node in ast.walk(fn):
+                    own = (isinstance(node, ast.ImportFrom)
+                           and (node.level > 0 or (node.module or "").startswith("gnss_outliers"))
+                           or isinstance(node, ast.Import)
+                           and any(a.name.startswith("gnss_outliers") for a in node.names))
+                    if own:
+                        hidden.append(f"{path.relative_to(root)}:{node.lineno}")
+    assert not hidden, hidden
