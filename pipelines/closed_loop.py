@@ -45,6 +45,7 @@ from .context import PipelineContext
 from .plots import GROUND_TRUTH_STYLE, legend_outside, png_bytes, pyplot, variant_style
 from .errors import ConfigError
 from .localize import LocalizeJob, heldout_times, run_jobs, table_row
+from .model_registry import resolve_model
 from .reports import (KERNEL_ROWS, best_per_kernel, kernel_table, markdown_table, noise_table,
                       text_table)
 from .runner import StageOutput, commit_outputs
@@ -112,6 +113,25 @@ def training_error(result: dict, drop_times: np.ndarray | None) -> float:
     e = traj["err2d_m"].to_numpy(np.float64)[keep]
     e = e[np.isfinite(e)]
     return float(e.mean()) if len(e) else math.nan
+
+
+def given_models(ctx: PipelineContext) -> list[dict]:
+    """``stages.localize.models`` as the closed loop's trained models are: ``train_set`` the
+    training datasets its manifest names (the drives it must not be tested on), ``kind`` its
+    reference (the rows' label), ``artifact`` its verified folder."""
+    out = []
+    for ref in ctx.config.stages.localize.models:
+        art = resolve_model(ctx, ref)
+        names = [str(n) for n in (art.manifest.get("training") or {}).get("datasets") or ()]
+        unknown = [n for n in names if n not in ctx.catalog.datasets]
+        if not names or unknown:
+            raise ConfigError(f"stages.localize.models: {ref}: its manifest names "
+                              + (f"training datasets {unknown} this catalog lacks" if names
+                                 else "no training datasets")
+                              + ": the closed loop could not keep it off the drives it saw")
+        out.append({"train_set": "+".join(names), "kind": str(ref),
+                    "artifact": str(art.path)})
+    return out
 
 
 def closed_loop_jobs(cfg: ExperimentConfig, datasets, trained: list[dict],
@@ -194,8 +214,10 @@ def learned_against_static(rows: list[dict], base: str, preregistered: str | Non
 def closed_loop(ctx: PipelineContext, trained: list[dict], force=(),
                 out_dir: str | Path | None = None) -> dict:
     """Run every job (cached), score the groups, write tables, figures and summary.json
-    into ``out_dir`` (default ``<experiment>/closed_loop``)."""
+    into ``out_dir`` (default ``<experiment>/closed_loop``). ``trained``: the train stage's
+    models; the models ``stages.localize.models`` names run beside them."""
     cfg = ctx.config
+    trained = [*trained, *given_models(ctx)]
     st = cfg.stages.localize
     datasets = list(st.datasets or cfg.datasets)
     drive_of = ctx.catalog.drive

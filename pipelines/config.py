@@ -26,7 +26,9 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from gnss_outliers.estimation import registry
+from gnss_outliers.features.errors import ArtifactError
 from gnss_outliers.features.feature_sets import DEFAULT_FEATURE_SET, FEATURE_SETS
+from gnss_outliers.features.model_ref import parse_model_ref
 from gnss_outliers.features.readers import READERS, reader_spec
 from gnss_outliers.models.registry import DEFAULT_MODEL, MODEL_KINDS
 
@@ -328,6 +330,10 @@ class LocalizeStage(_Strict):
     strategy: dict[str, float | int | bool | str | None] = Field(
         default_factory=dict, description="closed loop: StrategySettings overrides, e.g. "
         "threshold, min_sats, missing (what a pseudorange without a prediction gets)")
+    models: tuple[str, ...] = Field(
+        (), description="closed loop: model references (pretrained:NAME, an artifact folder, "
+        "models:/NAME@ALIAS) run with every strategy beside the trained models, grouped by "
+        "the training datasets their manifests name (OOD on drives they never saw)")
 
     @field_validator("variants", "strategy_base", "prior_base")
     @classmethod
@@ -347,6 +353,16 @@ class LocalizeStage(_Strict):
     @classmethod
     def _known_strategies(cls, v):
         return _only_known(v, registry.STRATEGY_NAMES, "strategy(ies)")
+
+    @field_validator("models")
+    @classmethod
+    def _model_references(cls, v):
+        for ref in v:
+            try:
+                parse_model_ref(ref)
+            except ArtifactError as exc:
+                raise ValueError(str(exc)) from None
+        return v
 
     @field_validator("localizer")
     @classmethod

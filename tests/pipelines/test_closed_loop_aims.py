@@ -7,7 +7,10 @@ import math
 
 import pytest
 
-from gnss_outliers.pipelines.closed_loop import (choose_bases, closed_loop_jobs,
+from feature_frames import context, synthetic_features
+
+from gnss_outliers.models.base import build_model
+from gnss_outliers.pipelines.closed_loop import (choose_bases, closed_loop_jobs, given_models,
                                                  learned_against_static)
 from gnss_outliers.pipelines.errors import ConfigError
 from gnss_outliers.pipelines.config import ExperimentConfig
@@ -83,3 +86,34 @@ def test_only_the_configured_groups_are_run():
         ("synthetic_dense", "synthetic_suburban"), ("synthetic_suburban", "synthetic_dense")}
     assert all(j.group == "OOD" for j in learned)
     assert len(jobs) == 2 + 2   # one baseline variant per dataset
+
+
+def test_a_given_model_runs_beside_the_trained_ones_off_the_drives_it_saw(tmp_path):
+    """``stages.localize.models``: a model reference (here an artifact folder; pretrained:NAME
+    alike) joins the closed loop as a trained model of the datasets its manifest names."""
+    df = synthetic_features("synthetic_dense", n_epochs=120, n_sats=6)
+    model = build_model("xgboost", {"n_estimators": 5, "max_depth": 2}).fit(df)
+    folder = model.save(tmp_path / "given", training={"datasets": ["synthetic_dense"]})
+    cfg = ExperimentConfig.model_validate({
+        "experiment": "x", "datasets": ["synthetic_dense", "synthetic_suburban"],
+        "workspace": str(tmp_path / "ws"),
+        "stages": {"localize": {"variants": ["gaussian"], "strategies": ["inflate"],
+                                "models": [str(folder)]}}})
+    given = given_models(context(cfg))
+    assert given == [{"train_set": "synthetic_dense", "kind": str(folder),
+                      "artifact": str(folder)}]
+    jobs = [j for j in closed_loop_jobs(cfg, ["synthetic_dense", "synthetic_suburban"], given)
+            if j.strategy]
+    assert {(j.dataset, j.group) for j in jobs} == {("synthetic_dense", "ID"),
+                                                     ("synthetic_suburban", "OOD")}
+    # a manifest that names no training data cannot be kept off the drives it saw
+    bare = model.save(tmp_path / "bare")
+    cfg2 = cfg.model_copy(update={"stages": cfg.stages.model_copy(update={
+        "localize": cfg.stages.localize.model_copy(update={"models": (str(bare),)})})})
+    with pytest.raises(ConfigError, match="no training datasets"):
+        given_models(context(cfg2))
+    # an unknown pretrained name is refused when the config is read
+    with pytest.raises(ValueError, match="no such pretrained model"):
+        ExperimentConfig.model_validate({
+            "experiment": "x", "datasets": ["synthetic_dense"],
+            "stages": {"localize": {"models": ["pretrained:nope"]}}})
