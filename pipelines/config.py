@@ -435,6 +435,19 @@ class Promotion(_Strict):
     higher_is_better: bool = True
     min_improvement: float = Field(0.01, ge=0, description="margin the challenger must win by")
     alias: str = "champion"
+    baseline: str | None = Field(
+        None, description="a model reference (e.g. pretrained:default) that a registered "
+        "model without a champion must beat, on the same rule, to become its first champion")
+
+    @field_validator("baseline")
+    @classmethod
+    def _baseline_reference(cls, v):
+        if v is not None:
+            try:
+                parse_model_ref(v)
+            except ArtifactError as exc:
+                raise ValueError(str(exc)) from None
+        return v
 
 
 class Parallel(_Strict):

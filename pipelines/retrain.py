@@ -15,7 +15,9 @@ Meant for cron or a systemd timer (``docs/scheduling.md``):
    the time spans of a drive either model saw in its training or validation blocks (recorded
    in each artifact's manifest). The challenger
    becomes ``promotion.alias`` (``champion``) only if it beats the champion by the margin
-   ``promotion.min_improvement``. A model with no champion yet becomes the first champion;
+   ``promotion.min_improvement``. A model with no champion yet becomes the first champion —
+   with ``promotion.baseline`` (a model reference, e.g. ``pretrained:default``) only if it
+   beats that model by the same rule on the data neither saw;
 4. logs every decision (promoted, refused, first champion, unchanged) to MLflow as a run with
    both scores, the evaluation data's digest and row count, tags and params; the closed loop
    runs afterwards when ``stages.localize.datasets`` is set.
@@ -182,6 +184,8 @@ def promote_all(ctx: PipelineContext, candidates: list[Candidate],
     earlier challenger of the same name), both scored on the data neither of the two saw."""
     cfg, uri = ctx.config, ctx.tracking_uri()
     rule = cfg.promotion
+    # what a model without a champion faces: the configured baseline, else nothing
+    baseline = str(registry.resolve_model(ctx, rule.baseline).path) if rule.baseline else None
     champions: dict[str, tuple[str | None, str | None]] = {}
     for c in candidates:
         if c.name not in champions:
@@ -191,7 +195,8 @@ def promote_all(ctx: PipelineContext, candidates: list[Candidate],
             champions[c.name] = (v, d)
     needed: list[tuple[str, str, tuple[str, ...]]] = []
     for k, c in enumerate(candidates):
-        opponents = [champions[c.name][1]] if champions[c.name][1] else []
+        opponents = ([champions[c.name][1]] if champions[c.name][1]
+                     else [baseline] if baseline else [])
         opponents += [e.artifact for e in candidates[:k] if e.name == c.name]
         needed.append((c.artifact, c.train_set, (c.artifact,)))
         for o in opponents:
@@ -212,9 +217,16 @@ def promote_all(ctx: PipelineContext, candidates: list[Candidate],
             pair = (c.artifact, champ_dir)
             (s_new, rows, digest), s_old = scores[(c.artifact, c.train_set, pair)], \
                 scores[(champ_dir, c.train_set, pair)][0]
+        elif champ_version is None and baseline is not None:
+            pair = (c.artifact, baseline)
+            (s_new, rows, digest), s_old = scores[(c.artifact, c.train_set, pair)], \
+                scores[(baseline, c.train_set, pair)][0]
         else:
             (s_new, rows, digest), s_old = scores[(c.artifact, c.train_set, (c.artifact,))], None
         d = decide(s_new, s_old, rule)
+        if champ_version is None and baseline is not None:
+            d = Decision(d.action, d.challenger_score, d.champion_score,
+                         f"no champion yet, against the baseline {rule.baseline}: {d.reason}")
         d = Decision(d.action, d.challenger_score, d.champion_score, d.reason, rows, digest)
         if d.action in ("promoted", "first_champion"):
             registry.set_alias(c.name, c.version, rule.alias, uri)

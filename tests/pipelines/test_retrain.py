@@ -6,11 +6,13 @@ from __future__ import annotations
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pandas as pd
 import pytest
 from feature_frames import cn0_rule_table
 
+from gnss_outliers.models.base import build_model
 from gnss_outliers.pipelines import cli
 from gnss_outliers.pipelines import model_registry as registry
 from gnss_outliers.pipelines.config import Promotion
@@ -87,7 +89,6 @@ def test_min_improvement_is_required():
 # --------------------------------------------------------------------------- registry
 
 def _artifact(tmp_path, tag: str, train: pd.DataFrame, flip: bool, seen=None):
-    from gnss_outliers.models.base import build_model
     t = train.copy()
     if flip:  # a worse model: trained on inverted labels, its rule points the wrong way
         t["is_nlos"] = ~t["is_nlos"]
@@ -156,3 +157,30 @@ def test_promotion_refused_for_worse_and_granted_for_better_challenger(tmp_path)
     d3 = promote_if_better(ctx, name, v3, better, "synthetic_dense", tables)
     assert d3.action == "promoted" and d3.challenger_score >= d3.champion_score
     assert registry.get_alias_version(name, "champion", uri) == v3
+
+
+@pytest.mark.slow  # MLflow's SQLite schema set-up alone takes ~15-30 s
+def test_a_first_champion_must_beat_the_baseline(tmp_path):
+    """``promotion.baseline`` (e.g. ``pretrained:default``; here an artifact folder): a model
+    without a champion faces it on the data neither saw, and is refused when it loses."""
+    tables = {"synthetic_dense": cn0_rule_table("synthetic_dense", 1000, 1),
+              "synthetic_suburban": cn0_rule_table("synthetic_suburban", 1000, 2)}
+    train = tables["synthetic_dense"]
+    baseline = _artifact(tmp_path, "baseline", train, False)
+    cfg = Path(_config(tmp_path))
+    cfg.write_text(cfg.read_text().replace("min_improvement: 0.0}",
+                                           f"min_improvement: 0.0, baseline: '{baseline}'}}"))
+    ctx = make_context(str(cfg))
+    assert ctx.config.promotion.baseline == str(baseline)
+    uri = ctx.tracking_uri()
+    name = "retrain_test-cn0_threshold-synthetic_dense"
+    bad = _artifact(tmp_path, "bad", train, True)
+    v1 = registry.register_artifact(name, str(bad), run_id=None, uri=uri)
+    d1 = promote_if_better(ctx, name, v1, bad, "synthetic_dense", tables)
+    assert d1.action == "refused" and "baseline" in d1.reason
+    assert d1.challenger_score < d1.champion_score
+    assert registry.get_alias_version(name, "champion", uri) is None
+    good = _artifact(tmp_path, "good", train, False)
+    v2 = registry.register_artifact(name, str(good), run_id=None, uri=uri)
+    d2 = promote_if_better(ctx, name, v2, good, "synthetic_dense", tables)
+    assert d2.action == "promoted" and registry.get_alias_version(name, "champion", uri) == v2
