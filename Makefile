@@ -4,7 +4,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 CONFIG ?= configs/demo.yaml
 
-.PHONY: venv install demo test wheel-check fuzz bench clean
+.PHONY: venv install demo test rebuild-check wheel-check fuzz bench clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -23,6 +23,9 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+rebuild-check: $(STAMP)
+	$(BIN)/python -m pytest -q -m rebuild
 
 wheel-check: $(STAMP)
 	PY=$(BIN)/python .ci/wheel-check
