@@ -13,7 +13,7 @@ import json
 import numpy as np
 import pytest
 
-from gnss_outliers.features.model_ref import PRETRAINED_INDEX, pretrained_root
+from gnss_outliers.features.model_ref import PRETRAINED_INDEX, pretrained_folder, pretrained_root
 from gnss_outliers.models.base import load_model
 from gnss_outliers.models.metrics import classification_metrics
 from gnss_outliers.pipelines import training
@@ -37,7 +37,7 @@ def test_a_rebuild_scores_like_the_shipped_artifact(data_dir, tmp_path):
     pool = "+".join(cfg.datasets)
     kind = index["models"][ENTRY]["model_kind"]
     rebuilt = load_model(training.train_model(ctx, pool, kind)["artifact"])
-    shipped = load_model(f"pretrained:{ENTRY}")
+    shipped = load_model(pretrained_folder(ENTRY))
     tables, _ = training.load_feature_tables(ctx, [FIXED])
     test = training.time_split(ctx, cfg.datasets).test_rows(tables[FIXED])
     y = test["is_nlos"].to_numpy(bool)
