@@ -22,6 +22,11 @@ Rules, each fitted on every labelled row of its training datasets:
 - ``cn0_threshold_oracle``: the C/N0 rule tuned on each dataset's own labels (an oracle: it
   needs the target's labels).
 
+A pretrained model trained on every labelled drive of the shared data is "seen" on all of
+them; beside it, ``<model> · protocol cell`` rows carry its model card's scores of the same
+configuration in the protocol's cell folds (trained on another receiver and another drive:
+``pipelines/folds.py``), so its board row says what it does on a drive it never saw.
+
 Scores (``pipelines.folds.score``): NLOS F1, precision and recall at the predictor's own
 threshold (a model's tuned ``decision_threshold``, 0.5 for a rule), and for models the F1 of
 the causal, label-free adaptive threshold beside it (``folds.adaptive_decisions``); PR-AUC,
@@ -89,6 +94,9 @@ FORMAT_VERSION = 1
 RULES = ("cn0_threshold", "cn0_elevation_threshold")
 ORACLE = folds.ORACLE
 OTHER_DRIVES = "other drives"
+#: the predictor-board rows read off a pretrained model's card (the protocol's cell folds)
+PROTOCOL_SUFFIX = "· protocol cell"
+PROTOCOL_FIT = "another receiver and drive (the protocol's cell fold, from its card)"
 #: the closed loop's pre-registered strategy
 CLOSED_LOOP_STRATEGY = "inflate"
 #: the registry alias a registered model is scored at, when set
@@ -144,6 +152,9 @@ class BoardModel:
     threshold: float
     train_datasets: tuple[str, ...]
     train_drives: tuple[str, ...]    # the manifest's drives (names of the training drives)
+    #: a pretrained card's "cell" folds: dataset -> the protocol's scores of the same
+    #: configuration trained on another receiver and another drive
+    protocol_cells: dict = field(default_factory=dict)
 
     @property
     def label(self) -> str:
@@ -161,11 +172,13 @@ def board_model(ctx: PipelineContext, ref: str, source: str) -> BoardModel:
     man = json.loads((art / "manifest.json").read_text())
     tr = man.get("training") or {}
     thr = (man.get("label") or {}).get("decision_threshold")
+    cells = (((man.get("card") or {}).get("honest_protocol") or {}).get("cell") or {})
     return BoardModel(str(ref), source, str(art), str(man.get("model_kind", "?")),
                       str(man.get("feature_set", "")),
                       float(thr) if isinstance(thr, (int, float)) else 0.5,
                       tuple(str(x) for x in tr.get("datasets") or ()),
-                      tuple(str(x) for x in tr.get("drives") or ()))
+                      tuple(str(x) for x in tr.get("drives") or ()),
+                      dict(cells.get("folds") or {}))
 
 
 def model_drives(model: BoardModel, drive_of) -> set[str]:
@@ -334,6 +347,21 @@ def predictor_board(ctx: PipelineContext, models: list[BoardModel], datasets: li
                 p, e = rule.predict_outputs(tables[d])
                 rows.append(_cell(kind, "rule", f"as {m.label}", d, drive_of(d), SCORED,
                                   _scores(tables[d], p, e, 0.5, adaptive=False)))
+    # a pretrained model saw every labelled drive: beside its "seen" cells, the protocol's
+    # scores of the same configuration in the cell that never trained on the dataset's
+    # receiver or drive (its model card)
+    for m in models:
+        for d in names:
+            c = m.protocol_cells.get(d)
+            if c is None:
+                continue
+            scores = {"f1": c.get("nlos_f1"), "f1_adaptive": c.get("nlos_f1_adaptive"),
+                      "pr_auc": c.get("pr_auc"), "ece": c.get("ece")}
+            rows.append(_cell(f"{m.label} {PROTOCOL_SUFFIX}", "model", PROTOCOL_FIT, d,
+                              drive_of(d), SCORED,
+                              {k: float(v) for k, v in scores.items() if v is not None},
+                              note=f"trained on {c.get('train_datasets', '?')}, "
+                                   f"{c.get('seeds', 1)} seed(s)"))
     # the rules fitted on every labelled dataset of another drive, and the oracle
     for d in names:
         others = [n for n in names if drive_of(n) != drive_of(d)]

@@ -60,8 +60,11 @@ def board(tmp_path_factory):
                        workspace=root / "ws")
     trained = train_model(ctx, ["lb_dense"], "xgboost")
     out = root / "board"
-    summary = L.leaderboard(ctx, out, datasets=list(DRIVES), variants=["gaussian"],
-                            rnx2rtkp="no-such-rnx2rtkp-here")
+    # the board of this workspace's registry alone (the package's pretrained models aside)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(model_ref, "pretrained_root", lambda: root / "no_pretrained_here")
+        summary = L.leaderboard(ctx, out, datasets=list(DRIVES), variants=["gaussian"],
+                                rnx2rtkp="no-such-rnx2rtkp-here")
     data = json.loads((out / L.JSON_FILE).read_text())
     return {"root": root, "ctx": ctx, "artifact": Path(trained["artifact"]), "out": out,
             "summary": summary, "data": data}
@@ -388,3 +391,20 @@ def test_a_failing_localizer_run_is_a_row_not_the_end_of_the_board(board, monkey
         "status": L.FAILED, "err2d_mean_m": None, "err2d_p95_m": None, "availability": None,
         "ms_per_epoch": None}]))
     assert summary.empty   # a failed run is no figure
+
+
+def test_a_pretrained_model_that_saw_every_drive_shows_its_protocol_cells(board):
+    """Seen everywhere, a pretrained model's board row is its card's cell folds: the same
+    configuration trained without the dataset's receiver and drive."""
+    cells = {"lb_suburban": {"nlos_f1": 0.61, "nlos_f1_adaptive": 0.63, "pr_auc": 0.7,
+                             "ece": 0.05, "seeds": 3, "train_datasets": "lb_dense"}}
+    m = L.BoardModel("pretrained:tiny", "pretrained", str(board["artifact"]), "xgboost",
+                     "invariant", 0.5, tuple(DRIVES), (), cells)
+    table, _ = L.predictor_board(board["ctx"], [m], list(DRIVES))
+    mine = table[table["predictor"] == "pretrained:tiny"]
+    assert set(mine["status"]) == {L.SEEN}
+    proto = table[table["predictor"] == f"pretrained:tiny {L.PROTOCOL_SUFFIX}"]
+    assert list(proto["dataset"]) == ["lb_suburban"] and list(proto["status"]) == [L.SCORED]
+    assert proto["f1"].iloc[0] == 0.61 and proto["fit_on"].iloc[0] == L.PROTOCOL_FIT
+    summary = L.predictor_summary(table).set_index("predictor")
+    assert summary.loc[f"pretrained:tiny {L.PROTOCOL_SUFFIX}", "cells_scored"] == 1
