@@ -28,11 +28,15 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from gnss_outliers.estimation import registry
 from gnss_outliers.features.errors import ArtifactError
 from gnss_outliers.features.feature_sets import DEFAULT_FEATURE_SET, FEATURE_SETS
-from gnss_outliers.features.model_ref import parse_model_ref
+from gnss_outliers.features.lazy import lazy_module
 from gnss_outliers.features.readers import READERS, reader_spec
 from gnss_outliers.models.registry import DEFAULT_MODEL, MODEL_KINDS
 
 from .errors import ConfigError
+
+# a model reference in a config is parsed (and a pretrained name checked) when one is given:
+# validating a config stays free of numpy (tests/pipelines/test_config.py)
+model_ref = lazy_module("gnss_outliers.features.model_ref")
 
 log = logging.getLogger("gnss_outliers")
 
@@ -359,7 +363,7 @@ class LocalizeStage(_Strict):
     def _model_references(cls, v):
         for ref in v:
             try:
-                parse_model_ref(ref)
+                model_ref.parse_model_ref(ref)
             except ArtifactError as exc:
                 raise ValueError(str(exc)) from None
         return v
@@ -444,7 +448,7 @@ class Promotion(_Strict):
     def _baseline_reference(cls, v):
         if v is not None:
             try:
-                parse_model_ref(v)
+                model_ref.parse_model_ref(v)
             except ArtifactError as exc:
                 raise ValueError(str(exc)) from None
         return v
