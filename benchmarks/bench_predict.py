@@ -2,7 +2,7 @@
 a one-hour generated drive at 10 Hz written as RINEX (observations and broadcast navigation
 only: no ground truth, no labels, so no reference solution), as a user's own catalog entry.
 
-Usage: python benchmarks/bench_predict.py [--duration 3600] [--rate 10] [--model xgboost]
+Usage: python benchmarks/bench_predict.py [--duration 3600] [--rate 10] [--model pretrained:default]
            [--drive-dir DIR] [--breakdown]
 ``--model``: a model reference (``pretrained:NAME``, an artifact folder), or a model kind
 (``xgboost``, ``svm``, ``lstm``, ``te_lstm``): an artifact of that kind with the parameters of
@@ -146,7 +146,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=3600.0, help="drive length, s")
     ap.add_argument("--rate", type=float, default=10.0, help="epochs per second")
-    ap.add_argument("--model", default="xgboost",
+    ap.add_argument("--model", default="pretrained:default",
                     help="a model reference, or a model kind to fit first (module docstring)")
     ap.add_argument("--drive-dir", default=None, help="keep and reuse the generated RINEX")
     ap.add_argument("--runs", type=int, default=1, help="alternating runs with the peer")
