@@ -1,13 +1,15 @@
 # The pretrained outlier predictors the package ships (`pretrained:NAME`):
-# `gnss-outliers run configs/pretrained.yaml --out-of-tree` rebuilds them from the shared
-# data (needs --data-dir or GNSS_OUTLIERS_DATA). Every entry trains on all nine labelled
+# `gnss-outliers run configs/pretrained.yaml` rebuilds them from the shared data (needs
+# --data-dir or GNSS_OUTLIERS_DATA). Every entry trains on all nine labelled
 # real drives (the eight UrbanNav Hong Kong 2021 datasets on three drives and smartLoc Berlin,
 # every row with the dataset's own 3-D-map / city-model NLOS label), each drive cut by time
 # (the validation block calibrates and tunes the threshold). The model cards' scores come from
 # the honest protocol of `real_labels.yaml` (its out-of-distribution folds, which never train
 # on a test drive; reused when it already ran in the workspace); its model parameters must be
 # these. `pretrained:default` is the entry with the best mean out-of-distribution F1 there.
-# Copy the artifacts into the package with `--out gnss_outliers/pretrained` (a source checkout).
+# They are written to <workspace>/pretrained/pretrained/ (or `stages.pretrained.out`): copy
+# its folders and index.json into gnss_outliers/pretrained/ of a source checkout to ship them;
+# `make rebuild-check` holds a rebuild of the default to the shipped one.
 experiment: pretrained
 description: pretrained predictors on every labelled real drive, with model cards
 datasets: [urbannav_hk2021_tst_ublox, urbannav_hk2021_tst_xiaomi, urbannav_hk2021_tst_novatel,
