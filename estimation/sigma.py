@@ -10,11 +10,16 @@ SIGMA_FLOOR_M2 = 1.0
 SIGMA_CN0_COEF_M2 = 5.6e4
 
 
-def sigma_from_cn0(cn0_dbhz) -> np.ndarray:
-    """A-priori pseudorange std (m) from C/N0 (dB-Hz); NaN C/N0 gets the 20 dB-Hz value."""
+def _cn0_model_sigma(cn0_dbhz, floor: float, coef: float) -> np.ndarray:
+    """sqrt(floor + coef * 10^(-C/N0 / 10)); NaN C/N0 gets the 20 dB-Hz value."""
     cn0 = np.asarray(cn0_dbhz, dtype=np.float64)
     cn0 = np.where(np.isfinite(cn0), cn0, 20.0)
-    return np.sqrt(SIGMA_FLOOR_M2 + SIGMA_CN0_COEF_M2 * 10.0 ** (-cn0 / 10.0))
+    return np.sqrt(floor + coef * 10.0 ** (-cn0 / 10.0))
+
+
+def sigma_from_cn0(cn0_dbhz) -> np.ndarray:
+    """A-priori pseudorange std (m) from C/N0 (dB-Hz); NaN C/N0 gets the 20 dB-Hz value."""
+    return _cn0_model_sigma(cn0_dbhz, SIGMA_FLOOR_M2, SIGMA_CN0_COEF_M2)
 
 
 #: sigma^2 = A + B * 10^(-C/N0 / 10), (m/s)^2, of a Doppler range rate: fitted to TST 2019's
@@ -26,9 +31,7 @@ RATE_SIGMA_CN0_COEF_M2PS2 = 55.0
 
 def range_rate_sigma_from_cn0(cn0_dbhz) -> np.ndarray:
     """A-priori range-rate std (m/s) from C/N0 (dB-Hz); NaN C/N0 gets the 20 dB-Hz value."""
-    cn0 = np.asarray(cn0_dbhz, dtype=np.float64)
-    cn0 = np.where(np.isfinite(cn0), cn0, 20.0)
-    return np.sqrt(RATE_SIGMA_FLOOR_M2PS2 + RATE_SIGMA_CN0_COEF_M2PS2 * 10.0 ** (-cn0 / 10.0))
+    return _cn0_model_sigma(cn0_dbhz, RATE_SIGMA_FLOOR_M2PS2, RATE_SIGMA_CN0_COEF_M2PS2)
 
 
 def pseudorange_sigma(observations: pd.DataFrame, use_source_variance: bool = True
