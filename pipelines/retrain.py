@@ -224,10 +224,9 @@ def promote_all(ctx: PipelineContext, candidates: list[Candidate],
         else:
             (s_new, rows, digest), s_old = scores[(c.artifact, c.train_set, (c.artifact,))], None
         d = decide(s_new, s_old, rule)
-        if champ_version is None and baseline is not None:
-            d = Decision(d.action, d.challenger_score, d.champion_score,
-                         f"no champion yet, against the baseline {rule.baseline}: {d.reason}")
-        d = Decision(d.action, d.challenger_score, d.champion_score, d.reason, rows, digest)
+        reason = (f"no champion yet, against the baseline {rule.baseline}: {d.reason}"
+                  if champ_version is None and baseline is not None else d.reason)
+        d = Decision(d.action, d.challenger_score, d.champion_score, reason, rows, digest)
         if d.action in ("promoted", "first_champion"):
             registry.set_alias(c.name, c.version, rule.alias, uri)
             champions[c.name] = (str(c.version), c.artifact)
