@@ -53,6 +53,17 @@ CHECKOUT_DATA_DIR = Path(__file__).resolve().parents[2] / "shared" / "data"
 CONSTELLATIONS = ("G", "R", "E", "C", "J")
 
 
+def _check_model_refs(refs):
+    """``refs`` unchanged when each parses as a model reference (a pretrained name checked
+    against the installed ones), else the parser's message as a validation error."""
+    for ref in refs:
+        try:
+            model_ref.parse_model_ref(ref)
+        except ArtifactError as exc:
+            raise ValueError(str(exc)) from None
+    return refs
+
+
 def _only_known(values, known, what: str):
     """Pydantic validator body: refuse names not in ``known``, listing the valid ones."""
     vals = (values,) if isinstance(values, str) else values
@@ -361,12 +372,7 @@ class LocalizeStage(_Strict):
     @field_validator("models")
     @classmethod
     def _model_references(cls, v):
-        for ref in v:
-            try:
-                model_ref.parse_model_ref(ref)
-            except ArtifactError as exc:
-                raise ValueError(str(exc)) from None
-        return v
+        return _check_model_refs(v)
 
     @field_validator("localizer")
     @classmethod
@@ -446,12 +452,7 @@ class Promotion(_Strict):
     @field_validator("baseline")
     @classmethod
     def _baseline_reference(cls, v):
-        if v is not None:
-            try:
-                model_ref.parse_model_ref(v)
-            except ArtifactError as exc:
-                raise ValueError(str(exc)) from None
-        return v
+        return v if v is None else _check_model_refs((v,))[0]
 
 
 class Parallel(_Strict):
