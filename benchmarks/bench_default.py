@@ -1,0 +1,182 @@
+"""How the localizer's default noise variant is chosen: every drive with ground truth, three
+seeds of each generated drive, and the ranking under perturbations of the settings.
+
+Usage: python benchmarks/bench_default.py [--data DIR] [--variants ...] [--perturbed ...]
+       [--drives ...] [--seeds 1,11,21] [--shard I/N] [--out runs.jsonl] [--report]
+
+Every row is ``gnss_outliers.localize(DATASET, VARIANT, settings=...)`` -- what
+``gnss-outliers localize --dataset DATASET --variant VARIANT`` runs, online, with the
+default settings or one perturbation of them: the window length, the odometry heading
+random walk and both receiver-clock random walks, each x0.5 and x2. The drives are every
+catalog drive with ground truth and the generated dense and suburban drives with three
+seeds each (a catalog of their own, written next to ``--out``). ``--variants`` run in every
+setting's base; ``--perturbed`` (a subset) also under every perturbation. Rows are appended
+to ``--out`` as they finish (JSON lines; a rerun skips the rows already there, so shards
+can run side by side); ``--report`` prints from the rows there:
+
+- per variant: the mean over the drives of the online mean 2-D error, the number of drives
+  where it is worse than Gaussian, and its rank, in the base setting and under each
+  perturbation (the spread: the lowest and highest mean over the perturbations);
+- the chosen default: the lowest base mean among the perturbed variants, called best only
+  if it ranks first under every perturbation too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from bench_mixtures import bench_row
+
+import gnss_outliers as go
+from gnss_outliers.estimation.settings import LocalizerSettings
+from gnss_outliers.pipelines.reports import markdown_table
+
+REAL_DRIVES = ("urbannav_hk_tst", "smartloc_berlin", "smartloc_berlin_rtklib",
+               "smartloc_berlin_full", "gsdc2021_mtv_pixel5",
+               "urbannav_hk2021_tst_ublox", "urbannav_hk2021_tst_xiaomi",
+               "urbannav_hk2021_tst_novatel", "urbannav_hk2021_wp_ublox",
+               "urbannav_hk2021_wp_xiaomi", "urbannav_hk2021_wp_novatel",
+               "urbannav_hk2021_mk_xiaomi", "urbannav_hk2021_mk_novatel")
+GENERATED = ("synthetic_dense", "synthetic_suburban")
+VARIANTS = ("gaussian", "lcauchy_50", "lcauchy_80", "gmm", "mhgmm", "mhgmm_mpma", "mm_vbi",
+            "msm_vbi")
+PERTURBED = ("gaussian", "lcauchy_80", "msm_vbi")
+_BASE = LocalizerSettings()
+#: setting name -> the LocalizerSettings overrides it applies
+SETTINGS = {
+    "base": {},
+    "window x0.5": {"window_s": 0.5 * _BASE.window_s},
+    "window x2": {"window_s": 2.0 * _BASE.window_s},
+    "heading x0.5": {"odometry_noise.heading_q": 0.5 * _BASE.odometry_noise.heading_q},
+    "heading x2": {"odometry_noise.heading_q": 2.0 * _BASE.odometry_noise.heading_q},
+    "clock x0.5": {"clock_bias_q_m2ps": 0.5 * _BASE.clock_bias_q_m2ps,
+                   "clock_drift_q_m2ps3": 0.5 * _BASE.clock_drift_q_m2ps3},
+    "clock x2": {"clock_bias_q_m2ps": 2.0 * _BASE.clock_bias_q_m2ps,
+                 "clock_drift_q_m2ps3": 2.0 * _BASE.clock_drift_q_m2ps3},
+}
+
+
+def seeded_catalog(seeds: list[int]) -> str:
+    """A catalog of the generated drives, one entry per preset and seed (600 s at 1 Hz)."""
+    lines = ["datasets:"]
+    for preset in GENERATED:
+        for seed in seeds:
+            lines += [f"  {preset}_seed{seed}:", "    reader: synthetic",
+                      f"    description: generated drive {preset}, seed {seed}",
+                      "    constellations: [G, E, C]",
+                      f"    options: {{preset: {preset}, settings: "
+                      f"{{duration_s: 600, rate_hz: 1, seed: {seed}}}}}",
+                      "    sequences: {all: [0.0, 600.0]}"]
+    return "\n".join(lines) + "\n"
+
+
+def done_keys(out: Path) -> set[tuple]:
+    if not out.exists():
+        return set()
+    return {(r["dataset"], r["variant"], r["setting"])
+            for r in map(json.loads, out.read_text().splitlines()) if r}
+
+
+def run(a, drives: list[str], catalog: Path) -> None:
+    out = Path(a.out)
+    have = done_keys(out)
+    shard, nshards = (int(x) for x in a.shard.split("/"))
+    mine = [d for i, d in enumerate(drives) if i % nshards == shard]
+    variants = [v for v in a.variants.split(",") if v]
+    perturbed = [v for v in a.perturbed.split(",") if v]
+    workspace = out.parent / f"workspace_{shard}"
+    for name in mine:
+        jobs = [(v, s) for s in SETTINGS for v in variants
+                if (s == "base" or v in perturbed) and (name, v, s) not in have]
+        if not jobs:
+            continue
+        ds = go.load_dataset(name, catalog=str(catalog), data_dir=a.data, workspace=workspace)
+        for v, s in jobs:
+            t0 = time.perf_counter()
+            res = go.localize(ds, v, settings=dict(SETTINGS[s]))
+            row = {**bench_row(name, v, res.summary), "setting": s,
+                   "wall_s": time.perf_counter() - t0}
+            with out.open("a") as f:
+                f.write(json.dumps(row) + "\n")
+            print(f"{name} {v} [{s}]: {row['mean']:.2f} m ({row['wall_s']:.0f} s)", flush=True)
+
+
+def report(out: Path) -> None:
+    rows = pd.DataFrame([json.loads(x) for x in out.read_text().splitlines() if x])
+    rows = rows.drop_duplicates(["dataset", "variant", "setting"], keep="last")
+    base = rows[rows["setting"] == "base"].pivot(index="dataset", columns="variant",
+                                                 values="mean")
+    base = base.dropna()
+    print(f"{len(base)} drives, {len(rows)} runs; online mean 2-D error (m), base settings\n")
+    table = [[d, *(f"{base.loc[d, v]:.2f}" for v in base.columns)] for d in base.index]
+    table.append(["mean", *(f"{base[v].mean():.2f}" for v in base.columns)])
+    table.append(["drives worse than Gaussian",
+                  *(str(int((base[v] > base["gaussian"] + 1e-9).sum())) for v in base.columns)])
+    print(markdown_table(table, ["drive", *base.columns]))
+    drives = list(base.index)
+    means = {}
+    for s in SETTINGS:
+        sub = rows[(rows["setting"] == s) & rows["dataset"].isin(drives)]
+        piv = sub.pivot(index="dataset", columns="variant", values="mean")
+        piv = piv.dropna(axis=1, how="any") if len(piv) == len(drives) else piv.iloc[:0]
+        means[s] = piv.mean()
+    perturbed = sorted(set.intersection(*[set(m.index) for m in means.values() if len(m)]))
+    if not perturbed:
+        print("\nno variant has every perturbation yet")
+        return
+    lines = []
+    for v in perturbed:
+        vals = [means[s][v] for s in SETTINGS]
+        ranks = [int((means[s][perturbed] < means[s][v]).sum()) + 1 for s in SETTINGS]
+        lines.append([v, *(f"{x:.2f} ({r})" for x, r in zip(vals, ranks)),
+                      f"{min(vals[1:]):.2f}-{max(vals[1:]):.2f}"])
+    print("\nmean over the drives (rank among the perturbed variants), per setting\n")
+    print(markdown_table(lines, ["variant", *SETTINGS, "spread over the perturbations"]))
+    first = {s: means[s][perturbed].idxmin() for s in SETTINGS}
+    best = first["base"]
+    flips = [s for s in SETTINGS if first[s] != best]
+    print(f"\nlowest base mean: {best} ({means['base'][best]:.2f} m)"
+          + (f"; its ranking flips under {', '.join(flips)} (best there: "
+             + ", ".join(f"{first[s]}" for s in flips) + "): not called best"
+             if flips else "; first under every perturbation: the default"))
+    if "cpu_ms" in rows:
+        cpu = rows[rows["setting"] == "base"].groupby("variant")["cpu_ms"].agg(["median", "max"])
+        print("\nCPU ms per epoch (base, over the drives): "
+              + ", ".join(f"{v} {r['median']:.1f} median / {r['max']:.1f} max"
+                          for v, r in cpu.iterrows()))
+    print(f"\nwall per run: median {np.median(rows['wall_s']):.1f} s")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default=os.environ.get("GNSS_OUTLIERS_DATA", "."))
+    ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--perturbed", default=",".join(PERTURBED))
+    ap.add_argument("--drives", default=",".join(REAL_DRIVES))
+    ap.add_argument("--seeds", default="1,11,21")
+    ap.add_argument("--shard", default="0/1", help="I/N: this process runs every N-th drive")
+    ap.add_argument("--out", default="default_runs.jsonl")
+    ap.add_argument("--report", action="store_true", help="only print from --out")
+    a = ap.parse_args(argv)
+    out = Path(a.out).resolve()
+    if not a.report:
+        seeds = [int(s) for s in a.seeds.split(",") if s]
+        catalog = out.parent / "generated_seeds.yaml"
+        catalog.parent.mkdir(parents=True, exist_ok=True)
+        catalog.write_text(seeded_catalog(seeds))
+        drives = [d for d in a.drives.split(",") if d]
+        drives += [f"{p}_seed{s}" for p in GENERATED for s in seeds]
+        run(a, drives, catalog)
+    report(out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
