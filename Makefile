@@ -22,7 +22,7 @@ demo: $(STAMP)
 	$(BIN)/gnss-outliers run $(CONFIG)
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $${TEST_WORKERS:-auto} --dist loadfile
 
 rebuild-check: $(STAMP)
 	$(BIN)/python -m pytest -q -m rebuild

@@ -48,6 +48,11 @@ def pytest_collection_modifyitems(config, items):
     if unmarked:
         raise pytest.UsageError("tests reading the real data without the real_data marker: "
                                 + ", ".join(unmarked))
+    # the modules with slow tests first (stable otherwise): on several workers (make test runs
+    # pytest-xdist, a module per worker at a time) the long ones start at once instead of
+    # leaving one worker busy with them at the end
+    slow_files = {item.path for item in items if item.get_closest_marker("slow") is not None}
+    items.sort(key=lambda item: item.path not in slow_files)
 
 
 @pytest.fixture(scope="session")

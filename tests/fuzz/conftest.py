@@ -2,7 +2,8 @@
 
 ``--fuzz-cases N`` (default 300) is the total number of generated cases, split evenly over the
 fuzzed readers. Every case's outcome is tallied per reader and mutation; at the end of the
-session a summary line is printed and the tally is written as JSON to the path in the
+session a summary line is printed (on several pytest-xdist workers: their counts summed by the
+controller; the wall time is the controller's) and the tally is written as JSON to the path in the
 environment variable ``FUZZ_REPORT`` (default: ``fuzz_report.json`` in pytest's base
 temporary folder).
 """
@@ -33,6 +34,12 @@ class Tally:
     def add(self, reader: str, mutation: str, outcome: str) -> None:
         self.counts[reader][mutation][outcome] += 1
 
+    def merge(self, per_reader: dict) -> None:
+        """Add a worker's counts (``as_dict()["per_reader"]``)."""
+        for reader, ms in per_reader.items():
+            for mutation, outcomes in ms.items():
+                self.counts[reader][mutation].update(outcomes)
+
     def as_dict(self) -> dict:
         per_reader = {r: {m: dict(c) for m, c in sorted(ms.items())}
                       for r, ms in sorted(self.counts.items())}
@@ -58,6 +65,19 @@ def fuzz_cases(request) -> int:
     if n < 1:
         raise pytest.UsageError("--fuzz-cases must be >= 1")
     return n
+
+
+def pytest_sessionfinish(session):
+    """On a pytest-xdist worker: hand the worker's counts to the controller."""
+    output = getattr(session.config, "workeroutput", None)
+    if output is not None:
+        output["fuzz_tally"] = _TALLY.as_dict()["per_reader"]
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):
+    """On the pytest-xdist controller: add each worker's counts as it finishes."""
+    _TALLY.merge(getattr(node, "workeroutput", {}).get("fuzz_tally", {}))
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):

@@ -1,5 +1,5 @@
 """Dask distributed as a backend of the executor: a LocalCluster of worker processes gives
-the same results as the local backends for cross-evaluation, the localizer comparison (the
+the same results as the sequential backend for cross-evaluation, the localizer comparison (the
 closed loop runs through the same fan-out) and the retrain scores.
 
 One cluster (two worker processes, one thread each) serves the tests through
@@ -78,14 +78,15 @@ def test_crosseval_jobs_on_an_own_local_cluster_match_sequential(tmp_path, table
     assert not wait_gone(live_descendants() - before)
 
 
-def test_evaluate_stage_on_a_scheduler_address_matches_processes(tmp_path, tables, address):
-    local = crosseval.evaluate(context(_ce_config(tmp_path / "p", backend="processes",
-                                                  n_jobs=2)),
+# Against the sequential backend: the process pool is held to it by test_crosseval.py and
+# the interrupt tests, so a second pool of spawned workers here would only add start-up time.
+def test_evaluate_stage_on_a_scheduler_address_matches_sequential(tmp_path, tables, address):
+    local = crosseval.evaluate(context(_ce_config(tmp_path / "p", backend="sequential")),
                                tables=tables, out_dir=tmp_path / "p" / "out")
     remote = crosseval.evaluate(context(_ce_config(tmp_path / "d", backend="dask",
                                                    address=address)),
                                 tables=tables, out_dir=tmp_path / "d" / "out")
-    assert remote["backend"] == "dask" and local["backend"] == "processes"
+    assert remote["backend"] == "dask" and local["backend"] == "sequential"
     for f in ("matrix.csv", "importance.csv"):
         assert (tmp_path / "p" / "out" / f).read_bytes() == (tmp_path / "d" / "out" / f
                                                              ).read_bytes(), f
@@ -112,11 +113,11 @@ def _compare_config(root, **parallel) -> ExperimentConfig:
         "parallel": parallel})
 
 
-def test_compare_on_dask_matches_processes(tmp_path, address):
+def test_compare_on_dask_matches_sequential(tmp_path, address):
     cat = tmp_path / "catalog.yaml"
     cat.write_text(SHORT_OPEN)
-    local = localize.compare(context(_compare_config(tmp_path / "p", backend="processes",
-                                                     n_jobs=2), catalogs=[cat]))
+    local = localize.compare(context(_compare_config(tmp_path / "p", backend="sequential"),
+                                     catalogs=[cat]))
     remote = localize.compare(context(_compare_config(tmp_path / "d", backend="dask",
                                                       address=address), catalogs=[cat]))
     a = pd.DataFrame(local["datasets"]["short_open"]["kernels"])
