@@ -92,20 +92,27 @@ def run(a, drives: list[str], catalog: Path) -> None:
     variants = [v for v in a.variants.split(",") if v]
     perturbed = [v for v in a.perturbed.split(",") if v]
     workspace = out.parent / f"workspace_{shard}"
-    for name in mine:
-        jobs = [(v, s) for s in SETTINGS for v in variants
-                if (s == "base" or v in perturbed) and (name, v, s) not in have]
-        if not jobs:
-            continue
-        ds = go.load_dataset(name, catalog=str(catalog), data_dir=a.data, workspace=workspace)
-        for v, s in jobs:
-            t0 = time.perf_counter()
-            res = go.localize(ds, v, settings=dict(SETTINGS[s]))
-            row = {**bench_row(name, v, res.summary), "setting": s,
-                   "wall_s": time.perf_counter() - t0}
-            with out.open("a") as f:
-                f.write(json.dumps(row) + "\n")
-            print(f"{name} {v} [{s}]: {row['mean']:.2f} m ({row['wall_s']:.0f} s)", flush=True)
+    # every drive's base rows first (the comparison with Gaussian), then the perturbations
+    for phase in ("base", "perturbed"):
+        for name in mine:
+            jobs = [(v, s) for s in SETTINGS for v in variants
+                    if ((s == "base") == (phase == "base")) and (s == "base" or v in perturbed)
+                    and (name, v, s) not in have]
+            if jobs:
+                run_drive(a, name, jobs, catalog, workspace, out)
+
+
+def run_drive(a, name: str, jobs: list[tuple[str, str]], catalog: Path, workspace: Path,
+              out: Path) -> None:
+    ds = go.load_dataset(name, catalog=str(catalog), data_dir=a.data, workspace=workspace)
+    for v, s in jobs:
+        t0 = time.perf_counter()
+        res = go.localize(ds, v, settings=dict(SETTINGS[s]))
+        row = {**bench_row(name, v, res.summary), "setting": s,
+               "wall_s": time.perf_counter() - t0}
+        with out.open("a") as f:
+            f.write(json.dumps(row) + "\n")
+        print(f"{name} {v} [{s}]: {row['mean']:.2f} m ({row['wall_s']:.0f} s)", flush=True)
 
 
 def report(out: Path) -> None:

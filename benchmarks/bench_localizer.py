@@ -1,11 +1,15 @@
-"""Localizer on the real drives: batch and online 2-D error and ms per epoch.
+"""Localizer on the real drives: batch and online 2-D error and ms per epoch, through the
+command a user runs.
 
 Usage: python benchmarks/bench_localizer.py [DATA_DIR] [VARIANT ...]  (default: gaussian,
-cauchy_95, gm_90, lcauchy_80, lcauchy_50; variants from ``estimation.variants.make_noise``).
-TST: GNSS only, scored where ground truth exists (485 of 1760 epochs, 5 s margin); Berlin
-(libRSF and RTKLIB preprocessing): with odometry.
-Online cost is printed as wall ms per epoch and as this thread's CPU ms per epoch (the latter
-is free of other processes' load on a shared machine).
+cauchy_95, gm_90, lcauchy_80, lcauchy_50; any registered variant).
+Every row is ``gnss_outliers.localize(DATASET, VARIANT, batch=True)`` -- what ``gnss-outliers
+localize --dataset DATASET --variant VARIANT --batch`` runs -- on the catalog's TST 2019
+(``urbannav_hk_tst``), Berlin (``smartloc_berlin``) and Berlin RTKLIB
+(``smartloc_berlin_rtklib``) drives, in a fresh workspace, scored by the localize stage
+(online: the estimate each epoch had in real time). Online cost is printed as wall ms per
+epoch and as this thread's CPU ms per epoch (the latter is free of other processes' load on
+a shared machine).
 """
 
 from __future__ import annotations
@@ -13,51 +17,40 @@ from __future__ import annotations
 import os
 import resource
 import sys
-import time
+import tempfile
 from pathlib import Path
 
-import pandas as pd
-from bench_reference import localizer_drives
-
-from gnss_outliers.estimation.evaluation import summarize
-from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
-from gnss_outliers.estimation.variants import make_noise
+import gnss_outliers as go
 from gnss_outliers.pipelines.reports import markdown_header, markdown_row
+
+DRIVES = {"TST": "urbannav_hk_tst", "Berlin": "smartloc_berlin",
+          "Berlin RTKLIB": "smartloc_berlin_rtklib"}
 
 
 def main(argv):
     data_dir = Path(argv[1] if len(argv) > 1 else os.environ.get("GNSS_OUTLIERS_DATA", "."))
     variants = argv[2:] or ["gaussian", "cauchy_95", "gm_90", "lcauchy_80", "lcauchy_50"]
     rows = []
-    for name, obs, gt, odo, wls, use_odo in localizer_drives(data_dir):
-        for v in variants:
-            loc = Localizer(make_noise(v), LocalizerSettings(use_odometry=use_odo))
-            a = time.perf_counter()
-            tb = loc.run_batch(obs, odo, wls)
-            b = time.perf_counter()
-            ev_b = [e for e in loc.events if e["event"] != "fault"]
-            to = loc.run_online(obs, odo, wls)
-            cpu = loc.last_cpu_ms
-            ev_o = [e for e in loc.events if e["event"] != "fault"]
-            s = summarize(pd.concat([tb, to]), gt)["overall"]
-            rows.append((name, v, s, cpu, b - a, len(tb)))
-            print(f"{name} {v}: batch {s['err2d_mean_m']:.2f} m mean / {s['err2d_p95_m']:.2f} p95"
-                  f" ({b - a:.1f} s); online {s['online_err2d_mean_m']:.2f} / "
-                  f"{s['online_err2d_p95_m']:.2f} p95, smoothed "
-                  f"{s['online_smoothed_err2d_mean_m']:.2f}; wall {s['online_solve_ms_mean']:.2f}"
-                  f" +- {s['online_solve_ms_std']:.2f} ms/epoch, CPU {cpu.mean():.2f} +- "
-                  f"{cpu.std():.2f} ms/epoch; epochs {len(tb)}, availability "
-                  f"{s['online_availability']:.3f}, diverged {s['online_diverged_epochs']}, "
-                  f"bridged {s['online_bridged_epochs']}", flush=True)
-            print(f"    events batch {ev_b[:4]} online {ev_o[:4]}", flush=True)
+    with tempfile.TemporaryDirectory() as workspace:
+        for name, dataset in DRIVES.items():
+            ds = go.load_dataset(dataset, data_dir=data_dir, workspace=workspace)
+            for v in variants:
+                s = go.localize(ds, v, batch=True).summary
+                o, r = s["sequences"]["overall"], s["row"]
+                rows.append((name, v, o, r, s["cpu_ms_per_epoch"]))
+                print(f"{name} {v}: batch {o['err2d_mean_m']:.2f} m mean / "
+                      f"{o['err2d_p95_m']:.2f} p95; online {r['err2d_mean_m']:.2f} / "
+                      f"{r['err2d_p95_m']:.2f} p95, delayed "
+                      f"{o['online_smoothed_err2d_mean_m']:.2f}; wall {r['solve_ms_mean']:.2f}"
+                      f" ms/epoch, CPU {s['cpu_ms_per_epoch']:.2f} ms/epoch; availability "
+                      f"{r['availability']:.3f}, diverged {r['diverged_epochs']}",
+                      flush=True)
     print("\n" + markdown_header(["dataset", "variant", "batch mean", "batch p95",
                                   "online mean", "online p95", "online wall ms/epoch",
                                   "online CPU ms/epoch"]))
-    for name, v, s, cpu, _, _ in rows:
-        print(markdown_row([name, v, s["err2d_mean_m"], s["err2d_p95_m"],
-                            s["online_err2d_mean_m"], s["online_err2d_p95_m"],
-                            f"{s['online_solve_ms_mean']:.2f} ± {s['online_solve_ms_std']:.2f}",
-                            f"{cpu.mean():.2f} ± {cpu.std():.2f}"]))
+    for name, v, o, r, cpu in rows:
+        print(markdown_row([name, v, o["err2d_mean_m"], o["err2d_p95_m"], r["err2d_mean_m"],
+                            r["err2d_p95_m"], r["solve_ms_mean"], cpu]))
     print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
 
 

@@ -5,9 +5,10 @@ Two parts:
 * ``isolation``: the per-epoch cost of each variant's ``factor_noise`` (+ ``observe``) alone,
   on a seeded synthetic stream (12 satellites, 30 % biased residuals), with as many
   ``factor_noise`` rounds per epoch as an iterative variant gets from the localizer.
-* ``localize``: every variant through ``Localizer.run_batch`` and ``run_online`` on UrbanNav
-  TST (GPS+BeiDou) and smartLoc Berlin (libRSF files): mean / p95 2-D error (ENU at the first
-  ground-truth point, ground truth interpolated to the epochs) and ms per epoch.
+* ``localize``: every variant through ``gnss_outliers.localize`` (what ``gnss-outliers
+  localize`` runs), batch and online, on the catalog's UrbanNav TST (``urbannav_hk_tst``) and
+  smartLoc Berlin (``smartloc_berlin``, the libRSF files): mean / p95 2-D error as the
+  localize stage scores it, and ms per epoch.
 
 Usage: python benchmarks/bench_noise_models.py [--part isolation|localize|both]
        [--data DIR (default: $GNSS_OUTLIERS_DATA)] [--datasets tst,berlin] [--modes batch,online]
@@ -20,6 +21,7 @@ import argparse
 import os
 import resource
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -54,67 +56,35 @@ def isolation(variants, n_epochs=600, n_sats=12, rounds=4, seed=0):
         print(f"{name:<14} {dt:9.3f} {dt * 1e3 / (n_sats * k_rounds):10.2f}")
 
 
-def _load(dataset: str, data: Path):
-    from gnss_outliers.features.ingest import IngestSettings
-    from gnss_outliers.features.preprocess import PreprocessSettings
-    from gnss_outliers.features.readers import reader_spec
-
-    if dataset == "tst":
-        d = data / "urbannav_hk_tst_20190428"
-        files = {"obs": d / "COM3_190428_124409.obs",
-                 "nav": [d / "hksc1180.19n", d / "hksc1180.19b"],
-                 "ground_truth": d / "groundTruth_TST.csv"}
-        return reader_spec("rinex").load()(files, {}, IngestSettings(
-            preprocess=PreprocessSettings(constellations=("G", "C"))))
-    d = data / "smartloc_berlin_potsdamer_platz" / "librsf"
-    spec = reader_spec("librsf")
-    files = {"input": d / "Berlin_Potsdamer_Platz_Input.txt",
-             "ground_truth": d / "Berlin_Potsdamer_Platz_GT.txt"}
-    return spec.load()(files, spec.resolve_options({"t0_gps_s": 1149246641.7}),
-                       IngestSettings())
-
-
-def _err2d(traj, gt) -> np.ndarray:
-    from gnss_outliers.features.geometry import ecef_to_enu
-
-    t = traj["time_gps_s"].to_numpy()
-    gt = gt.sort_values("time_gps_s")
-    tg = gt["time_gps_s"].to_numpy()
-    inside = (t >= tg[0]) & (t <= tg[-1])
-    ref = gt[["x_m", "y_m", "z_m"]].to_numpy()
-    g = np.column_stack([np.interp(t[inside], tg, ref[:, i]) for i in range(3)])
-    est = traj[["x_m", "y_m", "z_m"]].to_numpy()[inside]
-    enu_e = ecef_to_enu(est, ref[0])
-    enu_g = ecef_to_enu(g, ref[0])
-    return np.linalg.norm((enu_e - enu_g)[:, :2], axis=1)
+#: the benchmark's dataset names -> catalog datasets
+DATASETS = {"tst": "urbannav_hk_tst", "berlin": "smartloc_berlin"}
 
 
 def localize(variants, datasets, modes, data: Path):
-    from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
+    """Every variant through ``gnss_outliers.localize`` (what ``gnss-outliers localize``
+    runs; batch: ``online=False``), scored by the localize stage."""
+    import gnss_outliers as go
 
-    for ds in datasets:
-        t0 = time.perf_counter()
-        r = _load(ds, data)
-        print(f"\n## {ds}: ingest {time.perf_counter() - t0:.1f} s, "
-              f"{r.observations['time_gps_s'].nunique()} epochs, {len(r.observations)} rows")
-        print(f"{'variant':<14} {'mode':<7} {'mean2d_m':>9} {'p95_m':>7} {'max_m':>8} "
-              f"{'ms/epoch':>9} {'wall_s':>7} {'not ok':>6}")
-        for name in variants:
-            for mode in modes:
-                loc = Localizer(make_noise(name), LocalizerSettings())
-                t1 = time.perf_counter()
-                try:
-                    run = loc.run_batch if mode == "batch" else loc.run_online
-                    traj = run(r.observations, r.odometry, r.wls)
-                except Exception as exc:  # noqa: BLE001 - report and go on
-                    print(f"{name:<14} {mode:<7} failed: {type(exc).__name__}: {str(exc)[:80]}")
-                    continue
-                wall = time.perf_counter() - t1
-                e = _err2d(traj, r.ground_truth)
-                bad = int((traj["status"] != "ok").sum())
-                print(f"{name:<14} {mode:<7} {e.mean():9.2f} {np.percentile(e, 95):7.2f} "
-                      f"{e.max():8.1f} {traj['solve_ms'].mean():9.2f} {wall:7.1f} {bad:6d}",
-                      flush=True)
+    with tempfile.TemporaryDirectory() as workspace:
+        for name in datasets:
+            t0 = time.perf_counter()
+            ds = go.load_dataset(DATASETS.get(name, name), data_dir=data, workspace=workspace)
+            obs = ds.observations
+            print(f"\n## {name}: ingest {time.perf_counter() - t0:.1f} s, "
+                  f"{obs['time_gps_s'].nunique()} epochs, {len(obs)} rows")
+            print(f"{'variant':<14} {'mode':<7} {'mean2d_m':>9} {'p95_m':>7} "
+                  f"{'ms/epoch':>9} {'wall_s':>7} {'not ok':>6}")
+            for variant in variants:
+                for mode in modes:
+                    t1 = time.perf_counter()
+                    res = go.localize(ds, variant, online=(mode == "online"))
+                    wall = time.perf_counter() - t1
+                    r = res.summary["row"]
+                    tr = res.trajectory
+                    bad = int((tr.loc[tr["mode"] == mode, "status"] != "ok").sum())
+                    print(f"{variant:<14} {mode:<7} {r['err2d_mean_m']:9.2f} "
+                          f"{r['err2d_p95_m']:7.2f} {r['solve_ms_mean']:9.2f} {wall:7.1f} "
+                          f"{bad:6d}", flush=True)
 
 
 def main(argv=None) -> int:

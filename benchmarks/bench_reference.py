@@ -61,23 +61,6 @@ def load_berlin(data_dir: Path):
                         "Berlin_Potsdamer_Platz")
 
 
-def load_berlin_rtklib(data_dir: Path):
-    """The same drive preprocessed with RTKLIB (``range3`` lines, same t0): (obs, gt, odo, wls)."""
-    return _load_librsf(data_dir / "smartloc_berlin_potsdamer_platz" / "librsf_rtklib",
-                        "Berlin_Potsdamer_Platz_RTK")
-
-
-def localizer_drives(data_dir: Path):
-    """(name, observations cut to the ground truth's span +- 5 s, ground truth, odometry,
-    wls, use_odometry) of TST (GNSS only), Berlin and Berlin RTKLIB (with odometry), as the
-    localizer benchmarks score them."""
-    for name, loader, use_odo in (("TST", load_tst, False), ("Berlin", load_berlin, True),
-                                  ("Berlin RTKLIB", load_berlin_rtklib, True)):
-        obs, gt, odo, wls = loader(data_dir)
-        t0, t1 = gt["time_gps_s"].min(), gt["time_gps_s"].max()
-        yield name, obs[obs["time_gps_s"].between(t0 - 5, t1 + 5)], gt, odo, wls, use_odo
-
-
 def main(argv):
     data_dir = Path(argv[1] if len(argv) > 1 else os.environ.get("GNSS_OUTLIERS_DATA", "."))
     for name, loader in (("TST G+C", load_tst), ("Berlin libRSF", load_berlin)):

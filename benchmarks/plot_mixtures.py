@@ -1,9 +1,14 @@
-"""The online mixtures against the residuals they are fitted to, over time (smartLoc Berlin).
+"""The online mixtures against the residuals they are fitted to, over time (any catalog drive;
+default smartLoc Berlin).
 
-Usage: python benchmarks/plot_mixtures.py [--data DIR] [--out DIR (default docs/figures)]
-       [--times 40,100,160,250] [--sv SATELLITE]
+Usage: python benchmarks/plot_mixtures.py [--data DIR] [--dataset NAME] [--out DIR (default
+       docs/figures)] [--times 40,100,160,250] [--sv SATELLITE]
 
-Two figures, the localizer's default settings, online:
+The drive is loaded as a user loads it (``gnss_outliers.load_dataset(NAME)``: the catalog's
+reader and the default config's ingest); the figures need the noise model's state between
+epochs, so the online localizer runs here on those tables with a spy on the model (a
+diagnostic: no figure of a table in ``docs/`` comes from it). Two figures, the localizer's
+default settings, online:
 
 - ``mixture_receiver.png`` (``msm_vbi``): at each time, the histogram of the samples of the
   receiver's shared mixture (every used pseudorange of the window, over its a-priori sigma)
@@ -27,8 +32,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from bench_reference import load_berlin  # noqa: E402
 
+import gnss_outliers as go  # noqa: E402
 from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings  # noqa: E402
 from gnss_outliers.estimation.noise_models import EpochContext  # noqa: E402
 from gnss_outliers.estimation.variants import make_noise  # noqa: E402
@@ -139,12 +144,14 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=os.environ.get("GNSS_OUTLIERS_DATA", "."))
     ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "docs" / "figures"))
+    ap.add_argument("--dataset", default="smartloc_berlin")
     ap.add_argument("--times", default="40,100,160,250")
     ap.add_argument("--sv", default=None)
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    obs, gt, odo, wls = load_berlin(Path(a.data))
+    ds = go.load_dataset(a.dataset, data_dir=a.data)
+    obs, odo, wls = ds.observations, ds.odometry, ds.wls
     times = [float(t) for t in a.times.split(",")]
     sv = a.sv or pick_satellite(obs)
     plot_receiver(receiver_snapshots(obs, odo, wls, times), out / "mixture_receiver.png")
