@@ -2,14 +2,16 @@
 seeds of each generated drive, and the ranking under perturbations of the settings.
 
 Usage: python benchmarks/bench_default.py [--data DIR] [--variants ...] [--perturbed ...]
-       [--drives ...] [--seeds 1,11,21] [--shard I/N] [--out runs.jsonl] [--report]
+       [--drives ...] [--generated PRESETS] [--seeds 1,11,21] [--shard I/N]
+       [--set NAME=VALUE ...]
+       [--out runs.jsonl] [--report]
 
 Every row is ``gnss_outliers.localize(DATASET, VARIANT, settings=...)`` -- what
 ``gnss-outliers localize --dataset DATASET --variant VARIANT`` runs, online, with the
 default settings or one perturbation of them: the window length, the odometry heading
 random walk and both receiver-clock random walks, each x0.5 and x2. The drives are every
-catalog drive with ground truth and the generated dense and suburban drives with three
-seeds each (a catalog of their own, written next to ``--out``). ``--variants`` run in every
+catalog drive with ground truth and the three generated drives (dense, suburban, open sky)
+with three seeds each (a catalog of their own, written next to ``--out``). ``--variants`` run in every
 setting's base; ``--perturbed`` (a subset) also under every perturbation. Rows are appended
 to ``--out`` as they finish (JSON lines; a rerun skips the rows already there, so shards
 can run side by side); ``--report`` prints from the rows there:
@@ -32,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from bench_mixtures import bench_row
+from bench_mixtures import bench_row, parse_settings
 
 import gnss_outliers as go
 from gnss_outliers.estimation.settings import LocalizerSettings
@@ -44,7 +46,7 @@ REAL_DRIVES = ("urbannav_hk_tst", "smartloc_berlin", "smartloc_berlin_rtklib",
                "urbannav_hk2021_tst_novatel", "urbannav_hk2021_wp_ublox",
                "urbannav_hk2021_wp_xiaomi", "urbannav_hk2021_wp_novatel",
                "urbannav_hk2021_mk_xiaomi", "urbannav_hk2021_mk_novatel")
-GENERATED = ("synthetic_dense", "synthetic_suburban")
+GENERATED = ("synthetic_dense", "synthetic_suburban", "synthetic_open")
 VARIANTS = ("gaussian", "lcauchy_50", "lcauchy_80", "gmm", "mhgmm", "mhgmm_mpma", "mm_vbi",
             "msm_vbi")
 PERTURBED = ("gaussian", "lcauchy_80", "msm_vbi")
@@ -63,10 +65,10 @@ SETTINGS = {
 }
 
 
-def seeded_catalog(seeds: list[int]) -> str:
+def seeded_catalog(presets: list[str], seeds: list[int]) -> str:
     """A catalog of the generated drives, one entry per preset and seed (600 s at 1 Hz)."""
     lines = ["datasets:"]
-    for preset in GENERATED:
+    for preset in presets:
         for seed in seeds:
             lines += [f"  {preset}_seed{seed}:", "    reader: synthetic",
                       f"    description: generated drive {preset}, seed {seed}",
@@ -107,7 +109,7 @@ def run_drive(a, name: str, jobs: list[tuple[str, str]], catalog: Path, workspac
     ds = go.load_dataset(name, catalog=str(catalog), data_dir=a.data, workspace=workspace)
     for v, s in jobs:
         t0 = time.perf_counter()
-        res = go.localize(ds, v, settings=dict(SETTINGS[s]))
+        res = go.localize(ds, v, settings={**parse_settings(a.set), **SETTINGS[s]})
         row = {**bench_row(name, v, res.summary), "setting": s,
                "wall_s": time.perf_counter() - t0}
         with out.open("a") as f:
@@ -124,27 +126,31 @@ def report(out: Path) -> None:
     print(f"{len(base)} drives, {len(rows)} runs; online mean 2-D error (m), base settings\n")
     table = [[d, *(f"{base.loc[d, v]:.2f}" for v in base.columns)] for d in base.index]
     table.append(["mean", *(f"{base[v].mean():.2f}" for v in base.columns)])
+    real = ~base.index.str.contains("_seed")
+    for label, sel in (("mean, real drives", real), ("mean, generated drives", ~real)):
+        table.append([label, *(f"{base.loc[sel, v].mean():.2f}" for v in base.columns)])
     table.append(["drives worse than Gaussian",
                   *(str(int((base[v] > base["gaussian"] + 1e-9).sum())) for v in base.columns)])
     print(markdown_table(table, ["drive", *base.columns]))
-    drives = list(base.index)
-    means = {}
-    for s in SETTINGS:
-        sub = rows[(rows["setting"] == s) & rows["dataset"].isin(drives)]
-        piv = sub.pivot(index="dataset", columns="variant", values="mean")
-        piv = piv.dropna(axis=1, how="any") if len(piv) == len(drives) else piv.iloc[:0]
-        means[s] = piv.mean()
-    perturbed = sorted(set.intersection(*[set(m.index) for m in means.values() if len(m)]))
+    full = rows[rows["dataset"].isin(base.index)].pivot(index="dataset",
+                                                       columns=["setting", "variant"],
+                                                       values="mean")
+    perturbed = [v for v in base.columns
+                 if all((s, v) in full.columns and full[(s, v)].notna().all() for s in SETTINGS)]
     if not perturbed:
-        print("\nno variant has every perturbation yet")
+        print("\nno variant has every perturbation on every drive yet")
         return
+    means = {s: pd.Series({v: full[(s, v)].mean() for v in perturbed}) for s in SETTINGS}
     lines = []
     for v in perturbed:
         vals = [means[s][v] for s in SETTINGS]
         ranks = [int((means[s][perturbed] < means[s][v]).sum()) + 1 for s in SETTINGS]
-        lines.append([v, *(f"{x:.2f} ({r})" for x, r in zip(vals, ranks)),
+        worse = [int((full[(s, v)] > full[(s, "gaussian")] + 1e-9).sum())
+                 if "gaussian" in perturbed else 0 for s in SETTINGS]
+        lines.append([v, *(f"{x:.2f} ({r}; {w})" for x, r, w in zip(vals, ranks, worse)),
                       f"{min(vals[1:]):.2f}-{max(vals[1:]):.2f}"])
-    print("\nmean over the drives (rank among the perturbed variants), per setting\n")
+    print("\nmean over the drives (rank among the perturbed variants; drives worse than "
+          "Gaussian under the same setting), per setting\n")
     print(markdown_table(lines, ["variant", *SETTINGS, "spread over the perturbations"]))
     first = {s: means[s][perturbed].idxmin() for s in SETTINGS}
     best = first["base"]
@@ -167,19 +173,24 @@ def main(argv=None) -> int:
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--perturbed", default=",".join(PERTURBED))
     ap.add_argument("--drives", default=",".join(REAL_DRIVES))
+    ap.add_argument("--generated", default=",".join(GENERATED), help="generated presets")
     ap.add_argument("--seeds", default="1,11,21")
     ap.add_argument("--shard", default="0/1", help="I/N: this process runs every N-th drive")
     ap.add_argument("--out", default="default_runs.jsonl")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="a LocalizerSettings override under every setting (a candidate "
+                         "default; keep its rows in their own --out)")
     ap.add_argument("--report", action="store_true", help="only print from --out")
     a = ap.parse_args(argv)
     out = Path(a.out).resolve()
     if not a.report:
         seeds = [int(s) for s in a.seeds.split(",") if s]
-        catalog = out.parent / "generated_seeds.yaml"
+        presets = [p for p in a.generated.split(",") if p]
+        catalog = out.parent / f"generated_seeds_{a.shard.replace('/', 'of')}.yaml"
         catalog.parent.mkdir(parents=True, exist_ok=True)
-        catalog.write_text(seeded_catalog(seeds))
+        catalog.write_text(seeded_catalog(presets, seeds))
         drives = [d for d in a.drives.split(",") if d]
-        drives += [f"{p}_seed{s}" for p in GENERATED for s in seeds]
+        drives += [f"{p}_seed{s}" for p in presets for s in seeds]
         run(a, drives, catalog)
     report(out)
     return 0

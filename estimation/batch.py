@@ -88,8 +88,7 @@ def run_batch(p: LocalizationProblem) -> tuple[pd.DataFrame, pd.DataFrame | None
             # one whose outlier-pulled residuals it would learn as mean shifts
             est, _ = solve(seed, est, None)
         res = all_residuals(est) if (s.warm_start_gaussian or seed is not None) else None
-        gate = (s.innovation_gate_m is not None and res is not None
-                and (s.gate_adaptive or not noise.ungated))
+        gate = s.gate_m(noise.ungated) is not None and res is not None
         if gate:
             regate(res)
         est, hyps = solve(noise, est, res)

@@ -324,14 +324,14 @@ class LocalizationProblem:
         all rows of the epoch), for the rows of ``noise`` (default: the run's model)."""
         s = self.settings
         model = self.noise if noise is None else noise
-        if (s.innovation_gate_m is None or residual_m is None or mask.sum() <= s.min_sats
-                or (model.ungated and not s.gate_adaptive)):
+        gate_m = s.gate_m(model.ungated)
+        if gate_m is None or residual_m is None or mask.sum() <= s.min_sats:
             return mask
         ep = self.ep
         sl = ep.rows(k)
         idx = np.flatnonzero(mask)
         gated = innovation_gate(residual_m[idx], ep.sigma_m[sl][idx], ep.gnss[sl][idx],
-                                s.innovation_gate_m, s.innovation_gate_sigma,
+                                gate_m, s.innovation_gate_sigma,
                                 s.innovation_quantile, s.min_sats)
         out = mask.copy()
         out[idx[gated]] = False

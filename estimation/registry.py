@@ -135,8 +135,12 @@ ONE_SIDED_VARIANTS = tuple(n for n, v in NOISE_VARIANTS.items()
                            if v.family == "kernel" and v.one_sided)
 MIXTURE_VARIANTS = tuple(n for n, v in NOISE_VARIANTS.items() if v.family == "mixture")
 
-#: the variant ``gnss_outliers.localize`` and ``gnss-outliers localize`` run without one
-DEFAULT_VARIANT = "gaussian"
+#: the variant ``gnss_outliers.localize`` and ``gnss-outliers localize`` run without one: the
+#: lowest mean online 2-D error over every drive with ground truth (13 real, three seeds of
+#: each of the three generated drives), first again under every perturbation of the window
+#: length and the heading and clock noise (x0.5, x2); ``benchmarks/bench_default.py``,
+#: ``docs/localizer.md`` "The default variant"
+DEFAULT_VARIANT = "msm_vbi"
 
 
 def parse_variant(name: str) -> VariantSpec:

@@ -104,6 +104,9 @@ class LocalizerSettings:
     #: gate the models that learn per-satellite biases (``ungated``: MH-GMM, GMM, the prior
     #: strategy) too; off: they learn the biases the gate would hide from them
     gate_adaptive: bool = False
+    #: with ``gate_adaptive`` off: the ungated models' own, looser gate (m; None: none), which
+    #: hides from them only the pseudoranges too far off to be a bias worth learning
+    ungated_gate_m: float | None = None
 
     def __post_init__(self):
         if self.online_solver not in SOLVER_NAMES:
@@ -112,6 +115,14 @@ class LocalizerSettings:
         if self.window_s <= 0 or self.window_iterations < 1:
             raise ValueError(f"window_s must be > 0 s and window_iterations >= 1, got "
                              f"{self.window_s} and {self.window_iterations}")
+
+    def gate_m(self, ungated: bool) -> float | None:
+        """The innovation gate (m) of a noise model (``ungated``: one that learns
+        per-satellite biases); None: no gate."""
+        if self.innovation_gate_m is None:
+            return None
+        return self.ungated_gate_m if ungated and not self.gate_adaptive \
+            else self.innovation_gate_m
 
     def process_noise(self) -> G.ProcessNoise:
         return G.ProcessNoise(motion_q=self.motion_q_m2ps3, clock_bias_q=self.clock_bias_q_m2ps,

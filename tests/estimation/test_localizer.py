@@ -249,6 +249,32 @@ def test_innovation_gate_leaves_out_a_long_pseudorange(mode):
     assert e_on < 0.5 * e_off
 
 
+class UngatedGaussian(Gaussian):
+    """A model that learns per-satellite biases (``ungated``), Gaussian otherwise."""
+
+    name = "ungated_test"
+    ungated = True
+
+
+@pytest.mark.parametrize("mode", ["batch", "online"])
+def test_an_ungated_model_gets_only_its_own_looser_gate(mode):
+    sc = make_scenario(seed=11, n_epochs=40)
+    obs = sc["observations"].copy()
+    late = obs["time_gps_s"] >= np.sort(obs["time_gps_s"].unique())[20]
+    obs.loc[late & (obs["sv_id"] == "G05"), "pseudorange_m"] += 80.0  # gross: any gate
+    obs.loc[late & (obs["sv_id"] == "G07"), "pseudorange_m"] += 25.0  # a bias worth learning
+
+    def sats(model, **settings):
+        loc = Localizer(model, LocalizerSettings(innovation_gate_m=10.0, **settings))
+        return getattr(loc, f"run_{mode}")(obs, None, sc["wls"])["n_sats"].to_numpy()[25:]
+
+    assert (sats(Gaussian()) == 12).all()                   # the 10-m gate takes both
+    assert (sats(UngatedGaussian()) == 14).all()            # ungated: neither
+    assert (sats(UngatedGaussian(), ungated_gate_m=30.0) == 13).all()   # the gross one only
+    assert (sats(UngatedGaussian(), gate_adaptive=True) == 12).all()    # the common gate
+    assert LocalizerSettings(innovation_gate_m=None, ungated_gate_m=30.0).gate_m(True) is None
+
+
 def test_periodic_smoother_restart_keeps_the_solution():
     """Restarting the fixed-lag smoother every 20 epochs (from the prediction) bounds its
     cost over long drives; the estimate must stay as good as one smoother throughout."""
