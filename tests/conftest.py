@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fuzz_tally import TALLY, write_summary
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DATA_FIXTURES = ("data_dir", "tst_dir", "berlin_dir")
@@ -68,3 +69,20 @@ def berlin_dir(data_dir) -> Path:
 @pytest.fixture()
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+def pytest_sessionfinish(session):
+    """On a pytest-xdist worker: hand the worker's fuzz tally to the controller."""
+    output = getattr(session.config, "workeroutput", None)
+    if output is not None:
+        output["fuzz_tally"] = TALLY.as_dict()["per_reader"]
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):
+    """On the pytest-xdist controller: add each worker's fuzz tally as it finishes."""
+    TALLY.merge(getattr(node, "workeroutput", {}).get("fuzz_tally", {}))
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    write_summary(terminalreporter, config)
