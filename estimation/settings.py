@@ -121,8 +121,9 @@ class LocalizerSettings:
         per-satellite biases); None: no gate."""
         if self.innovation_gate_m is None:
             return None
-        return self.ungated_gate_m if ungated and not self.gate_adaptive \
-            else self.innovation_gate_m
+        if ungated and not self.gate_adaptive:
+            return self.ungated_gate_m
+        return self.innovation_gate_m
 
     def process_noise(self) -> G.ProcessNoise:
         return G.ProcessNoise(motion_q=self.motion_q_m2ps3, clock_bias_q=self.clock_bias_q_m2ps,
