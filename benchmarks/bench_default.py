@@ -92,24 +92,25 @@ def run(a, drives: list[str], catalog: Path) -> None:
     shard, nshards = (int(x) for x in a.shard.split("/"))
     mine = [d for i, d in enumerate(drives) if i % nshards == shard]
     variants = [v for v in a.variants.split(",") if v]
-    perturbed = [v for v in a.perturbed.split(",") if v]
+    perturbed = [v for v in a.perturbed.split(",") if v and v in variants]
     workspace = out.parent / f"workspace_{shard}"
+    overrides = parse_settings(a.set)
     # every drive's base rows first (the comparison with Gaussian), then the perturbations
-    for phase in ("base", "perturbed"):
+    phases = ((["base"], variants), ([s for s in SETTINGS if s != "base"], perturbed))
+    for settings, phase_variants in phases:
         for name in mine:
-            jobs = [(v, s) for s in SETTINGS for v in variants
-                    if ((s == "base") == (phase == "base")) and (s == "base" or v in perturbed)
-                    and (name, v, s) not in have]
+            jobs = [(v, s) for s in settings for v in phase_variants
+                    if (name, v, s) not in have]
             if jobs:
-                run_drive(a, name, jobs, catalog, workspace, out)
+                run_drive(a, name, jobs, catalog, workspace, out, overrides)
 
 
 def run_drive(a, name: str, jobs: list[tuple[str, str]], catalog: Path, workspace: Path,
-              out: Path) -> None:
+              out: Path, overrides: dict) -> None:
     ds = go.load_dataset(name, catalog=str(catalog), data_dir=a.data, workspace=workspace)
     for v, s in jobs:
         t0 = time.perf_counter()
-        res = go.localize(ds, v, settings={**parse_settings(a.set), **SETTINGS[s]})
+        res = go.localize(ds, v, settings={**overrides, **SETTINGS[s]})
         row = {**bench_row(name, v, res.summary), "setting": s,
                "wall_s": time.perf_counter() - t0}
         with out.open("a") as f:

@@ -23,6 +23,7 @@ from pathlib import Path
 import gnss_outliers as go
 from gnss_outliers.pipelines.reports import markdown_header, markdown_row
 
+#: the localizer benchmarks' drive names -> catalog datasets (``bench_window.py`` too)
 DRIVES = {"TST": "urbannav_hk_tst", "Berlin": "smartloc_berlin",
           "Berlin RTKLIB": "smartloc_berlin_rtklib"}
 

@@ -29,14 +29,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from bench_localizer import DRIVES
+
 import gnss_outliers as go
 from gnss_outliers.features import schemas as S
 from gnss_outliers.features.geometry import sagnac_m
 from gnss_outliers.features.tables import write_table
 from gnss_outliers.pipelines.reports import markdown_header, markdown_row
 
-DRIVES = {"TST": "urbannav_hk_tst", "Berlin": "smartloc_berlin",
-          "Berlin RTKLIB": "smartloc_berlin_rtklib"}
 WITH_ODOMETRY = ("Berlin", "Berlin RTKLIB")
 
 

@@ -153,7 +153,8 @@ class PseudorangeNoise(ABC):
     alternating discrete and continuous, until the hypotheses stop changing), ``ungated``
     (the model must see every pseudorange of an epoch: per-satellite windows would learn as
     noise the biases the innovation gate hides from them; the gate leaves its epochs alone
-    unless ``LocalizerSettings.gate_adaptive``), ``uses_window`` / ``uses_delayed`` (the
+    unless ``LocalizerSettings.gate_adaptive``, or gates them at their own
+    ``ungated_gate_m``: ``LocalizerSettings.gate_m``), ``uses_window`` / ``uses_delayed`` (the
     window solver hands it the residuals of its window / of the epochs leaving it)."""
 
     name: str
