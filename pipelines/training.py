@@ -51,7 +51,7 @@ from .tracking import flatten_metrics, tracked_run
 log = logging.getLogger("gnss_outliers")
 
 plots = lazy_module("gnss_outliers.pipelines.plots")  # matplotlib, for the figures only
-torch = lazy_module("torch")  # only to pin the thread count before a fit
+torch = lazy_module("torch")  # only to pin the thread count before a deep fit
 
 BASELINES = ("cn0_threshold", "elevation_threshold")
 GPS_WEEK_S = 604800.0
@@ -148,10 +148,8 @@ _DEEP_FIT_LOCK = threading.Lock()
 def fit_timed(kind: str, params: dict, train: pd.DataFrame, val: pd.DataFrame):
     """``(model, seconds)``: a model of ``kind`` fitted on ``train`` (threshold on ``val``);
     deep models one at a time per process."""
-    try:
+    if kind in DEEP_KINDS:  # the other kinds never load torch (3 s of start-up)
         torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover
-        pass
     try:
         model = build_model(kind, params)
     except ValueError as exc:

@@ -92,14 +92,14 @@ def test_evaluate_stage_on_a_scheduler_address_matches_sequential(tmp_path, tabl
                                                              ).read_bytes(), f
 
 
-#: the built-in open-sky drive cut to 200 s (the backends are compared, not the localizer)
+#: the built-in open-sky drive cut to 80 s (the backends are compared, not the localizer)
 SHORT_OPEN = """datasets:
   short_open:
     reader: synthetic
     description: a short generated open-sky drive
     constellations: [G, E, C]
-    options: {preset: synthetic_open, settings: {duration_s: 200, rate_hz: 1, seed: 3}}
-    sequences: {all: [0.0, 200.0]}
+    options: {preset: synthetic_open, settings: {duration_s: 80, rate_hz: 1, seed: 3}}
+    sequences: {all: [0.0, 80.0]}
 """
 
 

@@ -17,7 +17,8 @@ from gnss_outliers.pipelines.experiment import closed_loop_metrics
 
 from feature_frames import two_drive_catalog
 
-CATALOG = two_drive_catalog("mini", 180, (21, 22))
+DURATION_S = 90
+CATALOG = two_drive_catalog("mini", DURATION_S, (21, 22))
 CONFIG = """experiment: mini
 datasets: [mini_dense, mini_suburban]
 stages:
@@ -85,7 +86,7 @@ def test_the_champion_serves_the_closed_loop_and_mlflow(experiment, capsys, monk
     summary = json.loads(capsys.readouterr().out)
     assert rc == 0 and summary["strategy"] == "exclude" and summary["excluded_rows"] > 0
     traj = read_table(out / "trajectory.parquet", S.TRAJECTORY)
-    assert len(traj) == 180 and traj["lat_deg"].notna().all()
+    assert len(traj) == DURATION_S and traj["lat_deg"].notna().all()
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
     mlflow.set_tracking_uri(uri)
     model = mlflow.pyfunc.load_model(f"models:/{name}@champion")

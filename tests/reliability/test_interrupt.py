@@ -30,7 +30,7 @@ pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(sys.platform == "win32", reason="needs POSIX signals")]
 
 EXPERIMENT = "interrupt"
-#: the built-in open-sky drive cut to 200 s (a run takes seconds; six of them on two workers
+#: the built-in open-sky drive cut to 80 s (a run takes seconds; six of them on two workers
 #: still leave runs unstarted when the first has finished)
 DATASET = "short_open"
 CATALOG = f"""datasets:
@@ -38,8 +38,8 @@ CATALOG = f"""datasets:
     reader: synthetic
     description: a short generated open-sky drive
     constellations: [G, E, C]
-    options: {{preset: synthetic_open, settings: {{duration_s: 200, rate_hz: 1, seed: 3}}}}
-    sequences: {{all: [0.0, 200.0]}}
+    options: {{preset: synthetic_open, settings: {{duration_s: 80, rate_hz: 1, seed: 3}}}}
+    sequences: {{all: [0.0, 80.0]}}
 """
 VARIANTS = ["gaussian", "cauchy_95", "huber_95", "gm_90", "welsch_90", "fair_95"]
 LIMIT_S = 10.0

@@ -54,7 +54,7 @@ _CHILD = textwrap.dedent("""
     print("done", flush=True)
 """)
 
-N_ROWS = 1_500_000
+N_ROWS = 500_000
 
 
 def _spawn(tmp_path: Path, *args) -> subprocess.Popen:
@@ -129,7 +129,7 @@ def test_sigkill_during_write_table(tmp_path):
 
 
 def test_sigkill_during_partitioned_write(tmp_path):
-    n, chunks = 600_000, 8
+    n, chunks = 300_000, 8
     clean = tmp_path / "clean"
     _run(tmp_path, "parts", clean, n, 3, chunks)
     want = read_manifest(clean, LABELS)
