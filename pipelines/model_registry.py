@@ -22,7 +22,7 @@ from gnss_outliers.features.errors import ArtifactError, MissingDataError
 from gnss_outliers.features.lazy import lazy_module
 
 from .context import PipelineContext
-from .tracking import use_store
+from .tracking import prepare_store, use_store
 
 # MLflow is loaded by the first registry call (a folder or pretrained reference needs none)
 mlflow = lazy_module("mlflow")
@@ -35,6 +35,7 @@ mlflow_types = lazy_module("mlflow.types")
 def mlflow_client(uri: str | None):
     """An MLflow client of the store ``uri`` (None: MLflow's current URI)."""
     uri = uri or mlflow.get_tracking_uri()
+    prepare_store(uri)
     return mlflow_tracking.MlflowClient(tracking_uri=uri)
 
 

@@ -3,6 +3,10 @@
 The tracking URI comes from the config, else ``MLFLOW_TRACKING_URI``, else
 ``sqlite:///<workspace>/mlflow.db``; run artifacts go to ``<workspace>/mlartifacts``.
 Never MLflow's silent default (``./mlflow.db`` wherever the command happens to run).
+
+A SQLite store that does not exist yet starts as a copy of an empty, migrated MLflow database
+kept once per MLflow version in the user's cache (:func:`prepare_store`): creating and
+migrating one takes about 2 s, a copy a few milliseconds.
 """
 
 from __future__ import annotations
@@ -10,8 +14,10 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import shutil
+import sqlite3
 import subprocess
-from contextlib import contextmanager
+from contextlib import closing, contextmanager
 from pathlib import Path
 
 from gnss_outliers.features.lazy import lazy_module
@@ -21,6 +27,7 @@ log = logging.getLogger("gnss_outliers")
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 
 mlflow = lazy_module("mlflow")  # loaded by the first tracked run
+sqlalchemy_store = lazy_module("mlflow.store.tracking.sqlalchemy_store")
 
 #: the stores this process pointed MLflow at: ``mlflow.set_tracking_uri`` also writes
 #: ``$MLFLOW_TRACKING_URI``, which must not then pass for the user's choice (a second
@@ -28,8 +35,63 @@ mlflow = lazy_module("mlflow")  # loaded by the first tracked run
 _STORES_SET_HERE: set[str] = set()
 
 
+SQLITE_PREFIX = "sqlite:///"
+
+
+def store_cache_dir() -> Path:
+    """Where the empty store template lives: ``$XDG_CACHE_HOME/gnss-outliers`` (else
+    ``~/.cache/gnss-outliers``)."""
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "gnss-outliers"
+
+
+def empty_store_template() -> Path:
+    """An empty SQLite store migrated to this MLflow version's schema, made once (atomically:
+    parallel first calls each write their own and the last rename wins)."""
+    cache = store_cache_dir()
+    path = cache / f"mlflow-{mlflow.__version__}-empty.db"
+    if path.is_file():
+        return path
+    cache.mkdir(parents=True, exist_ok=True)
+    tmp = cache / f".{path.name}.tmp-{os.getpid()}"
+    tmp.unlink(missing_ok=True)
+    store = sqlalchemy_store.SqlAlchemyStore(f"{SQLITE_PREFIX}{tmp}", (cache / "0").as_uri())
+    store.engine.dispose()
+    os.replace(tmp, path)
+    return path
+
+
+def prepare_store(uri: str) -> None:
+    """A SQLite store at ``uri`` that does not exist yet is made from the empty template, its
+    default experiment's artifacts under ``mlartifacts/0`` beside the database. Never written
+    over a store another process made meanwhile; where the cache cannot be written, MLflow
+    creates the store itself."""
+    if not uri.startswith(SQLITE_PREFIX) or "?" in uri:
+        return
+    db = Path(uri[len(SQLITE_PREFIX):])
+    if db.exists() or not db.parent.is_dir():
+        return
+    try:
+        template = empty_store_template()
+    except OSError as exc:
+        log.debug("no MLflow store template (%s): MLflow creates %s itself", exc, db)
+        return
+    tmp = db.with_name(f".{db.name}.tmp-{os.getpid()}")
+    shutil.copyfile(template, tmp)
+    try:
+        default_artifacts = (db.parent / "mlartifacts" / "0").resolve().as_uri()
+        with closing(sqlite3.connect(tmp)) as con, con:
+            con.execute("UPDATE experiments SET artifact_location = ? WHERE experiment_id = 0",
+                        (default_artifacts,))
+        os.link(tmp, db)  # fails where another process made the store first
+    except FileExistsError:
+        pass
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def use_store(uri: str) -> None:
     """Point MLflow at ``uri`` (and remember that it was this package that did)."""
+    prepare_store(uri)
     mlflow.set_tracking_uri(uri)
     _STORES_SET_HERE.add(uri)
 
