@@ -12,7 +12,7 @@ motion, bias + drift clocks cut at resets, odometry), but the window is solved h
 not by GTSAM: the state of an epoch is one vector [position (3), velocity (3), clock drift,
 one clock per constellation] in metres, every factor of the model touches one epoch or two
 neighbours, so the normal equations are block-tridiagonal and one banded Cholesky solves them
-(``scipy.linalg.solveh_banded``). Every linear factor between two epochs (motion, clocks,
+(LAPACK's ``pbsv``). Every linear factor between two epochs (motion, clocks,
 heading, zero and up velocity) is folded once, when its epoch enters, into that link's
 information matrix; the pseudoranges and the odometry distance are re-linearised at every
 step, vectorised over the window. GTSAM's elimination of the same window of 150 epochs
@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy.linalg import solveh_banded
+from scipy.linalg.lapack import dpbsv
 
 from gnss_outliers.features.constants import C_MPS, OMEGA_E_RADPS
 
@@ -184,30 +184,42 @@ def start_prior(p: LocalizationProblem, lay: StateLayout, st: EpochState) -> Pri
 
 @lru_cache(maxsize=64)
 def _band_index(n_w: int, ns: int):
-    """Scatter indices of the diagonal (lower triangle) and sub-diagonal blocks of a
-    block-tridiagonal matrix into LAPACK's lower banded storage."""
+    """Flat scatter indices of the diagonal (lower triangle) and sub-diagonal blocks of a
+    block-tridiagonal matrix into LAPACK's lower banded storage, held transposed (row-major
+    (n_w ns, 2 ns), i.e. the Fortran-ordered (2 ns, n_w ns) that LAPACK reads in place):
+    (destinations, sources in the flattened Hd) and (destinations, sources in Ho)."""
     tr, tc = np.tril_indices(ns)
     cols = np.arange(n_w)[:, None] * ns
-    d_rows = np.broadcast_to(tr - tc, (n_w, tr.size)).ravel()
-    d_cols = (cols + tc).ravel()
+    blocks = np.arange(n_w)[:, None] * (ns * ns)
+    band = 2 * ns
+    d_dst = ((cols + tc) * band + (tr - tc)).ravel()
+    d_src = (blocks + tr * ns + tc).ravel()
     r, c = np.meshgrid(np.arange(ns), np.arange(ns), indexing="ij")
     r, c = r.ravel(), c.ravel()
-    o_rows = np.broadcast_to(ns + r - c, (max(n_w - 1, 0), r.size)).ravel()
-    o_cols = (cols[:-1] + c).ravel()
-    return (tr, tc, d_rows, d_cols), (r, c, o_rows, o_cols)
+    o_dst = ((cols[:-1] + c) * band + (ns + r - c)).ravel()
+    o_src = (blocks[:-1] + r * ns + c).ravel()
+    return (d_dst, d_src), (o_dst, o_src)
 
 
 def solve_block_tridiagonal(Hd: np.ndarray, Ho: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """Solve the symmetric positive definite block-tridiagonal system with diagonal blocks
     Hd (n, ns, ns), sub-diagonal blocks Ho (n-1, ns, ns) (Ho[i] = H[i+1, i]) and right-hand
-    side rhs (n, ns); LinAlgError when it is not positive definite."""
+    side rhs (n, ns) by LAPACK's banded Cholesky (``pbsv``, as ``scipy.linalg.solveh_banded``
+    calls it, on a band built in the order LAPACK reads, so nothing is copied); LinAlgError
+    when it is not positive definite."""
     n_w, ns = rhs.shape
-    (tr, tc, dr, dc), (r, c, orr, oc) = _band_index(n_w, ns)
-    ab = np.zeros((2 * ns, n_w * ns))
-    ab[dr, dc] = Hd[:, tr, tc].ravel()
+    (d_dst, d_src), (o_dst, o_src) = _band_index(n_w, ns)
+    band = np.zeros((n_w * ns, 2 * ns))
+    flat = band.reshape(-1)
+    flat[d_dst] = Hd.reshape(-1)[d_src]
     if n_w > 1:
-        ab[orr, oc] = Ho[:, r, c].ravel()
-    return solveh_banded(ab, rhs.ravel(), lower=True, check_finite=False).reshape(n_w, ns)
+        flat[o_dst] = Ho.reshape(-1)[o_src]
+    _, x, info = dpbsv(band.T, rhs.reshape(-1), lower=1, overwrite_ab=1)
+    if info > 0:
+        raise np.linalg.LinAlgError(f"{info}th leading minor not positive definite")
+    if info < 0:
+        raise ValueError(f"illegal value in {-info}th argument of internal pbsv")
+    return x.reshape(n_w, ns)
 
 
 class RowSpecs:
@@ -294,19 +306,23 @@ def pseudorange_terms(p: LocalizationProblem, lay: StateLayout, S: np.ndarray, R
     g = np.zeros(n)
     mix = R.mix[idx]
     with_mixture = np.zeros(n, bool)
-    for m_id in np.unique(mix[mix >= 0]):
+    if n and mix[0] >= 0 and keys[mix[0]] in mixtures and (mix == mix[0]).all():
+        ids, whole = mix[:1], True  # every row whitened by one mixture (the usual case)
+    else:
+        ids, whole = np.unique(mix[mix >= 0]), False
+    for m_id in ids:
         rows_mix = mixtures.get(keys[m_id])
         if rows_mix is None:
             continue
-        m = mix == m_id
-        with_mixture |= m
-        scale = ep.sigma_m[ridx[m]] if rows_mix.per_sigma else np.ones(int(m.sum()))
+        m = slice(None) if whole else mix == m_id
+        with_mixture[m] = True
+        scale = ep.sigma_m[ridx[m]] if rows_mix.per_sigma else np.ones(len(ridx[m]))
         e, de = rows_mix.rows(-f0[m] / scale)
         c = -de / scale[:, None]
         h[m] = (c * c).sum(axis=1)
         g[m] = (c * e).sum(axis=1)
     plain = ~with_mixture
-    if plain.any():
+    if not whole and plain.any():
         sigma = R.sigma[idx][plain].copy()
         shift = R.shift[idx][plain].copy()
         kcode = R.kcode[idx][plain].copy()
@@ -470,13 +486,22 @@ class Window:
         d, sig = self.dist[i0:i1, 0], self.dist[i0:i1, 1]
         has = np.flatnonzero(np.isfinite(d))
         if has.size:
+            # the distance row's Jacobian is j on the new position and -j on the old one:
+            # its outer product is +-(j j^T) in the four position blocks, zero elsewhere
+            at = slice(None) if has.size == len(d) else has
             dx = z[has, ns:ns + 3] - z[has, 0:3]
             nrm = np.maximum(np.linalg.norm(dx, axis=1), 1e-9)
-            jac = np.zeros((has.size, 2 * ns))
-            jac[:, ns:ns + 3] = dx / (nrm * sig[has])[:, None]
-            jac[:, 0:3] = -jac[:, ns:ns + 3]
-            H2[has] += jac[:, :, None] * jac[:, None, :]
-            r2[has] -= jac * ((nrm - d[has]) / sig[has])[:, None]
+            j1 = dx / (nrm * sig[has])[:, None]
+            j0 = -j1
+            jj = j1[:, :, None] * j1[:, None, :]
+            p0, p1 = slice(0, 3), slice(ns, ns + 3)
+            H2[at, p0, p0] += jj
+            H2[at, p0, p1] -= jj
+            H2[at, p1, p0] -= jj
+            H2[at, p1, p1] += jj
+            t = ((nrm - d[has]) / sig[has])[:, None]
+            r2[at, p0] -= j0 * t
+            r2[at, p1] -= j1 * t
         return H2, r2
 
     def _row_blocks(self, sel, mixtures):
@@ -490,7 +515,7 @@ class Window:
         if len(rep) == 0:
             return np.zeros(0, np.int64), None, None
         ns, G_ = self.lay.ns, len(self.lay.gnss)
-        starts = np.flatnonzero(np.r_[True, rep[1:] != rep[:-1]])
+        starts = np.flatnonzero(np.concatenate(([True], rep[1:] != rep[:-1])))
         a = J[:, 0:3]
         onehot = np.zeros((len(h), G_))
         onehot[np.arange(len(h)), rg] = 1.0
