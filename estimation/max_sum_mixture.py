@@ -27,8 +27,11 @@ the two rows for the max-sum-mixture).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
+
+from .arrays import max_last
 
 #: libRSF's damping of the max-sum-mixture's non-linear row
 DAMPING = 10.0
@@ -71,7 +74,7 @@ class RowMixture:
     def n_components(self) -> int:
         return int(self.weights.size)
 
-    @property
+    @cached_property
     def log_scaling(self) -> np.ndarray:
         """log a_k = log(w_k / s_k) (and log of the floor's density, last, when it has one)."""
         la = np.log(self.weights) - np.log(self.sds)
@@ -118,10 +121,11 @@ class RowMixture:
         else:
             rel = -0.5 * (e * e - (e1 * e1)[:, None])             # (n, K), 0 at k*
             z = la + rel
-            zmax = z.max(axis=1, keepdims=True)
-            p = np.exp(z - zmax)
-            lse = np.log(p.sum(axis=1)) + zmax[:, 0]
-            p /= p.sum(axis=1, keepdims=True)
+            zmax = max_last(z)
+            p = np.exp(z - zmax[:, None])
+            total = p.sum(axis=1)
+            lse = np.log(total) + zmax
+            p /= total[:, None]
             big_n = la.size * np.exp(la.max())
             arg = np.maximum(2.0 * (np.log(big_n + DAMPING) - lse), _TINY)
             e2 = np.sqrt(arg)
@@ -129,7 +133,7 @@ class RowMixture:
             drel = -e / sds + (e1 / s_k)[:, None]
             d_lse = (p * drel).sum(axis=1)
             d2 = -d_lse / e2
-        return np.column_stack([e1, e2]), np.column_stack([d1, d2])
+        return np.stack([e1, e2], axis=1), np.stack([d1, d2], axis=1)
 
     def local_gaussian(self, u) -> tuple[np.ndarray, np.ndarray]:
         """(shift, sd) per residual: the Gaussian N(u; shift, sd^2) standing in for the rows

@@ -18,6 +18,8 @@ from typing import Sequence
 import numpy as np
 from scipy.special import digamma
 
+from .arrays import max_last
+
 _LN_2PI = float(np.log(2.0 * np.pi))
 
 
@@ -149,7 +151,10 @@ class VBGMM:
         Nk = R.sum(axis=1) + 1e-12
         xbar = (R * X0[:, :, None]).sum(axis=1) / Nk
         xbar = np.where(pinned, fixed, xbar)
-        Sk = (R * (X0[:, :, None] - xbar[:, None, :]) ** 2).sum(axis=1) / Nk
+        dev = X0[:, :, None] - xbar[:, None, :]
+        np.multiply(dev, dev, out=dev)
+        dev *= R
+        Sk = dev.sum(axis=1) / Nk
         m0 = m0[:, None]
         alpha = self.alpha0 + Nk
         beta = np.where(pinned, np.inf, self.beta0 + Nk)
@@ -167,13 +172,20 @@ class VBGMM:
         e_ln_pi = digamma(alpha) - digamma(np.where(act, alpha, 0.0).sum(axis=1))[:, None]
         e_ln_lam = digamma(0.5 * nu) + np.log(2.0) + np.log(W)
         const = e_ln_pi + 0.5 * e_ln_lam - 0.5 * _LN_2PI
-        quad = ((1.0 / beta)[:, None, :]
-                + (nu * W)[:, None, :] * (X0[:, :, None] - m[:, None, :]) ** 2)
-        ln_rho = np.where(act[:, None, :], const[:, None, :] - 0.5 * quad, -np.inf)
-        ln_rho -= ln_rho.max(axis=2, keepdims=True)
-        r = np.exp(ln_rho)
+        # ln rho = const - (1/beta + nu W (x - m)^2) / 2, in place in one [S, N, K] array
+        r = X0[:, :, None] - m[:, None, :]
+        np.multiply(r, r, out=r)
+        r *= (nu * W)[:, None, :]
+        r += (1.0 / beta)[:, None, :]
+        r *= 0.5
+        np.subtract(const[:, None, :], r, out=r)
+        if not act.all():
+            np.copyto(r, -np.inf, where=~act[:, None, :])
+        r -= max_last(r)[:, :, None]
+        np.exp(r, out=r)
         r /= r.sum(axis=2, keepdims=True)
-        return r * valid[:, :, None]
+        r *= valid[:, :, None]
+        return r
 
     def _merge_many(self, X0, valid, R, m, nu, W, fixed, act, which) -> np.ndarray:
         """For each set in ``which``: merge the pair of components that a single Gaussian
@@ -232,7 +244,7 @@ class VBGMM:
         sorted samples into equal-count blocks (deterministic)."""
         if warm is not None and warm.n_components > 0:
             lp = warm.component_logpdf(x)
-            lp -= lp.max(axis=1, keepdims=True)
+            lp -= max_last(lp)[:, None]
             r = np.exp(lp)
             return r / r.sum(axis=1, keepdims=True), warm.fixed.copy()
         k = max(1, min(self.n_components, x.size // 2))
@@ -348,7 +360,10 @@ class VBGMM:
             # sets that merged restart their convergence test; the rest remember their Nk
             has_prev[upd] = ~merged[upd]
             prev_nk[upd] = Nk[upd]
-            R[step] = R_new[step]
+            if step.all():
+                R = R_new
+            else:
+                R[step] = R_new[step]
             running &= ~finish
         Nk, alpha, beta, m, nu, W = self._m_step_many(X0, R, fixed, m0, W0)
         out = []
