@@ -238,6 +238,9 @@ class SelfTuningMixtureNoise(PseudorangeNoise):
         self.name = f"{self.settings.kind}_vbi"
         self.fallback = fallback
         self._windowed = False
+        # only the 'delayed' samples are the residuals of the epochs leaving the window: the
+        # window solver need not compute them for the other sample sets
+        self.uses_delayed = self.settings.samples == "delayed"
 
     def seed_noise(self) -> PseudorangeNoise:
         """The static pass whose residuals seed the first mixture in batch."""
