@@ -14,3 +14,13 @@ def max_last(a: np.ndarray) -> np.ndarray:
     for j in range(1, a.shape[-1]):
         np.maximum(out, a[..., j], out=out)
     return out
+
+
+def sum_first_as_last(a: np.ndarray) -> np.ndarray:
+    """The sum over the first axis of a (K, ...) array, rounded as numpy rounds the sum over
+    a contiguous last axis of length K (the same array stored (..., K)): below eight terms
+    its pairwise summation adds them in order, as a reduction over the first axis does;
+    from eight on the sum is taken over the transposed copy."""
+    if a.shape[0] < 8:
+        return a.sum(axis=0)
+    return np.ascontiguousarray(np.moveaxis(a, 0, -1)).sum(axis=-1)

@@ -18,9 +18,14 @@ from typing import Sequence
 import numpy as np
 from scipy.special import digamma
 
-from .arrays import max_last
+from .arrays import max_last, sum_first_as_last
 
 _LN_2PI = float(np.log(2.0 * np.pi))
+
+
+def _by_component(a: np.ndarray) -> np.ndarray:
+    """A per-set, per-component array [S, K] as [K, S, 1], to broadcast over samples."""
+    return a.T[:, :, None]
 
 
 @dataclass(frozen=True)
@@ -172,20 +177,22 @@ class VBGMM:
         e_ln_pi = digamma(alpha) - digamma(np.where(act, alpha, 0.0).sum(axis=1))[:, None]
         e_ln_lam = digamma(0.5 * nu) + np.log(2.0) + np.log(W)
         const = e_ln_pi + 0.5 * e_ln_lam - 0.5 * _LN_2PI
-        # ln rho = const - (1/beta + nu W (x - m)^2) / 2, in place in one [S, N, K] array
-        r = X0[:, :, None] - m[:, None, :]
+        # ln rho = const - (1/beta + nu W (x - m)^2) / 2, built component-major ([K, S, N]:
+        # every broadcast along the long sample axis) and returned sample-major
+        per_k = _by_component
+        r = X0[None, :, :] - per_k(m)
         np.multiply(r, r, out=r)
-        r *= (nu * W)[:, None, :]
-        r += (1.0 / beta)[:, None, :]
+        r *= per_k(nu * W)
+        r += per_k(1.0 / beta)
         r *= 0.5
-        np.subtract(const[:, None, :], r, out=r)
+        np.subtract(per_k(const), r, out=r)
         if not act.all():
-            np.copyto(r, -np.inf, where=~act[:, None, :])
-        r -= max_last(r)[:, :, None]
+            np.copyto(r, -np.inf, where=~per_k(act))
+        r -= r.max(axis=0)
         np.exp(r, out=r)
-        r /= r.sum(axis=2, keepdims=True)
-        r *= valid[:, :, None]
-        return r
+        r /= sum_first_as_last(r)
+        r *= valid[None, :, :]
+        return np.ascontiguousarray(r.transpose(1, 2, 0))
 
     def _merge_many(self, X0, valid, R, m, nu, W, fixed, act, which) -> np.ndarray:
         """For each set in ``which``: merge the pair of components that a single Gaussian
