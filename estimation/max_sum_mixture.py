@@ -31,7 +31,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .arrays import max_last
+from .arrays import sum_first_as_last
 
 #: libRSF's damping of the max-sum-mixture's non-linear row
 DAMPING = 10.0
@@ -104,36 +104,51 @@ class RowMixture:
             return -mx
         return -(mx + np.log(np.exp(ll - mx[..., None]).sum(axis=-1)))
 
+    def _parts_by_component(self, u):
+        """``parts`` of a 1-D u stored component-major, (K[+1], n): the same values, with
+        every broadcast along the long residual axis."""
+        u = np.asarray(u, np.float64)
+        e = (u[None, :] - self.means[:, None]) / self.sds[:, None]
+        if self.floor > 0:
+            e = np.concatenate([e, np.zeros((1, e.shape[1]))])
+        ll = self.log_scaling[:, None] - 0.5 * e * e
+        return u, e, ll
+
     def rows(self, u) -> tuple[np.ndarray, np.ndarray]:
-        """(e, de): the two factor rows (n, 2) of each residual and their derivatives d/du."""
-        u, e, ll = self.parts(u)
+        """(e, de): the two factor rows (n, 2) of each residual and their derivatives d/du
+        (computed component-major; sums over the components rounded as over the last axis
+        of the (n, K) arrays, ``arrays.sum_first_as_last``)."""
+        u, e, ll = self._parts_by_component(u)
         n = u.shape[0]
         i = np.arange(n)
-        k = np.argmax(ll, axis=-1)
+        k = np.argmax(ll, axis=0)
         sds = np.append(self.sds, np.inf) if self.floor > 0 else self.sds
         s_k = sds[k]
-        e1 = e[i, k]
+        e1 = e[k, i]
         d1 = 1.0 / s_k   # 0 where the floor is the best
         la = self.log_scaling
         if self.kind == "mm":
             e2 = np.sqrt(np.maximum(-2.0 * (la[k] - la.max()), _TINY))
             d2 = np.zeros(n)
         else:
-            rel = -0.5 * (e * e - (e1 * e1)[:, None])             # (n, K), 0 at k*
-            z = la + rel
-            zmax = max_last(z)
-            p = np.exp(z - zmax[:, None])
-            total = p.sum(axis=1)
+            rel = -0.5 * (e * e - (e1 * e1)[None, :])             # (K, n), 0 at k*
+            z = la[:, None] + rel
+            zmax = z.max(axis=0)
+            p = np.exp(z - zmax)
+            total = sum_first_as_last(p)
             lse = np.log(total) + zmax
-            p /= total[:, None]
+            p /= total
             big_n = la.size * np.exp(la.max())
             arg = np.maximum(2.0 * (np.log(big_n + DAMPING) - lse), _TINY)
             e2 = np.sqrt(arg)
             # d rel_k / du = -e_k / s_k + e_k* / s_k*
-            drel = -e / sds + (e1 / s_k)[:, None]
-            d_lse = (p * drel).sum(axis=1)
+            drel = -e / sds[:, None] + (e1 / s_k)[None, :]
+            d_lse = sum_first_as_last(p * drel)
             d2 = -d_lse / e2
-        return np.stack([e1, e2], axis=1), np.stack([d1, d2], axis=1)
+        rows, de = np.empty((n, 2)), np.empty((n, 2))
+        rows[:, 0], rows[:, 1] = e1, e2
+        de[:, 0], de[:, 1] = d1, d2
+        return rows, de
 
     def local_gaussian(self, u) -> tuple[np.ndarray, np.ndarray]:
         """(shift, sd) per residual: the Gaussian N(u; shift, sd^2) standing in for the rows
