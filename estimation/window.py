@@ -267,17 +267,31 @@ class RowSpecs:
             new = np.full(n, epoch_index, np.int64) if f == "rep" else rows[f]
             setattr(self, f, np.concatenate([getattr(self, f), new]))
 
-    def keep(self, sel: np.ndarray) -> None:
+    def keep(self, sel: np.ndarray | slice) -> None:
         for f in self.FIELDS:
             setattr(self, f, getattr(self, f)[sel])
 
+    def in_order(self) -> bool:
+        """Whether the rows are in window-epoch order (as the solver appends them)."""
+        return bool((self.rep[1:] >= self.rep[:-1]).all())
+
+    def of_window_epoch(self, j: int) -> np.ndarray | slice:
+        """The rows of window epoch j: a slice when the rows are in epoch order."""
+        if self.in_order():
+            return slice(*np.searchsorted(self.rep, [j, j + 1]))
+        return self.rep == j
+
     def drop_epochs_before(self, j: int) -> None:
         """Forget the rows of window epochs < j and renumber the rest."""
-        self.keep(self.rep >= j)
+        self.keep(slice(int(np.searchsorted(self.rep, j)), None) if self.in_order()
+                  else self.rep >= j)
         self.rep = self.rep - j
 
     def replace_epoch(self, rows: dict, epoch_index: int) -> None:
-        self.keep(self.rep != epoch_index)
+        if self.in_order() and (len(self.rep) == 0 or self.rep[-1] <= epoch_index):
+            self.keep(slice(0, int(np.searchsorted(self.rep, epoch_index))))
+        else:
+            self.keep(self.rep != epoch_index)
         self.append(rows, epoch_index)
 
 
@@ -574,8 +588,8 @@ class Window:
         pr = self.prior
         A = pr.H.copy()
         ra = pr.b - pr.H @ (self.S[0] - pr.s_lin)
-        for eps, Hr, rr in (self._row_blocks(self.R.rep == 0, mixtures),
-                            self._rate_blocks(self.D.rep == 0)):
+        for eps, Hr, rr in (self._row_blocks(self.R.of_window_epoch(0), mixtures),
+                            self._rate_blocks(self.D.of_window_epoch(0))):
             if len(eps):
                 A += Hr[0]
                 ra += rr[0]
@@ -718,6 +732,7 @@ def run_window(p: LocalizationProblem, rec: OnlineRecord) -> None:
             times = ep.times[w.first + w.R.rep]
             used = times <= t - s.mixture_fit_delay_s
             if used.any():
+                used = slice(None) if used.all() else used
                 ridx = w.R.ridx[used]
                 p.noise.observe_window(times[used], ep.gnss[ridx], ep.sigma_m[ridx],
                                        w.residuals(used))
