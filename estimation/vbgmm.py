@@ -150,13 +150,14 @@ class VBGMM:
         W0 = 1.0 / (self.nu0 * var) if self.W0 is None else np.full(X.shape[0], float(self.W0))
         return m0, W0
 
-    def _m_step_many(self, X0, R, fixed, m0, W0):
-        """Conjugate updates per set and component ([S, K]); padded rows carry R = 0."""
+    def _m_step_many(self, XK, R, fixed, m0, W0):
+        """Conjugate updates per set and component ([S, K]); padded rows carry R = 0. XK:
+        the (zero-padded) samples repeated per component, [S, N, K] like R."""
         pinned = np.isfinite(fixed)
         Nk = R.sum(axis=1) + 1e-12
-        xbar = (R * X0[:, :, None]).sum(axis=1) / Nk
+        xbar = (R * XK).sum(axis=1) / Nk
         xbar = np.where(pinned, fixed, xbar)
-        dev = X0[:, :, None] - xbar[:, None, :]
+        dev = XK - xbar[:, None, :]
         np.multiply(dev, dev, out=dev)
         dev *= R
         Sk = dev.sum(axis=1) / Nk
@@ -327,6 +328,7 @@ class VBGMM:
             R[s, :n[s], :r.shape[1]] = r
             fixed[s, :f.size] = f
             act[s, :r.shape[1]] = True
+        XK = np.ascontiguousarray(np.broadcast_to(X0[:, :, None], R.shape))
 
         cap = self.max_iter if self.warm_max_iter is None else min(self.warm_max_iter,
                                                                     self.max_iter)
@@ -343,7 +345,7 @@ class VBGMM:
             if not running.any():
                 break
             n_iter[running] = it
-            Nk, alpha, beta, m, nu, W = self._m_step_many(X0, R, fixed, m0, W0)
+            Nk, alpha, beta, m, nu, W = self._m_step_many(XK, R, fixed, m0, W0)
             keep = act & (Nk >= thr[:, None])
             prune = running & (keep != act).any(axis=1) & keep.any(axis=1)
             if prune.any():
@@ -372,7 +374,7 @@ class VBGMM:
             else:
                 R[step] = R_new[step]
             running &= ~finish
-        Nk, alpha, beta, m, nu, W = self._m_step_many(X0, R, fixed, m0, W0)
+        Nk, alpha, beta, m, nu, W = self._m_step_many(XK, R, fixed, m0, W0)
         out = []
         for s in range(S):
             a = act[s]
