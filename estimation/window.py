@@ -95,6 +95,16 @@ class LinearRows:
         return a.T @ a, a.T @ np.array(self.b)
 
 
+@lru_cache(maxsize=256)
+def motion_whitener(dt: float, q: float) -> np.ndarray:
+    """W with W^T W = cov^-1 for the white-noise-on-acceleration covariance of one axis over
+    dt, q [[dt^3/3, dt^2/2], [dt^2/2, dt]] (read-only: shared by every link of that dt)."""
+    cov = q * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
+    w = np.linalg.cholesky(np.linalg.inv(cov)).T
+    w.setflags(write=False)
+    return w
+
+
 def link_factors(p: LocalizationProblem, lay: StateLayout, k: int, jump_m: float | None,
                  direction: np.ndarray | None) -> Link:
     """The transition factors of ``LocalizationProblem.transition_factors`` between epochs
@@ -106,9 +116,7 @@ def link_factors(p: LocalizationProblem, lay: StateLayout, k: int, jump_m: float
     x1, v1, d1 = slice(ns, ns + 3), slice(ns + 3, ns + 6), ns + 6
     # white noise on acceleration: [x1 - x0 - v0 dt, v1 - v0] ~ N(0, q [[dt^3/3, dt^2/2],
     # [dt^2/2, dt]]) per axis (GTSAM's WnoaMotionFactorPoint3)
-    q = s.motion_q_m2ps3
-    cov = q * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
-    w = np.linalg.cholesky(np.linalg.inv(cov)).T  # w^T w = cov^-1
+    w = motion_whitener(dt, float(s.motion_q_m2ps3))
     for axis in range(3):
         e_pos = np.zeros(2 * ns)
         e_pos[[ns + axis, axis, 3 + axis]] = [1.0, -1.0, -dt]
