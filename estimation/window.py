@@ -35,6 +35,7 @@ from gnss_outliers.features.constants import C_MPS, OMEGA_E_RADPS
 
 from . import graph as G
 from . import kernels as K
+from .arrays import norm_last
 from .mixtures import GaussianNoise
 from .noise_models import EpochContext
 from .registry import KERNEL_NAMES
@@ -315,7 +316,7 @@ def pseudorange_terms(p: LocalizationProblem, lay: StateLayout, S: np.ndarray, R
     clk = S[rep, 7 + rg]
     sat = ep.sat[ridx]
     d = sat - x
-    rng = np.linalg.norm(d, axis=1)
+    rng = norm_last(d)
     w_c = OMEGA_E_RADPS / C_MPS
     f0 = rng + w_c * (sat[:, 0] * x[:, 1] - sat[:, 1] * x[:, 0]) + clk - ep.rho_m[ridx]
     n = len(ridx)
@@ -395,7 +396,7 @@ def range_rate_terms(p: LocalizationProblem, S: np.ndarray, ridx: np.ndarray,
     x, v = S[rep, 0:3], S[rep, 3:6]
     sat, vs = ep.sat[ridx], ep.sat_vel[ridx]
     d = sat - x
-    u = d / np.linalg.norm(d, axis=1)[:, None]
+    u = d / norm_last(d)[:, None]
     w_c = OMEGA_E_RADPS / C_MPS
     model = (np.sum((vs - v) * u, axis=1)
              + w_c * (vs[:, 0] * x[:, 1] + sat[:, 0] * v[:, 1]
@@ -512,7 +513,7 @@ class Window:
             # its outer product is +-(j j^T) in the four position blocks, zero elsewhere
             at = slice(None) if has.size == len(d) else has
             dx = z[has, ns:ns + 3] - z[has, 0:3]
-            nrm = np.maximum(np.linalg.norm(dx, axis=1), 1e-9)
+            nrm = np.maximum(norm_last(dx), 1e-9)
             j1 = dx / (nrm * sig[has])[:, None]
             j0 = -j1
             jj = j1[:, :, None] * j1[:, None, :]
