@@ -6,16 +6,6 @@ from __future__ import annotations
 import numpy as np
 
 
-def max_last(a: np.ndarray) -> np.ndarray:
-    """``a.max(axis=-1)`` as a running maximum over the (few) columns of the last axis: the
-    same values (a maximum does not depend on the order, NaN propagates alike), without
-    numpy's slow reduction over a short contiguous axis."""
-    out = a[..., 0].copy()
-    for j in range(1, a.shape[-1]):
-        np.maximum(out, a[..., j], out=out)
-    return out
-
-
 def sum_first_as_last(a: np.ndarray) -> np.ndarray:
     """The sum over the first axis of a (K, ...) array, rounded as numpy rounds the sum over
     a contiguous last axis of length K (the same array stored (..., K)): below eight terms

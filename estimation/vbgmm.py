@@ -18,7 +18,7 @@ from typing import Sequence
 import numpy as np
 from scipy.special import digamma
 
-from .arrays import max_last, sum_first_as_last
+from .arrays import sum_first_as_last
 
 _LN_2PI = float(np.log(2.0 * np.pi))
 
@@ -65,6 +65,12 @@ class GMM1D:
         x = np.asarray(x, dtype=float)[..., None]
         return (np.log(self.weights) - 0.5 * (_LN_2PI + np.log(self.variances))
                 - 0.5 * (x - self.means) ** 2 / self.variances)
+
+    def component_logpdf_by_component(self, x) -> np.ndarray:
+        """``component_logpdf`` of a 1-D x stored component-major (K, n): the same values."""
+        x = np.asarray(x, dtype=float)[None, :]
+        const = np.log(self.weights) - 0.5 * (_LN_2PI + np.log(self.variances))
+        return const[:, None] - 0.5 * (x - self.means[:, None]) ** 2 / self.variances[:, None]
 
     def logpdf(self, x) -> np.ndarray:
         """Mixture log density at x (plug-in parameters)."""
@@ -251,10 +257,12 @@ class VBGMM:
         """Initial responsibilities: from the warm-start posterior, else a hard split of the
         sorted samples into equal-count blocks (deterministic)."""
         if warm is not None and warm.n_components > 0:
-            lp = warm.component_logpdf(x)
-            lp -= max_last(lp)[:, None]
-            r = np.exp(lp)
-            return r / r.sum(axis=1, keepdims=True), warm.fixed.copy()
+            # component-major (K, n), every broadcast along the samples; the same values
+            lp = warm.component_logpdf_by_component(x)
+            lp -= lp.max(axis=0)
+            np.exp(lp, out=lp)
+            lp /= sum_first_as_last(lp)
+            return np.ascontiguousarray(lp.T), warm.fixed.copy()
         k = max(1, min(self.n_components, x.size // 2))
         fixed = self._fixed_vector(k)
         ranks = np.argsort(np.argsort(x, kind="stable"), kind="stable")
