@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .max_sum_mixture import RowMixture
-from .noise_models import EpochContext, FactorNoise, Kernel, PseudorangeNoise
+from .noise_models import GAUSSIAN, EpochContext, FactorNoise, PseudorangeNoise
 from .vbgmm import GMM1D, VBGMM
 
 POOLED = "*"
@@ -279,7 +279,8 @@ class SelfTuningMixtureNoise(PseudorangeNoise):
         res = (np.zeros(ctx.n) if residual_m is None
                else np.where(np.isfinite(residual_m), residual_m, 0.0))
         out = list(base)
-        keys = [self.shared.key_of(g) for g in ctx.gnss]
+        key_of = {g: self.shared.key_of(g) for g in set(ctx.gnss.tolist())}
+        keys = [key_of[g] for g in ctx.gnss.tolist()]
         for key in set(keys):
             mix = self.shared.mixture(key)
             idx = [i for i, k in enumerate(keys) if k == key]
@@ -294,5 +295,5 @@ class SelfTuningMixtureNoise(PseudorangeNoise):
             best = mix.best(u)
             for j, i in enumerate(idx):
                 out[i] = FactorNoise(float(sd[j] * scale[j]), float(shift[j] * scale[j]),
-                                     Kernel(), int(best[j]), key)
+                                     GAUSSIAN, int(best[j]), key)
         return out
