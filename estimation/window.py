@@ -287,7 +287,8 @@ class RowSpecs:
     def of_window_epoch(self, j: int) -> np.ndarray | slice:
         """The rows of window epoch j: a slice when the rows are in epoch order."""
         if self.in_order():
-            return slice(*np.searchsorted(self.rep, [j, j + 1]))
+            lo, hi = np.searchsorted(self.rep, [j, j + 1])
+            return slice(int(lo), int(hi))
         return self.rep == j
 
     def drop_epochs_before(self, j: int) -> None:
