@@ -305,12 +305,10 @@ class RowSpecs:
         self.append(rows, epoch_index)
 
 
-def pseudorange_terms(p: LocalizationProblem, lay: StateLayout, S: np.ndarray, R: RowSpecs,
-                      sel: np.ndarray | None, mixtures: dict, keys: list[str]):
-    """Per pseudorange row (or the rows ``sel``): the Jacobian row of the modelled range over
-    its epoch's state (n, ns), and the Gauss-Newton terms h = sum_r c_r^2, g = sum_r c_r e_r
-    of its whitened rows e_r (c_r = d e_r / d modelled)."""
-    idx = slice(None) if sel is None else sel
+def range_model(p: LocalizationProblem, S: np.ndarray, R: RowSpecs, idx: np.ndarray | slice):
+    """Per pseudorange row ``idx``: the satellite position, the receiver-to-satellite vector
+    d and its length at the states S, and f0, the modelled (range + Sagnac + clock) minus
+    the measured pseudorange (m)."""
     ridx, rep, rg = R.ridx[idx], R.rep[idx], R.rg[idx]
     ep = p.ep
     x = S[rep, 0:3]
@@ -320,6 +318,19 @@ def pseudorange_terms(p: LocalizationProblem, lay: StateLayout, S: np.ndarray, R
     rng = norm_last(d)
     w_c = OMEGA_E_RADPS / C_MPS
     f0 = rng + w_c * (sat[:, 0] * x[:, 1] - sat[:, 1] * x[:, 0]) + clk - ep.rho_m[ridx]
+    return sat, d, rng, f0
+
+
+def pseudorange_terms(p: LocalizationProblem, lay: StateLayout, S: np.ndarray, R: RowSpecs,
+                      sel: np.ndarray | None, mixtures: dict, keys: list[str]):
+    """Per pseudorange row (or the rows ``sel``): the Jacobian row of the modelled range over
+    its epoch's state (n, ns), and the Gauss-Newton terms h = sum_r c_r^2, g = sum_r c_r e_r
+    of its whitened rows e_r (c_r = d e_r / d modelled)."""
+    idx = slice(None) if sel is None else sel
+    ridx, rg = R.ridx[idx], R.rg[idx]
+    ep = p.ep
+    sat, d, rng, f0 = range_model(p, S, R, idx)
+    w_c = OMEGA_E_RADPS / C_MPS
     n = len(ridx)
     J = np.zeros((n, lay.ns))
     J[:, 0:3] = -d / rng[:, None]
@@ -620,7 +631,7 @@ class Window:
 
     def residuals(self, sel=None) -> np.ndarray:
         """Measured minus modelled (m) of the window's rows (or ``sel``) at the states."""
-        return -pseudorange_terms(self.p, self.lay, self.S, self.R, sel, {}, self.keys)[3]
+        return -range_model(self.p, self.S, self.R, slice(None) if sel is None else sel)[3]
 
 
 def resolve_epoch(p: LocalizationProblem, w: Window, e: EpochProblem, mixtures: dict
