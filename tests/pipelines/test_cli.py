@@ -18,7 +18,7 @@ from gnss_outliers.pipelines import cli
 
 from feature_frames import synthetic_features, two_drive_catalog
 
-SHORT = two_drive_catalog("short", 200, (11, 12))
+SHORT = two_drive_catalog("short", 120, (11, 12))
 CONFIG = """experiment: clitest
 datasets: [short_dense, short_suburban]
 stages:
@@ -84,7 +84,7 @@ def test_datasets_lists_the_merged_catalog(setup, capsys, tmp_path):
     assert {r["name"] for r in rows} >= {"short_dense", "short_suburban", "smartloc_berlin"}
 
 
-@pytest.mark.slow  # two generated drives: reference, features, training, prediction (~30 s)
+@pytest.mark.slow  # two generated drives: reference, features, training, prediction (~10 s)
 def test_pooled_train_then_predict_on_an_unseen_dataset(setup, capsys):
     s = _ok(["train", "--dataset", "short_dense,short_suburban", "--model", "xgboost", *_common(setup)],
             capsys)

@@ -30,6 +30,7 @@ def _config(tmp_path, **extra) -> str:
         workspace: {tmp_path / 'artifacts'}
         tracking: {{uri: "sqlite:///{tmp_path / 'mlflow.db'}"}}
         promotion: {{metric: nlos_f1, higher_is_better: true, min_improvement: 0.0}}
+        parallel: {{backend: sequential}}
         """)
     for k, v in extra.items():
         body += f"{k}: {v}\n"
@@ -127,7 +128,7 @@ def test_evaluation_data_is_heldout_plus_ood_less_what_either_model_saw():
         assert both["time_gps_s"][both["dataset"] == d].min() > t0 + 5
 
 
-@pytest.mark.slow  # MLflow's SQLite schema set-up alone takes ~15-30 s
+@pytest.mark.slow  # MLflow loads in this process (~5 s); the backends are test_distributed's
 def test_promotion_refused_for_worse_and_granted_for_better_challenger(tmp_path):
     ctx = make_context(_config(tmp_path))
     uri = ctx.tracking_uri()
@@ -159,7 +160,7 @@ def test_promotion_refused_for_worse_and_granted_for_better_challenger(tmp_path)
     assert registry.get_alias_version(name, "champion", uri) == v3
 
 
-@pytest.mark.slow  # MLflow's SQLite schema set-up alone takes ~15-30 s
+@pytest.mark.slow  # MLflow loads in this process (~5 s); the backends are test_distributed's
 def test_a_first_champion_must_beat_the_baseline(tmp_path):
     """``promotion.baseline`` (e.g. ``pretrained:default``; here an artifact folder): a model
     without a champion faces it on the data neither saw, and is refused when it loses."""
