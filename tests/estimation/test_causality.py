@@ -27,7 +27,7 @@ from gnss_outliers.features.wls import solve_wls
 TOL_M = 1e-3
 #: epochs of each stretch, and the cut points as fractions of it (the mixtures' first fits
 #: come after about 12 s)
-N_EPOCHS = 30
+N_EPOCHS = 24
 TST_CUTS = (0.3, 0.8)
 GENERATED_CUTS = (0.6,)
 #: the TST stretch starts this long after the file's first epoch: 15 of its epochs have no

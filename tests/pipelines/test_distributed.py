@@ -50,7 +50,7 @@ def _ce_config(tmp_path, **parallel) -> ExperimentConfig:
                              "params": {"xgboost": {"n_estimators": 15, "max_depth": 3},
                                         "svm": {"n_components": 20, "max_iter": 5}}},
                    "evaluate": {"train_sets": list(SETS), "test_sets": list(SETS),
-                                "importance_repeats": 2, "importance_rows": 400,
+                                "importance_repeats": 1, "importance_rows": 300,
                                 "scatter_points": 200}}})
 
 

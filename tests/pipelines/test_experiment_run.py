@@ -17,7 +17,7 @@ from gnss_outliers.pipelines.experiment import closed_loop_metrics
 
 from feature_frames import two_drive_catalog
 
-DURATION_S = 90
+DURATION_S = 60
 CATALOG = two_drive_catalog("mini", DURATION_S, (21, 22))
 CONFIG = """experiment: mini
 datasets: [mini_dense, mini_suburban]

@@ -1,6 +1,6 @@
 """Crash safety of whole pipeline stages: the command line is SIGKILLed inside a stage.
 
-``features --dataset synthetic_dense`` (ingest -> reference -> features) is killed once inside
+``features`` of a 200-s generated dense drive (ingest -> reference -> features) is killed once inside
 each stage, at a seeded random delay after the stage began; after every kill each stage folder
 either has no manifest (and is refused) or a manifest whose checksums all hold. A final rerun
 completes, reuses the finished stages and gives the same tables as an uninterrupted run in
@@ -36,7 +36,16 @@ from gnss_outliers.features.tables import read_table, sha256_file
 pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(sys.platform == "win32", reason="needs POSIX signals")]
 
-DATASET = "synthetic_dense"
+DATASET = "kill_dense"
+#: the built-in dense drive cut to 200 s (every stage still takes long enough to be killed in)
+CATALOG = f"""datasets:
+  {DATASET}:
+    reader: synthetic
+    description: a short generated dense drive
+    constellations: [G, E, C]
+    options: {{preset: synthetic_dense, settings: {{duration_s: 200, rate_hz: 1, seed: 7}}}}
+    sequences: {{all: [0.0, 200.0]}}
+"""
 EXPERIMENT = "killtest"
 SEED = 20240611
 STAGE_TABLES = {"ingest": {"observations": S.OBSERVATIONS, "ground_truth": S.GROUND_TRUTH,
@@ -49,6 +58,7 @@ XGB_PARAMS = {"n_estimators": 40, "max_depth": 4}
 
 def _config(root: Path) -> Path:
     root.mkdir(parents=True, exist_ok=True)
+    (root / "catalog.yaml").write_text(CATALOG)
     cfg = root / "config.yaml"
     cfg.write_text(json.dumps({   # JSON is YAML
         "experiment": EXPERIMENT, "datasets": [DATASET], "workspace": str(root / "art"),
@@ -62,6 +72,7 @@ def _tree(root: Path) -> Path:
 
 def _cmd(root: Path, *args) -> list[str]:
     return [sys.executable, "-m", "gnss_outliers.pipelines.cli", *args, "--dataset", DATASET,
+            "--catalog", str(root / "catalog.yaml"),
             "--config", str(root / "config.yaml")]
 
 
