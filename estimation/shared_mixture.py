@@ -227,7 +227,7 @@ class SelfTuningMixtureNoise(PseudorangeNoise):
 
     iterative = True
     uses_window = True
-    uses_delayed = True
+    uses_delayed = True  # the class may; an instance does only with samples='delayed'
 
     def __init__(self, fallback, settings: SharedMixtureSettings | None = None):
         self.shared = SharedMixture(settings)
