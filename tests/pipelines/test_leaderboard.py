@@ -21,6 +21,7 @@ from gnss_outliers.pipelines.context import make_context
 from gnss_outliers.pipelines.training import train_model
 
 from browser import Chromium, find_chromium
+from required_tools import require_program
 
 DRIVES = {"lb_dense": ("synthetic_dense", 21, "lb_drive_a"),
           # the same car as lb_dense: a sibling receiver, one drive
@@ -320,9 +321,8 @@ def test_the_peers_location_comes_from_options_or_the_environment(tmp_path, monk
 
 
 @pytest.mark.real_data
-@pytest.mark.skipif(shutil.which("rnx2rtkp") is None, reason="rnx2rtkp not on the PATH "
-                    "(apt-get install rtklib)")
 def test_rtklib_on_the_tst_rinex_drive(data_dir, tmp_path):
+    require_program(shutil.which("rnx2rtkp"), "rnx2rtkp not on the PATH (apt-get install rtklib)")
     ctx = make_context("default", data_dir=data_dir, workspace=tmp_path / "ws")
     kit = peers.find_peers(None, None)
     assert ("rtklib", "urbannav_hk_tst") in peers.peer_jobs(ctx, ["urbannav_hk_tst"], kit)
@@ -335,11 +335,10 @@ def test_rtklib_on_the_tst_rinex_drive(data_dir, tmp_path):
 
 # --------------------------------------------------------------------------- a real browser
 
-@pytest.mark.skipif(find_chromium() is None,
-                    reason="chromium is not installed (apt-get install -y chromium)")
 def test_the_page_in_a_headless_browser_sorts_on_a_header_click(board, tmp_path):
+    exe = require_program(find_chromium(), "chromium is not installed (apt-get install -y chromium)")
     page = board["out"] / L.HTML_FILE
-    with Chromium(find_chromium(), tmp_path / "profile") as browser:
+    with Chromium(exe, tmp_path / "profile") as browser:
         browser.open(page.as_uri())
         tables = browser.eval("Array.from(document.querySelectorAll('table.board')).map("
                               "t => [t.id, t.tBodies[0].rows.length])")
