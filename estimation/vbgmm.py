@@ -358,8 +358,16 @@ class VBGMM:
             prune = running & (keep != act).any(axis=1) & keep.any(axis=1)
             if prune.any():
                 act[prune] = keep[prune]
-                R[prune] *= act[prune][:, None, :]
-                R[prune] /= np.where(valid[prune], R[prune].sum(axis=2), 1.0)[..., None]
+                Rp = R[prune] * act[prune][:, None, :]
+                tot = Rp.sum(axis=2)
+                # a sample whose whole responsibility sat on the pruned components is shared
+                # evenly among the kept ones (the next E-step re-assigns it), not 0/0
+                lost = valid[prune] & (tot <= 0.0)
+                if lost.any():
+                    even = act[prune] / act[prune].sum(axis=1, keepdims=True)
+                    Rp = np.where(lost[..., None], even[:, None, :], Rp)
+                    tot = np.where(lost, 1.0, tot)
+                R[prune] = Rp / np.where(valid[prune], tot, 1.0)[..., None]
                 has_prev[prune] = False
             step = running & ~prune
             if not step.any():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -136,3 +138,21 @@ def test_warm_max_iter_caps_only_warm_fits(rng):
     assert capped.fit(x).n_iter == cold.n_iter          # a cold start runs to convergence
     g = capped.fit(x[::-1] + 3.0, warm_start=cold)      # a shifted window, far from the warm fit
     assert g.n_iter == 2 and not g.converged
+
+
+def test_a_sample_left_by_a_pruned_component_goes_to_the_kept_ones(rng):
+    # the warm fit's far component holds five samples; in the next window it holds one, less
+    # than prune_weight of the mass, and is pruned: that sample's responsibility was all on it
+    # (exactly 0 on the bulk), so a plain renormalisation divided 0 by 0 and put NaN into EM
+    vb = VBGMM(n_components=2)
+    warm = vb.fit(np.r_[rng.normal(0.0, 1.0, 300), rng.normal(1e4, 1.0, 5)])
+    assert warm.n_components == 2
+    x = np.r_[rng.normal(0.0, 1.0, 300), 1e4]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # 0/0 warns "invalid value"
+        g = vb.fit(x, warm_start=warm)
+    assert g.n_components == 1 and g.weights.sum() == pytest.approx(1.0)
+    for f in ("weights", "means", "variances", "alpha", "beta", "nu", "W"):
+        assert np.isfinite(getattr(g, f)).all(), f
+    # every sample belongs to the one component left: its mean is the samples' mean
+    assert g.means[0] == pytest.approx(x.mean(), rel=1e-3)
