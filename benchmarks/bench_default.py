@@ -118,6 +118,26 @@ def run_drive(a, name: str, jobs: list[tuple[str, str]], catalog: Path, workspac
         print(f"{name} {v} [{s}]: {row['mean']:.2f} m ({row['wall_s']:.0f} s)", flush=True)
 
 
+def variant_summary(base: pd.DataFrame) -> pd.DataFrame:
+    """One row per variant of ``base`` (drive x variant online mean 2-D error, a
+    ``gaussian`` column among them): its mean over every drive, the real and the generated
+    ones, the drives where it is worse than Gaussian and where it is the best, its worst
+    drive against Gaussian there; sorted by the mean."""
+    real = ~base.index.str.contains("_seed")
+    best = base.min(axis=1)
+    rows = []
+    for v in base.columns:
+        ratio = base[v] / base["gaussian"]
+        worst = ratio.idxmax()
+        rows.append({"variant": v, "mean": base[v].mean(), "mean, real": base.loc[real, v].mean(),
+                     "mean, generated": base.loc[~real, v].mean(),
+                     "worse than Gaussian": int((base[v] > base["gaussian"] + 1e-9).sum()),
+                     "best on": int((base[v] <= best + 1e-9).sum()),
+                     "worst against Gaussian": f"{worst} ({base.loc[worst, v]:.2f} / "
+                                               f"{base.loc[worst, 'gaussian']:.2f})"})
+    return pd.DataFrame(rows).sort_values("mean").reset_index(drop=True)
+
+
 def report(out: Path) -> None:
     rows = pd.DataFrame([json.loads(x) for x in out.read_text().splitlines() if x])
     rows = rows.drop_duplicates(["dataset", "variant", "setting"], keep="last")
@@ -133,6 +153,9 @@ def report(out: Path) -> None:
     table.append(["drives worse than Gaussian",
                   *(str(int((base[v] > base["gaussian"] + 1e-9).sum())) for v in base.columns)])
     print(markdown_table(table, ["drive", *base.columns]))
+    print("\nper variant, base settings (best on: drives where it has the drive's lowest "
+          "error, ties counted for each)\n")
+    print(markdown_table(variant_summary(base), digits=2))
     full = rows[rows["dataset"].isin(base.index)].pivot(index="dataset",
                                                        columns=["setting", "variant"],
                                                        values="mean")
