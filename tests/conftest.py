@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fuzz_tally import TALLY, write_summary
+from required_tools import REQUIRE_ENV, required
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DATA_FIXTURES = ("data_dir", "tst_dir", "berlin_dir")
-REQUIRE_ENV = "GNSS_OUTLIERS_REQUIRE_DATA"
 
 
 def _data_dir() -> Path | None:
@@ -35,7 +35,7 @@ def data_dir() -> Path:
     """The real datasets' root (``GNSS_OUTLIERS_DATA``); tests needing it skip with a reason."""
     d = _data_dir()
     if d is None:
-        if os.environ.get(REQUIRE_ENV) == "1":
+        if required():
             pytest.fail(f"real data directory not found ({REQUIRE_ENV}=1): set "
                         f"GNSS_OUTLIERS_DATA", pytrace=False)
         pytest.skip("real data directory not found: set GNSS_OUTLIERS_DATA")
