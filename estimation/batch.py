@@ -1,4 +1,5 @@
-"""The batch solver: the whole sequence at once by Levenberg-Marquardt (GTSAM).
+"""The batch solver: the whole sequence at once by Gauss-Newton on GTSAM's linearisation with
+scaled columns (``scaled_gauss_newton``: the clocks in seconds defeat GTSAM's own steps).
 
 Every epoch starts at its WLS fix; the pseudoranges beyond the gross-error bound there are
 left out. The robust solve is warm started by a Gaussian one (a redescending kernel diverges
@@ -17,6 +18,7 @@ import gtsam
 import numpy as np
 import pandas as pd
 
+from . import scaled_gauss_newton
 from .mixtures import GaussianNoise
 from .problem import SOLVE_ERRORS, EpochState, LocalizationProblem, is_solver_failure
 
@@ -65,9 +67,7 @@ def run_batch(p: LocalizationProblem) -> tuple[pd.DataFrame, pd.DataFrame | None
             hyps.append(np.array([f.hypothesis for f in fn]))
             for f in p.pseudorange_factors(k, m, fn):
                 g.add(f)
-        lm = gtsam.LevenbergMarquardtParams()
-        lm.setMaxIterations(s.max_iterations)
-        return gtsam.LevenbergMarquardtOptimizer(g, init, lm).optimize(), hyps
+        return scaled_gauss_newton.optimize(g, init, s.max_iterations).values, hyps
 
     def all_residuals(vals):
         return [p.residuals(k, p.read(vals, k)) for k in range(ep.n)]
