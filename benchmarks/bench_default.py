@@ -3,7 +3,7 @@ seeds of each generated drive, and the ranking under perturbations of the settin
 
 Usage: python benchmarks/bench_default.py [--data DIR] [--variants ...] [--perturbed ...]
        [--drives ...] [--generated PRESETS] [--seeds 1,11,21] [--shard I/N]
-       [--set NAME=VALUE ...]
+       [--set NAME=VALUE ...] [--batch] [--peers]
        [--out runs.jsonl] [--report]
 
 Every row is ``gnss_outliers.localize(DATASET, VARIANT, settings=...)`` -- what
@@ -11,7 +11,11 @@ Every row is ``gnss_outliers.localize(DATASET, VARIANT, settings=...)`` -- what
 default settings or one perturbation of them: the window length, the odometry heading
 random walk and both receiver-clock random walks, each x0.5 and x2. The drives are every
 catalog drive with ground truth and the three generated drives (dense, suburban, open sky)
-with three seeds each (a catalog of their own, written next to ``--out``). ``--variants`` run in every
+with three seeds each (a catalog of their own, written next to ``--out``). ``--batch`` also
+solves every base row in batch (``localize(..., batch=True)``: the row's ``batch`` field);
+``--peers`` adds, per drive, RTKLIB's single point (``rnx2rtkp -p 0``) where the drive is
+read from RINEX and libRSF's default on the two Berlin file sets, as rows of their own
+(variant ``RTKLIB single point`` / ``libRSF default``). ``--variants`` run in every
 setting's base; ``--perturbed`` (a subset) also under every perturbation. Rows are appended
 to ``--out`` as they finish (JSON lines; a rerun skips the rows already there, so shards
 can run side by side); ``--report`` prints from the rows there:
@@ -34,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from bench_mixtures import bench_row, parse_settings
+from bench_mixtures import DATASETS, LIBRSF_FILES, bench_row, parse_settings, run_peer, run_rtklib
 
 import gnss_outliers as go
 from gnss_outliers.estimation.settings import LocalizerSettings
@@ -105,17 +109,47 @@ def run(a, drives: list[str], catalog: Path) -> None:
                 run_drive(a, name, jobs, catalog, workspace, out, overrides)
 
 
+PEERS = ("RTKLIB single point", "libRSF default")
+#: catalog dataset -> the libRSF file set of the same drive
+LIBRSF_DRIVE = {DATASETS[k]: k for k in LIBRSF_FILES}
+
+
+def peer_rows(a, name: str, ds, have: set) -> list[dict]:
+    """The peers' rows of drive ``name`` not in ``have`` (RTKLIB where the drive is read
+    from RINEX, libRSF's default where it has libRSF files)."""
+    rows = []
+    if (name, PEERS[0], "base") not in have:
+        r = run_rtklib(ds, Path(a.data))
+        if r is not None:
+            rows.append({"dataset": name, "variant": PEERS[0], "setting": "base", **r})
+    if name in LIBRSF_DRIVE and (name, PEERS[1], "base") not in have:
+        peer = Path(a.data).parent / "peers" / "librsf" / "run"
+        r = run_peer(peer, "default", Path(a.data), LIBRSF_DRIVE[name])
+        if "error" in r:
+            raise SystemExit(f"libRSF on {name}: {r['error']}")
+        rows.append({"dataset": name, "variant": PEERS[1], "setting": "base", **r})
+    return rows
+
+
 def run_drive(a, name: str, jobs: list[tuple[str, str]], catalog: Path, workspace: Path,
               out: Path, overrides: dict) -> None:
     ds = go.load_dataset(name, catalog=str(catalog), data_dir=a.data, workspace=workspace)
+    if a.peers:
+        for row in peer_rows(a, name, ds, done_keys(out)):
+            with out.open("a") as f:
+                f.write(json.dumps(row) + "\n")
+            print(f"{name} {row['variant']}: {row['mean']:.2f} m", flush=True)
     for v, s in jobs:
         t0 = time.perf_counter()
-        res = go.localize(ds, v, settings={**overrides, **SETTINGS[s]})
+        res = go.localize(ds, v, settings={**overrides, **SETTINGS[s]},
+                          batch=a.batch and s == "base")
         row = {**bench_row(name, v, res.summary), "setting": s,
                "wall_s": time.perf_counter() - t0}
         with out.open("a") as f:
             f.write(json.dumps(row) + "\n")
-        print(f"{name} {v} [{s}]: {row['mean']:.2f} m ({row['wall_s']:.0f} s)", flush=True)
+        print(f"{name} {v} [{s}]: {row['mean']:.2f} m"
+              + (f", batch {row['batch']:.2f} m" if "batch" in row else "")
+              + f" ({row['wall_s']:.0f} s)", flush=True)
 
 
 def variant_summary(base: pd.DataFrame) -> pd.DataFrame:
@@ -138,9 +172,39 @@ def variant_summary(base: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows).sort_values("mean").reset_index(drop=True)
 
 
+def batch_report(rows: pd.DataFrame, base: pd.DataFrame, peers: pd.DataFrame) -> None:
+    """The batch mean 2-D error of every base row, drive x variant, with the peers' figures
+    of the same run beside it, and the per-variant summary of the batch figures."""
+    batch = rows[rows["setting"] == "base"].pivot(index="dataset", columns="variant",
+                                                  values="batch").reindex(base.index)
+    batch = batch.dropna()
+
+    def peer(d, name):
+        if (d, name) not in peers.index:
+            return ""
+        r = peers.loc[(d, name)]
+        return (f"{r['mean']:.2f} ({r['availability']:.0%})" if name == PEERS[0]
+                else f"{r['mean']:.2f}")
+
+    print(f"\nbatch mean 2-D error (m), base settings, {len(batch)} drives; the peers in "
+          "the same run (RTKLIB: share of the truth's epochs solved; libRSF: its online "
+          "estimate)\n")
+    table = [[d, *(f"{batch.loc[d, v]:.2f}" for v in batch.columns),
+              *(peer(d, n) for n in PEERS)] for d in batch.index]
+    table.append(["mean", *(f"{batch[v].mean():.2f}" for v in batch.columns), "", ""])
+    table.append(["drives worse than Gaussian",
+                  *(str(int((batch[v] > batch["gaussian"] + 1e-9).sum()))
+                    for v in batch.columns), "", ""])
+    print(markdown_table(table, ["drive", *batch.columns, *PEERS]))
+    print("\nper variant, batch, base settings\n")
+    print(markdown_table(variant_summary(batch), digits=2))
+
+
 def report(out: Path) -> None:
     rows = pd.DataFrame([json.loads(x) for x in out.read_text().splitlines() if x])
     rows = rows.drop_duplicates(["dataset", "variant", "setting"], keep="last")
+    peers = rows[rows["variant"].isin(PEERS)].set_index(["dataset", "variant"])
+    rows = rows[~rows["variant"].isin(PEERS)]
     base = rows[rows["setting"] == "base"].pivot(index="dataset", columns="variant",
                                                  values="mean")
     base = base.dropna()
@@ -156,6 +220,8 @@ def report(out: Path) -> None:
     print("\nper variant, base settings (best on: drives where it has the drive's lowest "
           "error, ties counted for each)\n")
     print(markdown_table(variant_summary(base), digits=2))
+    if "batch" in rows and rows["batch"].notna().any():
+        batch_report(rows, base, peers)
     full = rows[rows["dataset"].isin(base.index)].pivot(index="dataset",
                                                        columns=["setting", "variant"],
                                                        values="mean")
@@ -204,6 +270,8 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="a LocalizerSettings override under every setting (a candidate "
                          "default; keep its rows in their own --out)")
+    ap.add_argument("--batch", action="store_true", help="also solve the base rows in batch")
+    ap.add_argument("--peers", action="store_true", help="RTKLIB and libRSF rows per drive")
     ap.add_argument("--report", action="store_true", help="only print from --out")
     a = ap.parse_args(argv)
     out = Path(a.out).resolve()

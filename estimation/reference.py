@@ -24,7 +24,7 @@ from . import graph as G
 from .clock import init_clocks
 from .evaluation import ground_truth_at
 from .localizer import Localizer, LocalizerSettings
-from . import one_sided
+from . import one_sided, scaled_gauss_newton
 from .noise_models import EpochContext, FactorNoise, Kernel, PseudorangeNoise
 
 #: reference kernel -> the localizer's kernel name ('lower_cauchy': the one-sided Cauchy)
@@ -35,8 +35,8 @@ _KERNELS = {"cauchy": "cauchy", "huber": "huber", "gaussian": "gaussian",
 @dataclass
 class ReferenceSettings:
     """gt_sigma_m: position prior std at GT points; kernel/kernel_k: robust kernel on the
-    whitened residual; solver: 'batch' (LM) or 'incremental' (ISAM2 epoch by epoch, then the
-    full smoothed estimate)."""
+    whitened residual; solver: 'batch' (``scaled_gauss_newton``) or 'incremental' (ISAM2 epoch
+    by epoch, then the full smoothed estimate)."""
 
     gt_sigma_m: float = 0.05
     kernel: str = "cauchy"
@@ -157,9 +157,7 @@ def solve_reference(observations: pd.DataFrame, ground_truth: pd.DataFrame | Non
             g, v = epoch_graph(k)
             graph.push_back(g)
             values.insert(v)
-        p = gtsam.LevenbergMarquardtParams()
-        p.setMaxIterations(s.max_iterations)
-        est = gtsam.LevenbergMarquardtOptimizer(graph, values, p).optimize()
+        est = scaled_gauss_newton.optimize(graph, values, s.max_iterations).values
         ms_per_epoch = (time.perf_counter() - t_solve) * 1e3 / ep.n
     rows = []
     for k in range(ep.n):
