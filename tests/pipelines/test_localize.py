@@ -207,3 +207,37 @@ def test_a_benchmark_row_is_what_the_command_gives(tmp_path, capsys):
     assert bench["delayed"] == pytest.approx(
         out["sequences"]["overall"]["online_smoothed_err2d_mean_m"], abs=1e-9)
     assert bench["diverged"] == out["row"]["diverged_epochs"]
+
+
+def test_bench_default_reports_batch_beside_the_peers(tmp_path, capsys, monkeypatch):
+    """bench_default.py --report: the batch table holds every drive's batch figures, the
+    peers' rows of the same run beside them (RTKLIB with its share of epochs), and counts
+    the drives where a variant is worse than Gaussian in batch."""
+    from pathlib import Path
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[2] / "benchmarks"))
+    import bench_default
+
+    rows = [
+        {"dataset": "tst", "variant": "gaussian", "setting": "base", "mean": 4.0, "batch": 6.0,
+         "wall_s": 1.0},
+        {"dataset": "tst", "variant": "msm_vbi", "setting": "base", "mean": 3.0, "batch": 6.5,
+         "wall_s": 2.0},
+        {"dataset": "berlin", "variant": "gaussian", "setting": "base", "mean": 9.0,
+         "batch": 8.0, "wall_s": 1.0},
+        {"dataset": "berlin", "variant": "msm_vbi", "setting": "base", "mean": 6.0,
+         "batch": 3.5, "wall_s": 2.0},
+        {"dataset": "tst", "variant": "RTKLIB single point", "setting": "base", "mean": 8.36,
+         "availability": 0.436},
+        {"dataset": "berlin", "variant": "libRSF default", "setting": "base", "mean": 4.05},
+    ]
+    out = tmp_path / "runs.jsonl"
+    out.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert bench_default.main(["--report", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    batch = text.split("batch mean 2-D error")[1].split("per variant, batch")[0]
+    assert "| berlin | 8.00 | 3.50 |  | 4.05 |" in batch
+    assert "| tst | 6.00 | 6.50 | 8.36 (44%) |  |" in batch
+    assert "| drives worse than Gaussian | 0 | 1 |" in batch
+    assert "| mean | 7.00 | 5.00 |" in batch
+    assert "tst (6.50 / 6.00)" in text.split("per variant, batch")[1]
