@@ -245,10 +245,11 @@ def report(out: Path) -> None:
     first = {s: means[s][perturbed].idxmin() for s in SETTINGS}
     best = first["base"]
     flips = [s for s in SETTINGS if first[s] != best]
-    print(f"\nlowest base mean: {best} ({means['base'][best]:.2f} m)"
+    print(f"\nlowest base mean of the perturbed variants: {best} ({means['base'][best]:.2f} m)"
           + (f"; its ranking flips under {', '.join(flips)} (best there: "
              + ", ".join(f"{first[s]}" for s in flips) + "): not called best"
-             if flips else "; first under every perturbation: the default"))
+             if flips else "; first of them under every perturbation: the default's choice"
+             " among them"))
     if "cpu_ms" in rows:
         cpu = rows[rows["setting"] == "base"].groupby("variant")["cpu_ms"].agg(["median", "max"])
         print("\nCPU ms per epoch (base, over the drives): "
