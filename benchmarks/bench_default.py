@@ -38,7 +38,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from bench_mixtures import DATASETS, LIBRSF_FILES, bench_row, parse_settings, run_peer, run_rtklib
+from bench_mixtures import (DATASETS, LIBRSF_FILES, bench_row, librsf_runner, parse_settings,
+                            run_peer, run_rtklib)
 
 import gnss_outliers as go
 from gnss_outliers.estimation.settings import LocalizerSettings
@@ -123,8 +124,8 @@ def peer_rows(a, name: str, ds, have: set) -> list[dict]:
         if r is not None:
             rows.append({"dataset": name, "variant": PEERS[0], "setting": "base", **r})
     if name in LIBRSF_DRIVE and (name, PEERS[1], "base") not in have:
-        peer = Path(a.data).parent / "peers" / "librsf" / "run"
-        r = run_peer(peer, "default", Path(a.data), LIBRSF_DRIVE[name])
+        r = run_peer(librsf_runner(Path(a.data)), "default", Path(a.data),
+                     LIBRSF_DRIVE[name])
         if "error" in r:
             raise SystemExit(f"libRSF on {name}: {r['error']}")
         rows.append({"dataset": name, "variant": PEERS[1], "setting": "base", **r})

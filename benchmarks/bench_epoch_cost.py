@@ -23,7 +23,7 @@ import tempfile
 from pathlib import Path
 
 import gnss_outliers as go
-from bench_mixtures import run_peer
+from bench_mixtures import librsf_runner, run_peer
 from gnss_outliers.pipelines.reports import markdown_header, markdown_row
 
 #: drive -> catalog dataset; the Berlin file sets libRSF reads by the same drive names
@@ -47,7 +47,7 @@ def main() -> None:
     ap.add_argument("--peer", default=None)
     a = ap.parse_args()
     data_dir = Path(os.environ["GNSS_OUTLIERS_DATA"])
-    peer = Path(a.peer) if a.peer else data_dir.parent / "peers" / "librsf" / "run"
+    peer = librsf_runner(data_dir, a.peer)
     runs: dict[str, list[dict]] = {d: [] for d in DRIVES}
     peer_runs: dict[str, list[dict]] = {d: [] for d in PEER_DRIVES}
     for rep in range(a.repeats):

@@ -100,6 +100,11 @@ def run_rtklib(ds, data_dir: Path) -> dict | None:
             "availability": len(e) / max(covered, 1), "ms": 1e3 * wall / max(len(a), 1)}
 
 
+def librsf_runner(data_dir: Path, given: str | None = None) -> Path:
+    """libRSF's run script: ``given``, else ``<data dir>/../peers/librsf/run``."""
+    return Path(given) if given else Path(data_dir).parent / "peers" / "librsf" / "run"
+
+
 def run_peer(peer: Path, config: str, data_dir: Path, drive: str) -> dict:
     """libRSF's GNSS application on a drive's libRSF files: mean / p95 2-D error, ms/epoch."""
     folder, stem = LIBRSF_FILES[drive]
@@ -144,7 +149,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None, help="write the rows here")
     a = ap.parse_args(argv)
     data_dir = Path(a.data)
-    peer = Path(a.peer) if a.peer else data_dir.parent / "peers" / "librsf" / "run"
+    peer = librsf_runner(data_dir, a.peer)
     names = [n for n in a.drives.split(",") if n]
     overrides = parse_settings(a.set)
     rows = []

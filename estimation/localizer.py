@@ -5,8 +5,8 @@ variant (``variants.make_noise``). ``LocalizationProblem`` (``problem.py``) hold
 solver shares -- the epochs, the WLS start, the clocks, the odometry and the epoch step --
 and the solvers own the order of the steps: ``batch.py`` (Gauss-Newton with scaled columns
 over the whole sequence, ``scaled_gauss_newton.py``) and the online solvers of
-``registry.ONLINE_SOLVERS`` (``window.py``: the sliding window re-solved at every epoch; ``fixed_lag.py``: GTSAM's fixed-lag smoother), chosen by
-``LocalizerSettings.online_solver``.
+``registry.ONLINE_SOLVERS`` (``window.py``: the sliding window re-solved at every epoch;
+``fixed_lag.py``: GTSAM's fixed-lag smoother), chosen by ``LocalizerSettings.online_solver``.
 
 Per-satellite overrides for closed-loop strategies are read from optional observation columns:
 ``exclude`` (bool: leave the row out), ``sigma_scale`` (multiplies the a-priori sigma) and
