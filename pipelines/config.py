@@ -51,6 +51,9 @@ DEFAULT_WORKSPACE = "artifacts"
 CHECKOUT_DATA_DIR = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 CONSTELLATIONS = ("G", "R", "E", "C", "J")
+#: libyaml's safe loader where PyYAML was built with it (the same documents and marks, about
+#: ten times faster than the pure-Python one on the catalog): part of every command's start-up
+YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 
 def _check_model_refs(refs):
@@ -540,7 +543,7 @@ def load_yaml(ref: str | Path) -> tuple[dict, str]:
     """The mapping a YAML config holds and its label (see :func:`config_source`)."""
     text, label = config_source(ref)
     try:
-        raw = yaml.safe_load(text)
+        raw = yaml.load(text, Loader=YAML_LOADER)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" line {mark.line + 1}" if mark else ""
