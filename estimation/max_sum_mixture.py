@@ -80,45 +80,42 @@ class RowMixture:
         la = np.log(self.weights) - np.log(self.sds)
         return np.append(la, np.log(self.floor)) if self.floor > 0 else la
 
-    def parts(self, u):
-        """(u, e, ll): component errors e_k (the floor's: 0) and log a_k - e_k^2 / 2, the
-        unnormalised log-likelihood of each residual under each component (n, K[+1])."""
+    def parts_by_component(self, u):
+        """(u, e, ll) stored component-major, (K[+1], *u.shape): component errors e_k (the
+        floor's: 0) and log a_k - e_k^2 / 2, the unnormalised log-likelihood of each residual
+        under each component, every broadcast along the long residual axis."""
         u = np.asarray(u, np.float64)
-        e = (u[..., None] - self.means) / self.sds          # (n, K)
+        col = (-1,) + (1,) * u.ndim
+        e = (u[None] - self.means.reshape(col)) / self.sds.reshape(col)
         if self.floor > 0:
-            e = np.concatenate([e, np.zeros(e.shape[:-1] + (1,))], axis=-1)
-        ll = self.log_scaling - 0.5 * e * e
+            e = np.concatenate([e, np.zeros((1,) + u.shape)])
+        ll = self.log_scaling.reshape(col) - 0.5 * e * e
         return u, e, ll
+
+    def parts(self, u):
+        """``parts_by_component`` with the components last, (*u.shape, K[+1]): views."""
+        u, e, ll = self.parts_by_component(u)
+        return u, np.moveaxis(e, 0, -1), np.moveaxis(ll, 0, -1)
 
     def best(self, u, gaussian_only: bool = False) -> np.ndarray:
         """Index of the most likely component of each residual (K: the floor), or of the
         most likely Gaussian one."""
-        ll = self.parts(u)[2]
-        return np.argmax(ll[..., :self.n_components] if gaussian_only else ll, axis=-1)
+        ll = self.parts_by_component(u)[2]
+        return np.argmax(ll[:self.n_components] if gaussian_only else ll, axis=0)
 
     def nll(self, u) -> np.ndarray:
         """-log sum_k a_k exp(-e_k^2/2): the sum-mixture cost (msm) or -max_k of it (mm)."""
-        _, _, ll = self.parts(u)
-        mx = ll.max(axis=-1)
+        _, _, ll = self.parts_by_component(u)
+        mx = ll.max(axis=0)
         if self.kind == "mm":
             return -mx
-        return -(mx + np.log(np.exp(ll - mx[..., None]).sum(axis=-1)))
-
-    def _parts_by_component(self, u):
-        """``parts`` of a 1-D u stored component-major, (K[+1], n): the same values, with
-        every broadcast along the long residual axis."""
-        u = np.asarray(u, np.float64)
-        e = (u[None, :] - self.means[:, None]) / self.sds[:, None]
-        if self.floor > 0:
-            e = np.concatenate([e, np.zeros((1, e.shape[1]))])
-        ll = self.log_scaling[:, None] - 0.5 * e * e
-        return u, e, ll
+        return -(mx + np.log(sum_first_as_last(np.exp(ll - mx))))
 
     def rows(self, u) -> tuple[np.ndarray, np.ndarray]:
         """(e, de): the two factor rows (n, 2) of each residual and their derivatives d/du
         (computed component-major; sums over the components rounded as over the last axis
         of the (n, K) arrays, ``arrays.sum_first_as_last``)."""
-        u, e, ll = self._parts_by_component(u)
+        u, e, ll = self.parts_by_component(u)
         n = u.shape[0]
         i = np.arange(n)
         k = np.argmax(ll, axis=0)

@@ -60,27 +60,29 @@ class GMM1D:
         """Index of the component with the largest weight."""
         return int(np.argmax(self.weights))
 
-    def component_logpdf(self, x) -> np.ndarray:
-        """log(π_k N(x; μ_k, σ_k²)) for every x (rows) and component (columns)."""
-        x = np.asarray(x, dtype=float)[..., None]
-        return (np.log(self.weights) - 0.5 * (_LN_2PI + np.log(self.variances))
-                - 0.5 * (x - self.means) ** 2 / self.variances)
-
     def component_logpdf_by_component(self, x) -> np.ndarray:
-        """``component_logpdf`` of a 1-D x stored component-major (K, n): the same values."""
-        x = np.asarray(x, dtype=float)[None, :]
+        """log(π_k N(x; μ_k, σ_k²)) stored component-major: (K, *x.shape), every broadcast
+        along the long sample axis."""
+        x = np.asarray(x, dtype=float)
+        col = (-1,) + (1,) * x.ndim
         const = np.log(self.weights) - 0.5 * (_LN_2PI + np.log(self.variances))
-        return const[:, None] - 0.5 * (x - self.means[:, None]) ** 2 / self.variances[:, None]
+        return (const.reshape(col)
+                - 0.5 * (x[None] - self.means.reshape(col)) ** 2 / self.variances.reshape(col))
+
+    def component_logpdf(self, x) -> np.ndarray:
+        """The same values for every x (rows) and component (columns): a view of
+        ``component_logpdf_by_component``."""
+        return np.moveaxis(self.component_logpdf_by_component(x), 0, -1)
 
     def logpdf(self, x) -> np.ndarray:
         """Mixture log density at x (plug-in parameters)."""
-        lp = self.component_logpdf(x)
-        mx = lp.max(axis=-1, keepdims=True)
-        return (mx + np.log(np.exp(lp - mx).sum(axis=-1, keepdims=True)))[..., 0]
+        lp = self.component_logpdf_by_component(x)
+        mx = lp.max(axis=0)
+        return mx + np.log(sum_first_as_last(np.exp(lp - mx)))
 
     def most_likely(self, x) -> np.ndarray:
         """Index of the component maximising π_k N(x; μ_k, σ_k²) (the max-mixture choice)."""
-        return np.argmax(self.component_logpdf(x), axis=-1)
+        return np.argmax(self.component_logpdf_by_component(x), axis=0)
 
     def with_component(self, weight: float, mean: float, variance: float) -> GMM1D:
         """This posterior with one more (free) component of the given weight, mean and
