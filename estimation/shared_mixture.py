@@ -78,7 +78,11 @@ class SharedMixtureSettings:
     #: tests merges, so near-identical components do not pile up)
     warm_max_iter: int = 3
     alpha0: float = 1e-2
-    min_sd: float = 0.3
+    #: floor of the components' standard deviations (whitened units, or metres): 0.4, the
+    #: lowest mean of ``msm_vbi`` over the 22 drives of the default's choice among 0.3-1.0
+    #: (0.35-0.7 leave it worse than Gaussian on no drive, 0.3 on Mongkok NovAtel);
+    #: ``docs/localizer.md`` "A floor on the components' sigmas"
+    min_sd: float = 0.4
     #: merge two components when one Gaussian explains them to within this BIC-like penalty
     #: per log-sample (``vbgmm.VBGMM.merge_penalty``; 0: only when one explains them better)
     merge_penalty: float = 1.5
