@@ -44,6 +44,25 @@ def test_vb_em_recovers_a_planted_skewed_three_component_mixture():
     np.testing.assert_allclose(rows.means, fit.means)
 
 
+def test_component_sigmas_are_floored_at_the_settings_floor():
+    """Residuals tighter than the a-priori sigma (a NovAtel's line of sight, about 0.2
+    sigma): the fit follows them, the factor rows do not go below ``min_sd`` (0.4 by
+    default), and a lower floor lets them."""
+    rng = np.random.default_rng(3)
+    u = rng.normal(0.0, 0.2, 3000)
+    assert SharedMixtureSettings().min_sd == 0.4
+    for floor in (None, 0.1):
+        s = SharedMixtureSettings() if floor is None else SharedMixtureSettings(min_sd=floor)
+        sm = SharedMixture(s)
+        sm.set_window(np.full(u.size, "G"), u, np.ones(u.size))
+        sm.refresh()
+        fit, rows = sm.fit_of(POOLED), sm.mixture(POOLED)
+        heavy = int(np.argmax(fit.weights))
+        assert abs(np.sqrt(fit.variances[heavy]) - 0.2) < 0.02
+        assert rows.sds.min() >= s.min_sd - 1e-12
+        assert abs(rows.sds[heavy] - max(0.2, s.min_sd)) < 0.02
+
+
 def test_incremental_refits_grow_and_cap_the_components():
     rng = np.random.default_rng(1)
     s = SharedMixtureSettings(max_components=4, new_component_every=2, min_samples=50)
