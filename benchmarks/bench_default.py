@@ -3,7 +3,7 @@ seeds of each generated drive, and the ranking under perturbations of the settin
 
 Usage: python benchmarks/bench_default.py [--data DIR] [--variants ...] [--perturbed ...]
        [--drives ...] [--generated PRESETS] [--seeds 1,11,21] [--shard I/N]
-       [--set NAME=VALUE ...] [--batch] [--peers]
+       [--set NAME=VALUE ...] [--noise VARIANT.NAME=VALUE ...] [--batch] [--peers]
        [--out runs.jsonl] [--report]
 
 Every row is ``gnss_outliers.localize(DATASET, VARIANT, settings=...)`` -- what
@@ -72,6 +72,8 @@ SETTINGS = {
 
 def seeded_catalog(presets: list[str], seeds: list[int]) -> str:
     """A catalog of the generated drives, one entry per preset and seed (600 s at 1 Hz)."""
+    if not presets:
+        return "datasets: {}\n"  # no generated drive (--generated ''): an empty catalog
     lines = ["datasets:"]
     for preset in presets:
         for seed in seeds:
@@ -100,6 +102,7 @@ def run(a, drives: list[str], catalog: Path) -> None:
     perturbed = [v for v in a.perturbed.split(",") if v and v in variants]
     workspace = out.parent / f"workspace_{shard}"
     overrides = parse_settings(a.set)
+    noise = noise_settings(a.noise)
     # every drive's base rows first (the comparison with Gaussian), then the perturbations
     phases = ((["base"], variants), ([s for s in SETTINGS if s != "base"], perturbed))
     for settings, phase_variants in phases:
@@ -107,7 +110,7 @@ def run(a, drives: list[str], catalog: Path) -> None:
             jobs = [(v, s) for s in settings for v in phase_variants
                     if (name, v, s) not in have]
             if jobs:
-                run_drive(a, name, jobs, catalog, workspace, out, overrides)
+                run_drive(a, name, jobs, catalog, workspace, out, overrides, noise)
 
 
 PEERS = ("RTKLIB single point", "libRSF default")
@@ -132,8 +135,19 @@ def peer_rows(a, name: str, ds, have: set) -> list[dict]:
     return rows
 
 
+def noise_settings(pairs: list[str]) -> dict[str, dict]:
+    """``VARIANT.NAME=VALUE`` noise-model parameters -> {variant: {name: value}}."""
+    out: dict[str, dict] = {}
+    for key, value in parse_settings(pairs).items():
+        variant, dot, name = key.partition(".")
+        if not (dot and variant and name):
+            raise SystemExit(f"--noise {key}: expected VARIANT.NAME=VALUE")
+        out.setdefault(variant, {})[name] = value
+    return out
+
+
 def run_drive(a, name: str, jobs: list[tuple[str, str]], catalog: Path, workspace: Path,
-              out: Path, overrides: dict) -> None:
+              out: Path, overrides: dict, noise: dict[str, dict]) -> None:
     ds = go.load_dataset(name, catalog=str(catalog), data_dir=a.data, workspace=workspace)
     if a.peers:
         for row in peer_rows(a, name, ds, done_keys(out)):
@@ -143,7 +157,7 @@ def run_drive(a, name: str, jobs: list[tuple[str, str]], catalog: Path, workspac
     for v, s in jobs:
         t0 = time.perf_counter()
         res = go.localize(ds, v, settings={**overrides, **SETTINGS[s]},
-                          batch=a.batch and s == "base")
+                          noise_settings=noise.get(v), batch=a.batch and s == "base")
         row = {**bench_row(name, v, res.summary), "setting": s,
                "wall_s": time.perf_counter() - t0}
         with out.open("a") as f:
@@ -272,6 +286,9 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="a LocalizerSettings override under every setting (a candidate "
                          "default; keep its rows in their own --out)")
+    ap.add_argument("--noise", action="append", default=[], metavar="VARIANT.NAME=VALUE",
+                    help="a parameter of a variant's noise model (stages.localize.noise), e.g. "
+                         "msm_vbi.min_sd=0.5 (a candidate default; its rows in their own --out)")
     ap.add_argument("--batch", action="store_true", help="also solve the base rows in batch")
     ap.add_argument("--peers", action="store_true", help="RTKLIB and libRSF rows per drive")
     ap.add_argument("--report", action="store_true", help="only print from --out")

@@ -329,7 +329,7 @@ class LocalizationResult:
 def localize(dataset: Dataset | str, variant: str = DEFAULT_VARIANT, model=None,
              strategy: str | None = None, *, predictions: str | Path | None = None,
              online: bool = True, batch: bool = False, settings: dict | None = None,
-             strategy_settings: dict | None = None,
+             strategy_settings: dict | None = None, noise_settings: dict | None = None,
              out: str | Path | None = None, force: bool = False) -> LocalizationResult:
     """Run localizer ``variant`` (``gaussian``, ``cauchy_95``, ``lcauchy_50``, a mixture, ...)
     on ``dataset``; with ``model`` (a fitted model or any model reference, e.g.
@@ -337,7 +337,9 @@ def localize(dataset: Dataset | str, variant: str = DEFAULT_VARIANT, model=None,
     applies ``strategy`` (``exclude`` when not given; ``inflate``, ``correct``, ``prior``).
     ``settings`` override LocalizerSettings by name (``odometry_noise.FIELD`` for a field of
     its odometry noise), ``strategy_settings`` StrategySettings
-    (e.g. ``{"threshold": 0.6, "missing": "exclude"}``); ``online=False`` solves in batch,
+    (e.g. ``{"threshold": 0.6, "missing": "exclude"}``), ``noise_settings`` the parameters of
+    the variant's noise model (e.g. ``{"min_sd": 0.5}`` for ``msm_vbi``; config:
+    ``stages.localize.noise``); ``online=False`` solves in batch,
     ``batch=True`` (online) solves in batch too (the summary's ``err2d_*`` fields).
     Without ``variant``: the registry's ``DEFAULT_VARIANT``. Every name (dataset, variant,
     strategy, model reference) is checked before any work."""
@@ -350,7 +352,9 @@ def localize(dataset: Dataset | str, variant: str = DEFAULT_VARIANT, model=None,
     loc_cfg = loc.model_copy(
         update={"online": online, "batch": bool(batch and online),
                 "localizer": {**loc.localizer, **(settings or {})},
-                "strategy": {**loc.strategy, **(strategy_settings or {})}})
+                "strategy": {**loc.strategy, **(strategy_settings or {})},
+                "noise": {**loc.noise,
+                          variant: {**loc.noise.get(variant, {}), **(noise_settings or {})}}})
     cfg = ctx.config.model_copy(update={"stages": ctx.config.stages.model_copy(
         update={"localize": loc_cfg})})
     cfg = ExperimentConfig.model_validate(cfg.model_dump(mode="json"))

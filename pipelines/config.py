@@ -348,6 +348,11 @@ class LocalizeStage(_Strict):
     strategy: dict[str, float | int | bool | str | None] = Field(
         default_factory=dict, description="closed loop: StrategySettings overrides, e.g. "
         "threshold, min_sats, missing (what a pseudorange without a prediction gets)")
+    noise: dict[str, dict[str, float | int | bool | str | None]] = Field(
+        default_factory=dict, description="per variant, parameters of its noise model's "
+        "factory, e.g. {msm_vbi: {min_sd: 0.5}} (the self-tuning mixtures take every "
+        "SharedMixtureSettings field; a parameter the factory does not take is refused "
+        "before any work)")
     models: tuple[str, ...] = Field(
         (), description="closed loop: model references (pretrained:NAME, an artifact folder, "
         "models:/NAME@ALIAS) run with every strategy beside the trained models, grouped by "
@@ -376,6 +381,12 @@ class LocalizeStage(_Strict):
     @classmethod
     def _model_references(cls, v):
         return _check_model_refs(v)
+
+    @field_validator("noise")
+    @classmethod
+    def _noise_of_known_variants(cls, v):
+        _only_known(tuple(v), registry.VARIANT_NAMES, "variant(s) in stages.localize.noise")
+        return v
 
     @field_validator("localizer")
     @classmethod

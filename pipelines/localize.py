@@ -177,6 +177,17 @@ def _localizer_settings(cfg: ExperimentConfig):
         raise ConfigError(f"stages.localize.localizer: {exc}") from None
 
 
+def variant_noise(cfg: ExperimentConfig, variant: str, strategy: str | None = None):
+    """The noise model of ``variant`` (under ``strategy``), built with its parameters from
+    ``stages.localize.noise[variant]``; one its factory does not take is a ConfigError."""
+    params = cfg.stages.localize.noise.get(variant, {})
+    try:
+        return strategies.make_strategy_noise(variant, strategy, strategy_settings(cfg),
+                                              **params)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"stages.localize.noise.{variant}: {exc}") from None
+
+
 def strategy_settings(cfg: ExperimentConfig):
     """StrategySettings from the config (``stages.localize.strategy`` overrides by name)."""
     try:
@@ -244,7 +255,7 @@ def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResul
         pred_info["rows_predicted"] = int(len(preds))
         pred_info["mean_p_nlos"] = float(preds["p_nlos"].mean()) if len(preds) else float("nan")
     st = strategy_settings(cfg)
-    noise = strategies.make_strategy_noise(job.variant, job.strategy, st)
+    noise = variant_noise(cfg, job.variant, job.strategy)
     adjust = None
     if preds is not None:
 
@@ -344,18 +355,21 @@ def localize(ctx: DatasetContext, job: LocalizeJob) -> StageResult:
         raise ConfigError(f"unknown strategy '{job.strategy}'; valid: "
                           f"{', '.join(registry.STRATEGY_NAMES)}")
     _localizer_settings(cfg)
-    strategy_settings(cfg)
+    variant_noise(cfg, job.variant, job.strategy)
     ing_res = ingest(ctx)
     artifact = resolve_model(ctx.pipeline, job.model) if job.model else None
     key = {"ingest": stage_digest(ing_res), "variant": job.variant, "strategy": job.strategy,
            "localize": cfg.stages.localize.model_dump(mode="json",
                                                       exclude={"datasets", "variants",
                                                                "strategies", "strategy_base",
-                                                               "prior_base"}),
+                                                               "prior_base", "noise"}),
            "elevation_mask": cfg.stages.ingest.elevation_mask_deg,
            "model": artifact.digest if artifact else None,
            "predictions": sha256_file(job.predictions) if job.predictions else None,
            "scope": job.scope, "label": job.label}
+    params = cfg.stages.localize.noise.get(job.variant)
+    if params:  # only this variant's parameters (none: the key as before the field)
+        key["noise"] = dict(sorted(params.items()))
     if job.scope == "heldout":
         key["split"] = list(cfg.stages.train.split)
         key["features"] = stage_digest(features(ctx))

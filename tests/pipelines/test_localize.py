@@ -114,7 +114,9 @@ def test_strategy_without_predictions_is_a_config_error(cfg_path, capsys):
 @pytest.mark.parametrize("block,message", [
     ("strategy: {treshold: 0.6}", "unknown strategy setting(s) ['treshold']"),
     ("strategy: {missing: guess}", "missing must be one of base, los, exclude, error"),
-    ("localizer: {window_s: -1.0}", "window_s must be > 0 s")])
+    ("localizer: {window_s: -1.0}", "window_s must be > 0 s"),
+    ("noise: {gaussian: {min_sd: 0.5}}", "stages.localize.noise.gaussian: GaussianNoise()"),
+    ("noise: {nope: {min_sd: 0.5}}", "unknown variant(s) in stages.localize.noise ['nope']")])
 def test_a_bad_setting_is_refused_before_any_work(cfg_path, capsys, block, message):
     bad = cfg_path.parent / "exp_bad.yaml"
     bad.write_text(cfg_path.read_text().replace(
@@ -207,6 +209,33 @@ def test_a_benchmark_row_is_what_the_command_gives(tmp_path, capsys):
     assert bench["delayed"] == pytest.approx(
         out["sequences"]["overall"]["online_smoothed_err2d_mean_m"], abs=1e-9)
     assert bench["diverged"] == out["row"]["diverged_epochs"]
+
+
+def test_noise_settings_reach_the_variant_and_its_cache_key(tmp_path):
+    """``noise_settings`` (config: ``stages.localize.noise``) build the variant's noise model
+    with them: another run, not the cached one, and another trajectory; an unknown
+    parameter is refused by name."""
+    import gnss_outliers as go
+    from gnss_outliers.pipelines.errors import ConfigError
+    from gnss_outliers.pipelines.localize import variant_noise
+
+    catalog = tmp_path / "catalog.yaml"
+    catalog.write_text(SHORT_CATALOG)
+    ds = go.load_dataset("synthetic_short", catalog=str(catalog), workspace=tmp_path / "ws")
+    base = go.localize(ds, "msm_vbi", settings={"online_warmup_s": 5.0})
+    wide = go.localize(ds, "msm_vbi", settings={"online_warmup_s": 5.0},
+                       noise_settings={"min_sd": 3.0})
+    assert not wide.cached
+    assert wide.summary["row"]["err2d_mean_m"] != base.summary["row"]["err2d_mean_m"]
+    again = go.localize(ds, "msm_vbi", settings={"online_warmup_s": 5.0},
+                        noise_settings={"min_sd": 3.0})
+    assert again.cached
+    cfg = ds.context.config
+    loc = cfg.stages.localize.model_copy(update={"noise": {"msm_vbi": {"min_sd": 3.0}}})
+    cfg = cfg.model_copy(update={"stages": cfg.stages.model_copy(update={"localize": loc})})
+    assert variant_noise(cfg, "msm_vbi").settings.min_sd == 3.0
+    with pytest.raises(ConfigError, match=r"noise\.msm_vbi: .*unknown parameter.*'min_sdd'"):
+        go.localize(ds, "msm_vbi", noise_settings={"min_sdd": 3.0})
 
 
 def test_bench_default_reports_batch_beside_the_peers(tmp_path, capsys, monkeypatch):
