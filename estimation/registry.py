@@ -137,10 +137,10 @@ MIXTURE_VARIANTS = tuple(n for n, v in NOISE_VARIANTS.items() if v.family == "mi
 
 #: the variant ``gnss_outliers.localize`` and ``gnss-outliers localize`` run without one: the
 #: lowest mean online 2-D error over every drive with ground truth (13 real, three seeds of
-#: each of the three generated drives) and the lowest worst case under the perturbations of
-#: the window length and the heading and clock noise (x0.5, x2), first under five of the six
-#: (``mm_vbi`` under the 60-s window); ``benchmarks/bench_default.py``, ``docs/localizer.md``
-#: "The default variant" and "A floor on the components' sigmas"
+#: each of the three generated drives), first again under every perturbation of the window
+#: length and the heading and clock noise (x0.5, x2), each self-tuning mixture at its own
+#: floor (``variants.MIXTURE_MIN_SD``); ``benchmarks/bench_default.py``,
+#: ``docs/localizer.md`` "The default variant" and "A floor on the components' sigmas"
 DEFAULT_VARIANT = "msm_vbi"
 
 

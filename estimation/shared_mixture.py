@@ -80,7 +80,8 @@ class SharedMixtureSettings:
     alpha0: float = 1e-2
     #: floor of the components' standard deviations (whitened units, or metres): 0.4, the
     #: lowest mean of ``msm_vbi`` over the 22 drives of the default's choice among 0.3-1.0
-    #: (0.35-0.7 leave it worse than Gaussian on no drive, 0.3 on Mongkok NovAtel);
+    #: (0.35-0.7 leave it worse than Gaussian on no drive, 0.3 on Mongkok NovAtel); the
+    #: variants set theirs (``variants.MIXTURE_MIN_SD``: ``mm_vbi`` 0.6);
     #: ``docs/localizer.md`` "A floor on the components' sigmas"
     min_sd: float = 0.4
     #: merge two components when one Gaussian explains them to within this BIC-like penalty

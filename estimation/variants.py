@@ -22,6 +22,11 @@ from .shared_mixture import SelfTuningMixtureNoise, SharedMixtureSettings
 
 #: the static variant the self-tuning mixtures use before their first fit
 DEFAULT_MIXTURE_FALLBACK = "lcauchy_50"
+#: the floor of the components' sigmas (``SharedMixtureSettings.min_sd``) per kind: each the
+#: lowest mean of its variant over the 22 drives of the default's choice in a sweep, inside a
+#: plateau where it is worse than Gaussian on no drive (msm 0.35-0.7, mm 0.5-0.7;
+#: ``docs/localizer.md`` "A floor on the components' sigmas")
+MIXTURE_MIN_SD = {"msm": 0.4, "mm": 0.6}
 
 
 def make_noise(name: str, **params) -> PseudorangeNoise:
@@ -43,7 +48,9 @@ def self_tuning_mixture(kind: str, fallback: str = DEFAULT_MIXTURE_FALLBACK,
     if bad:
         raise TypeError(f"{kind}_vbi: unknown parameter(s) {bad}; known: fallback, "
                         f"{sorted(known)}")
+    params = {"min_sd": MIXTURE_MIN_SD[kind], **params}
     return SelfTuningMixtureNoise(make_noise(fallback), SharedMixtureSettings(kind=kind, **params))
 
 
-__all__ = ["make_noise", "self_tuning_mixture", "VARIANT_NAMES", "DEFAULT_MIXTURE_FALLBACK"]
+__all__ = ["make_noise", "self_tuning_mixture", "VARIANT_NAMES", "DEFAULT_MIXTURE_FALLBACK",
+           "MIXTURE_MIN_SD"]

@@ -63,6 +63,13 @@ def test_component_sigmas_are_floored_at_the_settings_floor():
         assert abs(rows.sds[heavy] - max(0.2, s.min_sd)) < 0.02
 
 
+def test_each_self_tuning_variant_has_its_floor_and_a_caller_can_set_another():
+    from gnss_outliers.estimation.variants import MIXTURE_MIN_SD
+    assert make_noise("msm_vbi").settings.min_sd == MIXTURE_MIN_SD["msm"] == 0.4
+    assert make_noise("mm_vbi").settings.min_sd == MIXTURE_MIN_SD["mm"] == 0.6
+    assert make_noise("mm_vbi", min_sd=0.3).settings.min_sd == 0.3
+
+
 def test_incremental_refits_grow_and_cap_the_components():
     rng = np.random.default_rng(1)
     s = SharedMixtureSettings(max_components=4, new_component_every=2, min_samples=50)
