@@ -13,7 +13,7 @@ from gnss_outliers.estimation.evaluation import add_errors
 from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
 from gnss_outliers.estimation.noise_models import EpochContext
 from gnss_outliers.estimation.shared_mixture import POOLED, SharedMixture, SharedMixtureSettings
-from gnss_outliers.estimation.variants import make_noise
+from gnss_outliers.estimation.variants import MIXTURE_MIN_SD, make_noise
 
 PLANTED = {"weights": np.array([0.6, 0.3, 0.1]), "means": np.array([0.0, 3.0, 15.0]),
            "sds": np.array([1.0, 2.0, 6.0])}
@@ -64,7 +64,6 @@ def test_component_sigmas_are_floored_at_the_settings_floor():
 
 
 def test_each_self_tuning_variant_has_its_floor_and_a_caller_can_set_another():
-    from gnss_outliers.estimation.variants import MIXTURE_MIN_SD
     assert make_noise("msm_vbi").settings.min_sd == MIXTURE_MIN_SD["msm"] == 0.4
     assert make_noise("mm_vbi").settings.min_sd == MIXTURE_MIN_SD["mm"] == 0.6
     assert make_noise("mm_vbi", min_sd=0.3).settings.min_sd == 0.3
