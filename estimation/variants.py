@@ -22,11 +22,11 @@ from .shared_mixture import SelfTuningMixtureNoise, SharedMixtureSettings
 
 #: the static variant the self-tuning mixtures use before their first fit
 DEFAULT_MIXTURE_FALLBACK = "lcauchy_50"
-#: the floor of the components' sigmas (``SharedMixtureSettings.min_sd``) per kind: each the
-#: lowest mean of its variant over the 22 drives of the default's choice in a sweep, inside a
-#: plateau where it is worse than Gaussian on no drive (msm 0.35-0.7, mm 0.5-0.7;
+#: the floor of the components' sigmas per kind: each the lowest mean of its variant over the
+#: 22 drives of the default's choice in a sweep, inside a plateau where it is worse than
+#: Gaussian on no drive (msm 0.35-0.7: the settings' own default; mm 0.5-0.7;
 #: ``docs/localizer.md`` "A floor on the components' sigmas")
-MIXTURE_MIN_SD = {"msm": 0.4, "mm": 0.6}
+MIXTURE_MIN_SD = {"msm": SharedMixtureSettings.min_sd, "mm": 0.6}
 
 
 def make_noise(name: str, **params) -> PseudorangeNoise:
