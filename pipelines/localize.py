@@ -230,7 +230,7 @@ def table_row(block: dict, mode: str) -> dict:
 
 
 def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResult,
-                      artifact: Artifact | None) -> StageOutput:
+                      artifact: Artifact | None, noise) -> StageOutput:
     cfg = ctx.cfg
     obs = ing_res.table("observations", S.OBSERVATIONS)
     outs = ing_res.manifest["outputs"]
@@ -255,7 +255,6 @@ def _localize_compute(ctx: DatasetContext, job: LocalizeJob, ing_res: StageResul
         pred_info["rows_predicted"] = int(len(preds))
         pred_info["mean_p_nlos"] = float(preds["p_nlos"].mean()) if len(preds) else float("nan")
     st = strategy_settings(cfg)
-    noise = variant_noise(cfg, job.variant, job.strategy)
     adjust = None
     if preds is not None:
 
@@ -355,7 +354,7 @@ def localize(ctx: DatasetContext, job: LocalizeJob) -> StageResult:
         raise ConfigError(f"unknown strategy '{job.strategy}'; valid: "
                           f"{', '.join(registry.STRATEGY_NAMES)}")
     _localizer_settings(cfg)
-    variant_noise(cfg, job.variant, job.strategy)
+    noise = variant_noise(cfg, job.variant, job.strategy)  # built once, refused before work
     ing_res = ingest(ctx)
     artifact = resolve_model(ctx.pipeline, job.model) if job.model else None
     key = {"ingest": stage_digest(ing_res), "variant": job.variant, "strategy": job.strategy,
@@ -374,7 +373,7 @@ def localize(ctx: DatasetContext, job: LocalizeJob) -> StageResult:
         key["split"] = list(cfg.stages.train.split)
         key["features"] = stage_digest(features(ctx))
     return run_stage("localize", job_dir(ctx.pipeline, job), key,
-                     lambda: _localize_compute(ctx, job, ing_res, artifact),
+                     lambda: _localize_compute(ctx, job, ing_res, artifact, noise),
                      force=ctx.forced("localize"), provenance={"dataset": ctx.name})
 
 
