@@ -137,7 +137,7 @@ def pixel5(d: Path) -> None:
     settings = IngestSettings(preprocess=PreprocessSettings(constellations=("G",)))
     print("\nPixel 5: heights (median over the drive, m above the WGS-84 ellipsoid)")
     for th in ("gsdc", "span"):
-        r = spec.load()(files, spec.resolve_options({"truth_height": th}), settings)
+        r = spec.load()(files, spec.resolve_options({"truth_height": th}), settings).frames()
         w = r.wls[r.wls["ok"]]
         h_wls = np.median(ecef_to_geodetic(w[["x_m", "y_m", "z_m"]].to_numpy())[2])
         h_gt = np.median(ecef_to_geodetic(r.ground_truth[["x_m", "y_m", "z_m"]].to_numpy())[2])

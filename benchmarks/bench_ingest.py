@@ -48,7 +48,7 @@ def main() -> None:
     for k, v in best.items():
         print(f"  {k:<11s} {1e3 * v:8.1f} ms")
     print(f"  total       {1e3 * total:8.1f} ms  ->  {n / total:,.0f} sat-epochs/s")
-    print(f"  RINEX obs parse alone: {len(raw.table) / best['read_obs']:,.0f} records/s")
+    print(f"  RINEX obs parse alone: {len(raw.data) / best['read_obs']:,.0f} records/s")
     print(f"  peak traced Python memory (one run): {peak / 2**20:.1f} MiB; "
           f"process max RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
 

@@ -100,7 +100,7 @@ def breakdown(root: Path, model: Path) -> None:
     obs, _ = step("satellites, first WLS, atmosphere", preprocess_rinex, raw, nav,
                   settings.preprocess, settings.wls)
     res = step("robust WLS, residuals", finish_ingest, obs, None, None, settings, {},
-               raw.header.get("approx_xyz"))
+               raw.header.get("approx_xyz")).frames()
     del raw, obs
     ap = ArtifactPredictor(model)
     preds = step("model_predictions (features, model, frame)", model_predictions, model,

@@ -40,7 +40,7 @@ def load_tst(data_dir: Path, constellations=("G", "C")):
     d = data_dir / "urbannav_hk_tst_20190428"
     raw = read_rinex_obs(d / "COM3_190428_124409.obs", constellations=constellations)
     nav = read_rinex_nav([d / "hksc1180.19n", d / "hksc1180.19b"])
-    obs, _ = preprocess_rinex(raw, nav, PreprocessSettings(constellations=constellations))
+    obs = preprocess_rinex(raw, nav, PreprocessSettings(constellations=constellations))[0].frame()
     wls, obs = solve_wls(obs)
     gt = read_urbannav_gt(d / "groundTruth_TST.csv")
     return obs, gt, None, wls

@@ -11,8 +11,8 @@ already holds the relativistic term.
 from __future__ import annotations
 
 import numpy as np
-import pandas as pd
 
+from .columns import str_array
 from .constants import (F_REL_BDS, F_REL_GAL, F_REL_GPS, GM_BDS, GM_GAL, GM_GPS,
                         OMEGA_E_BDS_RADPS, OMEGA_E_RADPS)
 from typing import TYPE_CHECKING
@@ -31,7 +31,7 @@ MAX_AGE_S = {"G": 4 * 3600.0, "J": 4 * 3600.0, "C": 4 * 3600.0, "E": 4 * 3600.0,
 
 def _per_satellite(sv_ids, test) -> np.ndarray:
     """``test(str(sv))`` for each satellite id, evaluated once per distinct id."""
-    codes, uniques = pd.factorize(np.asarray(sv_ids, dtype=object), use_na_sentinel=False)
+    uniques, codes = np.unique(str_array(sv_ids), return_inverse=True)
     if not len(uniques):
         return np.zeros(len(codes), dtype=bool)
     return np.array([test(str(s)) for s in uniques], dtype=bool)[codes]
@@ -47,14 +47,14 @@ def _is_glonass(sv_ids: np.ndarray) -> np.ndarray:
 
 
 def select_ephemeris(eph: NavData, sv_ids, t_gps_s, max_age_s: dict | None = None) -> np.ndarray:
-    """Row index into ``eph.table`` (``eph.glonass`` for GLONASS satellites) of the healthy
-    record with toe nearest ``t_gps_s`` per query; -1 where the satellite has none within
-    ``max_age_s[gnss]`` (defaults in ``MAX_AGE_S``)."""
-    sv_ids = np.asarray(sv_ids, dtype=object)
+    """Row index into ``eph.kepler_records`` (``eph.glonass_records`` for GLONASS satellites)
+    of the healthy record with toe nearest ``t_gps_s`` per query; -1 where the satellite has
+    none within ``max_age_s[gnss]`` (defaults in ``MAX_AGE_S``)."""
+    sv_ids = str_array(sv_ids)
     t = np.asarray(t_gps_s, dtype=np.float64)
     out = np.full(len(sv_ids), -1, dtype=np.int64)
     is_r = _is_glonass(sv_ids)
-    for tab, sel in ((eph.table, ~is_r), (eph.glonass, is_r)):
+    for tab, sel in ((eph.kepler_records, ~is_r), (eph.glonass_records, is_r)):
         if sel.any():
             out[sel] = _select_rows(tab, sv_ids[sel], t[sel], max_age_s)
     return out
@@ -65,11 +65,11 @@ def _select_rows(tab, sv_ids: np.ndarray, t: np.ndarray, max_age_s: dict | None)
     out = np.full(len(sv_ids), -1, dtype=np.int64)
     if len(tab) == 0 or len(sv_ids) == 0:
         return out
-    healthy = tab["healthy"].to_numpy()
-    toe = tab["toe_gps_s"].to_numpy()
-    tab_sv = tab["sv_id"].to_numpy()
+    healthy = tab["healthy"]
+    toe = tab["toe_gps_s"]
+    tab_sv = tab["sv_id"]
     groups = {s: np.flatnonzero((tab_sv == s) & healthy) for s in np.unique(tab_sv)}
-    q_inv, q_codes = pd.factorize(sv_ids)
+    q_codes, q_inv = np.unique(str_array(sv_ids), return_inverse=True)
     by_sv = np.argsort(q_inv, kind="stable")
     bounds = np.searchsorted(q_inv[by_sv], np.arange(len(q_codes) + 1))
     for k, s in enumerate(q_codes):
@@ -149,13 +149,13 @@ def _agree_with_a_neighbour(sv: np.ndarray, toe: np.ndarray, window_s: float,
 
 def consistent_kepler_records(table, window_s: float = 4 * 3600.0,
                               tolerance_m: float = 1000.0) -> np.ndarray:
-    """Which Keplerian records (rows of ``NavData.table``) fit their satellite's orbit as its
+    """Which Keplerian records (rows of ``NavData.kepler_records``) fit their satellite's orbit as its
     neighbouring records give it (see :func:`_agree_with_a_neighbour`). Merged broadcast
     files carry strays: on 2016-06-06 a record labelled G14 with sqrt(A) = 6493 m^1/2 (a
     QZSS orbit), healthy; good neighbours agree to metres."""
-    sv = table["sv_id"].to_numpy()
-    p = {k: table[k].to_numpy(dtype=np.float64) for k in _PARAMS}
-    gnss = table["gnss"].to_numpy()
+    sv = np.asarray(table["sv_id"])
+    p = {k: np.asarray(table[k], dtype=np.float64) for k in _PARAMS}
+    gnss = np.asarray(table["gnss"])
     geo = is_bds_geo(sv)
 
     def position_at(rows, t):
@@ -167,18 +167,18 @@ def consistent_kepler_records(table, window_s: float = 4 * 3600.0,
 
 def consistent_glonass_records(table, window_s: float = 3600.0,
                                tolerance_m: float = 1000.0) -> np.ndarray:
-    """Which GLONASS records (rows of ``NavData.glonass``) fit their satellite's orbit: each
+    """Which GLONASS records (rows of ``NavData.glonass_records``) fit their satellite's orbit: each
     state integrated to its neighbours' t_b (see :func:`_agree_with_a_neighbour`). Merged
     broadcast files carry copies of a state vector under a wrong epoch (17 s or 15 min off:
     tens to thousands of km); consecutive good records agree to tens of metres."""
-    state = table[list(_GLONASS_STATE)].to_numpy(dtype=np.float64)
-    acc = table[list(_GLONASS_ACC)].to_numpy(dtype=np.float64)
-    toe = table["toe_gps_s"].to_numpy(dtype=np.float64)
+    state = np.column_stack([np.asarray(table[k], dtype=np.float64) for k in _GLONASS_STATE])
+    acc = np.column_stack([np.asarray(table[k], dtype=np.float64) for k in _GLONASS_ACC])
+    toe = np.asarray(table["toe_gps_s"], dtype=np.float64)
 
     def position_at(rows, t):
         return integrate_glonass(state[rows], acc[rows], t - toe[rows])[:, :3]
 
-    return _agree_with_a_neighbour(table["sv_id"].to_numpy(), toe, window_s, tolerance_m,
+    return _agree_with_a_neighbour(np.asarray(table["sv_id"]), toe, window_s, tolerance_m,
                                    position_at)
 
 
@@ -192,7 +192,7 @@ def satellite_states(eph: NavData, sv_ids, t_tx_gps_s, max_age_s: dict | None = 
     the maximum age are NaN. ``velocity=False`` leaves the Keplerian velocities NaN (two of
     the three orbit evaluations; positions and clocks are the same).
     """
-    sv_ids = np.asarray(sv_ids, dtype=object)
+    sv_ids = str_array(sv_ids)
     t = np.asarray(t_tx_gps_s, dtype=np.float64)
     n = len(sv_ids)
     pos = np.full((n, 3), np.nan)
@@ -211,10 +211,11 @@ def satellite_states(eph: NavData, sv_ids, t_tx_gps_s, max_age_s: dict | None = 
 
 def _kepler_satellite_states(eph: NavData, rows: np.ndarray, tt: np.ndarray,
                              velocity: bool = True):
-    p = {k: eph.table[k].to_numpy(dtype=np.float64)[rows] for k in _PARAMS}
+    tab = eph.kepler_records
+    p = {k: tab[k].astype(np.float64)[rows] for k in _PARAMS}
     # per record first (a few hundred), then per query
-    gnss = eph.table["gnss"].to_numpy().astype(str)[rows]
-    geo = is_bds_geo(eph.table["sv_id"].to_numpy())[rows]
+    gnss = str_array(tab["gnss"])[rows]
+    geo = is_bds_geo(tab["sv_id"])[rows]
     tk = tt - p["toe_gps_s"]
     r0, ek = _kepler_states(p, tk, gnss, geo)
     h = 0.5  # central difference; orbit curvature error ~ a*h^2/6, sub-mm/s
@@ -232,11 +233,11 @@ def _kepler_satellite_states(eph: NavData, rows: np.ndarray, tt: np.ndarray,
 
 
 def _glonass_satellite_states(eph: NavData, rows: np.ndarray, tt: np.ndarray):
-    g = eph.glonass
-    state0 = g[list(_GLONASS_STATE)].to_numpy(dtype=np.float64)[rows]
-    acc = g[list(_GLONASS_ACC)].to_numpy(dtype=np.float64)[rows]
-    dt = tt - g["toe_gps_s"].to_numpy(dtype=np.float64)[rows]
+    g = eph.glonass_records
+    state0 = np.column_stack([g[k][rows] for k in _GLONASS_STATE]).astype(np.float64)
+    acc = np.column_stack([g[k][rows] for k in _GLONASS_ACC]).astype(np.float64)
+    dt = tt - g["toe_gps_s"].astype(np.float64)[rows]
     state = integrate_glonass(state0, acc, dt)
-    clk = glonass_clock_s(g["clock_bias_s"].to_numpy(dtype=np.float64)[rows],
-                          g["rel_freq_bias"].to_numpy(dtype=np.float64)[rows], dt)
+    clk = glonass_clock_s(g["clock_bias_s"].astype(np.float64)[rows],
+                          g["rel_freq_bias"].astype(np.float64)[rows], dt)
     return state[:, :3], state[:, 3:], clk

@@ -48,12 +48,15 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
-import pandas as pd
 
 from .constants import C_MPS, F_B1I_HZ, F_G1_BASE_HZ, F_L1_HZ
 from .feature_sets import INVARIANT_COLUMNS
 from .geometry import ecef_to_geodetic, enu_rotation
+from .lazy import lazy_module
 from .windows import DEFAULT_MAX_GAP_S
+
+pd = lazy_module("pandas")
+
 
 #: carrier assumed per constellation when an observation carries no ``freq_hz``
 _DEFAULT_FREQ_HZ = {"G": F_L1_HZ, "E": F_L1_HZ, "J": F_L1_HZ, "S": F_L1_HZ, "C": F_B1I_HZ,

@@ -5,9 +5,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-import pandas as pd
+import heapq
 
+import numpy as np
+
+from .columns import Columns, str_array
 from .constants import BAND_FREQUENCY_HZ, C_MPS, F_L1_HZ, GPS_BDS_OFFSET_S
 from .corrections import klobuchar_iono_m, saastamoinen_tropo_m
 from .ephemeris import satellite_states
@@ -68,9 +70,28 @@ def fill_positions(times: np.ndarray, xyz: np.ndarray, ok: np.ndarray, fallback=
 def causal_height_ok(height_m: np.ndarray, max_jump_m: float) -> np.ndarray:
     """True for epochs whose height lies within ``max_jump_m`` of the median height of the
     epochs up to and including them (a running median: nothing later is read)."""
-    h = pd.Series(np.asarray(height_m, np.float64))
-    ref = h.expanding().median().to_numpy()
-    return np.abs(h.to_numpy() - ref) <= max_jump_m
+    h = np.asarray(height_m, np.float64)
+    return np.abs(h - running_median(h)) <= max_jump_m
+
+
+def running_median(values: np.ndarray) -> np.ndarray:
+    """The median of ``values[:k + 1]`` for every k (NaN skipped; NaN while none is finite)."""
+    low: list[float] = []    # the smaller half, negated (a max-heap); one more when odd
+    high: list[float] = []   # the larger half
+    out = np.full(len(values), np.nan)
+    for k, v in enumerate(np.asarray(values, np.float64).tolist()):
+        if v == v:
+            if not low or v <= -low[0]:
+                heapq.heappush(low, -v)
+            else:
+                heapq.heappush(high, v)
+            if len(low) > len(high) + 1:
+                heapq.heappush(high, -heapq.heappop(low))
+            elif len(high) > len(low):
+                heapq.heappush(low, -heapq.heappop(high))
+        if low:
+            out[k] = -low[0] if len(low) > len(high) else 0.5 * (high[0] - low[0])
+    return out
 
 
 def carrier_frequency_hz(sv_ids: np.ndarray, codes: dict, nav: NavData) -> np.ndarray:
@@ -78,10 +99,10 @@ def carrier_frequency_hz(sv_ids: np.ndarray, codes: dict, nav: NavData) -> np.nd
     3 code, e.g. ``{"G": "C1C"}``; GLONASS G1 from the satellite's FDMA channel in ``nav``);
     NaN where unknown."""
     # once per distinct satellite, then per row
-    idx, sv = pd.factorize(np.asarray(sv_ids, dtype=object), use_na_sentinel=False)
-    sv = np.asarray(sv, dtype=object).astype(str)
+    sv, idx = np.unique(str_array(sv_ids), return_inverse=True)
     out = np.full(len(sv), np.nan)
-    chan = nav.glonass.groupby("sv_id")["channel"].last().to_dict() if len(nav.glonass) else {}
+    g = nav.glonass_records
+    chan = dict(zip(g["sv_id"].tolist(), g["channel"].tolist()))   # the last record's
     for s, code in codes.items():
         m = np.char.startswith(sv, s)
         if s == "R" and code[1] == "1":
@@ -94,8 +115,8 @@ def carrier_frequency_hz(sv_ids: np.ndarray, codes: dict, nav: NavData) -> np.nd
 def raise_uncovered(nav: NavData, t_rx: np.ndarray) -> None:
     """No observation has an ephemeris: an InputFileError naming the navigation files and
     both time spans (a navigation file of another day, typically)."""
-    toe = np.concatenate([nav.table["toe_gps_s"].to_numpy(np.float64),
-                          nav.glonass["toe_gps_s"].to_numpy(np.float64)])
+    toe = np.concatenate([nav.kepler_records["toe_gps_s"].astype(np.float64),
+                          nav.glonass_records["toe_gps_s"].astype(np.float64)])
     nav_span = (gps_span_text(toe.min(), toe.max()) if len(toe) else "no usable records")
     files = ", ".join(str(p) for p in nav.paths) or "the navigation data"
     raise InputFileError(files, f"the navigation does not cover the observations: "
@@ -106,7 +127,8 @@ def raise_uncovered(nav: NavData, t_rx: np.ndarray) -> None:
 
 def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings = PreprocessSettings(),
                      wls_settings: WlsSettings = WlsSettings()):
-    """Turn raw RINEX observations into an OBSERVATIONS table; returns (observations, report).
+    """Turn raw RINEX observations into an OBSERVATIONS table; returns (observations as
+    :class:`~.columns.Columns`, report).
 
     Steps: transmit time t_tx = t_rx - rho/c - dt_sv (iterated); satellite states at t_tx;
     clock_sv_m = c*dt_sv (polynomial + relativistic - TGD); a first WLS without atmosphere
@@ -115,14 +137,14 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
     each step are counted in the report.
     """
     report: dict = {}
-    df = raw.table
+    df = raw.data
     want = set(settings.constellations) if settings.constellations else set(SUPPORTED)
-    keep = df["gnss"].isin(want & set(SUPPORTED)).to_numpy()
+    keep = np.isin(str_array(df["gnss"]), sorted(want & set(SUPPORTED)))
     _count(report, "unsupported_constellation", int((~keep).sum()))
-    df = df[keep].reset_index(drop=True)
-    sv = df["sv_id"].to_numpy()
-    t_rx = df["time_gps_s"].to_numpy(dtype=np.float64)
-    pr = df["pseudorange_m"].to_numpy(dtype=np.float64)
+    df = df.where(keep)
+    sv = df["sv_id"]
+    t_rx = df["time_gps_s"].astype(np.float64)
+    pr = df["pseudorange_m"].astype(np.float64)
     clk = np.zeros(len(df))
     n_tx = max(settings.tx_iterations, 1)
     for i in range(n_tx):
@@ -136,25 +158,25 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
     _count(report, "no_ephemeris", int((~has).sum()))
     if (~has).any():
         report["no_ephemeris_sv"] = sorted(set(sv[~has].tolist()))
-    df = df[has].reset_index(drop=True)
+    df = df.where(has)
     pos, vel, clk = pos[has], vel[has], clk[has]
-    gnss = df["gnss"].to_numpy().astype(str)
+    gnss = str_array(df["gnss"])
     clock_sv_m = C_MPS * clk
-    freq = carrier_frequency_hz(df["sv_id"].to_numpy(), raw.header.get("codes", {}), nav)
+    freq = carrier_frequency_hz(df["sv_id"], raw.header.get("codes", {}), nav)
     _count(report, "unknown_frequency_iono_at_l1", int((~np.isfinite(freq)).sum()))
     freq_iono = np.where(np.isfinite(freq), freq, F_L1_HZ)
 
     # first WLS (no atmosphere, no mask) for the receiver position of each epoch
-    times, epoch = np.unique(df["time_gps_s"].to_numpy(dtype=np.float64), return_inverse=True)
+    times, epoch = np.unique(df["time_gps_s"].astype(np.float64), return_inverse=True)
     systems, cidx = np.unique(gnss, return_inverse=True)
     var = wls_settings.var_floor_m2 + wls_settings.var_scale_m2 * 10.0 ** (
-        -df["cn0_dbhz"].to_numpy() / 10.0)
+        -df["cn0_dbhz"] / 10.0)
     order = np.argsort(epoch, kind="stable")
     x0 = raw.header.get("approx_xyz")
     # geometry only needs metres-level positions: a plain (non-robust) pass is enough
     first = WlsSettings(**{**wls_settings.__dict__, "robust": "none"})
     xyz, _, ok, _, _ = solve_epochs(times, epoch[order], cidx[order], len(systems), pos[order],
-                                    (df["pseudorange_m"].to_numpy() + clock_sv_m)[order],
+                                    (df["pseudorange_m"] + clock_sv_m)[order],
                                     var[order], first, x0)
     # geometry needs a plausible position: poorly conditioned epochs can be km off vertically
     if ok.any():
@@ -186,19 +208,19 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
         if ab[0] is None or ab[1] is None:
             _count(report, f"no_iono_coefficients_{s}", int(m.sum()))
             continue
-        tow = df["time_gps_s"].to_numpy()[m] - (GPS_BDS_OFFSET_S if s == "C" else 0.0)
+        tow = df["time_gps_s"][m] - (GPS_BDS_OFFSET_S if s == "C" else 0.0)
         iono[m] = klobuchar_iono_m(ab[0], ab[1], lat[m], lon[m], np.radians(el[m]),
                                    np.radians(az[m]), tow, freq_iono[m])
     tropo = np.zeros(len(df))
     tropo[has_rx] = saastamoinen_tropo_m(lat[has_rx], h[has_rx], np.radians(el[has_rx]))
 
-    out = pd.DataFrame({
-        "time_gps_s": df["time_gps_s"].to_numpy(dtype=np.float64),
-        "sv_id": df["sv_id"].to_numpy(),
-        "gnss": gnss.astype(object),
-        "pseudorange_m": df["pseudorange_m"].to_numpy(dtype=np.float64),
-        "cn0_dbhz": df["cn0_dbhz"].to_numpy(dtype=np.float64),
-        "doppler_hz": df["doppler_hz"].to_numpy(dtype=np.float64),
+    out = Columns({
+        "time_gps_s": df["time_gps_s"].astype(np.float64),
+        "sv_id": df["sv_id"],
+        "gnss": gnss,
+        "pseudorange_m": df["pseudorange_m"].astype(np.float64),
+        "cn0_dbhz": df["cn0_dbhz"].astype(np.float64),
+        "doppler_hz": df["doppler_hz"].astype(np.float64),
         "x_sv_m": pos[:, 0], "y_sv_m": pos[:, 1], "z_sv_m": pos[:, 2],
         "vx_sv_mps": vel[:, 0], "vy_sv_mps": vel[:, 1], "vz_sv_mps": vel[:, 2],
         "clock_sv_m": clock_sv_m, "iono_m": iono, "tropo_m": tropo,
@@ -207,9 +229,9 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
     keep = has_rx & (el >= settings.elevation_mask_deg)
     _count(report, "below_elevation_mask", int((has_rx & ~keep).sum()))
     if settings.cn0_mask_dbhz is not None:
-        low = keep & (out["cn0_dbhz"].to_numpy() < settings.cn0_mask_dbhz)
+        low = keep & (out["cn0_dbhz"] < settings.cn0_mask_dbhz)
         _count(report, "below_cn0_mask", int(low.sum()))
         keep &= ~low
-    out = out[keep].sort_values(["time_gps_s", "sv_id"], kind="stable").reset_index(drop=True)
+    out = out.where(keep).sorted_by("time_gps_s", "sv_id")
     report["observations"] = len(out)
     return OBSERVATIONS.validate(out, "preprocess_rinex"), report

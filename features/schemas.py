@@ -21,9 +21,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import pandas as pd
 
+from .columns import Columns, sort_key
 from .errors import SchemaError
+from .lazy import lazy_module
+
+pd = lazy_module("pandas")
 
 SCHEMA_VERSION = 1
 
@@ -72,9 +75,10 @@ class TableSchema:
     def column(self, name: str) -> Column:
         return self._by_name[name]
 
-    def validate(self, df: pd.DataFrame, where: str = "") -> pd.DataFrame:
-        """Return ``df`` with declared columns cast to their dtypes; raise SchemaError naming
-        the table, the column and ``where`` (a file or stage) on any mismatch."""
+    def validate(self, df, where: str = ""):
+        """Return ``df`` (a DataFrame or a :class:`~.columns.Columns`, returned as the same
+        kind) with declared columns cast to their dtypes; raise SchemaError naming the table,
+        the column and ``where`` (a file or stage) on any mismatch."""
         ctx = f" ({where})" if where else ""
         missing = [c for c in self.required if c not in df.columns]
         if missing:
@@ -83,6 +87,8 @@ class TableSchema:
             extra = [c for c in df.columns if c not in self._by_name]
             if extra:
                 raise SchemaError(f"table '{self.name}'{ctx}: unexpected column(s) {extra}")
+        if isinstance(df, Columns):
+            return self._validate_columns(df, ctx)
         out = df.copy(deep=False)
         for col in self.columns:
             if col.name not in out.columns:
@@ -119,6 +125,60 @@ class TableSchema:
             raise SchemaError(f"table '{self.name}'{ctx}: duplicate key {list(self.keys)} = "
                               f"{dup[list(self.keys)].iloc[0].tolist()}")
         return out
+
+    def _validate_columns(self, cols: Columns, ctx: str) -> Columns:
+        """:meth:`validate` on Columns: the same checks and casts, in numpy alone."""
+        out = Columns({k: cols[k] for k in cols.columns}, len(cols))
+        for col in self.columns:
+            if col.name not in out:
+                continue
+            a = out[col.name]
+            try:
+                out[col.name] = _cast(a, col.dtype)
+            except (TypeError, ValueError) as exc:
+                raise SchemaError(
+                    f"table '{self.name}'{ctx}: column '{col.name}' ({col.unit or 'no unit'}) "
+                    f"must be {col.dtype}: {exc}") from None
+        if self.keys and len(out):
+            keys = [sort_key(out[k]) for k in self.keys]
+            order = np.lexsort(tuple(reversed(keys)))
+            same = np.ones(len(out) - 1, dtype=bool)
+            for k in keys:
+                ks = k[order]
+                same &= ks[1:] == ks[:-1]
+            if same.any():
+                row = order[np.flatnonzero(same)[0]]
+                value = [v.item() if isinstance(v, np.generic) else v
+                         for v in (out[k][row] for k in self.keys)]
+                raise SchemaError(f"table '{self.name}'{ctx}: duplicate key {list(self.keys)} = "
+                                  f"{value}")
+        return out
+
+
+def _cast(a: np.ndarray, dtype: str) -> np.ndarray:
+    """Column ``a`` as schema dtype ``dtype``; TypeError saying why it is not one."""
+    kind = a.dtype.kind
+    if dtype == "string":
+        if kind not in "OU":
+            raise TypeError(f"dtype {a.dtype} is not a string type")
+        return a
+    if dtype == "bool":
+        if kind == "b":
+            return a
+        if kind == "f" and np.isnan(a).any() or kind == "O" and any(v is None for v in a):
+            raise TypeError("contains missing values")
+        vals = set(np.unique(a).tolist()) if kind in "iuf" else set(a.tolist())
+        if not vals <= {0, 1, True, False}:
+            raise TypeError(f"values {sorted(map(str, vals))[:5]} are not boolean")
+        return a.astype(bool)
+    if dtype.startswith("int"):
+        if kind not in "iub":
+            if kind != "f" or not np.all(np.mod(a, 1) == 0):
+                raise TypeError(f"dtype {a.dtype} is not integer")
+        return a.astype(_DTYPES[dtype])
+    if kind not in "iuf":
+        raise TypeError(f"dtype {a.dtype} is not numeric")
+    return a.astype(np.float64)
 
 
 def _c(name, dtype, unit="", required=True, doc=""):

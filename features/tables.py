@@ -19,13 +19,17 @@ import re
 from pathlib import Path
 from urllib.parse import quote
 
-import pandas as pd
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from .columns import Columns
 from .errors import SchemaError
+from .lazy import lazy_module
 from .schemas import TableSchema
 from .strict_json import dumps_strict
+
+pd = lazy_module("pandas")
 
 _META_KEY = b"gnss_outliers"
 MANIFEST_NAME = "_MANIFEST.json"
@@ -97,9 +101,53 @@ def atomic_write_json(path: str | Path, obj) -> None:
     atomic_write_bytes(path, dumps_strict(obj).encode())
 
 
-def write_table(df: pd.DataFrame, path: str | Path, schema: TableSchema,
+def arrow_array(a: np.ndarray) -> pa.Array:
+    """One column as an Arrow array, as ``pa.Table.from_pandas`` makes it (NaN and None are
+    nulls; object columns strings), built from buffers: ``pa.array`` would import pandas."""
+    n = len(a)
+    if a.dtype.kind == "U":
+        enc = np.char.encode(a, "utf-8") if n else np.zeros(0, "S1")
+        width = enc.dtype.itemsize
+        lens = np.char.str_len(enc).astype(np.int64)
+        offsets = np.zeros(n + 1, dtype=np.int32)
+        np.cumsum(lens, out=offsets[1:])
+        data = enc.view(np.uint8).reshape(n, width)[np.arange(width) < lens[:, None]]
+        return pa.Array.from_buffers(pa.string(), n, [None, pa.py_buffer(offsets),
+                                                      pa.py_buffer(np.ascontiguousarray(data))])
+    if a.dtype == object:
+        is_str = np.fromiter((isinstance(v, str) for v in a), bool, n)
+        data = [v.encode() if ok else b"" for v, ok in zip(a.tolist(), is_str)]
+        offsets = np.zeros(n + 1, dtype=np.int32)
+        np.cumsum(np.fromiter(map(len, data), np.int64, n), out=offsets[1:])
+        return pa.Array.from_buffers(pa.string(), n, [_validity(is_str), pa.py_buffer(offsets),
+                                                      pa.py_buffer(b"".join(data))])
+    if a.dtype == np.bool_:
+        return pa.Array.from_buffers(pa.bool_(), n, [None, _bits(a)])
+    a = np.ascontiguousarray(a)
+    valid = ~np.isnan(a) if a.dtype.kind == "f" else np.ones(n, dtype=bool)
+    return pa.Array.from_buffers(pa.from_numpy_dtype(a.dtype), n,
+                                 [_validity(valid), pa.py_buffer(a)])
+
+
+def _bits(mask: np.ndarray) -> pa.Buffer:
+    return pa.py_buffer(np.packbits(mask, bitorder="little"))
+
+
+def _validity(valid: np.ndarray) -> pa.Buffer | None:
+    """Arrow's validity bitmap of ``valid`` (None: every value valid)."""
+    return None if valid.all() else _bits(valid)
+
+
+def arrow_table(cols: Columns) -> pa.Table:
+    """Columns as an Arrow table (:func:`arrow_array` per column), without pandas."""
+    return pa.Table.from_arrays([arrow_array(cols[k]) for k in cols.columns],
+                                names=cols.columns)
+
+
+def write_table(df, path: str | Path, schema: TableSchema,
                 provenance: dict | None = None) -> str:
-    """Validate ``df`` against ``schema`` and write it atomically as Parquet.
+    """Validate ``df`` (a DataFrame or a :class:`~.columns.Columns`) against ``schema`` and
+    write it atomically as Parquet.
 
     The file metadata carries the schema name and version plus ``provenance`` (dataset,
     config hash, code version, ...). Returns the SHA-256 of the written file.
@@ -107,7 +155,8 @@ def write_table(df: pd.DataFrame, path: str | Path, schema: TableSchema,
     path = Path(path)
     df = schema.validate(df, where=str(path))
     meta = {"table": schema.name, "schema_version": schema.version, **(provenance or {})}
-    table = pa.Table.from_pandas(df.reset_index(drop=True), preserve_index=False)
+    table = (arrow_table(df) if isinstance(df, Columns)
+             else pa.Table.from_pandas(df.reset_index(drop=True), preserve_index=False))
     existing = table.schema.metadata or {}
     table = table.replace_schema_metadata({**existing,
                                            _META_KEY: dumps_strict(meta, indent=None).encode()})

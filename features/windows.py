@@ -21,9 +21,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pandas as pd
 
+from .lazy import lazy_module
 from .schemas import FEATURE_NAMES
+
+pd = lazy_module("pandas")
 
 DEFAULT_MAX_GAP_S = 3.0
 """Largest time step (s) that still continues a track: tolerates a missed epoch or two at 1 Hz."""

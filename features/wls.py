@@ -12,8 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pandas as pd
 
+from .columns import Columns, str_array
 from .constants import C_MPS, OMEGA_E_RADPS
 from .geometry import ecef_to_enu
 from .schemas import WLS
@@ -45,12 +45,13 @@ class WlsSettings:
     max_surface_offset_m: float = 1.0e5
 
 
-def pseudorange_variance_m2(obs: pd.DataFrame, settings: WlsSettings = WlsSettings()) -> np.ndarray:
-    """Per-observation pseudorange variance in m^2 (source variance or the C/N0 model)."""
-    cn0 = obs["cn0_dbhz"].to_numpy(dtype=np.float64)
+def pseudorange_variance_m2(obs, settings: WlsSettings = WlsSettings()) -> np.ndarray:
+    """Per-observation pseudorange variance in m^2 (source variance or the C/N0 model) of an
+    observations table (a DataFrame or Columns)."""
+    cn0 = np.asarray(obs["cn0_dbhz"], dtype=np.float64)
     var = settings.var_floor_m2 + settings.var_scale_m2 * 10.0 ** (-cn0 / 10.0)
     if settings.use_source_variance and "pr_var_m2" in obs.columns:
-        src = obs["pr_var_m2"].to_numpy(dtype=np.float64)
+        src = np.asarray(obs["pr_var_m2"], dtype=np.float64)
         var = np.where(np.isfinite(src) & (src > 0), src, var)
     return var
 
@@ -187,7 +188,7 @@ def windowed_rss(time_gps_s: np.ndarray, sv_id: np.ndarray, residual_m: np.ndarr
     contributes nothing. NaN where the current residual is NaN.
     """
     t_codes, t_idx = np.unique(time_gps_s, return_inverse=True)
-    s_codes, s_idx = np.unique(np.asarray(sv_id, dtype=object).astype(str), return_inverse=True)
+    s_codes, s_idx = np.unique(str_array(sv_id), return_inverse=True)
     r2 = np.zeros((len(t_codes) + 1, len(s_codes)))
     r = np.asarray(residual_m, dtype=np.float64)
     r2[t_idx + 1, s_idx] = np.where(np.isfinite(r), r * r, 0.0)
@@ -197,51 +198,74 @@ def windowed_rss(time_gps_s: np.ndarray, sv_id: np.ndarray, residual_m: np.ndarr
     return np.where(np.isfinite(r), out, np.nan)
 
 
-def solve_wls(observations: pd.DataFrame, settings: WlsSettings = WlsSettings(), x0=None):
-    """Per-epoch WLS over an OBSERVATIONS table.
+def solve_wls(observations, settings: WlsSettings = WlsSettings(), x0=None):
+    """Per-epoch WLS over an OBSERVATIONS table (a DataFrame, or :class:`~.columns.Columns`:
+    the tables come back as the same kind).
 
-    Returns (wls DataFrame in the WLS schema plus ``clock_<S>_m`` columns, observations sorted
+    Returns (wls table in the WLS schema plus ``clock_<S>_m`` columns, observations sorted
     by time and sv_id with ``residual_ls_m`` = measured minus modelled pseudorange at the
     epoch's WLS solution and ``rss_ls_m`` = ``windowed_rss`` over ``settings.rss_window``
     epochs). Epochs with fewer than 3 + (number of constellations) satellites, or that do not
     converge, have ok=False and NaN position; their residuals are NaN.
     """
-    obs = observations.sort_values(["time_gps_s", "sv_id"], kind="stable").reset_index(drop=True)
-    times, epoch = np.unique(obs["time_gps_s"].to_numpy(dtype=np.float64), return_inverse=True)
-    gnss = obs["gnss"].to_numpy().astype(str)
+    columns = isinstance(observations, Columns)
+    obs = (observations.sorted_by("time_gps_s", "sv_id") if columns else
+           observations.sort_values(["time_gps_s", "sv_id"], kind="stable").reset_index(drop=True))
+    col = lambda k: np.asarray(obs[k], dtype=np.float64)  # noqa: E731
+    times, epoch = np.unique(col("time_gps_s"), return_inverse=True)
+    gnss = str_array(obs["gnss"])
     systems, clock_idx = np.unique(gnss, return_inverse=True)
-    sv_xyz = obs[["x_sv_m", "y_sv_m", "z_sv_m"]].to_numpy(dtype=np.float64)
-    y = (obs["pseudorange_m"].to_numpy(dtype=np.float64) + obs["clock_sv_m"].to_numpy()
-         - obs["iono_m"].to_numpy() - obs["tropo_m"].to_numpy())
+    sv_xyz = np.column_stack([col(k) for k in ("x_sv_m", "y_sv_m", "z_sv_m")])
+    y = col("pseudorange_m") + col("clock_sv_m") - col("iono_m") - col("tropo_m")
     var = pseudorange_variance_m2(obs, settings)
     xyz, clocks, ok, n_sats, resid = solve_epochs(times, epoch, clock_idx, len(systems), sv_xyz,
                                                   y, var, settings, x0)
-    wls = pd.DataFrame({"time_gps_s": times, "x_m": xyz[:, 0], "y_m": xyz[:, 1],
-                        "z_m": xyz[:, 2], "n_sats": n_sats, "ok": ok})
+    wls = Columns({"time_gps_s": times, "x_m": xyz[:, 0], "y_m": xyz[:, 1],
+                   "z_m": xyz[:, 2], "n_sats": n_sats, "ok": ok})
     for k, s in enumerate(systems):
         wls[f"clock_{s}_m"] = clocks[:, k]
     obs["residual_ls_m"] = resid
-    obs["rss_ls_m"] = windowed_rss(obs["time_gps_s"].to_numpy(), obs["sv_id"].to_numpy(), resid,
+    obs["rss_ls_m"] = windowed_rss(col("time_gps_s"), np.asarray(obs["sv_id"]), resid,
                                    settings.rss_window)
-    return WLS.validate(wls, "solve_wls"), obs
+    wls = WLS.validate(wls, "solve_wls")
+    return (wls if columns else wls.frame()), obs
 
 
-def wls_summary(wls: pd.DataFrame, ground_truth: pd.DataFrame, tol_s: float = 0.1) -> dict:
+def nearest_within(t_query: np.ndarray, t_sorted: np.ndarray, tol_s: float) -> np.ndarray:
+    """Index into the increasing ``t_sorted`` of the time nearest each query (the earlier one
+    on a tie), -1 where none lies within ``tol_s``."""
+    t_query = np.asarray(t_query, np.float64)
+    out = np.full(len(t_query), -1, dtype=np.int64)
+    if not len(t_sorted):
+        return out
+    hi = np.clip(np.searchsorted(t_sorted, t_query), 1, len(t_sorted) - 1) \
+        if len(t_sorted) > 1 else np.zeros(len(t_query), np.int64)
+    lo = np.maximum(hi - 1, 0)
+    d_lo, d_hi = np.abs(t_query - t_sorted[lo]), np.abs(t_sorted[hi] - t_query)
+    j = np.where(d_lo <= d_hi, lo, hi)
+    near = np.minimum(d_lo, d_hi) <= tol_s
+    out[near] = j[near]
+    return out
+
+
+def wls_summary(wls, ground_truth, tol_s: float = 0.1) -> dict:
     """Availability and 2-D error (local ENU at the first ground-truth point) of a WLS table
-    over the ground-truth epochs; a WLS epoch matches a ground-truth epoch within ``tol_s``."""
-    gt = ground_truth.sort_values("time_gps_s").reset_index(drop=True)
-    w = wls.sort_values("time_gps_s")[["time_gps_s", "x_m", "y_m", "z_m", "ok"]].rename(
-        columns={"x_m": "wx", "y_m": "wy", "z_m": "wz", "time_gps_s": "t_wls"})
-    m = pd.merge_asof(gt, w, left_on="time_gps_s", right_on="t_wls", direction="nearest",
-                      tolerance=tol_s)
-    okm = m["ok"].fillna(False).astype(bool).to_numpy()
+    over the ground-truth epochs (DataFrames or Columns); a WLS epoch matches a ground-truth
+    epoch within ``tol_s``."""
+    gt = Columns.of(ground_truth).sorted_by("time_gps_s")
+    w = Columns.of(wls).sorted_by("time_gps_s")
     n = len(gt)
     if n == 0:
         return {"wls_availability": float("nan"), "wls_2d_mean_m": float("nan"),
                 "wls_2d_p95_m": float("nan"), "epochs": 0}
-    ref = gt[["x_m", "y_m", "z_m"]].to_numpy()[0]
-    e_gt = ecef_to_enu(m[["x_m", "y_m", "z_m"]].to_numpy()[okm], ref)
-    e_w = ecef_to_enu(m[["wx", "wy", "wz"]].to_numpy()[okm], ref)
+    j = nearest_within(gt["time_gps_s"], w["time_gps_s"].astype(np.float64), tol_s)
+    okm = np.zeros(n, dtype=bool)
+    okm[j >= 0] = w["ok"].astype(bool)[j[j >= 0]]
+    xyz_gt = np.column_stack([gt[k] for k in ("x_m", "y_m", "z_m")]).astype(np.float64)
+    xyz_w = np.column_stack([w[k] for k in ("x_m", "y_m", "z_m")]).astype(np.float64)
+    ref = xyz_gt[0]
+    e_gt = ecef_to_enu(xyz_gt[okm], ref)
+    e_w = ecef_to_enu(xyz_w[j[okm]], ref)
     err = np.hypot(*(e_w - e_gt)[:, :2].T) if okm.any() else np.empty(0)
     return {"wls_availability": float(okm.mean()),
             "wls_2d_mean_m": float(err.mean()) if len(err) else float("nan"),

@@ -19,16 +19,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-import pandas as pd
-
 from gnss_outliers import __version__
 from gnss_outliers.features.errors import SchemaError
+from gnss_outliers.features.lazy import lazy_module
 from gnss_outliers.features.schemas import TableSchema
 from gnss_outliers.features.tables import (atomic_write_bytes, atomic_write_json, read_table,
                                            sha256_file, write_table)
 
 from .config import config_hash
 from .errors import ConfigError
+
+pd = lazy_module("pandas")
 
 log = logging.getLogger("gnss_outliers")
 MANIFEST = "manifest.json"

@@ -11,9 +11,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from gnss_outliers.features import schemas as S
+from gnss_outliers.features.columns import rows_where
 from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.invariant import InvariantSettings
 from gnss_outliers.features.readers import reader_spec
@@ -23,6 +23,8 @@ from gnss_outliers.features.tables import sha256_file
 from .config import DatasetEntry, ExperimentConfig, missing_files
 from .context import PipelineContext
 from .runner import StageOutput, StageResult, run_stage, stage_digest
+
+pd = lazy_module("pandas")
 
 log = logging.getLogger("gnss_outliers")
 
@@ -110,16 +112,20 @@ def _ingest_compute(ctx: DatasetContext, files: dict) -> StageOutput:
     result = read(files, ctx.entry.reader_options(), _ingest_settings(ctx))
     obs, wls, odom = result.observations, result.wls, result.odometry
     report = dict(result.report)
+    n_epochs = lambda t: len(np.unique(np.asarray(t["time_gps_s"])))  # noqa: E731
     if ctx.entry.time_span_gps_s is not None:
         # the catalog's cut of the drive: only the epochs inside it
         t0, t1 = ctx.entry.time_span_gps_s
-        inside = lambda df: df[df["time_gps_s"].between(t0, t1)].reset_index(drop=True)
-        n_before = int(obs["time_gps_s"].nunique())
+
+        def inside(table):
+            t = np.asarray(table["time_gps_s"], dtype=np.float64)
+            return rows_where(table, (t >= t0) & (t <= t1))
+        n_before = n_epochs(obs)
         obs, wls = inside(obs), inside(wls)
         odom = inside(odom) if odom is not None else None
         report["time_span_gps_s"] = [t0, t1]
-        report["epochs_outside_time_span"] = n_before - int(obs["time_gps_s"].nunique())
-        report.update(epochs=int(wls.shape[0]), observations=int(len(obs)),
+        report["epochs_outside_time_span"] = n_before - n_epochs(obs)
+        report.update(epochs=len(wls), observations=int(len(obs)),
                       wls_ok_epochs=int(wls["ok"].sum()))
         if result.ground_truth is not None:
             report["wls_summary"] = wls_mod.wls_summary(wls, result.ground_truth)
@@ -131,9 +137,8 @@ def _ingest_compute(ctx: DatasetContext, files: dict) -> StageOutput:
         tables["ground_truth"] = (result.ground_truth, S.GROUND_TRUTH)
     if odom is not None:
         tables["odometry"] = (odom, S.ODOMETRY)
-    summary = {"dataset": ctx.name, "epochs": int(obs["time_gps_s"].nunique()),
-               "sat_epochs": int(len(obs)),
-               "constellations": sorted(obs["gnss"].unique().tolist()), **report}
+    summary = {"dataset": ctx.name, "epochs": n_epochs(obs), "sat_epochs": int(len(obs)),
+               "constellations": sorted(set(np.asarray(obs["gnss"]).tolist())), **report}
     return StageOutput(tables, summary)
 
 

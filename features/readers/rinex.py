@@ -14,5 +14,6 @@ def read(files: dict, options: dict, settings: IngestSettings) -> IngestResult:
     """Catalog reader ``rinex``."""
     raw = read_rinex_obs(files["obs"], settings.constellations)
     nav = read_rinex_nav(files["nav"])
-    gt = read_ground_truth_csv(files["ground_truth"]) if "ground_truth" in files else None
+    gt = (read_ground_truth_csv(files["ground_truth"], as_frame=False)
+          if "ground_truth" in files else None)
     return ingest_rinex(raw, nav, gt, None, settings)

@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
+from ..columns import Columns, sort_key
 from ..constants import GPS_BDS_OFFSET_S, SECONDS_PER_WEEK
 from ..ephemeris import consistent_glonass_records, consistent_kepler_records
 from ..errors import InputFileError
@@ -73,13 +73,27 @@ class NavData:
 
     ``iono``: dict with keys among 'GPSA', 'GPSB', 'BDSA', 'BDSB' (4 floats each) and 'GAL'
     (3 floats).
+
+    Both are held as :class:`~..columns.Columns` (``kepler_records``, ``glonass_records``:
+    what the ephemeris code reads, without pandas); ``table`` and ``glonass`` are them as
+    DataFrames.
     """
 
-    table: pd.DataFrame
+    kepler_records: Columns
     iono: dict = field(default_factory=dict)
     report: dict = field(default_factory=dict)
     paths: tuple = ()
-    glonass: pd.DataFrame = field(default_factory=lambda: _empty_table(GLONASS_COLUMNS))
+    glonass_records: Columns = field(default_factory=lambda: _empty_table(GLONASS_COLUMNS))
+
+    @property
+    def table(self):
+        """The Keplerian records as a DataFrame (imports pandas)."""
+        return self.kepler_records.frame()
+
+    @property
+    def glonass(self):
+        """The GLONASS records as a DataFrame (imports pandas)."""
+        return self.glonass_records.frame()
 
 
 def _num(s: str, path, line_no: int, what: str) -> float:
@@ -212,74 +226,111 @@ def _read_one(path, iono: dict, report: dict) -> tuple[list[dict], list[dict]]:
     return kepler, glonass
 
 
-def _empty_table(cols: list[str]) -> pd.DataFrame:
+_DTYPES = {"sv_id": "U3", "gnss": "U1", "healthy": bool, "_line": np.int64,
+           "channel": np.int64}
+
+
+def _empty_table(cols: list[str]) -> Columns:
     """The table of a file without records, with the dtypes a non-empty one has."""
-    dtypes = {"sv_id": "str", "gnss": "str", "healthy": bool, "_line": np.int64,
-              "channel": np.int64}
-    return pd.DataFrame({c: pd.Series(dtype=dtypes.get(c, np.float64))
-                         for c in cols + ["_line"]})
+    return Columns({c: np.zeros(0, dtype=_DTYPES.get(c, np.float64)) for c in cols + ["_line"]})
 
 
-def _drop_duplicates(df: pd.DataFrame, keys: list[str], report: dict) -> pd.DataFrame:
-    dup = df.duplicated(keys, keep="first")
-    if dup.any():
-        report["duplicate_records"] = report.get("duplicate_records", 0) + int(dup.sum())
-        df = df[~dup]
-    return df.sort_values(["sv_id", "toe_gps_s"], kind="stable").reset_index(drop=True)
+def _records(recs: list[dict]) -> Columns:
+    """Records (dicts) as columns, in order of first appearance of each key; a key a record
+    lacks is NaN there."""
+    keys = list(dict.fromkeys(k for r in recs for k in r))
+    out = Columns()
+    for k in keys:
+        vals = [r.get(k, np.nan) for r in recs]
+        out[k] = (np.array(vals, dtype=str) if isinstance(vals[0], str)
+                  else np.array(vals, dtype=np.float64 if k != "_line" else np.int64))
+    return out
 
 
-def _kepler_table(recs: list[dict], report: dict) -> pd.DataFrame:
+def _first_of_each(tab: Columns, keys: list[str]) -> np.ndarray:
+    """True for every row whose ``keys`` (NaN equal to NaN) no earlier row has."""
+    cols = [sort_key(tab[k]) for k in keys]
+    order = np.lexsort(tuple(reversed(cols)))
+    same = np.ones(len(tab) - 1, dtype=bool) if len(tab) else np.zeros(0, dtype=bool)
+    for c in cols:
+        a, b = c[order][1:], c[order][:-1]
+        eq = a == b
+        if c.dtype.kind == "f":
+            eq |= np.isnan(a) & np.isnan(b)
+        same &= eq
+    first = np.ones(len(tab), dtype=bool)
+    first[order[1:][same]] = False
+    return first
+
+
+def _drop_duplicates(tab: Columns, keys: list[str], report: dict) -> Columns:
+    keep = _first_of_each(tab, keys)
+    if not keep.all():
+        report["duplicate_records"] = report.get("duplicate_records", 0) + int((~keep).sum())
+        tab = tab.where(keep)
+    return tab.sorted_by("sv_id", "toe_gps_s")
+
+
+def _nan_to(a: np.ndarray, value: float) -> np.ndarray:
+    return np.where(np.isnan(a), value, a)
+
+
+def _kepler_table(recs: list[dict], report: dict) -> Columns:
     if not recs:
         return _empty_table(KEPLER_COLUMNS)
-    df = pd.DataFrame.from_records(recs)
-    g = df["gnss"].to_numpy()
+    tab = _records(recs)
+    for k in _ORBIT_NAMES:   # a name no record reached (a short last line) is NaN throughout
+        if k not in tab:
+            tab[k] = np.full(len(tab), np.nan)
+    g = tab["gnss"]
     is_c = g == "C"
     # toc/toe in the satellite's own time scale -> GPS time
     offs = np.where(is_c, GPS_BDS_OFFSET_S, 0.0)
-    toc_sys = df["toc_sys_s"].to_numpy()
+    toc_sys = tab["toc_sys_s"]
     # toe is seconds of the system's week; anchor it to the week holding toc (robust to
     # week-number conventions and roll-overs: toe and toc lie within hours of each other).
     # Calendar seconds of a BDT epoch counted from 1980-01-06 put BDT week starts on
     # multiples of a week too, since BDT week 0 began on a Sunday (2006-01-01).
-    toe = df["toe_sow"].to_numpy()
+    toe = tab["toe_sow"]
     toe_cont = np.floor(toc_sys / SECONDS_PER_WEEK) * SECONDS_PER_WEEK + toe
     toe_cont += SECONDS_PER_WEEK * np.round((toc_sys - toe_cont) / SECONDS_PER_WEEK)
-    df["toc_gps_s"] = toc_sys + offs
-    df["toe_gps_s"] = toe_cont + offs
-    df["tgd_s"] = np.where(g == "E", df["tgd2"].to_numpy(), df["tgd1"].to_numpy())
-    df["tgd_s"] = df["tgd_s"].fillna(0.0)
-    health = df["health"].fillna(0).to_numpy()
-    df["healthy"] = health == 0
-    df = _drop_duplicates(df, ["sv_id", "toe_gps_s", "toc_gps_s", "iode"], report)
-    fits = consistent_kepler_records(df)
+    tab["toc_gps_s"] = toc_sys + offs
+    tab["toe_gps_s"] = toe_cont + offs
+    tab["tgd_s"] = _nan_to(np.where(g == "E", tab["tgd2"], tab["tgd1"]), 0.0)
+    tab["healthy"] = _nan_to(tab["health"], 0.0) == 0
+    tab = _drop_duplicates(tab, ["sv_id", "toe_gps_s", "toc_gps_s", "iode"], report)
+    fits = consistent_kepler_records(tab)
     if not fits.all():
         report["inconsistent_records"] = int((~fits).sum())
-        df = df[fits].reset_index(drop=True)
-    return df[KEPLER_COLUMNS + ["_line"]]
+        tab = tab.where(fits)
+    return tab.select(KEPLER_COLUMNS + ["_line"])
 
 
-def _glonass_table(recs: list[dict], report: dict) -> pd.DataFrame:
+def _glonass_table(recs: list[dict], report: dict) -> Columns:
     if not recs:
         return _empty_table(GLONASS_COLUMNS)
-    df = pd.DataFrame.from_records(recs)
-    out = pd.DataFrame({"sv_id": df["sv_id"], "gnss": df["gnss"],
-                        "toe_gps_s": df["toe_gps_s"].astype(np.float64),
-                        "clock_bias_s": df["af0"], "rel_freq_bias": df["af1"],
-                        "frame_time_s": df["af2"]})
+    rec = _records(recs)
+    for k in _GLONASS_NAMES:
+        if k not in rec:
+            rec[k] = np.full(len(rec), np.nan)
+    out = Columns({"sv_id": rec["sv_id"], "gnss": rec["gnss"],
+                   "toe_gps_s": rec["toe_gps_s"].astype(np.float64),
+                   "clock_bias_s": rec["af0"], "rel_freq_bias": rec["af1"],
+                   "frame_time_s": rec["af2"]})
     for axis in "xyz":
-        out[f"{axis}_m"] = df[f"{axis}_km"] * 1e3
-        out[f"v{axis}_mps"] = df[f"v{axis}_kmps"] * 1e3
-        out[f"a{axis}_mps2"] = (df[f"a{axis}_kmps2"] * 1e3).fillna(0.0)
-    out["channel"] = df["channel"].to_numpy(dtype=np.float64).astype(np.int64)
-    out["age_days"] = df["age_days"].fillna(0.0)
-    out["healthy"] = df["health"].fillna(0).to_numpy() == 0
-    out["_line"] = df["_line"].astype(np.int64)
+        out[f"{axis}_m"] = rec[f"{axis}_km"] * 1e3
+        out[f"v{axis}_mps"] = rec[f"v{axis}_kmps"] * 1e3
+        out[f"a{axis}_mps2"] = _nan_to(rec[f"a{axis}_kmps2"] * 1e3, 0.0)
+    out["channel"] = rec["channel"].astype(np.float64).astype(np.int64)
+    out["age_days"] = _nan_to(rec["age_days"], 0.0)
+    out["healthy"] = _nan_to(rec["health"], 0.0) == 0
+    out["_line"] = rec["_line"].astype(np.int64)
     out = _drop_duplicates(out, ["sv_id", "toe_gps_s"], report)
     fits = consistent_glonass_records(out)
     if not fits.all():
         report["inconsistent_records"] = report.get("inconsistent_records", 0) + int((~fits).sum())
-        out = out[fits].reset_index(drop=True)
-    return out[GLONASS_COLUMNS + ["_line"]]
+        out = out.where(fits)
+    return out.select(GLONASS_COLUMNS + ["_line"])
 
 
 def read_rinex_nav(paths) -> NavData:

@@ -35,8 +35,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
+from ..columns import Columns, str_array
 from ..constants import GPS_BDS_OFFSET_S
 from ..errors import InputFileError
 from ..timescales import calendar_to_gps_s
@@ -59,14 +59,23 @@ _SYSTEM_TIME = {"G": "GPS", "R": "GLO", "E": "GAL", "C": "BDT", "J": "QZS"}
 
 @dataclass
 class RinexObs:
-    """Parsed observations: ``table`` (time_gps_s, sv_id, gnss, pseudorange_m, cn0_dbhz,
-    doppler_hz, carrier_cyc), ``header`` dict (``codes``: the code read per system),
-    ``report`` dict of counted skips, ``path``."""
+    """Parsed observations: ``data`` (:class:`~..columns.Columns`: time_gps_s, sv_id, gnss,
+    pseudorange_m, cn0_dbhz, doppler_hz, carrier_cyc; a DataFrame given is read into
+    Columns), ``header`` dict (``codes``: the code read per system), ``report`` dict of
+    counted skips, ``path``. ``table`` is ``data`` as a DataFrame."""
 
-    table: pd.DataFrame
+    data: Columns
     header: dict
     report: dict = field(default_factory=dict)
     path: str = ""
+
+    def __post_init__(self):
+        self.data = Columns.of(self.data)
+
+    @property
+    def table(self):
+        """The observations as a DataFrame (imports pandas)."""
+        return self.data.frame()
 
 
 def rinex2_code(obs_type: str) -> str:
@@ -494,7 +503,7 @@ def _body_v2(body: list[bytes], line_no: np.ndarray, n_types: int, offset_s: flo
 
 def _repeated(t: np.ndarray, sv: np.ndarray) -> np.ndarray:
     """True for each row whose (time, satellite) an earlier row already has."""
-    code = pd.factorize(sv)[0]
+    code = np.unique(str_array(sv), return_inverse=True)[1]
     o = np.lexsort((code, t))                  # stable: equal keys keep their order
     same = (t[o][1:] == t[o][:-1]) & (code[o][1:] == code[o][:-1])
     out = np.zeros(len(t), dtype=bool)
@@ -571,10 +580,10 @@ def read_rinex_obs(path, constellations=None, code_preference: dict | None = Non
         prn = rec.prn[sel].copy()
         prn[prn == 32] = 48
         sv = np.char.add(s, prn.view("S2").ravel().astype(str))
-        tables.append(pd.DataFrame({
+        tables.append(Columns({
             "time_gps_s": rec.times[rec.epoch[sel]],
-            "sv_id": sv.astype(object),
-            "gnss": s,
+            "sv_id": sv,
+            "gnss": np.full(len(sv), s),
             "pseudorange_m": col("C"),
             "cn0_dbhz": col("S"),
             "doppler_hz": col("D"),
@@ -582,20 +591,21 @@ def read_rinex_obs(path, constellations=None, code_preference: dict | None = Non
             "_line": lns,
         }))
     if not tables:
-        df = pd.DataFrame({k: pd.Series(dtype=t) for k, t in (
-            ("time_gps_s", float), ("sv_id", object), ("gnss", object), ("pseudorange_m", float),
-            ("cn0_dbhz", float), ("doppler_hz", float), ("carrier_cyc", float))})
+        obs = Columns({"time_gps_s": np.zeros(0), "sv_id": np.zeros(0, "U3"),
+                       "gnss": np.zeros(0, "U1"), "pseudorange_m": np.zeros(0),
+                       "cn0_dbhz": np.zeros(0), "doppler_hz": np.zeros(0),
+                       "carrier_cyc": np.zeros(0)})
     else:
-        df = pd.concat(tables, ignore_index=True)
-        df = df.sort_values(["time_gps_s", "_line"], kind="stable")
-        dup = _repeated(df["time_gps_s"].to_numpy(), df["sv_id"].to_numpy())
+        obs = Columns.concat(tables)
+        obs = obs.take(np.lexsort((obs["_line"], obs["time_gps_s"])))
+        dup = _repeated(obs["time_gps_s"], obs["sv_id"])
         skip("duplicate_satellite", int(dup.sum()))
-        df = df[~dup]
-        pr = df["pseudorange_m"].to_numpy()
+        obs = obs.where(~dup)
+        pr = obs["pseudorange_m"]
         miss_pr = ~np.isfinite(pr) | (pr <= 0)
         skip("missing_pseudorange", int(miss_pr.sum()))
-        miss_cn0 = ~miss_pr & ~np.isfinite(df["cn0_dbhz"].to_numpy())
+        miss_cn0 = ~miss_pr & ~np.isfinite(obs["cn0_dbhz"])
         skip("missing_cn0", int(miss_cn0.sum()))
-        df = df[~miss_pr & ~miss_cn0].drop(columns="_line").reset_index(drop=True)
+        obs = obs.where(~miss_pr & ~miss_cn0).drop("_line")
     hdr["n_epochs"] = int(len(np.unique(rec.epoch))) if len(rec.epoch) else 0
-    return RinexObs(table=df, header=hdr, report=report, path=str(path))
+    return RinexObs(data=obs, header=hdr, report=report, path=str(path))

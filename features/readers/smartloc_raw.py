@@ -257,7 +257,7 @@ def read(files: dict, options: dict, settings: IngestSettings) -> IngestResult:
     gt = read_posllh(files["ground_truth"])
     odo = read_odometry(files["velocity"], files["yaw_rate"], options["speed_sigma_mps"],
                         options["yaw_rate_sigma_radps"])
-    result = ingest_rinex(raw, nav, gt, odo, settings)
+    result = ingest_rinex(raw, nav, gt, odo, settings).frames()
     if "labels" in files:
         week = int(result.observations["time_gps_s"].min() // SECONDS_PER_WEEK)
         labels = read_rawx(files["labels"], week)

@@ -6,9 +6,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from ..errors import InputFileError
+from ..lazy import lazy_module
+
+pd = lazy_module("pandas")
 
 
 def delimited_rows(path, sep: str) -> tuple[list[str], np.ndarray, pd.DataFrame]:

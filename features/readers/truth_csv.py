@@ -23,7 +23,6 @@ import re
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from ..constants import SECONDS_PER_WEEK
 from ..errors import InputFileError
@@ -57,8 +56,9 @@ def _is_number(s: str) -> bool:
         return False
 
 
-def read_ground_truth_csv(path) -> pd.DataFrame:
-    """A GROUND_TRUTH table (ECEF, continuous GPS s) from either layout (module docstring)."""
+def read_ground_truth_csv(path, *, as_frame: bool = True):
+    """A GROUND_TRUTH table (ECEF, continuous GPS s) from either layout (module docstring): a
+    DataFrame, or with ``as_frame=False`` Columns (``truth_table.ecef_truth``)."""
     path = Path(path)
     text = path.read_text(encoding="utf-8", errors="replace")
     lines = [(i + 1, ln) for i, ln in enumerate(text.splitlines()) if ln.strip()]
@@ -66,7 +66,7 @@ def read_ground_truth_csv(path) -> pd.DataFrame:
         raise InputFileError(path, "empty ground-truth file")
     first = lines[0][1]
     if all(_is_number(p) for p in re.split(r"[,;\s]+", first.strip())):
-        return read_urbannav_gt(path)
+        return read_urbannav_gt(path, as_frame=as_frame)
     try:
         delim = csv.Sniffer().sniff(first, delimiters=",;\t ").delimiter
     except csv.Error:
@@ -127,11 +127,11 @@ def read_ground_truth_csv(path) -> pd.DataFrame:
         t = a[:, 0]
     p = a[:, len(time_cols):]
     if pos_cols[0] == "lat":
-        return geodetic_truth(path, t, p[:, 0], p[:, 1], p[:, 2], line_no)
+        return geodetic_truth(path, t, p[:, 0], p[:, 1], p[:, 2], line_no, as_frame=as_frame)
     r = np.linalg.norm(p, axis=1)
     bad = ~((r > 6.2e6) & (r < 6.5e6))
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
         raise InputFileError(path, f"ECEF position {r[k]:.0f} m from the Earth's centre is "
                              "not on the ground", line=int(line_no[k]))
-    return ecef_truth(path, t, p, line_no)
+    return ecef_truth(path, t, p, line_no, as_frame=as_frame)

@@ -6,8 +6,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
+from ..columns import Columns
 from ..errors import InputFileError
 from ..geometry import geodetic_to_ecef
 from ..schemas import GROUND_TRUTH
@@ -32,25 +32,32 @@ def check_geodetic(path, lat_deg, lon_deg, h_m, line_no) -> None:
                              line=int(np.asarray(line_no)[k]))
 
 
-def ecef_truth(path, t_gps_s, xyz, line_no) -> pd.DataFrame:
+def first_repeat(t: np.ndarray) -> int | None:
+    """Position of the first value of ``t`` an earlier position already holds, else None."""
+    order = np.argsort(t, kind="stable")
+    later = order[1:][t[order][1:] == t[order][:-1]]
+    return int(later.min()) if len(later) else None
+
+
+def ecef_truth(path, t_gps_s, xyz, line_no, *, as_frame: bool = True):
     """GROUND_TRUTH from times (continuous GPS s) and ECEF positions (N, 3) read from
-    ``path`` at ``line_no``; a repeated time is an InputFileError naming its line."""
+    ``path`` at ``line_no``; a repeated time is an InputFileError naming its line. A DataFrame,
+    or with ``as_frame=False`` :class:`~..columns.Columns` (no pandas)."""
     t = np.asarray(t_gps_s, np.float64)
     xyz = np.asarray(xyz, np.float64)
-    rep = pd.Series(t).duplicated().to_numpy()
-    if rep.any():
-        raise InputFileError(path, "repeated ground-truth time",
-                             line=int(np.asarray(line_no)[np.flatnonzero(rep)[0]]))
-    gt = pd.DataFrame({"time_gps_s": t, "x_m": xyz[:, 0], "y_m": xyz[:, 1], "z_m": xyz[:, 2]})
-    return GROUND_TRUTH.validate(gt.sort_values("time_gps_s").reset_index(drop=True),
-                                 str(Path(path)))
+    rep = first_repeat(t)
+    if rep is not None:
+        raise InputFileError(path, "repeated ground-truth time", line=int(np.asarray(line_no)[rep]))
+    gt = Columns({"time_gps_s": t, "x_m": xyz[:, 0], "y_m": xyz[:, 1], "z_m": xyz[:, 2]})
+    gt = GROUND_TRUTH.validate(gt.sorted_by("time_gps_s"), str(Path(path)))
+    return gt.frame() if as_frame else gt
 
 
-def geodetic_truth(path, t_gps_s, lat_deg, lon_deg, h_m, line_no) -> pd.DataFrame:
+def geodetic_truth(path, t_gps_s, lat_deg, lon_deg, h_m, line_no, *, as_frame: bool = True):
     """GROUND_TRUTH from WGS 84 latitude, longitude (deg) and ellipsoidal height (m), range
-    checked (:func:`check_geodetic`)."""
+    checked (:func:`check_geodetic`); ``as_frame`` as in :func:`ecef_truth`."""
     check_geodetic(path, lat_deg, lon_deg, h_m, line_no)
     xyz = geodetic_to_ecef(np.radians(np.asarray(lat_deg, np.float64)),
                            np.radians(np.asarray(lon_deg, np.float64)),
                            np.asarray(h_m, np.float64))
-    return ecef_truth(path, t_gps_s, xyz, line_no)
+    return ecef_truth(path, t_gps_s, xyz, line_no, as_frame=as_frame)

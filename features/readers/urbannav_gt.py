@@ -7,7 +7,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from ..constants import SECONDS_PER_WEEK
 from ..errors import InputFileError
@@ -15,8 +14,9 @@ from .text_table import headerless_numbers
 from .truth_table import geodetic_truth
 
 
-def read_urbannav_gt(path) -> pd.DataFrame:
-    """Read an UrbanNav ground-truth CSV into a GROUND_TRUTH table (ECEF, continuous GPS s).
+def read_urbannav_gt(path, *, as_frame: bool = True):
+    """Read an UrbanNav ground-truth CSV into a GROUND_TRUTH table (ECEF, continuous GPS s):
+    a DataFrame, or with ``as_frame=False`` Columns (``truth_table.ecef_truth``).
 
     Raises InputFileError naming the line for a row that does not hold exactly five finite
     numbers (an integer GPS week first), whose latitude/longitude/height is out of range
@@ -31,7 +31,7 @@ def read_urbannav_gt(path) -> pd.DataFrame:
         raise InputFileError(path, "GPS week/time of week out of range",
                              line=int(line_no[np.argmax(bad)]))
     return geodetic_truth(path, a[:, 0] * SECONDS_PER_WEEK + a[:, 1], a[:, 2], a[:, 3], a[:, 4],
-                          line_no)
+                          line_no, as_frame=as_frame)
 
 
 def _dms(d: str, m: str, s: str) -> float:
@@ -41,7 +41,7 @@ def _dms(d: str, m: str, s: str) -> float:
     return -v if d.strip().startswith("-") else v
 
 
-def read_urbannav_span(path) -> pd.DataFrame:
+def read_urbannav_span(path):
     """Read an UrbanNav 2021 SPAN truth file into a GROUND_TRUTH table (ECEF, continuous GPS s).
 
     Lines before the first data row that do not start with a number are header lines; after

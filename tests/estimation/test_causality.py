@@ -55,7 +55,7 @@ def tst_drive(tst_dir):
     out = {}
     for t_cut in (None, *(sel[int(f * len(sel))] for f in TST_CUTS)):
         r = ingest_rinex(_cut_rinex(raw, sel[0], sel[-1] if t_cut is None else t_cut), nav,
-                         None, None, st)
+                         None, None, st).frames()
         out[t_cut] = (r.observations, None, r.wls)
     return out
 

@@ -179,7 +179,7 @@ def tst_real(tst_dir):
     gnss = ("G", "C")
     raw = read_rinex_obs(tst_dir / "COM3_190428_124409.obs", constellations=gnss)
     nav = read_rinex_nav([tst_dir / "hksc1180.19n", tst_dir / "hksc1180.19b"])
-    obs, _ = preprocess_rinex(raw, nav, PreprocessSettings(constellations=gnss))
+    obs = preprocess_rinex(raw, nav, PreprocessSettings(constellations=gnss))[0].frame()
     gt = read_urbannav_gt(tst_dir / "groundTruth_TST.csv")
     t0, t1 = gt["time_gps_s"].min(), gt["time_gps_s"].max()
     obs = obs[obs["time_gps_s"].between(t0 - 0.5, t1 + 0.5)]

@@ -30,7 +30,7 @@ def tst(tst_dir):
              "nav": [tst_dir / "hksc1180.19n", tst_dir / "hksc1180.19b"],
              "ground_truth": tst_dir / "groundTruth_TST.csv"}
     r = reader_spec("rinex").load()(files, {}, IngestSettings(
-        preprocess=PreprocessSettings(constellations=("G", "C"))))
+        preprocess=PreprocessSettings(constellations=("G", "C")))).frames()
     gt, obs = r.ground_truth, r.observations
     obs = obs[obs["time_gps_s"].between(gt["time_gps_s"].min() - 5, gt["time_gps_s"].max() + 5)]
     return obs, gt, r.wls

@@ -74,7 +74,7 @@ def test_pixel5_drive(data_dir):
     files = {"obs": d / "Pixel5_GnssLog.21o", "nav": [d / "hour1180.21n"],
              "ground_truth": d / "ground_truth.csv", "span": d / "SPAN_Pixel5_10Hz.csv"}
     r = spec.load()(files, spec.resolve_options({"truth_height": "span"}),
-                    IngestSettings(preprocess=PreprocessSettings(constellations=("G",))))
+                    IngestSettings(preprocess=PreprocessSettings(constellations=("G",)))).frames()
     c = r.report["truth_check"]
     assert c["height_minus_span_p50_m"] == pytest.approx(63.18, abs=0.05)
     assert c["height_minus_span_std_m"] < 0.01 and c["h_p95_m"] < 0.01

@@ -299,7 +299,7 @@ def test_the_table_equals_the_per_epoch_reference_on_a_real_drive(tst_dir):
     files = {"obs": tst_dir / "COM3_190428_124409.obs",
              "nav": [tst_dir / "hksc1180.19n", tst_dir / "hksc1180.19b"]}
     r = reader_spec("rinex").load()(files, {}, IngestSettings(
-        preprocess=PreprocessSettings(constellations=("G", "C"))))
+        preprocess=PreprocessSettings(constellations=("G", "C")))).frames()
     want = _pinned(r.observations, r.wls)
     assert len(want) > 5000 and set(r.observations["gnss"]) == {"G", "C"}
 

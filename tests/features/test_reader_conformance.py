@@ -17,9 +17,11 @@ import re
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from gnss_outliers.features import schemas as S
+from gnss_outliers.features.columns import Columns
 from gnss_outliers.features.errors import InputFileError
 from gnss_outliers.features.ingest import IngestSettings
 from gnss_outliers.features.preprocess import PreprocessSettings
@@ -83,6 +85,11 @@ def _within(values, lo, hi) -> bool:
 @pytest.mark.parametrize("reader", sorted(READERS))
 def test_output_schema_and_units(reader, results, data_dir):
     r = results(reader, data_dir)
+    # the protocol: each table a DataFrame or, where a reader builds them without pandas
+    # (the RINEX path), Columns; ``frames()`` gives DataFrames either way
+    for t in (r.observations, r.wls, r.ground_truth, r.odometry):
+        assert t is None or isinstance(t, (pd.DataFrame, Columns))
+    r = r.frames()
     obs = S.OBSERVATIONS.validate(r.observations, where=reader)
     wls = S.WLS.validate(r.wls, where=reader)
     assert len(obs) > 100 and wls["ok"].mean() > 0.5

@@ -104,7 +104,7 @@ def test_tst_wls_meets_target(tst_dir):
              "nav": [tst_dir / "hksc1180.19n", tst_dir / "hksc1180.19b"],
              "ground_truth": tst_dir / "groundTruth_TST.csv"}
     r = reader_spec("rinex").load()(files, {}, IngestSettings(
-        preprocess=PreprocessSettings(constellations=("G", "C"))))
+        preprocess=PreprocessSettings(constellations=("G", "C")))).frames()
     s = r.report["wls_summary"]
     assert s["epochs"] == 485
     assert s["wls_availability"] >= 0.95 and s["wls_2d_mean_m"] <= 15.0

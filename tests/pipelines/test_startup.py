@@ -93,6 +93,24 @@ def test_a_whole_ingest_loads_no_training_stack(tmp_path):
     assert loaded(out["modules"], [m for m in TRAINING_STACK if m != "scipy"]) == []
 
 
+@pytest.mark.real_data
+def test_a_whole_rinex_ingest_loads_no_pandas(data_dir, tmp_path):
+    """``ingest`` of a RINEX drive (TST 2019: obs + nav + truth) reads, preprocesses, solves
+    and writes its tables without pandas (``features.columns``): about 0.3 s of start-up."""
+    code = (
+        "import json, sys\n"
+        "from gnss_outliers.pipelines.cli import main\n"
+        f"rc = main(['ingest', '--dataset', 'urbannav_hk_tst', '--data-dir', {str(data_dir)!r}, "
+        f"'--workspace', {str(tmp_path / 'ws')!r}])\n"
+        "print(json.dumps({'rc': rc, 'modules': sorted(sys.modules)}))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=300)
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["rc"] == 0, r.stderr[-2000:]
+    assert loaded(out["modules"], ("pandas",) + TRAINING_STACK) == []
+    assert list((tmp_path / "ws").rglob("observations.parquet"))
+
+
 def test_no_project_import_hides_inside_a_function():
     """The project's own modules are imported at module level (a heavy one through
     ``features.lazy.lazy_module``), never inside a function, where an import can hide a cycle

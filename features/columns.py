@@ -1,0 +1,141 @@
+"""A table as named, equal-length numpy columns: what the RINEX ingest path builds instead of
+a pandas DataFrame, so ``gnss-outliers ingest`` of a RINEX drive never imports pandas (about
+0.3 s of its start-up; ``docs/design.md``, "Start-up").
+
+``Columns`` holds rows in order; ``cols["x"]`` is the column's ndarray, ``len(cols)`` the
+number of rows. Row selections (:meth:`Columns.take`, :meth:`Columns.where`,
+:meth:`Columns.sorted_by`) return new tables over copied columns. :meth:`Columns.frame` is the
+DataFrame (pandas is imported then, not before); :meth:`Columns.of` reads a DataFrame or a
+Columns, so a function written over Columns takes either.
+
+Strings are numpy ``str`` (``U``) arrays where the package builds them (fast to sort, compare
+and encode), or object arrays of ``str`` where they come from a DataFrame (missing values
+stay None there); :func:`str_array` reads either as ``U``; in :meth:`Columns.frame` both are
+pandas' string columns.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable, Mapping
+
+import numpy as np
+
+from .lazy import lazy_module
+
+pd = lazy_module("pandas")
+
+
+class Columns:
+    """Named numpy columns of one length (see the module docstring)."""
+
+    __slots__ = ("_data", "_n")
+
+    def __init__(self, data: Mapping[str, object] | None = None, n_rows: int | None = None):
+        self._data: dict[str, np.ndarray] = {}
+        self._n = n_rows
+        for name, values in (data or {}).items():
+            self[name] = values
+
+    # ------------------------------------------------------------------ columns
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self._data[name]
+
+    def __setitem__(self, name: str, values) -> None:
+        a = np.asarray(values)
+        if a.ndim == 0:  # a scalar: the same value in every row
+            a = np.full(self._n or 0, a.item(), dtype=a.dtype)
+        if a.ndim != 1:
+            raise ValueError(f"column '{name}' must be one-dimensional, got shape {a.shape}")
+        if self._n is None:
+            self._n = len(a)
+        elif len(a) != self._n:
+            raise ValueError(f"column '{name}' has {len(a)} rows, the table {self._n}")
+        self._data[name] = a
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._data
+
+    def __len__(self) -> int:
+        return self._n or 0   # None: no column yet
+
+    @property
+    def columns(self) -> list[str]:
+        return list(self._data)
+
+    @property
+    def empty(self) -> bool:
+        return len(self) == 0
+
+    def drop(self, *names: str) -> Columns:
+        """The table without the columns ``names``."""
+        return Columns({k: v for k, v in self._data.items() if k not in names}, self._n)
+
+    def select(self, names: Iterable[str]) -> Columns:
+        """The columns ``names``, in that order."""
+        return Columns({k: self._data[k] for k in names}, self._n)
+
+    # ------------------------------------------------------------------ rows
+    def take(self, rows) -> Columns:
+        """Rows at the integer positions ``rows``, in that order."""
+        rows = np.asarray(rows, dtype=np.int64)
+        return Columns({k: v[rows] for k, v in self._data.items()}, len(rows))
+
+    def where(self, mask) -> Columns:
+        """The rows where the boolean ``mask`` holds, in order."""
+        return self.take(np.flatnonzero(np.asarray(mask, dtype=bool)))
+
+    def sorted_by(self, *keys: str) -> Columns:
+        """Rows stably sorted by ``keys`` (the first the primary key)."""
+        if not keys or self.empty:
+            return self.take(np.arange(len(self)))
+        order = np.lexsort(tuple(sort_key(self._data[k]) for k in reversed(keys)))
+        return self.take(order)
+
+    @classmethod
+    def concat(cls, parts: list[Columns]) -> Columns:
+        """Row-wise concatenation of tables with the same columns."""
+        if not parts:
+            return cls()
+        names = parts[0].columns
+        return cls({k: np.concatenate([p[k] for p in parts]) for k in names},
+                   sum(len(p) for p in parts))
+
+    # ------------------------------------------------------------------ pandas
+    @classmethod
+    def of(cls, table) -> Columns:
+        """``table`` as Columns: itself, or a DataFrame's columns (strings as object)."""
+        if isinstance(table, Columns):
+            return table
+        data = {}
+        for name in table.columns:
+            s = table[name]
+            data[str(name)] = (s.to_numpy() if s.dtype.kind in "biufcmM"
+                               else s.to_numpy(dtype=object))
+        return cls(data, len(table))
+
+    def frame(self):
+        """The DataFrame of these columns (imports pandas)."""
+        return pd.DataFrame(dict(self._data), index=pd.RangeIndex(len(self)))
+
+    def __repr__(self) -> str:
+        return f"Columns({len(self)} rows: {', '.join(self._data)})"
+
+
+def str_array(values) -> np.ndarray:
+    """Strings (a ``U`` array, an object array or a list of ``str``) as a ``U`` array."""
+    a = np.asarray(values)
+    return a if a.dtype.kind == "U" else a.astype(str)
+
+
+def sort_key(values: np.ndarray) -> np.ndarray:
+    """An array ``np.lexsort`` orders as ``values`` (strings compared as ``str``)."""
+    return str_array(values) if values.dtype == object else values
+
+
+def rows_where(table, mask):
+    """The rows of ``table`` (a DataFrame or Columns, returned as the same kind, a
+    DataFrame with a fresh index) where the boolean ``mask`` holds."""
+    mask = np.asarray(mask, dtype=bool)
+    if isinstance(table, Columns):
+        return table.where(mask)
+    return table[mask].reset_index(drop=True)

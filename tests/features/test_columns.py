@@ -1,0 +1,129 @@
+"""Columns, the pandas-free table of the RINEX ingest path, against pandas doing the same:
+row selections, schema checks, Arrow conversion and the small numerics that replaced pandas
+calls (running median, nearest-time matching, duplicate keys)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pytest
+
+from gnss_outliers.features import schemas as S
+from gnss_outliers.features.columns import Columns, rows_where, str_array
+from gnss_outliers.features.errors import SchemaError
+from gnss_outliers.features.preprocess import running_median
+from gnss_outliers.features.readers.rinex_nav import _first_of_each
+from gnss_outliers.features.readers.truth_table import first_repeat
+from gnss_outliers.features.tables import arrow_table, read_table, write_table
+from gnss_outliers.features.wls import nearest_within
+
+
+def _table(rng, n=200):
+    return Columns({
+        "time_gps_s": np.round(rng.uniform(0, 50, n)),
+        "sv_id": np.array([f"{g}{k:02d}" for g, k in zip(rng.choice(list("GCR"), n),
+                                                          rng.integers(1, 40, n))]),
+        "value": np.where(rng.random(n) < 0.1, np.nan, rng.normal(size=n)),
+        "flag": rng.random(n) < 0.5,
+        "count": rng.integers(0, 9, n),
+    })
+
+
+def test_rows_and_order_match_pandas():
+    rng = np.random.default_rng(1)
+    c = _table(rng)
+    df = c.frame()
+    assert len(c) == 200 and c.columns == list(df.columns) and not c.empty
+    mask = c["value"] > 0
+    pd.testing.assert_frame_equal(c.where(mask).frame(), df[mask].reset_index(drop=True))
+    pd.testing.assert_frame_equal(rows_where(df, mask), df[mask].reset_index(drop=True))
+    pd.testing.assert_frame_equal(
+        c.sorted_by("time_gps_s", "sv_id").frame(),
+        df.sort_values(["time_gps_s", "sv_id"], kind="stable").reset_index(drop=True))
+    both = Columns.concat([c.take([3, 1]), c.take([0])])
+    assert both["count"].tolist() == c["count"][[3, 1, 0]].tolist()
+    back = Columns.of(df)
+    assert back.columns == c.columns and all(
+        np.array_equal(back[k], c[k], equal_nan=k == "value") for k in c.columns)
+    assert str_array(back["sv_id"]).dtype.kind == "U"
+
+
+def test_a_column_of_another_length_is_refused():
+    c = Columns({"a": np.zeros(3)})
+    with pytest.raises(ValueError, match="column 'b' has 2 rows, the table 3"):
+        c["b"] = np.zeros(2)
+    c["g"] = "G"   # a scalar fills every row
+    assert c["g"].tolist() == ["G"] * 3 and len(Columns()) == 0 and Columns().empty
+
+
+def test_schema_checks_agree_with_the_dataframe_path():
+    good = Columns({"time_gps_s": np.arange(3.0), "x_m": [1.0, 2, 3], "y_m": [0.0, 0, 0],
+                    "z_m": [0.0, 0, 0], "n_sats": [5.0, 6.0, 7.0], "ok": [1, 0, 1]})
+    out = S.WLS.validate(good, "here")
+    assert isinstance(out, Columns)
+    assert out["n_sats"].dtype == np.int64 and out["ok"].dtype == np.bool_
+    pd.testing.assert_frame_equal(out.frame(), S.WLS.validate(good.frame(), "here"))
+    for column, values in (("n_sats", [5.5, 6, 7]), ("ok", [0, 2, 1]),
+                           ("x_m", np.array(["a", "b", "c"]))):
+        bad = Columns({**{k: good[k] for k in good.columns}, column: values})
+        with pytest.raises(SchemaError) as a:
+            S.WLS.validate(bad, "here")
+        with pytest.raises(SchemaError) as b:
+            S.WLS.validate(bad.frame(), "here")
+        assert str(a.value).split(":")[:2] == str(b.value).split(":")[:2]
+    dup = Columns({**{k: good[k] for k in good.columns}, "time_gps_s": [0.0, 1.0, 0.0]})
+    with pytest.raises(SchemaError, match=r"duplicate key \['time_gps_s'\] = \[0.0\]"):
+        S.WLS.validate(dup)
+
+
+def test_arrow_conversion_is_what_pandas_gives(tmp_path):
+    """Same Arrow types, values and nulls (NaN and None are nulls) as pa.Table.from_pandas,
+    and the written file reads back as the DataFrame written the pandas way."""
+    rng = np.random.default_rng(2)
+    c = _table(rng)
+    c["name"] = np.array(["a", None, "ü", "bc"] * 50, dtype=object)
+    mine = arrow_table(c)
+    df = c.frame()
+    df[["sv_id", "name"]] = df[["sv_id", "name"]].astype(object)   # as the schemas cast them
+    ref = pa.Table.from_pandas(df, preserve_index=False).replace_schema_metadata(None)
+    assert mine.equals(ref)
+    assert mine.column("value").null_count == int(np.isnan(c["value"]).sum())
+    schema = S.TableSchema("t", (S.Column("time_gps_s", "float64"), S.Column("sv_id", "string")))
+    write_table(c, tmp_path / "a.parquet", schema)
+    write_table(c.frame(), tmp_path / "b.parquet", schema)
+    pd.testing.assert_frame_equal(read_table(tmp_path / "a.parquet", schema),
+                                  read_table(tmp_path / "b.parquet", schema))
+
+
+def test_running_median_is_the_expanding_median():
+    rng = np.random.default_rng(3)
+    for n in (0, 1, 2, 7, 500):
+        h = rng.normal(size=n) * 100
+        h[rng.random(n) < 0.2] = np.nan
+        want = pd.Series(h).expanding().median().to_numpy()
+        np.testing.assert_array_equal(running_median(h), want)
+
+
+def test_nearest_time_is_merge_asof_nearest():
+    rng = np.random.default_rng(4)
+    t_w = np.sort(rng.choice(np.arange(0, 100, 0.5), 120, replace=False))
+    t_q = np.sort(rng.uniform(-5, 105, 300))
+    j = nearest_within(t_q, t_w, 0.1)
+    m = pd.merge_asof(pd.DataFrame({"t": t_q}), pd.DataFrame({"tw": t_w, "j": np.arange(120)}),
+                      left_on="t", right_on="tw", direction="nearest", tolerance=0.1)
+    np.testing.assert_array_equal(j, m["j"].fillna(-1).astype(int).to_numpy())
+    assert (nearest_within(t_q, np.zeros(0), 1.0) == -1).all()
+
+
+def test_duplicate_keys_are_pandas_duplicated():
+    rng = np.random.default_rng(5)
+    n = 300
+    tab = Columns({"sv_id": rng.choice(["G01", "G02", "C05"], n),
+                   "toe": rng.integers(0, 5, n).astype(float),
+                   "iode": np.where(rng.random(n) < 0.3, np.nan, rng.integers(0, 3, n))})
+    want = ~tab.frame().duplicated(["sv_id", "toe", "iode"], keep="first").to_numpy()
+    np.testing.assert_array_equal(_first_of_each(tab, ["sv_id", "toe", "iode"]), want)
+    t = np.array([3.0, 1.0, 2.0, 1.0, 3.0])
+    assert first_repeat(t) == int(np.flatnonzero(pd.Series(t).duplicated())[0]) == 3
+    assert first_repeat(np.arange(4.0)) is None
