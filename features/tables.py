@@ -144,6 +144,14 @@ def arrow_table(cols: Columns) -> pa.Table:
                                 names=cols.columns)
 
 
+def dictionary_columns(table: pa.Table) -> list[str]:
+    """The columns Parquet dictionary-encodes: the strings (satellite ids, letters repeat),
+    not the floats, whose dictionaries hold almost every value (twice the time to write and
+    larger files)."""
+    return [f.name for f in table.schema if pa.types.is_string(f.type)
+            or pa.types.is_large_string(f.type) or pa.types.is_dictionary(f.type)]
+
+
 def write_table(df, path: str | Path, schema: TableSchema,
                 provenance: dict | None = None) -> str:
     """Validate ``df`` (a DataFrame or a :class:`~.columns.Columns`) against ``schema`` and
@@ -164,7 +172,7 @@ def write_table(df, path: str | Path, schema: TableSchema,
     _remove_stale_tmp(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
-        pq.write_table(table, tmp, compression="zstd")
+        pq.write_table(table, tmp, compression="zstd", use_dictionary=dictionary_columns(table))
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)

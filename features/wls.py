@@ -116,16 +116,20 @@ def solve_epochs(times: np.ndarray, epoch: np.ndarray, clock_idx: np.ndarray, n_
     idx = np.arange(n_clocks) + 3
     absent_reg[:, idx, idx] = (~present).astype(float)
 
+    # one contiguous (E, M) array per coordinate: a reduction over a trailing axis of 3 is
+    # about ten times slower than three whole-array operations (the same sums, bit for bit)
+    Sx, Sy, Sz = (np.ascontiguousarray(S[..., k]) for k in range(3))
+
     def model(xyz_, clocks_):
-        d = S - xyz_[:, None, :]
-        rng = np.sqrt(np.add.reduce(d * d, axis=2))     # np.linalg.norm(d, axis=2)
-        sag = OMEGA_E_RADPS * (S[..., 0] * xyz_[:, None, 1] - S[..., 1] * xyz_[:, None, 0]) / C_MPS
+        dx, dy, dz = Sx - xyz_[:, 0, None], Sy - xyz_[:, 1, None], Sz - xyz_[:, 2, None]
+        rng = np.sqrt(dx * dx + dy * dy + dz * dz)
+        sag = OMEGA_E_RADPS * (Sx * xyz_[:, None, 1] - Sy * xyz_[:, None, 0]) / C_MPS
         b = np.take_along_axis(clocks_, CI, axis=1)
-        return d, rng, rng + sag + b
+        return (dx, dy, dz), rng, rng + sag + b
 
     # the parts of the Jacobian that do not change: Sagnac partials and clock columns
-    sag_x = OMEGA_E_RADPS * S[..., 1] / C_MPS
-    sag_y = OMEGA_E_RADPS * S[..., 0] / C_MPS
+    sag_x = OMEGA_E_RADPS * Sy / C_MPS
+    sag_y = OMEGA_E_RADPS * Sx / C_MPS
     H = np.empty((n_ep, M, P))
     H[..., 3:] = onehot
 
@@ -134,12 +138,12 @@ def solve_epochs(times: np.ndarray, epoch: np.ndarray, clock_idx: np.ndarray, n_
         HW = np.empty((n_ep, M, P))
         np.multiply(H[..., 3:], W[..., None], out=HW[..., 3:])
         for _ in range(iters):
-            d, rng, pred = model(xyz_, clocks_)
+            (dx, dy, dz), rng, pred = model(xyz_, clocks_)
             r = Y - pred
-            u = d / np.maximum(rng, 1.0)[..., None]
-            H[..., 0] = -u[..., 0] - sag_x
-            H[..., 1] = -u[..., 1] + sag_y
-            H[..., 2] = -u[..., 2]
+            scale = np.maximum(rng, 1.0)
+            H[..., 0] = -(dx / scale) - sag_x
+            H[..., 1] = -(dy / scale) + sag_y
+            H[..., 2] = -(dz / scale)
             np.multiply(H[..., :3], W[..., None], out=HW[..., :3])
             HWt = HW.transpose(0, 2, 1)
             A = HWt @ H + absent_reg

@@ -20,13 +20,16 @@ restores the default SIGTERM, which is how the parent ends them.
 from __future__ import annotations
 
 import contextlib
-import multiprocessing
 import os
 import signal
 import threading
 import time
 
-import psutil
+from gnss_outliers.features.lazy import lazy_module
+
+# only the stop path reads them (ending a run's child processes)
+multiprocessing = lazy_module("multiprocessing")
+psutil = lazy_module("psutil")
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 #: seconds a process gets between SIGTERM and SIGKILL
