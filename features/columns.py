@@ -91,6 +91,30 @@ class Columns:
         order = np.lexsort(tuple(sort_key(self._data[k]) for k in reversed(keys)))
         return self.take(order)
 
+    def duplicated(self, keys: Iterable[str], keep: str | bool = "first") -> np.ndarray:
+        """As pandas' ``DataFrame.duplicated``: True for the rows whose ``keys`` (NaN equal
+        to NaN) an earlier row has (``keep="first"``), or that any other row has
+        (``keep=False``)."""
+        cols = [sort_key(self._data[k]) for k in keys]
+        n = len(self)
+        out = np.zeros(n, dtype=bool)
+        if n < 2:
+            return out
+        order = np.lexsort(tuple(reversed(cols)))   # stable: equal keys keep their order
+        same = np.ones(n - 1, dtype=bool)
+        for c in cols:
+            a, b = c[order][1:], c[order][:-1]
+            eq = a == b
+            if c.dtype.kind == "f":
+                eq |= np.isnan(a) & np.isnan(b)
+            same &= eq
+        out[order[1:][same]] = True
+        if keep is False:
+            out[order[:-1][same]] = True
+        elif keep != "first":
+            raise ValueError(f"keep must be 'first' or False, got {keep!r}")
+        return out
+
     @classmethod
     def concat(cls, parts: list[Columns]) -> Columns:
         """Row-wise concatenation of tables with the same columns."""

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .columns import Columns, sort_key
+from .columns import Columns
 from .errors import SchemaError
 from .lazy import lazy_module
 
@@ -140,14 +140,9 @@ class TableSchema:
                     f"table '{self.name}'{ctx}: column '{col.name}' ({col.unit or 'no unit'}) "
                     f"must be {col.dtype}: {exc}") from None
         if self.keys and len(out):
-            keys = [sort_key(out[k]) for k in self.keys]
-            order = np.lexsort(tuple(reversed(keys)))
-            same = np.ones(len(out) - 1, dtype=bool)
-            for k in keys:
-                ks = k[order]
-                same &= ks[1:] == ks[:-1]
-            if same.any():
-                row = order[np.flatnonzero(same)[0]]
+            dup = out.duplicated(self.keys, keep=False)
+            if dup.any():
+                row = int(np.flatnonzero(dup)[0])
                 value = [v.item() if isinstance(v, np.generic) else v
                          for v in (out[k][row] for k in self.keys)]
                 raise SchemaError(f"table '{self.name}'{ctx}: duplicate key {list(self.keys)} = "

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..columns import Columns, sort_key
+from ..columns import Columns
 from ..constants import GPS_BDS_OFFSET_S, SECONDS_PER_WEEK
 from ..ephemeris import consistent_glonass_records, consistent_kepler_records
 from ..errors import InputFileError
@@ -247,24 +247,8 @@ def _records(recs: list[dict]) -> Columns:
     return out
 
 
-def _first_of_each(tab: Columns, keys: list[str]) -> np.ndarray:
-    """True for every row whose ``keys`` (NaN equal to NaN) no earlier row has."""
-    cols = [sort_key(tab[k]) for k in keys]
-    order = np.lexsort(tuple(reversed(cols)))
-    same = np.ones(len(tab) - 1, dtype=bool) if len(tab) else np.zeros(0, dtype=bool)
-    for c in cols:
-        a, b = c[order][1:], c[order][:-1]
-        eq = a == b
-        if c.dtype.kind == "f":
-            eq |= np.isnan(a) & np.isnan(b)
-        same &= eq
-    first = np.ones(len(tab), dtype=bool)
-    first[order[1:][same]] = False
-    return first
-
-
 def _drop_duplicates(tab: Columns, keys: list[str], report: dict) -> Columns:
-    keep = _first_of_each(tab, keys)
+    keep = ~tab.duplicated(keys)
     if not keep.all():
         report["duplicate_records"] = report.get("duplicate_records", 0) + int((~keep).sum())
         tab = tab.where(keep)

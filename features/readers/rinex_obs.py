@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..columns import Columns, str_array
+from ..columns import Columns
 from ..constants import GPS_BDS_OFFSET_S
 from ..errors import InputFileError
 from ..timescales import calendar_to_gps_s
@@ -501,16 +501,6 @@ def _body_v2(body: list[bytes], line_no: np.ndarray, n_types: int, offset_s: flo
                     epoch, ep_time)
 
 
-def _repeated(t: np.ndarray, sv: np.ndarray) -> np.ndarray:
-    """True for each row whose (time, satellite) an earlier row already has."""
-    code = np.unique(str_array(sv), return_inverse=True)[1]
-    o = np.lexsort((code, t))                  # stable: equal keys keep their order
-    same = (t[o][1:] == t[o][:-1]) & (code[o][1:] == code[o][:-1])
-    out = np.zeros(len(t), dtype=bool)
-    out[o[1:][same]] = True
-    return out
-
-
 def read_rinex_obs(path, constellations=None, code_preference: dict | None = None) -> RinexObs:
     """Read a RINEX 2.11 or 3.0x observation file into a RinexObs (see module doc for the
     error policy).
@@ -598,7 +588,7 @@ def read_rinex_obs(path, constellations=None, code_preference: dict | None = Non
     else:
         obs = Columns.concat(tables)
         obs = obs.take(np.lexsort((obs["_line"], obs["time_gps_s"])))
-        dup = _repeated(obs["time_gps_s"], obs["sv_id"])
+        dup = obs.duplicated(["time_gps_s", "sv_id"])
         skip("duplicate_satellite", int(dup.sum()))
         obs = obs.where(~dup)
         pr = obs["pseudorange_m"]

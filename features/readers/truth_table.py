@@ -32,23 +32,17 @@ def check_geodetic(path, lat_deg, lon_deg, h_m, line_no) -> None:
                              line=int(np.asarray(line_no)[k]))
 
 
-def first_repeat(t: np.ndarray) -> int | None:
-    """Position of the first value of ``t`` an earlier position already holds, else None."""
-    order = np.argsort(t, kind="stable")
-    later = order[1:][t[order][1:] == t[order][:-1]]
-    return int(later.min()) if len(later) else None
-
-
 def ecef_truth(path, t_gps_s, xyz, line_no, *, as_frame: bool = True):
     """GROUND_TRUTH from times (continuous GPS s) and ECEF positions (N, 3) read from
     ``path`` at ``line_no``; a repeated time is an InputFileError naming its line. A DataFrame,
     or with ``as_frame=False`` :class:`~..columns.Columns` (no pandas)."""
     t = np.asarray(t_gps_s, np.float64)
     xyz = np.asarray(xyz, np.float64)
-    rep = first_repeat(t)
-    if rep is not None:
-        raise InputFileError(path, "repeated ground-truth time", line=int(np.asarray(line_no)[rep]))
     gt = Columns({"time_gps_s": t, "x_m": xyz[:, 0], "y_m": xyz[:, 1], "z_m": xyz[:, 2]})
+    rep = gt.duplicated(["time_gps_s"])
+    if rep.any():
+        raise InputFileError(path, "repeated ground-truth time",
+                             line=int(np.asarray(line_no)[np.flatnonzero(rep)[0]]))
     gt = GROUND_TRUTH.validate(gt.sorted_by("time_gps_s"), str(Path(path)))
     return gt.frame() if as_frame else gt
 

@@ -13,8 +13,6 @@ from gnss_outliers.features import schemas as S
 from gnss_outliers.features.columns import Columns, rows_where, str_array
 from gnss_outliers.features.errors import SchemaError
 from gnss_outliers.features.preprocess import running_median
-from gnss_outliers.features.readers.rinex_nav import _first_of_each
-from gnss_outliers.features.readers.truth_table import first_repeat
 from gnss_outliers.features.tables import arrow_table, read_table, write_table
 from gnss_outliers.features.wls import nearest_within
 
@@ -122,8 +120,8 @@ def test_duplicate_keys_are_pandas_duplicated():
     tab = Columns({"sv_id": rng.choice(["G01", "G02", "C05"], n),
                    "toe": rng.integers(0, 5, n).astype(float),
                    "iode": np.where(rng.random(n) < 0.3, np.nan, rng.integers(0, 3, n))})
-    want = ~tab.frame().duplicated(["sv_id", "toe", "iode"], keep="first").to_numpy()
-    np.testing.assert_array_equal(_first_of_each(tab, ["sv_id", "toe", "iode"]), want)
-    t = np.array([3.0, 1.0, 2.0, 1.0, 3.0])
-    assert first_repeat(t) == int(np.flatnonzero(pd.Series(t).duplicated())[0]) == 3
-    assert first_repeat(np.arange(4.0)) is None
+    for keep in ("first", False):
+        want = tab.frame().duplicated(["sv_id", "toe", "iode"], keep=keep).to_numpy()
+        np.testing.assert_array_equal(tab.duplicated(["sv_id", "toe", "iode"], keep=keep), want)
+    assert not Columns({"t": np.arange(4.0)}).duplicated(["t"]).any()
+    assert Columns({"t": [1.0]}).duplicated(["t"], keep=False).tolist() == [False]

@@ -68,6 +68,20 @@ def test_import_budget_per_command(command):
     assert out["cpu_s"] <= budget, (command, out["cpu_s"])
 
 
+def run_command(argv: list[str]) -> dict:
+    """``gnss-outliers ARGV`` in a fresh interpreter: {'rc', 'modules' loaded after it}; the
+    command must succeed."""
+    code = ("import json, sys\n"
+            "from gnss_outliers.pipelines.cli import main\n"
+            f"rc = main({argv!r})\n"
+            "print(json.dumps({'rc': rc, 'modules': sorted(sys.modules)}))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=300)
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["rc"] == 0, r.stderr[-2000:]
+    return out
+
+
 def test_a_whole_ingest_loads_no_training_stack(tmp_path):
     """The real command on a short generated drive: after its work, still none of them."""
     cat = tmp_path / "cat.yaml"
@@ -79,16 +93,8 @@ def test_a_whole_ingest_loads_no_training_stack(tmp_path):
     options: {preset: synthetic_dense, settings: {duration_s: 60, rate_hz: 1, seed: 2}}
     sequences: {all: [0.0, 60.0]}
 """)
-    code = (
-        "import json, sys\n"
-        "from gnss_outliers.pipelines.cli import main\n"
-        f"rc = main(['ingest', '--dataset', 'tiny', '--catalog', {str(cat)!r}, "
-        f"'--workspace', {str(tmp_path / 'ws')!r}])\n"
-        "print(json.dumps({'rc': rc, 'modules': sorted(sys.modules)}))\n")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       timeout=300)
-    out = json.loads(r.stdout.strip().splitlines()[-1])
-    assert out["rc"] == 0, r.stderr[-2000:]
+    out = run_command(["ingest", "--dataset", "tiny", "--catalog", str(cat),
+                       "--workspace", str(tmp_path / "ws")])
     # (the drive generator filters its noise with scipy.signal: a real reader needs none)
     assert loaded(out["modules"], [m for m in TRAINING_STACK if m != "scipy"]) == []
 
@@ -97,16 +103,8 @@ def test_a_whole_ingest_loads_no_training_stack(tmp_path):
 def test_a_whole_rinex_ingest_loads_no_pandas(data_dir, tmp_path):
     """``ingest`` of a RINEX drive (TST 2019: obs + nav + truth) reads, preprocesses, solves
     and writes its tables without pandas (``features.columns``): about 0.3 s of start-up."""
-    code = (
-        "import json, sys\n"
-        "from gnss_outliers.pipelines.cli import main\n"
-        f"rc = main(['ingest', '--dataset', 'urbannav_hk_tst', '--data-dir', {str(data_dir)!r}, "
-        f"'--workspace', {str(tmp_path / 'ws')!r}])\n"
-        "print(json.dumps({'rc': rc, 'modules': sorted(sys.modules)}))\n")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       timeout=300)
-    out = json.loads(r.stdout.strip().splitlines()[-1])
-    assert out["rc"] == 0, r.stderr[-2000:]
+    out = run_command(["ingest", "--dataset", "urbannav_hk_tst", "--data-dir", str(data_dir),
+                       "--workspace", str(tmp_path / "ws")])
     assert loaded(out["modules"], ("pandas",) + TRAINING_STACK) == []
     assert list((tmp_path / "ws").rglob("observations.parquet"))
 
