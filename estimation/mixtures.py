@@ -264,6 +264,13 @@ class WindowedMixtures(PseudorangeNoise):
         self._refresh([sv])
         return self._fits.get(sv)
 
+    def learned_offset_m(self, ctx: EpochContext) -> np.ndarray:
+        """The mean (m) of each pseudorange's dominant component (the bias its satellite's
+        window holds most of the time); 0 where no mixture is fitted yet."""
+        ok, w, means, _ = self.components(ctx)
+        k = np.argmax(w, axis=1)
+        return np.where(ok, means[np.arange(ctx.n), k], 0.0)
+
     def seed_noise(self) -> RobustKernelNoise:
         """The static model of the pass whose residuals seed the windows in batch (the
         Cauchy fallback)."""

@@ -174,6 +174,12 @@ class PseudorangeNoise(ABC):
         previous estimate); static models ignore them."""
         return None
 
+    def learned_offset_m(self, ctx: EpochContext) -> np.ndarray | None:
+        """Per pseudorange of ``ctx``, the bias (m) the model has learned for its satellite;
+        None: none (a static model). With ``LocalizerSettings.gate_learned`` the innovation
+        gate of an ``ungated`` model reads the residuals less these."""
+        return None
+
     def reset(self) -> None:
         """Forget everything learned (the localizer calls it before each run and before each
         batch round that refills the windows in time order)."""

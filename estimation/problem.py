@@ -330,7 +330,12 @@ class LocalizationProblem:
         ep = self.ep
         sl = ep.rows(k)
         idx = np.flatnonzero(mask)
-        gated = innovation_gate(residual_m[idx], ep.sigma_m[sl][idx], ep.gnss[sl][idx],
+        res = residual_m[idx]
+        if model.ungated and s.gate_learned and not s.gate_adaptive:
+            offset = model.learned_offset_m(self.context(k, mask))
+            if offset is not None:
+                res = res - offset
+        gated = innovation_gate(res, ep.sigma_m[sl][idx], ep.gnss[sl][idx],
                                 gate_m, s.innovation_gate_sigma,
                                 s.innovation_quantile, s.min_sats)
         out = mask.copy()

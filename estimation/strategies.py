@@ -292,6 +292,9 @@ class PriorNoise(PseudorangeNoise):
     def reset(self) -> None:
         self.base.reset()
 
+    def learned_offset_m(self, ctx: EpochContext) -> np.ndarray | None:
+        return self.base.learned_offset_m(ctx)
+
     # -- the PseudorangeNoise contract
     def _inlier_components(self, ctx: EpochContext, residual_m):
         n = ctx.n

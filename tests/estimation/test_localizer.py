@@ -12,8 +12,10 @@ from _synth import make_scenario
 from gnss_outliers.estimation import graph as G
 from gnss_outliers.estimation.evaluation import add_errors, summarize
 from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
-from gnss_outliers.estimation.noise_models import FactorNoise, Kernel, PseudorangeNoise
+from gnss_outliers.estimation.noise_models import (EpochContext, FactorNoise, Kernel,
+                                                   PseudorangeNoise)
 from gnss_outliers.estimation.problem import LocalizationProblem
+from gnss_outliers.estimation.variants import make_noise
 from gnss_outliers.features.schemas import TRAJECTORY
 
 
@@ -273,6 +275,48 @@ def test_an_ungated_model_gets_only_its_own_looser_gate(mode):
     assert (sats(UngatedGaussian(), ungated_gate_m=30.0) == 13).all()   # the gross one only
     assert (sats(UngatedGaussian(), gate_adaptive=True) == 12).all()    # the common gate
     assert LocalizerSettings(innovation_gate_m=None, ungated_gate_m=30.0).gate_m(True) is None
+
+
+class BiasLearner(UngatedGaussian):
+    """An ungated model that has learned a +25 m bias for G07 (``learned_offset_m``)."""
+
+    def learned_offset_m(self, ctx):
+        return np.where(ctx.sv_ids == "G07", 25.0, 0.0)
+
+
+@pytest.mark.parametrize("mode", ["batch", "online"])
+def test_the_learned_gate_reads_residuals_less_the_learned_bias(mode):
+    """``gate_learned``: the common gate on residuals less the learned biases, so the gross
+    G05 goes and the learned G07 stays; a model that learned nothing is gated as any."""
+    sc = make_scenario(seed=11, n_epochs=40)
+    obs = sc["observations"].copy()
+    late = obs["time_gps_s"] >= np.sort(obs["time_gps_s"].unique())[20]
+    obs.loc[late & (obs["sv_id"] == "G05"), "pseudorange_m"] += 80.0
+    obs.loc[late & (obs["sv_id"] == "G07"), "pseudorange_m"] += 25.0
+
+    def sats(model, **settings):
+        loc = Localizer(model, LocalizerSettings(innovation_gate_m=10.0, **settings))
+        return getattr(loc, f"run_{mode}")(obs, None, sc["wls"])["n_sats"].to_numpy()[25:]
+
+    assert (sats(BiasLearner(), gate_learned=True) == 13).all()
+    assert (sats(UngatedGaussian(), gate_learned=True) == 12).all()
+    assert (sats(BiasLearner()) == 14).all()                 # off: ungated as before
+    with pytest.raises(ValueError, match="gate_learned"):
+        LocalizerSettings(gate_learned=True, ungated_gate_m=30.0)
+
+
+def test_a_windowed_mixture_learns_its_satellites_offsets():
+    """``learned_offset_m`` of the per-satellite mixtures: the dominant component's mean of
+    a satellite whose window holds a steady +6 m, about 0 for a clean one, 0 before a fit."""
+    rng = np.random.default_rng(3)
+    m = make_noise("mhgmm", tied=False)
+    sv, g, sig = np.array(["G01", "G02"]), np.array(["G", "G"]), np.array([1.0, 1.0])
+    assert (m.learned_offset_m(EpochContext(0, 0.0, sv, g, sig)) == 0.0).all()
+    for k in range(40):
+        ctx = EpochContext(k, float(k), sv, g, sig)
+        m.observe(ctx, np.array([6.0, 0.0]) + 0.3 * rng.standard_normal(2))
+    off = m.learned_offset_m(EpochContext(40, 40.0, sv, g, sig))
+    assert abs(off[0] - 6.0) < 0.5 and abs(off[1]) < 0.5
 
 
 def test_periodic_smoother_restart_keeps_the_solution():
