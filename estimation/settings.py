@@ -107,18 +107,16 @@ class LocalizerSettings:
     #: with ``gate_adaptive`` off: the ungated models' own, looser gate (m; None: none), which
     #: hides from them only the pseudoranges too far off to be a bias worth learning
     ungated_gate_m: float | None = None
-    #: with ``gate_adaptive`` off: gate the ungated models at the common gate too, on their
-    #: residuals less the bias each has learned for the satellite (``learned_offset_m``), so
-    #: that it hides from them only what their learned biases do not explain
+    #: with ``gate_adaptive`` off: gate the ungated models on their residuals less the bias
+    #: each has learned for the satellite (``learned_offset_m``), so that the gate hides from
+    #: them only what their learned biases do not explain; at ``ungated_gate_m`` when set,
+    #: else at the common ``innovation_gate_m``
     gate_learned: bool = False
 
     def __post_init__(self):
         if self.online_solver not in SOLVER_NAMES:
             raise ValueError(f"online_solver must be one of {SOLVER_NAMES}, got "
                              f"'{self.online_solver}'")
-        if self.gate_learned and self.ungated_gate_m is not None:
-            raise ValueError("gate_learned gates the ungated models at innovation_gate_m: "
-                             "set it or ungated_gate_m, not both")
         if self.window_s <= 0 or self.window_iterations < 1:
             raise ValueError(f"window_s must be > 0 s and window_iterations >= 1, got "
                              f"{self.window_s} and {self.window_iterations}")
@@ -128,7 +126,9 @@ class LocalizerSettings:
         per-satellite biases); None: no gate."""
         if self.innovation_gate_m is None:
             return None
-        if ungated and not self.gate_adaptive and not self.gate_learned:
+        if ungated and not self.gate_adaptive:
+            if self.ungated_gate_m is None and self.gate_learned:
+                return self.innovation_gate_m
             return self.ungated_gate_m
         return self.innovation_gate_m
 

@@ -7,12 +7,16 @@ A table here is a pandas DataFrame or, on the RINEX path (which imports no panda
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from .columns import Columns
 from .preprocess import PreprocessSettings, preprocess_rinex
 from .readers.rinex_nav import NavData
 from .readers.rinex_obs import RinexObs
 from .wls import WlsSettings, solve_wls, wls_summary
+
+if TYPE_CHECKING:  # the annotations only: this module imports no pandas
+    import pandas as pd
 
 
 @dataclass
@@ -32,10 +36,10 @@ class IngestResult:
     """Tables of one ingested sequence (DataFrames, or Columns from the RINEX path: see the
     module docstring). ``observations`` carry residual_ls_m and rss_ls_m."""
 
-    observations: object
-    ground_truth: object | None
-    odometry: object | None
-    wls: object
+    observations: pd.DataFrame | Columns
+    ground_truth: pd.DataFrame | Columns | None
+    odometry: pd.DataFrame | Columns | None
+    wls: pd.DataFrame | Columns
     report: dict
 
     def frames(self) -> IngestResult:

@@ -301,8 +301,9 @@ def test_the_learned_gate_reads_residuals_less_the_learned_bias(mode):
     assert (sats(BiasLearner(), gate_learned=True) == 13).all()
     assert (sats(UngatedGaussian(), gate_learned=True) == 12).all()
     assert (sats(BiasLearner()) == 14).all()                 # off: ungated as before
-    with pytest.raises(ValueError, match="gate_learned"):
-        LocalizerSettings(gate_learned=True, ungated_gate_m=30.0)
+    # at the ungated models' own gate when one is set: 80 m less nothing is above 60 m
+    assert (sats(UngatedGaussian(), gate_learned=True, ungated_gate_m=60.0) == 13).all()
+    assert (sats(BiasLearner(), gate_learned=True, ungated_gate_m=90.0) == 14).all()
 
 
 def test_a_windowed_mixture_learns_its_satellites_offsets():
