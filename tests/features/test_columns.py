@@ -14,7 +14,8 @@ from gnss_outliers.features.columns import Columns, rows_where, str_array
 from gnss_outliers.features.errors import SchemaError
 from gnss_outliers.features.preprocess import running_median
 from gnss_outliers.features.tables import arrow_table, read_table, write_table
-from gnss_outliers.features.wls import nearest_within
+from gnss_outliers.features.synthetic.drive import generate_drive, settings_for
+from gnss_outliers.features.wls import nearest_within, solve_wls, wls_summary
 
 
 def _table(rng, n=200):
@@ -125,3 +126,19 @@ def test_duplicate_keys_are_pandas_duplicated():
         np.testing.assert_array_equal(tab.duplicated(["sv_id", "toe", "iode"], keep=keep), want)
     assert not Columns({"t": np.arange(4.0)}).duplicated(["t"]).any()
     assert Columns({"t": [1.0]}).duplicated(["t"], keep=False).tolist() == [False]
+
+
+def test_the_wls_gives_the_same_tables_for_both_kinds():
+    """``solve_wls`` over Columns (the RINEX path) and over the DataFrame of the same
+    observations: the same solutions and residuals, each table of the kind it was given."""
+    drive = generate_drive(settings_for("synthetic_suburban", duration_s=60.0, seed=4))
+    df = drive.observations.sample(frac=1.0, random_state=1)      # any row order
+    w_df, o_df = solve_wls(df)
+    w_c, o_c = solve_wls(Columns.of(df))
+    assert isinstance(w_c, Columns) and isinstance(w_df, pd.DataFrame)
+    pd.testing.assert_frame_equal(w_c.frame(), w_df)
+    for k in ("time_gps_s", "residual_ls_m", "rss_ls_m", "pseudorange_m"):
+        np.testing.assert_array_equal(o_c[k], o_df[k].to_numpy())
+    assert o_c["sv_id"].tolist() == o_df["sv_id"].tolist()
+    s = wls_summary(w_df, drive.ground_truth)
+    assert s == wls_summary(w_c, Columns.of(drive.ground_truth)) and s["epochs"] > 50
