@@ -80,6 +80,21 @@ def test_variant_is_a_noise_model_under_its_name(name):
 
 
 @pytest.mark.parametrize("name", VARIANTS)
+def test_learned_offsets_are_none_or_one_finite_value_per_row(name):
+    """``learned_offset_m`` (read by the learned gate): None for a model that learns no
+    per-satellite bias, else one finite value per pseudorange, before and after learning."""
+    nm = make_noise(name)
+    epochs = _epochs()
+    for when in ("fresh", "after the epochs"):
+        ctx = epochs[-1][0]
+        off = nm.learned_offset_m(ctx)
+        if off is not None:
+            off = np.asarray(off)
+            assert off.shape == (ctx.n,) and np.isfinite(off).all(), when
+        _replay(nm, epochs)
+
+
+@pytest.mark.parametrize("name", VARIANTS)
 def test_reset_forgets_and_a_replay_is_deterministic(name):
     epochs = _epochs()
     nm = make_noise(name)
