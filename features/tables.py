@@ -106,27 +106,30 @@ def arrow_array(a: np.ndarray) -> pa.Array:
     nulls; object columns strings), built from buffers: ``pa.array`` would import pandas."""
     n = len(a)
     if a.dtype.kind == "U":
-        enc = np.char.encode(a, "utf-8") if n else np.zeros(0, "S1")
-        width = enc.dtype.itemsize
-        lens = np.char.str_len(enc).astype(np.int64)
-        offsets = np.zeros(n + 1, dtype=np.int32)
-        np.cumsum(lens, out=offsets[1:])
-        data = enc.view(np.uint8).reshape(n, width)[np.arange(width) < lens[:, None]]
-        return pa.Array.from_buffers(pa.string(), n, [None, pa.py_buffer(offsets),
-                                                      pa.py_buffer(np.ascontiguousarray(data))])
-    if a.dtype == object:
+        return _string_array(a, np.ones(n, dtype=bool))
+    if a.dtype == object:   # strings, None where missing
         is_str = np.fromiter((isinstance(v, str) for v in a), bool, n)
-        data = [v.encode() if ok else b"" for v, ok in zip(a.tolist(), is_str)]
-        offsets = np.zeros(n + 1, dtype=np.int32)
-        np.cumsum(np.fromiter(map(len, data), np.int64, n), out=offsets[1:])
-        return pa.Array.from_buffers(pa.string(), n, [_validity(is_str), pa.py_buffer(offsets),
-                                                      pa.py_buffer(b"".join(data))])
+        return _string_array(np.where(is_str, a, "").astype(str), is_str)
     if a.dtype == np.bool_:
         return pa.Array.from_buffers(pa.bool_(), n, [None, _bits(a)])
     a = np.ascontiguousarray(a)
     valid = ~np.isnan(a) if a.dtype.kind == "f" else np.ones(n, dtype=bool)
     return pa.Array.from_buffers(pa.from_numpy_dtype(a.dtype), n,
                                  [_validity(valid), pa.py_buffer(a)])
+
+
+def _string_array(u: np.ndarray, valid: np.ndarray) -> pa.Array:
+    """A ``U`` array as Arrow UTF-8 strings (offsets and bytes from one encoding), null where
+    not ``valid``."""
+    n = len(u)
+    enc = np.char.encode(u, "utf-8") if n else np.zeros(0, "S1")
+    width = enc.dtype.itemsize
+    lens = np.char.str_len(enc).astype(np.int64)
+    offsets = np.zeros(n + 1, dtype=np.int32)
+    np.cumsum(lens, out=offsets[1:])
+    data = enc.view(np.uint8).reshape(n, width)[np.arange(width) < lens[:, None]]
+    return pa.Array.from_buffers(pa.string(), n, [_validity(valid), pa.py_buffer(offsets),
+                                                  pa.py_buffer(np.ascontiguousarray(data))])
 
 
 def _bits(mask: np.ndarray) -> pa.Buffer:
