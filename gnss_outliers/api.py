@@ -353,8 +353,8 @@ def localize(dataset: Dataset | str, variant: str = DEFAULT_VARIANT, model=None,
         update={"online": online, "batch": bool(batch and online),
                 "localizer": {**loc.localizer, **(settings or {})},
                 "strategy": {**loc.strategy, **(strategy_settings or {})},
-                "noise": {**loc.noise,
-                          variant: {**loc.noise.get(variant, {}), **(noise_settings or {})}}})
+                "noise": ({**loc.noise, variant: {**loc.noise.get(variant, {}), **noise_settings}}
+                          if noise_settings else loc.noise)})
     cfg = ctx.config.model_copy(update={"stages": ctx.config.stages.model_copy(
         update={"localize": loc_cfg})})
     cfg = ExperimentConfig.model_validate(cfg.model_dump(mode="json"))
