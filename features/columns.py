@@ -163,3 +163,22 @@ def rows_where(table, mask):
     if isinstance(table, Columns):
         return table.where(mask)
     return table[mask].reset_index(drop=True)
+
+
+def distinct(values) -> np.ndarray:
+    """The sorted distinct values of a 1-D array, as ``np.unique(values)`` (NaNs last, one
+    of them) without its masked-array check: a plain ``np.unique`` imports ``numpy.ma`` on
+    first use (16-24 ms of a command's start-up)."""
+    a = np.sort(np.asarray(values).ravel(), kind="stable")
+    if a.size == 0:
+        return a
+    keep = np.empty(a.size, dtype=bool)
+    keep[0] = True
+    if a.dtype.kind in "fc":
+        nan = np.isnan(a)
+        keep[1:] = (a[1:] != a[:-1]) & ~nan[1:]
+        if nan.any():
+            keep[np.argmax(nan)] = True   # one NaN, as np.unique's equal_nan
+    else:
+        keep[1:] = a[1:] != a[:-1]
+    return a[keep]

@@ -10,7 +10,7 @@ import pyarrow as pa
 import pytest
 
 from gnss_outliers.features import schemas as S
-from gnss_outliers.features.columns import Columns, rows_where, str_array
+from gnss_outliers.features.columns import Columns, distinct, rows_where, str_array
 from gnss_outliers.features.errors import SchemaError
 from gnss_outliers.features.preprocess import running_median
 from gnss_outliers.features.tables import arrow_table, read_table, write_table
@@ -142,3 +142,13 @@ def test_the_wls_gives_the_same_tables_for_both_kinds():
     assert o_c["sv_id"].tolist() == o_df["sv_id"].tolist()
     s = wls_summary(w_df, drive.ground_truth)
     assert s == wls_summary(w_c, Columns.of(drive.ground_truth)) and s["epochs"] > 50
+
+
+@pytest.mark.parametrize("values", [
+    np.array([3.0, np.nan, 1.0, 3.0, np.nan, -0.0, 0.0]), np.array([], dtype=float),
+    np.array(["G02", "C01", "G02", "E11"]), np.array([5, 1, 5, 2, 1], dtype=np.int64),
+    np.array([True, False, True])])
+def test_distinct_is_numpy_unique(values):
+    got, want = distinct(values), np.unique(values)
+    assert got.dtype == want.dtype
+    np.testing.assert_array_equal(got, want)
