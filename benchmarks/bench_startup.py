@@ -5,8 +5,9 @@ urbannav_hk_tst --force`` (read RINEX obs + nav, preprocess, WLS, write the tabl
 ``rnx2rtkp -p 0 -sys G,C`` on the same three files, and prints the median wall time of each
 and the ratio ingest / rnx2rtkp (wall and CPU seconds). Beside them the floor the libraries
 set: a bare interpreter, one importing what the RINEX ingest needs (numpy, pyarrow.parquet;
-it runs without pandas: ``features/columns.py``), the same with the config's pydantic and
-yaml, and pandas alone. Also the import time of the ingest command (``python -X importtime``).
+it runs without pandas: ``features/columns.py``), the same with the config's yaml (its
+records are ``pipelines/settings_base.py``, no pydantic), and pandas alone. Also the import
+time of the ingest command (``python -X importtime``).
 
 The package's modules are byte-compiled first, as installing the wheel does (pip compiles
 every module): in a checkout run with ``PYTHONDONTWRITEBYTECODE`` set, every command would
@@ -92,7 +93,7 @@ def main() -> None:
                 str(data / "hksc1180.19b")]
     bare = [sys.executable, "-c", "pass"]
     libs = [sys.executable, "-c", "import numpy, pyarrow.parquet"]
-    config_libs = [sys.executable, "-c", "import numpy, pyarrow.parquet, pydantic, yaml"]
+    config_libs = [sys.executable, "-c", "import numpy, pyarrow.parquet, yaml"]
     pandas = [sys.executable, "-c", "import pandas"]
     timed(ingest)  # warm the file cache and the workspace once
     cmds = {"help": helpcmd, "ingest": ingest, "bare": bare, "libs": libs,
@@ -109,7 +110,7 @@ def main() -> None:
     rows = [("gnss-outliers --help", "help"), ("gnss-outliers ingest (TST)", "ingest"),
             ("rnx2rtkp -p 0 (same files)", "rnx2rtkp"), ("python -c pass", "bare"),
             ("python: numpy, pyarrow.parquet", "libs"),
-            ("  + pydantic, yaml", "config_libs"), ("python: pandas alone", "pandas")]
+            ("  + yaml", "config_libs"), ("python: pandas alone", "pandas")]
     for label, k in rows:
         if k in med:
             print(f"  {label:32s} {med[k][0]:.3f} / {med[k][1]:.3f}")

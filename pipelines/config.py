@@ -23,7 +23,6 @@ from pathlib import Path
 from typing import Any, Literal, Sequence
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from gnss_outliers.estimation import registry
 from gnss_outliers.features.errors import ArtifactError
@@ -33,6 +32,8 @@ from gnss_outliers.features.readers import READERS, reader_spec
 from gnss_outliers.models.registry import DEFAULT_MODEL, MODEL_KINDS
 
 from .errors import ConfigError
+from .settings_base import (Field, StrictSettings, ValidationError, field_validator,
+                            model_validator)
 
 # a model reference in a config is parsed (and a pretrained name checked) when one is given:
 # validating a config stays free of numpy (tests/pipelines/test_config.py)
@@ -68,7 +69,7 @@ def _check_model_refs(refs):
 
 
 def _only_known(values, known, what: str):
-    """Pydantic validator body: refuse names not in ``known``, listing the valid ones."""
+    """Field validator body: refuse names not in ``known``, listing the valid ones."""
     vals = (values,) if isinstance(values, str) else values
     bad = [v for v in vals if v not in known]
     if bad:
@@ -76,8 +77,8 @@ def _only_known(values, known, what: str):
     return values
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+class _Strict(StrictSettings):
+    """Every config record: validated on load, frozen, unknown keys refused."""
 
 
 # --------------------------------------------------------------------------- catalog
@@ -564,7 +565,7 @@ def load_yaml(ref: str | Path) -> tuple[dict, str]:
     return raw, label
 
 
-def _validate(model: type[BaseModel], raw: dict, label: str):
+def _validate(model: type[StrictSettings], raw: dict, label: str):
     try:
         return model.model_validate(raw)
     except ValidationError as exc:
@@ -654,7 +655,7 @@ def missing_files(entry: DatasetEntry, data_dir: Path) -> list[Path]:
 
 def config_hash(obj) -> str:
     """Stable short hash of a JSON-able settings object."""
-    if isinstance(obj, BaseModel):
+    if isinstance(obj, StrictSettings):
         obj = obj.model_dump(mode="json")
     blob = json.dumps(obj, sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:16]

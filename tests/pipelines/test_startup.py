@@ -102,10 +102,11 @@ def test_a_whole_ingest_loads_no_training_stack(tmp_path):
 @pytest.mark.real_data
 def test_a_whole_rinex_ingest_loads_no_pandas(data_dir, tmp_path):
     """``ingest`` of a RINEX drive (TST 2019: obs + nav + truth) reads, preprocesses, solves
-    and writes its tables without pandas (``features.columns``): about 0.3 s of start-up."""
+    and writes its tables without pandas (``features.columns``) and validates its config
+    without pydantic (``pipelines.settings_base``): about 0.3 s of start-up."""
     out = run_command(["ingest", "--dataset", "urbannav_hk_tst", "--data-dir", str(data_dir),
                        "--workspace", str(tmp_path / "ws")])
-    assert loaded(out["modules"], ("pandas",) + TRAINING_STACK) == []
+    assert loaded(out["modules"], ("pandas", "pydantic") + TRAINING_STACK) == []
     assert list((tmp_path / "ws").rglob("observations.parquet"))
 
 
