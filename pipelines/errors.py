@@ -1,7 +1,7 @@
 """The pipeline's own errors; each becomes one line on stderr and an exit code in the CLI.
 
-Light on purpose (no pydantic, no pandas) so the command line can catch them without paying
-for what raises them.
+Light on purpose (no config records, no pandas) so the command line can catch them without
+paying for what raises them.
 """
 
 from __future__ import annotations
