@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..columns import Columns
+from ..columns import Columns, distinct
 from ..constants import GPS_BDS_OFFSET_S
 from ..errors import InputFileError
 from ..timescales import calendar_to_gps_s
@@ -250,6 +250,62 @@ def _f14_3_values(sub: np.ndarray, blank: np.ndarray) -> np.ndarray | None:
     return value
 
 
+# Byte classes of the vectorised parsers: a field's class string names its layout, and a
+# base-5 number of it (exact in float64 up to 22 bytes) tells the accepted layouts apart.
+_DIG, _BLANK, _MINUS, _POINT = 1, 2, 3, 4        # any other byte: 0
+
+
+def _byte_classes(sub: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(class of each byte, its digit value or 0) of a uint8 array."""
+    d = sub - np.uint8(48)
+    dig = d < 10
+    cls = (dig.view(np.uint8) | ((sub == 32).view(np.uint8) << 1)
+           | ((sub == 45).view(np.uint8) * np.uint8(3)) | ((sub == 46).view(np.uint8) << 2))
+    return cls, d * dig
+
+
+def _layout_keys(layouts) -> np.ndarray:
+    """The keys (:func:`_keys`) of class strings (sequences of the classes above)."""
+    return np.array([float(np.dot(np.asarray(c, np.float64), 5.0 ** np.arange(len(c))))
+                     for c in layouts])
+
+
+def _keys(cls: np.ndarray) -> np.ndarray:
+    """The key of each row of a class array (n, w)."""
+    return cls.astype(np.float64) @ (5.0 ** np.arange(cls.shape[1]))
+
+
+def _digits_value(dv: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """The integer of each row's digits (n, w) as float64: exact below 2**53."""
+    return dv.astype(np.float64) @ weights
+
+
+# F14.3 as written: [blanks][-]digits.ddd (digits may be none), or 14 blanks
+_F14_LAYOUTS = [(_BLANK,) * a + (_MINUS,) * m + (_DIG,) * (10 - a - m) + (_POINT,) + (_DIG,) * 3
+                for a in range(11) for m in (0, 1) if a + m <= 10]
+_F14_LAYOUTS.append((_BLANK,) * 14)
+_F14_ORDER = np.argsort(_layout_keys(_F14_LAYOUTS))
+_F14_KEYS = _layout_keys(_F14_LAYOUTS)[_F14_ORDER]
+_F14_NEG = np.array([_MINUS in c for c in _F14_LAYOUTS])[_F14_ORDER]
+_F14_BLANK = np.array([c[10] == _BLANK for c in _F14_LAYOUTS])[_F14_ORDER]
+_F14_WEIGHTS = np.array([10.0 ** k for k in range(12, 2, -1)] + [0.0, 100.0, 10.0, 1.0])
+
+
+def _f14_3_fast(sub: np.ndarray) -> np.ndarray | None:
+    """F14.3 fields (n, 14) as float64 (NaN when blank), or None when a field is neither
+    blank nor ``[blanks][-]digits.ddd``: exactly the fields :func:`_fields_to_float` reads,
+    and the same values (the integer of the digits, exact, over 1000: correctly rounded)."""
+    cls, dv = _byte_classes(sub)
+    key = _keys(cls)
+    at = np.minimum(np.searchsorted(_F14_KEYS, key), len(_F14_KEYS) - 1)
+    if not (_F14_KEYS[at] == key).all():    # another layout: the text parser's turn
+        return None
+    value = _digits_value(dv, _F14_WEIGHTS) / 1000.0
+    value = np.where(_F14_NEG[at], -value, value)
+    value[_F14_BLANK[at]] = np.nan
+    return value
+
+
 def _fields_to_float(mat: np.ndarray, start: int, line_no: np.ndarray, path, code: str):
     """Slice F14.3 fields at byte ``start`` out of ``mat`` (n, W) -> float64 (NaN when blank)."""
     sub = np.ascontiguousarray(mat[:, start:start + 14])
@@ -299,10 +355,10 @@ def _fields_to_float(mat: np.ndarray, start: int, line_no: np.ndarray, path, cod
 def _byte_matrix(body: list[bytes], min_width: int) -> np.ndarray:
     """Lines as a blank-padded (n, W) uint8 matrix."""
     arr = np.array(body, dtype=bytes)
-    width = max(arr.dtype.itemsize, min_width)
-    mat = np.frombuffer(arr.astype(f"S{width}").tobytes(), dtype=np.uint8).reshape(
-        len(body), width).copy()
-    mat[mat == 0] = 32
+    if arr.dtype.itemsize < min_width:
+        arr = arr.astype(f"S{min_width}")
+    mat = arr.view(np.uint8).reshape(len(body), arr.dtype.itemsize)
+    mat[mat == 0] = 32          # NUL (the padding among them) -> blank
     return mat
 
 
@@ -333,19 +389,64 @@ class _Records:
 
 
 def _keep_increasing(times: np.ndarray, keep: np.ndarray, skip) -> None:
-    """Drop (in ``keep``) epochs repeating the previous kept time or earlier than it."""
-    last = -np.inf
-    for j in range(len(times)):
-        if not keep[j]:
-            continue
-        if times[j] == last:
-            keep[j] = False
-            skip("duplicate_epoch")
-        elif times[j] < last:
-            keep[j] = False
-            skip("epoch_out_of_order")
-        else:
-            last = times[j]
+    """Drop (in ``keep``) epochs repeating the previous kept time or earlier than it.
+
+    The previous kept time is the largest of all earlier candidates' (one that was dropped
+    was not above it), so one running maximum decides every epoch."""
+    idx = np.flatnonzero(keep)
+    if len(idx) < 2:
+        return
+    t = times[idx]
+    last = np.maximum.accumulate(t)[:-1]
+    repeat = np.concatenate(([False], t[1:] == last))
+    earlier = np.concatenate(([False], t[1:] < last))
+    keep[idx[repeat | earlier]] = False
+    # counted in the order the first of each kind appears, as one by one
+    counts = [(int(np.argmax(m)), k, int(m.sum())) for m, k in
+              ((repeat, "duplicate_epoch"), (earlier, "epoch_out_of_order")) if m.any()]
+    for _, k, n in sorted(counts):
+        skip(k, n)
+
+
+def _uint_layouts(w: int):
+    """Class strings of a right-aligned unsigned integer of ``w`` bytes (one digit at least)."""
+    return [(_BLANK,) * a + (_DIG,) * (w - a) for a in range(w)]
+
+
+# an epoch line '> yyyy mm dd hh mm ss.sssssss  f nnn': its integers' (start, width)
+_V3_EPOCH_INTS = [(2, 4), (7, 2), (10, 2), (13, 2), (16, 2), (29, 3), (32, 3)]
+_V3_EPOCH_KEYS = {w: np.sort(_layout_keys(_uint_layouts(w))) for w in (2, 3, 4)}
+_V3_SECONDS_KEYS = np.sort(_layout_keys(
+    [c + (_POINT,) + (_DIG,) * 7 for c in _uint_layouts(3)]))
+_V3_SECONDS_WEIGHTS = np.array([1e9, 1e8, 1e7, 0.0, 1e6, 1e5, 1e4, 1e3, 1e2, 1e1, 1.0])
+
+
+def _in_sorted(keys: np.ndarray, allowed: np.ndarray) -> np.ndarray:
+    """Which ``keys`` are among the sorted ``allowed``."""
+    at = np.minimum(np.searchsorted(allowed, keys), len(allowed) - 1)
+    return allowed[at] == keys
+
+
+def _v3_epoch_lines(em: np.ndarray):
+    """(calendar fields (n, 6), flags, satellite counts, which lines have the plain layout)
+    of epoch lines (n, W) bytes. The plain layout has every number right-aligned in its
+    columns, the seconds with seven decimals; the numbers of the others are left for the
+    text parser (and their values here are meaningless). The values are those ``int`` and
+    ``float`` give: the seconds are the integer of their digits over 10**7, both exact, so
+    correctly rounded."""
+    if em.shape[1] < 35:
+        em = np.hstack([em, np.full((len(em), 35 - em.shape[1]), 32, dtype=np.uint8)])
+    cls, dv = _byte_classes(np.ascontiguousarray(em[:, :35]))
+    plain = _in_sorted(_keys(cls[:, 18:29]), _V3_SECONDS_KEYS)
+    ints = []
+    for start, w in _V3_EPOCH_INTS:
+        plain &= _in_sorted(_keys(cls[:, start:start + w]), _V3_EPOCH_KEYS[w])
+        ints.append(_digits_value(dv[:, start:start + w], 10.0 ** np.arange(w - 1, -1, -1)))
+    fields = np.empty((len(em), 6), dtype=np.float64)
+    for i in range(5):
+        fields[:, i] = ints[i]
+    fields[:, 5] = _digits_value(dv[:, 18:29], _V3_SECONDS_WEIGHTS) / 1e7
+    return fields, ints[5].astype(np.int64), ints[6].astype(np.int64), plain
 
 
 def _body_v3(body: list[bytes], line_no: np.ndarray, n_types_max: int, offset_s: float,
@@ -358,10 +459,9 @@ def _body_v3(body: list[bytes], line_no: np.ndarray, n_types_max: int, offset_s:
     epoch_rows = np.flatnonzero(is_epoch)
     ep_keep = np.ones(len(epoch_rows), dtype=bool)
     special = np.zeros(len(body), dtype=bool)
-    fields = np.zeros((len(epoch_rows), 6), dtype=np.float64)
-    flags = np.zeros(len(epoch_rows), dtype=np.int64)
-    counts = np.zeros(len(epoch_rows), dtype=np.int64)
-    for j, r in enumerate(epoch_rows):
+    fields, flags, counts, plain = _v3_epoch_lines(mat[epoch_rows])
+    for j in np.flatnonzero(~plain):   # another layout: read as text (or raise)
+        r = epoch_rows[j]
         s = body[r]
         try:
             flags[j], counts[j] = int(s[29:32]), int(s[32:35])
@@ -501,6 +601,104 @@ def _body_v2(body: list[bytes], line_no: np.ndarray, n_types: int, offset_s: flo
                     epoch, ep_time)
 
 
+_KINDS = (("pseudorange_m", "C"), ("cn0_dbhz", "S"), ("doppler_hz", "D"), ("carrier_cyc", "L"))
+
+
+def _field_bytes(mat: np.ndarray, rows, start: int) -> np.ndarray:
+    """The 14 bytes of the field at ``start`` of ``mat``'s rows ``rows`` (a slice or
+    indices), blank where the lines end before it."""
+    sub = np.ascontiguousarray(mat[rows, start:start + 14])
+    if sub.shape[1] < 14:
+        sub = np.hstack([sub, np.full((len(sub), 14 - sub.shape[1]), 32, dtype=np.uint8)])
+    return sub
+
+
+def _observation_values(rec: _Records, rows: np.ndarray, plan, codes: dict, path):
+    """The four observation columns (``_KINDS``) of the records ``rows`` (whose systems are
+    those of ``plan``), each field read once for all systems that have it at one place;
+    the text parser's checks and messages (system by system, in ``_KINDS`` order) where a
+    field has another form than F14.3 or blank."""
+    sysc = rec.system[rows]
+    out = {}
+    for name, kind in _KINDS:
+        col = np.full(len(rows), np.nan)
+        places: dict = {}        # field start -> systems that have this observation there
+        for sys_b, types in plan:
+            c2 = kind + codes[chr(sys_b)][1:]
+            if c2 in types:
+                places.setdefault(int(rec.field_start[types.index(c2)]), []).append(sys_b)
+        for start, systems in places.items():
+            if len(systems) == len(plan):
+                at = slice(None)
+            else:
+                member = np.zeros(256, dtype=bool)
+                member[systems] = True
+                at = np.flatnonzero(member[sysc])
+            values = _f14_3_fast(_field_bytes(rec.mat, rows[at], start))
+            if values is None:
+                return _observation_values_checked(rec, rows, plan, codes, path)
+            col[at] = values
+        out[name] = col
+    return out
+
+
+def _observation_values_checked(rec: _Records, rows: np.ndarray, plan, codes: dict, path):
+    """As :func:`_observation_values`, through :func:`_fields_to_float` system by system
+    (which names the first bad field's line)."""
+    sysc = rec.system[rows]
+    out = {name: np.full(len(rows), np.nan) for name, _ in _KINDS}
+    for sys_b, types in plan:
+        at = np.flatnonzero(sysc == sys_b)
+        ms, lns = rec.mat[rows[at]], rec.line[rows[at]]
+        for name, kind in _KINDS:
+            c2 = kind + codes[chr(sys_b)][1:]
+            if c2 in types:
+                k = types.index(c2)
+                out[name][at] = _fields_to_float(ms, int(rec.field_start[k]),
+                                                 lns + rec.field_line[k], path, c2)
+    return out
+
+
+def _observations(rec: _Records, plan, codes: dict, path, skip) -> Columns:
+    """The observations of the systems of ``plan``, by time and then line (the file's order:
+    kept epochs are increasing), repeated satellites of an epoch and rows without
+    pseudorange or C/N0 dropped and counted."""
+    member = np.zeros(256, dtype=bool)
+    member[[sys_b for sys_b, _ in plan]] = True
+    rows = np.flatnonzero(member[rec.system])
+    times = rec.times[rec.epoch[rows]]
+    lines = rec.line[rows]
+    if not ((np.diff(times) >= 0).all() and (np.diff(lines) > 0).all()):
+        rows = rows[np.lexsort((lines, times))]
+        times = rec.times[rec.epoch[rows]]
+    values = _observation_values(rec, rows, plan, codes, path)
+    sysc = rec.system[rows]
+    prn = rec.prn[rows]
+    prn[prn == 32] = 48
+    letters = np.empty((len(rows), 3), dtype=np.uint32)
+    letters[:, 0] = sysc
+    letters[:, 1:] = prn
+    # a satellite twice in one epoch (kept epochs have distinct times): all but the first
+    key = ((rec.epoch[rows].astype(np.int64) << 24) | (letters[:, 0].astype(np.int64) << 16)
+           | (letters[:, 1].astype(np.int64) << 8) | letters[:, 2])
+    order = np.argsort(key, kind="stable")
+    dup = np.zeros(len(rows), dtype=bool)
+    dup[order[1:][key[order][1:] == key[order][:-1]]] = True
+    skip("duplicate_satellite", int(dup.sum()))
+    pr = values["pseudorange_m"]
+    miss_pr = ~dup & (~np.isfinite(pr) | (pr <= 0))
+    skip("missing_pseudorange", int(miss_pr.sum()))
+    miss_cn0 = ~dup & ~miss_pr & ~np.isfinite(values["cn0_dbhz"])
+    skip("missing_cn0", int(miss_cn0.sum()))
+    keep = np.flatnonzero(~dup & ~miss_pr & ~miss_cn0)
+    return Columns({
+        "time_gps_s": times[keep],
+        "sv_id": letters[keep].view("U3").ravel(),
+        "gnss": letters[keep, 0].view("U1"),
+        **{name: values[name][keep] for name, _ in _KINDS},
+    }, len(keep))
+
+
 def read_rinex_obs(path, constellations=None, code_preference: dict | None = None) -> RinexObs:
     """Read a RINEX 2.11 or 3.0x observation file into a RinexObs (see module doc for the
     error policy).
@@ -540,62 +738,29 @@ def read_rinex_obs(path, constellations=None, code_preference: dict | None = Non
     else:
         rec = _body_v3(body, line_no, n_types, offset_s, path, skip)
 
-    tables = []
     hdr["codes"] = {}
-    for sys_b in np.unique(rec.system):
+    plan = []       # the systems read: (system byte, observation types)
+    for sys_b in distinct(rec.system):
         s = chr(int(sys_b))
-        sel = rec.system == sys_b
         if s not in hdr["obs_types"]:
-            skip("undeclared_system", int(sel.sum()))
+            skip("undeclared_system", int(np.sum(rec.system == sys_b)))
             continue
         if want is not None and s not in want:
-            skip("not_requested", int(sel.sum()))
+            skip("not_requested", int(np.sum(rec.system == sys_b)))
             continue
         types = hdr["obs_types"][s]
         code = next((c for c in prefs.get(s, ("C1C",)) if c in types), None)
         if code is None:
-            skip(f"no_code_{s}", int(sel.sum()))
+            skip(f"no_code_{s}", int(np.sum(rec.system == sys_b)))
             continue
         hdr["codes"][s] = code
-        ms, lns = rec.mat[sel], rec.line[sel]
-
-        def col(kind, _types=types, _code=code, _ms=ms, _lns=lns):
-            c2 = kind + _code[1:]
-            if c2 not in _types:
-                return np.full(len(_ms), np.nan)
-            k = _types.index(c2)
-            return _fields_to_float(_ms, int(rec.field_start[k]), _lns + rec.field_line[k],
-                                    path, c2)
-
-        prn = rec.prn[sel].copy()
-        prn[prn == 32] = 48
-        sv = np.char.add(s, prn.view("S2").ravel().astype(str))
-        tables.append(Columns({
-            "time_gps_s": rec.times[rec.epoch[sel]],
-            "sv_id": sv,
-            "gnss": np.full(len(sv), s),
-            "pseudorange_m": col("C"),
-            "cn0_dbhz": col("S"),
-            "doppler_hz": col("D"),
-            "carrier_cyc": col("L"),
-            "_line": lns,
-        }))
-    if not tables:
+        plan.append((int(sys_b), types))
+    if not plan:
         obs = Columns({"time_gps_s": np.zeros(0), "sv_id": np.zeros(0, "U3"),
                        "gnss": np.zeros(0, "U1"), "pseudorange_m": np.zeros(0),
                        "cn0_dbhz": np.zeros(0), "doppler_hz": np.zeros(0),
                        "carrier_cyc": np.zeros(0)})
     else:
-        obs = Columns.concat(tables)
-        obs = obs.take(np.lexsort((obs["_line"], obs["time_gps_s"])))
-        dup = obs.duplicated(["time_gps_s", "sv_id"])
-        skip("duplicate_satellite", int(dup.sum()))
-        obs = obs.where(~dup)
-        pr = obs["pseudorange_m"]
-        miss_pr = ~np.isfinite(pr) | (pr <= 0)
-        skip("missing_pseudorange", int(miss_pr.sum()))
-        miss_cn0 = ~miss_pr & ~np.isfinite(obs["cn0_dbhz"])
-        skip("missing_cn0", int(miss_cn0.sum()))
-        obs = obs.where(~miss_pr & ~miss_cn0).drop("_line")
-    hdr["n_epochs"] = int(len(np.unique(rec.epoch))) if len(rec.epoch) else 0
+        obs = _observations(rec, plan, hdr["codes"], path, skip)
+    hdr["n_epochs"] = int(len(distinct(rec.epoch))) if len(rec.epoch) else 0
     return RinexObs(data=obs, header=hdr, report=report, path=str(path))
