@@ -3,9 +3,10 @@ ICD GLONASS).
 
 Positions are ECEF in the frame of the transmit instant (no Earth rotation during flight:
 the pseudorange model adds the Sagnac term). Keplerian clock offsets include the
-relativistic term and subtract the single-frequency group delay (``NavData.tgd_s``); GLONASS
-states come from integrating the broadcast state vector (``features.glonass``), whose clock
-already holds the relativistic term.
+relativistic term and subtract the single-frequency group delay (``NavData.tgd_s``); Keplerian
+velocities are the time derivative of the orbit equations (closed form, one evaluation).
+GLONASS states come from integrating the broadcast state vector (``features.glonass``), whose
+clock already holds the relativistic term.
 """
 
 from __future__ import annotations
@@ -42,18 +43,81 @@ def is_bds_geo(sv_ids) -> np.ndarray:
     return _per_satellite(sv_ids, lambda c: c[0] == "C" and int(c[1:]) in BDS_GEO_PRNS)
 
 
+def _sv_keys(sv_ids: np.ndarray) -> np.ndarray | None:
+    """int64 keys that order and compare as the ids (``U`` strings of at most 3 characters,
+    21 bits a character, NUL padded); None for longer ids."""
+    width = sv_ids.dtype.itemsize // 4
+    if width > 3:
+        return None
+    u = np.ascontiguousarray(sv_ids, dtype="U3").view(np.uint32).reshape(len(sv_ids), 3)
+    u = u.astype(np.int64)
+    return (u[:, 0] << 42) | (u[:, 1] << 21) | u[:, 2]
+
+
+def distinct_ids(sv_ids) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(ids, return_inverse=True)`` of satellite ids or system letters, without
+    sorting strings: ``U`` ids of up to 3 characters are numbered by their characters (mixed
+    radix over the characters present at each place: lexicographic order) and counted in a
+    table when it is small; else one sort of int64 keys; longer ids through np.unique."""
+    sv = str_array(sv_ids)
+    width = sv.dtype.itemsize // 4
+    if len(sv) and 0 < width <= 3:
+        u = np.ascontiguousarray(sv).view(np.uint32).reshape(len(sv), width)
+        chars = [u[:, i].astype(np.int64) for i in range(width)]
+        lo = [int(c.min()) for c in chars]
+        radix = [int(c.max()) - m + 1 for c, m in zip(chars, lo)]
+        size = int(np.prod(radix))
+        if size <= 1 << 16:
+            code = chars[0] - lo[0]
+            for i in range(1, width):
+                code = code * radix[i] + (chars[i] - lo[i])
+            rows = np.arange(len(sv))
+            first = np.full(size, len(sv))
+            first[code[::-1]] = rows[::-1]              # the first row of each code
+            slots = np.flatnonzero(first < len(sv))
+            rank = np.zeros(size, dtype=np.intp)
+            rank[slots] = np.arange(len(slots))
+            return sv[first[slots]], rank[code]
+    keys = _sv_keys(sv)
+    if keys is None:
+        return np.unique(sv, return_inverse=True)
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    return sv[first], inverse
+
+
+def _first_char_is(sv_ids: np.ndarray, letter: str) -> np.ndarray:
+    """``sv_ids`` (a ``U`` array) starting with ``letter``, without string operations."""
+    if sv_ids.dtype.itemsize == 0:
+        return np.zeros(len(sv_ids), dtype=bool)
+    u = np.ascontiguousarray(sv_ids).view(np.uint32).reshape(len(sv_ids), -1)
+    return u[:, 0] == ord(letter)
+
+
 def _is_glonass(sv_ids: np.ndarray) -> np.ndarray:
-    return _per_satellite(sv_ids, lambda s: s.startswith("R"))
+    return _first_char_is(str_array(sv_ids), "R")
+
+
+def _codes(tab_sv: np.ndarray, q_sv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Integer codes of the records' and the queries' satellite ids, equal where the ids
+    are (one sort of int64 keys; strings only where the ids are longer than 3 characters)."""
+    kt, kq = _sv_keys(tab_sv), _sv_keys(q_sv)
+    if kt is None or kq is None:
+        _, inv = np.unique(np.concatenate([tab_sv, q_sv]), return_inverse=True)
+        return inv[:len(tab_sv)], inv[len(tab_sv):]
+    return kt, kq
 
 
 def select_ephemeris(eph: NavData, sv_ids, t_gps_s, max_age_s: dict | None = None) -> np.ndarray:
     """Row index into ``eph.kepler_records`` (``eph.glonass_records`` for GLONASS satellites)
     of the healthy record with toe nearest ``t_gps_s`` per query; -1 where the satellite has
-    none within ``max_age_s[gnss]`` (defaults in ``MAX_AGE_S``)."""
+    none within ``max_age_s[gnss]`` (defaults in ``MAX_AGE_S``). Among records equally near
+    (the same toe twice, or a query halfway between two) the first in the table's order."""
     sv_ids = str_array(sv_ids)
     t = np.asarray(t_gps_s, dtype=np.float64)
     out = np.full(len(sv_ids), -1, dtype=np.int64)
     is_r = _is_glonass(sv_ids)
+    if not is_r.any():
+        return _select_rows(eph.kepler_records, sv_ids, t, max_age_s)
     for tab, sel in ((eph.kepler_records, ~is_r), (eph.glonass_records, is_r)):
         if sel.any():
             out[sel] = _select_rows(tab, sv_ids[sel], t[sel], max_age_s)
@@ -61,67 +125,187 @@ def select_ephemeris(eph: NavData, sv_ids, t_gps_s, max_age_s: dict | None = Non
 
 
 def _select_rows(tab, sv_ids: np.ndarray, t: np.ndarray, max_age_s: dict | None) -> np.ndarray:
+    """Per query the record of its satellite with toe nearest ``t`` (see select_ephemeris).
+
+    Records sorted by (satellite, toe) and keyed ``rank * span + (toe - t0)`` (every
+    satellite's keys apart from the next one's); a query's key (its time clipped to the
+    records' span) is searched among them once, and of the records at the position found and
+    its two neighbours, within the satellite's own, the nearest is taken (distances from the
+    exact times; the neighbours cover the key's rounding)."""
     ages = MAX_AGE_S if max_age_s is None else {**MAX_AGE_S, **max_age_s}
     out = np.full(len(sv_ids), -1, dtype=np.int64)
     if len(tab) == 0 or len(sv_ids) == 0:
         return out
-    healthy = tab["healthy"]
-    toe = tab["toe_gps_s"]
-    tab_sv = tab["sv_id"]
-    groups = {s: np.flatnonzero((tab_sv == s) & healthy) for s in np.unique(tab_sv)}
-    q_codes, q_inv = np.unique(str_array(sv_ids), return_inverse=True)
-    by_sv = np.argsort(q_inv, kind="stable")
-    bounds = np.searchsorted(q_inv[by_sv], np.arange(len(q_codes) + 1))
-    for k, s in enumerate(q_codes):
-        rows = groups.get(s)
-        if rows is None or len(rows) == 0:
+    toe = np.asarray(tab["toe_gps_s"], dtype=np.float64)
+    tab_sv = str_array(tab["sv_id"])
+    usable = np.flatnonzero(np.asarray(tab["healthy"], dtype=bool) & np.isfinite(toe))
+    if not len(usable):
+        return out
+    rec_code, q_code = _codes(tab_sv[usable], sv_ids)
+    order = np.lexsort((toe[usable], rec_code))          # stable: equal toe in table order
+    rec_code, rec_toe, rec_row = rec_code[order], toe[usable][order], usable[order]
+    # each satellite's records: [first, last] of the sorted records
+    new_sv = np.r_[True, rec_code[1:] != rec_code[:-1]]
+    starts = np.flatnonzero(new_sv)
+    lasts = np.r_[starts[1:], len(rec_code)] - 1
+    rank = np.cumsum(new_sv) - 1
+    # the first record of each run of equal (satellite, toe): ties go to the table's first
+    run_first = np.flatnonzero(new_sv | np.r_[True, rec_toe[1:] != rec_toe[:-1]])
+    first_of = np.repeat(run_first, np.diff(np.r_[run_first, len(rec_code)]))
+    t0 = rec_toe.min()
+    span = float(rec_toe.max() - t0)
+    width = span + 4.0                                  # keys of a satellite: [-1, span + 1]
+    rec_key = rank * width + (rec_toe - t0)
+    age = np.array([ages.get(str(tab_sv[rec_row[i]])[0], 4 * 3600.0) for i in starts])
+    # the queries' satellites among the records'
+    ucode = rec_code[starts]
+    q_rank = np.minimum(np.searchsorted(ucode, q_code), len(ucode) - 1)
+    known = ucode[q_rank] == q_code
+    lo, hi = starts[q_rank], lasts[q_rank]
+    q_key = q_rank * width + np.clip(t - t0, -1.0, span + 1.0)
+    i = np.searchsorted(rec_key, q_key, side="left")
+    best = best_d = None
+    for c in (i - 1, i, i + 1):
+        k = first_of[np.clip(c, lo, hi)]
+        d = np.abs(t - rec_toe[k])
+        if best is None:
+            best, best_d = k, d
             continue
-        q = by_sv[bounds[k]:bounds[k + 1]]          # the queries of satellite s, in order
-        d = np.abs(t[q, None] - toe[None, rows])
-        j = np.argmin(d, axis=1)
-        ok = d[np.arange(len(q)), j] <= ages.get(s[0], 4 * 3600.0)
-        out[q[ok]] = rows[j[ok]]
+        # nearer, or as near and earlier in the table
+        better = (d < best_d) | ((d == best_d) & (rec_row[k] < rec_row[best]))
+        best = np.where(better, k, best)
+        best_d = np.where(better, d, best_d)
+    ok = known & (best_d <= age[q_rank])
+    out[ok] = rec_row[best[ok]]
     return out
 
 
-def _kepler_states(p: dict, tk: np.ndarray, gnss: np.ndarray, geo: np.ndarray):
-    """ECEF positions (N,3) and eccentric anomaly at ``tk`` s from toe for parameter arrays p."""
-    gm = np.where(gnss == "C", GM_BDS, np.where(gnss == "E", GM_GAL, GM_GPS))
-    we = np.where(gnss == "C", OMEGA_E_BDS_RADPS, OMEGA_E_RADPS)
-    a = p["sqrt_a"] ** 2
-    n = np.sqrt(gm / a ** 3) + p["delta_n"]
-    mk = p["m0"] + n * tk
-    e = p["e"]
-    ek = mk.copy()
+# rows per block of the orbit evaluation: arrays of 4096 float64 (32 KiB) stay in the cache
+# and in the allocator's heap (arrays over 128 KiB are mapped and faulted in anew each time)
+_BLOCK = 4096
+
+
+def _record_params(tab, names=None) -> dict:
+    """Per Keplerian record (a few hundred, then indexed per query): the parameters ``names``
+    (default ``_PARAMS``) as float64, and the system's GM, Earth rotation rate, relativistic
+    F and the BeiDou GEO flag."""
+    out = {k: np.asarray(tab[k], dtype=np.float64) for k in (names or _PARAMS)}
+    gnss = str_array(tab["gnss"])
+    is_c, is_e = gnss == "C", gnss == "E"
+    out["gm"] = np.where(is_c, GM_BDS, np.where(is_e, GM_GAL, GM_GPS))
+    out["we"] = np.where(is_c, OMEGA_E_BDS_RADPS, OMEGA_E_RADPS)
+    out["frel"] = np.where(is_c, F_REL_BDS, np.where(is_e, F_REL_GAL, F_REL_GPS))
+    out["geo"] = is_bds_geo(tab["sv_id"])
+    return out
+
+
+def _kepler(rec: dict, rows: np.ndarray, tt: np.ndarray, what: str):
+    """Keplerian states of records ``rows`` (of ``rec``, from :func:`_record_params`) at the
+    times ``tt``: (positions (N,3) or None, velocities (N,3) or None, clocks (N,)).
+    ``what``: "velocity" (all three), "position" (no velocities: NaN), "clock" (clocks only).
+
+    Eccentric anomaly: Newton on Kepler's equation until every row's step is under 1e-14
+    rad (all rows in lockstep, block by block); then the orbit of IS-GPS-200 table 20-IV
+    (BDS-SIS-ICD 5.2.4.12 for GEO) block by block (:func:`_orbit_block`), the GEO rows in
+    blocks of their own."""
+    n = len(rows)
+    names = [k for k in rec if k != "geo"]
+    table = np.stack([rec[k] for k in names])            # (parameters, records)
+    geo_q = rec["geo"][rows]
+    n_geo = int(np.count_nonzero(geo_q))
+    perm = np.argsort(geo_q, kind="stable") if 0 < n_geo < n else None
+    bounds = [*range(0, n - n_geo, _BLOCK), *range(n - n_geo, n, _BLOCK), n]
+    blocks = []
+    for lo, hi in zip(bounds[:-1], bounds[1:]):
+        q = slice(lo, hi) if perm is None else perm[lo:hi]
+        b = dict(zip(names, np.take(table, rows[q], axis=1)))
+        b["q"], b["geo"] = q, lo >= n - n_geo
+        b["tt"] = tt[q]
+        b["tk"] = b["tt"] - b["toe_gps_s"]
+        b["a"] = b["sqrt_a"] ** 2
+        b["n"] = np.sqrt(b["gm"] / b["a"] ** 3) + b["delta_n"]
+        b["mk"] = b["m0"] + b["n"] * b["tk"]
+        b["ek"] = b["mk"].copy()
+        blocks.append(b)
     for _ in range(30):
-        d = (ek - e * np.sin(ek) - mk) / (1.0 - e * np.cos(ek))
-        ek -= d
-        if np.max(np.abs(d)) < 1e-14:
+        step = []
+        for b in blocks:
+            ek, e = b["ek"], b["e"]
+            d = (ek - e * np.sin(ek) - b["mk"]) / (1.0 - e * np.cos(ek))
+            ek -= d
+            step.append(np.max(np.abs(d)))
+        if np.max(step) < 1e-14:     # NaN in any row: all 30 iterations, as one array would
             break
-    vk = np.arctan2(np.sqrt(1.0 - e * e) * np.sin(ek), np.cos(ek) - e)
+    pos = np.empty((n, 3)) if what != "clock" else None
+    vel = np.empty((n, 3)) if what == "velocity" else None
+    clk = np.empty(n)
+    for b in blocks:
+        sin_e = np.sin(b["ek"])
+        if pos is not None:
+            _orbit_block(b, sin_e, pos, vel)
+        dt = b["tt"] - b["toc_gps_s"]
+        clk[b["q"]] = (b["af0"] + b["af1"] * dt + b["af2"] * dt * dt
+                       + b["frel"] * b["e"] * b["sqrt_a"] * sin_e - b["tgd_s"])
+    if what == "position":
+        vel = np.full((n, 3), np.nan)
+    return pos, vel, clk
+
+
+def _orbit_block(p: dict, sin_e: np.ndarray, pos: np.ndarray, vel: np.ndarray | None):
+    """ECEF positions of one block (rows ``p["q"]``, all GEO or none: ``p["geo"]``) into
+    ``pos`` from its eccentric anomaly ``p["ek"]``; with ``vel`` the ECEF velocities (m/s)
+    too, the time derivatives of the same equations: dE/dt = n/(1 - e cos E),
+    dnu/dt = sqrt(1 - e^2) dE/dt / (1 - e cos E), du, dr, di from the harmonic terms, the
+    node rate, and for GEO the derivative of the rotation by the Earth rotation since toe."""
+    e, tk, a, we, geo = p["e"], p["tk"], p["a"], p["we"], p["geo"]
+    cos_e = np.cos(p["ek"])
+    vk = np.arctan2(np.sqrt(1.0 - e * e) * sin_e, cos_e - e)
     phi = vk + p["omega"]
     s2, c2 = np.sin(2 * phi), np.cos(2 * phi)
     uk = phi + p["cus"] * s2 + p["cuc"] * c2
-    rk = a * (1.0 - e * np.cos(ek)) + p["crs"] * s2 + p["crc"] * c2
+    rk = a * (1.0 - e * cos_e) + p["crs"] * s2 + p["crc"] * c2
     ik = p["i0"] + p["idot"] * tk + p["cis"] * s2 + p["cic"] * c2
-    xp, yp = rk * np.cos(uk), rk * np.sin(uk)
-    toe_sow = p["toe_sow"]
+    cu, su = np.cos(uk), np.sin(uk)
+    xp, yp = rk * cu, rk * su
     # MEO/IGSO: longitude of the node in ECEF; GEO: node in the inertial-like frame, then
     # rotate by -5 deg about x and by the Earth rotation since toe (BDS-SIS-ICD 5.2.4.12)
-    om = np.where(geo, p["omega0"] + p["omega_dot"] * tk - we * toe_sow,
-                  p["omega0"] + (p["omega_dot"] - we) * tk - we * toe_sow)
+    if geo:
+        om = p["omega0"] + p["omega_dot"] * tk - we * p["toe_sow"]
+    else:
+        om = p["omega0"] + (p["omega_dot"] - we) * tk - we * p["toe_sow"]
     co, so, ci, si = np.cos(om), np.sin(om), np.cos(ik), np.sin(ik)
     x = xp * co - yp * ci * so
     y = xp * so + yp * ci * co
     z = yp * si
-    if geo.any():
-        g = geo
+    if vel is not None:
+        one_e = 1.0 - e * cos_e
+        ek_dot = p["n"] / one_e
+        phi_dot = np.sqrt(1.0 - e * e) * ek_dot / one_e
+        uk_dot = phi_dot * (1.0 + 2.0 * (p["cus"] * c2 - p["cuc"] * s2))
+        rk_dot = a * e * sin_e * ek_dot + 2.0 * phi_dot * (p["crs"] * c2 - p["crc"] * s2)
+        ik_dot = p["idot"] + 2.0 * phi_dot * (p["cis"] * c2 - p["cic"] * s2)
+        xp_dot = rk_dot * cu - yp * uk_dot
+        yp_dot = rk_dot * su + xp * uk_dot
+        om_dot = p["omega_dot"] if geo else p["omega_dot"] - we
+        yp_si_di = yp * si * ik_dot
+        vx = xp_dot * co - yp_dot * ci * so + yp_si_di * so - om_dot * y
+        vy = xp_dot * so + yp_dot * ci * co - yp_si_di * co + om_dot * x
+        vz = yp_dot * si + yp * ci * ik_dot
+    if geo:
         c5, s5 = np.cos(np.radians(-5.0)), np.sin(np.radians(-5.0))
-        xg, yg, zg = x[g], y[g] * c5 + z[g] * s5, -y[g] * s5 + z[g] * c5
-        ang = we[g] * tk[g]
+        xg, yg, zg = x, y * c5 + z * s5, -y * s5 + z * c5
+        ang = we * tk
         ca, sa = np.cos(ang), np.sin(ang)
-        x[g], y[g], z[g] = ca * xg + sa * yg, -sa * xg + ca * yg, zg
-    return np.stack([x, y, z], axis=1), ek
+        x, y, z = ca * xg + sa * yg, -sa * xg + ca * yg, zg
+        if vel is not None:
+            vxg, vyg, vzg = vx, vy * c5 + vz * s5, -vy * s5 + vz * c5
+            vx = ca * vxg + sa * vyg + we * y
+            vy = -sa * vxg + ca * vyg - we * x
+            vz = vzg
+    q = p["q"]
+    pos[q, 0], pos[q, 1], pos[q, 2] = x, y, z
+    if vel is not None:
+        vel[q, 0], vel[q, 1], vel[q, 2] = vx, vy, vz
 
 
 _GLONASS_STATE = ("x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps")
@@ -129,6 +313,8 @@ _GLONASS_ACC = ("ax_mps2", "ay_mps2", "az_mps2")
 _PARAMS = ("sqrt_a", "delta_n", "m0", "e", "omega", "cus", "cuc", "crs", "crc", "i0", "idot",
            "cis", "cic", "omega0", "omega_dot", "toe_sow", "toe_gps_s", "toc_gps_s", "af0", "af1",
            "af2", "tgd_s")
+_CLOCK_PARAMS = ("sqrt_a", "delta_n", "m0", "e", "toe_gps_s", "toc_gps_s", "af0", "af1", "af2",
+                 "tgd_s")
 
 
 def _agree_with_a_neighbour(sv: np.ndarray, toe: np.ndarray, window_s: float,
@@ -154,15 +340,12 @@ def consistent_kepler_records(table, window_s: float = 4 * 3600.0,
     files carry strays: on 2016-06-06 a record labelled G14 with sqrt(A) = 6493 m^1/2 (a
     QZSS orbit), healthy; good neighbours agree to metres."""
     sv = np.asarray(table["sv_id"])
-    p = {k: np.asarray(table[k], dtype=np.float64) for k in _PARAMS}
-    gnss = np.asarray(table["gnss"])
-    geo = is_bds_geo(sv)
+    rec = _record_params(table)
 
     def position_at(rows, t):
-        return _kepler_states({k: v[rows] for k, v in p.items()}, t - p["toe_gps_s"][rows],
-                              gnss[rows], geo[rows])[0]
+        return _kepler(rec, rows, t, "position")[0]
 
-    return _agree_with_a_neighbour(sv, p["toe_gps_s"], window_s, tolerance_m, position_at)
+    return _agree_with_a_neighbour(sv, rec["toe_gps_s"], window_s, tolerance_m, position_at)
 
 
 def consistent_glonass_records(table, window_s: float = 3600.0,
@@ -187,11 +370,22 @@ def satellite_states(eph: NavData, sv_ids, t_tx_gps_s, max_age_s: dict | None = 
     """Satellite ECEF position (N,3) m, velocity (N,3) m/s and clock offset (N,) s at the
     transmit times ``t_tx_gps_s`` (continuous GPS s).
 
-    Keplerian: clock_s = af0 + af1*dt + af2*dt^2 + F*e*sqrt(A)*sin(E) - tgd (dt from toc);
-    GLONASS: -tau_n + gamma_n (t - t_b). Rows whose satellite has no healthy ephemeris within
-    the maximum age are NaN. ``velocity=False`` leaves the Keplerian velocities NaN (two of
-    the three orbit evaluations; positions and clocks are the same).
+    Keplerian: clock_s = af0 + af1*dt + af2*dt^2 + F*e*sqrt(A)*sin(E) - tgd (dt from toc),
+    velocities the time derivative of the orbit equations (closed form); GLONASS:
+    -tau_n + gamma_n (t - t_b). Rows whose satellite has no healthy ephemeris within the
+    maximum age are NaN. ``velocity=False`` leaves the Keplerian velocities NaN (positions and
+    clocks are the same).
     """
+    return _states(eph, sv_ids, t_tx_gps_s, max_age_s, "velocity" if velocity else "position")
+
+
+def satellite_clocks(eph: NavData, sv_ids, t_tx_gps_s, max_age_s: dict | None = None):
+    """The clock offsets (N,) s of :func:`satellite_states` alone (the same values; no orbit
+    beyond the eccentric anomaly, no GLONASS integration)."""
+    return _states(eph, sv_ids, t_tx_gps_s, max_age_s, "clock")[2]
+
+
+def _states(eph: NavData, sv_ids, t_tx_gps_s, max_age_s, what: str):
     sv_ids = str_array(sv_ids)
     t = np.asarray(t_tx_gps_s, dtype=np.float64)
     n = len(sv_ids)
@@ -202,34 +396,36 @@ def satellite_states(eph: NavData, sv_ids, t_tx_gps_s, max_age_s: dict | None = 
     is_r = _is_glonass(sv_ids)
     ok = (idx >= 0) & ~is_r
     if ok.any():
-        pos[ok], vel[ok], clk[ok] = _kepler_satellite_states(eph, idx[ok], t[ok], velocity)
+        rows = np.flatnonzero(ok)
+        p, v, c = _kepler_satellite_states(eph, idx[rows], t[rows], what)
+        if p is not None:
+            pos[rows] = p
+        if what == "velocity":
+            vel[rows] = v
+        clk[rows] = c
     ok_r = (idx >= 0) & is_r
     if ok_r.any():
-        pos[ok_r], vel[ok_r], clk[ok_r] = _glonass_satellite_states(eph, idx[ok_r], t[ok_r])
+        if what == "clock":
+            clk[ok_r] = _glonass_clocks(eph, idx[ok_r], t[ok_r])
+        else:
+            pos[ok_r], vel[ok_r], clk[ok_r] = _glonass_satellite_states(eph, idx[ok_r], t[ok_r])
     return pos, vel, clk
 
 
 def _kepler_satellite_states(eph: NavData, rows: np.ndarray, tt: np.ndarray,
-                             velocity: bool = True):
+                             what: str = "velocity"):
+    """(positions or None, velocities or None, clocks) of the records ``rows`` at ``tt``
+    (:func:`_kepler`)."""
     tab = eph.kepler_records
-    p = {k: tab[k].astype(np.float64)[rows] for k in _PARAMS}
-    # per record first (a few hundred), then per query
-    gnss = str_array(tab["gnss"])[rows]
-    geo = is_bds_geo(tab["sv_id"])[rows]
-    tk = tt - p["toe_gps_s"]
-    r0, ek = _kepler_states(p, tk, gnss, geo)
-    h = 0.5  # central difference; orbit curvature error ~ a*h^2/6, sub-mm/s
-    if velocity:
-        rp, _ = _kepler_states(p, tk + h, gnss, geo)
-        rm, _ = _kepler_states(p, tk - h, gnss, geo)
-        vel = (rp - rm) / (2 * h)
-    else:
-        vel = np.full_like(r0, np.nan)
-    frel = np.where(gnss == "C", F_REL_BDS, np.where(gnss == "E", F_REL_GAL, F_REL_GPS))
-    dt = tt - p["toc_gps_s"]
-    clk = (p["af0"] + p["af1"] * dt + p["af2"] * dt * dt
-           + frel * p["e"] * p["sqrt_a"] * np.sin(ek) - p["tgd_s"])
-    return r0, vel, clk
+    return _kepler(_record_params(tab, _PARAMS if what != "clock" else _CLOCK_PARAMS),
+                   rows, tt, what)
+
+
+def _glonass_clocks(eph: NavData, rows: np.ndarray, tt: np.ndarray):
+    g = eph.glonass_records
+    dt = tt - g["toe_gps_s"].astype(np.float64)[rows]
+    return glonass_clock_s(g["clock_bias_s"].astype(np.float64)[rows],
+                           g["rel_freq_bias"].astype(np.float64)[rows], dt)
 
 
 def _glonass_satellite_states(eph: NavData, rows: np.ndarray, tt: np.ndarray):

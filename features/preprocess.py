@@ -5,16 +5,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import heapq
+import bisect
 
 import numpy as np
 
 from .columns import Columns, str_array
 from .constants import BAND_FREQUENCY_HZ, C_MPS, F_L1_HZ, GPS_BDS_OFFSET_S
 from .corrections import klobuchar_iono_m, saastamoinen_tropo_m
-from .ephemeris import satellite_states
+from .ephemeris import distinct_ids, satellite_clocks, satellite_states
 from .errors import InputFileError
-from .geometry import ecef_to_geodetic, elevation_azimuth
+from .geometry import ecef_to_geodetic
 from .glonass import glonass_g1_hz
 from .readers.rinex_nav import SUPPORTED, NavData
 from .readers.rinex_obs import RinexObs
@@ -76,21 +76,15 @@ def causal_height_ok(height_m: np.ndarray, max_jump_m: float) -> np.ndarray:
 
 def running_median(values: np.ndarray) -> np.ndarray:
     """The median of ``values[:k + 1]`` for every k (NaN skipped; NaN while none is finite)."""
-    low: list[float] = []    # the smaller half, negated (a max-heap); one more when odd
-    high: list[float] = []   # the larger half
+    done: list[float] = []   # the finite values so far, sorted
     out = np.full(len(values), np.nan)
+    insort = bisect.insort
     for k, v in enumerate(np.asarray(values, np.float64).tolist()):
         if v == v:
-            if not low or v <= -low[0]:
-                heapq.heappush(low, -v)
-            else:
-                heapq.heappush(high, v)
-            if len(low) > len(high) + 1:
-                heapq.heappush(high, -heapq.heappop(low))
-            elif len(high) > len(low):
-                heapq.heappush(low, -heapq.heappop(high))
-        if low:
-            out[k] = -low[0] if len(low) > len(high) else 0.5 * (high[0] - low[0])
+            insort(done, v)
+        m = len(done)
+        if m:
+            out[k] = done[m // 2] if m % 2 else 0.5 * (done[m // 2] + done[m // 2 - 1])
     return out
 
 
@@ -99,7 +93,12 @@ def carrier_frequency_hz(sv_ids: np.ndarray, codes: dict, nav: NavData) -> np.nd
     3 code, e.g. ``{"G": "C1C"}``; GLONASS G1 from the satellite's FDMA channel in ``nav``);
     NaN where unknown."""
     # once per distinct satellite, then per row
-    sv, idx = np.unique(str_array(sv_ids), return_inverse=True)
+    sv, idx = distinct_ids(sv_ids)
+    return _carrier_frequency(sv, codes, nav)[idx]
+
+
+def _carrier_frequency(sv: np.ndarray, codes: dict, nav: NavData) -> np.ndarray:
+    """:func:`carrier_frequency_hz` of distinct satellite ids ``sv``."""
     out = np.full(len(sv), np.nan)
     g = nav.glonass_records
     chan = dict(zip(g["sv_id"].tolist(), g["channel"].tolist()))   # the last record's
@@ -109,7 +108,24 @@ def carrier_frequency_hz(sv_ids: np.ndarray, codes: dict, nav: NavData) -> np.nd
             out[m] = glonass_g1_hz([chan.get(x, np.nan) for x in sv[m]])
         else:
             out[m] = BAND_FREQUENCY_HZ.get(s, {}).get(code[1], np.nan)
-    return out[idx]
+    return out
+
+
+def _elevation_azimuth(rx_epoch: np.ndarray, geo_epoch: np.ndarray, epoch: np.ndarray,
+                       sv_xyz: np.ndarray):
+    """``geometry.elevation_azimuth(rx_epoch[epoch], sv_xyz)`` (the same values) with the
+    receiver's geodetic latitude and longitude (``geo_epoch``) and their sines and cosines
+    once per epoch instead of once per satellite."""
+    lat, lon = geo_epoch[:, 0], geo_epoch[:, 1]
+    sl, cl, so, co = (v[epoch] for v in (np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)))
+    d = sv_xyz - rx_epoch[epoch]
+    e = -so * d[:, 0] + co * d[:, 1]
+    n = -sl * co * d[:, 0] - sl * so * d[:, 1] + cl * d[:, 2]
+    u = cl * co * d[:, 0] + cl * so * d[:, 1] + sl * d[:, 2]
+    el = np.degrees(np.arctan2(u, np.hypot(e, n)))
+    az = np.mod(np.degrees(np.arctan2(e, n)), 360.0)
+    az = np.where(az >= 360.0, 0.0, az)
+    return el, az
 
 
 def raise_uncovered(nav: NavData, t_rx: np.ndarray) -> None:
@@ -141,34 +157,40 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
     want = set(settings.constellations) if settings.constellations else set(SUPPORTED)
     keep = np.isin(str_array(df["gnss"]), sorted(want & set(SUPPORTED)))
     _count(report, "unsupported_constellation", int((~keep).sum()))
-    df = df.where(keep)
+    if not keep.all():
+        df = df.where(keep)
     sv = df["sv_id"]
     t_rx = df["time_gps_s"].astype(np.float64)
     pr = df["pseudorange_m"].astype(np.float64)
     clk = np.zeros(len(df))
     n_tx = max(settings.tx_iterations, 1)
-    for i in range(n_tx):
-        t_tx = t_rx - pr / C_MPS - np.nan_to_num(clk)
-        # the earlier iterations only give the clock: no velocities
-        pos, vel, clk = satellite_states(nav, sv, t_tx, settings.max_eph_age_s,
-                                         velocity=i == n_tx - 1)
+    for _ in range(n_tx - 1):
+        # the earlier iterations only give the clock: no orbits
+        clk = satellite_clocks(nav, sv, t_rx - pr / C_MPS - np.nan_to_num(clk),
+                               settings.max_eph_age_s)
+    t_tx = t_rx - pr / C_MPS - np.nan_to_num(clk)
+    pos, vel, clk = satellite_states(nav, sv, t_tx, settings.max_eph_age_s)
     has = np.isfinite(pos).all(axis=1) & np.isfinite(clk)
     if len(df) and not has.any():
         raise_uncovered(nav, t_rx)
     _count(report, "no_ephemeris", int((~has).sum()))
     if (~has).any():
         report["no_ephemeris_sv"] = sorted(set(sv[~has].tolist()))
-    df = df.where(has)
-    pos, vel, clk = pos[has], vel[has], clk[has]
+    if not has.all():
+        df = df.where(has)
+        pos, vel, clk = pos[has], vel[has], clk[has]
     gnss = str_array(df["gnss"])
     clock_sv_m = C_MPS * clk
-    freq = carrier_frequency_hz(df["sv_id"], raw.header.get("codes", {}), nav)
+    # satellites and systems as integer codes, once (the frequencies, the WLS clocks, the
+    # ionosphere per system and the final order read them)
+    sv_distinct, sv_code = distinct_ids(df["sv_id"])
+    systems, cidx = distinct_ids(gnss)
+    freq = _carrier_frequency(sv_distinct, raw.header.get("codes", {}), nav)[sv_code]
     _count(report, "unknown_frequency_iono_at_l1", int((~np.isfinite(freq)).sum()))
     freq_iono = np.where(np.isfinite(freq), freq, F_L1_HZ)
 
     # first WLS (no atmosphere, no mask) for the receiver position of each epoch
     times, epoch = np.unique(df["time_gps_s"].astype(np.float64), return_inverse=True)
-    systems, cidx = np.unique(gnss, return_inverse=True)
     var = wls_settings.var_floor_m2 + wls_settings.var_scale_m2 * 10.0 ** (
         -df["cn0_dbhz"] / 10.0)
     order = np.argsort(epoch, kind="stable")
@@ -186,24 +208,24 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
     report["first_wls_ok_epochs"] = int(ok.sum())
     rx_epoch = fill_positions(times, xyz, ok, x0 if x0 is not None and np.linalg.norm(x0) > 1e6
                               else None)
-    rx = rx_epoch[epoch]
-    has_rx = np.isfinite(rx).all(axis=1)
+    has_epoch = np.isfinite(rx_epoch).all(axis=1)
+    has_rx = has_epoch[epoch]
     _count(report, "no_receiver_position", int((~has_rx).sum()))
-    el, az = np.full(len(df), np.nan), np.full(len(df), np.nan)
-    if has_rx.any():
-        el[has_rx], az[has_rx] = elevation_azimuth(rx[has_rx], pos[has_rx])
     # the receiver's geodetic position once per epoch (row by row it is the same values)
     geo_epoch = np.full((len(times), 3), np.nan)
-    has_epoch = np.isfinite(rx_epoch).all(axis=1)
     if has_epoch.any():
         geo_epoch[has_epoch] = np.column_stack(ecef_to_geodetic(rx_epoch[has_epoch]))
     lat, lon, h = geo_epoch[epoch].T
+    el, az = np.full(len(df), np.nan), np.full(len(df), np.nan)
+    if has_rx.any():
+        el[has_rx], az[has_rx] = _elevation_azimuth(rx_epoch, geo_epoch, epoch[has_rx],
+                                                    pos[has_rx])
 
     iono = np.zeros(len(df))
     gps_ab = (nav.iono.get("GPSA"), nav.iono.get("GPSB"))
     bds_ab = (nav.iono.get("BDSA"), nav.iono.get("BDSB"))
-    for s in np.unique(gnss):
-        m = (gnss == s) & has_rx
+    for j, s in enumerate(systems):
+        m = (cidx == j) & has_rx
         ab = bds_ab if s == "C" and bds_ab[0] is not None and bds_ab[1] is not None else gps_ab
         if ab[0] is None or ab[1] is None:
             _count(report, f"no_iono_coefficients_{s}", int(m.sum()))
@@ -232,6 +254,9 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
         low = keep & (out["cn0_dbhz"] < settings.cn0_mask_dbhz)
         _count(report, "below_cn0_mask", int(low.sum()))
         keep &= ~low
-    out = out.where(keep).sorted_by("time_gps_s", "sv_id")
+    # rows by time, then satellite id (the order of sorted_by("time_gps_s", "sv_id"), from
+    # the integer codes)
+    rows = np.flatnonzero(keep)
+    out = out.take(rows[np.lexsort((sv_code[rows], epoch[rows]))])
     report["observations"] = len(out)
     return OBSERVATIONS.validate(out, "preprocess_rinex"), report

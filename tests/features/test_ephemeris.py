@@ -60,3 +60,98 @@ def test_selection_nearest_healthy_and_missing(nav):
     # a week later no record is close enough: no state
     far = satellite_states(nav, np.array(["G05"], dtype=object), np.array([T + 604800.0]))
     assert np.isnan(far[0]).all()
+
+
+def _central_difference(nav, sv, t, h=0.5):
+    """(closed-form velocities, central differences of the positions at t +- h) where the
+    three times select the same record."""
+    _, vel, _ = satellite_states(nav, sv, t)
+    pp, _, _ = satellite_states(nav, sv, t + h)
+    pm, _, _ = satellite_states(nav, sv, t - h)
+    same = ((select_ephemeris(nav, sv, t) == select_ephemeris(nav, sv, t + h))
+            & (select_ephemeris(nav, sv, t) == select_ephemeris(nav, sv, t - h))
+            & np.isfinite(vel).all(axis=1))
+    return vel[same], ((pp - pm) / (2 * h))[same], sv[same]
+
+
+@pytest.mark.real_data
+def test_closed_form_velocity_matches_central_difference(nav):
+    """GPS, BeiDou MEO, IGSO and GEO (the rotated frame): the analytic velocity against a
+    central difference of the positions (its truncation error is ~ a n^3 h^2 / 6: um/s)
+    within 1 mm/s, over four hours of records (tk of both signs)."""
+    groups = {"gps": ["G02", "G05", "G13", "G15", "G20", "G29"], "meo": ["C11", "C12", "C14"],
+              "igso": ["C06", "C07", "C08", "C09", "C10", "C13", "C16"],
+              "geo": ["C01", "C02", "C03", "C04", "C05"]}
+    times = T + np.arange(-7200.0, 7200.0, 97.3)
+    for name, svs in groups.items():
+        sv = np.repeat(np.array(svs), len(times))
+        t = np.tile(times, len(svs))
+        vel, cd, used = _central_difference(nav, sv, t)
+        assert len(set(used.tolist())) >= 3 and len(vel) > 100, name
+        assert np.abs(vel - cd).max() < 1e-3, (name, np.abs(vel - cd).max())
+    # GEO satellites barely move in ECEF (their few degrees of inclination: < 100 m/s)
+    vel, _, _ = _central_difference(nav, np.array(groups["geo"]), np.full(5, T))
+    assert len(vel) == 5 and np.all(np.linalg.norm(vel, axis=1) < 100)
+
+
+def _synthetic_nav():
+    """Keplerian records made up to exercise every term: eccentric orbits, all harmonic
+    corrections and rates non-zero, a GPS, a BeiDou MEO, an IGSO and a GEO satellite."""
+    from gnss_outliers.features.columns import Columns
+    from gnss_outliers.features.readers.rinex_nav import NavData
+
+    toe = 2051 * 604800.0 + 43200.0
+    rows = [("G07", 5153.6, 0.02, 0.96), ("C12", 5282.6, 0.05, 0.97), ("C08", 6493.3, 0.1, 0.95),
+            ("C03", 6493.4, 0.01, 0.05)]
+    n = len(rows)
+    cols = {"sv_id": np.array([r[0] for r in rows]), "gnss": np.array([r[0][0] for r in rows]),
+            "sqrt_a": np.array([r[1] for r in rows]), "e": np.array([r[2] for r in rows]),
+            "i0": np.array([r[3] for r in rows]), "healthy": np.ones(n, dtype=bool),
+            "toe_gps_s": np.full(n, toe), "toc_gps_s": np.full(n, toe),
+            "toe_sow": np.full(n, toe - 2051 * 604800.0)}
+    rng = np.random.default_rng(5)
+    for k, scale in (("delta_n", 5e-9), ("m0", 3.0), ("omega", 3.0), ("cus", 1e-5),
+                     ("cuc", 1e-5), ("crs", 300.0), ("crc", 300.0), ("idot", 1e-9),
+                     ("cis", 1e-6), ("cic", 1e-6), ("omega0", 3.0), ("omega_dot", 8e-9),
+                     ("af0", 1e-4), ("af1", 1e-11), ("af2", 0.0), ("tgd_s", 1e-9)):
+        cols[k] = rng.uniform(-scale, scale, n)
+    return NavData(kepler_records=Columns(cols)), toe
+
+
+def test_closed_form_velocity_of_made_up_orbits():
+    """Without the real data: the same check on exaggerated orbits (e up to 0.1, large
+    harmonic terms), for every kind of satellite, before and after toe."""
+    nav, toe = _synthetic_nav()
+    sv = np.repeat(np.array(["G07", "C12", "C08", "C03"]), 60)
+    t = toe + np.tile(np.linspace(-3.9 * 3600, 3.9 * 3600, 60), 4)
+    vel, cd, used = _central_difference(nav, sv, t)
+    assert len(vel) == len(sv)
+    assert np.abs(vel - cd).max() < 1e-3
+    # the same through the neighbour-free position path: positions and clocks agree
+    p1, _, c1 = satellite_states(nav, sv, t, velocity=False)
+    p2, _, c2 = satellite_states(nav, sv, t)
+    assert np.array_equal(p1, p2) and np.array_equal(c1, c2)
+
+
+def test_selection_ties_and_duplicates_go_to_the_first_record():
+    """Two records with the same toe: the first in the table; a query halfway between two
+    toes: the record first in the table; an unhealthy record is never taken."""
+    from gnss_outliers.features.columns import Columns
+
+    nav, toe = _synthetic_nav()
+    tab = nav.kepler_records
+    g = np.flatnonzero(tab["sv_id"] == "G07")[0]
+    later = tab.take([g, g, g])
+    later["toe_gps_s"] = np.array([toe + 7200.0, toe + 7200.0, toe + 3600.0])
+    later["healthy"] = np.array([True, True, False])
+    two = Columns.concat([tab, later])
+    import dataclasses
+    nav2 = dataclasses.replace(nav, kepler_records=two)
+    n0 = len(tab)
+    q = np.array(["G07"] * 5)
+    t = np.array([toe, toe + 3600.0, toe + 3601.0, toe + 7200.0, toe + 3599.0])
+    idx = select_ephemeris(nav2, q, t)
+    assert idx.tolist() == [g, g, n0, n0, g]
+    # the same queries as object strings, and unknown satellites
+    assert select_ephemeris(nav2, q.astype(object), t).tolist() == idx.tolist()
+    assert select_ephemeris(nav2, np.array(["G08", "R01"]), t[:2]).tolist() == [-1, -1]
