@@ -18,6 +18,8 @@ records that do not fit their satellite's orbit as its neighbouring records give
 (``inconsistent_records``: merged broadcast files carry GLONASS state vectors under a wrong
 epoch and stray Keplerian sets, see ``features.ephemeris.consistent_glonass_records`` and
 ``consistent_kepler_records``).
+A file is first read whole, its records' numbers in one conversion; at anything that is not
+plainly well-formed it is read again record by record, which names the damage.
 A satellite number must be two digits (a blank counts as a leading zero). A file whose header
 is followed by no record is valid: it gives empty tables with the dtypes of full ones
 (string ids, float64 values, bool ``healthy``), so that lookups answer "no ephemeris".
@@ -136,8 +138,23 @@ def _read_header(lines: list[str], path, iono: dict) -> tuple[float, str, int, i
     raise InputFileError(path, "no END OF HEADER")
 
 
-def _read_one(path, iono: dict, report: dict) -> tuple[list[dict], list[dict]]:
-    """Records of one file: (Keplerian records, GLONASS records)."""
+def _record_epoch(line: str, v3: bool) -> tuple:
+    """(year, month, day, hour, minute, second) of a record's first line; ValueError if a
+    number is unreadable."""
+    if v3:
+        return (int(line[4:8]), int(line[9:11]), int(line[12:14]), int(line[15:17]),
+                int(line[18:20]), float(line[21:23]))
+    yy = int(line[3:5])
+    return (yy + (2000 if yy < 80 else 1900), int(line[6:8]), int(line[9:11]),
+            int(line[12:14]), int(line[15:17]), float(line[17:22]))
+
+
+def _epoch_in_range(y, mo, d, h, mi, s) -> bool:
+    return 1 <= mo <= 12 and 1 <= d <= 31 and 0 <= h <= 23 and 0 <= mi <= 59 and 0 <= s < 61
+
+
+def _read_one(path, iono: dict, report: dict) -> tuple[Columns | None, Columns | None]:
+    """Records of one file: (Keplerian records, GLONASS records) as columns (None: none)."""
     path = Path(path)
     text = path.read_text(encoding="ascii", errors="replace")
     lines = text.splitlines()
@@ -145,7 +162,133 @@ def _read_one(path, iono: dict, report: dict) -> tuple[list[dict], list[dict]]:
         raise InputFileError(path, "empty file")
     version, file_sys, n_hdr, leap = _read_header(lines, path, iono)
     n_lines = dict(_LINES, R=5 if version >= 3.05 else 4)
+    # NUL bytes: numpy's text-to-number conversion would drop them at a field's end
+    fast = None if "\x00" in text else _records_fast(lines, n_hdr, version, file_sys,
+                                                      n_lines, leap)
+    if fast is not None:
+        kepler, glonass, skipped = fast
+        for k, n in skipped.items():
+            report[k] = report.get(k, 0) + n
+        return kepler, glonass
+    kepler, glonass = _read_records_checked(path, lines, n_hdr, version, file_sys, n_lines,
+                                            leap, report)
+    return (_records(kepler) if kepler else None), (_records(glonass) if glonass else None)
 
+
+_FIELD_W = 19       # D19.12: one broadcast orbit value
+
+
+def _field_values(texts: list[str], n_fields: int) -> np.ndarray | None:
+    """Records' fields (each record's text: ``n_fields`` fields of 19 characters) as a
+    (records, n_fields) float64 array, NaN where blank, as ``_num`` reads each (Fortran D
+    exponents included); None where a field is not a number (or not ASCII)."""
+    try:
+        block = "".join(texts).replace("D", "E").replace("d", "e").encode("ascii")
+    except UnicodeEncodeError:
+        return None
+    fields = np.array([block]).view(f"S{_FIELD_W}")
+    blank = (fields.view(np.uint8).reshape(-1, _FIELD_W) == 32).all(axis=1)
+    fields[blank] = b"0"
+    try:
+        values = fields.astype(np.float64)   # float() of each field's bytes
+    except ValueError:
+        return None
+    values[blank] = np.nan
+    return values.reshape(len(texts), n_fields)
+
+
+def _records_fast(lines: list[str], i: int, version: float, file_sys: str, n_lines: dict,
+                  leap: int | None):
+    """The records of a file whose records are all well-formed, read with one conversion
+    of all their numbers: (Keplerian columns or None, GLONASS columns or None, counted
+    skips); None at the first thing :func:`_read_records_checked` would raise on (or might:
+    that reader then reads the file and names the damage)."""
+    v3 = version >= 3
+    first_col, cont_col, sv_col = (23, 4, 1) if v3 else (22, 3, 0)
+    n = len(lines)
+    skipped: dict[str, int] = {}
+    recs = {"K": ([], [], [], [], []), "R": ([], [], [], [], [])}  # sv, sys, line, epoch, text
+    width = {}
+    while i < n:
+        line = lines[i]
+        if not line.strip():
+            i += 1
+            continue
+        sysl = line[0] if v3 else file_sys
+        nl = n_lines.get(sysl)
+        num = line[sv_col:sv_col + 2].replace(" ", "0")
+        if nl is None or not (len(num) == 2 and num.isdigit() and num.isascii()) or i + nl > n:
+            return None
+        if sysl not in SUPPORTED:
+            skipped[f"unsupported_{sysl}"] = skipped.get(f"unsupported_{sysl}", 0) + 1
+            i += nl
+            continue
+        try:
+            epoch = _record_epoch(line, v3)
+        except ValueError:
+            return None
+        if not _epoch_in_range(*epoch):
+            return None
+        parts = [line[first_col:first_col + 3 * _FIELD_W].ljust(3 * _FIELD_W)]
+        for j in range(1, nl):
+            cl = lines[i + j]
+            if v3 and cl[:1] not in (" ", ""):
+                return None
+            parts.append(cl[cont_col:cont_col + 4 * _FIELD_W].ljust(4 * _FIELD_W))
+        kind = "R" if sysl == "R" else "K"
+        width[kind] = 3 + 4 * (nl - 1)
+        for col, v in zip(recs[kind], (sysl + num, sysl, i + 1, epoch, "".join(parts))):
+            col.append(v)
+        i += nl
+    out = []
+    for kind in ("K", "R"):
+        sv, sysl, line_no, epoch, texts = recs[kind]
+        if not sv:
+            out.append(None)
+            continue
+        vals = _field_values(texts, width[kind])
+        if vals is None:
+            return None
+        t_epoch = calendar_to_gps_s(*zip(*epoch))
+        tab = Columns({"sv_id": np.array(sv), "gnss": np.array(sysl),
+                       "_line": np.array(line_no, dtype=np.int64),
+                       "af0": vals[:, 0], "af1": vals[:, 1], "af2": vals[:, 2]})
+        if kind == "K":
+            tab["toc_sys_s"] = t_epoch
+            for k, name in enumerate(_ORBIT_NAMES):
+                tab[name] = vals[:, 3 + k]
+            if not (np.isfinite(tab["sqrt_a"]).all() and np.isfinite(tab["toe_sow"]).all()):
+                return None
+        else:
+            for k, name in enumerate(_GLONASS_NAMES):
+                tab[name] = vals[:, 3 + k]
+            if not _glonass_states_plain(tab):
+                return None
+            tab["toe_gps_s"] = t_epoch + (leap if leap is not None
+                                          else gps_minus_utc_s(t_epoch))
+        out.append(tab)
+    return out[0], out[1], skipped
+
+
+def _glonass_states_plain(tab: Columns) -> bool:
+    """Whether every GLONASS record has its state vector, an orbit's radius and speed and
+    an integer frequency number (what :func:`_read_records_checked` checks one by one)."""
+    names = _GLONASS_NAMES[:3] + _GLONASS_NAMES[4:7] + _GLONASS_NAMES[8:11]
+    if not all(np.isfinite(tab[k]).all() for k in names):
+        return False
+    r_km = np.sqrt(tab["x_km"] ** 2 + tab["y_km"] ** 2 + tab["z_km"] ** 2)
+    v_kmps = np.sqrt(tab["vx_kmps"] ** 2 + tab["vy_kmps"] ** 2 + tab["vz_kmps"] ** 2)
+    ch = tab["channel"]
+    return bool(((GLONASS_RADIUS_KM[0] <= r_km) & (r_km <= GLONASS_RADIUS_KM[1])
+                 & (v_kmps < 10.0)).all()
+                and (np.isfinite(ch) & (ch == np.round(ch)) & (-7 <= ch) & (ch <= 13)).all())
+
+
+def _read_records_checked(path, lines: list[str], n_hdr: int, version: float, file_sys: str,
+                          n_lines: dict, leap: int | None,
+                          report: dict) -> tuple[list[dict], list[dict]]:
+    """Records of one file read one by one (:func:`_num` per field), raising at the first
+    damage with its line: (Keplerian records, GLONASS records)."""
     kepler, glonass = [], []
     i = n_hdr
     n = len(lines)
@@ -174,18 +317,10 @@ def _read_one(path, iono: dict, report: dict) -> tuple[list[dict], list[dict]]:
             i += nl
             continue
         try:
-            if version >= 3:
-                y, mo, d, h, mi, s = (int(line[4:8]), int(line[9:11]), int(line[12:14]),
-                                      int(line[15:17]), int(line[18:20]), float(line[21:23]))
-            else:
-                yy = int(line[3:5])
-                y = yy + (2000 if yy < 80 else 1900)
-                mo, d, h, mi, s = (int(line[6:8]), int(line[9:11]), int(line[12:14]),
-                                   int(line[15:17]), float(line[17:22]))
+            y, mo, d, h, mi, s = _record_epoch(line, version >= 3)
         except ValueError:
             raise InputFileError(path, "unreadable record epoch", line=i + 1) from None
-        if not (1 <= mo <= 12 and 1 <= d <= 31 and 0 <= h <= 23 and 0 <= mi <= 59
-                and 0 <= s < 61):
+        if not _epoch_in_range(y, mo, d, h, mi, s):
             raise InputFileError(path, "record epoch out of range", line=i + 1)
         vals = [_num(line[first_col + 19 * k:first_col + 19 * (k + 1)], path, i + 1, sv)
                 for k in range(3)]
@@ -259,10 +394,10 @@ def _nan_to(a: np.ndarray, value: float) -> np.ndarray:
     return np.where(np.isnan(a), value, a)
 
 
-def _kepler_table(recs: list[dict], report: dict) -> Columns:
-    if not recs:
+def _kepler_table(parts: list[Columns], report: dict) -> Columns:
+    if not parts:
         return _empty_table(KEPLER_COLUMNS)
-    tab = _records(recs)
+    tab = Columns.concat(parts)
     for k in _ORBIT_NAMES:   # a name no record reached (a short last line) is NaN throughout
         if k not in tab:
             tab[k] = np.full(len(tab), np.nan)
@@ -290,10 +425,10 @@ def _kepler_table(recs: list[dict], report: dict) -> Columns:
     return tab.select(KEPLER_COLUMNS + ["_line"])
 
 
-def _glonass_table(recs: list[dict], report: dict) -> Columns:
-    if not recs:
+def _glonass_table(parts: list[Columns], report: dict) -> Columns:
+    if not parts:
         return _empty_table(GLONASS_COLUMNS)
-    rec = _records(recs)
+    rec = Columns.concat(parts)
     for k in _GLONASS_NAMES:
         if k not in rec:
             rec[k] = np.full(len(rec), np.nan)
@@ -323,12 +458,12 @@ def read_rinex_nav(paths) -> NavData:
         paths = [paths]
     iono: dict = {}
     report: dict = {}
-    kepler: list[dict] = []
-    glonass: list[dict] = []
+    kepler: list[Columns] = []
+    glonass: list[Columns] = []
     for p in paths:
         k, g = _read_one(p, iono, report)
-        kepler.extend(k)
-        glonass.extend(g)
+        kepler += [k] if k is not None else []
+        glonass += [g] if g is not None else []
     names = tuple(map(str, paths))
     return NavData(_kepler_table(kepler, report), iono, report, names,
                    _glonass_table(glonass, report))
