@@ -87,7 +87,7 @@ def distinct_ids(sv_ids) -> tuple[np.ndarray, np.ndarray]:
 
 def _first_char_is(sv_ids: np.ndarray, letter: str) -> np.ndarray:
     """``sv_ids`` (a ``U`` array) starting with ``letter``, without string operations."""
-    if sv_ids.dtype.itemsize == 0:
+    if sv_ids.dtype.itemsize == 0 or len(sv_ids) == 0:
         return np.zeros(len(sv_ids), dtype=bool)
     u = np.ascontiguousarray(sv_ids).view(np.uint32).reshape(len(sv_ids), -1)
     return u[:, 0] == ord(letter)
@@ -113,11 +113,14 @@ def select_ephemeris(eph: NavData, sv_ids, t_gps_s, max_age_s: dict | None = Non
     none within ``max_age_s[gnss]`` (defaults in ``MAX_AGE_S``). Among records equally near
     (the same toe twice, or a query halfway between two) the first in the table's order."""
     sv_ids = str_array(sv_ids)
-    t = np.asarray(t_gps_s, dtype=np.float64)
-    out = np.full(len(sv_ids), -1, dtype=np.int64)
-    is_r = _is_glonass(sv_ids)
+    return _select(eph, sv_ids, np.asarray(t_gps_s, dtype=np.float64), max_age_s,
+                   _is_glonass(sv_ids))
+
+
+def _select(eph: NavData, sv_ids: np.ndarray, t: np.ndarray, max_age_s, is_r: np.ndarray):
     if not is_r.any():
         return _select_rows(eph.kepler_records, sv_ids, t, max_age_s)
+    out = np.full(len(sv_ids), -1, dtype=np.int64)
     for tab, sel in ((eph.kepler_records, ~is_r), (eph.glonass_records, is_r)):
         if sel.any():
             out[sel] = _select_rows(tab, sv_ids[sel], t[sel], max_age_s)
@@ -157,26 +160,27 @@ def _select_rows(tab, sv_ids: np.ndarray, t: np.ndarray, max_age_s: dict | None)
     width = span + 4.0                                  # keys of a satellite: [-1, span + 1]
     rec_key = rank * width + (rec_toe - t0)
     age = np.array([ages.get(str(tab_sv[rec_row[i]])[0], 4 * 3600.0) for i in starts])
-    # the queries' satellites among the records'
+    # the queries' satellites among the records', block by block of queries
     ucode = rec_code[starts]
-    q_rank = np.minimum(np.searchsorted(ucode, q_code), len(ucode) - 1)
-    known = ucode[q_rank] == q_code
-    lo, hi = starts[q_rank], lasts[q_rank]
-    q_key = q_rank * width + np.clip(t - t0, -1.0, span + 1.0)
-    i = np.searchsorted(rec_key, q_key, side="left")
-    best = best_d = None
-    for c in (i - 1, i, i + 1):
-        k = first_of[np.clip(c, lo, hi)]
-        d = np.abs(t - rec_toe[k])
-        if best is None:
-            best, best_d = k, d
-            continue
-        # nearer, or as near and earlier in the table
-        better = (d < best_d) | ((d == best_d) & (rec_row[k] < rec_row[best]))
-        best = np.where(better, k, best)
-        best_d = np.where(better, d, best_d)
-    ok = known & (best_d <= age[q_rank])
-    out[ok] = rec_row[best[ok]]
+    for b0 in range(0, len(sv_ids), _BLOCK):
+        qc, tq = q_code[b0:b0 + _BLOCK], t[b0:b0 + _BLOCK]
+        q_rank = np.minimum(np.searchsorted(ucode, qc), len(ucode) - 1)
+        known = ucode[q_rank] == qc
+        lo, hi = starts[q_rank], lasts[q_rank]
+        i = np.searchsorted(rec_key, q_rank * width + np.clip(tq - t0, -1.0, span + 1.0))
+        best = best_d = None
+        for c in (i - 1, i, i + 1):
+            k = first_of[np.clip(c, lo, hi)]
+            d = np.abs(tq - rec_toe[k])
+            if best is None:
+                best, best_d = k, d
+                continue
+            # nearer, or as near and earlier in the table
+            better = (d < best_d) | ((d == best_d) & (rec_row[k] < rec_row[best]))
+            best = np.where(better, k, best)
+            best_d = np.where(better, d, best_d)
+        ok = known & (best_d <= age[q_rank])
+        out[b0 + np.flatnonzero(ok)] = rec_row[best[ok]]
     return out
 
 
@@ -386,15 +390,21 @@ def satellite_clocks(eph: NavData, sv_ids, t_tx_gps_s, max_age_s: dict | None = 
 
 
 def _states(eph: NavData, sv_ids, t_tx_gps_s, max_age_s, what: str):
+    """(positions, velocities, clocks) of :func:`satellite_states`; ``what`` as in
+    :func:`_kepler` ("clock": positions and velocities None)."""
     sv_ids = str_array(sv_ids)
     t = np.asarray(t_tx_gps_s, dtype=np.float64)
     n = len(sv_ids)
-    pos = np.full((n, 3), np.nan)
-    vel = np.full((n, 3), np.nan)
-    clk = np.full(n, np.nan)
-    idx = select_ephemeris(eph, sv_ids, t, max_age_s)
     is_r = _is_glonass(sv_ids)
+    idx = _select(eph, sv_ids, t, max_age_s, is_r)
     ok = (idx >= 0) & ~is_r
+    if n and ok.all():    # every row Keplerian, with a record: no gathers or scatters
+        return _kepler_satellite_states(eph, idx, t, what)
+    pos = vel = None
+    if what != "clock":
+        pos = np.full((n, 3), np.nan)
+        vel = np.full((n, 3), np.nan)
+    clk = np.full(n, np.nan)
     if ok.any():
         rows = np.flatnonzero(ok)
         p, v, c = _kepler_satellite_states(eph, idx[rows], t[rows], what)

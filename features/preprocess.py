@@ -11,7 +11,7 @@ import numpy as np
 
 from .columns import Columns, str_array
 from .constants import BAND_FREQUENCY_HZ, C_MPS, F_L1_HZ, GPS_BDS_OFFSET_S
-from .corrections import klobuchar_iono_m, saastamoinen_tropo_m
+from .corrections import black_eisner_mapping, klobuchar_iono_m, saastamoinen_zenith_m
 from .ephemeris import distinct_ids, satellite_clocks, satellite_states
 from .errors import InputFileError
 from .geometry import ecef_to_geodetic
@@ -115,16 +115,22 @@ def _elevation_azimuth(rx_epoch: np.ndarray, geo_epoch: np.ndarray, epoch: np.nd
                        sv_xyz: np.ndarray):
     """``geometry.elevation_azimuth(rx_epoch[epoch], sv_xyz)`` (the same values) with the
     receiver's geodetic latitude and longitude (``geo_epoch``) and their sines and cosines
-    once per epoch instead of once per satellite."""
+    once per epoch instead of once per satellite; rows in blocks of 4096 (arrays that stay in
+    the cache and in the allocator's heap)."""
     lat, lon = geo_epoch[:, 0], geo_epoch[:, 1]
-    sl, cl, so, co = (v[epoch] for v in (np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)))
-    d = sv_xyz - rx_epoch[epoch]
-    e = -so * d[:, 0] + co * d[:, 1]
-    n = -sl * co * d[:, 0] - sl * so * d[:, 1] + cl * d[:, 2]
-    u = cl * co * d[:, 0] + cl * so * d[:, 1] + sl * d[:, 2]
-    el = np.degrees(np.arctan2(u, np.hypot(e, n)))
-    az = np.mod(np.degrees(np.arctan2(e, n)), 360.0)
-    az = np.where(az >= 360.0, 0.0, az)
+    trig = np.stack([np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)])
+    el, az = np.empty(len(epoch)), np.empty(len(epoch))
+    for lo in range(0, len(epoch), 4096):
+        s = slice(lo, lo + 4096)
+        ep = epoch[s]
+        sl, cl, so, co = trig[:, ep]
+        d = sv_xyz[s] - rx_epoch[ep]
+        e = -so * d[:, 0] + co * d[:, 1]
+        n = -sl * co * d[:, 0] - sl * so * d[:, 1] + cl * d[:, 2]
+        u = cl * co * d[:, 0] + cl * so * d[:, 1] + sl * d[:, 2]
+        el[s] = np.degrees(np.arctan2(u, np.hypot(e, n)))
+        a = np.mod(np.degrees(np.arctan2(e, n)), 360.0)
+        az[s] = np.where(a >= 360.0, 0.0, a)
     return el, az
 
 
@@ -234,7 +240,9 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
         iono[m] = klobuchar_iono_m(ab[0], ab[1], lat[m], lon[m], np.radians(el[m]),
                                    np.radians(az[m]), tow, freq_iono[m])
     tropo = np.zeros(len(df))
-    tropo[has_rx] = saastamoinen_tropo_m(lat[has_rx], h[has_rx], np.radians(el[has_rx]))
+    # the zenith delay once per epoch, the mapping per satellite (saastamoinen_tropo_m's values)
+    zenith = saastamoinen_zenith_m(geo_epoch[:, 0], geo_epoch[:, 2])
+    tropo[has_rx] = zenith[epoch[has_rx]] * black_eisner_mapping(np.radians(el[has_rx]))
 
     out = Columns({
         "time_gps_s": df["time_gps_s"].astype(np.float64),
@@ -255,8 +263,9 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
         _count(report, "below_cn0_mask", int(low.sum()))
         keep &= ~low
     # rows by time, then satellite id (the order of sorted_by("time_gps_s", "sv_id"), from
-    # the integer codes)
+    # the integer codes: one stable sort of epoch * n_satellites + satellite)
     rows = np.flatnonzero(keep)
-    out = out.take(rows[np.lexsort((sv_code[rows], epoch[rows]))])
+    key = epoch[rows].astype(np.int64) * len(sv_distinct) + sv_code[rows]
+    out = out.take(rows[np.argsort(key, kind="stable")])
     report["observations"] = len(out)
     return OBSERVATIONS.validate(out, "preprocess_rinex"), report
