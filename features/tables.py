@@ -122,14 +122,32 @@ def _string_array(u: np.ndarray, valid: np.ndarray) -> pa.Array:
     """A ``U`` array as Arrow UTF-8 strings (offsets and bytes from one encoding), null where
     not ``valid``."""
     n = len(u)
-    enc = np.char.encode(u, "utf-8") if n else np.zeros(0, "S1")
-    width = enc.dtype.itemsize
-    lens = np.char.str_len(enc).astype(np.int64)
+    ascii_ = _ascii_strings(u) if n else (np.zeros(0, np.int64), np.zeros(0, np.uint8))
+    if ascii_ is not None:
+        lens, data = ascii_
+    else:
+        enc = np.char.encode(u, "utf-8")
+        width = enc.dtype.itemsize
+        lens = np.char.str_len(enc).astype(np.int64)
+        data = enc.view(np.uint8).reshape(n, width)[np.arange(width) < lens[:, None]]
     offsets = np.zeros(n + 1, dtype=np.int32)
     np.cumsum(lens, out=offsets[1:])
-    data = enc.view(np.uint8).reshape(n, width)[np.arange(width) < lens[:, None]]
     return pa.Array.from_buffers(pa.string(), n, [_validity(valid), pa.py_buffer(offsets),
                                                   pa.py_buffer(np.ascontiguousarray(data))])
+
+
+def _ascii_strings(u: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(lengths, concatenated bytes) of a non-empty ``U`` array whose characters are all
+    ASCII (their UTF-8 bytes are their code points), else None. A string's length is up to
+    its last non-NUL character, as numpy reads it."""
+    width = u.dtype.itemsize // 4
+    points = np.ascontiguousarray(u).view(np.uint32).reshape(len(u), width)
+    if width == 0 or points.max() >= 128:
+        return None
+    used = points != 0
+    lens = np.where(used.any(axis=1), width - np.argmax(used[:, ::-1], axis=1), 0)
+    data = points.astype(np.uint8)[np.arange(width) < lens[:, None]]
+    return lens.astype(np.int64), data
 
 
 def _bits(mask: np.ndarray) -> pa.Buffer:

@@ -189,3 +189,22 @@ def test_partitioned_wrong_schema_and_empty(tmp_path):
     empty = write_partitioned(_labels(4).iloc[:0], tmp_path / "e", [], LABELS)
     assert empty["rows"] == 0
     assert len(read_partitioned(tmp_path / "e", LABELS)) == 0
+
+
+@pytest.mark.parametrize("values", [
+    ["G01", "C12", "E5", "", "R"],                       # ASCII: the code-point path
+    ["a", "ü", "€uro", "𝄞", "", "plain"],               # UTF-8 of 2, 3 and 4 bytes
+    ["a\x00b", "tab\there", "\x7f", "  "],               # NUL and controls inside a string
+    [],
+])
+def test_string_columns_are_arrows_strings(values):
+    import pyarrow as pa
+
+    from gnss_outliers.features.tables import arrow_array
+
+    u = np.array(values, dtype=str) if values else np.zeros(0, dtype="U3")
+    assert arrow_array(u).equals(pa.array(list(values), type=pa.string()))
+    if len(u) > 2:   # a strided view, and strings with missing values (object, None)
+        assert arrow_array(u[::2]).equals(pa.array(list(values)[::2], type=pa.string()))
+        obj = np.array([None if k == 1 else v for k, v in enumerate(values)], dtype=object)
+        assert arrow_array(obj).equals(pa.array(list(obj), type=pa.string()))
