@@ -77,7 +77,7 @@ def stop_on_signals():
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    before = _descendants()
+    before = _descendant_pids()   # not to be ended: this process's children from before
     _stopping.clear()
     previous = {s: signal.signal(s, _raise_once) for s in STOP_SIGNALS}
     try:
@@ -147,8 +147,30 @@ def _is_resource_tracker(p: psutil.Process) -> bool:
         return False
 
 
-def _descendants() -> set[int]:
-    return {p.pid for p in _descendants_procs()}
+def _descendant_pids() -> set[int]:
+    """Pids of this process's descendants: on Linux from each thread's ``children`` file in
+    /proc (a few reads, where psutil would be imported and list every process), else
+    through psutil."""
+    me = os.getpid()
+    if not os.path.exists(f"/proc/{me}/task/{me}/children"):
+        return {p.pid for p in _descendants_procs()}
+    out: set[int] = set()
+    todo = [me]
+    while todo:
+        pid = todo.pop()
+        try:
+            tids = os.listdir(f"/proc/{pid}/task")
+        except OSError:             # the process is gone (it has no descendants then)
+            continue
+        for tid in tids:
+            try:
+                with open(f"/proc/{pid}/task/{tid}/children", "rb") as f:
+                    kids = [int(k) for k in f.read().split()]
+            except OSError:         # the thread is gone
+                continue
+            todo.extend(k for k in kids if k not in out)
+            out.update(kids)
+    return out
 
 
 def process_tree(pids) -> list[psutil.Process]:
