@@ -321,14 +321,37 @@ _CLOCK_PARAMS = ("sqrt_a", "delta_n", "m0", "e", "toe_gps_s", "toc_gps_s", "af0"
                  "tgd_s")
 
 
+def _neighbour_pairs(sv: np.ndarray, toe: np.ndarray, window_s: float):
+    """(i, j): the pairs of distinct records of one satellite with toe within ``window_s``
+    (each pair both ways), satellite by satellite on integer codes."""
+    if not len(sv):
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    _, code = distinct_ids(sv)
+    order = np.argsort(code, kind="stable")
+    bounds = np.flatnonzero(np.r_[True, np.diff(code[order]) != 0, True])
+    pi, pj = [], []
+    for lo, hi in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
+        if hi - lo < 2:
+            continue
+        idx = order[lo:hi]
+        t = toe[idx]
+        near = np.abs(t[:, None] - t[None, :]) <= window_s
+        np.fill_diagonal(near, False)
+        a, b = np.nonzero(near)
+        pi.append(idx[a])
+        pj.append(idx[b])
+    if not pi:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    return np.concatenate(pi), np.concatenate(pj)
+
+
 def _agree_with_a_neighbour(sv: np.ndarray, toe: np.ndarray, window_s: float,
                             tolerance_m: float, position_at) -> np.ndarray:
     """Records kept by the neighbour check: ``position_at(i, t)`` gives record i's position
     at times t; record k passes when, at the reference time of some other record of its
     satellite within ``window_s``, it lies within ``tolerance_m`` of that record's own
     position, or when it has no such neighbour."""
-    i, j = np.nonzero((sv[:, None] == sv[None, :]) & (np.abs(toe[:, None] - toe[None, :])
-                                                      <= window_s) & ~np.eye(len(sv), dtype=bool))
+    i, j = _neighbour_pairs(sv, toe, window_s)
     if not len(i):
         return np.ones(len(sv), dtype=bool)
     agree = np.linalg.norm(position_at(i, toe[j]) - position_at(j, toe[j]), axis=1) <= tolerance_m
