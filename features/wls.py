@@ -1,7 +1,12 @@
 """Per-epoch iterative weighted least squares: position + one receiver clock per constellation.
 
 All epochs are solved together as one batch of small Gauss-Newton problems over padded
-(epoch x satellite) arrays: one ``np.linalg.solve`` on an (E, P, P) stack per iteration.
+(epoch x satellite) arrays, each constellation's satellites in a block of columns of their
+own. The normal equations of an iteration come from weighted sums over the satellite axis
+(the clock columns of the Jacobian are one-hot); the clocks are eliminated and the reduced
+3x3 position systems solved in closed form, an epoch whose system is singular (or too
+ill-conditioned for that) taking the least-norm step of its full normal equations. Each pass
+iterates only the epochs that have not converged yet.
 
 Pseudorange model (``features.schemas``): pseudorange_m = |p_sv - p| + sagnac(p, p_sv)
 + b[gnss] - clock_sv_m + iono_m + tropo_m, b in metres.
@@ -56,14 +61,22 @@ def pseudorange_variance_m2(obs, settings: WlsSettings = WlsSettings()) -> np.nd
     return var
 
 
-def _pad(epoch: np.ndarray, n_epochs: int):
-    """Slot of each observation inside its epoch, for padded (E, M) arrays."""
-    order_ok = np.all(np.diff(epoch) >= 0)
-    if not order_ok:
-        raise ValueError("observations must be sorted by epoch")
-    starts = np.searchsorted(epoch, np.arange(n_epochs))
-    slot = np.arange(len(epoch)) - starts[epoch]
-    return slot, int(slot.max()) + 1 if len(slot) else 0
+def _clock_slots(epoch: np.ndarray, clock_idx: np.ndarray, n_clocks: int):
+    """Padded (epoch x slot) layout with each clock's observations in its own block of
+    columns: the column of each observation (``epoch`` sorted) and each block's width (the
+    most observations of that clock in one epoch)."""
+    col = np.empty(len(epoch), dtype=np.int64)
+    width = np.zeros(n_clocks, dtype=np.int64)
+    for k in range(n_clocks):
+        idx = np.flatnonzero(clock_idx == k)
+        if idx.size:
+            e = epoch[idx]
+            pos = np.arange(idx.size)
+            first = np.where(np.concatenate([[True], e[1:] != e[:-1]]), pos, 0)
+            col[idx] = rank = pos - np.maximum.accumulate(first)   # rank in (epoch, clock)
+            width[k] = int(rank.max()) + 1
+    offset = np.concatenate([[0], np.cumsum(width)[:-1]])
+    return col + offset[clock_idx], width
 
 
 def _robust_weight(u: np.ndarray, kind: str, k: float) -> np.ndarray:
@@ -77,6 +90,15 @@ def _robust_weight(u: np.ndarray, kind: str, k: float) -> np.ndarray:
     raise ValueError(f"unknown robust kernel '{kind}' (none, huber, cauchy)")
 
 
+# an epoch whose reduced 3x3 position system has det / (product of its diagonal) below this
+# (singular, or too ill-conditioned for the closed form) is solved by the pseudo-inverse
+_MIN_HADAMARD_RATIO = 1e-10
+# the upper triangle of a symmetric 3x3 as rows (i, j), and the adjugate's rows as indices
+# into the cofactors (m11 m12 m13 m22 m23 m33)
+_ROW_I, _COL_J = [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]
+_ADJ = [[0, 1, 2], [1, 3, 4], [2, 4, 5]]
+
+
 def solve_epochs(times: np.ndarray, epoch: np.ndarray, clock_idx: np.ndarray, n_clocks: int,
                  sv_xyz: np.ndarray, y_m: np.ndarray, var_m2: np.ndarray,
                  settings: WlsSettings = WlsSettings(), x0=None):
@@ -84,102 +106,284 @@ def solve_epochs(times: np.ndarray, epoch: np.ndarray, clock_idx: np.ndarray, n_
 
     ``y_m``: corrected pseudoranges (pseudorange + clock_sv - iono - tropo). Returns
     (xyz (E,3), clocks (E,K) m, ok (E,), n_sats (E,), residual (N,) m) with NaN where not ok.
+
+    Each Gauss-Newton pass iterates only the epochs not yet converged: an epoch whose step
+    is below ``settings.tol_m`` keeps that iterate while the others go on.
     """
     n_ep = len(times)
     n_obs = len(y_m)
-    P = 3 + n_clocks
-    xyz = np.zeros((n_ep, 3))
+    K = n_clocks
+    start = np.zeros(3)
     if x0 is not None and np.all(np.isfinite(x0)) and np.linalg.norm(x0) > 1e6:
-        xyz[:] = np.asarray(x0, dtype=np.float64).reshape(3)
-    clocks = np.zeros((n_ep, n_clocks))
+        start = np.asarray(x0, dtype=np.float64).reshape(3)
     ok = np.zeros(n_ep, dtype=bool)
     resid = np.full(n_obs, np.nan)
     n_sats = np.bincount(epoch, minlength=n_ep).astype(np.int64) if n_obs else \
         np.zeros(n_ep, np.int64)
     if n_obs == 0:
-        return np.full((n_ep, 3), np.nan), np.full((n_ep, n_clocks), np.nan), ok, n_sats, resid
-    slot, M = _pad(epoch, n_ep)
-    S = np.zeros((n_ep, M, 3))
-    Y = np.zeros((n_ep, M))
-    W0 = np.zeros((n_ep, M))
-    CI = np.zeros((n_ep, M), dtype=np.int64)
-    S[epoch, slot] = sv_xyz
-    Y[epoch, slot] = y_m
-    W0[epoch, slot] = 1.0 / var_m2
-    CI[epoch, slot] = clock_idx
-    onehot = np.zeros((n_ep, M, n_clocks))
-    onehot[epoch, slot, clock_idx] = 1.0
-    present = (onehot * (W0[..., None] > 0)).any(axis=1)          # (E, K)
-    n_clk_present = present.sum(axis=1)
-    enough = n_sats >= 3 + n_clk_present
-    absent_reg = np.zeros((n_ep, P, P))
-    idx = np.arange(n_clocks) + 3
-    absent_reg[:, idx, idx] = (~present).astype(float)
-
-    # one contiguous (E, M) array per coordinate: a reduction over a trailing axis of 3 is
-    # about ten times slower than three whole-array operations (the same sums, bit for bit)
-    Sx, Sy, Sz = (np.ascontiguousarray(S[..., k]) for k in range(3))
-
-    def model(xyz_, clocks_):
-        dx, dy, dz = Sx - xyz_[:, 0, None], Sy - xyz_[:, 1, None], Sz - xyz_[:, 2, None]
-        rng = np.sqrt(dx * dx + dy * dy + dz * dz)
-        sag = OMEGA_E_RADPS * (Sx * xyz_[:, None, 1] - Sy * xyz_[:, None, 0]) / C_MPS
-        b = np.take_along_axis(clocks_, CI, axis=1)
-        return (dx, dy, dz), rng, rng + sag + b
-
-    # the parts of the Jacobian that do not change: Sagnac partials and clock columns
-    sag_x = OMEGA_E_RADPS * Sy / C_MPS
-    sag_y = OMEGA_E_RADPS * Sx / C_MPS
-    H = np.empty((n_ep, M, P))
-    H[..., 3:] = onehot
-
-    def gauss_newton(W, xyz_, clocks_, iters):
-        conv = np.zeros(n_ep, dtype=bool)
-        HW = np.empty((n_ep, M, P))
-        np.multiply(H[..., 3:], W[..., None], out=HW[..., 3:])
-        for _ in range(iters):
-            (dx, dy, dz), rng, pred = model(xyz_, clocks_)
-            r = Y - pred
-            scale = np.maximum(rng, 1.0)
-            H[..., 0] = -(dx / scale) - sag_x
-            H[..., 1] = -(dy / scale) + sag_y
-            H[..., 2] = -(dz / scale)
-            np.multiply(H[..., :3], W[..., None], out=HW[..., :3])
-            HWt = HW.transpose(0, 2, 1)
-            A = HWt @ H + absent_reg
-            g = (HWt @ r[..., None])[..., 0]
-            A[~enough] = np.eye(P)
-            g[~enough] = 0.0
-            try:
-                dx = np.linalg.solve(A, g[..., None])[..., 0]
-            except np.linalg.LinAlgError:
-                # an epoch left without redundancy by the robust weights: least norm step
-                dx = (np.linalg.pinv(A) @ g[..., None])[..., 0]
-            dx[~np.isfinite(dx).all(axis=1)] = 0.0
-            xyz_ = xyz_ + dx[:, :3]
-            clocks_ = clocks_ + dx[:, 3:]
-            conv = np.linalg.norm(dx, axis=1) < max(settings.tol_m, 1e-6)
-            if conv[enough].all():
-                break
-        conv = np.linalg.norm(dx, axis=1) < 1e-2
-        return xyz_, clocks_, conv
-
-    # first pass from the start point; epochs that start far away need more iterations
-    xyz, clocks, conv = gauss_newton(W0, xyz, clocks, settings.max_iter)
+        return np.full((n_ep, 3), np.nan), np.full((n_ep, K), np.nan), ok, n_sats, resid
     if settings.robust != "none" and settings.robust_iter > 0:
-        sig = np.sqrt(np.where(W0 > 0, 1.0 / np.where(W0 > 0, W0, 1.0), 1.0))
-        for _ in range(settings.robust_iter):
-            _, _, pred = model(xyz, clocks)
-            w = W0 * _robust_weight((Y - pred) / sig, settings.robust, settings.robust_k)
-            xyz, clocks, conv = gauss_newton(w, xyz, clocks, 4)
-    _, _, pred = model(xyz, clocks)
-    r_full = Y - pred
+        _robust_weight(np.zeros(1), settings.robust, settings.robust_k)   # a known kernel
+    epoch = np.asarray(epoch, dtype=np.int64)
+    clock_idx = np.asarray(clock_idx, dtype=np.int64)
+    if np.any(epoch[1:] < epoch[:-1]):
+        raise ValueError("observations must be sorted by epoch")
+    w_obs = 1.0 / np.asarray(var_m2, dtype=np.float64)
+    present = np.zeros((n_ep, K), dtype=bool)          # a clock with a weighted observation
+    pos = w_obs > 0
+    present[epoch[pos], clock_idx[pos]] = True
+    enough = n_sats >= 3 + present.sum(axis=1)
+    xyz = np.tile(start, (n_ep, 1))
+    clocks = np.zeros((n_ep, K))
+    conv = np.zeros(n_ep, dtype=bool)
+    rows = np.flatnonzero(enough)          # only these epochs are solved (one row each)
+    if rows.size:
+        if rows.size == n_ep:                   # every epoch solvable: no selection
+            sel, ro = slice(None), epoch
+        else:
+            sel = np.flatnonzero(enough[epoch])
+            row_of = np.full(n_ep, -1, dtype=np.int64)
+            row_of[rows] = np.arange(rows.size)
+            ro = row_of[epoch[sel]]
+        so, width = _clock_slots(epoch[sel], clock_idx[sel], K)
+        xyz[rows], clocks[rows], conv[rows], r_obs = _gauss_newton_rows(
+            rows.size, int(width.sum()), ro, so, np.repeat(np.arange(K), width),
+            np.asarray(sv_xyz, dtype=np.float64)[sel], np.asarray(y_m, np.float64)[sel],
+            w_obs[sel], (~present[rows]).T.astype(np.float64), start, settings)
     surf = np.abs(np.linalg.norm(xyz, axis=1) - _EARTH_R_M)
     ok = enough & conv & np.isfinite(xyz).all(axis=1) & (surf < settings.max_surface_offset_m)
-    resid = np.where(ok[epoch], r_full[epoch, slot], np.nan)
+    if rows.size:
+        resid[sel] = np.where(ok[epoch[sel]], r_obs, np.nan)
     xyz[~ok] = np.nan
     clocks = np.where(present & ok[:, None], clocks, np.nan)
     return xyz, clocks, ok, n_sats, resid
+
+
+def _gauss_newton_rows(R, M, ro, so, col_clock, sv_xyz, y_m, w_obs, absent, start, settings):
+    """The plain and robust Gauss-Newton passes of :func:`solve_epochs` over R solvable
+    epochs laid out as padded (M, R) arrays, one column per epoch (observation i in slot
+    ``so[i]`` of column ``ro[i]``; slot j holds clock ``col_clock[j]``, each clock's slots
+    contiguous; padding has weight 0). ``absent`` (K, R): 1 where the epoch has no weighted
+    observation of a clock (its diagonal of the normal matrix gets 1, so its step is 0).
+    Returns (xyz (R,3), clocks (R,K), conv (R,), residual of each observation at the final
+    solution).
+
+    Every sum over an epoch's observations is accumulated slot by slot, in slot order, so
+    that an epoch's solution does not depend, to the last bit, on the other epochs of the
+    batch (how much padding they give it, how many are still iterating with it): the
+    features computed from it stay causal."""
+    K = absent.shape[0]
+
+    def pad(v):
+        a = np.zeros((M, R))
+        a[so, ro] = v
+        return a
+
+    Sx, Sy, Sz = (pad(sv_xyz[:, k]) for k in range(3))
+    Y, W0 = pad(y_m), pad(w_obs)
+    ends = np.cumsum(np.bincount(col_clock, minlength=K))
+    blocks = list(zip((ends - np.bincount(col_clock, minlength=K)).tolist(), ends.tolist()))
+    k_sag = OMEGA_E_RADPS / C_MPS
+    tol = max(settings.tol_m, 1e-6)
+    # work arrays, reused (the first n columns' worth of each) so that iterations do not
+    # allocate them: model outputs dx dy dz rng r, scratch t u, qx qy qz, 13 weighted products
+    work = np.empty((23, M * R))
+
+    def view(i, n, count=1):
+        return work[i:i + count].reshape(-1)[:count * M * n].reshape(
+            (count, M, n) if count > 1 else (M, n))
+
+    def block_sums(b):
+        """(Q, K, n) sums of (Q, M, n) over each clock's slots, added in slot order (numpy
+        reduces a leading axis row after row when n >= 2; one column would be summed as a
+        line, in another order, so it is added explicitly)."""
+        out = np.zeros((b.shape[0], K, b.shape[2]))
+        for k, (lo, hi) in enumerate(blocks):
+            if hi > lo and b.shape[2] > 1:
+                np.add.reduce(b[:, lo:hi], axis=1, out=out[:, k])
+            else:
+                for j in range(lo, hi):
+                    out[:, k] += b[:, j]
+        return out
+
+    def model(X, C, sx, sy, sz, yy):
+        """(dx, dy, dz, range, residual), each (M, n), at the state X (3, n), C (K, n)."""
+        n = X.shape[1]
+        dx, dy, dz, rng, r, t, u = (view(i, n) for i in range(7))
+        np.subtract(sx, X[0], out=dx)
+        np.subtract(sy, X[1], out=dy)
+        np.subtract(sz, X[2], out=dz)
+        np.multiply(dx, dx, out=rng)
+        rng += np.multiply(dy, dy, out=t)
+        rng += np.multiply(dz, dz, out=t)
+        np.sqrt(rng, out=rng)
+        np.multiply(sx, X[1], out=t)                                   # Sagnac term
+        t -= np.multiply(sy, X[0], out=u)
+        t *= k_sag
+        np.add(rng, t, out=r)
+        r += np.take(C, col_clock, axis=0, out=u)
+        np.subtract(yy, r, out=r)
+        return dx, dy, dz, rng, r
+
+    def normal_step(W, D, sx, sy, dx, dy, dz, rng, r):
+        """The Gauss-Newton step (3 + K, n) of each epoch from its normal equations, built
+        from weighted sums: the clock columns of H are one-hot, so the clock block of
+        H^T W H is diagonal (D (K, n): the weights' sum per clock, 1 where absent) and its
+        cross terms with xyz are per-clock sums of the weighted xyz partials."""
+        n = dx.shape[1]
+        # q = -(the xyz columns of H): dx/|d| + w sy/c, dy/|d| - w sx/c, dz/|d| (the sign
+        # cancels in the xyz block; the cross terms c and the xyz gradient g change sign)
+        t, u, qx, qy, qz = view(5, n), view(6, n), view(7, n), view(8, n), view(9, n)
+        np.maximum(rng, 1.0, out=u)
+        np.divide(1.0, u, out=u)
+        np.multiply(dx, u, out=qx)
+        qx += np.multiply(sy, k_sag, out=t)
+        np.multiply(dy, u, out=qy)
+        qy -= np.multiply(sx, k_sag, out=t)
+        np.multiply(dz, u, out=qz)
+        b = view(10, n, 13)
+        np.multiply(W, qx, out=b[0])
+        np.multiply(W, qy, out=b[1])
+        np.multiply(W, qz, out=b[2])
+        np.multiply(W, r, out=b[3])
+        for j, (i, v) in enumerate(((0, qx), (0, qy), (0, qz), (1, qy), (1, qz), (2, qz),
+                                    (0, r), (1, r), (2, r))):
+            np.multiply(b[i], v, out=b[4 + j])
+        per_clock = block_sums(b)               # (13, K, n): c (3), clock gradient, the rest
+        sums = per_clock[4:, 0].copy()          # xyz block (6) and gradient (3)
+        for k in range(1, K):
+            sums += per_clock[4:, k]
+        per_clock = per_clock[:4]
+        # eliminate the clocks: the reduced 3x3 system N (-d) = e (N's upper triangle
+        # n11 n12 n13 n22 n23 n33 as rows 0-5), then each clock's step
+        Ds = np.where(D > 0, D, 1.0)
+        u = per_clock[:3] / Ds                                         # (3, K, n)
+        N, e = sums[:6].copy(), sums[6:].copy()
+        for k in range(K):
+            N -= per_clock[_ROW_I, k] * u[_COL_J, k]
+            e -= u[:, k] * per_clock[3, k]
+        cof = N[[3, 2, 1, 0, 1, 0]] * N[[5, 4, 4, 5, 2, 3]] \
+            - N[[4, 1, 2, 2, 0, 1]] * N[[4, 5, 3, 2, 4, 1]]           # m11 m12 m13 m22 m23 m33
+        det = N[0] * cof[0] + N[1] * cof[1] + N[2] * cof[2]
+        step = np.empty((3 + K, n))
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            for i, (a, b_, c) in enumerate(_ADJ):
+                step[i] = (cof[a] * e[0] + cof[b_] * e[1] + cof[c] * e[2]) / -det
+            ck = per_clock[3] + per_clock[0] * step[0]
+            ck += per_clock[1] * step[1]
+            ck += per_clock[2] * step[2]
+            step[3:] = ck / Ds
+            good = ((N[0] > 0) & (N[3] > 0) & (N[5] > 0) & (D > 0).all(axis=0)
+                    & (det > _MIN_HADAMARD_RATIO * (N[0] * N[3] * N[5])))
+        if not good.all():
+            hard = np.flatnonzero(~good)
+            hard = hard[np.isfinite(sums[:, hard]).all(axis=0)
+                        & np.isfinite(per_clock[:, :, hard]).all(axis=(0, 1))
+                        & np.isfinite(D[:, hard]).all(axis=0)]
+            if hard.size:
+                # singular (e.g. an epoch left without redundancy by the robust weights) or
+                # too ill-conditioned for the closed form: the least-norm step of the full
+                # normal equations
+                P = 3 + K
+                A = np.zeros((hard.size, P, P))
+                for q, (i, j) in enumerate(zip(_ROW_I, _COL_J)):
+                    A[:, i, j] = A[:, j, i] = sums[q, hard]
+                for i in range(3):
+                    A[:, i, 3:] = A[:, 3:, i] = -per_clock[i][:, hard].T
+                kk = np.arange(3, P)
+                A[:, kk, kk] = D[:, hard].T
+                g = np.concatenate([-sums[6:], per_clock[3]])[:, hard].T
+                step[:, hard] = (np.linalg.pinv(A) @ g[..., None])[..., 0].T
+        step[:, ~np.isfinite(step).all(axis=0)] = 0.0
+        return step
+
+    def gauss_newton(W, X, C, iters, first=None):
+        """Up to ``iters`` steps (in place on X, C) of every epoch not yet converged (step
+        below tol); returns conv: the epoch's last step below 1 cm."""
+        D = block_sums(W[None])[0] + absent
+        last = np.zeros(R)
+        act = np.arange(R)
+        sx, sy, sz, yy, ww = Sx, Sy, Sz, Y, W
+        part = False                      # a strict subset of the epochs (copied arrays)
+        for it in range(iters):
+            Xa, Ca = (X[:, act], C[:, act]) if part else (X, C)
+            m = first if (it == 0 and first is not None) else model(Xa, Ca, sx, sy, sz, yy)
+            step = normal_step(ww, D, sx, sy, *m)
+            if part:
+                X[:, act] += step[:3]
+                C[:, act] += step[3:]
+            else:
+                X += step[:3]
+                C += step[3:]
+            nrm = step[0] * step[0]
+            for i in range(1, 3 + K):
+                nrm += step[i] * step[i]
+            nrm = np.sqrt(nrm)
+            last[act] = nrm
+            keep = nrm >= tol
+            if not keep.any():
+                break
+            if not keep.all():
+                act = act[keep]
+                sx, sy, sz, yy, ww = (v[:, keep] for v in (sx, sy, sz, yy, ww))
+                D = D[:, keep]
+                part = True
+        return last < 1e-2
+
+    X = np.repeat(start[:, None], R, axis=1)
+    C = np.zeros((K, R))
+    # first pass from the start point; epochs that start far away need more iterations
+    conv = gauss_newton(W0, X, C, settings.max_iter)
+    if settings.robust != "none" and settings.robust_iter > 0:
+        sig = np.sqrt(np.where(W0 > 0, 1.0 / np.where(W0 > 0, W0, 1.0), 1.0))
+        for _ in range(settings.robust_iter):
+            m = model(X, C, Sx, Sy, Sz, Y)
+            w = W0 * _robust_weight(m[4] / sig, settings.robust, settings.robust_k)
+            # the model at this point is also the first iteration's
+            conv = gauss_newton(w, X, C, 4, first=m)
+    r = model(X, C, Sx, Sy, Sz, Y)[4]
+    return X.T, C.T, conv, r[so, ro]
+
+
+def _float_codes(values: np.ndarray):
+    """``np.unique(values, return_inverse=True)`` of numbers, in linear time when they are
+    already sorted (and NaN-free)."""
+    v = np.asarray(values, dtype=np.float64)
+    if len(v) and np.all(v[1:] >= v[:-1]):
+        new = np.empty(len(v), dtype=bool)
+        new[0] = True
+        np.not_equal(v[1:], v[:-1], out=new[1:])
+        return v[new], np.cumsum(new) - 1
+    return np.unique(v, return_inverse=True)
+
+
+def _str_codes(values):
+    """``np.unique(values, return_inverse=True)`` of strings (as a ``U`` array), in linear time
+    when each character position holds few distinct characters (satellite ids, systems)."""
+    a = str_array(values)
+    n, width = len(a), a.dtype.itemsize // 4
+    if n == 0 or width == 0 or a.ndim != 1:
+        return np.unique(a, return_inverse=True)
+    chars = a.view(np.uint32).reshape(n, width)
+    key = np.zeros(n, dtype=np.int64)
+    span = 1
+    for j in range(width):       # order-preserving dense codes per position, mixed radix
+        c = chars[:, j]
+        lo, hi = int(c.min()), int(c.max())
+        if hi - lo > 4 * n + 1024:
+            return np.unique(a, return_inverse=True)
+        seen = np.bincount(c - lo, minlength=hi - lo + 1) > 0
+        rank = np.cumsum(seen) - 1
+        m = int(rank[-1]) + 1
+        span *= m
+        if span > 4 * n + 1024:
+            return np.unique(a, return_inverse=True)
+        key = key * m + rank[c - lo]
+    rank = np.cumsum(np.bincount(key, minlength=span) > 0) - 1
+    inv = rank[key]
+    first = np.empty(int(rank[-1]) + 1, dtype=np.int64)
+    first[inv] = np.arange(n)    # any row of each value: they are all the same string
+    return a[first], inv
 
 
 def windowed_rss(time_gps_s: np.ndarray, sv_id: np.ndarray, residual_m: np.ndarray,
@@ -191,8 +395,8 @@ def windowed_rss(time_gps_s: np.ndarray, sv_id: np.ndarray, residual_m: np.ndarr
     times in ``time_gps_s``; a missing residual (satellite not tracked, epoch not solved)
     contributes nothing. NaN where the current residual is NaN.
     """
-    t_codes, t_idx = np.unique(time_gps_s, return_inverse=True)
-    s_codes, s_idx = np.unique(str_array(sv_id), return_inverse=True)
+    t_codes, t_idx = _float_codes(time_gps_s)
+    s_codes, s_idx = _str_codes(sv_id)
     r2 = np.zeros((len(t_codes) + 1, len(s_codes)))
     r = np.asarray(residual_m, dtype=np.float64)
     r2[t_idx + 1, s_idx] = np.where(np.isfinite(r), r * r, 0.0)
@@ -200,6 +404,15 @@ def windowed_rss(time_gps_s: np.ndarray, sv_id: np.ndarray, residual_m: np.ndarr
     lo = np.maximum(t_idx + 1 - window, 0)
     out = np.sqrt(np.maximum(cs[t_idx + 1, s_idx] - cs[lo, s_idx], 0.0))
     return np.where(np.isfinite(r), out, np.nan)
+
+
+def _sorted_by_time_sv(obs) -> bool:
+    """Whether the rows are in ``sorted_by("time_gps_s", "sv_id")`` order already."""
+    t = np.asarray(obs["time_gps_s"])
+    if len(t) < 2:
+        return True
+    sv = str_array(obs["sv_id"])
+    return bool(np.all(t[1:] >= t[:-1]) and np.all((t[1:] != t[:-1]) | (sv[1:] >= sv[:-1])))
 
 
 def solve_wls(observations, settings: WlsSettings = WlsSettings(), x0=None):
@@ -213,12 +426,18 @@ def solve_wls(observations, settings: WlsSettings = WlsSettings(), x0=None):
     converge, have ok=False and NaN position; their residuals are NaN.
     """
     columns = isinstance(observations, Columns)
-    obs = (observations.sorted_by("time_gps_s", "sv_id") if columns else
-           observations.sort_values(["time_gps_s", "sv_id"], kind="stable").reset_index(drop=True))
+    if not columns:
+        obs = observations.sort_values(["time_gps_s", "sv_id"], kind="stable").reset_index(
+            drop=True)
+    elif _sorted_by_time_sv(observations):       # already in order: copy the columns only
+        obs = Columns({k: observations[k].copy() for k in observations.columns},
+                      len(observations))
+    else:
+        obs = observations.sorted_by("time_gps_s", "sv_id")
     col = lambda k: np.asarray(obs[k], dtype=np.float64)  # noqa: E731
-    times, epoch = np.unique(col("time_gps_s"), return_inverse=True)
-    gnss = str_array(obs["gnss"])
-    systems, clock_idx = np.unique(gnss, return_inverse=True)
+    t_obs = col("time_gps_s")
+    times, epoch = _float_codes(t_obs)
+    systems, clock_idx = _str_codes(obs["gnss"])
     sv_xyz = np.column_stack([col(k) for k in ("x_sv_m", "y_sv_m", "z_sv_m")])
     y = col("pseudorange_m") + col("clock_sv_m") - col("iono_m") - col("tropo_m")
     var = pseudorange_variance_m2(obs, settings)
@@ -229,7 +448,7 @@ def solve_wls(observations, settings: WlsSettings = WlsSettings(), x0=None):
     for k, s in enumerate(systems):
         wls[f"clock_{s}_m"] = clocks[:, k]
     obs["residual_ls_m"] = resid
-    obs["rss_ls_m"] = windowed_rss(col("time_gps_s"), np.asarray(obs["sv_id"]), resid,
+    obs["rss_ls_m"] = windowed_rss(t_obs, np.asarray(obs["sv_id"]), resid,
                                    settings.rss_window)
     wls = WLS.validate(wls, "solve_wls")
     return (wls if columns else wls.frame()), obs
