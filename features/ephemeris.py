@@ -130,11 +130,12 @@ def _select(eph: NavData, sv_ids: np.ndarray, t: np.ndarray, max_age_s, is_r: np
 def _select_rows(tab, sv_ids: np.ndarray, t: np.ndarray, max_age_s: dict | None) -> np.ndarray:
     """Per query the record of its satellite with toe nearest ``t`` (see select_ephemeris).
 
-    Records sorted by (satellite, toe) and keyed ``rank * span + (toe - t0)`` (every
-    satellite's keys apart from the next one's); a query's key (its time clipped to the
-    records' span) is searched among them once, and of the records at the position found and
-    its two neighbours, within the satellite's own, the nearest is taken (distances from the
-    exact times; the neighbours cover the key's rounding)."""
+    Records sorted by (satellite, toe) and keyed ``rank * (span + 4) + (toe - t0)`` (rank:
+    the satellite's among the records'; every satellite's keys apart from the next one's); a
+    query's key (its time clipped to the records' span +- 1 s) is searched among them once,
+    and of the records at the position found and its two neighbours, within the satellite's
+    own, the nearest is taken (distances from the exact times; the neighbours cover the
+    key's rounding). Records without a finite toe are never taken."""
     ages = MAX_AGE_S if max_age_s is None else {**MAX_AGE_S, **max_age_s}
     out = np.full(len(sv_ids), -1, dtype=np.int64)
     if len(tab) == 0 or len(sv_ids) == 0:
