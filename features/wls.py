@@ -1,7 +1,7 @@
 """Per-epoch iterative weighted least squares: position + one receiver clock per constellation.
 
 All epochs are solved together as one batch of small Gauss-Newton problems over padded
-(epoch x satellite) arrays, each constellation's satellites in a block of columns of their
+(satellite slot x epoch) arrays, each constellation's satellites in a block of slots of their
 own. The normal equations of an iteration come from weighted sums over the satellite axis
 (the clock columns of the Jacobian are one-hot); the clocks are eliminated and the reduced
 3x3 position systems solved in closed form, an epoch whose system is singular (or too
@@ -62,9 +62,9 @@ def pseudorange_variance_m2(obs, settings: WlsSettings = WlsSettings()) -> np.nd
 
 
 def _clock_slots(epoch: np.ndarray, clock_idx: np.ndarray, n_clocks: int):
-    """Padded (epoch x slot) layout with each clock's observations in its own block of
-    columns: the column of each observation (``epoch`` sorted) and each block's width (the
-    most observations of that clock in one epoch)."""
+    """Padded (slot x epoch) layout with each clock's observations in its own block of
+    slots: the slot of each observation (``epoch`` sorted) and each block's width (the most
+    observations of that clock in one epoch)."""
     col = np.empty(len(epoch), dtype=np.int64)
     width = np.zeros(n_clocks, dtype=np.int64)
     for k in range(n_clocks):
@@ -108,7 +108,8 @@ def solve_epochs(times: np.ndarray, epoch: np.ndarray, clock_idx: np.ndarray, n_
     (xyz (E,3), clocks (E,K) m, ok (E,), n_sats (E,), residual (N,) m) with NaN where not ok.
 
     Each Gauss-Newton pass iterates only the epochs not yet converged: an epoch whose step
-    is below ``settings.tol_m`` keeps that iterate while the others go on.
+    is below ``settings.tol_m`` keeps that iterate while the others go on. An epoch's
+    solution does not depend on the other epochs passed with it (bit for bit).
     """
     n_ep = len(times)
     n_obs = len(y_m)
@@ -136,7 +137,7 @@ def solve_epochs(times: np.ndarray, epoch: np.ndarray, clock_idx: np.ndarray, n_
     xyz = np.tile(start, (n_ep, 1))
     clocks = np.zeros((n_ep, K))
     conv = np.zeros(n_ep, dtype=bool)
-    rows = np.flatnonzero(enough)          # only these epochs are solved (one row each)
+    rows = np.flatnonzero(enough)          # only these epochs are solved
     if rows.size:
         if rows.size == n_ep:                   # every epoch solvable: no selection
             sel, ro = slice(None), epoch
