@@ -16,6 +16,7 @@ import hashlib
 import json
 import os
 import re
+import threading
 from pathlib import Path
 from urllib.parse import quote
 
@@ -81,8 +82,10 @@ def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and an atomic rename."""
+def atomic_write_bytes(path: str | Path, data: bytes, sync_dir: bool = True) -> str:
+    """Write ``data`` to ``path`` through a temporary file and an atomic rename; returns the
+    SHA-256 of ``data``. ``sync_dir=False`` leaves the folder's fsync (which makes the rename
+    durable) to a later write into the same folder (a stage's manifest, written last)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     _remove_stale_tmp(path)
@@ -92,13 +95,38 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
-    _fsync_dir(path.parent)
+    if sync_dir:
+        _fsync_dir(path.parent)
+    return hashlib.sha256(data).hexdigest()
 
 
-def atomic_write_json(path: str | Path, obj) -> None:
+def atomic_write_json(path: str | Path, obj, sync_dir: bool = True) -> str:
     """Write ``obj`` as indented, key-sorted strict JSON (NaN and infinities as null) through
-    :func:`atomic_write_bytes`."""
-    atomic_write_bytes(path, dumps_strict(obj).encode())
+    :func:`atomic_write_bytes`; returns the file's SHA-256."""
+    return atomic_write_bytes(path, dumps_strict(obj).encode(), sync_dir)
+
+
+def _fsync_and_sha256(path: Path) -> str:
+    """fsync ``path`` and return its SHA-256, hashing in a thread meanwhile (both release
+    the GIL; for a large table they take about as long)."""
+    out: dict = {}
+
+    def digest():
+        try:
+            out["sha256"] = sha256_file(path)
+        except BaseException as exc:   # re-raised below, in the caller's thread
+            out["error"] = exc
+
+    worker = threading.Thread(target=digest, daemon=True)
+    worker.start()
+    try:
+        with open(path, "rb+") as f:
+            os.fsync(f.fileno())
+    finally:
+        worker.join()
+    if "error" in out:
+        raise out["error"]
+    return out["sha256"]
 
 
 def arrow_array(a: np.ndarray) -> pa.Array:
@@ -174,12 +202,13 @@ def dictionary_columns(table: pa.Table) -> list[str]:
 
 
 def write_table(df, path: str | Path, schema: TableSchema,
-                provenance: dict | None = None) -> str:
+                provenance: dict | None = None, sync_dir: bool = True) -> str:
     """Validate ``df`` (a DataFrame or a :class:`~.columns.Columns`) against ``schema`` and
     write it atomically as Parquet.
 
     The file metadata carries the schema name and version plus ``provenance`` (dataset,
-    config hash, code version, ...). Returns the SHA-256 of the written file.
+    config hash, code version, ...). Returns the SHA-256 of the written file. ``sync_dir``:
+    as for :func:`atomic_write_bytes`.
     """
     path = Path(path)
     df = schema.validate(df, where=str(path))
@@ -194,14 +223,14 @@ def write_table(df, path: str | Path, schema: TableSchema,
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
         pq.write_table(table, tmp, compression="zstd", use_dictionary=dictionary_columns(table))
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
+        digest = _fsync_and_sha256(tmp)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    _fsync_dir(path.parent)
-    return sha256_file(path)
+    if sync_dir:
+        _fsync_dir(path.parent)
+    return digest
 
 
 def read_metadata(path: str | Path) -> dict:

@@ -148,15 +148,16 @@ def commit_outputs(stage: str, out_dir: str | Path, result: StageOutput, key_mat
     key = key or config_hash(key_material)
     prov = {"stage": stage, "config_hash": key, "code_version": __version__, **(provenance or {})}
     outputs: dict[str, str] = {}
+    # each output is flushed before its rename; the folder is flushed once, by the manifest
+    # (a rename lost to a crash leaves a manifest naming a missing or stale file, or none:
+    # the stage is recomputed either way)
     for name, (df, schema) in result.tables.items():
         rel = f"{name}.parquet"
-        outputs[rel] = write_table(df, out_dir / rel, schema, prov)
+        outputs[rel] = write_table(df, out_dir / rel, schema, prov, sync_dir=False)
     for rel, data in result.files.items():
-        atomic_write_bytes(out_dir / rel, data)
-        outputs[rel] = sha256_file(out_dir / rel)
+        outputs[rel] = atomic_write_bytes(out_dir / rel, data, sync_dir=False)
     summary = {**result.summary, "stage": stage, "stage_wall_s": round(wall_s, 3)}
-    atomic_write_json(out_dir / SUMMARY, summary)
-    outputs[SUMMARY] = sha256_file(out_dir / SUMMARY)
+    outputs[SUMMARY] = atomic_write_json(out_dir / SUMMARY, summary, sync_dir=False)
     manifest = {"stage": stage, "key": key, "inputs": key_material, "outputs": outputs,
                 "wall_s": wall_s, "finished_unix": time.time()}
     atomic_write_json(out_dir / MANIFEST, manifest)

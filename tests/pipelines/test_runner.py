@@ -63,3 +63,27 @@ def test_manifest_records_inputs_and_checksums(tmp_path):
     assert m["inputs"]["input_hash"] == "abc"
     assert set(m["outputs"]) == {"gt.parquet", "summary.json"}
     assert r.manifest == m
+
+
+def test_every_output_is_flushed_and_the_folder_once_after_the_manifest(tmp_path, monkeypatch):
+    import os
+
+    from gnss_outliers.features import tables
+    from gnss_outliers.features.tables import sha256_file
+
+    events = []
+    real_fsync, real_replace = os.fsync, os.replace
+    monkeypatch.setattr(tables, "_fsync_dir", lambda folder: events.append(("dir", folder)))
+    monkeypatch.setattr(os, "fsync", lambda fd: (events.append(("file", fd)), real_fsync(fd)))
+    monkeypatch.setattr(os, "replace", lambda a, b: (events.append(("rename", b)),
+                                                     real_replace(a, b)))
+    compute = lambda: StageOutput({"gt": (_gt(), GROUND_TRUTH)}, {"n": 5},
+                                  {"note.txt": b"hi"})
+    r = run_stage("s", tmp_path, {"a": 1}, compute)
+    kinds = [e[0] for e in events]
+    # gt.parquet, note.txt, summary.json, manifest.json: each flushed before its rename,
+    # the folder once, after the last rename (the manifest's)
+    assert kinds == ["file", "rename"] * 4 + ["dir"] and events[-1][1] == tmp_path
+    assert [str(e[1].name) for e in events if e[0] == "rename"][-1] == "manifest.json"
+    for rel, digest in r.manifest["outputs"].items():
+        assert sha256_file(tmp_path / rel) == digest
