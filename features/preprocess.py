@@ -103,7 +103,7 @@ def _carrier_frequency(sv: np.ndarray, codes: dict, nav: NavData) -> np.ndarray:
     g = nav.glonass_records
     chan = dict(zip(g["sv_id"].tolist(), g["channel"].tolist()))   # the last record's
     for s, code in codes.items():
-        m = np.char.startswith(sv, s)
+        m = np.array([x.startswith(s) for x in sv.tolist()], dtype=bool)   # few ids
         if s == "R" and code[1] == "1":
             out[m] = glonass_g1_hz([chan.get(x, np.nan) for x in sv[m]])
         else:

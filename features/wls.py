@@ -21,6 +21,7 @@ import numpy as np
 from .columns import Columns, str_array
 from .constants import C_MPS, OMEGA_E_RADPS
 from .geometry import ecef_to_enu
+from .quantiles import quantile
 from .schemas import WLS
 
 _EARTH_R_M = 6371000.0
@@ -493,7 +494,7 @@ def wls_summary(wls, ground_truth, tol_s: float = 0.1) -> dict:
     err = np.hypot(*(e_w - e_gt)[:, :2].T) if okm.any() else np.empty(0)
     return {"wls_availability": float(okm.mean()),
             "wls_2d_mean_m": float(err.mean()) if len(err) else float("nan"),
-            "wls_2d_p95_m": float(np.percentile(err, 95)) if len(err) else float("nan"),
+            "wls_2d_p95_m": quantile(err, 0.95) if len(err) else float("nan"),
             "epochs": int(n)}
 
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from gnss_outliers.features import schemas as S
-from gnss_outliers.features.columns import rows_where
+from gnss_outliers.features.columns import distinct, rows_where
 from gnss_outliers.features.errors import MissingDataError
 from gnss_outliers.features.invariant import InvariantSettings
 from gnss_outliers.features.readers import reader_spec
@@ -112,7 +112,7 @@ def _ingest_compute(ctx: DatasetContext, files: dict) -> StageOutput:
     result = read(files, ctx.entry.reader_options(), _ingest_settings(ctx))
     obs, wls, odom = result.observations, result.wls, result.odometry
     report = dict(result.report)
-    n_epochs = lambda t: len(np.unique(np.asarray(t["time_gps_s"])))  # noqa: E731
+    n_epochs = lambda t: len(distinct(np.asarray(t["time_gps_s"])))  # noqa: E731
     if ctx.entry.time_span_gps_s is not None:
         # the catalog's cut of the drive: only the epochs inside it
         t0, t1 = ctx.entry.time_span_gps_s

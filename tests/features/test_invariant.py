@@ -18,9 +18,9 @@ from gnss_outliers.features.feature_sets import (CUSTOM, DEFAULT_FEATURE_SET, FE
                                                  feature_set_name)
 from gnss_outliers.features.geometry import enu_rotation, geodetic_to_ecef
 from gnss_outliers.features.invariant import (InvariantFeatureState, InvariantSettings,
-                                              fill_nearest, group_quantile, interp_rows,
-                                              invariant_features, quantile, quantile_rows,
+                                              fill_nearest, interp_rows, invariant_features,
                                               signal_key)
+from gnss_outliers.features.quantiles import group_quantile, quantile, quantile_rows
 from gnss_outliers.features.schemas import FEATURES
 from gnss_outliers.features.synthetic.drive import generate_drive, settings_for
 from gnss_outliers.features.wls import solve_wls

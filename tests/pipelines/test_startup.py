@@ -103,10 +103,13 @@ def test_a_whole_ingest_loads_no_training_stack(tmp_path):
 def test_a_whole_rinex_ingest_loads_no_pandas(data_dir, tmp_path):
     """``ingest`` of a RINEX drive (TST 2019: obs + nav + truth) reads, preprocesses, solves
     and writes its tables without pandas (``features.columns``) and validates its config
-    without pydantic (``pipelines.settings_base``): about 0.3 s of start-up."""
+    without pydantic (``pipelines.settings_base``): about 0.3 s of start-up. Nor numpy's
+    masked arrays and string functions, which a plain ``np.unique`` / ``np.percentile`` or
+    ``np.char`` would load (16-24 ms), nor psutil, which only the stop path needs."""
     out = run_command(["ingest", "--dataset", "urbannav_hk_tst", "--data-dir", str(data_dir),
                        "--workspace", str(tmp_path / "ws")])
-    assert loaded(out["modules"], ("pandas", "pydantic") + TRAINING_STACK) == []
+    assert loaded(out["modules"], ("pandas", "pydantic", "numpy.ma", "numpy.char", "psutil")
+                  + TRAINING_STACK) == []
     assert list((tmp_path / "ws").rglob("observations.parquet"))
 
 
