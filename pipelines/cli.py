@@ -10,7 +10,9 @@ summary. Exit codes: 0 ok, 2 bad input, config or option, 3 another run holds th
 from __future__ import annotations
 
 import argparse
+import atexit
 import logging
+import os
 import sys
 
 from gnss_outliers import __version__
@@ -387,5 +389,35 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def run() -> None:
+    """The console script ``gnss-outliers``: :func:`main`, then the process ends without the
+    interpreter's teardown of its modules, which takes 60-90 ms once numpy and pyarrow are
+    loaded (a sixth of a whole RINEX ``ingest``; ``docs/benchmarks.md``, "Start-up").
+
+    Everything a caller can see still happens: the exit runs as the last exit handler (it is
+    registered first, and they run last-registered first), so the non-daemon threads have
+    been joined and every handler a command registered (MLflow's, multiprocessing's, Dask's)
+    has run; the logging handlers, stdout and stderr are flushed before it. An exception out
+    of :func:`main` takes the interpreter's normal exit, traceback included. ``main`` itself,
+    which tests and notebooks call, exits nothing."""
+    code: list[int] = []
+    atexit.register(_exit_now, code)
+    code.append(main())
+    sys.exit(code[0])
+
+
+def _exit_now(code: list[int]) -> None:
+    """Exit handler of :func:`run`: flush, then end the process with ``main``'s code."""
+    if not code:
+        return
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):   # a closed pipe or stream: nothing more to write
+            pass
+    os._exit(code[0])
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    run()
