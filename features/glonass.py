@@ -24,20 +24,8 @@ MAX_STEP_S = 60.0
 
 def glonass_acceleration(state: np.ndarray, lunisolar: np.ndarray) -> np.ndarray:
     """Time derivative (N, 6) of states (N, 6) = (x, y, z, vx, vy, vz) in m, m/s."""
-    x, y, z = state[:, 0], state[:, 1], state[:, 2]
-    vx, vy = state[:, 3], state[:, 4]
-    r2 = x * x + y * y + z * z
-    r = np.sqrt(r2)
-    mu_r3 = GM_GLO / (r2 * r)
-    j2 = 1.5 * J2_GLO * GM_GLO * RE_GLO_M ** 2 / (r2 * r2 * r)      # 3/2 J2 mu a^2 / r^5
-    z5 = 5.0 * z * z / r2
-    w2 = OMEGA_E_GLO_RADPS ** 2
-    out = np.empty_like(state)
-    out[:, :3] = state[:, 3:]
-    out[:, 3] = (-mu_r3 - j2 * (1.0 - z5) + w2) * x + 2.0 * OMEGA_E_GLO_RADPS * vy + lunisolar[:, 0]
-    out[:, 4] = (-mu_r3 - j2 * (1.0 - z5) + w2) * y - 2.0 * OMEGA_E_GLO_RADPS * vx + lunisolar[:, 1]
-    out[:, 5] = (-mu_r3 - j2 * (3.0 - z5)) * z + lunisolar[:, 2]
-    return out
+    return np.ascontiguousarray(_acceleration_t(np.ascontiguousarray(state.T),
+                                                np.ascontiguousarray(lunisolar.T)).T)
 
 
 def _acceleration_t(s: np.ndarray, lunisolar: np.ndarray) -> np.ndarray:
