@@ -6,8 +6,13 @@ urbannav_hk_tst --force`` (read RINEX obs + nav, preprocess, WLS, write the tabl
 and the ratio ingest / rnx2rtkp (wall and CPU seconds). Beside them the floor the libraries
 set: a bare interpreter, one importing what the RINEX ingest needs (numpy, pyarrow.parquet;
 it runs without pandas: ``features/columns.py``), the same with the config's yaml (its
-records are ``pipelines/settings_base.py``, no pydantic), and pandas alone. Also the import
-time of the ingest command (``python -X importtime``).
+records are ``pipelines/settings_base.py``, no pydantic), and pandas alone, each ending as
+the command line does (``cli.run``: the process ends without the interpreter's teardown of
+its modules), and numpy + pyarrow once more with the teardown. Also the import time of the
+ingest command (``python -X importtime``).
+
+Run it with the interpreter of a wheel install to time what a user gets (no editable-install
+finder on the import path): ``/path/to/venv/bin/python benchmarks/bench_startup.py``.
 
 The package's modules are byte-compiled first, as installing the wheel does (pip compiles
 every module): in a checkout run with ``PYTHONDONTWRITEBYTECODE`` set, every command would
@@ -91,13 +96,17 @@ def main() -> None:
         peer = [rnx, "-p", "0", "-sys", "G,C", "-o", str(ws / "out.pos"),
                 str(data / "COM3_190428_124409.obs"), str(data / "hksc1180.19n"),
                 str(data / "hksc1180.19b")]
+    # the floors end as the command line does (cli.run: no teardown of the modules, which
+    # takes 60-90 ms once numpy and pyarrow are loaded); "teardown" keeps the normal exit
+    quick = "; import os; os._exit(0)"
     bare = [sys.executable, "-c", "pass"]
-    libs = [sys.executable, "-c", "import numpy, pyarrow.parquet"]
-    config_libs = [sys.executable, "-c", "import numpy, pyarrow.parquet, yaml"]
-    pandas = [sys.executable, "-c", "import pandas"]
+    libs = [sys.executable, "-c", "import numpy, pyarrow.parquet" + quick]
+    libs_teardown = [sys.executable, "-c", "import numpy, pyarrow.parquet"]
+    config_libs = [sys.executable, "-c", "import numpy, pyarrow.parquet, yaml" + quick]
+    pandas = [sys.executable, "-c", "import pandas" + quick]
     timed(ingest)  # warm the file cache and the workspace once
     cmds = {"help": helpcmd, "ingest": ingest, "bare": bare, "libs": libs,
-            "config_libs": config_libs, "pandas": pandas}
+            "libs_teardown": libs_teardown, "config_libs": config_libs, "pandas": pandas}
     if peer:
         cmds["rnx2rtkp"] = peer
     res = {k: [] for k in cmds}
@@ -110,6 +119,7 @@ def main() -> None:
     rows = [("gnss-outliers --help", "help"), ("gnss-outliers ingest (TST)", "ingest"),
             ("rnx2rtkp -p 0 (same files)", "rnx2rtkp"), ("python -c pass", "bare"),
             ("python: numpy, pyarrow.parquet", "libs"),
+            ("  the same with teardown", "libs_teardown"),
             ("  + yaml", "config_libs"), ("python: pandas alone", "pandas")]
     for label, k in rows:
         if k in med:

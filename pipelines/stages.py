@@ -15,7 +15,6 @@ import numpy as np
 from gnss_outliers.features import schemas as S
 from gnss_outliers.features.columns import distinct, rows_where
 from gnss_outliers.features.errors import MissingDataError
-from gnss_outliers.features.invariant import InvariantSettings
 from gnss_outliers.features.readers import reader_spec
 from gnss_outliers.features.lazy import lazy_module
 from gnss_outliers.features.tables import sha256_file
@@ -35,6 +34,7 @@ wls_mod = lazy_module("gnss_outliers.features.wls")
 reference_mod = lazy_module("gnss_outliers.estimation.reference")
 labels_mod = lazy_module("gnss_outliers.features.labels")
 assemble = lazy_module("gnss_outliers.features.assemble")
+invariant = lazy_module("gnss_outliers.features.invariant")
 
 
 @dataclass
@@ -231,7 +231,7 @@ def features(ctx: DatasetContext) -> StageResult:
     ref_res = reference(ctx)
     key = {"ingest": stage_digest(ing_res), "reference": stage_digest(ref_res),
            "sequences": ctx.entry.sequences, "properties": ctx.pipeline.catalog.properties(ctx.name),
-           "invariant": InvariantSettings().__dict__}
+           "invariant": invariant.InvariantSettings().__dict__}
     return run_stage("features", ctx.stage_dir("features"), key,
                      lambda: _features_compute(ctx, ing_res, ref_res),
                      force=ctx.forced("features"), provenance={"dataset": ctx.name})

@@ -15,12 +15,14 @@ import hashlib
 import logging
 import os
 import shutil
-import sqlite3
 import subprocess
 from contextlib import closing, contextmanager
 from pathlib import Path
 
 from gnss_outliers.features.lazy import lazy_module
+
+# used only where a new workspace's store is made (the template database)
+sqlite3 = lazy_module("sqlite3")
 
 log = logging.getLogger("gnss_outliers")
 # MLflow's download progress bars are noise in logs and on a terminal alike
