@@ -331,7 +331,7 @@ class LocalizationProblem:
         sl = ep.rows(k)
         idx = np.flatnonzero(mask)
         res = residual_m[idx]
-        if model.ungated and s.gate_learned and not s.gate_adaptive:
+        if s.gates_learned_offsets(model.ungated):
             offset = model.learned_offset_m(self.context(k, mask))
             if offset is not None:
                 res = res - offset

@@ -127,10 +127,16 @@ class LocalizerSettings:
         if self.innovation_gate_m is None:
             return None
         if ungated and not self.gate_adaptive:
-            if self.ungated_gate_m is None and self.gate_learned:
+            if self.ungated_gate_m is None and self.gates_learned_offsets(ungated):
                 return self.innovation_gate_m
             return self.ungated_gate_m
         return self.innovation_gate_m
+
+    def gates_learned_offsets(self, ungated: bool) -> bool:
+        """Whether the gate of a noise model (``ungated``: one that learns per-satellite
+        biases) tests its residuals less the biases it learned (``gate_learned``; the
+        adaptive gate tests the residuals themselves)."""
+        return ungated and self.gate_learned and not self.gate_adaptive
 
     def process_noise(self) -> G.ProcessNoise:
         return G.ProcessNoise(motion_q=self.motion_q_m2ps3, clock_bias_q=self.clock_bias_q_m2ps,
