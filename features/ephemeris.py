@@ -193,7 +193,9 @@ _BLOCK = 4096
 def _record_params(tab, names=None) -> dict:
     """Per Keplerian record (a few hundred, then indexed per query): the parameters ``names``
     (default ``_PARAMS``) as float64, and the system's GM, Earth rotation rate, relativistic
-    F and the BeiDou GEO flag."""
+    F and the BeiDou GEO flag; then the terms of the orbit and clock equations that depend
+    on the record alone (:data:`_DERIVED`: each the expression the per-row equations had,
+    evaluated once per record: the same values)."""
     out = {k: np.asarray(tab[k], dtype=np.float64) for k in (names or _PARAMS)}
     gnss = str_array(tab["gnss"])
     is_c, is_e = gnss == "C", gnss == "E"
@@ -201,6 +203,15 @@ def _record_params(tab, names=None) -> dict:
     out["we"] = np.where(is_c, OMEGA_E_BDS_RADPS, OMEGA_E_RADPS)
     out["frel"] = np.where(is_c, F_REL_BDS, np.where(is_e, F_REL_GAL, F_REL_GPS))
     out["geo"] = is_bds_geo(tab["sv_id"])
+    out["a"] = out["sqrt_a"] ** 2
+    out["n"] = np.sqrt(out["gm"] / out["a"] ** 3) + out["delta_n"]
+    out["fes"] = out["frel"] * out["e"] * out["sqrt_a"]          # F e sqrt(A)
+    if "omega0" in out:
+        out["sqrt_1me2"] = np.sqrt(1.0 - out["e"] * out["e"])
+        out["ae"] = out["a"] * out["e"]
+        out["we_toe"] = out["we"] * out["toe_sow"]
+        # the node's rate in ECEF (GEO: in the inertial-like frame)
+        out["om_dot"] = np.where(out["geo"], out["omega_dot"], out["omega_dot"] - out["we"])
     return out
 
 
@@ -213,6 +224,12 @@ def _kepler(rec: dict, rows: np.ndarray, tt: np.ndarray, what: str):
     rad (all rows in lockstep, block by block); then the orbit of IS-GPS-200 table 20-IV
     (BDS-SIS-ICD 5.2.4.12 for GEO) block by block (:func:`_orbit_block`), the GEO rows in
     blocks of their own."""
+    return _kepler_at(_kepler_blocks(rec, rows), len(rows), tt, what)
+
+
+def _kepler_blocks(rec: dict, rows: np.ndarray) -> list:
+    """The records' parameters gathered per row, in the blocks of :func:`_kepler` (time-free:
+    several evaluations at other times share them)."""
     n = len(rows)
     names = [k for k in rec if k != "geo"]
     table = np.stack([rec[k] for k in names])            # (parameters, records)
@@ -225,13 +242,18 @@ def _kepler(rec: dict, rows: np.ndarray, tt: np.ndarray, what: str):
         q = slice(lo, hi) if perm is None else perm[lo:hi]
         b = dict(zip(names, np.take(table, rows[q], axis=1)))
         b["q"], b["geo"] = q, lo >= n - n_geo
-        b["tt"] = tt[q]
+        blocks.append(b)
+    return blocks
+
+
+def _kepler_at(blocks: list, n: int, tt: np.ndarray, what: str):
+    """:func:`_kepler` of the gathered ``blocks`` (:func:`_kepler_blocks`, ``n`` rows) at
+    ``tt``."""
+    for b in blocks:
+        b["tt"] = tt[b["q"]]
         b["tk"] = b["tt"] - b["toe_gps_s"]
-        b["a"] = b["sqrt_a"] ** 2
-        b["n"] = np.sqrt(b["gm"] / b["a"] ** 3) + b["delta_n"]
         b["mk"] = b["m0"] + b["n"] * b["tk"]
         b["ek"] = b["mk"].copy()
-        blocks.append(b)
     for _ in range(30):
         step = []
         for b in blocks:
@@ -250,7 +272,7 @@ def _kepler(rec: dict, rows: np.ndarray, tt: np.ndarray, what: str):
             _orbit_block(b, sin_e, pos, vel)
         dt = b["tt"] - b["toc_gps_s"]
         clk[b["q"]] = (b["af0"] + b["af1"] * dt + b["af2"] * dt * dt
-                       + b["frel"] * b["e"] * b["sqrt_a"] * sin_e - b["tgd_s"])
+                       + b["fes"] * sin_e - b["tgd_s"])
     if what == "position":
         vel = np.full((n, 3), np.nan)
     return pos, vel, clk
@@ -264,7 +286,7 @@ def _orbit_block(p: dict, sin_e: np.ndarray, pos: np.ndarray, vel: np.ndarray | 
     node rate, and for GEO the derivative of the rotation by the Earth rotation since toe."""
     e, tk, a, we, geo = p["e"], p["tk"], p["a"], p["we"], p["geo"]
     cos_e = np.cos(p["ek"])
-    vk = np.arctan2(np.sqrt(1.0 - e * e) * sin_e, cos_e - e)
+    vk = np.arctan2(p["sqrt_1me2"] * sin_e, cos_e - e)
     phi = vk + p["omega"]
     s2, c2 = np.sin(2 * phi), np.cos(2 * phi)
     uk = phi + p["cus"] * s2 + p["cuc"] * c2
@@ -274,10 +296,7 @@ def _orbit_block(p: dict, sin_e: np.ndarray, pos: np.ndarray, vel: np.ndarray | 
     xp, yp = rk * cu, rk * su
     # MEO/IGSO: longitude of the node in ECEF; GEO: node in the inertial-like frame, then
     # rotate by -5 deg about x and by the Earth rotation since toe (BDS-SIS-ICD 5.2.4.12)
-    if geo:
-        om = p["omega0"] + p["omega_dot"] * tk - we * p["toe_sow"]
-    else:
-        om = p["omega0"] + (p["omega_dot"] - we) * tk - we * p["toe_sow"]
+    om = p["omega0"] + p["om_dot"] * tk - p["we_toe"]
     co, so, ci, si = np.cos(om), np.sin(om), np.cos(ik), np.sin(ik)
     x = xp * co - yp * ci * so
     y = xp * so + yp * ci * co
@@ -285,13 +304,13 @@ def _orbit_block(p: dict, sin_e: np.ndarray, pos: np.ndarray, vel: np.ndarray | 
     if vel is not None:
         one_e = 1.0 - e * cos_e
         ek_dot = p["n"] / one_e
-        phi_dot = np.sqrt(1.0 - e * e) * ek_dot / one_e
+        phi_dot = p["sqrt_1me2"] * ek_dot / one_e
         uk_dot = phi_dot * (1.0 + 2.0 * (p["cus"] * c2 - p["cuc"] * s2))
-        rk_dot = a * e * sin_e * ek_dot + 2.0 * phi_dot * (p["crs"] * c2 - p["crc"] * s2)
+        rk_dot = p["ae"] * sin_e * ek_dot + 2.0 * phi_dot * (p["crs"] * c2 - p["crc"] * s2)
         ik_dot = p["idot"] + 2.0 * phi_dot * (p["cis"] * c2 - p["cic"] * s2)
         xp_dot = rk_dot * cu - yp * uk_dot
         yp_dot = rk_dot * su + xp * uk_dot
-        om_dot = p["omega_dot"] if geo else p["omega_dot"] - we
+        om_dot = p["om_dot"]
         yp_si_di = yp * si * ik_dot
         vx = xp_dot * co - yp_dot * ci * so + yp_si_di * so - om_dot * y
         vy = xp_dot * so + yp_dot * ci * co - yp_si_di * co + om_dot * x
@@ -318,8 +337,6 @@ _GLONASS_ACC = ("ax_mps2", "ay_mps2", "az_mps2")
 _PARAMS = ("sqrt_a", "delta_n", "m0", "e", "omega", "cus", "cuc", "crs", "crc", "i0", "idot",
            "cis", "cic", "omega0", "omega_dot", "toe_sow", "toe_gps_s", "toc_gps_s", "af0", "af1",
            "af2", "tgd_s")
-_CLOCK_PARAMS = ("sqrt_a", "delta_n", "m0", "e", "toe_gps_s", "toc_gps_s", "af0", "af1", "af2",
-                 "tgd_s")
 
 
 def _neighbour_pairs(sv: np.ndarray, toe: np.ndarray, window_s: float):
@@ -416,43 +433,130 @@ def satellite_clocks(eph: NavData, sv_ids, t_tx_gps_s, max_age_s: dict | None = 
 def _states(eph: NavData, sv_ids, t_tx_gps_s, max_age_s, what: str):
     """(positions, velocities, clocks) of :func:`satellite_states`; ``what`` as in
     :func:`_kepler` ("clock": positions and velocities None)."""
-    sv_ids = str_array(sv_ids)
     t = np.asarray(t_tx_gps_s, dtype=np.float64)
-    n = len(sv_ids)
-    is_r = _is_glonass(sv_ids)
-    idx = _select(eph, sv_ids, t, max_age_s, is_r)
-    ok = (idx >= 0) & ~is_r
-    if n and ok.all():    # every row Keplerian, with a record: no gathers or scatters
-        return _kepler_satellite_states(eph, idx, t, what)
-    pos = vel = None
-    if what != "clock":
-        pos = np.full((n, 3), np.nan)
-        vel = np.full((n, 3), np.nan)
-    clk = np.full(n, np.nan)
-    if ok.any():
-        rows = np.flatnonzero(ok)
-        p, v, c = _kepler_satellite_states(eph, idx[rows], t[rows], what)
-        if p is not None:
-            pos[rows] = p
-        if what == "velocity":
-            vel[rows] = v
-        clk[rows] = c
-    ok_r = (idx >= 0) & is_r
-    if ok_r.any():
-        if what == "clock":
-            clk[ok_r] = _glonass_clocks(eph, idx[ok_r], t[ok_r])
-        else:
-            pos[ok_r], vel[ok_r], clk[ok_r] = _glonass_satellite_states(eph, idx[ok_r], t[ok_r])
-    return pos, vel, clk
+    return SatelliteQueries(eph, sv_ids, t, max_age_s).evaluate(t, what)
+
+
+class SatelliteQueries:
+    """Satellites ``sv_ids`` queried at several nearby times (the transmit-time iteration):
+    the ephemeris selection and the records' parameters gathered per row are kept between
+    evaluations. ``evaluate(t, what)`` gives what :func:`satellite_states` (``what``
+    "velocity" or "position") or :func:`satellite_clocks` ("clock": positions and velocities
+    None) give at ``t``, the same values: a row keeps its record where that record is
+    provably still the one selected at ``t`` (strictly nearer than its satellite's
+    neighbouring records, within the age limit), and the other rows are selected anew."""
+
+    def __init__(self, eph: NavData, sv_ids, t_gps_s, max_age_s: dict | None = None):
+        self.eph, self.max_age_s = eph, max_age_s
+        self.sv_ids = str_array(sv_ids)
+        self.is_r = _is_glonass(self.sv_ids)
+        self._select_at(np.asarray(t_gps_s, dtype=np.float64))
+
+    def _select_at(self, t: np.ndarray) -> None:
+        self.t_sel = t
+        self.idx = _select(self.eph, self.sv_ids, t, self.max_age_s, self.is_r)
+        self._blocks = None
+
+    def _reselect(self, t: np.ndarray) -> None:
+        """Make ``idx`` the selection at ``t``."""
+        if t is self.t_sel:
+            return
+        idx = self.idx
+        keep = np.zeros(len(idx), dtype=bool)
+        for tab, sel in ((self.eph.kepler_records, ~self.is_r),
+                         (self.eph.glonass_records, self.is_r)):
+            rows = np.flatnonzero(sel & (idx >= 0))
+            if len(rows):
+                keep[rows] = _still_selected(tab, self.max_age_s, idx[rows], t[rows])
+        redo = np.flatnonzero(~keep)
+        if len(redo):
+            new = _select(self.eph, self.sv_ids[redo], t[redo], self.max_age_s,
+                          self.is_r[redo])
+            if (new != idx[redo]).any():
+                self._select_at(t)
+                return
+        self.t_sel = t
+
+    def evaluate(self, t: np.ndarray, what: str = "velocity"):
+        t = np.asarray(t, dtype=np.float64)
+        self._reselect(t)
+        eph, idx, is_r = self.eph, self.idx, self.is_r
+        n = len(idx)
+        ok = (idx >= 0) & ~is_r
+        all_ok = bool(n and ok.all())
+        if self._blocks is None:
+            rows = idx if all_ok else idx[ok]
+            self._blocks = _kepler_blocks(_record_params(eph.kepler_records), rows) \
+                if len(rows) else []
+        if all_ok:    # every row Keplerian, with a record: no gathers or scatters
+            return _kepler_at(self._blocks, n, t, what)
+        pos = vel = None
+        if what != "clock":
+            pos = np.full((n, 3), np.nan)
+            vel = np.full((n, 3), np.nan)
+        clk = np.full(n, np.nan)
+        if ok.any():
+            rows = np.flatnonzero(ok)
+            p, v, c = _kepler_at(self._blocks, len(rows), t[rows], what)
+            if p is not None:
+                pos[rows] = p
+            if what == "velocity":
+                vel[rows] = v
+            clk[rows] = c
+        ok_r = (idx >= 0) & is_r
+        if ok_r.any():
+            if what == "clock":
+                clk[ok_r] = _glonass_clocks(eph, idx[ok_r], t[ok_r])
+            else:
+                pos[ok_r], vel[ok_r], clk[ok_r] = _glonass_satellite_states(eph, idx[ok_r],
+                                                                            t[ok_r])
+        return pos, vel, clk
+
+
+def _still_selected(tab, max_age_s, rec: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Whether record ``rec`` (rows of ``tab``, each selected for its query at some time) is
+    the one :func:`_select_rows` selects at ``t``: within the age limit and strictly nearer
+    (distances as that search computes them) than the previous and the next distinct toe
+    among its satellite's usable records (the nearest of all then, ties impossible)."""
+    prev, nxt, age = _neighbour_toes(tab, max_age_s)
+    toe = np.asarray(tab["toe_gps_s"], dtype=np.float64)[rec]
+    d = np.abs(t - toe)
+    return (d <= age[rec]) & (d < np.abs(t - prev[rec])) & (d < np.abs(t - nxt[rec]))
+
+
+def _neighbour_toes(tab, max_age_s):
+    """Per record of ``tab``: the previous and the next distinct toe among its satellite's
+    usable (healthy, finite toe) records (-inf / inf where none; NaN for unusable records)
+    and its age limit."""
+    ages = MAX_AGE_S if max_age_s is None else {**MAX_AGE_S, **max_age_s}
+    n = len(tab)
+    prev, nxt = np.full(n, np.nan), np.full(n, np.nan)
+    toe = np.asarray(tab["toe_gps_s"], dtype=np.float64)
+    tab_sv = str_array(tab["sv_id"])
+    usable = np.flatnonzero(np.asarray(tab["healthy"], dtype=bool) & np.isfinite(toe))
+    age = np.array([ages.get(str(s)[:1], 4 * 3600.0) for s in tab_sv.tolist()]) \
+        if n else np.zeros(0)
+    if not len(usable):
+        return prev, nxt, age
+    code = _codes(tab_sv[usable], tab_sv[:0])[0]
+    order = np.lexsort((toe[usable], code))
+    c, tt, row = code[order], toe[usable][order], usable[order]
+    new_sv = np.r_[True, c[1:] != c[:-1]]
+    new_run = new_sv | np.r_[True, tt[1:] != tt[:-1]]
+    run = np.cumsum(new_run) - 1
+    starts = np.flatnonzero(new_run)
+    run_toe, run_new_sv = tt[starts], new_sv[starts]
+    run_prev = np.where(run_new_sv, -np.inf, np.r_[-np.inf, run_toe[:-1]])
+    run_next = np.where(np.r_[run_new_sv[1:], True], np.inf, np.r_[run_toe[1:], np.inf])
+    prev[row], nxt[row] = run_prev[run], run_next[run]
+    return prev, nxt, age
 
 
 def _kepler_satellite_states(eph: NavData, rows: np.ndarray, tt: np.ndarray,
                              what: str = "velocity"):
     """(positions or None, velocities or None, clocks) of the records ``rows`` at ``tt``
     (:func:`_kepler`)."""
-    tab = eph.kepler_records
-    return _kepler(_record_params(tab, _PARAMS if what != "clock" else _CLOCK_PARAMS),
-                   rows, tt, what)
+    return _kepler(_record_params(eph.kepler_records), rows, tt, what)
 
 
 def _glonass_clocks(eph: NavData, rows: np.ndarray, tt: np.ndarray):

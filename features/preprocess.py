@@ -12,7 +12,7 @@ import numpy as np
 from .columns import Columns, str_array
 from .constants import BAND_FREQUENCY_HZ, C_MPS, F_L1_HZ, GPS_BDS_OFFSET_S
 from .corrections import black_eisner_mapping, klobuchar_iono_m, saastamoinen_zenith_m
-from .ephemeris import distinct_ids, satellite_clocks, satellite_states
+from .ephemeris import SatelliteQueries, distinct_ids
 from .errors import InputFileError
 from .geometry import ecef_to_geodetic
 from .glonass import glonass_g1_hz
@@ -134,6 +134,15 @@ def _elevation_azimuth(rx_epoch: np.ndarray, geo_epoch: np.ndarray, epoch: np.nd
     return el, az
 
 
+def _epochs(t: np.ndarray):
+    """``np.unique(t, return_inverse=True)``; without a sort where ``t`` is already
+    non-decreasing (a RINEX file's epochs)."""
+    if len(t) and (t[1:] >= t[:-1]).all() and t[0] == t[0]:      # sorted, no NaN
+        new = np.r_[True, t[1:] != t[:-1]]
+        return t[new], np.cumsum(new) - 1
+    return np.unique(t, return_inverse=True)
+
+
 def raise_uncovered(nav: NavData, t_rx: np.ndarray) -> None:
     """No observation has an ephemeris: an InputFileError naming the navigation files and
     both time spans (a navigation file of another day, typically)."""
@@ -161,21 +170,24 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
     report: dict = {}
     df = raw.data
     want = set(settings.constellations) if settings.constellations else set(SUPPORTED)
-    keep = np.isin(str_array(df["gnss"]), sorted(want & set(SUPPORTED)))
+    letters, letter_code = distinct_ids(df["gnss"])      # a few letters: isin on them
+    keep = np.isin(letters, sorted(want & set(SUPPORTED)))[letter_code]
     _count(report, "unsupported_constellation", int((~keep).sum()))
     if not keep.all():
         df = df.where(keep)
     sv = df["sv_id"]
     t_rx = df["time_gps_s"].astype(np.float64)
     pr = df["pseudorange_m"].astype(np.float64)
-    clk = np.zeros(len(df))
-    n_tx = max(settings.tx_iterations, 1)
-    for _ in range(n_tx - 1):
+    t_flight = t_rx - pr / C_MPS
+    t_tx = t_flight - np.nan_to_num(np.zeros(len(df)))
+    # one ephemeris selection and one gather of the records' parameters for every iteration
+    # (satellite_clocks / satellite_states at each t_tx: the same values)
+    queries = SatelliteQueries(nav, sv, t_tx, settings.max_eph_age_s)
+    for _ in range(max(settings.tx_iterations, 1) - 1):
         # the earlier iterations only give the clock: no orbits
-        clk = satellite_clocks(nav, sv, t_rx - pr / C_MPS - np.nan_to_num(clk),
-                               settings.max_eph_age_s)
-    t_tx = t_rx - pr / C_MPS - np.nan_to_num(clk)
-    pos, vel, clk = satellite_states(nav, sv, t_tx, settings.max_eph_age_s)
+        clk = queries.evaluate(t_tx, "clock")[2]
+        t_tx = t_flight - np.nan_to_num(clk)
+    pos, vel, clk = queries.evaluate(t_tx)
     has = np.isfinite(pos).all(axis=1) & np.isfinite(clk)
     if len(df) and not has.any():
         raise_uncovered(nav, t_rx)
@@ -196,16 +208,18 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
     freq_iono = np.where(np.isfinite(freq), freq, F_L1_HZ)
 
     # first WLS (no atmosphere, no mask) for the receiver position of each epoch
-    times, epoch = np.unique(df["time_gps_s"].astype(np.float64), return_inverse=True)
+    times, epoch = _epochs(df["time_gps_s"].astype(np.float64, copy=False))
     var = wls_settings.var_floor_m2 + wls_settings.var_scale_m2 * 10.0 ** (
         -df["cn0_dbhz"] / 10.0)
-    order = np.argsort(epoch, kind="stable")
     x0 = raw.header.get("approx_xyz")
     # geometry only needs metres-level positions: a plain (non-robust) pass is enough
     first = WlsSettings(**{**wls_settings.__dict__, "robust": "none"})
-    xyz, _, ok, _, _ = solve_epochs(times, epoch[order], cidx[order], len(systems), pos[order],
-                                    (df["pseudorange_m"] + clock_sv_m)[order],
-                                    var[order], first, x0)
+    wls_in = (epoch, cidx, pos, df["pseudorange_m"] + clock_sv_m, var)
+    if len(epoch) and (epoch[1:] < epoch[:-1]).any():   # rows by epoch (a stable sort)
+        order = np.argsort(epoch, kind="stable")
+        wls_in = tuple(a[order] for a in wls_in)
+    xyz, _, ok, _, _ = solve_epochs(times, wls_in[0], wls_in[1], len(systems), wls_in[2],
+                                    wls_in[3], wls_in[4], first, x0)
     # geometry needs a plausible position: poorly conditioned epochs can be km off vertically
     if ok.any():
         h_first = ecef_to_geodetic(xyz[ok])[2]
@@ -266,6 +280,8 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
     # the integer codes: one stable sort of epoch * n_satellites + satellite)
     rows = np.flatnonzero(keep)
     key = epoch[rows].astype(np.int64) * len(sv_distinct) + sv_code[rows]
-    out = out.take(rows[np.argsort(key, kind="stable")])
+    if len(key) and (key[1:] < key[:-1]).any():
+        rows = rows[np.argsort(key, kind="stable")]
+    out = out.take(rows)
     report["observations"] = len(out)
     return OBSERVATIONS.validate(out, "preprocess_rinex"), report

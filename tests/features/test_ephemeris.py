@@ -155,3 +155,25 @@ def test_selection_ties_and_duplicates_go_to_the_first_record():
     # the same queries as object strings, and unknown satellites
     assert select_ephemeris(nav2, q.astype(object), t).tolist() == idx.tolist()
     assert select_ephemeris(nav2, np.array(["G08", "R01"]), t[:2]).tolist() == [-1, -1]
+
+
+@pytest.mark.real_data
+def test_queries_at_nearby_times_match_fresh_lookups(nav):
+    """SatelliteQueries keeps its selection between nearby times only where it still holds:
+    across the halfway points between records, the age limits and satellites without
+    records, every evaluation equals satellite_states / satellite_clocks at that time."""
+    from gnss_outliers.features.ephemeris import SatelliteQueries, satellite_clocks
+    toe = nav.kepler_records["toe_gps_s"]
+    sv_rec = nav.kepler_records["sv_id"]
+    g = sv_rec == sv_rec[0]
+    mid = 0.5 * (np.sort(toe[g])[0] + np.sort(toe[g])[1])
+    sv = np.array([sv_rec[0]] * 5 + ["G04", "C23", "R01", "C01"])
+    t0 = np.array([mid - 0.5, mid - 1e-4, mid, mid + 1e-4, np.max(toe[g]) + 4 * 3600 - 1e-4,
+                   T, T, T, T])
+    q = SatelliteQueries(nav, sv, t0)
+    for dt in (0.0, 2e-4, -2e-4, 1.0, -1.0):
+        t = t0 + dt
+        c = q.evaluate(t, "clock")[2]
+        assert np.array_equal(c, satellite_clocks(nav, sv, t), equal_nan=True)
+        for got, want in zip(q.evaluate(t), satellite_states(nav, sv, t)):
+            assert np.array_equal(got, want, equal_nan=True)
