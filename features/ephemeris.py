@@ -231,7 +231,7 @@ def _kepler_blocks(rec: dict, rows: np.ndarray) -> list:
     """The records' parameters gathered per row, in the blocks of :func:`_kepler` (time-free:
     several evaluations at other times share them)."""
     n = len(rows)
-    names = [k for k in rec if k != "geo"]
+    names = [k for k in _ROW_PARAMS if k in rec]
     table = np.stack([rec[k] for k in names])            # (parameters, records)
     geo_q = rec["geo"][rows]
     n_geo = int(np.count_nonzero(geo_q))
@@ -253,13 +253,14 @@ def _kepler_at(blocks: list, n: int, tt: np.ndarray, what: str):
         b["tt"] = tt[b["q"]]
         b["tk"] = b["tt"] - b["toe_gps_s"]
         b["mk"] = b["m0"] + b["n"] * b["tk"]
-        b["ek"] = b["mk"].copy()
+        b["ek"] = b["mk"]                  # never written: each step makes a new array
     for _ in range(30):
         step = []
         for b in blocks:
             ek, e = b["ek"], b["e"]
-            d = (ek - e * np.sin(ek) - b["mk"]) / (1.0 - e * np.cos(ek))
-            ek -= d
+            b["sin"], b["cos"] = np.sin(ek), np.cos(ek)
+            d = (ek - e * b["sin"] - b["mk"]) / (1.0 - e * b["cos"])
+            b["ek"], b["last"] = ek - d, ek
             step.append(np.max(np.abs(d)))
         if np.max(step) < 1e-14:     # NaN in any row: all 30 iterations, as one array would
             break
@@ -267,8 +268,12 @@ def _kepler_at(blocks: list, n: int, tt: np.ndarray, what: str):
     vel = np.empty((n, 3)) if what == "velocity" else None
     clk = np.empty(n)
     for b in blocks:
-        sin_e = np.sin(b["ek"])
+        # sin E and cos E of the last iteration where its step left E as it was
+        moved = np.flatnonzero(b["ek"] != b["last"])
+        sin_e = b["sin"]
+        sin_e[moved] = np.sin(b["ek"][moved])
         if pos is not None:
+            b["cos"][moved] = np.cos(b["ek"][moved])
             _orbit_block(b, sin_e, pos, vel)
         dt = b["tt"] - b["toc_gps_s"]
         clk[b["q"]] = (b["af0"] + b["af1"] * dt + b["af2"] * dt * dt
@@ -280,17 +285,19 @@ def _kepler_at(blocks: list, n: int, tt: np.ndarray, what: str):
 
 def _orbit_block(p: dict, sin_e: np.ndarray, pos: np.ndarray, vel: np.ndarray | None):
     """ECEF positions of one block (rows ``p["q"]``, all GEO or none: ``p["geo"]``) into
-    ``pos`` from its eccentric anomaly ``p["ek"]``; with ``vel`` the ECEF velocities (m/s)
+    ``pos`` from its eccentric anomaly (``sin_e``, ``p["cos"]``: its sine and cosine); with ``vel`` the ECEF velocities (m/s)
     too, the time derivatives of the same equations: dE/dt = n/(1 - e cos E),
     dnu/dt = sqrt(1 - e^2) dE/dt / (1 - e cos E), du, dr, di from the harmonic terms, the
     node rate, and for GEO the derivative of the rotation by the Earth rotation since toe."""
     e, tk, a, we, geo = p["e"], p["tk"], p["a"], p["we"], p["geo"]
-    cos_e = np.cos(p["ek"])
+    cos_e = p["cos"]                                    # cos E (sin E: ``sin_e``)
     vk = np.arctan2(p["sqrt_1me2"] * sin_e, cos_e - e)
     phi = vk + p["omega"]
-    s2, c2 = np.sin(2 * phi), np.cos(2 * phi)
+    phi2 = 2 * phi
+    s2, c2 = np.sin(phi2), np.cos(phi2)
     uk = phi + p["cus"] * s2 + p["cuc"] * c2
-    rk = a * (1.0 - e * cos_e) + p["crs"] * s2 + p["crc"] * c2
+    one_e = 1.0 - e * cos_e
+    rk = a * one_e + p["crs"] * s2 + p["crc"] * c2
     ik = p["i0"] + p["idot"] * tk + p["cis"] * s2 + p["cic"] * c2
     cu, su = np.cos(uk), np.sin(uk)
     xp, yp = rk * cu, rk * su
@@ -298,11 +305,11 @@ def _orbit_block(p: dict, sin_e: np.ndarray, pos: np.ndarray, vel: np.ndarray | 
     # rotate by -5 deg about x and by the Earth rotation since toe (BDS-SIS-ICD 5.2.4.12)
     om = p["omega0"] + p["om_dot"] * tk - p["we_toe"]
     co, so, ci, si = np.cos(om), np.sin(om), np.cos(ik), np.sin(ik)
-    x = xp * co - yp * ci * so
-    y = xp * so + yp * ci * co
+    yp_ci = yp * ci
+    x = xp * co - yp_ci * so
+    y = xp * so + yp_ci * co
     z = yp * si
     if vel is not None:
-        one_e = 1.0 - e * cos_e
         ek_dot = p["n"] / one_e
         phi_dot = p["sqrt_1me2"] * ek_dot / one_e
         uk_dot = phi_dot * (1.0 + 2.0 * (p["cus"] * c2 - p["cuc"] * s2))
@@ -311,10 +318,11 @@ def _orbit_block(p: dict, sin_e: np.ndarray, pos: np.ndarray, vel: np.ndarray | 
         xp_dot = rk_dot * cu - yp * uk_dot
         yp_dot = rk_dot * su + xp * uk_dot
         om_dot = p["om_dot"]
-        yp_si_di = yp * si * ik_dot
-        vx = xp_dot * co - yp_dot * ci * so + yp_si_di * so - om_dot * y
-        vy = xp_dot * so + yp_dot * ci * co - yp_si_di * co + om_dot * x
-        vz = yp_dot * si + yp * ci * ik_dot
+        yp_si_di = z * ik_dot
+        yp_dot_ci = yp_dot * ci
+        vx = xp_dot * co - yp_dot_ci * so + yp_si_di * so - om_dot * y
+        vy = xp_dot * so + yp_dot_ci * co - yp_si_di * co + om_dot * x
+        vz = yp_dot * si + yp_ci * ik_dot
     if geo:
         c5, s5 = np.cos(np.radians(-5.0)), np.sin(np.radians(-5.0))
         xg, yg, zg = x, y * c5 + z * s5, -y * s5 + z * c5
@@ -332,6 +340,10 @@ def _orbit_block(p: dict, sin_e: np.ndarray, pos: np.ndarray, vel: np.ndarray | 
         vel[q, 0], vel[q, 1], vel[q, 2] = vx, vy, vz
 
 
+# what the per-row equations read (the other parameters only enter the per-record terms)
+_ROW_PARAMS = ("toe_gps_s", "m0", "n", "e", "toc_gps_s", "af0", "af1", "af2", "fes", "tgd_s",
+               "sqrt_1me2", "omega", "cus", "cuc", "crs", "crc", "i0", "idot", "cis", "cic",
+               "omega0", "om_dot", "we_toe", "a", "ae", "we")
 _GLONASS_STATE = ("x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps")
 _GLONASS_ACC = ("ax_mps2", "ay_mps2", "az_mps2")
 _PARAMS = ("sqrt_a", "delta_n", "m0", "e", "omega", "cus", "cuc", "crs", "crc", "i0", "idot",
@@ -341,10 +353,29 @@ _PARAMS = ("sqrt_a", "delta_n", "m0", "e", "omega", "cus", "cuc", "crs", "crc", 
 
 def _neighbour_pairs(sv: np.ndarray, toe: np.ndarray, window_s: float):
     """(i, j): the pairs of distinct records of one satellite with toe within ``window_s``
-    (each pair both ways), satellite by satellite on integer codes."""
+    (each pair both ways), from one sort by (satellite, toe): each record's candidates are a
+    run of the sorted records (a search with a second's margin), then tested exactly."""
     if not len(sv):
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     _, code = distinct_ids(sv)
+    if not np.isfinite(toe).all():
+        return _neighbour_pairs_by_satellite(code, toe, window_s)
+    order = np.lexsort((toe, code))
+    c, t = code[order], toe[order]
+    t0 = float(t.min())
+    width = float(t.max()) - t0 + 2.0 * window_s + 4.0   # a satellite's keys apart from the next
+    key = c * width + (t - t0)
+    lo = np.searchsorted(key, key - (window_s + 1.0), side="left")
+    hi = np.searchsorted(key, key + (window_s + 1.0), side="right")
+    count = hi - lo
+    a = np.repeat(np.arange(len(c)), count)
+    b = lo[a] + (np.arange(len(a)) - np.repeat(np.cumsum(count) - count, count))
+    near = (a != b) & (c[a] == c[b]) & (np.abs(t[a] - t[b]) <= window_s)
+    return order[a[near]], order[b[near]]
+
+
+def _neighbour_pairs_by_satellite(code: np.ndarray, toe: np.ndarray, window_s: float):
+    """:func:`_neighbour_pairs` satellite by satellite (any toe, NaN included)."""
     order = np.argsort(code, kind="stable")
     bounds = np.flatnonzero(np.r_[True, np.diff(code[order]) != 0, True])
     pi, pj = [], []
@@ -364,15 +395,20 @@ def _neighbour_pairs(sv: np.ndarray, toe: np.ndarray, window_s: float):
 
 
 def _agree_with_a_neighbour(sv: np.ndarray, toe: np.ndarray, window_s: float,
-                            tolerance_m: float, position_at) -> np.ndarray:
+                            tolerance_m: float, position_at, own_position=None) -> np.ndarray:
     """Records kept by the neighbour check: ``position_at(i, t)`` gives record i's position
     at times t; record k passes when, at the reference time of some other record of its
     satellite within ``window_s``, it lies within ``tolerance_m`` of that record's own
-    position, or when it has no such neighbour."""
+    position, or when it has no such neighbour. ``own_position(i, j)``, when given, gives
+    (record i at toe[j], record j at its own toe) instead of two ``position_at``."""
     i, j = _neighbour_pairs(sv, toe, window_s)
     if not len(i):
         return np.ones(len(sv), dtype=bool)
-    agree = np.linalg.norm(position_at(i, toe[j]) - position_at(j, toe[j]), axis=1) <= tolerance_m
+    if own_position is None:
+        there, own = position_at(i, toe[j]), position_at(j, toe[j])
+    else:
+        there, own = own_position(i, j)
+    agree = np.linalg.norm(there - own, axis=1) <= tolerance_m
     checked = np.bincount(i, minlength=len(sv)) > 0
     agreed = np.bincount(i, weights=agree, minlength=len(sv)) > 0
     return ~checked | agreed
@@ -386,11 +422,18 @@ def consistent_kepler_records(table, window_s: float = 4 * 3600.0,
     QZSS orbit), healthy; good neighbours agree to metres."""
     sv = np.asarray(table["sv_id"])
     rec = _record_params(table)
+    toe = rec["toe_gps_s"]
 
     def position_at(rows, t):
         return _kepler(rec, rows, t, "position")[0]
 
-    return _agree_with_a_neighbour(sv, rec["toe_gps_s"], window_s, tolerance_m, position_at)
+    def own_position(i, j):
+        # one evaluation: the pairs' records at the neighbours' toe, every record at its own
+        n = len(toe)
+        p = _kepler(rec, np.r_[i, np.arange(n)], np.r_[toe[j], toe], "position")[0]
+        return p[:len(i)], p[len(i):][j]
+
+    return _agree_with_a_neighbour(sv, toe, window_s, tolerance_m, position_at, own_position)
 
 
 def consistent_glonass_records(table, window_s: float = 3600.0,
@@ -453,7 +496,7 @@ class SatelliteQueries:
         self._select_at(np.asarray(t_gps_s, dtype=np.float64))
 
     def _select_at(self, t: np.ndarray) -> None:
-        self.t_sel = t
+        self.t_sel, self._toes = t, {}
         self.idx = _select(self.eph, self.sv_ids, t, self.max_age_s, self.is_r)
         self._blocks = None
 
@@ -463,11 +506,21 @@ class SatelliteQueries:
             return
         idx = self.idx
         keep = np.zeros(len(idx), dtype=bool)
-        for tab, sel in ((self.eph.kepler_records, ~self.is_r),
-                         (self.eph.glonass_records, self.is_r)):
+        for k, (tab, sel) in enumerate(((self.eph.kepler_records, ~self.is_r),
+                                        (self.eph.glonass_records, self.is_r))):
             rows = np.flatnonzero(sel & (idx >= 0))
             if len(rows):
-                keep[rows] = _still_selected(tab, self.max_age_s, idx[rows], t[rows])
+                if k not in self._toes:
+                    self._toes[k] = _neighbour_toes(tab, self.max_age_s)
+                keep[rows] = _still_selected(tab, self._toes[k], idx[rows], t[rows])
+            # a satellite without usable records has none at any time
+            lost = np.flatnonzero(sel & (idx < 0))
+            if len(lost):
+                toe = np.asarray(tab["toe_gps_s"], dtype=np.float64)
+                usable = np.asarray(tab["healthy"], dtype=bool) & np.isfinite(toe)
+                have = set(str_array(tab["sv_id"])[usable].tolist())
+                ids = self.sv_ids[lost].tolist()
+                keep[lost] = [i not in have for i in ids]
         redo = np.flatnonzero(~keep)
         if len(redo):
             new = _select(self.eph, self.sv_ids[redo], t[redo], self.max_age_s,
@@ -513,12 +566,13 @@ class SatelliteQueries:
         return pos, vel, clk
 
 
-def _still_selected(tab, max_age_s, rec: np.ndarray, t: np.ndarray) -> np.ndarray:
+def _still_selected(tab, toes, rec: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Whether record ``rec`` (rows of ``tab``, each selected for its query at some time) is
     the one :func:`_select_rows` selects at ``t``: within the age limit and strictly nearer
     (distances as that search computes them) than the previous and the next distinct toe
-    among its satellite's usable records (the nearest of all then, ties impossible)."""
-    prev, nxt, age = _neighbour_toes(tab, max_age_s)
+    among its satellite's usable records (the nearest of all then, ties impossible);
+    ``toes``: :func:`_neighbour_toes` of the table."""
+    prev, nxt, age = toes
     toe = np.asarray(tab["toe_gps_s"], dtype=np.float64)[rec]
     d = np.abs(t - toe)
     return (d <= age[rec]) & (d < np.abs(t - prev[rec])) & (d < np.abs(t - nxt[rec]))

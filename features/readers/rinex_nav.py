@@ -187,14 +187,47 @@ def _field_values(texts: list[str], n_fields: int) -> np.ndarray | None:
     except UnicodeEncodeError:
         return None
     fields = np.array([block]).view(f"S{_FIELD_W}")
-    blank = (fields.view(np.uint8).reshape(-1, _FIELD_W) == 32).all(axis=1)
-    fields[blank] = b"0"
-    try:
-        values = fields.astype(np.float64)   # float() of each field's bytes
-    except ValueError:
-        return None
+    blank = fields == b" " * _FIELD_W
+    values = _decimal_fields(fields, blank)
+    if values is None:
+        fields[blank] = b"0"
+        try:
+            values = fields.astype(np.float64)   # float() of each field's bytes
+        except ValueError:
+            return None
     values[blank] = np.nan
     return values.reshape(len(texts), n_fields)
+
+
+# the exactly representable powers of ten (a correctly rounded product or quotient of an
+# integer below 2**53 and one of them is the correctly rounded decimal: float()'s value)
+_POW10 = np.array([float(f"1e{k}") for k in range(23)])
+# a field laid out as the format writes it: [sign]d.dddddddddddd[E|e][+|-]dd
+_DIGITS = [1, *range(3, 15), 17, 18]
+
+
+def _decimal_fields(fields: np.ndarray, blank: np.ndarray) -> np.ndarray | None:
+    """``float()`` of each field (``S19``; blank ones give anything), from its digits: an
+    integer mantissa of 13 digits times an exact power of ten; fields whose power is not
+    exact through ``float()`` one by one. None unless every field that is not blank has the
+    layout [sign]d.dddddddddddd[Ee][+-]dd (then the caller converts them all)."""
+    u = fields.view(np.uint8).reshape(-1, _FIELD_W)
+    digits = u[:, _DIGITS] - np.uint8(48)              # wraps: non-digits are > 9
+    sign, exp_sign = u[:, 0], u[:, 16]
+    laid_out = ((digits.max(axis=1) <= 9) & ((sign == 32) | (sign == 45)) & (u[:, 2] == 46)
+                & ((u[:, 15] == 69) | (u[:, 15] == 101)) & ((exp_sign == 43) | (exp_sign == 45)))
+    if not (laid_out | blank).all():
+        return None
+    mantissa = digits[:, :13].astype(np.float64) @ _POW10[12::-1]    # exact: integers < 2**53
+    exponent = digits[:, 13].astype(np.int64) * 10 + digits[:, 14]
+    p = np.where(exp_sign == 45, -exponent, exponent) - 12
+    k = np.minimum(np.abs(p), 22)
+    values = np.where(p >= 0, mantissa * _POW10[k], mantissa / _POW10[k])
+    values = np.where(sign == 45, -values, values)
+    rest = np.flatnonzero((np.abs(p) > 22) & (mantissa != 0) & ~blank)
+    if len(rest):
+        values[rest] = fields[rest].astype(np.float64)
+    return values
 
 
 def _records_fast(lines: list[str], i: int, version: float, file_sys: str, n_lines: dict,

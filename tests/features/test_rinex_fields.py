@@ -219,3 +219,28 @@ def test_nav_first_damage_in_file_order(tmp_path):
     with pytest.raises(InputFileError, match="cut short") as e:
         read_rinex_nav(_write(tmp_path, _nav(3.02) + "G02 2019 04 27 14 00 00\n", "bad.19n"))
     assert e.value.line == 11
+
+
+def test_nav_field_digits_give_float_bits():
+    """The digit-by-digit conversion of navigation fields is float() to the bit (signed
+    zeros, exponents beyond the exact powers of ten, 13-digit mantissas); a field of another
+    layout leaves the conversion to float()."""
+    from gnss_outliers.features.readers.rinex_nav import _decimal_fields, _field_values
+
+    rng = np.random.default_rng(7)
+    m = rng.integers(0, 10 ** 13, 20000)
+    m[:50], m[50:100] = 0, 10 ** 13 - 1
+    e = rng.integers(-99, 100, len(m))
+    sign = rng.integers(0, 2, len(m))
+    texts = [f"{'-' if s else ' '}{k // 10 ** 12}.{k % 10 ** 12:012d}{'E' if s else 'e'}{x:+03d}"
+             for k, x, s in zip(m.tolist(), e.tolist(), sign.tolist())]
+    fields = np.array(texts, dtype="S19")
+    got = _decimal_fields(fields, np.zeros(len(texts), dtype=bool))
+    want = np.array([float(t) for t in texts])
+    assert np.array_equal(got.view(np.int64), want.view(np.int64))
+    other = ["  .123456789012D-04", " 1.234567890123D+00", "                   "]
+    assert _decimal_fields(np.array([t.replace("D", "E") for t in other], dtype="S19"),
+                           np.array([False, False, True])) is None
+    vals = _field_values(["".join(other)], 3)
+    assert vals[0, 0] == float("0.123456789012E-04") and vals[0, 1] == 1.234567890123
+    assert np.isnan(vals[0, 2])
