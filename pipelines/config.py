@@ -4,7 +4,7 @@ Every model forbids unknown keys, so a typo is an error naming the file and the 
 (``demo.yaml: field 'stages.train.modles': extra inputs are not permitted``).
 
 The built-in configs and catalog ship inside the package (``gnss_outliers.configs``, read
-through ``importlib.resources``): ``demo`` or ``configs/demo.yaml`` names the built-in demo
+from the package's folder): ``demo`` or ``configs/demo.yaml`` names the built-in demo
 wherever the command runs, a path that exists names the user's own file. User catalogs
 (``--catalog FILE``, repeatable, and ``$GNSS_OUTLIERS_CATALOG``, a path list) are merged over
 the built-in one: they add datasets, and an entry with a built-in name replaces it.
@@ -12,8 +12,9 @@ the built-in one: they add datasets, and an entry with a built-in name replaces 
 
 from __future__ import annotations
 
+import functools
 import hashlib
-import importlib.resources
+import importlib
 import json
 import logging
 import os
@@ -520,7 +521,7 @@ def _format_errors(label: str, exc: ValidationError) -> str:
 
 def builtin_config_names() -> list[str]:
     """Names of the experiment configs shipped with the package (``demo``, ``robust``, ...)."""
-    root = importlib.resources.files(BUILTIN_PACKAGE)
+    root = _builtin_root()
     return sorted(p.name[:-5] for p in root.iterdir()
                   if p.name.endswith(".yaml") and p.name != CATALOG_FILE)
 
@@ -531,8 +532,23 @@ def _builtin(name: str):
     stem = stem[:-5] if stem.endswith(".yaml") else stem
     if Path(name).parent not in (Path("."), Path("configs")) or not stem:
         return None
-    res = importlib.resources.files(BUILTIN_PACKAGE) / f"{stem}.yaml"
+    res = _builtin_root() / f"{stem}.yaml"
     return res if res.is_file() else None
+
+
+@functools.lru_cache(maxsize=1)
+def _builtin_root():
+    """The folder of the built-in configs: the package's own folder (a source checkout, an
+    editable or a wheel install), else what ``importlib.resources`` gives (a package that
+    is not a plain folder on disk). The same files either way; the first saves importing
+    ``importlib.resources`` and its readers (part of every command's start-up)."""
+    pkg = importlib.import_module(BUILTIN_PACKAGE)
+    where = getattr(pkg, "__file__", None)
+    if where:
+        root = Path(where).parent
+        if root.is_dir():
+            return root
+    return importlib.import_module("importlib.resources").files(BUILTIN_PACKAGE)
 
 
 def config_source(ref: str | Path) -> tuple[str, str]:

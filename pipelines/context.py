@@ -11,9 +11,13 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
+from gnss_outliers.features.lazy import lazy_module
+
 from .config import (DEFAULT_CONFIG, Catalog, ExperimentConfig, check_datasets, config_source,
                      load_catalog, load_experiment, resolve_data_dir, resolve_workspace)
-from .tracking import tracking_uri
+
+# loaded where a command tracks runs (subprocess, shutil): no part of an ``ingest``
+tracking = lazy_module("gnss_outliers.pipelines.tracking")
 
 
 @dataclass(frozen=True)
@@ -33,7 +37,7 @@ class PipelineContext:
     def tracking_uri(self) -> str:
         """The MLflow store: the config's URI, else $MLFLOW_TRACKING_URI, else SQLite in the
         workspace."""
-        return tracking_uri(self.config.tracking.uri, self.workspace)
+        return tracking.tracking_uri(self.config.tracking.uri, self.workspace)
 
     @property
     def mlflow_experiment(self) -> str:
