@@ -699,6 +699,22 @@ def _observations(rec: _Records, plan, codes: dict, path, skip) -> Columns:
     }, len(keep))
 
 
+def _split_lines(raw: bytes) -> list[bytes]:
+    """The file's lines (split at LF) without their trailing CRs. Where every CR ends a line
+    (CR LF files) that is ``bytes.splitlines``, one pass, half the cost of splitting and
+    stripping each line; a CR elsewhere takes the line by line way."""
+    if raw.find(b"\r") < 0:
+        return raw.split(b"\n")
+    b = np.frombuffer(raw, dtype=np.uint8)
+    cr = np.flatnonzero(b == 13)
+    if cr[-1] + 1 < len(b) and (b[cr + 1] == 10).all():
+        lines = raw.splitlines()
+        if raw.endswith(b"\n"):
+            lines.append(b"")       # split() gives the empty text after the last LF
+        return lines
+    return [ln.rstrip(b"\r") for ln in raw.split(b"\n")]
+
+
 def read_rinex_obs(path, constellations=None, code_preference: dict | None = None) -> RinexObs:
     """Read a RINEX 2.11 or 3.0x observation file into a RinexObs (see module doc for the
     error policy).
@@ -712,7 +728,7 @@ def read_rinex_obs(path, constellations=None, code_preference: dict | None = Non
     raw = path.read_bytes()
     if not raw.strip():
         raise InputFileError(path, "empty file")
-    lines = raw.split(b"\n")
+    lines = _split_lines(raw)
     hdr, n_hdr = _parse_header(lines, path)
     offset_s = _time_system_offset(hdr, path)
     want = set(constellations) if constellations else None
@@ -723,7 +739,7 @@ def read_rinex_obs(path, constellations=None, code_preference: dict | None = Non
         if n:
             report[key] = report.get(key, 0) + int(n)
 
-    body = [ln.rstrip(b"\r") for ln in lines[n_hdr:]] if b"\r" in raw else lines[n_hdr:]
+    body = lines[n_hdr:]
     # RINEX 3: drop trailing blank lines only (an interior blank line is garbled structure);
     # RINEX 2 records may end in blank lines (all fields of a line missing): the reader
     # counts lines, and skips blank lines where an epoch line may begin

@@ -18,7 +18,6 @@ file, the line and the column. A repeated time is refused too (the table is keye
 
 from __future__ import annotations
 
-import csv
 import re
 from pathlib import Path
 
@@ -26,8 +25,12 @@ import numpy as np
 
 from ..constants import SECONDS_PER_WEEK
 from ..errors import InputFileError
+from ..lazy import lazy_module
 from .truth_table import ecef_truth, geodetic_truth
 from .urbannav_gt import read_urbannav_gt
+
+# the header's separator (csv.Sniffer): no part of reading the UrbanNav layout
+csv = lazy_module("csv")
 
 ALIASES = {
     "time_gps_s": ("timegpss", "timegps", "gpstime"),
