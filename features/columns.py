@@ -88,22 +88,27 @@ class Columns:
         """Rows stably sorted by ``keys`` (the first the primary key)."""
         if not keys or self.empty:
             return self.take(np.arange(len(self)))
-        order = np.lexsort(tuple(sort_key(self._data[k]) for k in reversed(keys)))
+        order = np.lexsort(tuple(_order_key(self._data[k]) for k in reversed(keys)))
         return self.take(order)
 
     def duplicated(self, keys: Iterable[str], keep: str | bool = "first") -> np.ndarray:
         """As pandas' ``DataFrame.duplicated``: True for the rows whose ``keys`` (NaN equal
         to NaN) an earlier row has (``keep="first"``), or that any other row has
         (``keep=False``)."""
-        cols = [sort_key(self._data[k]) for k in keys]
         n = len(self)
         out = np.zeros(n, dtype=bool)
         if n < 2:
             return out
-        order = np.lexsort(tuple(reversed(cols)))   # stable: equal keys keep their order
+        cols = [_order_key(self._data[k]) for k in keys]
+        if _nondecreasing(cols):                    # in key order already (tables written
+            order = np.arange(n)                    # sorted): lexsort would keep it
+            ordered = cols
+        else:
+            order = np.lexsort(tuple(reversed(cols)))   # stable: equal keys keep their order
+            ordered = [c[order] for c in cols]
         same = np.ones(n - 1, dtype=bool)
-        for c in cols:
-            a, b = c[order][1:], c[order][:-1]
+        for c in ordered:
+            a, b = c[1:], c[:-1]
             eq = a == b
             if c.dtype.kind == "f":
                 eq |= np.isnan(a) & np.isnan(b)
@@ -154,6 +159,32 @@ def str_array(values) -> np.ndarray:
 def sort_key(values: np.ndarray) -> np.ndarray:
     """An array ``np.lexsort`` orders as ``values`` (strings compared as ``str``)."""
     return str_array(values) if values.dtype == object else values
+
+
+def _order_key(values: np.ndarray) -> np.ndarray:
+    """:func:`sort_key`, with strings of up to 3 characters (satellite ids, systems) as
+    integers of the same order and equality: their code points (each below 2^21) packed,
+    first character highest (numpy orders ``U`` strings by code points, NUL-padded)."""
+    a = sort_key(values)
+    if a.dtype.kind != "U" or a.ndim != 1 or not 0 < a.dtype.itemsize <= 12:
+        return a
+    width = a.dtype.itemsize // 4
+    points = np.ascontiguousarray(a).view(np.uint32).reshape(len(a), width)
+    key = points[:, 0].astype(np.int64)
+    for j in range(1, width):
+        key <<= 21
+        key |= points[:, j]
+    return key
+
+
+def _nondecreasing(cols: list[np.ndarray]) -> bool:
+    """Whether the rows of the key columns ``cols`` (the first the primary key) are in
+    lexicographic order (NaN anywhere: False)."""
+    ok = cols[-1][1:] >= cols[-1][:-1]
+    for c in reversed(cols[:-1]):
+        a, b = c[1:], c[:-1]
+        ok = (a > b) | ((a == b) & ok)
+    return bool(ok.all())
 
 
 def rows_where(table, mask):

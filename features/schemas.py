@@ -127,7 +127,8 @@ class TableSchema:
         return out
 
     def _validate_columns(self, cols: Columns, ctx: str) -> Columns:
-        """:meth:`validate` on Columns: the same checks and casts, in numpy alone."""
+        """:meth:`validate` on Columns: the same checks and casts, in numpy alone (a column
+        already of its dtype is passed on, not copied, as strings and booleans are)."""
         out = Columns({k: cols[k] for k in cols.columns}, len(cols))
         for col in self.columns:
             if col.name not in out:
@@ -151,7 +152,8 @@ class TableSchema:
 
 
 def _cast(a: np.ndarray, dtype: str) -> np.ndarray:
-    """Column ``a`` as schema dtype ``dtype``; TypeError saying why it is not one."""
+    """Column ``a`` as schema dtype ``dtype`` (``a`` itself when it is one); TypeError saying
+    why it is not one."""
     kind = a.dtype.kind
     if dtype == "string":
         if kind not in "OU":
@@ -170,10 +172,10 @@ def _cast(a: np.ndarray, dtype: str) -> np.ndarray:
         if kind not in "iub":
             if kind != "f" or not np.all(np.mod(a, 1) == 0):
                 raise TypeError(f"dtype {a.dtype} is not integer")
-        return a.astype(_DTYPES[dtype])
+        return a.astype(_DTYPES[dtype], copy=False)
     if kind not in "iuf":
         raise TypeError(f"dtype {a.dtype} is not numeric")
-    return a.astype(np.float64)
+    return a.astype(np.float64, copy=False)
 
 
 def _c(name, dtype, unit="", required=True, doc=""):

@@ -172,6 +172,8 @@ def _ascii_strings(u: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     points = np.ascontiguousarray(u).view(np.uint32).reshape(len(u), width)
     if width == 0 or points.max() >= 128:
         return None
+    if points.min() > 0:                       # every string of the full width
+        return np.full(len(u), width, dtype=np.int64), points.astype(np.uint8).reshape(-1)
     used = points != 0
     lens = np.where(used.any(axis=1), width - np.argmax(used[:, ::-1], axis=1), 0)
     data = points.astype(np.uint8)[np.arange(width) < lens[:, None]]
@@ -201,6 +203,14 @@ def dictionary_columns(table: pa.Table) -> list[str]:
             or pa.types.is_large_string(f.type) or pa.types.is_dictionary(f.type)]
 
 
+def statistics_columns(table: pa.Table, schema: TableSchema) -> list[str] | bool:
+    """The columns whose min / max Parquet records: the schema's keys (a file's time span,
+    say), not the measurements (their statistics took 7 % of TST's observations' write and
+    nothing reads them); every column where the schema has no keys."""
+    keys = [k for k in schema.keys if k in table.column_names]
+    return keys or True
+
+
 def write_table(df, path: str | Path, schema: TableSchema,
                 provenance: dict | None = None, sync_dir: bool = True) -> str:
     """Validate ``df`` (a DataFrame or a :class:`~.columns.Columns`) against ``schema`` and
@@ -222,7 +232,8 @@ def write_table(df, path: str | Path, schema: TableSchema,
     _remove_stale_tmp(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
-        pq.write_table(table, tmp, compression="zstd", use_dictionary=dictionary_columns(table))
+        pq.write_table(table, tmp, compression="zstd", use_dictionary=dictionary_columns(table),
+                       write_statistics=statistics_columns(table, schema))
         digest = _fsync_and_sha256(tmp)
         os.replace(tmp, path)
     except BaseException:

@@ -80,15 +80,49 @@ def _clock_slots(epoch: np.ndarray, clock_idx: np.ndarray, n_clocks: int):
     return col + offset[clock_idx], width
 
 
-def _robust_weight(u: np.ndarray, kind: str, k: float) -> np.ndarray:
-    a = np.abs(u)
+def _robust_weight(u: np.ndarray, kind: str, k: float, out: np.ndarray | None = None
+                   ) -> np.ndarray:
+    """The kernel's weight of each normalised residual ``u`` (into ``out`` when given, which
+    may be ``u`` itself)."""
+    if kind not in ("huber", "cauchy", "none"):
+        raise ValueError(f"unknown robust kernel '{kind}' (none, huber, cauchy)")
+    if out is None:
+        out = np.empty_like(u, dtype=np.float64)
     if kind == "huber":
-        return np.where(a <= k, 1.0, k / np.maximum(a, 1e-12))
-    if kind == "cauchy":
-        return 1.0 / (1.0 + (u / k) ** 2)
-    if kind == "none":
-        return np.ones_like(u)
-    raise ValueError(f"unknown robust kernel '{kind}' (none, huber, cauchy)")
+        a = np.abs(u)
+        np.divide(k, np.maximum(a, 1e-12), out=out)
+        out[a <= k] = 1.0
+    elif kind == "cauchy":                      # 1 / (1 + (u / k)^2)
+        np.divide(u, k, out=out)
+        np.square(out, out=out)
+        out += 1.0
+        np.divide(1.0, out, out=out)
+    else:
+        out.fill(1.0)
+    return out
+
+
+# spare float64 work memory of the last solve, for the next one: fresh pages fault on first
+# touch, and the batch's work arrays are many MB (at most _POOL_KEEP elements are kept)
+_POOL: list = []
+_POOL_KEEP = 1 << 24
+
+
+def _work_memory(size: int) -> np.ndarray:
+    """At least ``size`` float64 of work memory: the last solve's, when it is large enough."""
+    try:
+        buf = _POOL.pop()
+    except IndexError:
+        buf = None
+    if buf is None or buf.size < size:
+        buf = np.empty(size + size // 4)
+    return buf
+
+
+def _return_memory(buf: np.ndarray) -> None:
+    """Keep ``buf`` for the next solve (none of its values are used again)."""
+    if buf.size <= _POOL_KEEP and not _POOL:
+        _POOL.append(buf)
 
 
 # an epoch whose reduced 3x3 position system has det / (product of its diagonal) below this
@@ -98,6 +132,9 @@ _MIN_HADAMARD_RATIO = 1e-10
 # into the cofactors (m11 m12 m13 m22 m23 m33)
 _ROW_I, _COL_J = [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]
 _ADJ = [[0, 1, 2], [1, 3, 4], [2, 4, 5]]
+# the cofactors m11 m12 m13 m22 m23 m33 of the 3x3 as a * b - c * d of N's upper triangle:
+# the rows of N that a, b, c and d take
+_COF_ROWS = [[3, 2, 1, 0, 1, 0], [5, 4, 4, 5, 2, 3], [4, 1, 2, 2, 0, 1], [4, 5, 3, 2, 4, 1]]
 
 
 def solve_epochs(times: np.ndarray, epoch: np.ndarray, clock_idx: np.ndarray, n_clocks: int,
@@ -175,31 +212,61 @@ def _gauss_newton_rows(R, M, ro, so, col_clock, sv_xyz, y_m, w_obs, absent, star
     batch (how much padding they give it, how many are still iterating with it): the
     features computed from it stay causal."""
     K = absent.shape[0]
+    MR = M * R
+    robust = settings.robust != "none" and settings.robust_iter > 0
+    # one block of work memory (reused from the last call): the padded inputs (5), the robust
+    # sigmas and weights (2), the Sagnac partials (2), the model and normal-equation work
+    # arrays (23), two sets of copies of the 7 inputs for a subset of the epochs, then
+    # normal_step's per-epoch arrays (name -> offset, shape of one epoch's values)
+    layout, at = {}, 46 * MR
+    for name, shape in (("per_clock", (13, K)), ("sums", (9,)), ("u", (3, K)), ("cn", (6, K)),
+                        ("ce", (3, K)), ("N", (6,)), ("e", (3,)), ("gather", (4, 6)),
+                        ("cof", (6,)), ("det", (2,)), ("adj", (3, 3)), ("tmp", (3,)),
+                        ("step", (3 + K,)), ("cx", (3, K)), ("ck", (K,))):
+        size = int(np.prod(shape))
+        layout[name] = (at, shape, size)
+        at += size * R
+    mem = _work_memory(at)
 
-    def pad(v):
-        a = np.zeros((M, R))
-        a[so, ro] = v
-        return a
+    def rows(i, count):
+        return mem[i * MR:(i + count) * MR].reshape(count, M, R)
 
-    Sx, Sy, Sz = (pad(sv_xyz[:, k]) for k in range(3))
-    Y, W0 = pad(y_m), pad(w_obs)
+    pads = rows(0, 5)
+    pads.fill(0.0)
+    Sx, Sy, Sz, Y, W0 = pads
+    for k in range(3):
+        pads[k][so, ro] = sv_xyz[:, k]
+    Y[so, ro] = y_m
+    W0[so, ro] = w_obs
     ends = np.cumsum(np.bincount(col_clock, minlength=K))
     blocks = list(zip((ends - np.bincount(col_clock, minlength=K)).tolist(), ends.tolist()))
     k_sag = OMEGA_E_RADPS / C_MPS
     tol = max(settings.tol_m, 1e-6)
+    Kx, Ky = rows(7, 2)                  # the Sagnac term's partials: x_sv, y_sv times w / c
+    np.multiply(Sx, k_sag, out=Kx)
+    np.multiply(Sy, k_sag, out=Ky)
     # work arrays, reused (the first n columns' worth of each) so that iterations do not
-    # allocate them: model outputs dx dy dz rng r, scratch t u, qx qy qz, 13 weighted products
-    work = np.empty((23, M * R))
+    # allocate them: model outputs d (3) rng r, scratch t u, q (3), 13 weighted products
+    work = mem[9 * MR:32 * MR].reshape(23, MR)
+    subsets = (mem[32 * MR:39 * MR], mem[39 * MR:46 * MR])
+
+    def small(name, n):
+        """normal_step's array ``name`` for n epochs, (*shape, n), in the work memory."""
+        off, shape, size = layout[name]
+        return mem[off:off + size * n].reshape(*shape, n)
 
     def view(i, n, count=1):
         return work[i:i + count].reshape(-1)[:count * M * n].reshape(
             (count, M, n) if count > 1 else (M, n))
 
-    def block_sums(b):
+    def block_sums(b, out=None):
         """(Q, K, n) sums of (Q, M, n) over each clock's slots, added in slot order (numpy
         reduces a leading axis row after row when n >= 2; one column would be summed as a
         line, in another order, so it is added explicitly)."""
-        out = np.zeros((b.shape[0], K, b.shape[2]))
+        if out is None:
+            out = np.zeros((b.shape[0], K, b.shape[2]))
+        else:
+            out.fill(0.0)
         for k, (lo, hi) in enumerate(blocks):
             if hi > lo and b.shape[2] > 1:
                 np.add.reduce(b[:, lo:hi], axis=1, out=out[:, k])
@@ -208,74 +275,94 @@ def _gauss_newton_rows(R, M, ro, so, col_clock, sv_xyz, y_m, w_obs, absent, star
                     out[:, k] += b[:, j]
         return out
 
-    def model(X, C, sx, sy, sz, yy):
-        """(dx, dy, dz, range, residual), each (M, n), at the state X (3, n), C (K, n)."""
+    def model(X, C, s, yy):
+        """(d (3, M, n): x_sv - x, y_sv - y, z_sv - z; range and residual, each (M, n)) at
+        the state X (3, n), C (K, n); ``s`` (3, M, n): the satellites' x, y, z."""
         n = X.shape[1]
-        dx, dy, dz, rng, r, t, u = (view(i, n) for i in range(7))
-        np.subtract(sx, X[0], out=dx)
-        np.subtract(sy, X[1], out=dy)
-        np.subtract(sz, X[2], out=dz)
-        np.multiply(dx, dx, out=rng)
-        rng += np.multiply(dy, dy, out=t)
-        rng += np.multiply(dz, dz, out=t)
+        d, rng, r, t, u = view(0, n, 3), view(3, n), view(4, n), view(5, n), view(6, n)
+        sq = view(7, n, 3)                  # scratch (normal_step's q)
+        np.subtract(s, X[:, None, :], out=d)
+        np.multiply(d, d, out=sq)
+        np.add(sq[0], sq[1], out=rng)
+        rng += sq[2]
         np.sqrt(rng, out=rng)
-        np.multiply(sx, X[1], out=t)                                   # Sagnac term
-        t -= np.multiply(sy, X[0], out=u)
+        np.multiply(s[0], X[1], out=t)                                 # Sagnac term
+        t -= np.multiply(s[1], X[0], out=u)
         t *= k_sag
         np.add(rng, t, out=r)
-        r += np.take(C, col_clock, axis=0, out=u)
+        for k, (lo, hi) in enumerate(blocks):                          # + the slot's clock
+            r[lo:hi] += C[k]
         np.subtract(yy, r, out=r)
-        return dx, dy, dz, rng, r
+        return d, rng, r
 
-    def normal_step(W, D, sx, sy, dx, dy, dz, rng, r):
+    def normal_step(W, D, Ds, Dpos, kx, ky, d, rng, r):
         """The Gauss-Newton step (3 + K, n) of each epoch from its normal equations, built
         from weighted sums: the clock columns of H are one-hot, so the clock block of
-        H^T W H is diagonal (D (K, n): the weights' sum per clock, 1 where absent) and its
-        cross terms with xyz are per-clock sums of the weighted xyz partials."""
-        n = dx.shape[1]
+        H^T W H is diagonal (D (K, n): the weights' sum per clock, 1 where absent; Ds: D
+        where positive, else 1; Dpos: whether all of an epoch's D are positive) and
+        its cross terms with xyz are per-clock sums of the weighted xyz partials. kx, ky:
+        x_sv w / c and y_sv w / c."""
+        n = rng.shape[1]
         # q = -(the xyz columns of H): dx/|d| + w sy/c, dy/|d| - w sx/c, dz/|d| (the sign
         # cancels in the xyz block; the cross terms c and the xyz gradient g change sign)
-        t, u, qx, qy, qz = view(5, n), view(6, n), view(7, n), view(8, n), view(9, n)
+        u, q = view(6, n), view(7, n, 3)
         np.maximum(rng, 1.0, out=u)
         np.divide(1.0, u, out=u)
-        np.multiply(dx, u, out=qx)
-        qx += np.multiply(sy, k_sag, out=t)
-        np.multiply(dy, u, out=qy)
-        qy -= np.multiply(sx, k_sag, out=t)
-        np.multiply(dz, u, out=qz)
+        np.multiply(d, u, out=q)
+        q[0] += ky
+        q[1] -= kx
+        # the weighted products: W q (3), W r, then W qx (qx qy qz), W qy (qy qz), W qz qz,
+        # W q r (3)
         b = view(10, n, 13)
-        np.multiply(W, qx, out=b[0])
-        np.multiply(W, qy, out=b[1])
-        np.multiply(W, qz, out=b[2])
+        np.multiply(W, q, out=b[0:3])
         np.multiply(W, r, out=b[3])
-        for j, (i, v) in enumerate(((0, qx), (0, qy), (0, qz), (1, qy), (1, qz), (2, qz),
-                                    (0, r), (1, r), (2, r))):
-            np.multiply(b[i], v, out=b[4 + j])
-        per_clock = block_sums(b)               # (13, K, n): c (3), clock gradient, the rest
-        sums = per_clock[4:, 0].copy()          # xyz block (6) and gradient (3)
+        np.multiply(b[0], q, out=b[4:7])
+        np.multiply(b[1], q[1:], out=b[7:9])
+        np.multiply(b[2], q[2], out=b[9])
+        np.multiply(b[0:3], r, out=b[10:13])
+        # the per-epoch arrays below live in the work memory too (``small``)
+        per_clock = block_sums(b, small("per_clock", n))   # (13, K, n): c (3), clock
+        sums = small("sums", n)                            # gradient, the rest; the xyz
+        np.copyto(sums, per_clock[4:, 0])                  # block (6) and gradient (3)
         for k in range(1, K):
             sums += per_clock[4:, k]
         per_clock = per_clock[:4]
         # eliminate the clocks: the reduced 3x3 system N (-d) = e (N's upper triangle
         # n11 n12 n13 n22 n23 n33 as rows 0-5), then each clock's step
-        Ds = np.where(D > 0, D, 1.0)
-        u = per_clock[:3] / Ds                                         # (3, K, n)
-        N, e = sums[:6].copy(), sums[6:].copy()
-        for k in range(K):
-            N -= per_clock[_ROW_I, k] * u[_COL_J, k]
-            e -= u[:, k] * per_clock[3, k]
-        cof = N[[3, 2, 1, 0, 1, 0]] * N[[5, 4, 4, 5, 2, 3]] \
-            - N[[4, 1, 2, 2, 0, 1]] * N[[4, 5, 3, 2, 4, 1]]           # m11 m12 m13 m22 m23 m33
-        det = N[0] * cof[0] + N[1] * cof[1] + N[2] * cof[2]
-        step = np.empty((3 + K, n))
+        u = np.divide(per_clock[:3], Ds, out=small("u", n))            # (3, K, n)
+        cn, ce = small("cn", n), small("ce", n)                        # (6, K, n), (3, K, n)
+        for p, (i, j) in enumerate(zip(_ROW_I, _COL_J)):
+            np.multiply(per_clock[i], u[j], out=cn[p])
+        np.multiply(u, per_clock[3], out=ce)
+        N = np.subtract(sums[:6], cn[:, 0], out=small("N", n))
+        e = np.subtract(sums[6:], ce[:, 0], out=small("e", n))
+        for k in range(1, K):
+            N -= cn[:, k]
+            e -= ce[:, k]
+        g = small("gather", n)                                         # (4, 6, n)
+        for gi, rows_ in enumerate(_COF_ROWS):
+            np.take(N, rows_, axis=0, out=g[gi])
+        cof = np.multiply(g[0], g[1], out=small("cof", n))            # m11 m12 m13 m22 m23 m33
+        cof -= np.multiply(g[2], g[3], out=g[2])
+        det, dt = small("det", n)
+        np.multiply(N[0], cof[0], out=det)
+        det += np.multiply(N[1], cof[1], out=dt)
+        det += np.multiply(N[2], cof[2], out=dt)
+        step = small("step", n)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            for i, (a, b_, c) in enumerate(_ADJ):
-                step[i] = (cof[a] * e[0] + cof[b_] * e[1] + cof[c] * e[2]) / -det
-            ck = per_clock[3] + per_clock[0] * step[0]
-            ck += per_clock[1] * step[1]
-            ck += per_clock[2] * step[2]
-            step[3:] = ck / Ds
-            good = ((N[0] > 0) & (N[3] > 0) & (N[5] > 0) & (D > 0).all(axis=0)
+            adj = small("adj", n)                                      # (3, 3, n)
+            np.take(cof, _ADJ, axis=0, out=adj)
+            xyz, tmp = step[:3], small("tmp", n)
+            np.multiply(adj[:, 0], e[0], out=xyz)
+            xyz += np.multiply(adj[:, 1], e[1], out=tmp)
+            xyz += np.multiply(adj[:, 2], e[2], out=tmp)
+            xyz /= np.negative(det, out=dt)
+            cx = np.multiply(per_clock[:3], xyz[:, None, :], out=small("cx", n))  # (3, K, n)
+            ck = np.add(per_clock[3], cx[0], out=small("ck", n))
+            ck += cx[1]
+            ck += cx[2]
+            np.divide(ck, Ds, out=step[3:])
+            good = ((N[0] > 0) & (N[3] > 0) & (N[5] > 0) & Dpos
                     & (det > _MIN_HADAMARD_RATIO * (N[0] * N[3] * N[5])))
         if not good.all():
             hard = np.flatnonzero(~good)
@@ -296,55 +383,89 @@ def _gauss_newton_rows(R, M, ro, so, col_clock, sv_xyz, y_m, w_obs, absent, star
                 A[:, kk, kk] = D[:, hard].T
                 g = np.concatenate([-sums[6:], per_clock[3]])[:, hard].T
                 step[:, hard] = (np.linalg.pinv(A) @ g[..., None])[..., 0].T
-        step[:, ~np.isfinite(step).all(axis=0)] = 0.0
+        fin = np.isfinite(step).all(axis=0)
+        if not fin.all():
+            step[:, ~fin] = 0.0
         return step
 
     def gauss_newton(W, X, C, iters, first=None):
         """Up to ``iters`` steps (in place on X, C) of every epoch not yet converged (step
-        below tol); returns conv: the epoch's last step below 1 cm."""
+        below tol); returns conv: the epoch's last step below 1 cm.
+
+        The arrays are narrowed to the epochs still iterating (copies) only once these are
+        fewer than 4/5 of those computed: until then a converged epoch's step is computed
+        and dropped (its iterate kept), which costs less than the copies."""
         D = block_sums(W[None])[0] + absent
+        Ds, Dpos = np.where(D > 0, D, 1.0), (D > 0).all(axis=0)
         last = np.zeros(R)
-        act = np.arange(R)
-        sx, sy, sz, yy, ww = Sx, Sy, Sz, Y, W
-        part = False                      # a strict subset of the epochs (copied arrays)
+        cols = None                      # the epochs computed: all, or these (copied arrays)
+        live = None                      # of those, the ones still iterating: all, or these
+        s, yy, ww, kx, ky = pads[:3], Y, W, Kx, Ky
+        spare = 0                        # the copy set that the next narrowing fills
         for it in range(iters):
-            Xa, Ca = (X[:, act], C[:, act]) if part else (X, C)
-            m = first if (it == 0 and first is not None) else model(Xa, Ca, sx, sy, sz, yy)
-            step = normal_step(ww, D, sx, sy, *m)
-            if part:
-                X[:, act] += step[:3]
-                C[:, act] += step[3:]
-            else:
+            Xa, Ca = (X, C) if cols is None else (X[:, cols], C[:, cols])
+            m = first if (it == 0 and first is not None) else model(Xa, Ca, s, yy)
+            step = normal_step(ww, D, Ds, Dpos, kx, ky, *m)
+            if live is not None:
+                step[:, ~live] = 0.0
+            if cols is None:
                 X += step[:3]
                 C += step[3:]
+            else:
+                X[:, cols] += step[:3]
+                C[:, cols] += step[3:]
             nrm = step[0] * step[0]
             for i in range(1, 3 + K):
                 nrm += step[i] * step[i]
             nrm = np.sqrt(nrm)
-            last[act] = nrm
             keep = nrm >= tol
-            if not keep.any():
+            if live is None:
+                last[slice(None) if cols is None else cols] = nrm
+            else:
+                keep &= live
+                at = np.flatnonzero(live)
+                last[at if cols is None else cols[at]] = nrm[at]
+            n_keep = int(np.count_nonzero(keep))
+            if n_keep == 0:
                 break
-            if not keep.all():
-                act = act[keep]
-                sx, sy, sz, yy, ww = (v[:, keep] for v in (sx, sy, sz, yy, ww))
-                D = D[:, keep]
-                part = True
+            if n_keep == keep.size:
+                live = None
+            elif 5 * n_keep >= 4 * keep.size:
+                live = keep
+            else:                                              # narrow the arrays
+                idx = np.flatnonzero(keep)
+                cols = idx if cols is None else cols[idx]
+                into = subsets[spare].reshape(-1)[:7 * M * n_keep].reshape(7, M, n_keep)
+                np.take(s, idx, axis=2, out=into[:3])
+                for v, o in zip((yy, ww, kx, ky), into[3:]):
+                    np.take(v, idx, axis=1, out=o)
+                s, (yy, ww, kx, ky) = into[:3], into[3:]
+                spare = 1 - spare
+                D, Ds, Dpos = D[:, idx], Ds[:, idx], Dpos[idx]
+                live = None
         return last < 1e-2
 
-    X = np.repeat(start[:, None], R, axis=1)
-    C = np.zeros((K, R))
-    # first pass from the start point; epochs that start far away need more iterations
-    conv = gauss_newton(W0, X, C, settings.max_iter)
-    if settings.robust != "none" and settings.robust_iter > 0:
-        sig = np.sqrt(np.where(W0 > 0, 1.0 / np.where(W0 > 0, W0, 1.0), 1.0))
-        for _ in range(settings.robust_iter):
-            m = model(X, C, Sx, Sy, Sz, Y)
-            w = W0 * _robust_weight(m[4] / sig, settings.robust, settings.robust_k)
-            # the model at this point is also the first iteration's
-            conv = gauss_newton(w, X, C, 4, first=m)
-    r = model(X, C, Sx, Sy, Sz, Y)[4]
-    return X.T, C.T, conv, r[so, ro]
+    try:
+        X = np.repeat(start[:, None], R, axis=1)
+        C = np.zeros((K, R))
+        # first pass from the start point; epochs that start far away need more iterations
+        conv = gauss_newton(W0, X, C, settings.max_iter)
+        if robust:
+            sig, w = rows(5, 2)
+            sig.fill(1.0)                               # sigma: sqrt(1 / W0), 1 in padding
+            np.divide(1.0, W0, out=sig, where=W0 > 0)
+            np.sqrt(sig, out=sig)
+            for _ in range(settings.robust_iter):
+                m = model(X, C, pads[:3], Y)
+                np.divide(m[2], sig, out=w)
+                _robust_weight(w, settings.robust, settings.robust_k, out=w)
+                w *= W0
+                # the model at this point is also the first iteration's
+                conv = gauss_newton(w, X, C, 4, first=m)
+        r = model(X, C, pads[:3], Y)[2]
+        return X.T, C.T, conv, r[so, ro]
+    finally:
+        _return_memory(mem)
 
 
 def _float_codes(values: np.ndarray):
@@ -367,23 +488,33 @@ def _str_codes(values):
     if n == 0 or width == 0 or a.ndim != 1:
         return np.unique(a, return_inverse=True)
     chars = a.view(np.uint32).reshape(n, width)
-    key = np.zeros(n, dtype=np.int64)
+    key = None
     span = 1
     for j in range(width):       # order-preserving dense codes per position, mixed radix
         c = chars[:, j]
         lo, hi = int(c.min()), int(c.max())
         if hi - lo > 4 * n + 1024:
             return np.unique(a, return_inverse=True)
-        seen = np.bincount(c - lo, minlength=hi - lo + 1) > 0
+        if hi == lo:             # one character here: its code is 0 for every row
+            continue
+        code = np.subtract(c, lo, dtype=np.intp)
+        seen = np.bincount(code, minlength=hi - lo + 1) > 0
         rank = np.cumsum(seen) - 1
         m = int(rank[-1]) + 1
         span *= m
         if span > 4 * n + 1024:
             return np.unique(a, return_inverse=True)
-        key = key * m + rank[c - lo]
+        code = rank[code]
+        if key is None:
+            key = code
+        else:
+            key *= m
+            key += code
+    if key is None:              # every row the same string
+        return a[:1].copy(), np.zeros(n, dtype=np.intp)
     rank = np.cumsum(np.bincount(key, minlength=span) > 0) - 1
     inv = rank[key]
-    first = np.empty(int(rank[-1]) + 1, dtype=np.int64)
+    first = np.empty(int(rank[-1]) + 1, dtype=np.intp)
     first[inv] = np.arange(n)    # any row of each value: they are all the same string
     return a[first], inv
 
@@ -398,14 +529,26 @@ def windowed_rss(time_gps_s: np.ndarray, sv_id: np.ndarray, residual_m: np.ndarr
     contributes nothing. NaN where the current residual is NaN.
     """
     t_codes, t_idx = _float_codes(time_gps_s)
+    return _windowed_rss_coded(len(t_codes), t_idx, sv_id, residual_m, window)
+
+
+def _windowed_rss_coded(n_times: int, t_idx: np.ndarray, sv_id, residual_m, window: int):
+    """:func:`windowed_rss` with the times given as codes ``t_idx`` into ``n_times`` epochs."""
     s_codes, s_idx = _str_codes(sv_id)
-    r2 = np.zeros((len(t_codes) + 1, len(s_codes)))
+    n_sv = len(s_codes)
     r = np.asarray(residual_m, dtype=np.float64)
-    r2[t_idx + 1, s_idx] = np.where(np.isfinite(r), r * r, 0.0)
-    cs = np.cumsum(r2, axis=0)
-    lo = np.maximum(t_idx + 1 - window, 0)
-    out = np.sqrt(np.maximum(cs[t_idx + 1, s_idx] - cs[lo, s_idx], 0.0))
-    return np.where(np.isfinite(r), out, np.nan)
+    fin = np.isfinite(r)
+    at = (t_idx + 1) * n_sv + s_idx                  # (epoch + 1, satellite), flat
+    r2 = np.zeros((n_times + 1) * n_sv)
+    r2[at] = np.where(fin, r * r, 0.0)
+    cs = np.cumsum(r2.reshape(n_times + 1, n_sv), axis=0).reshape(-1)
+    lo = np.maximum(t_idx + 1 - window, 0) * n_sv + s_idx
+    out = cs[at]
+    out -= cs[lo]
+    np.maximum(out, 0.0, out=out)
+    np.sqrt(out, out=out)
+    out[~fin] = np.nan
+    return out
 
 
 def _sorted_by_time_sv(obs) -> bool:
@@ -450,8 +593,8 @@ def solve_wls(observations, settings: WlsSettings = WlsSettings(), x0=None):
     for k, s in enumerate(systems):
         wls[f"clock_{s}_m"] = clocks[:, k]
     obs["residual_ls_m"] = resid
-    obs["rss_ls_m"] = windowed_rss(t_obs, np.asarray(obs["sv_id"]), resid,
-                                   settings.rss_window)
+    obs["rss_ls_m"] = _windowed_rss_coded(len(times), epoch, np.asarray(obs["sv_id"]), resid,
+                                          settings.rss_window)
     wls = WLS.validate(wls, "solve_wls")
     return (wls if columns else wls.frame()), obs
 

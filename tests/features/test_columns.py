@@ -128,6 +128,25 @@ def test_duplicate_keys_are_pandas_duplicated():
     assert Columns({"t": [1.0]}).duplicated(["t"], keep=False).tolist() == [False]
 
 
+def test_duplicate_keys_of_sorted_tables_and_string_order():
+    """A table already in key order (as written tables are) skips the sort: the same flags
+    as pandas, NaN keys included; short strings are ordered by packed code points, as numpy
+    orders them."""
+    rng = np.random.default_rng(6)
+    n = 400
+    tab = Columns({"time_gps_s": rng.integers(0, 30, n).astype(float),
+                   "sv_id": rng.choice(["G01", "G1", "C05", "C5", "", "\u00e9", "E11"], n)})
+    tab["time_gps_s"][:5] = np.nan
+    for t in (tab.sorted_by("time_gps_s", "sv_id"), tab):
+        for keep in ("first", False):
+            want = t.frame().duplicated(["time_gps_s", "sv_id"], keep=keep).to_numpy()
+            np.testing.assert_array_equal(t.duplicated(["time_gps_s", "sv_id"], keep=keep), want)
+    df = tab.frame().sort_values(["sv_id", "time_gps_s"], kind="stable")
+    got = tab.sorted_by("sv_id", "time_gps_s").frame()
+    pd.testing.assert_frame_equal(got, df.reset_index(drop=True))
+    assert tab.sorted_by("time_gps_s", "sv_id").duplicated(["time_gps_s", "sv_id"]).any()
+
+
 def test_the_wls_gives_the_same_tables_for_both_kinds():
     """``solve_wls`` over Columns (the RINEX path) and over the DataFrame of the same
     observations: the same solutions and residuals, each table of the kind it was given."""

@@ -208,3 +208,18 @@ def test_string_columns_are_arrows_strings(values):
         assert arrow_array(u[::2]).equals(pa.array(list(values)[::2], type=pa.string()))
         obj = np.array([None if k == 1 else v for k, v in enumerate(values)], dtype=object)
         assert arrow_array(obj).equals(pa.array(list(obj), type=pa.string()))
+
+
+def test_statistics_only_for_the_key_columns(tmp_path):
+    """min / max are stored for the schema's keys, not the measurements; the decoded table
+    is the same."""
+    import pyarrow.parquet as pq
+    df = _labels()
+    p = tmp_path / "labels.parquet"
+    write_table(df, p, LABELS)
+    rg = pq.read_metadata(p).row_group(0)
+    stats = {rg.column(i).path_in_schema: rg.column(i).is_stats_set
+             for i in range(rg.num_columns)}
+    assert stats == {"time_gps_s": True, "sv_id": True, "pr_error_m": False, "is_nlos": False,
+                     "label_rule": False}
+    pd.testing.assert_frame_equal(read_table(p, LABELS), LABELS.validate(df), check_dtype=False)

@@ -285,3 +285,34 @@ def test_an_epoch_solution_does_not_depend_on_the_other_epochs(drive_arrays, set
         np.testing.assert_array_equal(part[1], full[1][keep_ep])
         np.testing.assert_array_equal(part[2], full[2][keep_ep])
         np.testing.assert_array_equal(part[4], full[4][rows])
+
+
+def test_reused_work_memory_and_robust_weights_in_place(drive_arrays):
+    """A solve after another (bigger, robust, of other epochs) reuses its work memory and
+    gives the same bits as the first time; the robust kernels written in place are the
+    formulas."""
+    from gnss_outliers.features import wls
+    epoch, clock_idx, K, sv_xyz, y, var, _ = drive_arrays
+    n_ep = int(epoch.max()) + 1
+    rows = epoch < n_ep // 2
+    args = (np.arange(n_ep // 2, dtype=float), epoch[rows], clock_idx[rows], K, sv_xyz[rows],
+            y[rows], var[rows], PLAIN)
+    wls._POOL.clear()
+    first = wls.solve_epochs(*args)
+    wls.solve_epochs(np.arange(n_ep, dtype=float), epoch, clock_idx, K, sv_xyz, y, var,
+                     WlsSettings(robust="huber"))
+    assert wls._POOL
+    again = wls.solve_epochs(*args)
+    for a, b in zip(first, again):
+        np.testing.assert_array_equal(a, b)
+    u = np.array([-5.0, -2.0, 0.0, 0.5, 2.0, 3.0, np.nan])
+    a = np.maximum(np.abs(u), 1e-12)
+    for kind, want in (("cauchy", 1.0 / (1.0 + (u / 2.0) ** 2)),
+                       ("huber", np.where(np.abs(u) <= 2.0, 1.0, 2.0 / a)),
+                       ("none", np.ones_like(u))):
+        got = u.copy()
+        wls._robust_weight(got, kind, 2.0, out=got)
+        np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(wls._robust_weight(u, kind, 2.0), want)
+    with pytest.raises(ValueError, match="unknown robust kernel"):
+        wls._robust_weight(u, "tukey", 2.0)
