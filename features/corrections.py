@@ -15,26 +15,29 @@ def klobuchar_iono_m(alpha, beta, lat_rad, lon_rad, el_rad, az_rad, tow_s,
                      freq_hz: float = F_L1_HZ) -> np.ndarray:
     """Klobuchar (IS-GPS-200 20.3.3.5.2.5) slant ionospheric delay in m, scaled to ``freq_hz``.
 
-    ``alpha``, ``beta``: the four broadcast coefficients each (s/semicircle^n); receiver
+    ``alpha``, ``beta``: the four broadcast coefficients each (s/semicircle^n), or (4, N)
+    arrays of them, row by row (the same values as one call per set); receiver
     geodetic ``lat_rad``, ``lon_rad``; satellite ``el_rad``, ``az_rad``; ``tow_s`` GPS seconds
     of week (any continuous GPS time works: only the time of day is used). Arrays broadcast to
     (N,). The L1 delay is multiplied by (F_L1/freq)^2.
     """
-    a = np.asarray(alpha, dtype=np.float64).reshape(4)
-    b = np.asarray(beta, dtype=np.float64).reshape(4)
+    a, b = (np.asarray(v, dtype=np.float64) for v in (alpha, beta))
+    a, b = (v.reshape(4, -1) if v.size > 4 else v.reshape(4) for v in (a, b))
     lat, lon, el, az, t = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, dtype=np.float64))
                                                 for v in (lat_rad, lon_rad, el_rad, az_rad,
                                                           tow_s)))
     freq = np.asarray(freq_hz, dtype=np.float64)
     n = len(lat) if lat.ndim == 1 else -1
-    if n <= _BLOCK or (freq.ndim and freq.shape != (n,)):
+    if n <= _BLOCK or (freq.ndim and freq.shape != (n,)) or any(
+            v.ndim == 2 and v.shape[1] != n for v in (a, b)):
         return _klobuchar(a, b, lat, lon, el, az, t, freq)
     if freq.ndim == 0:
         freq = np.broadcast_to(freq, (n,))
     out = np.empty(n)
     for lo in range(0, n, _BLOCK):
         s = slice(lo, lo + _BLOCK)
-        out[s] = _klobuchar(a, b, lat[s], lon[s], el[s], az[s], t[s], freq[s])
+        out[s] = _klobuchar(a[..., s] if a.ndim == 2 else a, b[..., s] if b.ndim == 2 else b,
+                            lat[s], lon[s], el[s], az[s], t[s], freq[s])
     return out
 
 

@@ -254,7 +254,7 @@ def _kepler_at(blocks: list, n: int, tt: np.ndarray, what: str):
         b["tk"] = b["tt"] - b["toe_gps_s"]
         b["mk"] = b["m0"] + b["n"] * b["tk"]
         b["ek"] = b["mk"]                  # never written: each step makes a new array
-    for _ in range(30):
+    for _ in range(30 if blocks else 0):
         step = []
         for b in blocks:
             ek, e = b["ek"], b["e"]
@@ -531,6 +531,24 @@ class SatelliteQueries:
         self.t_sel = t
 
     def evaluate(self, t: np.ndarray, what: str = "velocity"):
+        rows, p, v, c = self.evaluate_selected(t, what)
+        n = len(self.idx)
+        if len(rows) == n:    # every row has a record: no scatters
+            return p, v, c
+        pos = vel = None
+        if p is not None:
+            pos = np.full((n, 3), np.nan)
+            pos[rows] = p
+        if v is not None:
+            vel = np.full((n, 3), np.nan)
+            vel[rows] = v
+        clk = np.full(n, np.nan)
+        clk[rows] = c
+        return pos, vel, clk
+
+    def evaluate_selected(self, t: np.ndarray, what: str = "velocity"):
+        """(rows with a record at ``t``, in order; their positions, velocities, clocks as
+        :meth:`evaluate` gives them: the other rows' NaN left out)."""
         t = np.asarray(t, dtype=np.float64)
         self._reselect(t)
         eph, idx, is_r = self.eph, self.idx, self.is_r
@@ -542,28 +560,33 @@ class SatelliteQueries:
             self._blocks = _kepler_blocks(_record_params(eph.kepler_records), rows) \
                 if len(rows) else []
         if all_ok:    # every row Keplerian, with a record: no gathers or scatters
-            return _kepler_at(self._blocks, n, t, what)
-        pos = vel = None
-        if what != "clock":
-            pos = np.full((n, 3), np.nan)
-            vel = np.full((n, 3), np.nan)
-        clk = np.full(n, np.nan)
-        if ok.any():
+            return (np.arange(n), *_kepler_at(self._blocks, n, t, what))
+        ok_r = (idx >= 0) & is_r
+        if not ok_r.any():
             rows = np.flatnonzero(ok)
             p, v, c = _kepler_at(self._blocks, len(rows), t[rows], what)
+            return rows, p, (np.full((len(rows), 3), np.nan) if v is None and p is not None
+                             else v), c
+        rows = np.flatnonzero(idx >= 0)
+        m = len(rows)
+        kep, glo = ok[rows], ok_r[rows]
+        pos = vel = None
+        if what != "clock":
+            pos = np.full((m, 3), np.nan)
+            vel = np.full((m, 3), np.nan)
+        clk = np.full(m, np.nan)
+        if kep.any():
+            p, v, c = _kepler_at(self._blocks, int(kep.sum()), t[ok], what)
             if p is not None:
-                pos[rows] = p
+                pos[kep] = p
             if what == "velocity":
-                vel[rows] = v
-            clk[rows] = c
-        ok_r = (idx >= 0) & is_r
-        if ok_r.any():
-            if what == "clock":
-                clk[ok_r] = _glonass_clocks(eph, idx[ok_r], t[ok_r])
-            else:
-                pos[ok_r], vel[ok_r], clk[ok_r] = _glonass_satellite_states(eph, idx[ok_r],
-                                                                            t[ok_r])
-        return pos, vel, clk
+                vel[kep] = v
+            clk[kep] = c
+        if what == "clock":
+            clk[glo] = _glonass_clocks(eph, idx[ok_r], t[ok_r])
+        else:
+            pos[glo], vel[glo], clk[glo] = _glonass_satellite_states(eph, idx[ok_r], t[ok_r])
+        return rows, pos, vel, clk
 
 
 def _still_selected(tab, toes, rec: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -187,16 +187,19 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
         # the earlier iterations only give the clock: no orbits
         clk = queries.evaluate(t_tx, "clock")[2]
         t_tx = t_flight - np.nan_to_num(clk)
-    pos, vel, clk = queries.evaluate(t_tx)
-    has = np.isfinite(pos).all(axis=1) & np.isfinite(clk)
-    if len(df) and not has.any():
+    # the rows with an ephemeris and their states (the others' NaN never made)
+    rows, pos, vel, clk = queries.evaluate_selected(t_tx)
+    finite = np.isfinite(pos).all(axis=1) & np.isfinite(clk)
+    if not finite.all():
+        rows, pos, vel, clk = rows[finite], pos[finite], vel[finite], clk[finite]
+    if len(df) and not len(rows):
         raise_uncovered(nav, t_rx)
-    _count(report, "no_ephemeris", int((~has).sum()))
-    if (~has).any():
+    _count(report, "no_ephemeris", len(df) - len(rows))
+    if len(rows) < len(df):
+        has = np.zeros(len(df), dtype=bool)
+        has[rows] = True
         report["no_ephemeris_sv"] = sorted(set(sv[~has].tolist()))
-    if not has.all():
-        df = df.where(has)
-        pos, vel, clk = pos[has], vel[has], clk[has]
+        df = df.take(rows)
     gnss = str_array(df["gnss"])
     clock_sv_m = C_MPS * clk
     # satellites and systems as integer codes, once (the frequencies, the WLS clocks, the
@@ -235,28 +238,43 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
     geo_epoch = np.full((len(times), 3), np.nan)
     if has_epoch.any():
         geo_epoch[has_epoch] = np.column_stack(ecef_to_geodetic(rx_epoch[has_epoch]))
-    lat, lon, h = geo_epoch[epoch].T
     el, az = np.full(len(df), np.nan), np.full(len(df), np.nan)
     if has_rx.any():
         el[has_rx], az[has_rx] = _elevation_azimuth(rx_epoch, geo_epoch, epoch[has_rx],
                                                     pos[has_rx])
 
+    # the rows kept (the masks' counts below, in the report's order): the corrections are
+    # computed for them alone (the others' are never written)
+    above = has_rx & (el >= settings.elevation_mask_deg)
+    keep = above
+    if settings.cn0_mask_dbhz is not None:
+        low = above & (df["cn0_dbhz"].astype(np.float64) < settings.cn0_mask_dbhz)
+        keep = above & ~low
     iono = np.zeros(len(df))
     gps_ab = (nav.iono.get("GPSA"), nav.iono.get("GPSB"))
     bds_ab = (nav.iono.get("BDSA"), nav.iono.get("BDSB"))
+    # each system's coefficients and time offset, then every row in one evaluation
+    coef, tow_offset = np.zeros((len(systems), 8)), np.zeros(len(systems))
+    has_coef = np.zeros(len(systems), dtype=bool)
     for j, s in enumerate(systems):
-        m = (cidx == j) & has_rx
         ab = bds_ab if s == "C" and bds_ab[0] is not None and bds_ab[1] is not None else gps_ab
         if ab[0] is None or ab[1] is None:
-            _count(report, f"no_iono_coefficients_{s}", int(m.sum()))
+            _count(report, f"no_iono_coefficients_{s}", int(((cidx == j) & has_rx).sum()))
             continue
-        tow = df["time_gps_s"][m] - (GPS_BDS_OFFSET_S if s == "C" else 0.0)
-        iono[m] = klobuchar_iono_m(ab[0], ab[1], lat[m], lon[m], np.radians(el[m]),
-                                   np.radians(az[m]), tow, freq_iono[m])
+        coef[j, :4], coef[j, 4:] = np.ravel(ab[0]), np.ravel(ab[1])
+        tow_offset[j] = GPS_BDS_OFFSET_S if s == "C" else 0.0
+        has_coef[j] = True
+    r = np.flatnonzero(keep & has_coef[cidx])
+    if len(r):
+        c, ep = cidx[r], epoch[r]
+        ab = coef[c].T
+        iono[r] = klobuchar_iono_m(ab[:4], ab[4:], geo_epoch[ep, 0], geo_epoch[ep, 1],
+                                   np.radians(el[r]), np.radians(az[r]),
+                                   df["time_gps_s"][r] - tow_offset[c], freq_iono[r])
     tropo = np.zeros(len(df))
     # the zenith delay once per epoch, the mapping per satellite (saastamoinen_tropo_m's values)
     zenith = saastamoinen_zenith_m(geo_epoch[:, 0], geo_epoch[:, 2])
-    tropo[has_rx] = zenith[epoch[has_rx]] * black_eisner_mapping(np.radians(el[has_rx]))
+    tropo[keep] = zenith[epoch[keep]] * black_eisner_mapping(np.radians(el[keep]))
 
     out = Columns({
         "time_gps_s": df["time_gps_s"].astype(np.float64),
@@ -270,12 +288,9 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
         "clock_sv_m": clock_sv_m, "iono_m": iono, "tropo_m": tropo,
         "el_deg": el, "az_deg": az, "freq_hz": freq,
     })
-    keep = has_rx & (el >= settings.elevation_mask_deg)
-    _count(report, "below_elevation_mask", int((has_rx & ~keep).sum()))
+    _count(report, "below_elevation_mask", int((has_rx & ~above).sum()))
     if settings.cn0_mask_dbhz is not None:
-        low = keep & (out["cn0_dbhz"] < settings.cn0_mask_dbhz)
         _count(report, "below_cn0_mask", int(low.sum()))
-        keep &= ~low
     # rows by time, then satellite id (the order of sorted_by("time_gps_s", "sv_id"), from
     # the integer codes: one stable sort of epoch * n_satellites + satellite)
     rows = np.flatnonzero(keep)

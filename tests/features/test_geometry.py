@@ -89,3 +89,26 @@ def test_saastamoinen_zenith_and_mapping():
     assert low / z == pytest.approx(1.001 / np.sqrt(0.002001 + np.sin(np.radians(10)) ** 2),
                                     rel=1e-12)
     assert saastamoinen_tropo_m(0.0, 2000.0, np.pi / 2)[0] < z
+
+
+def test_klobuchar_with_coefficients_row_by_row_is_one_call_per_set():
+    """(4, N) coefficient arrays give each row the value of a call with its own set (in
+    blocks or not)."""
+    from gnss_outliers.features.corrections import klobuchar_iono_m
+
+    rng = np.random.default_rng(3)
+    sets = [([1.1e-8, 1.5e-8, -6e-8, -1.2e-7], [9.4e4, 8.2e4, -6.6e4, -5.2e5]),
+            ([2.3e-8, 0.0, -1.2e-7, 1.8e-7], [1.2e5, 0.0, -2.6e5, 6.5e5])]
+    for n in (50, 9000):
+        which = rng.integers(0, 2, n)
+        lat, lon = rng.uniform(-1.2, 1.2, n), rng.uniform(-3, 3, n)
+        el, az = rng.uniform(0.1, 1.5, n), rng.uniform(0, 6.2, n)
+        t, f = rng.uniform(0, 86400, n), rng.choice([1575.42e6, 1561.098e6], n)
+        a = np.array([sets[k][0] for k in which]).T
+        b = np.array([sets[k][1] for k in which]).T
+        got = klobuchar_iono_m(a, b, lat, lon, el, az, t, f)
+        want = np.empty(n)
+        for k, (ak, bk) in enumerate(sets):
+            m = which == k
+            want[m] = klobuchar_iono_m(ak, bk, lat[m], lon[m], el[m], az[m], t[m], f[m])
+        assert np.array_equal(got, want)
