@@ -103,9 +103,10 @@ def _robust_weight(u: np.ndarray, kind: str, k: float, out: np.ndarray | None = 
 
 
 # spare float64 work memory of the last solve, for the next one: fresh pages fault on first
-# touch, and the batch's work arrays are many MB (at most _POOL_KEEP elements are kept)
+# touch, and the batch's work arrays are many MB (TST's 19 MB; at most _POOL_KEEP elements,
+# 32 MB, are kept: a larger batch's memory goes back)
 _POOL: list = []
-_POOL_KEEP = 1 << 24
+_POOL_KEEP = 1 << 22
 
 
 def _work_memory(size: int) -> np.ndarray:
