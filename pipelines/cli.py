@@ -53,46 +53,7 @@ MODEL_REF_HELP = ("artifact folder, models:/NAME@ALIAS, models:/NAME/VERSION or 
 
 
 class _Formatter(argparse.RawDescriptionHelpFormatter):
-    """argparse's layout of help and usage, descriptions and epilogs as written. The
-    terminal's width is looked up when text is laid out, not when the formatter is made:
-    argparse makes one for every ``add_argument`` (to check the metavar), and the look-up
-    imports ``shutil`` (a tenth of a parser's cost)."""
-
-    def __init__(self, prog, indent_increment=2, max_help_position=24, width=None, **kwargs):
-        super().__init__(prog, indent_increment, max_help_position,
-                         1000 if width is None else width, **kwargs)
-        if width is None:
-            if "_width" in vars(self) and "_max_help_position" in vars(self):
-                self._asked_help_position = max_help_position
-                del self._width, self._max_help_position      # set by __getattr__
-            else:       # an argparse that keeps the width elsewhere: look it up now
-                super().__init__(prog, indent_increment, max_help_position, None, **kwargs)
-
-    def __getattr__(self, name):
-        if name not in ("_width", "_max_help_position") or "_asked_help_position" not in \
-                vars(self):
-            raise AttributeError(name)
-        import shutil   # what HelpFormatter.__init__ does with width=None
-        width = shutil.get_terminal_size().columns - 2
-        self._width = width
-        self._max_help_position = min(self._asked_help_position,
-                                      max(width - 20, self._indent_increment * 2))
-        return vars(self)[name]
-
-
-class _Unbuilt:
-    """A subcommand's parser not built (another subcommand runs): built, with its
-    arguments, the first time argparse asks anything of it."""
-
-    def __init__(self, kwargs: dict, build):
-        self._kwargs, self._build, self._parser = kwargs, build, None
-
-    def __getattr__(self, name):
-        if self._parser is None:
-            self._parser = argparse.ArgumentParser(**self._kwargs)
-            _common(self._parser)
-            self._build(self._parser)
-        return getattr(self._parser, name)
+    pass
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -118,44 +79,46 @@ def _stage_options(p: argparse.ArgumentParser, what: str) -> None:
     p.add_argument("--force", action="store_true", help="recompute even if inputs are unchanged")
 
 
-def _sub(sub, name: str, helptext: str, example: str, build) -> None:
+def _sub(sub, name: str, helptext: str, example: str) -> argparse.ArgumentParser:
     p = sub.add_parser(name, help=helptext, description=helptext, formatter_class=_Formatter,
                        epilog=f"example:\n  {example}")
-    if not isinstance(p, _Unbuilt):
-        _common(p)
-        build(p)
+    _common(p)
+    return p
 
 
-def _subparser_class(command: str | None):
-    """What makes the subcommands' parsers: a parser for ``command`` (every one when None),
-    an :class:`_Unbuilt` for the others."""
-    def make(**kwargs):
-        name = kwargs["prog"].rpartition(" ")[2]
-        if command is None or name == command:
-            return argparse.ArgumentParser(**kwargs)
-        return _Unbuilt(kwargs, next(s[3] for s in SUBCOMMANDS if s[0] == name))
-    return make
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="gnss-outliers", formatter_class=_Formatter,
+        description="Learned GNSS outlier prediction and robust factor-graph localization.",
+        epilog="examples:\n  gnss-outliers datasets\n"
+               "  gnss-outliers features --dataset synthetic_dense\n"
+               "  gnss-outliers run demo\n"
+               "run 'gnss-outliers COMMAND --help' for a command's options")
+    ap.add_argument("--version", action="version", version=f"gnss-outliers {__version__}")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-
-def _datasets_args(p):
+    p = _sub(sub, "datasets", "list the catalog's datasets and whether their files are present",
+             "gnss-outliers datasets --catalog my.yaml --data-dir /data/gnss")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
-
-def _models_args(p):
+    p = _sub(sub, "models", "list the pretrained and registered models any --model can name",
+             "gnss-outliers models --show pretrained:default")
     p.add_argument("--show", default=None, metavar="REF",
                    help="print one model's card (a pretrained name, pretrained:NAME, "
                         "models:/NAME@ALIAS or an artifact folder)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
-
-def _dataset_stage_args(what: str):
-    def build(p):
+    for name, helptext, what in (
+            ("ingest", "read raw files: observations, ground truth, odometry, WLS", "tables"),
+            ("reference", "GTSAM reference solution, pseudorange errors and NLOS labels",
+             "tables"),
+            ("features", "labelled per-satellite feature table", "table")):
+        p = _sub(sub, name, helptext, f"gnss-outliers {name} --dataset urbannav_hk_tst")
         p.add_argument("--dataset", required=True, metavar="NAME", help="catalog name")
         _stage_options(p, what)
-    return build
 
-
-def _train_args(p):
+    p = _sub(sub, "train", "train one model on one or more datasets' feature tables (pooled)",
+             "gnss-outliers train --dataset urbannav_hk_tst,smartloc_berlin --model xgboost")
     p.add_argument("--dataset", required=True, metavar="A[,B...]",
                    help="catalog name(s); several (comma- or '+'-separated) are pooled, each "
                         "split by its own time blocks")
@@ -163,15 +126,17 @@ def _train_args(p):
                    help="one of: " + ", ".join(MODELS) + " (default: %(default)s)")
     _stage_options(p, "stage folder and model artifact")
 
-
-def _predict_args(p):
+    p = _sub(sub, "predict", "score an exported model on a dataset",
+             "gnss-outliers predict --dataset smartloc_berlin --model "
+             "models:/demo-xgboost-synthetic_dense@champion --out preds/")
     p.add_argument("--dataset", required=True, metavar="NAME", help="catalog name")
     p.add_argument("--model", required=True, metavar="REF",
                    help=MODEL_REF_HELP)
     _stage_options(p, "predictions.parquet and summary.json")
 
-
-def _localize_args(p):
+    p = _sub(sub, "localize", "run one localizer variant on a dataset (closed loop with a model)",
+             "gnss-outliers localize --dataset synthetic_dense --variant cauchy_95 "
+             "--model models:/demo-xgboost-synthetic_dense@champion --strategy exclude")
     p.add_argument("--dataset", required=True, metavar="NAME", help="catalog name")
     p.add_argument("--variant", default=noise_registry.DEFAULT_VARIANT, metavar="VARIANT",
                    choices=noise_registry.VARIANT_NAMES,
@@ -188,8 +153,10 @@ def _localize_args(p):
                    help="solve the whole drive at once instead of online")
     _stage_options(p, "trajectory and summary")
 
-
-def _leaderboard_args(p):
+    p = _sub(sub, "leaderboard", "score every model and rule on every labelled dataset it "
+             "never trained on (by drive), and every localizer variant and the closed loop on "
+             "every drive with ground truth, beside the peers",
+             "gnss-outliers leaderboard --out board/")
     p.add_argument("--models", default=None, metavar="REF[,REF...]",
                    help="models to score (pretrained:NAME, an artifact folder, "
                         "models:/NAME@ALIAS); default: every pretrained and registered model")
@@ -213,9 +180,13 @@ def _leaderboard_args(p):
                    help="folder for leaderboard.json, leaderboard.md and leaderboard.html")
     p.add_argument("--no-mlflow", action="store_true", help="do not log an MLflow run")
 
-
-def _experiment_args(name: str):
-    def build(p):
+    for name, helptext, example in (
+            ("evaluate", "cross-evaluation matrix and report", "gnss-outliers evaluate crosseval"),
+            ("compare", "robust localizer comparison tables", "gnss-outliers compare robust"),
+            ("run", "every stage of an experiment config", "gnss-outliers run demo"),
+            ("retrain", "scheduled retraining with champion/challenger promotion",
+             "gnss-outliers retrain paper")):
+        p = _sub(sub, name, helptext, example)
         p.add_argument("config", metavar="CONFIG",
                        help="experiment YAML file, or a built-in name (demo, robust, paper, ...)")
         if name == "run":
@@ -226,73 +197,7 @@ def _experiment_args(name: str):
                            help="folder for the tables and report (default: in the workspace)")
             p.add_argument("--force", action="store_true",
                            help="recompute even if inputs are unchanged")
-    return build
-
-
-#: every subcommand, in ``--help`` order: name, help line, example, what adds its arguments
-SUBCOMMANDS = (
-    ("datasets", "list the catalog's datasets and whether their files are present",
-     "gnss-outliers datasets --catalog my.yaml --data-dir /data/gnss", _datasets_args),
-    ("models", "list the pretrained and registered models any --model can name",
-     "gnss-outliers models --show pretrained:default", _models_args),
-    *((name, helptext, f"gnss-outliers {name} --dataset urbannav_hk_tst",
-       _dataset_stage_args(what)) for name, helptext, what in (
-        ("ingest", "read raw files: observations, ground truth, odometry, WLS", "tables"),
-        ("reference", "GTSAM reference solution, pseudorange errors and NLOS labels",
-         "tables"),
-        ("features", "labelled per-satellite feature table", "table"))),
-    ("train", "train one model on one or more datasets' feature tables (pooled)",
-     "gnss-outliers train --dataset urbannav_hk_tst,smartloc_berlin --model xgboost",
-     _train_args),
-    ("predict", "score an exported model on a dataset",
-     "gnss-outliers predict --dataset smartloc_berlin --model "
-     "models:/demo-xgboost-synthetic_dense@champion --out preds/", _predict_args),
-    ("localize", "run one localizer variant on a dataset (closed loop with a model)",
-     "gnss-outliers localize --dataset synthetic_dense --variant cauchy_95 "
-     "--model models:/demo-xgboost-synthetic_dense@champion --strategy exclude",
-     _localize_args),
-    ("leaderboard", "score every model and rule on every labelled dataset it "
-     "never trained on (by drive), and every localizer variant and the closed loop on "
-     "every drive with ground truth, beside the peers",
-     "gnss-outliers leaderboard --out board/", _leaderboard_args),
-    *((name, helptext, example, _experiment_args(name)) for name, helptext, example in (
-        ("evaluate", "cross-evaluation matrix and report", "gnss-outliers evaluate crosseval"),
-        ("compare", "robust localizer comparison tables", "gnss-outliers compare robust"),
-        ("run", "every stage of an experiment config", "gnss-outliers run demo"),
-        ("retrain", "scheduled retraining with champion/challenger promotion",
-         "gnss-outliers retrain paper"))),
-)
-
-
-def build_parser(command: str | None = None) -> argparse.ArgumentParser:
-    """The command line's parser. With ``command`` (a subcommand's name), only that
-    subcommand's parser is built now, the others when argparse first uses one (never, on
-    a command line that runs ``command``): every subcommand is still listed with its help line, and
-    parsing a command line that runs ``command`` gives what the whole parser gives, errors
-    and ``--help`` included (:func:`main` passes :func:`command_of` its arguments)."""
-    ap = argparse.ArgumentParser(
-        prog="gnss-outliers", formatter_class=_Formatter,
-        description="Learned GNSS outlier prediction and robust factor-graph localization.",
-        epilog="examples:\n  gnss-outliers datasets\n"
-               "  gnss-outliers features --dataset synthetic_dense\n"
-               "  gnss-outliers run demo\n"
-               "run 'gnss-outliers COMMAND --help' for a command's options")
-    ap.add_argument("--version", action="version", version=f"gnss-outliers {__version__}")
-    # prog: what argparse makes of the top level's usage (without laying out any text)
-    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND",
-                            prog="gnss-outliers", parser_class=_subparser_class(command))
-    for name, helptext, example, build in SUBCOMMANDS:
-        _sub(sub, name, helptext, example, build)
     return ap
-
-
-def command_of(argv: list[str] | None) -> str | None:
-    """The subcommand a command line runs: its first argument that is not an option (the
-    top level's options take no value), when that names a subcommand; else None."""
-    for arg in sys.argv[1:] if argv is None else argv:
-        if not arg.startswith("-"):
-            return arg if any(arg == s[0] for s in SUBCOMMANDS) else None
-    return None
 
 
 # --------------------------------------------------------------------------- commands
@@ -459,7 +364,7 @@ COMMANDS = {"datasets": _cmd_datasets, "models": _cmd_models, "ingest": _cmd_sta
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser(command_of(argv)).parse_args(argv)
+    args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(message)s", stream=sys.stderr)
     try:
