@@ -32,7 +32,7 @@ MAX_AGE_S = {"G": 4 * 3600.0, "J": 4 * 3600.0, "C": 4 * 3600.0, "E": 4 * 3600.0,
 
 def _per_satellite(sv_ids, test) -> np.ndarray:
     """``test(str(sv))`` for each satellite id, evaluated once per distinct id."""
-    uniques, codes = np.unique(str_array(sv_ids), return_inverse=True)
+    uniques, codes = distinct_ids(sv_ids)
     if not len(uniques):
         return np.zeros(len(codes), dtype=bool)
     return np.array([test(str(s)) for s in uniques], dtype=bool)[codes]
@@ -496,9 +496,30 @@ class SatelliteQueries:
         self._select_at(np.asarray(t_gps_s, dtype=np.float64))
 
     def _select_at(self, t: np.ndarray) -> None:
-        self.t_sel, self._toes = t, {}
-        self.idx = _select(self.eph, self.sv_ids, t, self.max_age_s, self.is_r)
-        self._blocks = None
+        """The selection at ``t``: each query's record of nearest toe by the midpoints
+        between its satellite's records (a guess), kept where it is provably the record
+        :func:`select_ephemeris` selects (:func:`_still_selected`); the search itself for
+        the others (none for satellites without usable records)."""
+        self.t_sel, self._toes, self._blocks = t, {}, None
+        idx = np.full(len(self.sv_ids), -1, dtype=np.int64)
+        redo = []
+        for k, (tab, sel) in enumerate(((self.eph.kepler_records, ~self.is_r),
+                                        (self.eph.glonass_records, self.is_r))):
+            rows = np.flatnonzero(sel)
+            if not len(rows):
+                continue
+            guess = _nearest_guess(tab, self.sv_ids[rows], t[rows])
+            found = np.flatnonzero(guess >= 0)
+            if len(found):
+                self._toes[k] = _neighbour_toes(tab, self.max_age_s)
+                good = _still_selected(tab, self._toes[k], guess[found], t[rows[found]])
+                idx[rows[found[good]]] = guess[found[good]]
+                redo.append(rows[found[~good]])
+        redo = np.concatenate(redo) if redo else np.zeros(0, dtype=np.int64)
+        if len(redo):
+            idx[redo] = _select(self.eph, self.sv_ids[redo], t[redo], self.max_age_s,
+                                self.is_r[redo])
+        self.idx = idx
 
     def _reselect(self, t: np.ndarray) -> None:
         """Make ``idx`` the selection at ``t``."""
@@ -599,6 +620,43 @@ def _still_selected(tab, toes, rec: np.ndarray, t: np.ndarray) -> np.ndarray:
     toe = np.asarray(tab["toe_gps_s"], dtype=np.float64)[rec]
     d = np.abs(t - toe)
     return (d <= age[rec]) & (d < np.abs(t - prev[rec])) & (d < np.abs(t - nxt[rec]))
+
+
+def _nearest_guess(tab, sv_ids: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Per query a usable record of its satellite (rows of ``tab``) whose toe is nearest
+    ``t`` by the midpoints between the satellite's distinct toes (the first in table order
+    among equal toe); -1 where the satellite has no usable record. A guess: rounding and
+    ties are left to :func:`_still_selected` and the age limit is not applied."""
+    out = np.full(len(sv_ids), -1, dtype=np.int64)
+    toe = np.asarray(tab["toe_gps_s"], dtype=np.float64)
+    tab_sv = str_array(tab["sv_id"])
+    usable = np.flatnonzero(np.asarray(tab["healthy"], dtype=bool) & np.isfinite(toe))
+    if not len(usable) or not len(sv_ids):
+        return out
+    rec_code, q_code = _codes(tab_sv[usable], sv_ids)
+    order = np.lexsort((toe[usable], rec_code))          # stable: equal toe in table order
+    c, tt, row = rec_code[order], toe[usable][order], usable[order]
+    new_sv = np.r_[True, c[1:] != c[:-1]]
+    starts = np.flatnonzero(new_sv | np.r_[True, tt[1:] != tt[:-1]])   # runs of equal toe
+    run_toe, run_new_sv = tt[starts], new_sv[starts]
+    run_sat = np.cumsum(run_new_sv) - 1
+    first_run = np.flatnonzero(run_new_sv)               # each satellite's first run
+    last_run = np.r_[first_run[1:], len(starts)] - 1
+    ucode = c[starts[first_run]]
+    inner = run_sat[1:] == run_sat[:-1]                  # between two runs of a satellite
+    t0 = float(run_toe.min())
+    span = float(run_toe.max()) - t0
+    width = span + 4.0                                   # a satellite's keys: [-1, span + 1]
+    mid_key = run_sat[1:][inner] * width + (0.5 * (run_toe[1:] + run_toe[:-1])[inner] - t0)
+    q_sat = np.minimum(np.searchsorted(ucode, q_code), len(ucode) - 1)
+    known = ucode[q_sat] == q_code
+    pos = np.searchsorted(mid_key, q_sat * width + np.clip(t - t0, -1.0, span + 1.0),
+                          side="right")
+    # the midpoints before a satellite's: one fewer than its runs, per satellite before it
+    run = first_run[q_sat] + pos - (first_run[q_sat] - q_sat)
+    run = np.clip(run, first_run[q_sat], last_run[q_sat])
+    out[known] = row[starts[run[known]]]
+    return out
 
 
 def _neighbour_toes(tab, max_age_s):

@@ -176,6 +176,7 @@ def _read_one(path, iono: dict, report: dict) -> tuple[Columns | None, Columns |
 
 
 _FIELD_W = 19       # D19.12: one broadcast orbit value
+_BLANK_START = (" ", "")   # how a RINEX 3 continuation line starts
 
 
 def _field_values(texts: list[str], n_fields: int) -> np.ndarray | None:
@@ -262,12 +263,11 @@ def _records_fast(lines: list[str], i: int, version: float, file_sys: str, n_lin
             return None
         if not _epoch_in_range(*epoch):
             return None
-        parts = [line[first_col:first_col + 3 * _FIELD_W].ljust(3 * _FIELD_W)]
-        for j in range(1, nl):
-            cl = lines[i + j]
-            if v3 and cl[:1] not in (" ", ""):
-                return None
-            parts.append(cl[cont_col:cont_col + 4 * _FIELD_W].ljust(4 * _FIELD_W))
+        cont = lines[i + 1:i + nl]
+        if v3 and not all([cl[:1] in _BLANK_START for cl in cont]):
+            return None
+        parts = [line[first_col:first_col + 3 * _FIELD_W].ljust(3 * _FIELD_W),
+                 *[cl[cont_col:cont_col + 4 * _FIELD_W].ljust(4 * _FIELD_W) for cl in cont]]
         kind = "R" if sysl == "R" else "K"
         width[kind] = 3 + 4 * (nl - 1)
         for col, v in zip(recs[kind], (sysl + num, sysl, i + 1, epoch, "".join(parts))):

@@ -177,3 +177,17 @@ def test_queries_at_nearby_times_match_fresh_lookups(nav):
         assert np.array_equal(c, satellite_clocks(nav, sv, t), equal_nan=True)
         for got, want in zip(q.evaluate(t), satellite_states(nav, sv, t)):
             assert np.array_equal(got, want, equal_nan=True)
+
+
+@pytest.mark.real_data
+def test_queries_select_as_select_ephemeris(nav):
+    """The midpoint guess, checked, and the search for the rest give select_ephemeris's
+    records: random times over the day, halfway points and exact toes, every satellite."""
+    from gnss_outliers.features.ephemeris import SatelliteQueries
+    rng = np.random.default_rng(5)
+    toe = np.sort(np.unique(nav.kepler_records["toe_gps_s"]))
+    ids = np.unique(nav.kepler_records["sv_id"]).tolist() + ["G99", "R03"]
+    sv = np.array(rng.choice(ids, 4000))
+    t = np.concatenate([rng.uniform(toe[0] - 6 * 3600, toe[-1] + 6 * 3600, 3000),
+                        rng.choice(toe, 500), rng.choice(0.5 * (toe[1:] + toe[:-1]), 500)])
+    assert np.array_equal(SatelliteQueries(nav, sv, t).idx, select_ephemeris(nav, sv, t))

@@ -164,3 +164,23 @@ def test_elevations_agree_with_the_librsf_file(berlin_dir):
     for letter in "GR":
         d = (m["el_deg"] - m["el_deg_lib"])[m["gnss"] == letter]
         assert len(d) > 5000 and d.abs().max() < 0.01, letter
+
+
+@pytest.mark.real_data
+def test_queries_select_and_step_as_fresh_lookups_with_glonass(berlin_nav):
+    """GPS, Galileo, BeiDou and GLONASS queries: SatelliteQueries selects as
+    select_ephemeris and, at times moved by a transmit time's worth, gives
+    satellite_states' values."""
+    from gnss_outliers.features.ephemeris import SatelliteQueries, select_ephemeris
+    rng = np.random.default_rng(11)
+    tabs = (berlin_nav.kepler_records, berlin_nav.glonass_records)
+    ids = sorted(set(tabs[0]["sv_id"].tolist()) | set(tabs[1]["sv_id"].tolist()))
+    toe = np.concatenate([tabs[0]["toe_gps_s"], tabs[1]["toe_gps_s"]])
+    sv = np.array(rng.choice(ids, 3000))
+    t = np.concatenate([rng.uniform(toe.min() - 3600, toe.max() + 3600, 2500),
+                        rng.choice(toe, 500)])
+    q = SatelliteQueries(berlin_nav, sv, t)
+    assert np.array_equal(q.idx, select_ephemeris(berlin_nav, sv, t))
+    t2 = t - 0.07
+    for got, want in zip(q.evaluate(t2), satellite_states(berlin_nav, sv, t2)):
+        assert np.array_equal(got, want, equal_nan=True)
