@@ -39,6 +39,8 @@ from .settings_base import (Field, StrictSettings, ValidationError, field_valida
 # a model reference in a config is parsed (and a pretrained name checked) when one is given:
 # validating a config stays free of numpy (tests/pipelines/test_config.py)
 model_ref = lazy_module("gnss_outliers.features.model_ref")
+# only where the configs package is not a plain folder on disk (see _builtin_root)
+resources = lazy_module("importlib.resources")
 
 log = logging.getLogger("gnss_outliers")
 
@@ -548,7 +550,7 @@ def _builtin_root():
         root = Path(where).parent
         if root.is_dir():
             return root
-    return importlib.import_module("importlib.resources").files(BUILTIN_PACKAGE)
+    return resources.files(BUILTIN_PACKAGE)
 
 
 def config_source(ref: str | Path) -> tuple[str, str]:
