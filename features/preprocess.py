@@ -77,15 +77,19 @@ def causal_height_ok(height_m: np.ndarray, max_jump_m: float) -> np.ndarray:
 def running_median(values: np.ndarray) -> np.ndarray:
     """The median of ``values[:k + 1]`` for every k (NaN skipped; NaN while none is finite)."""
     done: list[float] = []   # the finite values so far, sorted
-    out = np.full(len(values), np.nan)
-    insort = bisect.insort
-    for k, v in enumerate(np.asarray(values, np.float64).tolist()):
+    out: list[float] = []
+    insort, append, nan = bisect.insort, out.append, float("nan")
+    for v in np.asarray(values, np.float64).tolist():
         if v == v:
             insort(done, v)
         m = len(done)
-        if m:
-            out[k] = done[m // 2] if m % 2 else 0.5 * (done[m // 2] + done[m // 2 - 1])
-    return out
+        if not m:
+            append(nan)
+        elif m % 2:
+            append(done[m // 2])
+        else:
+            append(0.5 * (done[m // 2] + done[m // 2 - 1]))
+    return np.array(out, dtype=np.float64)
 
 
 def carrier_frequency_hz(sv_ids: np.ndarray, codes: dict, nav: NavData) -> np.ndarray:
