@@ -257,12 +257,6 @@ def _records_fast(lines: list[str], i: int, version: float, file_sys: str, n_lin
             skipped[f"unsupported_{sysl}"] = skipped.get(f"unsupported_{sysl}", 0) + 1
             i += nl
             continue
-        try:
-            epoch = _record_epoch(line, v3)
-        except ValueError:
-            return None
-        if not _epoch_in_range(*epoch):
-            return None
         cont = lines[i + 1:i + nl]
         if v3 and not all([cl[:1] in _BLANK_START for cl in cont]):
             return None
@@ -270,19 +264,22 @@ def _records_fast(lines: list[str], i: int, version: float, file_sys: str, n_lin
                  *[cl[cont_col:cont_col + 4 * _FIELD_W].ljust(4 * _FIELD_W) for cl in cont]]
         kind = "R" if sysl == "R" else "K"
         width[kind] = 3 + 4 * (nl - 1)
-        for col, v in zip(recs[kind], (sysl + num, sysl, i + 1, epoch, "".join(parts))):
+        for col, v in zip(recs[kind], (sysl + num, sysl, i + 1, line, "".join(parts))):
             col.append(v)
         i += nl
     out = []
     for kind in ("K", "R"):
-        sv, sysl, line_no, epoch, texts = recs[kind]
+        sv, sysl, line_no, first_lines, texts = recs[kind]
         if not sv:
             out.append(None)
             continue
+        epoch = _record_epochs(first_lines, v3)
+        if epoch is None:
+            return None
         vals = _field_values(texts, width[kind])
         if vals is None:
             return None
-        t_epoch = calendar_to_gps_s(*zip(*epoch))
+        t_epoch = calendar_to_gps_s(*epoch)
         tab = Columns({"sv_id": np.array(sv), "gnss": np.array(sysl),
                        "_line": np.array(line_no, dtype=np.int64),
                        "af0": vals[:, 0], "af1": vals[:, 1], "af2": vals[:, 2]})
@@ -301,6 +298,55 @@ def _records_fast(lines: list[str], i: int, version: float, file_sys: str, n_lin
                                           else gps_minus_utc_s(t_epoch))
         out.append(tab)
     return out[0], out[1], skipped
+
+
+# a RINEX 3 record's epoch: year, month, day, hour, minute, second at these columns
+_V3_EPOCH = ((4, 8), (9, 11), (12, 14), (15, 17), (18, 20), (21, 23))
+
+
+def _record_epochs(first_lines: list[str], v3: bool):
+    """The epochs of records (their first lines) as (years, months, days, hours, minutes:
+    int64; seconds: float64) arrays, what :func:`_record_epoch` reads from each; None where
+    one is unreadable or out of range. RINEX 3 epochs whose numbers are digits after
+    leading blanks are read from their digits, the others one by one."""
+    fast = _v3_epoch_digits(first_lines) if v3 else None
+    if fast is None:
+        try:
+            epoch = [_record_epoch(line, v3) for line in first_lines]
+        except ValueError:
+            return None
+        ymdhm = np.array([e[:5] for e in epoch], dtype=np.int64).reshape(-1, 5).T
+        fast = (*ymdhm, np.array([e[5] for e in epoch], dtype=np.float64))
+    y, mo, d, h, mi, sec = fast
+    if not ((1 <= mo) & (mo <= 12) & (1 <= d) & (d <= 31) & (0 <= h) & (h <= 23)
+            & (0 <= mi) & (mi <= 59) & (0 <= sec) & (sec < 61)).all():
+        return None
+    return y, mo, d, h, mi, sec
+
+
+def _v3_epoch_digits(first_lines: list[str]):
+    """:func:`_record_epochs` of RINEX 3 first lines from the digits, or None unless every
+    number is one or more ASCII digits after leading blanks (int() and float() give the
+    digits' value then)."""
+    try:
+        text = np.array([line[4:23] for line in first_lines], dtype="U19").astype("S19")
+    except UnicodeEncodeError:
+        return None
+    u = text.view(np.uint8).reshape(len(first_lines), 19)
+    values = []
+    for lo, hi in _V3_EPOCH:
+        f = u[:, lo - 4:hi - 4].astype(np.int64)
+        digit = (f >= 48) & (f <= 57)
+        blank = f == 32
+        # digits after leading blanks: no blank after a digit, at least one digit (the last)
+        if not (digit | blank).all() or not digit[:, -1].all() or (
+                blank[:, 1:] & digit[:, :-1]).any():
+            return None
+        v = np.zeros(len(first_lines), dtype=np.int64)
+        for k in range(hi - lo):
+            v = np.where(digit[:, k], v * 10 + (f[:, k] - 48), v)
+        values.append(v)
+    return (*values[:5], values[5].astype(np.float64))
 
 
 def _glonass_states_plain(tab: Columns) -> bool:
