@@ -55,10 +55,16 @@ def pseudorange_variance_m2(obs, settings: WlsSettings = WlsSettings()) -> np.nd
     """Per-observation pseudorange variance in m^2 (source variance or the C/N0 model) of an
     observations table (a DataFrame or Columns)."""
     cn0 = np.asarray(obs["cn0_dbhz"], dtype=np.float64)
-    var = settings.var_floor_m2 + settings.var_scale_m2 * 10.0 ** (-cn0 / 10.0)
+    var = np.negative(cn0)            # floor + scale * 10^(-cn0 / 10), in one array
+    var /= 10.0
+    np.power(10.0, var, out=var)
+    var *= settings.var_scale_m2
+    var += settings.var_floor_m2
     if settings.use_source_variance and "pr_var_m2" in obs.columns:
         src = np.asarray(obs["pr_var_m2"], dtype=np.float64)
-        var = np.where(np.isfinite(src) & (src > 0), src, var)
+        given = np.isfinite(src)
+        given &= src > 0
+        np.copyto(var, src, where=given)
     return var
 
 
@@ -68,16 +74,21 @@ def _clock_slots(epoch: np.ndarray, clock_idx: np.ndarray, n_clocks: int):
     observations of that clock in one epoch)."""
     col = np.empty(len(epoch), dtype=np.int64)
     width = np.zeros(n_clocks, dtype=np.int64)
+    offset = 0
     for k in range(n_clocks):
         idx = np.flatnonzero(clock_idx == k)
         if idx.size:
             e = epoch[idx]
-            pos = np.arange(idx.size)
-            first = np.where(np.concatenate([[True], e[1:] != e[:-1]]), pos, 0)
-            col[idx] = rank = pos - np.maximum.accumulate(first)   # rank in (epoch, clock)
+            first = np.arange(idx.size)            # the position of the epoch's first
+            first[1:][e[1:] == e[:-1]] = 0         # observation of this clock
+            np.maximum.accumulate(first, out=first)
+            rank = np.arange(idx.size)             # rank in (epoch, clock)
+            rank -= first
             width[k] = int(rank.max()) + 1
-    offset = np.concatenate([[0], np.cumsum(width)[:-1]])
-    return col + offset[clock_idx], width
+            rank += offset
+            col[idx] = rank
+            offset += int(width[k])
+    return col, width
 
 
 def _robust_weight(u: np.ndarray, kind: str, k: float, out: np.ndarray | None = None
@@ -157,11 +168,11 @@ def solve_epochs(times: np.ndarray, epoch: np.ndarray, clock_idx: np.ndarray, n_
     if x0 is not None and np.all(np.isfinite(x0)) and np.linalg.norm(x0) > 1e6:
         start = np.asarray(x0, dtype=np.float64).reshape(3)
     ok = np.zeros(n_ep, dtype=bool)
-    resid = np.full(n_obs, np.nan)
     n_sats = np.bincount(epoch, minlength=n_ep).astype(np.int64) if n_obs else \
         np.zeros(n_ep, np.int64)
     if n_obs == 0:
-        return np.full((n_ep, 3), np.nan), np.full((n_ep, K), np.nan), ok, n_sats, resid
+        return (np.full((n_ep, 3), np.nan), np.full((n_ep, K), np.nan), ok, n_sats,
+                np.full(n_obs, np.nan))
     if settings.robust != "none" and settings.robust_iter > 0:
         _robust_weight(np.zeros(1), settings.robust, settings.robust_k)   # a known kernel
     epoch = np.asarray(epoch, dtype=np.int64)
@@ -171,7 +182,10 @@ def solve_epochs(times: np.ndarray, epoch: np.ndarray, clock_idx: np.ndarray, n_
     w_obs = 1.0 / np.asarray(var_m2, dtype=np.float64)
     present = np.zeros((n_ep, K), dtype=bool)          # a clock with a weighted observation
     pos = w_obs > 0
-    present[epoch[pos], clock_idx[pos]] = True
+    if pos.all():
+        present[epoch, clock_idx] = True
+    else:
+        present[epoch[pos], clock_idx[pos]] = True
     enough = n_sats >= 3 + present.sum(axis=1)
     xyz = np.tile(start, (n_ep, 1))
     clocks = np.zeros((n_ep, K))
@@ -192,8 +206,13 @@ def solve_epochs(times: np.ndarray, epoch: np.ndarray, clock_idx: np.ndarray, n_
             w_obs[sel], (~present[rows]).T.astype(np.float64), start, settings)
     surf = np.abs(np.linalg.norm(xyz, axis=1) - _EARTH_R_M)
     ok = enough & conv & np.isfinite(xyz).all(axis=1) & (surf < settings.max_surface_offset_m)
-    if rows.size:
-        resid[sel] = np.where(ok[epoch[sel]], r_obs, np.nan)
+    if rows.size and isinstance(sel, slice):     # every observation solved: r_obs in place
+        resid = r_obs
+        resid[~ok[epoch]] = np.nan
+    else:
+        resid = np.full(n_obs, np.nan)
+        if rows.size:
+            resid[sel] = np.where(ok[epoch[sel]], r_obs, np.nan)
     xyz[~ok] = np.nan
     clocks = np.where(present & ok[:, None], clocks, np.nan)
     return xyz, clocks, ok, n_sats, resid
@@ -585,7 +604,9 @@ def solve_wls(observations, settings: WlsSettings = WlsSettings(), x0=None):
     times, epoch = _float_codes(t_obs)
     systems, clock_idx = _str_codes(obs["gnss"])
     sv_xyz = np.column_stack([col(k) for k in ("x_sv_m", "y_sv_m", "z_sv_m")])
-    y = col("pseudorange_m") + col("clock_sv_m") - col("iono_m") - col("tropo_m")
+    y = col("pseudorange_m") + col("clock_sv_m")
+    y -= col("iono_m")
+    y -= col("tropo_m")
     var = pseudorange_variance_m2(obs, settings)
     xyz, clocks, ok, n_sats, resid = solve_epochs(times, epoch, clock_idx, len(systems), sv_xyz,
                                                   y, var, settings, x0)
