@@ -271,7 +271,7 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
     r = np.flatnonzero(keep & has_coef[cidx])
     if len(r):
         c, ep = cidx[r], epoch[r]
-        ab = coef[c].T
+        ab = np.take(coef.T, c, axis=1)                  # (8, rows), contiguous rows
         iono[r] = klobuchar_iono_m(ab[:4], ab[4:], geo_epoch[ep, 0], geo_epoch[ep, 1],
                                    np.radians(el[r]), np.radians(az[r]),
                                    df["time_gps_s"][r] - tow_offset[c], freq_iono[r])
