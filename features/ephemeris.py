@@ -207,7 +207,8 @@ def _record_params(tab, names=None) -> dict:
     out["n"] = np.sqrt(out["gm"] / out["a"] ** 3) + out["delta_n"]
     out["fes"] = out["frel"] * out["e"] * out["sqrt_a"]          # F e sqrt(A)
     if "omega0" in out:
-        out["sqrt_1me2"] = np.sqrt(1.0 - out["e"] * out["e"])
+        with np.errstate(invalid="ignore"):      # a damaged record (e >= 1): NaN states
+            out["sqrt_1me2"] = np.sqrt(1.0 - out["e"] * out["e"])
         out["ae"] = out["a"] * out["e"]
         out["we_toe"] = out["we"] * out["toe_sow"]
         # the node's rate in ECEF (GEO: in the inertial-like frame)
