@@ -11,13 +11,13 @@ clock already holds the relativistic term.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from .columns import str_array
 from .constants import (F_REL_BDS, F_REL_GAL, F_REL_GPS, GM_BDS, GM_GAL, GM_GPS,
                         OMEGA_E_BDS_RADPS, OMEGA_E_RADPS)
-from typing import TYPE_CHECKING
-
 from .glonass import glonass_clock_s, integrate_glonass
 
 if TYPE_CHECKING:      # the navigation reader screens its records with this module
