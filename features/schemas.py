@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .columns import Columns
+from .columns import Columns, distinct
 from .errors import SchemaError
 from .lazy import lazy_module
 
@@ -164,7 +164,7 @@ def _cast(a: np.ndarray, dtype: str) -> np.ndarray:
             return a
         if kind == "f" and np.isnan(a).any() or kind == "O" and any(v is None for v in a):
             raise TypeError("contains missing values")
-        vals = set(np.unique(a).tolist()) if kind in "iuf" else set(a.tolist())
+        vals = set(distinct(a).tolist()) if kind in "iuf" else set(a.tolist())
         if not vals <= {0, 1, True, False}:
             raise TypeError(f"values {sorted(map(str, vals))[:5]} are not boolean")
         return a.astype(bool)
