@@ -163,18 +163,26 @@ def sort_key(values: np.ndarray) -> np.ndarray:
 
 def _order_key(values: np.ndarray) -> np.ndarray:
     """:func:`sort_key`, with strings of up to 3 characters (satellite ids, systems) as
-    integers of the same order and equality: their code points (each below 2^21) packed,
-    first character highest (numpy orders ``U`` strings by code points, NUL-padded)."""
+    their :func:`string_keys` (integers of the same order and equality)."""
     a = sort_key(values)
-    if a.dtype.kind != "U" or a.ndim != 1 or not 0 < a.dtype.itemsize <= 12:
-        return a
-    width = a.dtype.itemsize // 4
-    points = np.ascontiguousarray(a).view(np.uint32).reshape(len(a), width)
-    key = points[:, 0].astype(np.int64)
-    for j in range(1, width):
-        key <<= 21
-        key |= points[:, j]
-    return key
+    if a.dtype.kind == "U" and a.ndim == 1:
+        keys = string_keys(a)
+        if keys is not None:
+            return keys
+    return a
+
+
+def string_keys(values) -> np.ndarray | None:
+    """int64 keys that order and compare as the strings ``values`` where they have at most
+    3 characters (satellite ids, system letters): their code points (each below 2^21), NUL
+    padded to 3 (numpy orders ``U`` strings so), packed first highest; None for longer
+    strings."""
+    a = str_array(values)
+    if a.dtype.itemsize // 4 > 3:
+        return None
+    u = np.ascontiguousarray(a, dtype="U3").view(np.uint32).reshape(len(a), 3)
+    u = u.astype(np.int64)
+    return (u[:, 0] << 42) | (u[:, 1] << 21) | u[:, 2]
 
 
 def _nondecreasing(cols: list[np.ndarray]) -> bool:
@@ -213,3 +221,47 @@ def distinct(values) -> np.ndarray:
     else:
         keep[1:] = a[1:] != a[:-1]
     return a[keep]
+
+
+def distinct_codes(values) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(values, return_inverse=True)``, in linear time for what the ingest path
+    numbers: numbers already in order (a file's epochs: no sort), and strings of up to 3
+    characters (satellite ids, system letters: numbered by their characters, mixed radix
+    over the characters present at each place, which is lexicographic order, and counted in
+    a table when it is small; else one sort of their :func:`string_keys`)."""
+    a = np.asarray(values)
+    if a.dtype.kind in "OU":
+        return _distinct_strings(str_array(a))
+    if a.dtype.kind in "iuf" and a.ndim == 1 and len(a) and bool((a[1:] >= a[:-1]).all()):
+        new = np.empty(len(a), dtype=bool)       # sorted (no NaN but maybe a lone one)
+        new[0] = True
+        np.not_equal(a[1:], a[:-1], out=new[1:])
+        return a[new], np.cumsum(new) - 1
+    return np.unique(a, return_inverse=True)
+
+
+def _distinct_strings(sv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`distinct_codes` of a ``U`` array."""
+    width = sv.dtype.itemsize // 4
+    if len(sv) and 0 < width <= 3:
+        u = np.ascontiguousarray(sv).view(np.uint32).reshape(len(sv), width)
+        chars = [u[:, i].astype(np.int64) for i in range(width)]
+        lo = [int(c.min()) for c in chars]
+        radix = [int(c.max()) - m + 1 for c, m in zip(chars, lo)]
+        size = int(np.prod(radix))
+        if size <= 1 << 16:
+            code = chars[0] - lo[0]
+            for i in range(1, width):
+                code = code * radix[i] + (chars[i] - lo[i])
+            rows = np.arange(len(sv))
+            first = np.full(size, len(sv))
+            first[code[::-1]] = rows[::-1]              # the first row of each code
+            slots = np.flatnonzero(first < len(sv))
+            rank = np.zeros(size, dtype=np.intp)
+            rank[slots] = np.arange(len(slots))
+            return sv[first[slots]], rank[code]
+    keys = string_keys(sv)
+    if keys is None:
+        return np.unique(sv, return_inverse=True)
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    return sv[first], inverse

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .columns import str_array
+from .columns import distinct_codes, str_array, string_keys
 from .constants import (F_REL_BDS, F_REL_GAL, F_REL_GPS, GM_BDS, GM_GAL, GM_GPS,
                         OMEGA_E_BDS_RADPS, OMEGA_E_RADPS)
 from .glonass import glonass_clock_s, integrate_glonass
@@ -32,7 +32,7 @@ MAX_AGE_S = {"G": 4 * 3600.0, "J": 4 * 3600.0, "C": 4 * 3600.0, "E": 4 * 3600.0,
 
 def _per_satellite(sv_ids, test) -> np.ndarray:
     """``test(str(sv))`` for each satellite id, evaluated once per distinct id."""
-    uniques, codes = distinct_ids(sv_ids)
+    uniques, codes = distinct_codes(sv_ids)
     if not len(uniques):
         return np.zeros(len(codes), dtype=bool)
     return np.array([test(str(s)) for s in uniques], dtype=bool)[codes]
@@ -41,48 +41,6 @@ def _per_satellite(sv_ids, test) -> np.ndarray:
 def is_bds_geo(sv_ids) -> np.ndarray:
     """True for BeiDou GEO satellites by PRN (C01-C05, C59-C63)."""
     return _per_satellite(sv_ids, lambda c: c[0] == "C" and int(c[1:]) in BDS_GEO_PRNS)
-
-
-def _sv_keys(sv_ids: np.ndarray) -> np.ndarray | None:
-    """int64 keys that order and compare as the ids (``U`` strings of at most 3 characters,
-    21 bits a character, NUL padded); None for longer ids."""
-    width = sv_ids.dtype.itemsize // 4
-    if width > 3:
-        return None
-    u = np.ascontiguousarray(sv_ids, dtype="U3").view(np.uint32).reshape(len(sv_ids), 3)
-    u = u.astype(np.int64)
-    return (u[:, 0] << 42) | (u[:, 1] << 21) | u[:, 2]
-
-
-def distinct_ids(sv_ids) -> tuple[np.ndarray, np.ndarray]:
-    """``np.unique(ids, return_inverse=True)`` of satellite ids or system letters, without
-    sorting strings: ``U`` ids of up to 3 characters are numbered by their characters (mixed
-    radix over the characters present at each place: lexicographic order) and counted in a
-    table when it is small; else one sort of int64 keys; longer ids through np.unique."""
-    sv = str_array(sv_ids)
-    width = sv.dtype.itemsize // 4
-    if len(sv) and 0 < width <= 3:
-        u = np.ascontiguousarray(sv).view(np.uint32).reshape(len(sv), width)
-        chars = [u[:, i].astype(np.int64) for i in range(width)]
-        lo = [int(c.min()) for c in chars]
-        radix = [int(c.max()) - m + 1 for c, m in zip(chars, lo)]
-        size = int(np.prod(radix))
-        if size <= 1 << 16:
-            code = chars[0] - lo[0]
-            for i in range(1, width):
-                code = code * radix[i] + (chars[i] - lo[i])
-            rows = np.arange(len(sv))
-            first = np.full(size, len(sv))
-            first[code[::-1]] = rows[::-1]              # the first row of each code
-            slots = np.flatnonzero(first < len(sv))
-            rank = np.zeros(size, dtype=np.intp)
-            rank[slots] = np.arange(len(slots))
-            return sv[first[slots]], rank[code]
-    keys = _sv_keys(sv)
-    if keys is None:
-        return np.unique(sv, return_inverse=True)
-    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
-    return sv[first], inverse
 
 
 def _first_char_is(sv_ids: np.ndarray, letter: str) -> np.ndarray:
@@ -100,7 +58,7 @@ def _is_glonass(sv_ids: np.ndarray) -> np.ndarray:
 def _codes(tab_sv: np.ndarray, q_sv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Integer codes of the records' and the queries' satellite ids, equal where the ids
     are (one sort of int64 keys; strings only where the ids are longer than 3 characters)."""
-    kt, kq = _sv_keys(tab_sv), _sv_keys(q_sv)
+    kt, kq = string_keys(tab_sv), string_keys(q_sv)
     if kt is None or kq is None:
         _, inv = np.unique(np.concatenate([tab_sv, q_sv]), return_inverse=True)
         return inv[:len(tab_sv)], inv[len(tab_sv):]
@@ -358,7 +316,7 @@ def _neighbour_pairs(sv: np.ndarray, toe: np.ndarray, window_s: float):
     run of the sorted records (a search with a second's margin), then tested exactly."""
     if not len(sv):
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    _, code = distinct_ids(sv)
+    _, code = distinct_codes(sv)
     if not np.isfinite(toe).all():
         return _neighbour_pairs_by_satellite(code, toe, window_s)
     order = np.lexsort((toe, code))

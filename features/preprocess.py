@@ -9,10 +9,10 @@ import bisect
 
 import numpy as np
 
-from .columns import Columns, str_array
+from .columns import Columns, distinct_codes, str_array
 from .constants import BAND_FREQUENCY_HZ, C_MPS, F_L1_HZ, GPS_BDS_OFFSET_S
 from .corrections import black_eisner_mapping, klobuchar_iono_m, saastamoinen_zenith_m
-from .ephemeris import SatelliteQueries, distinct_ids
+from .ephemeris import SatelliteQueries
 from .errors import InputFileError
 from .geometry import ecef_to_geodetic
 from .glonass import glonass_g1_hz
@@ -20,7 +20,7 @@ from .readers.rinex_nav import SUPPORTED, NavData
 from .readers.rinex_obs import RinexObs
 from .schemas import OBSERVATIONS
 from .timescales import gps_span_text
-from .wls import WlsSettings, solve_epochs
+from .wls import WlsSettings, pseudorange_variance_m2, solve_epochs
 
 
 
@@ -97,7 +97,7 @@ def carrier_frequency_hz(sv_ids: np.ndarray, codes: dict, nav: NavData) -> np.nd
     3 code, e.g. ``{"G": "C1C"}``; GLONASS G1 from the satellite's FDMA channel in ``nav``);
     NaN where unknown."""
     # once per distinct satellite, then per row
-    sv, idx = distinct_ids(sv_ids)
+    sv, idx = distinct_codes(sv_ids)
     return _carrier_frequency(sv, codes, nav)[idx]
 
 
@@ -138,15 +138,6 @@ def _elevation_azimuth(rx_epoch: np.ndarray, geo_epoch: np.ndarray, epoch: np.nd
     return el, az
 
 
-def _epochs(t: np.ndarray):
-    """``np.unique(t, return_inverse=True)``; without a sort where ``t`` is already
-    non-decreasing (a RINEX file's epochs)."""
-    if len(t) and (t[1:] >= t[:-1]).all() and t[0] == t[0]:      # sorted, no NaN
-        new = np.r_[True, t[1:] != t[:-1]]
-        return t[new], np.cumsum(new) - 1
-    return np.unique(t, return_inverse=True)
-
-
 def raise_uncovered(nav: NavData, t_rx: np.ndarray) -> None:
     """No observation has an ephemeris: an InputFileError naming the navigation files and
     both time spans (a navigation file of another day, typically)."""
@@ -174,7 +165,7 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
     report: dict = {}
     df = raw.data
     want = set(settings.constellations) if settings.constellations else set(SUPPORTED)
-    letters, letter_code = distinct_ids(df["gnss"])      # a few letters: isin on them
+    letters, letter_code = distinct_codes(df["gnss"])      # a few letters: isin on them
     keep = np.isin(letters, sorted(want & set(SUPPORTED)))[letter_code]
     _count(report, "unsupported_constellation", int((~keep).sum()))
     if not keep.all():
@@ -208,19 +199,20 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
     clock_sv_m = C_MPS * clk
     # satellites and systems as integer codes, once (the frequencies, the WLS clocks, the
     # ionosphere per system and the final order read them)
-    sv_distinct, sv_code = distinct_ids(df["sv_id"])
-    systems, cidx = distinct_ids(gnss)
+    sv_distinct, sv_code = distinct_codes(df["sv_id"])
+    systems, cidx = distinct_codes(gnss)
     freq = _carrier_frequency(sv_distinct, raw.header.get("codes", {}), nav)[sv_code]
     _count(report, "unknown_frequency_iono_at_l1", int((~np.isfinite(freq)).sum()))
     freq_iono = np.where(np.isfinite(freq), freq, F_L1_HZ)
 
     # first WLS (no atmosphere, no mask) for the receiver position of each epoch
-    times, epoch = _epochs(df["time_gps_s"].astype(np.float64, copy=False))
-    var = wls_settings.var_floor_m2 + wls_settings.var_scale_m2 * 10.0 ** (
-        -df["cn0_dbhz"] / 10.0)
+    times, epoch = distinct_codes(df["time_gps_s"].astype(np.float64, copy=False))
     x0 = raw.header.get("approx_xyz")
-    # geometry only needs metres-level positions: a plain (non-robust) pass is enough
-    first = WlsSettings(**{**wls_settings.__dict__, "robust": "none"})
+    # geometry only needs metres-level positions: a plain (non-robust) pass is enough, on
+    # the C/N0 model's variances
+    first = WlsSettings(**{**wls_settings.__dict__, "robust": "none",
+                           "use_source_variance": False})
+    var = pseudorange_variance_m2(df, first)
     wls_in = (epoch, cidx, pos, df["pseudorange_m"] + clock_sv_m, var)
     if len(epoch) and (epoch[1:] < epoch[:-1]).any():   # rows by epoch (a stable sort)
         order = np.argsort(epoch, kind="stable")

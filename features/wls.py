@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .columns import Columns, str_array
+from .columns import Columns, distinct_codes, str_array
 from .constants import C_MPS, OMEGA_E_RADPS
 from .geometry import ecef_to_enu
 from .quantiles import quantile
@@ -488,57 +488,6 @@ def _gauss_newton_rows(R, M, ro, so, col_clock, sv_xyz, y_m, w_obs, absent, star
         _return_memory(mem)
 
 
-def _float_codes(values: np.ndarray):
-    """``np.unique(values, return_inverse=True)`` of numbers, in linear time when they are
-    already sorted (and NaN-free)."""
-    v = np.asarray(values, dtype=np.float64)
-    if len(v) and np.all(v[1:] >= v[:-1]):
-        new = np.empty(len(v), dtype=bool)
-        new[0] = True
-        np.not_equal(v[1:], v[:-1], out=new[1:])
-        return v[new], np.cumsum(new) - 1
-    return np.unique(v, return_inverse=True)
-
-
-def _str_codes(values):
-    """``np.unique(values, return_inverse=True)`` of strings (as a ``U`` array), in linear time
-    when each character position holds few distinct characters (satellite ids, systems)."""
-    a = str_array(values)
-    n, width = len(a), a.dtype.itemsize // 4
-    if n == 0 or width == 0 or a.ndim != 1:
-        return np.unique(a, return_inverse=True)
-    chars = a.view(np.uint32).reshape(n, width)
-    key = None
-    span = 1
-    for j in range(width):       # order-preserving dense codes per position, mixed radix
-        c = chars[:, j]
-        lo, hi = int(c.min()), int(c.max())
-        if hi - lo > 4 * n + 1024:
-            return np.unique(a, return_inverse=True)
-        if hi == lo:             # one character here: its code is 0 for every row
-            continue
-        code = np.subtract(c, lo, dtype=np.intp)
-        seen = np.bincount(code, minlength=hi - lo + 1) > 0
-        rank = np.cumsum(seen) - 1
-        m = int(rank[-1]) + 1
-        span *= m
-        if span > 4 * n + 1024:
-            return np.unique(a, return_inverse=True)
-        code = rank[code]
-        if key is None:
-            key = code
-        else:
-            key *= m
-            key += code
-    if key is None:              # every row the same string
-        return a[:1].copy(), np.zeros(n, dtype=np.intp)
-    rank = np.cumsum(np.bincount(key, minlength=span) > 0) - 1
-    inv = rank[key]
-    first = np.empty(int(rank[-1]) + 1, dtype=np.intp)
-    first[inv] = np.arange(n)    # any row of each value: they are all the same string
-    return a[first], inv
-
-
 def windowed_rss(time_gps_s: np.ndarray, sv_id: np.ndarray, residual_m: np.ndarray,
                  window: int) -> np.ndarray:
     """Causal windowed root-sum-square of each satellite's residuals, m.
@@ -548,13 +497,13 @@ def windowed_rss(time_gps_s: np.ndarray, sv_id: np.ndarray, residual_m: np.ndarr
     times in ``time_gps_s``; a missing residual (satellite not tracked, epoch not solved)
     contributes nothing. NaN where the current residual is NaN.
     """
-    t_codes, t_idx = _float_codes(time_gps_s)
+    t_codes, t_idx = distinct_codes(np.asarray(time_gps_s, dtype=np.float64))
     return _windowed_rss_coded(len(t_codes), t_idx, sv_id, residual_m, window)
 
 
 def _windowed_rss_coded(n_times: int, t_idx: np.ndarray, sv_id, residual_m, window: int):
     """:func:`windowed_rss` with the times given as codes ``t_idx`` into ``n_times`` epochs."""
-    s_codes, s_idx = _str_codes(sv_id)
+    s_codes, s_idx = distinct_codes(str_array(sv_id))
     n_sv = len(s_codes)
     r = np.asarray(residual_m, dtype=np.float64)
     fin = np.isfinite(r)
@@ -601,8 +550,8 @@ def solve_wls(observations, settings: WlsSettings = WlsSettings(), x0=None):
         obs = observations.sorted_by("time_gps_s", "sv_id")
     col = lambda k: np.asarray(obs[k], dtype=np.float64)  # noqa: E731
     t_obs = col("time_gps_s")
-    times, epoch = _float_codes(t_obs)
-    systems, clock_idx = _str_codes(obs["gnss"])
+    times, epoch = distinct_codes(t_obs)
+    systems, clock_idx = distinct_codes(str_array(obs["gnss"]))
     sv_xyz = np.column_stack([col(k) for k in ("x_sv_m", "y_sv_m", "z_sv_m")])
     y = col("pseudorange_m") + col("clock_sv_m")
     y -= col("iono_m")

@@ -10,7 +10,8 @@ import pyarrow as pa
 import pytest
 
 from gnss_outliers.features import schemas as S
-from gnss_outliers.features.columns import Columns, distinct, rows_where, str_array
+from gnss_outliers.features.columns import (Columns, distinct, distinct_codes, rows_where,
+                                            str_array, string_keys)
 from gnss_outliers.features.errors import SchemaError
 from gnss_outliers.features.preprocess import running_median
 from gnss_outliers.features.tables import arrow_table, read_table, write_table
@@ -171,3 +172,32 @@ def test_distinct_is_numpy_unique(values):
     got, want = distinct(values), np.unique(values)
     assert got.dtype == want.dtype
     np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("values", [
+    np.array(["G02", "C01", "G02", "E11", "G2", "C01", ""]), np.array(["G", "C", "G", "E"]),
+    np.array(["C11", "G02", "G10"], dtype=object), np.array([], dtype=str),
+    np.array(["\u00e9a", "ab", "\u4e2d", "ab"])])
+def test_string_codes_are_those_of_np_unique(values):
+    want, want_inv = np.unique(values.astype(str), return_inverse=True)
+    got, got_inv = distinct_codes(values)
+    assert got.tolist() == want.tolist()
+    np.testing.assert_array_equal(got_inv, want_inv.ravel())
+
+
+@pytest.mark.parametrize("values", [np.array([0.0, 0.0, 1.0, 2.5, 2.5]),
+                                    np.array([2.0, 1.0, 2.0, np.nan, np.nan]),
+                                    np.array([1.0, np.nan]), np.array([], dtype=float)])
+def test_time_codes_are_those_of_np_unique(values):
+    want, want_inv = np.unique(values, return_inverse=True)
+    got, got_inv = distinct_codes(values)
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(got_inv, want_inv.ravel())
+
+
+def test_string_keys_order_and_compare_as_the_strings():
+    ids = np.array(["G02", "C01", "G2", "", "E11", "G02", "R", "\u4e2dA"])
+    keys = string_keys(ids)
+    assert [ids[i] for i in np.argsort(keys, kind="stable")] == sorted(ids.tolist())
+    assert ((keys[:, None] == keys[None, :]) == (ids[:, None] == ids[None, :])).all()
+    assert string_keys(np.array(["G012"])) is None

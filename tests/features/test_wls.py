@@ -225,29 +225,6 @@ def test_solver_matches_full_batch_gauss_newton(drive_arrays, settings, start):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-3, equal_nan=True)
 
 
-@pytest.mark.parametrize("values", [
-    np.array(["G02", "C01", "G02", "E11", "G2", "C01", ""]), np.array(["G", "C", "G", "E"]),
-    np.array(["C11", "G02", "G10"], dtype=object), np.array([], dtype=str),
-    np.array(["\u00e9a", "ab", "\u4e2d", "ab"])])
-def test_string_codes_are_those_of_np_unique(values):
-    from gnss_outliers.features.wls import _str_codes
-    want, want_inv = np.unique(values.astype(str), return_inverse=True)
-    got, got_inv = _str_codes(values)
-    assert got.tolist() == want.tolist()
-    np.testing.assert_array_equal(got_inv, want_inv.ravel())
-
-
-@pytest.mark.parametrize("values", [np.array([0.0, 0.0, 1.0, 2.5, 2.5]),
-                                    np.array([2.0, 1.0, 2.0, np.nan, np.nan]),
-                                    np.array([1.0, np.nan]), np.array([], dtype=float)])
-def test_time_codes_are_those_of_np_unique(values):
-    from gnss_outliers.features.wls import _float_codes
-    want, want_inv = np.unique(values, return_inverse=True)
-    got, got_inv = _float_codes(values)
-    np.testing.assert_array_equal(got, want)
-    np.testing.assert_array_equal(got_inv, want_inv.ravel())
-
-
 def test_sorted_columns_input_is_copied_not_shared(rng):
     """Observations already in (time, sv_id) order skip the sort but still come back as a
     new table over copied columns; the input is left as it was."""
