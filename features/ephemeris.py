@@ -646,13 +646,6 @@ def _neighbour_toes(tab, max_age_s):
     return prev, nxt, age
 
 
-def _kepler_satellite_states(eph: NavData, rows: np.ndarray, tt: np.ndarray,
-                             what: str = "velocity"):
-    """(positions or None, velocities or None, clocks) of the records ``rows`` at ``tt``
-    (:func:`_kepler`)."""
-    return _kepler(_record_params(eph.kepler_records), rows, tt, what)
-
-
 def _glonass_clocks(eph: NavData, rows: np.ndarray, tt: np.ndarray):
     g = eph.glonass_records
     dt = tt - g["toe_gps_s"].astype(np.float64)[rows]
