@@ -225,31 +225,6 @@ for _ch in b"0123456789 -.":
     _ALLOWED[_ch] = True
 
 
-_POW10 = 10 ** np.arange(9, -1, -1, dtype=np.int64)
-
-
-def _f14_3_values(sub: np.ndarray, blank: np.ndarray) -> np.ndarray | None:
-    """F14.3 fields (n, 14) of the form ``[blanks][-]digits.ddd`` (or blank) as float64,
-    from their digits: the integer of all digits (under 2**53) over 1000, correctly rounded,
-    which is what parsing the text gives; None when a field has another form (the caller's
-    text parser then reports it)."""
-    head = sub[:, :10]
-    digit = (head >= 48) & (head <= 57)
-    minus = head == 45
-    if not (digit | minus | (head == 32)).all() or (minus.sum(axis=1) > 1).any():
-        return None
-    # no digit before the sign: the sign is at the first non-blank place, or absent
-    first_digit = np.where(digit.any(axis=1), digit.argmax(axis=1), 10)
-    if (minus.any(axis=1) & (minus.argmax(axis=1) > first_digit)).any():
-        return None
-    units = np.where(digit, head - 48, 0).astype(np.int64) @ _POW10
-    frac = (sub[:, 11:14].astype(np.int64) - 48) @ np.array([100, 10, 1], np.int64)
-    value = (units * 1000 + frac) / 1000.0
-    value = np.where(minus.any(axis=1), -value, value)
-    value[blank] = np.nan
-    return value
-
-
 # Byte classes of the vectorised parsers: a field's class string names its layout, and a
 # base-5 number of it (exact in float64 up to 22 bytes) tells the accepted layouts apart.
 _DIG, _BLANK, _MINUS, _POINT = 1, 2, 3, 4        # any other byte: 0
@@ -333,7 +308,7 @@ def _fields_to_float(mat: np.ndarray, start: int, line_no: np.ndarray, path, cod
         raise InputFileError(path, f"garbled {code} value (blank inside the number) "
                                    f"'{sub[k].tobytes().decode('ascii', 'replace')}'",
                              line=int(line_no[k]), field=code)
-    fast = _f14_3_values(sub, blank)
+    fast = _f14_3_fast(sub)
     if fast is not None:
         return fast
     sub[blank] = np.frombuffer(b"           nan", dtype=np.uint8)
