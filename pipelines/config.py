@@ -23,8 +23,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Sequence
 
-import yaml
-
 from gnss_outliers.estimation import registry
 from gnss_outliers.features.errors import ArtifactError
 from gnss_outliers.features.feature_sets import DEFAULT_FEATURE_SET, FEATURE_SETS
@@ -35,6 +33,7 @@ from gnss_outliers.models.registry import DEFAULT_MODEL, MODEL_KINDS
 from .errors import ConfigError
 from .settings_base import (Field, StrictSettings, ValidationError, field_validator,
                             model_validator)
+from .yaml_documents import YamlSyntaxError, parse_yaml
 
 # a model reference in a config is parsed (and a pretrained name checked) when one is given:
 # validating a config stays free of numpy (tests/pipelines/test_config.py)
@@ -55,9 +54,6 @@ DEFAULT_WORKSPACE = "artifacts"
 CHECKOUT_DATA_DIR = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 CONSTELLATIONS = ("G", "R", "E", "C", "J")
-#: libyaml's safe loader where PyYAML was built with it (the same documents and marks, about
-#: ten times faster than the pure-Python one on the catalog): part of every command's start-up
-YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 
 def _check_model_refs(refs):
@@ -573,11 +569,10 @@ def load_yaml(ref: str | Path) -> tuple[dict, str]:
     """The mapping a YAML config holds and its label (see :func:`config_source`)."""
     text, label = config_source(ref)
     try:
-        raw = yaml.load(text, Loader=YAML_LOADER)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" line {mark.line + 1}" if mark else ""
-        raise ConfigError(f"{label}{where}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+        raw = parse_yaml(text)
+    except YamlSyntaxError as exc:
+        where = f" line {exc.line}" if exc.line else ""
+        raise ConfigError(f"{label}{where}: not valid YAML ({exc.problem})") from None
     if not isinstance(raw, dict):
         raise ConfigError(f"{label}: top level must be a mapping, got {type(raw).__name__}")
     return raw, label

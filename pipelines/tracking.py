@@ -21,6 +21,8 @@ from pathlib import Path
 
 from gnss_outliers.features.lazy import lazy_module
 
+from .user_cache import user_cache_dir
+
 # used only where a new workspace's store is made (the template database)
 sqlite3 = lazy_module("sqlite3")
 
@@ -40,16 +42,10 @@ _STORES_SET_HERE: set[str] = set()
 SQLITE_PREFIX = "sqlite:///"
 
 
-def store_cache_dir() -> Path:
-    """Where the empty store template lives: ``$XDG_CACHE_HOME/gnss-outliers`` (else
-    ``~/.cache/gnss-outliers``)."""
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "gnss-outliers"
-
-
 def empty_store_template() -> Path:
     """An empty SQLite store migrated to this MLflow version's schema, made once (atomically:
     parallel first calls each write their own and the last rename wins)."""
-    cache = store_cache_dir()
+    cache = user_cache_dir()
     path = cache / f"mlflow-{mlflow.__version__}-empty.db"
     if path.is_file():
         return path

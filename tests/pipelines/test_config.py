@@ -3,7 +3,6 @@
 from pathlib import Path
 
 import pytest
-import yaml
 
 from gnss_outliers.features.readers import READERS
 from gnss_outliers.pipelines import config as config_module
@@ -276,12 +275,3 @@ def test_time_span_cuts_the_drive_at_ingest(tmp_path):
     assert part["time_gps_s"].between(t[10], t[39]).all()
     assert res.summary["epochs_outside_time_span"] == 30 and res.summary["epochs"] == 30
     assert res.table("wls", S.WLS)["time_gps_s"].between(t[10], t[39]).all()
-
-
-def test_configs_load_with_libyaml_where_pyyaml_has_it():
-    """Every command reads the catalog and a config: with libyaml the C loader, which gives
-    the same documents as the pure-Python one (start-up, docs/benchmarks.md)."""
-    if yaml.__with_libyaml__:
-        assert config_module.YAML_LOADER is yaml.CSafeLoader
-    text = config_module.config_source(config_module.CATALOG_FILE)[0]
-    assert yaml.load(text, Loader=config_module.YAML_LOADER) == yaml.safe_load(text)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import ast
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -68,15 +69,15 @@ def test_import_budget_per_command(command):
     assert out["cpu_s"] <= budget, (command, out["cpu_s"])
 
 
-def run_command(argv: list[str]) -> dict:
-    """``gnss-outliers ARGV`` in a fresh interpreter: {'rc', 'modules' loaded after it}; the
-    command must succeed."""
+def run_command(argv: list[str], env: dict | None = None) -> dict:
+    """``gnss-outliers ARGV`` in a fresh interpreter (``env`` added to the environment):
+    {'rc', 'modules' loaded after it}; the command must succeed."""
     code = ("import json, sys\n"
             "from gnss_outliers.pipelines.cli import main\n"
             f"rc = main({argv!r})\n"
             "print(json.dumps({'rc': rc, 'modules': sorted(sys.modules)}))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       timeout=300)
+                       timeout=300, env={**os.environ, **(env or {})})
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["rc"] == 0, r.stderr[-2000:]
     return out
@@ -105,12 +106,17 @@ def test_a_whole_rinex_ingest_loads_no_pandas(data_dir, tmp_path):
     and writes its tables without pandas (``features.columns``) and validates its config
     without pydantic (``pipelines.settings_base``): about 0.3 s of start-up. Nor numpy's
     masked arrays and string functions, which a plain ``np.unique`` / ``np.percentile`` or
-    ``np.char`` would load (16-24 ms), nor psutil, which only the stop path needs."""
-    out = run_command(["ingest", "--dataset", "urbannav_hk_tst", "--data-dir", str(data_dir),
-                       "--workspace", str(tmp_path / "ws")])
-    assert loaded(out["modules"], ("pandas", "pydantic", "numpy.ma", "numpy.char", "psutil")
+    ``np.char`` would load (16-24 ms), nor psutil, which only the stop path needs. Nor, once
+    the catalog has been parsed (``pipelines/yaml_documents.py``), PyYAML."""
+    argv = ["ingest", "--dataset", "urbannav_hk_tst", "--data-dir", str(data_dir),
+            "--workspace", str(tmp_path / "ws"), "--force"]
+    env = {"XDG_CACHE_HOME": str(tmp_path / "cache")}
+    first = run_command(argv, env)
+    assert loaded(first["modules"], ("pandas", "pydantic", "numpy.ma", "numpy.char", "psutil")
                   + TRAINING_STACK) == []
+    assert "yaml" in first["modules"]  # a new cache: the catalog is parsed
     assert list((tmp_path / "ws").rglob("observations.parquet"))
+    assert loaded(run_command(argv, env)["modules"], ("yaml", "pandas")) == []
 
 
 def test_no_project_import_hides_inside_a_function():
