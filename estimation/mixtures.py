@@ -49,7 +49,7 @@ import numpy as np
 
 from . import kernels as K
 from .kernels import tuning_constant
-from .mpma import mpma_mean
+from .mpma import mpma_mean, mpma_variance
 from .noise_models import EpochContext, FactorNoise, Kernel, PseudorangeNoise, Switch
 from .registry import ONE_SIDED_KERNEL
 from .shared_mixture import SharedMixture, SharedMixtureSettings
@@ -464,6 +464,7 @@ class MHGMMNoise(WindowedMixtures):
         mu = np.zeros(n)
         precs = np.ones(n)
         with_component = np.zeros(n, bool)
+        m2 = np.full(n, _D1_THRESHOLD)
         if residual_m is not None:
             res = np.asarray(residual_m, dtype=float)
             k = np.argmax(w, axis=1)
@@ -479,11 +480,18 @@ class MHGMMNoise(WindowedMixtures):
                 d[ok], mu[ok] = self.hypotheses(res[ok], m[i, k][ok], precs[ok],
                                                 self.motion_delta_m)
             with_component = ok
+            if self.mpma:
+                # d = 1 rows: the MAP shift at its fixed point, N(μ_k, Λ_k⁻¹ + Σ̃) (mpma.py),
+                # and the paper's test m² = Λ_k (ε − μ*)² < 2 ln 2 said in its whitening
+                var = mpma_variance(1.0 / precs, self.motion_delta_m)
+                m2 = _D1_THRESHOLD * var * precs
+                mu = np.where(ok, m[i, k], mu)
+                precs = 1.0 / var
         sd = 1.0 / np.sqrt(precs)
         out = []
         for j in range(n):
             g = self.guard(sigma[j])
-            sw = (Switch(float(mu[j]), float(sd[j]), _D1_THRESHOLD, g.sigma_m, g.kernel)
+            sw = (Switch(float(mu[j]), float(sd[j]), float(m2[j]), g.sigma_m, g.kernel)
                   if with_component[j] else None)
             if d[j] == 1:
                 out.append(FactorNoise(float(sd[j]), float(mu[j]), Kernel(), 1, switch=sw))

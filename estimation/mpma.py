@@ -5,6 +5,16 @@ by Δμ ~ N(0, Σ̃) since the window was fitted, Σ̃ = Δr²/9 (so that |Δμ|
 probability, Δr the distance driven since the previous epoch). The MAP shift minimises
 L(Δμ) = Λ_k (ε − μ_k − Δμ)² + Δμ² / Σ̃, whose closed form is
 Δμ = Λ_k Σ̃ (ε − μ_k) / (1 + Λ_k Σ̃).
+
+The shift depends on the residual, so a factor built with it is right only at the estimate
+whose residual it was computed at. Re-computed at each new estimate until nothing moves, the
+factor Λ_k (ε − μ_k − Δμ)² has its minimum where Λ_k (ε − μ_k) / (1 + Λ_k Σ̃) balances the
+other factors, which is the minimum of the Gaussian N(μ_k, Λ_k⁻¹ + Σ̃) of the unshifted mean:
+the MAP shift at its fixed point is Δμ marginalised (:func:`mpma_variance`). The noise model
+builds that factor, so a solver that stops re-choosing after a few rounds (or when the
+hypotheses stop changing, while the shift still would) never leaves the shift at the
+residual of the prediction; the paper's hypothesis test is unchanged
+(``MHGMMNoise``: m² = Λ_k (ε − μ_k − Δμ)², i.e. Λ_k (ε − μ_k)² / (1 + Λ_k Σ̃)²).
 """
 
 from __future__ import annotations
@@ -38,3 +48,8 @@ def mpma_mean(residual_m, mean_m, precision, motion_delta_m) -> np.ndarray:
     """The augmented mean μ* = μ_k + Δμ (m)."""
     return np.asarray(mean_m, dtype=float) + mpma_shift(residual_m, mean_m, precision,
                                                         motion_delta_m)
+
+
+def mpma_variance(variance_m2, motion_delta_m) -> np.ndarray:
+    """The variance (m²) of the MAP-shifted mode at its fixed point: Λ_k⁻¹ + Σ̃."""
+    return np.asarray(variance_m2, dtype=float) + motion_variance(motion_delta_m)

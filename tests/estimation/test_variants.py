@@ -106,20 +106,26 @@ def test_mhgmm_mpma_shift_follows_motion(rng):
     assert plain.factor_noise(C(["G01"], [3.0]), np.array([eps]))[0].hypothesis == 0
     f = mp.factor_noise(C(["G01"], [3.0]), np.array([eps]))[0]
     s = mp.motion_delta_m ** 2 / 9
-    want = mu + lam * s * (eps - mu) / (1 + lam * s)
     assert mp.motion_delta_m == 6.0
     # by hand: lam*S = lam*4; m^2 = 4 / (1 + 4 lam)^2 < 2 ln 2 for lam > 0.1
     assert lam > 0.1
-    assert f.hypothesis == 1 and f.shift_m == pytest.approx(want)
+    # d = 1 with the MAP shift at its fixed point: the unshifted mode widened by S
+    # (mpma.py), and the window solver's re-decision says the paper's test in its whitening
+    assert f.hypothesis == 1 and f.shift_m == pytest.approx(mu)
+    assert f.sigma_m == pytest.approx(math.sqrt(1 / lam + s))
+    m2 = (eps - mu) ** 2 / (1 / lam + s)
+    paper = lam * (eps - mu - lam * s * (eps - mu) / (1 + lam * s)) ** 2
+    assert (m2 < f.switch.m2) == (paper < 2 * math.log(2)) and f.switch.shift_m == f.shift_m
+    assert f.switch.m2 == pytest.approx(2 * math.log(2) * (1 + lam * s))
     # the predicted motion of the current epoch, when given, replaces the observed one
     f0 = mp.factor_noise(C(["G01"], [3.0], 0.0), np.array([eps]))[0]
     assert mp.motion_delta_m == 0.0 and f0.hypothesis == 0  # no motion: no shift
     f3 = mp.factor_noise(C(["G01"], [3.0], 3.0), np.array([eps]))[0]
     s3 = 1.0  # 3^2 / 9
-    assert f3.shift_m == pytest.approx(mu + lam * s3 * (eps - mu) / (1 + lam * s3))
+    assert f3.sigma_m == pytest.approx(math.sqrt(1 / lam + s3))
     # a chain's first epoch (no motion) keeps the last one
     again = mp.factor_noise(C(["G01"], [3.0]), np.array([eps]))[0]
-    assert again.shift_m == pytest.approx(f3.shift_m)
+    assert again.sigma_m == pytest.approx(f3.sigma_m)
 
 
 def _toy_solve(nm, z, sig, rounds=6):
