@@ -444,54 +444,54 @@ class MHGMMNoise(WindowedMixtures):
         self.name = "mhgmm_mpma" if self.mpma else "mhgmm"
         super().__init__(**kw)
 
-    def hypotheses(self, residual_m: np.ndarray, means: np.ndarray, precisions: np.ndarray,
-                   motion_delta_m: float) -> tuple[np.ndarray, np.ndarray]:
-        """(d, μ*) for residuals against the selected components (vectorised)."""
-        eps = np.asarray(residual_m, dtype=float)
-        mu = (mpma_mean(eps, means, precisions, motion_delta_m) if self.mpma
-              else np.asarray(means, dtype=float))
-        m2 = precisions * (eps - mu) ** 2
-        return (m2 < _D1_THRESHOLD).astype(int), mu
-
-    def factor_noise(self, ctx: EpochContext, residual_m: np.ndarray | None
-                     ) -> list[FactorNoise]:
+    def inlier_hypothesis(self, ctx: EpochContext, residual_m: np.ndarray | None):
+        """The d = 1 hypothesis of each pseudorange of ``ctx``: (ok, mean μ (m), variance
+        (m²), m², the paper's squared distance Λ_k (ε − μ*)², and ratio, the inlier's
+        variance times Λ_k), ok False where no component is fitted yet or no residual is
+        given. Λ_k is the selected component's precision, its variance floored by
+        ``sigma_floor``; μ* its mean, with MPMA shifted by the MAP Δμ at ε. With MPMA the
+        inlier is the MAP shift at its fixed point, N(μ_k, Λ_k⁻¹ + Σ̃) (``mpma.py``), so its
+        own squared whitened residual is m² · ratio; without, N(μ_k, Λ_k⁻¹) and ratio 1."""
         if ctx.motion_delta_m is not None and np.isfinite(ctx.motion_delta_m):
             self.motion_delta_m = float(ctx.motion_delta_m)
         sigma = np.asarray(ctx.sigma_m, dtype=float)
         n = ctx.n
         ready, w, m, v = self.components(ctx)
-        d = np.zeros(n, dtype=int)
-        mu = np.zeros(n)
-        precs = np.ones(n)
-        with_component = np.zeros(n, bool)
-        m2 = np.full(n, _D1_THRESHOLD)
-        if residual_m is not None:
-            res = np.asarray(residual_m, dtype=float)
-            k = np.argmax(w, axis=1)
-            if self.component == "max_likelihood":
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    lp = np.log(w) - 0.5 * np.log(v) - 0.5 * (res[:, None] - m) ** 2 / v
-                fin = np.isfinite(res)
-                k = np.where(fin, np.argmax(np.where(np.isnan(lp), -np.inf, lp), axis=1), k)
-            i = np.arange(n)
-            precs = 1.0 / self._floored_var(v[i, k], sigma)
-            ok = ready & np.isfinite(res)
-            if ok.any():
-                d[ok], mu[ok] = self.hypotheses(res[ok], m[i, k][ok], precs[ok],
-                                                self.motion_delta_m)
-            with_component = ok
-            if self.mpma:
-                # d = 1 rows: the MAP shift at its fixed point, N(μ_k, Λ_k⁻¹ + Σ̃) (mpma.py),
-                # and the paper's test m² = Λ_k (ε − μ*)² < 2 ln 2 said in its whitening
-                var = mpma_variance(1.0 / precs, self.motion_delta_m)
-                m2 = _D1_THRESHOLD * var * precs
-                mu = np.where(ok, m[i, k], mu)
-                precs = 1.0 / var
-        sd = 1.0 / np.sqrt(precs)
+        mu, var, ratio = np.zeros(n), sigma ** 2, np.ones(n)
+        m2 = np.full(n, np.inf)
+        if residual_m is None:
+            return np.zeros(n, bool), mu, var, m2, ratio
+        res = np.asarray(residual_m, dtype=float)
+        k = np.argmax(w, axis=1)
+        if self.component == "max_likelihood":
+            with np.errstate(divide="ignore", invalid="ignore"):
+                lp = np.log(w) - 0.5 * np.log(v) - 0.5 * (res[:, None] - m) ** 2 / v
+            fin = np.isfinite(res)
+            k = np.where(fin, np.argmax(np.where(np.isnan(lp), -np.inf, lp), axis=1), k)
+        i = np.arange(n)
+        ok = ready & np.isfinite(res)
+        var_k = self._floored_var(v[i, k], sigma)
+        mu = np.where(ok, m[i, k], 0.0)
+        shifted = (mpma_mean(res, mu, 1.0 / var_k, self.motion_delta_m) if self.mpma
+                   else mu)
+        m2 = np.where(ok, (res - shifted) ** 2 / var_k, np.inf)
+        var = np.where(ok, mpma_variance(var_k, self.motion_delta_m) if self.mpma else var_k,
+                       var)
+        ratio = np.where(ok, var / var_k, 1.0)
+        return ok, mu, var, m2, ratio
+
+    def factor_noise(self, ctx: EpochContext, residual_m: np.ndarray | None
+                     ) -> list[FactorNoise]:
+        sigma = np.asarray(ctx.sigma_m, dtype=float)
+        n = ctx.n
+        with_component, mu, var, m2, ratio = self.inlier_hypothesis(ctx, residual_m)
+        d = (with_component & (m2 < _D1_THRESHOLD)).astype(int)
+        sd = np.sqrt(var)
+        switch_m2 = _D1_THRESHOLD * ratio  # the same test in the inlier's own whitening
         out = []
         for j in range(n):
             g = self.guard(sigma[j])
-            sw = (Switch(float(mu[j]), float(sd[j]), float(m2[j]), g.sigma_m, g.kernel)
+            sw = (Switch(float(mu[j]), float(sd[j]), float(switch_m2[j]), g.sigma_m, g.kernel)
                   if with_component[j] else None)
             if d[j] == 1:
                 out.append(FactorNoise(float(sd[j]), float(mu[j]), Kernel(), 1, switch=sw))

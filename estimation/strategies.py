@@ -44,7 +44,7 @@ from gnss_outliers.features.errors import MissingDataError
 
 from .kernels import tuning_constant
 from .mixtures import MHGMMNoise, WindowedMixtures
-from .mpma import mpma_mean
+from .mpma import mpma_mean, mpma_variance
 from .noise_models import EpochContext, FactorNoise, Kernel, PseudorangeNoise
 from .registry import STRATEGIES, STRATEGY_NAMES, load
 from .sigma import pseudorange_sigma
@@ -256,8 +256,10 @@ class PriorNoise(PseudorangeNoise):
 
     Two hypotheses per pseudorange, as in the paper's MH-GMM: d = 0 (outlier) takes the base
     model's noise when the base is itself robust, else a Cauchy kernel at 95 %
-    efficiency; d = 1 (inlier) a Gaussian: for an MH-GMM base its selected mixture component
-    (mean μ*, precision Λ), otherwise the a-priori σ with μ* = 0. With m² = Λ(ε − μ*)² the
+    efficiency; d = 1 (inlier) a Gaussian: for a mixture base its dominant component (mean
+    μ_k, precision Λ; with MPMA μ* = μ_k + Δμ in the test and the shift's fixed point
+    N(μ_k, Λ⁻¹ + Σ̃) as the factor, ``mpma.py``), otherwise the a-priori σ with μ* = 0.
+    With m² = Λ(ε − μ*)² the
     pseudo-likelihoods are p(ε|d=0) ∝ 1 − exp(−m²/2), p(ε|d=1) ∝ exp(−m²/2); with the
     prior P(d = 0) = p_nlos the posterior picks d = 1 exactly when
 
@@ -297,24 +299,31 @@ class PriorNoise(PseudorangeNoise):
 
     # -- the PseudorangeNoise contract
     def _inlier_components(self, ctx: EpochContext, residual_m):
+        """(μ, variance (m²), m²) of each pseudorange's inlier Gaussian and the squared
+        distance its hypothesis test reads (inf without a residual): the base's dominant
+        component (none yet: the a-priori σ, μ = 0); with MPMA the test at the MAP-shifted
+        mean and the Gaussian the shift's fixed point, N(μ_k, Λ_k⁻¹ + Σ̃) (``mpma.py``)."""
         n = ctx.n
         sigma = np.asarray(ctx.sigma_m, float)
         mu = np.zeros(n)
-        prec = 1.0 / sigma ** 2
-        if not isinstance(self.base, WindowedMixtures):
-            return mu, prec
-        # the base's mixture of each pseudorange (none yet: the a-priori Gaussian)
-        ready, w, means, var = self.base.components(ctx)
-        k = np.argmax(w, axis=1)
-        i = np.arange(n)
-        mu = np.where(ready, means[i, k], 0.0)
-        prec = np.where(ready, 1.0 / var[i, k], prec)
-        if isinstance(self.base, MHGMMNoise) and self.base.mpma and residual_m is not None:
-            res = np.asarray(residual_m, dtype=float)
-            ok = ready & np.isfinite(res)
-            if ok.any():
-                mu[ok] = mpma_mean(res[ok], mu[ok], prec[ok], self.base.motion_delta_m)
-        return mu, prec
+        var = sigma ** 2
+        if isinstance(self.base, WindowedMixtures):
+            ready, w, means, v = self.base.components(ctx)
+            k = np.argmax(w, axis=1)
+            i = np.arange(n)
+            mu = np.where(ready, means[i, k], 0.0)
+            var = np.where(ready, v[i, k], var)
+        if residual_m is None:
+            return mu, var, np.full(n, np.inf)
+        res = np.asarray(residual_m, dtype=float)
+        shifted = mu
+        if isinstance(self.base, MHGMMNoise) and self.base.mpma:
+            shifted = mpma_mean(res, mu, 1.0 / var, self.base.motion_delta_m)
+            m2 = (res - shifted) ** 2 / var
+            var = mpma_variance(var, self.base.motion_delta_m)
+        else:
+            m2 = (res - mu) ** 2 / var
+        return mu, var, np.where(np.isfinite(m2), m2, np.inf)
 
     def _outlier_noise(self, ctx: EpochContext, residual_m) -> list[FactorNoise]:
         sigma = np.asarray(ctx.sigma_m, float)
@@ -329,20 +338,18 @@ class PriorNoise(PseudorangeNoise):
     def factor_noise(self, ctx: EpochContext, residual_m: np.ndarray | None
                      ) -> list[FactorNoise]:
         p = self.priors(ctx)
-        mu, prec = self._inlier_components(ctx, residual_m)
-        ready = np.isfinite(mu) & np.isfinite(prec)
+        mu, var, m2 = self._inlier_components(ctx, residual_m)
+        ready = np.isfinite(mu) & np.isfinite(var)
         if residual_m is None:
             # no residual yet: choose by the prior alone
             d = (ready & (p < 0.5)).astype(int)
         else:
-            res = np.asarray(residual_m, dtype=float)
-            m2 = np.where(ready & np.isfinite(res), prec * (res - np.nan_to_num(mu)) ** 2, np.inf)
-            d = (m2 < -2.0 * np.log(p)).astype(int)
+            d = (ready & (m2 < -2.0 * np.log(p))).astype(int)
         outlier = self._outlier_noise(ctx, residual_m)
         out = []
         for i in range(ctx.n):
             if d[i] == 1:
-                out.append(FactorNoise(1.0 / math.sqrt(prec[i]), float(mu[i]), Kernel(), 1))
+                out.append(FactorNoise(math.sqrt(var[i]), float(mu[i]), Kernel(), 1))
             else:
                 out.append(outlier[i])
         return out

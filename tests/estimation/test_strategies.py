@@ -12,6 +12,7 @@ import pytest
 from gnss_outliers.estimation.evaluation import summarize
 from gnss_outliers.estimation.kernels import tuning_constant
 from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
+from gnss_outliers.estimation.mpma import mpma_mean
 from gnss_outliers.estimation.noise_models import EpochContext
 from gnss_outliers.estimation.sigma import pseudorange_sigma
 from gnss_outliers.estimation.strategies import (PRIOR_COLUMN, PriorNoise, StrategySettings,
@@ -90,6 +91,28 @@ def test_prior_rule_reduces_to_mhgmm_threshold_at_one_half():
     c = tuning_constant("cauchy", 95)
     assert out.hypothesis == 0
     assert out.noise.loss(100.0) == pytest.approx(c * c / 2 * math.log(1 + 100 / (c * c)))
+
+
+def test_prior_over_mpma_tests_the_shifted_mean_and_weighs_the_fixed_point():
+    """Over ``mhgmm_mpma`` the prior strategy's inlier is the base's dominant component at
+    the MAP shift's fixed point, N(mu_k, 1/Lambda_k + S) (mpma.py), tested at the shifted
+    mean, as the bare variant does."""
+    base = make_noise("mhgmm_mpma", tied=False, sigma_floor=0.0)
+    rng = np.random.default_rng(7)
+    for _ in range(30):
+        r = rng.normal(25.0, 5.0) if rng.random() < 0.3 else rng.normal(1.0, 1.0)
+        base.observe(EpochContext.of(["G01"], [3.0], motion_delta_m=6.0), np.array([r]))
+    noise = PriorNoise(base, floor=1e-6)
+    noise.set_priors([0.0], ["G01"], [0.5])
+    g = base.mixture("G01")
+    mu, lam = g.means[g.dominant], g.precisions[g.dominant]
+    s = 6.0 ** 2 / 9
+    eps = mu + 2.0 / math.sqrt(lam)
+    f = noise.factor_noise(EpochContext.of(["G01"], [3.0], time_gps_s=0.0, motion_delta_m=6.0),
+                           np.array([eps]))[0]
+    paper = lam * (eps - mpma_mean(eps, mu, lam, 6.0)) ** 2
+    assert paper < 2 * math.log(2) and f.hypothesis == 1
+    assert f.shift_m == pytest.approx(mu) and f.sigma_m == pytest.approx(math.sqrt(1 / lam + s))
 
 
 def test_prior_reads_its_epoch_from_the_context():
