@@ -307,6 +307,7 @@ class PriorNoise(PseudorangeNoise):
         sigma = np.asarray(ctx.sigma_m, float)
         mu = np.zeros(n)
         var = sigma ** 2
+        ready = np.zeros(n, bool)
         if isinstance(self.base, WindowedMixtures):
             ready, w, means, v = self.base.components(ctx)
             k = np.argmax(w, axis=1)
@@ -316,13 +317,11 @@ class PriorNoise(PseudorangeNoise):
         if residual_m is None:
             return mu, var, np.full(n, np.inf)
         res = np.asarray(residual_m, dtype=float)
-        shifted = mu
+        m2 = (res - mu) ** 2 / var
         if isinstance(self.base, MHGMMNoise) and self.base.mpma:
             shifted = mpma_mean(res, mu, 1.0 / var, self.base.motion_delta_m)
-            m2 = (res - shifted) ** 2 / var
-            var = mpma_variance(var, self.base.motion_delta_m)
-        else:
-            m2 = (res - mu) ** 2 / var
+            m2 = np.where(ready, (res - shifted) ** 2 / var, m2)
+            var = np.where(ready, mpma_variance(var, self.base.motion_delta_m), var)
         return mu, var, np.where(np.isfinite(m2), m2, np.inf)
 
     def _outlier_noise(self, ctx: EpochContext, residual_m) -> list[FactorNoise]:
