@@ -11,6 +11,10 @@ the command line does (``cli.run``: the process ends without the interpreter's t
 its modules), and numpy + pyarrow once more with the teardown. Also the import time of the
 ingest command (``python -X importtime``).
 
+Every command reads the dataset catalog; the one warm-up ingest before the timed runs also
+fills the parsed-YAML cache (``pipelines/yaml_documents.py``), as any earlier command of the
+user would, so the timed ingests import no PyYAML (a first command ever parses it, ~20 ms).
+
 Run it with the interpreter of a wheel install to time what a user gets (no editable-install
 finder on the import path): ``/path/to/venv/bin/python benchmarks/bench_startup.py``.
 
