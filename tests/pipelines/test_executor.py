@@ -144,6 +144,9 @@ def test_interrupt_stops_the_pool_and_says_what_finished(tmp_path):
         os.kill(os.getpid(), signal.SIGINT)
 
     watcher = threading.Thread(target=interrupt_after_two, daemon=True)
+    # a known handler to come back to: a shell that starts the tests in the background
+    # hands them SIGINT ignored, and Python then installs none of its own
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         with interrupts.stop_on_signals():
             watcher.start()
@@ -152,6 +155,7 @@ def test_interrupt_stops_the_pool_and_says_what_finished(tmp_path):
                           noun="runs", is_cached=lambda r: r["cached"])
     finally:
         interrupts.restore_handlers()
+        restored = signal.signal(signal.SIGINT, inherited)
     exc = info.value
     assert exc.exit_code == 130 and exc.signal_name == "SIGINT"
     assert str(exc) == ("interrupted by SIGINT: demo: 2 of 8 runs finished and cached "
@@ -159,4 +163,4 @@ def test_interrupt_stops_the_pool_and_says_what_finished(tmp_path):
     assert not wait_gone(live_descendants() - before, 5.0), "a worker outlived the interrupt"
     # the 60-s units were ended, not waited for: none of them finished
     assert sorted(p.name for p in tmp_path.iterdir()) == ["0", "1"]
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert restored is signal.default_int_handler
