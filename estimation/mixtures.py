@@ -17,7 +17,9 @@ receiver, thousands of samples; its components scaled by the a-priori σ), befor
 exists to a Cauchy kernel on the a-priori σ.
 
 ``MHGMMNoise``: the paper's multi-hypothesis model. Per pseudorange a discrete d:
-d = 0 -> Cauchy-robust whitened residual on the a-priori σ (no shift);
+d = 0 -> a robust kernel on the a-priori σ (no shift): the one-sided Cauchy at 80 % by default,
+hard on long pseudoranges only (NLOS only delays), where the paper has the symmetric Cauchy
+(``one_sided_efficiency=None``);
 d = 1 -> Λ_k^{1/2}(ε − μ_k*), a Gaussian on the selected mixture component k* (the dominant
 one by default), μ_k* = μ_k, or μ_k + Δμ with MPMA (``mpma.py``, Σ̃ = Δr²/9). d is chosen by
 comparing the paper's pseudo-probabilities with the same normaliser |Λ|^{1/2}/(2π)^{1/2}:
@@ -56,6 +58,12 @@ from .shared_mixture import SharedMixture, SharedMixtureSettings
 from .vbgmm import GMM1D, VBGMM
 
 _D1_THRESHOLD = 2.0 * math.log(2.0)  # m² below which p(ε|d=1) > p(ε|d=0)
+#: the MH-GMMs' d = 0 hypothesis (and guard before a fit): the one-sided Cauchy at this
+#: efficiency (%), hard on long pseudoranges only, instead of the paper's symmetric Cauchy:
+#: the lowest mean of both over the 22 drives of the default's choice among the symmetric
+#: guard and one-sided 50-90 % (80-90 % all below the symmetric guard, none worse than
+#: Gaussian on more drives; ``docs/localizer.md``, "The MH-GMMs' one-sided guard")
+ONE_SIDED_GUARD_EFFICIENCY = 80.0
 
 
 class _Static(PseudorangeNoise):
@@ -431,18 +439,21 @@ class MHGMMNoise(WindowedMixtures):
     """The paper's multi-hypothesis GMM noise model, with or without MPMA.
 
     component: 'dominant' (the paper's k*, the largest weight) or 'max_likelihood'
-    (k* maximising π_k N(ε; μ_k, σ_k²) of the current residual). With MPMA the motion
+    (k* maximising π_k N(ε; μ_k, σ_k²) of the current residual). one_sided_efficiency: the
+    d = 0 hypothesis, the one-sided Cauchy at that efficiency (%; None: the paper's symmetric
+    Cauchy at ``cauchy_efficiency``). With MPMA the motion
     predicted into the epoch (``EpochContext.motion_delta_m``) sets Σ̃; at the start of a
     chain, the last motion observed.
     """
 
-    def __init__(self, mpma: bool = False, component: str = "dominant", **kw):
+    def __init__(self, mpma: bool = False, component: str = "dominant",
+                 one_sided_efficiency: float | None = ONE_SIDED_GUARD_EFFICIENCY, **kw):
         if component not in ("dominant", "max_likelihood"):
             raise ValueError(f"component must be 'dominant' or 'max_likelihood', got '{component}'")
         self.mpma = bool(mpma)
         self.component = component
         self.name = "mhgmm_mpma" if self.mpma else "mhgmm"
-        super().__init__(**kw)
+        super().__init__(one_sided_efficiency=one_sided_efficiency, **kw)
 
     def inlier_hypothesis(self, ctx: EpochContext, residual_m: np.ndarray | None):
         """The d = 1 hypothesis of each pseudorange of ``ctx``: (ok, mean μ (m), variance

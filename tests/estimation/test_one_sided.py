@@ -126,5 +126,13 @@ def test_mixtures_can_guard_with_the_one_sided_kernel(name):
     f = nm.factor_noise(EpochContext.of(["G01"], [3.0]), None)[0]  # no fit yet: the guard
     assert f.noise is K.robust_noise("lcauchy", c, 3.0)
     assert nm.seed_noise().name == "lcauchy_60"
-    paper = make_noise(name).factor_noise(EpochContext.of(["G01"], [3.0]), None)[0]
-    assert paper.noise is K.robust_noise("cauchy", K.tuning_constant("cauchy", 85), 3.0)
+    # the defaults: gmm guards with the paper's symmetric Cauchy, the MH-GMMs' d = 0 is the
+    # one-sided Cauchy at 80 % (chosen over the 22 drives); one_sided_efficiency=None: the paper's
+    default = make_noise(name).factor_noise(EpochContext.of(["G01"], [3.0]), None)[0]
+    symmetric = K.robust_noise("cauchy", K.tuning_constant("cauchy", 85), 3.0)
+    if name == "gmm":
+        assert default.noise is symmetric
+    else:
+        assert default.noise is K.robust_noise("lcauchy", K.tuning_constant("lcauchy", 80), 3.0)
+        paper = make_noise(name, one_sided_efficiency=None)
+        assert paper.factor_noise(EpochContext.of(["G01"], [3.0]), None)[0].noise is symmetric
