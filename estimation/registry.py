@@ -109,11 +109,12 @@ _OTHER_VARIANTS: tuple[VariantSpec, ...] = (
     VariantSpec("gmm", "per-satellite VB-GMM of 30 residuals as a max-mixture with a Cauchy "
                 "guard (shared mixture while a window is short)", "mixtures:GMMNoise",
                 "mixture"),
-    VariantSpec("mhgmm", "the paper's MH-GMM: Cauchy (d=0) or the dominant per-satellite "
-                "component (d=1), fitted with the shared mixture as prior",
+    VariantSpec("mhgmm", "the paper's MH-GMM: one-sided Cauchy 80 % (d=0; the paper's is "
+                "symmetric) or the dominant per-satellite component (d=1), fitted with the "
+                "shared mixture as prior",
                 "mixtures:MHGMMNoise", "mixture", options=(("mpma", False),)),
     VariantSpec("mhgmm_mpma", "MH-GMM with the paper's maximum posterior mean augmentation "
-                "(MPMA)", "mixtures:MHGMMNoise", "mixture", options=(("mpma", True),)),
+                "(MPMA, solved to its fixed point)", "mixtures:MHGMMNoise", "mixture", options=(("mpma", True),)),
     VariantSpec("mm_vbi", "self-tuning max-mixture, VB-EM over the residuals of every "
                 "pseudorange of the receiver and constellation (libRSF's mm_vbi_full_inc)",
                 "variants:self_tuning_mixture", "mixture", options=(("kind", "mm"),)),
