@@ -51,7 +51,7 @@ import numpy as np
 
 from . import kernels as K
 from .kernels import tuning_constant
-from .mpma import mpma_mean, mpma_variance
+from .mpma import mpma_inlier
 from .noise_models import EpochContext, FactorNoise, Kernel, PseudorangeNoise, Switch
 from .registry import ONE_SIDED_KERNEL
 from .shared_mixture import SharedMixture, SharedMixtureSettings
@@ -483,11 +483,12 @@ class MHGMMNoise(WindowedMixtures):
         ok = ready & np.isfinite(res)
         var_k = self._floored_var(v[i, k], sigma)
         mu = np.where(ok, m[i, k], 0.0)
-        shifted = (mpma_mean(res, mu, 1.0 / var_k, self.motion_delta_m) if self.mpma
-                   else mu)
-        m2 = np.where(ok, (res - shifted) ** 2 / var_k, np.inf)
-        var = np.where(ok, mpma_variance(var_k, self.motion_delta_m) if self.mpma else var_k,
-                       var)
+        if self.mpma:
+            m2_k, var_in = mpma_inlier(res, mu, var_k, self.motion_delta_m)
+        else:
+            m2_k, var_in = (res - mu) ** 2 / var_k, var_k
+        m2 = np.where(ok, m2_k, np.inf)
+        var = np.where(ok, var_in, var)
         ratio = np.where(ok, var / var_k, 1.0)
         return ok, mu, var, m2, ratio
 

@@ -53,3 +53,13 @@ def mpma_mean(residual_m, mean_m, precision, motion_delta_m) -> np.ndarray:
 def mpma_variance(variance_m2, motion_delta_m) -> np.ndarray:
     """The variance (m²) of the MAP-shifted mode at its fixed point: Λ_k⁻¹ + Σ̃."""
     return np.asarray(variance_m2, dtype=float) + motion_variance(motion_delta_m)
+
+
+def mpma_inlier(residual_m, mean_m, variance_m2, motion_delta_m):
+    """(m², variance (m²)) of the MAP-shifted mode N(μ_k, Λ_k⁻¹) at ``residual_m``: the
+    paper's squared distance Λ_k (ε − μ_k − Δμ)² that its hypothesis test reads, and the
+    variance of the shift's fixed point, Λ_k⁻¹ + Σ̃ (:func:`mpma_variance`), its factor's."""
+    var = np.asarray(variance_m2, dtype=float)
+    shifted = mpma_mean(residual_m, mean_m, 1.0 / var, motion_delta_m)
+    return ((np.asarray(residual_m, dtype=float) - shifted) ** 2 / var,
+            mpma_variance(var, motion_delta_m))

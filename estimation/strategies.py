@@ -44,7 +44,7 @@ from gnss_outliers.features.errors import MissingDataError
 
 from .kernels import tuning_constant
 from .mixtures import MHGMMNoise, WindowedMixtures
-from .mpma import mpma_mean, mpma_variance
+from .mpma import mpma_inlier
 from .noise_models import EpochContext, FactorNoise, Kernel, PseudorangeNoise
 from .registry import STRATEGIES, STRATEGY_NAMES, load
 from .sigma import pseudorange_sigma
@@ -319,9 +319,8 @@ class PriorNoise(PseudorangeNoise):
         res = np.asarray(residual_m, dtype=float)
         m2 = (res - mu) ** 2 / var
         if isinstance(self.base, MHGMMNoise) and self.base.mpma:
-            shifted = mpma_mean(res, mu, 1.0 / var, self.base.motion_delta_m)
-            m2 = np.where(ready, (res - shifted) ** 2 / var, m2)
-            var = np.where(ready, mpma_variance(var, self.base.motion_delta_m), var)
+            m2_s, var_s = mpma_inlier(res, mu, var, self.base.motion_delta_m)
+            m2, var = np.where(ready, m2_s, m2), np.where(ready, var_s, var)
         return mu, var, np.where(np.isfinite(m2), m2, np.inf)
 
     def _outlier_noise(self, ctx: EpochContext, residual_m) -> list[FactorNoise]:
