@@ -454,6 +454,11 @@ class SatelliteQueries:
         self.is_r = _is_glonass(self.sv_ids)
         self._select_at(np.asarray(t_gps_s, dtype=np.float64))
 
+    def _tables(self):
+        """(record table, the queries it serves): the Keplerian records for every system but
+        GLONASS, the GLONASS records for GLONASS."""
+        return ((self.eph.kepler_records, ~self.is_r), (self.eph.glonass_records, self.is_r))
+
     def _select_at(self, t: np.ndarray) -> None:
         """The selection at ``t``: each query's record of nearest toe by the midpoints
         between its satellite's records (a guess), kept where it is provably the record
@@ -462,8 +467,7 @@ class SatelliteQueries:
         self.t_sel, self._toes, self._blocks = t, {}, None
         idx = np.full(len(self.sv_ids), -1, dtype=np.int64)
         redo = []
-        for k, (tab, sel) in enumerate(((self.eph.kepler_records, ~self.is_r),
-                                        (self.eph.glonass_records, self.is_r))):
+        for k, (tab, sel) in enumerate(self._tables()):
             rows = np.flatnonzero(sel)
             if not len(rows):
                 continue
@@ -486,8 +490,7 @@ class SatelliteQueries:
             return
         idx = self.idx
         keep = np.zeros(len(idx), dtype=bool)
-        for k, (tab, sel) in enumerate(((self.eph.kepler_records, ~self.is_r),
-                                        (self.eph.glonass_records, self.is_r))):
+        for k, (tab, sel) in enumerate(self._tables()):
             rows = np.flatnonzero(sel & (idx >= 0))
             if len(rows):
                 if k not in self._toes:

@@ -174,7 +174,7 @@ def preprocess_rinex(raw: RinexObs, nav: NavData, settings: PreprocessSettings =
     t_rx = df["time_gps_s"].astype(np.float64)
     pr = df["pseudorange_m"].astype(np.float64)
     t_flight = t_rx - pr / C_MPS
-    t_tx = t_flight - np.nan_to_num(np.zeros(len(df)))
+    t_tx = t_flight                      # the first pass: no satellite clock yet
     # one ephemeris selection and one gather of the records' parameters for every iteration
     # (satellite_clocks / satellite_states at each t_tx: the same values)
     queries = SatelliteQueries(nav, sv, t_tx, settings.max_eph_age_s)
