@@ -18,6 +18,7 @@ not read back as JSON costs only the parse.
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import importlib.util
 import json
@@ -54,9 +55,10 @@ def yaml_cache_dir() -> Path:
     return user_cache_dir() / "yaml"
 
 
+@functools.lru_cache(maxsize=1)
 def _pyyaml_identity() -> bytes:
     """The installed PyYAML, as the path, size and modification time of its package file
-    (found without importing it)."""
+    (found without importing it; once per process, for the catalog and the config alike)."""
     spec = importlib.util.find_spec("yaml")
     origin = spec.origin if spec is not None and spec.origin else ""
     try:
