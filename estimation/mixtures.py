@@ -10,11 +10,14 @@ included): static, on the a-priori
 solved estimates (``observe``), fitted by variational Bayesian EM (``vbgmm.VBGMM``, warm
 started from the previous fit). It is a *max-mixture*: each pseudorange gets the Gaussian
 component k maximising π_k N(ε; μ_k, σ_k²) of its current residual (shift μ_k, σ_k), so the
-choice is re-made while the localizer iterates; before the first solve the dominant
-component is used. Until a satellite's window holds ``min_samples`` residuals it falls back
-to the receiver's shared mixture (``shared_mixture.SharedMixture``: every pseudorange of the
-receiver, thousands of samples; its components scaled by the a-priori σ), before that one
-exists to a Cauchy kernel on the a-priori σ.
+choice is re-made while the localizer iterates: the window solver re-makes it at every
+Gauss–Newton step for every epoch of its window (each row carries all its components,
+``noise_models.Switch.components``), the GTSAM solvers in their noise rounds; before the
+first solve the dominant component is used. Until a satellite's window holds
+``min_samples`` residuals it falls back to the receiver's shared mixture
+(``shared_mixture.SharedMixture``: every pseudorange of the receiver, thousands of samples;
+its components scaled by the a-priori σ), before that one exists to a Cauchy kernel on the
+a-priori σ.
 
 ``MHGMMNoise``: the paper's multi-hypothesis model. Per pseudorange a discrete d:
 d = 0 -> a robust kernel on the a-priori σ (no shift): the one-sided Cauchy at 80 % by default,
@@ -386,14 +389,19 @@ class WindowedMixtures(PseudorangeNoise):
 class GMMNoise(WindowedMixtures):
     """Adaptive per-satellite GMM as a max-mixture (see the module docstring); ``gate_sigma``:
     a residual beyond that many σ of its chosen component gets the Cauchy guard instead (None:
-    never), without which a wide outlier component pulls the solution away."""
+    never), without which a wide outlier component pulls the solution away;
+    ``window_rechoice``: in max-mixture mode every row carries all its components, so the
+    window solver re-makes the choice at every step for every epoch of its window (False:
+    the component chosen when the row was built is kept, only the gate re-decided)."""
 
     name = "gmm"
 
-    def __init__(self, mode: str = "max_mixture", gate_sigma: float | None = 2.0, **kw):
+    def __init__(self, mode: str = "max_mixture", gate_sigma: float | None = 2.0,
+                 window_rechoice: bool = True, **kw):
         if mode not in ("max_mixture", "dominant"):
             raise ValueError(f"mode must be 'max_mixture' or 'dominant', got '{mode}'")
         self.mode = mode
+        self.window_rechoice = bool(window_rechoice)
         self.gate_sigma = None if gate_sigma is None else float(gate_sigma)
         super().__init__(**kw)
 
@@ -420,13 +428,20 @@ class GMMNoise(WindowedMixtures):
             with np.errstate(invalid="ignore"):
                 gated = np.abs(res - mu) > self.gate_sigma * sd
         m2 = np.inf if self.gate_sigma is None else self.gate_sigma ** 2
+        rechoice = self.window_rechoice and self.mode == "max_mixture"
+        if rechoice:
+            sds = np.sqrt(var)
+            with np.errstate(divide="ignore"):
+                la = np.log(w) - np.log(sds)
         out = []
         for j in range(n):
             if not ok[j]:
                 out.append(self.guard(sigma[j]))
                 continue
             g = self.guard(sigma[j], int(nc[j]))
-            sw = Switch(float(mu[j]), float(sd[j]), m2, g.sigma_m, g.kernel)
+            comps = (tuple(zip(la[j, w[j] > 0].tolist(), means[j, w[j] > 0].tolist(),
+                               sds[j, w[j] > 0].tolist())) if rechoice else ())
+            sw = Switch(float(mu[j]), float(sd[j]), m2, g.sigma_m, g.kernel, comps)
             if gated[j]:
                 out.append(FactorNoise(g.sigma_m, 0.0, g.kernel, int(nc[j]), switch=sw))
             else:

@@ -110,13 +110,16 @@ GAUSSIAN = Kernel()
 class Switch:
     """A two-hypothesis row (MH-GMM's d, GMM's gate) that the window solver re-decides at
     every step: the inlier Gaussian N(shift_m, sigma_m^2) where its squared whitened
-    residual is below ``m2``, else the guard kernel on ``guard_sigma_m``."""
+    residual is below ``m2``, else the guard kernel on ``guard_sigma_m``. ``components``: a
+    max-mixture's Gaussians (log(w_k / σ_k), μ_k, σ_k), the inlier re-chosen among them at
+    every step as the one maximising w_k N(ε; μ_k, σ_k²) (empty: the one inlier above)."""
 
     shift_m: float
     sigma_m: float
     m2: float
     guard_sigma_m: float
     guard: Kernel
+    components: tuple[tuple[float, float, float], ...] = ()
 
 
 @dataclass(frozen=True)

@@ -107,8 +107,8 @@ def _kernel_variant(k: KernelInfo, e: int) -> VariantSpec:
 #: the adaptive mixtures: the paper's per-satellite ones, then the libRSF-style shared ones
 _OTHER_VARIANTS: tuple[VariantSpec, ...] = (
     VariantSpec("gmm", "per-satellite VB-GMM of 30 residuals as a max-mixture with a Cauchy "
-                "guard (shared mixture while a window is short)", "mixtures:GMMNoise",
-                "mixture"),
+                "guard (shared mixture while a window is short), its component re-chosen at "
+                "every step of the window solver", "mixtures:GMMNoise", "mixture"),
     VariantSpec("mhgmm", "the paper's MH-GMM: one-sided Cauchy 80 % (d=0; the paper's is "
                 "symmetric) or the dominant per-satellite component (d=1), fitted with the "
                 "shared mixture as prior",

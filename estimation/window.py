@@ -236,12 +236,15 @@ class RowSpecs:
     window epoch, constellation index, and the FactorNoise of each as arrays."""
 
     FIELDS = ("ridx", "rep", "rg", "shift", "sigma", "kcode", "kc", "kc2", "mix", "sw_shift",
-              "sw_sigma", "sw_m2")
+              "sw_sigma", "sw_m2", "sw_la", "sw_mus", "sw_sds")
     _INT = ("ridx", "rep", "rg", "kcode", "mix")
+    #: a switch row's max-mixture components, (rows, K) padded with NaN
+    _COMPONENTS = ("sw_la", "sw_mus", "sw_sds")
 
     def __init__(self):
         for f in self.FIELDS:
-            setattr(self, f, np.zeros(0, np.int64 if f in self._INT else np.float64))
+            setattr(self, f, np.zeros((0, 0) if f in self._COMPONENTS else 0,
+                                      np.int64 if f in self._INT else np.float64))
 
     @staticmethod
     def of_epoch(p: LocalizationProblem, e: EpochProblem, keys: list[str]) -> dict:
@@ -258,6 +261,11 @@ class RowSpecs:
         # a switch row keeps its guard in the kernel fields and its inlier in sw_*
         kern = [f.kernel if f.switch is None else f.switch.guard for f in fn]
         nan = float("nan")
+        n_comp = max([0] + [len(f.switch.components) for f in fn if f.switch is not None])
+        comp = np.full((3, len(fn), n_comp), nan)
+        for j, f in enumerate(fn):
+            if f.switch is not None and f.switch.components:
+                comp[:, j, :len(f.switch.components)] = np.array(f.switch.components).T
         return {"ridx": ridx, "rg": np.array([gi[g] for g in p.ep.gnss[ridx]], np.int64),
                 "shift": np.array([f.shift_m if f.switch is None else 0.0 for f in fn]),
                 "sigma": np.array([f.sigma_m if f.switch is None else f.switch.guard_sigma_m
@@ -268,13 +276,19 @@ class RowSpecs:
                 "mix": np.array(mix, np.int64),
                 "sw_shift": np.array([nan if f.switch is None else f.switch.shift_m for f in fn]),
                 "sw_sigma": np.array([nan if f.switch is None else f.switch.sigma_m for f in fn]),
-                "sw_m2": np.array([nan if f.switch is None else f.switch.m2 for f in fn])}
+                "sw_m2": np.array([nan if f.switch is None else f.switch.m2 for f in fn]),
+                "sw_la": comp[0], "sw_mus": comp[1], "sw_sds": comp[2]}
 
     def append(self, rows: dict, epoch_index: int) -> None:
         n = len(rows["ridx"])
         for f in self.FIELDS:
             new = np.full(n, epoch_index, np.int64) if f == "rep" else rows[f]
-            setattr(self, f, np.concatenate([getattr(self, f), new]))
+            old = getattr(self, f)
+            if f in self._COMPONENTS and old.shape[1] != new.shape[1]:
+                k = max(old.shape[1], new.shape[1])
+                old, new = (np.pad(a, ((0, 0), (0, k - a.shape[1])), constant_values=np.nan)
+                            for a in (old, new))
+            setattr(self, f, np.concatenate([old, new]))
 
     def keep(self, sel: np.ndarray | slice) -> None:
         for f in self.FIELDS:
@@ -319,6 +333,23 @@ def range_model(p: LocalizationProblem, S: np.ndarray, R: RowSpecs, idx: np.ndar
     w_c = OMEGA_E_RADPS / C_MPS
     f0 = rng + w_c * (sat[:, 0] * x[:, 1] - sat[:, 1] * x[:, 0]) + clk - ep.rho_m[ridx]
     return sat, d, rng, f0
+
+
+def max_mixture_choice(res, shift, sigma, log_scaling, means, sds):
+    """Per switch row, the inlier (shift, sigma) at the residual ``res`` (m): the component
+    maximising a_k exp(-((res - μ_k) / σ_k)^2 / 2) where the row has components (NaN
+    padding: none), its one inlier ``shift``, ``sigma`` elsewhere."""
+    has = np.isfinite(log_scaling[:, 0])
+    if not has.any():
+        return shift, sigma
+    r = res[has, None]
+    with np.errstate(invalid="ignore"):
+        ll = log_scaling[has] - 0.5 * ((r - means[has]) / sds[has]) ** 2
+    k = np.argmax(np.where(np.isnan(ll), -np.inf, ll), axis=1)
+    i = np.arange(k.size)
+    shift, sigma = shift.copy(), sigma.copy()
+    shift[has], sigma[has] = means[has][i, k], sds[has][i, k]
+    return shift, sigma
 
 
 def pseudorange_terms(p: LocalizationProblem, lay: StateLayout, S: np.ndarray, R: RowSpecs,
@@ -366,6 +397,10 @@ def pseudorange_terms(p: LocalizationProblem, lay: StateLayout, S: np.ndarray, R
         sw = np.isfinite(sw_sigma)
         if sw.any():
             sw_shift = R.sw_shift[idx][plain]
+            if R.sw_la.shape[1]:
+                sw_shift, sw_sigma = max_mixture_choice(
+                    -f0[plain], sw_shift, sw_sigma, R.sw_la[idx][plain],
+                    R.sw_mus[idx][plain], R.sw_sds[idx][plain])
             u_in = (-f0[plain][sw] - sw_shift[sw]) / sw_sigma[sw]
             inl = np.flatnonzero(sw)[u_in * u_in < R.sw_m2[idx][plain][sw]]
             sigma[inl], shift[inl], kcode[inl] = sw_sigma[inl], sw_shift[inl], 0

@@ -77,6 +77,24 @@ def test_gmm_falls_back_until_window_is_full(rng):
     assert far.noise.sigmas()[0] > near.noise.sigmas()[0]
 
 
+def test_gmm_rows_carry_every_component_for_the_window_to_rechoose(rng):
+    """Each max-mixture row hands the window solver all its (floored) components; at the
+    row's own residual the best of them is the component the row was built with."""
+    nm = GMMNoise(tied=False, window=40, min_samples=15)
+    _fill(nm, rng, n=40)
+    g = nm.mixture("G01")
+    res = np.array([1.0, 24.0, 7.0])
+    for r, f in zip(res, nm.factor_noise(C(["G01"] * 3, [3.0] * 3), res)):
+        comps = np.array(f.switch.components)
+        assert len(comps) == g.n_components and np.isfinite(comps).all()
+        best = np.argmax(comps[:, 0] - 0.5 * ((r - comps[:, 1]) / comps[:, 2]) ** 2)
+        assert (comps[best, 1], comps[best, 2]) == pytest.approx((f.switch.shift_m,
+                                                                 f.switch.sigma_m))
+    fixed = GMMNoise(tied=False, window=40, min_samples=15, window_rechoice=False)
+    _fill(fixed, np.random.default_rng(0), n=40)
+    assert fixed.factor_noise(C(["G01"], [3.0]), res[:1])[0].switch.components == ()
+
+
 def test_mhgmm_hypothesis_rule(rng):
     nm = MHGMMNoise(tied=False, window=60, min_samples=15, sigma_floor=0.0)
     _fill(nm, rng, n=60)

@@ -227,6 +227,26 @@ def test_numpy_robust_pseudoranges_match_gtsam_robust_factors():
         np.testing.assert_allclose(r, r_g, rtol=2e-3, atol=1e-4 * np.abs(r_g).max())
 
 
+def test_max_mixture_rows_rechoose_their_component_at_the_residual():
+    """A switch row with components takes the one maximising w_k N(res; mu_k, s_k^2) (by
+    hand: 0.5 m -> the narrow one at 0, 9 m -> the one at 10 m; at 3 m the narrow one,
+    log(0.7 / 1) - 9 / 2 = -4.86 against log(0.3 / 3) - (7 / 3)^2 / 2 = -5.02); a row
+    without components (NaN padding) keeps its own inlier."""
+    from gnss_outliers.estimation.window import max_mixture_choice
+
+    w, mu, s = np.array([0.7, 0.3]), np.array([0.0, 10.0]), np.array([1.0, 3.0])
+    la = np.tile(np.log(w / s), (4, 1))
+    mus, sds = np.tile(mu, (4, 1)), np.tile(s, (4, 1))
+    la[3] = mus[3] = sds[3] = np.nan
+    res = np.array([0.5, 9.0, 3.0, 9.0])
+    shift, sigma = max_mixture_choice(res, np.full(4, -1.0), np.full(4, 7.0), la, mus, sds)
+    np.testing.assert_array_equal(shift, [0.0, 10.0, 0.0, -1.0])
+    np.testing.assert_array_equal(sigma, [1.0, 3.0, 1.0, 7.0])
+    # at 5 m: log 0.7 - 12.5 = -12.86 against log 0.1 - 25/18 = -3.69: the wide one
+    assert max_mixture_choice(np.array([5.0]), np.zeros(1), np.ones(1), la[:1], mus[:1],
+                              sds[:1])[0][0] == 10.0
+
+
 @pytest.mark.parametrize("kind", ["msm", "mm"])
 def test_mixture_pseudorange_factor_gradient_matches_numerical_differentiation(kind):
     """The max(-sum)-mixture factor through the pseudorange model: the window's gradient
