@@ -69,6 +69,13 @@ _D1_THRESHOLD = 2.0 * math.log(2.0)  # m² below which p(ε|d=1) > p(ε|d=0)
 ONE_SIDED_GUARD_EFFICIENCY = 80.0
 
 
+def _flag(name: str, value) -> bool:
+    """A yes/no parameter, refused unless it is a bool (the string "False" is true)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be true or false, got {value!r}")
+    return bool(value)
+
+
 class _Static(PseudorangeNoise):
     """A static model: the same kernel on the a-priori σ of every pseudorange."""
 
@@ -144,7 +151,7 @@ class WindowedMixtures(PseudorangeNoise):
         self.shared = None if shared is None else SharedMixture(shared)
         if tied and self.shared is None:
             raise ValueError("tied components need the shared mixture (shared=None given)")
-        self.tied = bool(tied)
+        self.tied = _flag("tied", tied)
         self.prior_strength = float(prior_strength)
         self.reset()
 
@@ -401,7 +408,7 @@ class GMMNoise(WindowedMixtures):
         if mode not in ("max_mixture", "dominant"):
             raise ValueError(f"mode must be 'max_mixture' or 'dominant', got '{mode}'")
         self.mode = mode
-        self.window_rechoice = bool(window_rechoice)
+        self.window_rechoice = _flag("window_rechoice", window_rechoice)
         self.gate_sigma = None if gate_sigma is None else float(gate_sigma)
         super().__init__(**kw)
 
@@ -465,7 +472,7 @@ class MHGMMNoise(WindowedMixtures):
                  one_sided_efficiency: float | None = ONE_SIDED_GUARD_EFFICIENCY, **kw):
         if component not in ("dominant", "max_likelihood"):
             raise ValueError(f"component must be 'dominant' or 'max_likelihood', got '{component}'")
-        self.mpma = bool(mpma)
+        self.mpma = _flag("mpma", mpma)
         self.component = component
         self.name = "mhgmm_mpma" if self.mpma else "mhgmm"
         super().__init__(one_sided_efficiency=one_sided_efficiency, **kw)

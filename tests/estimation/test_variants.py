@@ -93,6 +93,8 @@ def test_gmm_rows_carry_every_component_for_the_window_to_rechoose(rng):
     fixed = GMMNoise(tied=False, window=40, min_samples=15, window_rechoice=False)
     _fill(fixed, np.random.default_rng(0), n=40)
     assert fixed.factor_noise(C(["G01"], [3.0]), res[:1])[0].switch.components == ()
+    with pytest.raises(TypeError, match="window_rechoice must be true or false"):
+        GMMNoise(window_rechoice="False")  # a string from a command line is refused
 
 
 def test_mhgmm_hypothesis_rule(rng):
