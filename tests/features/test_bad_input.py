@@ -3,6 +3,9 @@ duplicates and unavailable ephemerides are counted skips."""
 
 import numpy as np
 import pytest
+from _rinex_text import gps_nav_file
+from _rinex_text import header_line as lab
+from _rinex_text import write_file as _write
 
 from gnss_outliers.features.errors import InputFileError
 from gnss_outliers.features.preprocess import preprocess_rinex
@@ -12,8 +15,6 @@ from gnss_outliers.features.readers.urbannav_gt import read_urbannav_gt
 
 
 def _hdr(codes_g="C1C L1C D1C S1C"):
-    def lab(text, label):
-        return f"{text:<60}{label}\n"
     return (lab("     3.03           OBSERVATION DATA    M: Mixed", "RINEX VERSION / TYPE")
             + lab(" -2419215.8865  5385498.5603  2405403.6314", "APPROX POSITION XYZ")
             + lab(f"G    4 {codes_g}", "SYS / # / OBS TYPES")
@@ -32,12 +33,6 @@ def _epoch(sec, sats):
 
 SATS = [("G02", 21600712.022, 27.0), ("G05", 20604864.859, 29.0), ("C11", 22238239.302, 20.0)]
 N_HDR = 6
-
-
-def _write(tmp_path, text, name="x.obs"):
-    p = tmp_path / name
-    p.write_text(text)
-    return p
 
 
 def test_valid_small_file(tmp_path):
@@ -141,24 +136,7 @@ def test_obs_blank_inside_a_number_names_line(tmp_path):
 
 def _nav2(prn="1"):
     """A RINEX 2 GPS navigation file with one record for satellite ``prn`` (I2 field)."""
-    def lab(text, label):
-        return f"{text:<60}{label}\n"
-    vals = ["-3.328546881676D-06", "-8.526512829121D-12", " 0.000000000000D+00",
-            " 1.100000000000D+02", "-4.709375000000D+01", " 4.164458999867D-09",
-            " 2.214944693794D+00", "-2.458691596985D-06", " 8.707020082511D-03",
-            " 4.800036549568D-06", " 5.153657373428D+03", " 5.616000000000D+05",
-            "-9.685754776001D-08", "-2.355786246810D+00", "-8.568167686462D-08",
-            " 9.752761803733D-01", " 2.955312500000D+02", " 6.931059621197D-01",
-            "-8.031048714940D-09", "-3.910877396236D-10", " 1.000000000000D+00",
-            " 2.051000000000D+03", " 0.000000000000D+00", " 2.000000000000D+00",
-            " 0.000000000000D+00", " 5.587935447693D-09", " 1.100000000000D+02",
-            " 5.544180000000D+05", " 4.000000000000D+00", " 0.000000000000D+00"]
-    text = (lab("     2.10           N: GPS NAV DATA", "RINEX VERSION / TYPE")
-            + lab("", "END OF HEADER"))
-    text += f"{prn:>2} 19  4 27 12  0  0.0" + "".join(vals[:3]) + "\n"
-    for k in range(7):
-        text += "   " + "".join(vals[3 + 4 * k:7 + 4 * k]) + "\n"
-    return text
+    return gps_nav_file(2.10, prn=prn)
 
 
 def test_nav_rinex2_prn_must_be_two_digits(tmp_path):

@@ -7,12 +7,12 @@ import random
 import numpy as np
 import pytest
 
+from _rinex_text import NAV_VALUES, gps_nav_file
+from _rinex_text import header_line as _lab
+from _rinex_text import write_file as _write
+
 from gnss_outliers.features.errors import InputFileError
 from gnss_outliers.features.readers.rinex_obs import read_rinex_obs
-
-
-def _lab(text, label):
-    return f"{text:<60}{label}\n"
 
 
 HDR = (_lab("     3.03           OBSERVATION DATA    M: Mixed", "RINEX VERSION / TYPE")
@@ -21,12 +21,6 @@ HDR = (_lab("     3.03           OBSERVATION DATA    M: Mixed", "RINEX VERSION /
        + _lab("  2019     4    28    12    44   33.9970000     GPS", "TIME OF FIRST OBS")
        + _lab("", "END OF HEADER"))
 N_HDR = 5
-
-
-def _write(tmp_path, text, name="x.obs"):
-    p = tmp_path / name
-    p.write_bytes(text.encode("latin-1"))
-    return p
 
 
 def _record(sv, fields):
@@ -124,30 +118,12 @@ def test_non_ascii_byte_in_a_field_names_its_line(tmp_path):
 
 # ------------------------------------------------------------------ navigation records
 
-_NAV_VALUES = ["-3.328546881676D-06", "-8.526512829121D-12", " 0.000000000000D+00",
-               " 1.100000000000D+02", "-4.709375000000D+01", " 4.164458999867D-09",
-               " 2.214944693794D+00", "-2.458691596985D-06", " 8.707020082511D-03",
-               " 4.800036549568D-06", " 5.153657373428D+03", " 5.616000000000D+05",
-               "-9.685754776001D-08", "-2.355786246810D+00", "-8.568167686462D-08",
-               " 9.752761803733D-01", " 2.955312500000D+02", " 6.931059621197D-01",
-               "-8.031048714940D-09", "-3.910877396236D-10", " 1.000000000000D+00",
-               " 2.051000000000D+03", " 0.000000000000D+00", " 2.000000000000D+00",
-               " 0.000000000000D+00", " 5.587935447693D-09", " 1.100000000000D+02",
-               " 5.544180000000D+05", " 4.000000000000d+00", "                   "]
+#: the record's numbers with a lower-case exponent and a blank last field
+_NAV_VALUES = [*NAV_VALUES[:-2], " 4.000000000000d+00", "                   "]
 
 
 def _nav(version, values=_NAV_VALUES, prn="01"):
-    """One GPS LNAV record of 8 lines in a RINEX 2 or 3 layout."""
-    v3 = version >= 3
-    text = (_lab(f"{version:9.2f}           N: GNSS NAV DATA    G: GPS", "RINEX VERSION / TYPE")
-            + _lab("", "END OF HEADER"))
-    if v3:
-        text += f"G{prn} 2019 04 27 12 00 00" + "".join(values[:3]) + "\n"
-    else:
-        text += f"{prn:>2} 19  4 27 12  0  0.0" + "".join(values[:3]) + "\n"
-    for k in range(7):
-        text += ("    " if v3 else "   ") + "".join(values[3 + 4 * k:7 + 4 * k]) + "\n"
-    return text
+    return gps_nav_file(version, values, prn)
 
 
 def _nav_value(text):
