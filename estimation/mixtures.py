@@ -47,6 +47,7 @@ reproduces the paper's rule exactly.
 
 from __future__ import annotations
 
+import inspect
 import math
 from collections import deque
 
@@ -119,6 +120,10 @@ class WindowedMixtures(PseudorangeNoise):
     estimate is narrower than the truth, since the estimate followed it); ``warm_max_iter``
     caps the EM iterations of a warm refit (None: run to convergence); ``shared``: the
     receiver's shared mixture as fallback and prior (None: the paper's model alone).
+    ``tied`` (the default): the components are the shared mixture's, weighted by the
+    satellite's window, and the satellite's own VB fit is not used, so its parameters
+    (``min_samples``, ``n_components``, ``fixed_zero``, ``refit_every``, ``warm_max_iter``,
+    ``vb``) are refused unless ``tied=False``.
 
     The satellites of an epoch that are due for a refit are fitted together
     (``VBGMM.fit_many``), and each posterior is copied into a padded table (weights, means,
@@ -151,6 +156,15 @@ class WindowedMixtures(PseudorangeNoise):
         self.shared = None if shared is None else SharedMixture(shared)
         if tied and self.shared is None:
             raise ValueError("tied components need the shared mixture (shared=None given)")
+        own_fit = {"min_samples": min_samples, "n_components": n_components,
+                   "fixed_zero": fixed_zero, "refit_every": refit_every,
+                   "warm_max_iter": warm_max_iter, "vb": vb}
+        defaults = inspect.signature(WindowedMixtures.__init__).parameters
+        unused = [name for name, value in own_fit.items() if value != defaults[name].default]
+        if tied and unused:
+            raise ValueError(f"{', '.join(unused)} shape(s) the satellite's own VB fit, which "
+                             f"tied components (the default) do not use: give tied=False "
+                             f"with it")
         self.tied = _flag("tied", tied)
         self.prior_strength = float(prior_strength)
         self.reset()

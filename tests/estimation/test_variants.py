@@ -97,6 +97,19 @@ def test_gmm_rows_carry_every_component_for_the_window_to_rechoose(rng):
         GMMNoise(window_rechoice="False")  # a string from a command line is refused
 
 
+def test_tied_mixtures_refuse_the_parameters_of_the_fit_they_do_not_use():
+    """With tied components (the default) a satellite's own VB fit is not used, so its
+    parameters are refused by name instead of being ignored; untied they take effect."""
+    for name in ("gmm", "mhgmm", "mhgmm_mpma"):
+        with pytest.raises(ValueError, match="fixed_zero .*tied=False"):
+            make_noise(name, fixed_zero=True)
+        with pytest.raises(ValueError, match="min_samples, n_components .*tied=False"):
+            make_noise(name, min_samples=10, n_components=2)
+        make_noise(name, window=20, sigma_floor=0.5)  # used by the tied components too
+    untied = make_noise("mhgmm", tied=False, n_components=2, fixed_zero=True)
+    assert untied.vb.n_components == 2 and untied.vb.fixed_means == (0.0,)
+
+
 def test_mhgmm_hypothesis_rule(rng):
     nm = MHGMMNoise(tied=False, window=60, min_samples=15, sigma_floor=0.0)
     _fill(nm, rng, n=60)
@@ -173,7 +186,7 @@ def test_toy_solve_rejects_outliers(rng):
     err = {}
     for name in ("gaussian", "cauchy_80", "gm_90", "mhgmm", "mhgmm_mpma"):
         nm = make_noise(name, **({} if name in ("gaussian", "cauchy_80", "gm_90")
-                                 else {"window": 20, "min_samples": 10}))
+                                 else {"window": 20}))
         errs = []
         for t in range(30):
             z = truth + rng.normal(0, 1.0, 12)
@@ -285,7 +298,7 @@ def test_online_passes_the_predicted_motion_to_mpma():
     from gnss_outliers.estimation.localizer import Localizer, LocalizerSettings
 
     sc, obs = _biased_drive()
-    spy = _MotionSpy(window=30, min_samples=10)
+    spy = _MotionSpy(window=30)
     Localizer(spy, LocalizerSettings(use_odometry=False)).run_online(obs, None, sc["wls"])
     given = np.array(spy.given)
     assert len(given) >= 50
