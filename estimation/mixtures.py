@@ -154,18 +154,18 @@ class WindowedMixtures(PseudorangeNoise):
         self._one_sided = (None if one_sided_efficiency is None
                            else RobustKernelNoise(ONE_SIDED_KERNEL, one_sided_efficiency))
         self.shared = None if shared is None else SharedMixture(shared)
-        if tied and self.shared is None:
+        self.tied = _flag("tied", tied)
+        if self.tied and self.shared is None:
             raise ValueError("tied components need the shared mixture (shared=None given)")
         own_fit = {"min_samples": min_samples, "n_components": n_components,
                    "fixed_zero": fixed_zero, "refit_every": refit_every,
                    "warm_max_iter": warm_max_iter, "vb": vb}
         defaults = inspect.signature(WindowedMixtures.__init__).parameters
         unused = [name for name, value in own_fit.items() if value != defaults[name].default]
-        if tied and unused:
-            raise ValueError(f"{', '.join(unused)} shape(s) the satellite's own VB fit, which "
-                             f"tied components (the default) do not use: give tied=False "
-                             f"with it")
-        self.tied = _flag("tied", tied)
+        if self.tied and unused:
+            raise ValueError(f"{', '.join(unused)}: parameter(s) of the satellite's own VB fit, "
+                             f"which tied components (the default) do not use; give them "
+                             f"with tied=False")
         self.prior_strength = float(prior_strength)
         self.reset()
 

@@ -32,8 +32,9 @@ MIXTURE_MIN_SD = {"msm": SharedMixtureSettings.min_sd, "mm": 0.6}
 def make_noise(name: str, **params) -> PseudorangeNoise:
     """A fresh noise model for variant ``name``; ``params`` go to its factory (e.g.
     ``window``, ``sigma_floor``, ``cauchy_efficiency`` for the per-satellite mixtures, and
-    with ``tied=False`` their own fit's ``min_samples``, ``n_components``; ``fallback`` (a variant name) and any ``SharedMixtureSettings`` field, e.g.
-    ``whitened``, ``per_constellation``, ``min_sd``, for ``mm_vbi`` / ``msm_vbi``)."""
+    with ``tied=False`` their own fit's ``min_samples``, ``n_components``; ``fallback`` (a
+    variant name) and any ``SharedMixtureSettings`` field, e.g. ``whitened``,
+    ``per_constellation``, ``min_sd``, for ``mm_vbi`` / ``msm_vbi``)."""
     spec = parse_variant(name)  # a clear error for an unknown name
     return load(spec.factory)(**dict(spec.options), **params)
 

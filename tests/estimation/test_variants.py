@@ -101,9 +101,9 @@ def test_tied_mixtures_refuse_the_parameters_of_the_fit_they_do_not_use():
     """With tied components (the default) a satellite's own VB fit is not used, so its
     parameters are refused by name instead of being ignored; untied they take effect."""
     for name in ("gmm", "mhgmm", "mhgmm_mpma"):
-        with pytest.raises(ValueError, match="fixed_zero .*tied=False"):
+        with pytest.raises(ValueError, match="fixed_zero: .*tied=False"):
             make_noise(name, fixed_zero=True)
-        with pytest.raises(ValueError, match="min_samples, n_components .*tied=False"):
+        with pytest.raises(ValueError, match="min_samples, n_components: .*tied=False"):
             make_noise(name, min_samples=10, n_components=2)
         make_noise(name, window=20, sigma_floor=0.5)  # used by the tied components too
     untied = make_noise("mhgmm", tied=False, n_components=2, fixed_zero=True)

@@ -236,7 +236,7 @@ def test_noise_settings_reach_the_variant_and_its_cache_key(tmp_path):
     assert variant_noise(cfg, "msm_vbi").settings.min_sd == 3.0
     with pytest.raises(ConfigError, match=r"noise\.msm_vbi: .*unknown parameter.*'min_sdd'"):
         go.localize(ds, "msm_vbi", noise_settings={"min_sdd": 3.0})
-    with pytest.raises(ConfigError, match=r"noise\.mhgmm: n_components .*tied=False"):
+    with pytest.raises(ConfigError, match=r"noise\.mhgmm: n_components: .*tied=False"):
         go.localize(ds, "mhgmm", noise_settings={"n_components": 2})
 
 
