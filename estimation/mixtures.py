@@ -477,15 +477,20 @@ class MHGMMNoise(WindowedMixtures):
     component: 'dominant' (the paper's k*, the largest weight) or 'max_likelihood'
     (k* maximising π_k N(ε; μ_k, σ_k²) of the current residual). one_sided_efficiency: the
     d = 0 hypothesis, the one-sided Cauchy at that efficiency (%; None: the paper's symmetric
-    Cauchy at ``cauchy_efficiency``). With MPMA the motion
+    Cauchy at ``cauchy_efficiency``). d1_threshold: the squared whitened distance m² below
+    which d = 1 (the paper's 2 ln 2, where p(ε|d=1) = p(ε|d=0) at p = ½). With MPMA the motion
     predicted into the epoch (``EpochContext.motion_delta_m``) sets Σ̃; at the start of a
     chain, the last motion observed.
     """
 
     def __init__(self, mpma: bool = False, component: str = "dominant",
-                 one_sided_efficiency: float | None = ONE_SIDED_GUARD_EFFICIENCY, **kw):
+                 one_sided_efficiency: float | None = ONE_SIDED_GUARD_EFFICIENCY,
+                 d1_threshold: float = _D1_THRESHOLD, **kw):
         if component not in ("dominant", "max_likelihood"):
             raise ValueError(f"component must be 'dominant' or 'max_likelihood', got '{component}'")
+        if not d1_threshold > 0:
+            raise ValueError(f"d1_threshold must be > 0, got {d1_threshold}")
+        self.d1_threshold = float(d1_threshold)
         self.mpma = _flag("mpma", mpma)
         self.component = component
         self.name = "mhgmm_mpma" if self.mpma else "mhgmm"
@@ -533,9 +538,9 @@ class MHGMMNoise(WindowedMixtures):
         sigma = np.asarray(ctx.sigma_m, dtype=float)
         n = ctx.n
         with_component, mu, var, m2, ratio = self.inlier_hypothesis(ctx, residual_m)
-        d = (with_component & (m2 < _D1_THRESHOLD)).astype(int)
+        d = (with_component & (m2 < self.d1_threshold)).astype(int)
         sd = np.sqrt(var)
-        switch_m2 = _D1_THRESHOLD * ratio  # the same test in the inlier's own whitening
+        switch_m2 = self.d1_threshold * ratio  # the same test in the inlier's own whitening
         out = []
         for j in range(n):
             g = self.guard(sigma[j])

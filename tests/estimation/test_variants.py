@@ -125,6 +125,18 @@ def test_mhgmm_hypothesis_rule(rng):
     assert b.shift_m == 0.0 and b.noise.robust() is not None
     # before a solve (no residual) every pseudorange starts under the Cauchy hypothesis
     assert nm.factor_noise(C(["G01"], [3.0]), None)[0].hypothesis == 0
+    # d1_threshold moves the edge of the same test: at 4 (2 sigma) the outside one is d = 1
+    wide = MHGMMNoise(tied=False, window=60, min_samples=15, sigma_floor=0.0, d1_threshold=4.0)
+    _fill(wide, np.random.default_rng(0), n=60)
+    gw = wide.mixture("G01")
+    kw = gw.dominant
+    edge_w = math.sqrt(4.0 / gw.precisions[kw])
+    c, d = wide.factor_noise(C(["G01", "G01"], [3.0, 3.0]),
+                             gw.means[kw] + np.array([0.99, 1.01]) * edge_w)
+    assert (c.hypothesis, d.hypothesis) == (1, 0)
+    assert c.switch.m2 == pytest.approx(4.0)  # the window re-decides on the same edge
+    with pytest.raises(ValueError, match="d1_threshold must be > 0"):
+        MHGMMNoise(tied=False, d1_threshold=0.0)
 
 
 def test_mhgmm_mpma_shift_follows_motion(rng):
