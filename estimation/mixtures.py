@@ -56,7 +56,8 @@ import numpy as np
 from . import kernels as K
 from .kernels import tuning_constant
 from .mpma import mpma_inlier
-from .noise_models import EpochContext, FactorNoise, Kernel, PseudorangeNoise, Switch
+from .noise_models import (EpochContext, FactorNoise, Kernel, PseudorangeNoise, Switch,
+                           max_mixture_index)
 from .registry import ONE_SIDED_KERNEL
 from .shared_mixture import SharedMixture, SharedMixtureSettings
 from .vbgmm import GMM1D, VBGMM
@@ -435,14 +436,16 @@ class GMMNoise(WindowedMixtures):
         nc = (w > 0).sum(axis=1)
         k = np.argmax(w, axis=1)
         res = None if residual_m is None else np.asarray(residual_m, dtype=float)
-        if res is not None and self.mode == "max_mixture":
-            # the max-mixture choice on the floored components (padding: weight 0)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                lp = np.log(w) - 0.5 * (np.log(var) + (res[:, None] - means) ** 2 / var)
-            fin = np.isfinite(res)
-            k[fin] = np.argmax(lp[fin], axis=1)
+        sds = np.sqrt(var)
+        if self.mode == "max_mixture":
+            # the max-mixture's log(w_k / σ_k) on the floored components (padding: weight 0)
+            with np.errstate(divide="ignore"):
+                la = np.log(w) - np.log(sds)
+            if res is not None:
+                fin = np.isfinite(res)
+                k[fin] = max_mixture_index(res[fin], la[fin], means[fin], sds[fin])
         i = np.arange(n)
-        mu, sd = means[i, k], np.sqrt(var[i, k])
+        mu, sd = means[i, k], sds[i, k]
         gated = np.zeros(n, bool)
         if self.gate_sigma is not None and res is not None:
             # no component explains the residual: the Cauchy guard, not a wide Gaussian
@@ -450,10 +453,6 @@ class GMMNoise(WindowedMixtures):
                 gated = np.abs(res - mu) > self.gate_sigma * sd
         m2 = np.inf if self.gate_sigma is None else self.gate_sigma ** 2
         rechoice = self.window_rechoice and self.mode == "max_mixture"
-        if rechoice:
-            sds = np.sqrt(var)
-            with np.errstate(divide="ignore"):
-                la = np.log(w) - np.log(sds)
         out = []
         for j in range(n):
             if not ok[j]:
@@ -516,10 +515,11 @@ class MHGMMNoise(WindowedMixtures):
         res = np.asarray(residual_m, dtype=float)
         k = np.argmax(w, axis=1)
         if self.component == "max_likelihood":
+            sd_k = np.sqrt(v)
             with np.errstate(divide="ignore", invalid="ignore"):
-                lp = np.log(w) - 0.5 * np.log(v) - 0.5 * (res[:, None] - m) ** 2 / v
+                la = np.log(w) - np.log(sd_k)
             fin = np.isfinite(res)
-            k = np.where(fin, np.argmax(np.where(np.isnan(lp), -np.inf, lp), axis=1), k)
+            k = np.where(fin, max_mixture_index(res, la, m, sd_k), k)
         i = np.arange(n)
         ok = ready & np.isfinite(res)
         var_k = self._floored_var(v[i, k], sigma)

@@ -122,6 +122,16 @@ class Switch:
     components: tuple[tuple[float, float, float], ...] = ()
 
 
+def max_mixture_index(residual_m, log_scaling, means, sds) -> np.ndarray:
+    """Per row, the component k of a max-mixture maximising
+    a_k exp(-((ε - μ_k) / σ_k)² / 2) at the residual ε (``log_scaling``: log a_k, e.g.
+    log(w_k / σ_k); NaN or -inf entries, padding, never chosen). Arrays (rows, K)."""
+    r = np.asarray(residual_m, dtype=float)[:, None]
+    with np.errstate(invalid="ignore"):
+        ll = log_scaling - 0.5 * ((r - means) / sds) ** 2
+    return np.argmax(np.where(np.isnan(ll), -np.inf, ll), axis=1)
+
+
 @dataclass(frozen=True)
 class FactorNoise:
     """How one pseudorange enters the graph.

@@ -37,7 +37,7 @@ from . import graph as G
 from . import kernels as K
 from .arrays import norm_last
 from .mixtures import GaussianNoise
-from .noise_models import EpochContext
+from .noise_models import EpochContext, max_mixture_index
 from .registry import KERNEL_NAMES
 from .problem import SOLVE_ERRORS, EpochProblem, EpochState, LocalizationProblem, OnlineRecord
 
@@ -342,10 +342,7 @@ def max_mixture_choice(res, shift, sigma, log_scaling, means, sds):
     has = np.isfinite(log_scaling[:, 0])
     if not has.any():
         return shift, sigma
-    r = res[has, None]
-    with np.errstate(invalid="ignore"):
-        ll = log_scaling[has] - 0.5 * ((r - means[has]) / sds[has]) ** 2
-    k = np.argmax(np.where(np.isnan(ll), -np.inf, ll), axis=1)
+    k = max_mixture_index(res[has], log_scaling[has], means[has], sds[has])
     i = np.arange(k.size)
     shift, sigma = shift.copy(), sigma.copy()
     shift[has], sigma[has] = means[has][i, k], sds[has][i, k]
